@@ -1,0 +1,1 @@
+"""dm_control composer entities (MJCF building blocks) composed by the tasks."""

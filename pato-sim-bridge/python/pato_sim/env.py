@@ -1,0 +1,176 @@
+"""A simulated environment as the worker serves it: one task (model, observation, labels), its
+scripted expert, a random generator and the episode bookkeeping.
+
+The hot path is plain MuJoCo: `mj_step` with `nstep` substeps on the compiled MjModel/MjData,
+then one `mj_forward` so that contacts (used by the labels) describe the state being returned
+rather than the state one substep earlier. `mj_forward` does not change the integration state,
+so it does not alter the trajectory, and it makes `set_state` return exactly the transition
+that was returned when the state was reached.
+
+State (`get_state`) is JSON but carries every float losslessly: the MuJoCo integration state
+(mj_getState with mjSTATE_INTEGRATION: time, qpos, qvel, act, warm start, ctrl, applied forces,
+mocap, equality activations, ...) as base64 of little-endian float64, other floats as
+`float.hex` strings and the 128-bit generator state as decimal strings. A client that parses
+JSON numbers through f64 or i64 can therefore store it and hand it back unchanged.
+"""
+
+import base64
+
+import mujoco
+import numpy as np
+
+from pato_sim.protocol import Transition
+
+STATE_VERSION = 1
+_STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+def _encode_floats(a):
+    return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
+
+
+def _decode_floats(s, n):
+    a = np.frombuffer(base64.b64decode(s.encode("ascii"), validate=True), dtype="<f8")
+    if a.size != n:
+        raise ValueError(f"expected {n} floats, got {a.size}")
+    return a.astype(np.float64)
+
+
+def _rng_state(rng):
+    st = rng.bit_generator.state
+    return {
+        "bit_generator": st["bit_generator"],
+        "state": str(st["state"]["state"]), "inc": str(st["state"]["inc"]),
+        "has_uint32": int(st["has_uint32"]), "uinteger": str(st["uinteger"]),
+    }
+
+
+def _set_rng_state(rng, s):
+    if s["bit_generator"] != rng.bit_generator.state["bit_generator"]:
+        raise ValueError(f"unsupported generator {s['bit_generator']!r}")
+    rng.bit_generator.state = {
+        "bit_generator": s["bit_generator"],
+        "state": {"state": int(s["state"]), "inc": int(s["inc"])},
+        "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"]),
+    }
+
+
+class Environment:
+    def __init__(self, task, expert, seed):
+        self.task = task
+        self.expert = expert
+        self.model, self.data = task.model, task.data
+        self.rng = np.random.default_rng(seed)
+        self.tasks = tuple(task.tasks)
+        self.action_size = len(task.action_names)
+        self._state_buf = np.empty(mujoco.mj_stateSize(self.model, _STATE_SIG))
+        self.spec = {
+            "name": task.name,
+            "observation_size": task.observation_size,
+            "observation_slices": [dict(s) for s in task.observation_slices],
+            "observation_names": list(task.observation_names),
+            "action_size": self.action_size,
+            "action_low": [float(v) for v in task.action_low],
+            "action_high": [float(v) for v in task.action_high],
+            "action_names": list(task.action_names),
+            "control_hz": task.control_hz,
+            "max_episode_steps": task.max_episode_steps,
+            "tasks": list(task.tasks),
+            "subtasks": list(task.subtasks),
+            "default_expert_noise": task.default_expert_noise,
+        }
+        self.reset(seed=None)
+
+    # -- episode --------------------------------------------------------------------------
+
+    def reset(self, seed=None, task=None, perturb=False):
+        if task is not None and task not in self.tasks:
+            raise ValueError(f"unknown task {task!r}")
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+        self.episode_task = task
+        self.perturb = bool(perturb)
+        self.steps = 0
+        self.episode = self.task.initialize_episode(self.rng, self.perturb)
+        self.expert.reset(self.rng)
+        return self._transition()
+
+    def step(self, action):
+        """Advances one control step with an already validated action (finite, right size)."""
+        self.task.apply_action(np.asarray(action, dtype=np.float64))
+        mujoco.mj_step(self.model, self.data, self.task.n_substeps)
+        mujoco.mj_forward(self.model, self.data)
+        self.steps += 1
+        return self._transition()
+
+    def expert_action(self, task, noise):
+        if task not in self.tasks:
+            raise ValueError(f"unknown task {task!r}")
+        a = self.expert.act(self._features, task, float(noise), self.steps, self.rng)
+        return a.tolist()
+
+    def _transition(self):
+        f = self.task.features()
+        self._features = f  # reused by expert_action for the same state
+        subtask, decision, achieved, failed = self.task.labels(f, self.episode)
+        if self.episode_task is None:
+            success = achieved is not None
+        else:
+            success = achieved == self.episode_task
+        obs = self.task.observation(f)
+        if not np.all(np.isfinite(obs)):
+            raise FloatingPointError("simulation produced non-finite values")
+        return Transition(
+            observation=obs.tolist(), subtask=subtask, decision_point=bool(decision),
+            unseen=self.perturb, achieved=achieved, success=bool(success),
+            done=bool(success or failed or self.steps >= self.task.max_episode_steps),
+            step=self.steps,
+        )
+
+    # -- state ----------------------------------------------------------------------------
+
+    def get_state(self):
+        mujoco.mj_getState(self.model, self.data, self._state_buf, _STATE_SIG)
+        return {
+            "version": STATE_VERSION,
+            "env": self.task.name,
+            "physics": _encode_floats(self._state_buf),
+            "step": self.steps,
+            "task": self.episode_task,
+            "perturb": self.perturb,
+            "episode": _encode_floats(self.episode.ravel()),
+            "rng": _rng_state(self.rng),
+            "expert": self.expert.get_state(),
+        }
+
+    def set_state(self, s):
+        """Restores a `get_state` object. Everything is decoded and checked before anything is
+        changed, so a bad state leaves the environment as it was."""
+        try:
+            if s.get("version") != STATE_VERSION or s.get("env") != self.task.name:
+                raise ValueError(
+                    f"state is not from a version-{STATE_VERSION} '{self.task.name}' environment")
+            physics = _decode_floats(s["physics"], self._state_buf.size)
+            steps = s["step"]
+            if not isinstance(steps, int) or isinstance(steps, bool) or steps < 0:
+                raise ValueError("'step' must be a non-negative integer")
+            task = s["task"]
+            if task is not None and task not in self.tasks:
+                raise ValueError(f"unknown task {task!r}")
+            perturb = s["perturb"]
+            if not isinstance(perturb, bool):
+                raise ValueError("'perturb' must be a boolean")
+            episode = _decode_floats(s["episode"], self.episode.size).reshape(self.episode.shape)
+            rng = np.random.default_rng()
+            _set_rng_state(rng, s["rng"])
+            expert_state = s["expert"]
+            type(self.expert)().set_state(expert_state)  # validate on a scratch expert
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
+            name = f"missing key {e}" if isinstance(e, KeyError) else str(e)
+            raise ValueError(f"invalid state: {name}") from None
+        mujoco.mj_setState(self.model, self.data, physics, _STATE_SIG)
+        mujoco.mj_forward(self.model, self.data)
+        self.steps, self.episode_task, self.perturb = steps, task, perturb
+        self.episode, self.rng = episode, rng
+        self.expert.set_state(expert_state)
+        return self._transition()

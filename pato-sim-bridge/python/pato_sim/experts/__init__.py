@@ -1,0 +1,1 @@
+"""Scripted experts that produce demonstration actions from the simulator state."""

@@ -1,0 +1,248 @@
+"""The worker protocol (version 1, see ../PROTOCOL.md): message types, parsing and validation.
+
+Every request type is a small dataclass with a `parse(obj)` classmethod that validates the
+decoded JSON object and raises `ProtocolError` with a message naming the problem. Answers are
+built by the `*_message` functions, so the field names live only in this file.
+
+Leniency, on purpose: unknown extra fields are ignored (forward compatibility); in `reset`,
+`seed` and `task` may be omitted (same as null) and `perturb` defaults to false. Integers are
+accepted where floats are expected (JSON does not distinguish 1 from 1.0); booleans are never
+accepted as numbers. NaN/Infinity literals and nulls inside an action are rejected.
+"""
+
+import dataclasses
+import json
+import math
+
+from pato_sim import PROTOCOL_VERSION
+
+
+class ProtocolError(ValueError):
+    """A request the worker cannot serve; its message goes back in an `error` answer."""
+
+
+# -- field validators ---------------------------------------------------------------------
+
+_MISSING = object()
+
+
+def _field(obj, name, default=_MISSING):
+    if name in obj:
+        return obj[name]
+    if default is _MISSING:
+        raise ProtocolError(f"{obj.get('type')}: missing field '{name}'")
+    return default
+
+
+def _is_int(v):
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _finite_float(v, what):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ProtocolError(f"{what} must be a number, got {json.dumps(v)}")
+    f = float(v)
+    if not math.isfinite(f):
+        raise ProtocolError(f"{what} must be finite, got {f}")
+    return f
+
+
+def validate_action(action, size):
+    """Returns the action as a list of finite floats of length `size`."""
+    if not isinstance(action, list):
+        raise ProtocolError(f"step: 'action' must be a list of {size} numbers")
+    if len(action) != size:
+        raise ProtocolError(f"step: 'action' has {len(action)} values, expected {size}")
+    return [_finite_float(v, f"step: action[{i}]") for i, v in enumerate(action)]
+
+
+def validate_task(task, tasks, what, allow_none):
+    if task is None and allow_none:
+        return None
+    if not isinstance(task, str):
+        raise ProtocolError(f"{what}: 'task' must be a string{' or null' if allow_none else ''}")
+    if task not in tasks:
+        raise ProtocolError(f"{what}: unknown task {task!r}, expected one of {list(tasks)}")
+    return task
+
+
+# -- requests -----------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Hello:
+    protocol: int
+
+    @classmethod
+    def parse(cls, obj):
+        p = _field(obj, "protocol")
+        if not _is_int(p):
+            raise ProtocolError("hello: 'protocol' must be an integer")
+        if p != PROTOCOL_VERSION:
+            raise ProtocolError(
+                f"hello: unsupported protocol version {p}, this worker speaks {PROTOCOL_VERSION}")
+        return cls(p)
+
+
+def _parse_expert(obj, what):
+    """The optional `expert` field of reset/step: {task, noise} asks for the expert's action in
+    the resulting state, saving a round trip per control step."""
+    expert = _field(obj, "expert", None)
+    if expert is None:
+        return None
+    if not isinstance(expert, dict):
+        raise ProtocolError(f"{what}: 'expert' must be an object {{task, noise}} or null")
+    return ExpertAction.parse(expert)
+
+
+@dataclasses.dataclass
+class Reset:
+    seed: int | None
+    task: str | None
+    perturb: bool
+    expert: "ExpertAction | None" = None
+
+    @classmethod
+    def parse(cls, obj):
+        seed = _field(obj, "seed", None)
+        if seed is not None and (not _is_int(seed) or seed < 0):
+            raise ProtocolError("reset: 'seed' must be a non-negative integer or null")
+        task = _field(obj, "task", None)
+        if task is not None and not isinstance(task, str):
+            raise ProtocolError("reset: 'task' must be a string or null")
+        perturb = _field(obj, "perturb", False)
+        if not isinstance(perturb, bool):
+            raise ProtocolError("reset: 'perturb' must be a boolean")
+        return cls(seed, task, perturb, _parse_expert(obj, "reset"))
+
+
+@dataclasses.dataclass
+class Step:
+    action: list  # validated against the environment's action size by the worker
+    expert: "ExpertAction | None" = None
+
+    @classmethod
+    def parse(cls, obj):
+        action = _field(obj, "action")
+        if not isinstance(action, list):
+            raise ProtocolError("step: 'action' must be a list of numbers")
+        return cls(action, _parse_expert(obj, "step"))
+
+
+@dataclasses.dataclass
+class ExpertAction:
+    task: str
+    noise: float
+
+    @classmethod
+    def parse(cls, obj):
+        task = _field(obj, "task")
+        if not isinstance(task, str):
+            raise ProtocolError("expert_action: 'task' must be a string")
+        noise = _finite_float(_field(obj, "noise"), "expert_action: 'noise'")
+        if noise < 0.0:
+            raise ProtocolError(f"expert_action: 'noise' must be >= 0, got {noise}")
+        return cls(task, noise)
+
+
+@dataclasses.dataclass
+class GetState:
+    @classmethod
+    def parse(cls, obj):
+        return cls()
+
+
+@dataclasses.dataclass
+class SetState:
+    state: dict
+
+    @classmethod
+    def parse(cls, obj):
+        state = _field(obj, "state")
+        if not isinstance(state, dict):
+            raise ProtocolError("set_state: 'state' must be an object from get_state")
+        return cls(state)
+
+
+@dataclasses.dataclass
+class Close:
+    @classmethod
+    def parse(cls, obj):
+        return cls()
+
+
+REQUESTS = {
+    "hello": Hello, "reset": Reset, "step": Step, "expert_action": ExpertAction,
+    "get_state": GetState, "set_state": SetState, "close": Close,
+}
+
+
+def _reject_constant(name):
+    raise ProtocolError(f"malformed JSON: {name} is not valid JSON")
+
+
+def parse_request(line):
+    """Decodes one request line into one of the request dataclasses."""
+    try:
+        obj = json.loads(line, parse_constant=_reject_constant)
+    except ProtocolError:
+        raise
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise ProtocolError(f"malformed JSON: {e}") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError("malformed request: expected a JSON object")
+    kind = obj.get("type", _MISSING)
+    if kind is _MISSING:
+        raise ProtocolError("malformed request: missing field 'type'")
+    if not isinstance(kind, str) or kind not in REQUESTS:
+        raise ProtocolError(
+            f"unknown message type {json.dumps(kind)}, expected one of {list(REQUESTS)}")
+    return REQUESTS[kind].parse(obj)
+
+
+# -- answers ------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Transition:
+    observation: list
+    subtask: str
+    decision_point: bool
+    unseen: bool
+    achieved: str | None
+    success: bool
+    done: bool
+    step: int
+
+
+def hello_message(spec):
+    return {"type": "hello", "protocol": PROTOCOL_VERSION, "spec": spec}
+
+
+def transition_message(t):
+    # Built by hand: dataclasses.asdict deep-copies, which costs more than the rest of a step.
+    return {
+        "type": "transition", "observation": t.observation, "subtask": t.subtask,
+        "decision_point": t.decision_point, "unseen": t.unseen, "achieved": t.achieved,
+        "success": t.success, "done": t.done, "step": t.step,
+    }
+
+
+def action_message(action):
+    return {"type": "action", "action": action}
+
+
+def state_message(state):
+    return {"type": "state", "state": state}
+
+
+def closed_message():
+    return {"type": "closed"}
+
+
+def error_message(message):
+    return {"type": "error", "message": message}
+
+
+def encode(message):
+    """One protocol line. allow_nan=False: the JSON standard has no NaN, and a client must never
+    see one (it is turned into an error answer instead)."""
+    return json.dumps(message, allow_nan=False, separators=(",", ":")) + "\n"

@@ -1,0 +1,30 @@
+"""Named environment factories: `make(name, seed)` builds a ready-to-use Environment.
+
+Add an environment by writing a task (tasks/), an expert (experts/) and a factory here.
+"""
+
+from pato_sim.env import Environment
+
+
+def _blocks(seed):
+    from pato_sim.experts.blocks_expert import BlocksExpert
+    from pato_sim.tasks.blocks import BlocksTask
+    return Environment(BlocksTask(), BlocksExpert(), seed)
+
+
+_FACTORIES = {
+    "blocks": _blocks,
+    # "kitchen": to be added.
+}
+
+
+def names():
+    return sorted(_FACTORIES)
+
+
+def make(name, seed=None):
+    try:
+        factory = _FACTORIES[name]
+    except KeyError:
+        raise KeyError(f"unknown environment {name!r}, available: {names()}") from None
+    return factory(seed)

@@ -1,0 +1,302 @@
+"""Block stacking (the PATO paper's simulated multi-robot task, after the IKEA furniture
+assembly environment's block stacking).
+
+Scene: a table (top at z = 0), three 5 cm cubes in a row along x -- left at x = -0.12, middle at
+0, right at +0.12, each with +-1 cm position noise and a small yaw at reset -- and a floating
+parallel gripper (see `entities/gripper.py`). The goal is to put the middle block on the left
+block (task "stack_left") or on the right block ("stack_right"). The two tasks share everything
+up to the moment the middle block has been lifted; that is the decision point.
+
+Action (4): delta end-effector position in metres per control step, clipped to +-0.03 per axis,
+and a gripper command in [-1, 1] (> 0 close, <= 0 open). The delta moves the *commanded* hand
+position (the servo targets), not the measured one, so a zero action holds the hand still even
+under load. The commanded position is kept within 4 cm of the measured one (anti wind-up when
+pushing against something) and inside the workspace.
+
+Control runs at 10 Hz: 20 physics steps of 5 ms per control step (4 ms gave the same expert
+success at 25% more cost; at 10 ms most grasps fail).
+
+Observation (28 floats): eef_pos (3), eef_vel (3), gripper (1: finger opening, 0 closed .. 1
+open), then for the left, middle and right block: pos (3) and quat (4, w x y z, sign chosen so
+that w >= 0).
+
+Grasping is real physics: the fingers are force-limited position servos that keep squeezing
+(15 N each) when closed on a block, and the block is held by pad friction (mu 1.5, torsional
+friction via condim 4). No weld or other grasp constraint is used.
+
+Per-step labels come from the physical state, never from the expert:
+- held: both finger pads touch the middle block and the gripper is commanded closed.
+- subtask, in this order of precedence:
+  held and the block is over a target block (xy within 2.5 cm)          -> place
+  held and the block is still on the table (lifted < 1 cm)             -> grasp
+  held and the block is within 2.5 cm (xy) of its lift origin         -> lift
+  held otherwise                                                        -> carry
+  not held and the block rests on a target block                        -> release
+  not held, the gripper is around the block and commanded closed        -> grasp
+  otherwise                                                             -> reach
+  The lift origin is where the middle block last stood on the table (its reset position
+  unless it was pushed or dropped and picked up again); it is part of the episode state.
+- decision_point: held, lifted to carrying height (at least 6 cm, so its bottom clears the
+  other blocks) and still within 2.5 cm of the lift origin: the end of "lift", before the carry
+  commits to a side. These states are labelled "lift".
+- achieved: "stack_left"/"stack_right" when the middle block rests on that block (xy within
+  2 cm, its bottom on the other's top within 8 mm, moving slower than 5 cm/s) and the gripper
+  is open (opening > 0.6) and not touching it.
+- failure: a block fell off the table or left the 0.35 m square around the table centre, or
+  the left or right block was pushed more than 8 cm from where the episode put it.
+- unseen: the episode was reset with perturb = true, which shifts the middle block 8..10 cm in
+  y (random side), outside the training distribution.
+"""
+
+import dataclasses
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from pato_sim.entities.block import BLOCK_HALF_SIZE, Block
+from pato_sim.entities.gripper import (
+    FINGER_TRAVEL, WORKSPACE_HIGH, WORKSPACE_LOW, Gripper,
+)
+from pato_sim.entities.table import Table
+
+BLOCK_NAMES = ("left", "middle", "right")
+BLOCK_X = (-0.12, 0.0, 0.12)
+BLOCK_COLORS = ((0.2, 0.4, 0.9, 1), (0.9, 0.7, 0.1, 1), (0.2, 0.7, 0.3, 1))
+TASKS = ("stack_left", "stack_right")
+TASK_TARGET = {"stack_left": 0, "stack_right": 2}  # index into BLOCK_NAMES
+SUBTASKS = ("reach", "grasp", "lift", "carry", "place", "release")
+
+CONTROL_HZ = 10
+TIMESTEP = 0.005
+N_SUBSTEPS = 20  # 20 * 5 ms = 0.1 s
+MAX_EPISODE_STEPS = 120
+MAX_DELTA = 0.03
+DEFAULT_EXPERT_NOISE = 0.1
+
+POS_NOISE = 0.01
+YAW_NOISE = 0.15
+PERTURB_Y = (0.08, 0.10)
+EEF_START = (0.0, 0.0, 0.18)
+EEF_START_NOISE = (0.05, 0.05, 0.02)
+ANTI_WINDUP = 0.04
+
+# Label thresholds (metres).
+NEAR_START = 0.025
+LIFTED = 0.01
+CARRY_LIFT = 0.06  # block bottom 1 cm above the tops of the other blocks
+OVER_TARGET_XY = 0.025
+ON_TARGET_XY = 0.02
+ON_TARGET_Z = 0.008
+RESTING_SPEED = 0.05
+OPEN_FOR_SUCCESS = 0.6
+TARGET_MOVED = 0.08
+OFF_TABLE = 0.35
+
+
+def _observation_layout():
+    slices = [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None)]
+    for name in BLOCK_NAMES:
+        slices.append((f"block_{name}_pos", 3, "xyz"))
+        slices.append((f"block_{name}_quat", 4, "wxyz"))
+    out, names, start = [], [], 0
+    for name, size, axes in slices:
+        out.append({"name": name, "start": start, "size": size})
+        names.extend([name] if axes is None else [f"{name}.{a}" for a in axes])
+        start += size
+    return out, names
+
+
+OBSERVATION_SLICES, OBSERVATION_NAMES = _observation_layout()
+
+
+@dataclasses.dataclass
+class Features:
+    """The physical quantities labels and the expert are computed from (one per state)."""
+    eef: np.ndarray          # measured end-effector position
+    eef_vel: np.ndarray
+    eef_target: np.ndarray   # commanded end-effector position (servo targets)
+    opening: float           # 0 closed .. 1 open
+    closed_cmd: bool
+    blocks: np.ndarray       # (3, 3) positions left, middle, right
+    quats: np.ndarray        # (3, 4)
+    middle_speed: float
+    touch: tuple             # (left pad touches middle block, right pad touches middle block)
+
+    @property
+    def middle(self):
+        return self.blocks[1]
+
+    @property
+    def held(self):
+        return self.touch[0] and self.touch[1] and self.closed_cmd
+
+
+class BlocksTask:
+    """Composes the entities, compiles them once, and exposes raw MuJoCo model/data."""
+
+    name = "blocks"
+    tasks = TASKS
+    subtasks = SUBTASKS
+    control_hz = CONTROL_HZ
+    n_substeps = N_SUBSTEPS
+    max_episode_steps = MAX_EPISODE_STEPS
+    default_expert_noise = DEFAULT_EXPERT_NOISE
+    observation_slices = OBSERVATION_SLICES
+    observation_names = OBSERVATION_NAMES
+    action_names = ("dx", "dy", "dz", "gripper")
+    action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
+    action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
+
+    def __init__(self):
+        self.arena = Table(timestep=TIMESTEP)
+        self.gripper = Gripper()
+        self.arena.attach(self.gripper)
+        self.blocks = [Block(name=f"block_{n}", rgba=c) for n, c in zip(BLOCK_NAMES, BLOCK_COLORS)]
+        block_joints = [self.arena.add_free_entity(b).freejoint for b in self.blocks]
+
+        # mjcf.Physics only for the element -> index bindings; the hot path uses the raw
+        # mujoco MjModel/MjData below.
+        physics = mjcf.Physics.from_mjcf_model(self.arena.mjcf_model)
+        self._physics = physics  # keeps model/data alive
+        self.model = physics.model.ptr
+        self.data = physics.data.ptr
+
+        def ids(elements, attr):
+            return np.array([getattr(physics.bind(e), attr) for e in elements], dtype=np.int64)
+
+        self.hand_qadr = ids(self.gripper.hand_joints, "qposadr")
+        self.hand_dadr = ids(self.gripper.hand_joints, "dofadr")
+        self.finger_qadr = ids(self.gripper.finger_joints, "qposadr")
+        self.hand_act = ids(self.gripper.hand_actuators, "element_id")
+        self.finger_act = ids(self.gripper.finger_actuators, "element_id")
+        self.pad_geoms = ids(self.gripper.pads, "element_id")
+        self.block_geoms = ids([b.geom for b in self.blocks], "element_id")
+        block_qadr = ids(block_joints, "qposadr")
+        block_dadr = ids(block_joints, "dofadr")
+        self.block_pos_idx = (block_qadr[:, None] + np.arange(3)).ravel()
+        self.block_quat_idx = (block_qadr[:, None] + np.arange(3, 7)).ravel()
+        self.block_qadr = block_qadr
+        self.middle_vel_idx = block_dadr[1] + np.arange(3)
+        self.ws_low = np.array(WORKSPACE_LOW)
+        self.ws_high = np.array(WORKSPACE_HIGH)
+        self.observation_size = len(OBSERVATION_NAMES)
+
+    # -- episode --------------------------------------------------------------------------
+
+    def initialize_episode(self, rng, perturb):
+        """Resets model/data to a new random initial state; returns the episode record the
+        labels refer to: rows 0..2 the block start positions, row 3 the lift origin."""
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        starts = np.zeros((4, 3))
+        for i, x in enumerate(BLOCK_X):
+            xy = np.array([x, 0.0]) + rng.uniform(-POS_NOISE, POS_NOISE, size=2)
+            yaw = rng.uniform(-YAW_NOISE, YAW_NOISE)
+            starts[i] = (xy[0], xy[1], BLOCK_HALF_SIZE)
+            adr = self.block_qadr[i]
+            d.qpos[adr:adr + 3] = starts[i]
+            d.qpos[adr + 3:adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        # Always drawn so that the random stream does not depend on the perturb flag.
+        side = 1.0 if rng.uniform() < 0.5 else -1.0
+        shift = rng.uniform(*PERTURB_Y)
+        if perturb:
+            starts[1, 1] += side * shift
+            d.qpos[self.block_qadr[1] + 1] = starts[1, 1]
+        starts[3] = starts[1]
+        eef = np.array(EEF_START) + rng.uniform(-1, 1, size=3) * EEF_START_NOISE
+        d.qpos[self.hand_qadr] = eef
+        d.ctrl[self.hand_act] = eef
+        d.ctrl[self.finger_act] = 0.0
+        mujoco.mj_forward(m, d)
+        return starts
+
+    def apply_action(self, action):
+        """Sets the actuator controls for one control step from a validated action."""
+        d = self.data
+        measured = d.qpos[self.hand_qadr]
+        target = d.ctrl[self.hand_act] + np.clip(action[:3], -MAX_DELTA, MAX_DELTA)
+        target = np.clip(target, measured - ANTI_WINDUP, measured + ANTI_WINDUP)
+        d.ctrl[self.hand_act] = np.clip(target, self.ws_low, self.ws_high)
+        d.ctrl[self.finger_act] = FINGER_TRAVEL if action[3] > 0.0 else 0.0
+
+    # -- measurements ---------------------------------------------------------------------
+
+    def features(self):
+        d = self.data
+        qpos = d.qpos
+        ncon = d.ncon
+        touch_l = touch_r = False
+        if ncon:
+            geom = d.contact.geom[:ncon]
+            mid = self.block_geoms[1]
+            for pad_index, pad in enumerate(self.pad_geoms):
+                hit = bool(np.any(((geom[:, 0] == pad) & (geom[:, 1] == mid))
+                                  | ((geom[:, 1] == pad) & (geom[:, 0] == mid))))
+                if pad_index == 0:
+                    touch_l = hit
+                else:
+                    touch_r = hit
+        fingers = qpos[self.finger_qadr]
+        return Features(
+            eef=qpos[self.hand_qadr].copy(),
+            eef_vel=d.qvel[self.hand_dadr].copy(),
+            eef_target=d.ctrl[self.hand_act].copy(),
+            opening=float(1.0 - (fingers[0] + fingers[1]) / (2 * FINGER_TRAVEL)),
+            closed_cmd=bool(d.ctrl[self.finger_act[0]] > 0.5 * FINGER_TRAVEL),
+            blocks=qpos[self.block_pos_idx].reshape(3, 3),
+            quats=qpos[self.block_quat_idx].reshape(3, 4),
+            middle_speed=float(np.linalg.norm(d.qvel[self.middle_vel_idx])),
+            touch=(touch_l, touch_r),
+        )
+
+    def observation(self, f):
+        quats = f.quats * np.where(f.quats[:, :1] < 0.0, -1.0, 1.0)
+        per_block = np.concatenate([f.blocks, quats], axis=1).ravel()
+        return np.concatenate([f.eef, f.eef_vel, [f.opening], per_block])
+
+    def labels(self, f, episode):
+        """Returns (subtask, decision_point, achieved, failed) for a state, and updates the
+        lift origin in `episode` (a function of the state, so recomputing it is harmless)."""
+        starts = episode
+        mid = f.middle
+        lift = mid[2] - BLOCK_HALF_SIZE
+        if lift < LIFTED:
+            episode[3, :2] = mid[:2]
+        on_target = [None, None]
+        over_target = False
+        achieved = None
+        for k, ti in enumerate((0, 2)):
+            t = f.blocks[ti]
+            dxy = np.hypot(mid[0] - t[0], mid[1] - t[1])
+            on = dxy < ON_TARGET_XY and abs(mid[2] - t[2] - 2 * BLOCK_HALF_SIZE) < ON_TARGET_Z
+            on_target[k] = on
+            over_target = over_target or dxy < OVER_TARGET_XY
+            if (on and not (f.touch[0] or f.touch[1]) and f.opening > OPEN_FOR_SUCCESS
+                    and f.middle_speed < RESTING_SPEED):
+                achieved = TASKS[k]
+        near_start = np.hypot(mid[0] - starts[3, 0], mid[1] - starts[3, 1]) < NEAR_START
+        decision = False
+        if f.held:
+            if over_target:
+                subtask = "place"
+            elif lift < LIFTED:
+                subtask = "grasp"
+            elif near_start:
+                subtask = "lift"
+                decision = lift >= CARRY_LIFT
+            else:
+                subtask = "carry"
+        elif on_target[0] or on_target[1]:
+            subtask = "release"
+        elif (f.closed_cmd and np.hypot(f.eef[0] - mid[0], f.eef[1] - mid[1]) < 0.02
+              and -0.01 < f.eef[2] - mid[2] < 0.03):
+            subtask = "grasp"
+        else:
+            subtask = "reach"
+
+        b = f.blocks
+        failed = bool(np.any(b[:, 2] < -BLOCK_HALF_SIZE) or np.any(np.abs(b[:, :2]) > OFF_TABLE)
+                      or np.hypot(*(b[0, :2] - starts[0, :2])) > TARGET_MOVED
+                      or np.hypot(*(b[2, :2] - starts[2, :2])) > TARGET_MOVED)
+        return subtask, decision, achieved, failed

@@ -1,0 +1,120 @@
+"""The protocol loop: `python -m pato_sim.worker --env NAME --seed S`.
+
+Reads one JSON request per line on stdin, writes exactly one JSON answer per line on stdout
+(flushed), logs to stderr. Exits 0 on end of stdin or after answering `close`; exits 2 for an
+unknown --env. A request it cannot serve gets an `error` answer and the loop goes on.
+
+The environment is reset once at start-up (with --seed), so every request is valid from the
+first line; a `reset` with a null seed continues the generator seeded by --seed. Stepping after
+`done` is allowed (the episode just keeps going, `done` stays whatever the state says).
+"""
+
+import argparse
+import sys
+import traceback
+
+from pato_sim import protocol, registry
+from pato_sim.protocol import ProtocolError
+
+
+def log(*args):
+    print("pato_sim.worker:", *args, file=sys.stderr, flush=True)
+
+
+class Worker:
+    def __init__(self, env):
+        self.env = env
+        self.closed = False
+
+    def handle(self, line):
+        """Answers one request line; never raises."""
+        try:
+            req = protocol.parse_request(line)
+            return self._dispatch(req)
+        except ProtocolError as e:
+            return protocol.error_message(str(e))
+        except Exception as e:  # keep serving: a bug in one request must not kill the bridge
+            log("internal error:\n" + traceback.format_exc())
+            return protocol.error_message(f"internal error: {type(e).__name__}: {e}")
+
+    def _dispatch(self, req):
+        env = self.env
+        if isinstance(req, protocol.Hello):
+            return protocol.hello_message(env.spec)
+        if isinstance(req, protocol.Reset):
+            protocol.validate_task(req.task, env.tasks, "reset", allow_none=True)
+            if req.expert is not None:
+                protocol.validate_task(req.expert.task, env.tasks, "reset: expert", allow_none=False)
+            return self._with_expert(env.reset(req.seed, req.task, req.perturb), req.expert)
+        if isinstance(req, protocol.Step):
+            action = protocol.validate_action(req.action, env.action_size)
+            if req.expert is not None:
+                protocol.validate_task(req.expert.task, env.tasks, "step: expert", allow_none=False)
+            return self._with_expert(env.step(action), req.expert)
+        if isinstance(req, protocol.ExpertAction):
+            protocol.validate_task(req.task, env.tasks, "expert_action", allow_none=False)
+            return protocol.action_message(env.expert_action(req.task, req.noise))
+        if isinstance(req, protocol.GetState):
+            return protocol.state_message(env.get_state())
+        if isinstance(req, protocol.SetState):
+            try:
+                t = env.set_state(req.state)
+            except ValueError as e:
+                raise ProtocolError(f"set_state: {e}") from None
+            return protocol.transition_message(t)
+        if isinstance(req, protocol.Close):
+            self.closed = True
+            return protocol.closed_message()
+        raise ProtocolError(f"unhandled request {type(req).__name__}")
+
+    def _with_expert(self, transition, expert):
+        """The transition, plus the expert's action in its state when one was asked for."""
+        message = protocol.transition_message(transition)
+        if expert is not None:
+            message["expert_action"] = self.env.expert_action(expert.task, expert.noise)
+        return message
+
+
+def serve(env, stdin, stdout):
+    worker = Worker(env)
+    for raw in stdin:
+        if not raw.strip():
+            continue  # blank lines are not requests; answering them would desync the client
+        answer = worker.handle(raw)
+        try:
+            line = protocol.encode(answer)
+        except ValueError as e:  # e.g. a non-finite float slipped into an answer
+            line = protocol.encode(protocol.error_message(f"cannot encode answer: {e}"))
+        stdout.write(line)
+        stdout.flush()
+        if worker.closed:
+            break
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="python -m pato_sim.worker", description=__doc__.split("\n")[0])
+    parser.add_argument("--env", required=True, help=f"one of {registry.names()}")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.env not in registry.names():
+        log(f"unknown environment {args.env!r}; available: {', '.join(registry.names())}")
+        return 2
+    if args.seed < 0:
+        log("--seed must be non-negative")
+        return 2
+    env = registry.make(args.env, args.seed)
+    # Lines in, lines out; errors="replace" turns invalid UTF-8 into a malformed-JSON error
+    # answer instead of an exception in the loop.
+    stdin = open(sys.stdin.fileno(), "r", encoding="utf-8", errors="replace", closefd=False)
+    log(f"serving '{args.env}' (seed {args.seed}, protocol {protocol.PROTOCOL_VERSION})")
+    try:
+        serve(env, stdin, sys.stdout)
+    except BrokenPipeError:
+        pass  # the owner went away while we were answering
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,37 @@
+//! The environment interface the rest of PATO programs against.
+
+use crate::BridgeError;
+use crate::protocol::{EnvSpec, ExpertQuery, Transition};
+
+/// A full simulator state, opaque to Rust: what `get_state` returned, to give back to `set_state`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EnvState(pub serde_json::Value);
+
+/// A simulated robot: the spec, episodes, the scripted expert, and saving/restoring state.
+pub trait Env {
+    fn spec(&self) -> &EnvSpec;
+
+    /// Starts an episode. `task` decides what counts as success (any task when `None`);
+    /// `perturb` places objects off the training distribution; `expert` also returns the
+    /// expert's action in the new state (in `Transition::expert_action`).
+    fn reset_with(&mut self, seed: Option<u64>, task: Option<&str>, perturb: bool, expert: Option<ExpertQuery<'_>>) -> Result<Transition, BridgeError>;
+
+    fn reset(&mut self, seed: Option<u64>, task: Option<&str>) -> Result<Transition, BridgeError> {
+        self.reset_with(seed, task, false, None)
+    }
+
+    /// Applies one control step's action (checked for size and finiteness before it is sent),
+    /// optionally returning the expert's action in the new state.
+    fn step_with(&mut self, action: &[f32], expert: Option<ExpertQuery<'_>>) -> Result<Transition, BridgeError>;
+
+    fn step(&mut self, action: &[f32]) -> Result<Transition, BridgeError> {
+        self.step_with(action, None)
+    }
+
+    /// The scripted expert's action toward `task` from the current state.
+    fn expert_action(&mut self, task: &str, noise: f32) -> Result<Vec<f32>, BridgeError>;
+
+    fn get_state(&mut self) -> Result<EnvState, BridgeError>;
+
+    fn set_state(&mut self, state: &EnvState) -> Result<Transition, BridgeError>;
+}

@@ -1,0 +1,42 @@
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Everything that can go wrong between us and a simulator worker. Each variant names its cause;
+/// the ones that involve the worker carry the tail of its stderr, which is where Python says why.
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    #[error("cannot find python3 on PATH (install Python 3.9 or newer, or set PATO_PYTHON to an interpreter that has mujoco and dm-control): {0}")]
+    PythonNotFound(String),
+
+    #[error("setting up the simulator's Python environment in {dir} failed while {step}:\n{output}")]
+    Setup { dir: PathBuf, step: String, output: String },
+
+    #[error("cannot start the simulator worker `{command}`: {source}")]
+    Spawn {
+        command: String,
+        #[source]
+        source: std::io::Error,
+    },
+
+    #[error("simulator worker `{env}` exited ({status}) while answering `{request}`; its stderr ends with:\n{stderr}")]
+    WorkerExited { env: String, request: String, status: String, stderr: String },
+
+    #[error("simulator worker `{env}` gave no answer to `{request}` within {timeout:?}; it was stopped. Its stderr ends with:\n{stderr}")]
+    Timeout { env: String, request: String, timeout: Duration, stderr: String },
+
+    #[error("simulator worker `{env}` broke the protocol answering `{request}`: {detail}\n  line: {line}")]
+    Protocol { env: String, request: String, detail: String, line: String },
+
+    #[error("simulator worker `{env}` refused `{request}`: {message}")]
+    Refused { env: String, request: String, message: String },
+
+    #[error("invalid action for `{env}`: {reason}")]
+    InvalidAction { env: String, reason: String },
+
+    #[error("I/O with simulator worker `{env}` failed: {source}")]
+    Io {
+        env: String,
+        #[source]
+        source: std::io::Error,
+    },
+}

@@ -1,0 +1,27 @@
+//! The bridge between PATO and the MuJoCo simulator: a Python worker per robot, spoken to over
+//! JSON Lines (see `PROTOCOL.md`), behind the [`Env`] trait.
+
+mod env;
+mod error;
+mod line_reader;
+pub mod protocol;
+pub mod python_env;
+mod worker;
+
+pub use env::{Env, EnvState};
+pub use error::BridgeError;
+pub use protocol::{EnvSpec, ExpertQuery, ObservationSlice, Transition};
+pub use worker::{Worker, WorkerOptions};
+
+/// Starts `count` workers of one environment in parallel (start-up is dominated by Python
+/// imports), with seeds `seed, seed + 1, ...`.
+pub fn spawn_fleet(env: &str, seed: u64, count: usize) -> Result<Vec<Worker>, BridgeError> {
+    // Resolve the interpreter once before the threads race to create the venv.
+    python_env::python()?;
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..count)
+            .map(|i| scope.spawn(move || Worker::spawn(&WorkerOptions::new(env, seed + i as u64))))
+            .collect();
+        handles.into_iter().map(|h| h.join().expect("worker start-up thread panicked")).collect()
+    })
+}

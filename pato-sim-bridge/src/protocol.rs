@@ -1,0 +1,178 @@
+//! The worker's JSON Lines messages, defined once for the Rust side (see `PROTOCOL.md`).
+
+use serde::{Deserialize, Serialize};
+
+/// The protocol version this client speaks; the worker must answer `hello` with the same.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// A request to the worker, one JSON object per line.
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Request<'a> {
+    Hello {
+        protocol: u32,
+    },
+    Reset {
+        seed: Option<u64>,
+        task: Option<&'a str>,
+        perturb: bool,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        expert: Option<ExpertQuery<'a>>,
+    },
+    Step {
+        action: &'a [f32],
+        #[serde(skip_serializing_if = "Option::is_none")]
+        expert: Option<ExpertQuery<'a>>,
+    },
+    ExpertAction {
+        task: &'a str,
+        noise: f32,
+    },
+    GetState,
+    SetState {
+        state: &'a serde_json::Value,
+    },
+    Close,
+}
+
+/// Asks `reset`/`step` to also return the scripted expert's action in the resulting state,
+/// saving a round trip per control step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ExpertQuery<'a> {
+    pub task: &'a str,
+    pub noise: f32,
+}
+
+impl Request<'_> {
+    /// The message type as written on the wire, for error messages.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Request::Hello { .. } => "hello",
+            Request::Reset { .. } => "reset",
+            Request::Step { .. } => "step",
+            Request::ExpertAction { .. } => "expert_action",
+            Request::GetState => "get_state",
+            Request::SetState { .. } => "set_state",
+            Request::Close => "close",
+        }
+    }
+}
+
+/// An answer from the worker.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum Response {
+    Hello { protocol: u32, spec: EnvSpec },
+    Transition(Transition),
+    Action { action: Vec<f32> },
+    State { state: serde_json::Value },
+    Closed,
+    Error { message: String },
+}
+
+impl Response {
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Response::Hello { .. } => "hello",
+            Response::Transition(_) => "transition",
+            Response::Action { .. } => "action",
+            Response::State { .. } => "state",
+            Response::Closed => "closed",
+            Response::Error { .. } => "error",
+        }
+    }
+}
+
+/// A named, contiguous part of the observation vector (e.g. `eef_pos`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObservationSlice {
+    pub name: String,
+    pub start: usize,
+    pub size: usize,
+}
+
+/// What an environment is: sizes, names, bounds, rate, tasks. Returned by the handshake.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EnvSpec {
+    pub name: String,
+    pub observation_size: usize,
+    pub observation_slices: Vec<ObservationSlice>,
+    pub observation_names: Vec<String>,
+    pub action_size: usize,
+    pub action_low: Vec<f32>,
+    pub action_high: Vec<f32>,
+    pub action_names: Vec<String>,
+    pub control_hz: f64,
+    pub max_episode_steps: usize,
+    pub tasks: Vec<String>,
+    pub subtasks: Vec<String>,
+    pub default_expert_noise: f32,
+}
+
+impl EnvSpec {
+    /// The slice called `name`, if the observation has one.
+    pub fn slice(&self, name: &str) -> Option<&ObservationSlice> {
+        self.observation_slices.iter().find(|s| s.name == name)
+    }
+
+    pub fn task_index(&self, task: &str) -> Option<usize> {
+        self.tasks.iter().position(|t| t == task)
+    }
+
+    pub fn subtask_index(&self, subtask: &str) -> Option<usize> {
+        self.subtasks.iter().position(|t| t == subtask)
+    }
+
+    /// Checks that the spec is self-consistent, so later code can index without checks.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.observation_names.len() != self.observation_size {
+            return Err(format!(
+                "observation_names has {} entries for observation_size {}",
+                self.observation_names.len(),
+                self.observation_size
+            ));
+        }
+        let mut next = 0;
+        for s in &self.observation_slices {
+            if s.start != next {
+                return Err(format!("observation slice `{}` starts at {} instead of {next}", s.name, s.start));
+            }
+            next += s.size;
+        }
+        if next != self.observation_size {
+            return Err(format!("observation slices cover {next} of {} dimensions", self.observation_size));
+        }
+        for (what, len) in [
+            ("action_low", self.action_low.len()),
+            ("action_high", self.action_high.len()),
+            ("action_names", self.action_names.len()),
+        ] {
+            if len != self.action_size {
+                return Err(format!("{what} has {len} entries for action_size {}", self.action_size));
+            }
+        }
+        if !(self.control_hz > 0.0) {
+            return Err(format!("control_hz must be positive, got {}", self.control_hz));
+        }
+        if self.tasks.is_empty() || self.subtasks.is_empty() {
+            return Err("an environment needs at least one task and one subtask".into());
+        }
+        Ok(())
+    }
+}
+
+/// The outcome of `reset`, `step` or `set_state`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Transition {
+    pub observation: Vec<f32>,
+    pub subtask: String,
+    pub decision_point: bool,
+    pub unseen: bool,
+    pub achieved: Option<String>,
+    pub success: bool,
+    pub done: bool,
+    pub step: usize,
+    /// The expert's action in this state, when the request asked for it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expert_action: Option<Vec<f32>>,
+}

@@ -1,0 +1,333 @@
+//! One simulator worker process and the JSON Lines conversation with it.
+
+use std::collections::VecDeque;
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crate::env::{Env, EnvState};
+use crate::line_reader::{LineReader, ReadOutcome};
+use crate::protocol::{EnvSpec, ExpertQuery, PROTOCOL_VERSION, Request, Response, Transition};
+use crate::{BridgeError, python_env};
+
+/// Lines of the worker's stderr kept for error messages.
+const STDERR_TAIL_LINES: usize = 40;
+
+/// How to start a worker.
+#[derive(Debug, Clone)]
+pub struct WorkerOptions {
+    /// Registered environment name, e.g. `blocks`.
+    pub env: String,
+    /// Seed of the worker's own random stream (used when `reset` gets no seed).
+    pub seed: u64,
+    /// Longest wait for the handshake, which imports MuJoCo and compiles the model.
+    pub startup_timeout: Duration,
+    /// Longest wait for any other answer.
+    pub timeout: Duration,
+}
+
+impl WorkerOptions {
+    pub fn new(env: impl Into<String>, seed: u64) -> Self {
+        Self {
+            env: env.into(),
+            seed,
+            startup_timeout: Duration::from_secs(120),
+            timeout: Duration::from_secs(30),
+        }
+    }
+}
+
+/// A running `python -m pato_sim.worker`. Killed when dropped, so it never outlives its owner;
+/// if the owner dies without dropping it, the worker sees its stdin close and exits.
+pub struct Worker {
+    env: String,
+    child: Child,
+    stdin: Option<ChildStdin>,
+    lines: LineReader,
+    stderr: Arc<Mutex<VecDeque<String>>>,
+    stderr_reader: Option<JoinHandle<()>>,
+    spec: EnvSpec,
+    timeout: Duration,
+    /// Set once the worker has failed; every later call reports the same cause.
+    failed: Option<String>,
+}
+
+impl Worker {
+    /// Starts a worker with the project's Python and performs the handshake.
+    pub fn spawn(options: &WorkerOptions) -> Result<Self, BridgeError> {
+        let mut cmd = python_env::python_command()?;
+        cmd.args(["-m", "pato_sim.worker", "--env", &options.env, "--seed", &options.seed.to_string()]);
+        Self::spawn_command(cmd, options)
+    }
+
+    /// Starts `cmd` as a worker (any program that speaks the protocol) and performs the handshake.
+    pub fn spawn_command(mut cmd: Command, options: &WorkerOptions) -> Result<Self, BridgeError> {
+        let command = format!("{cmd:?}");
+        let mut child = cmd
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .map_err(|source| BridgeError::Spawn { command, source })?;
+        let stdout = child.stdout.take().expect("stdout is piped");
+        let stderr_pipe = child.stderr.take().expect("stderr is piped");
+
+        let lines = LineReader::new(stdout);
+        let stderr = Arc::new(Mutex::new(VecDeque::with_capacity(STDERR_TAIL_LINES)));
+        let tail = Arc::clone(&stderr);
+        let echo = std::env::var_os("PATO_WORKER_STDERR").is_some();
+        let stderr_reader = std::thread::spawn(move || {
+            for line in BufReader::new(stderr_pipe).lines().map_while(Result::ok) {
+                if echo {
+                    eprintln!("[worker] {line}");
+                }
+                let mut tail = tail.lock().unwrap();
+                if tail.len() == STDERR_TAIL_LINES {
+                    tail.pop_front();
+                }
+                tail.push_back(line);
+            }
+        });
+
+        let mut worker = Worker {
+            env: options.env.clone(),
+            child,
+            stdin: None,
+            lines,
+            stderr,
+            stderr_reader: Some(stderr_reader),
+            spec: placeholder_spec(),
+            timeout: options.startup_timeout,
+            failed: None,
+        };
+        worker.stdin = worker.child.stdin.take();
+        match worker.request(&Request::Hello { protocol: PROTOCOL_VERSION })? {
+            Response::Hello { protocol, spec } => {
+                if protocol != PROTOCOL_VERSION {
+                    return Err(worker.protocol_error("hello", format!("worker speaks protocol {protocol}, this client {PROTOCOL_VERSION}"), String::new()));
+                }
+                if let Err(detail) = spec.validate() {
+                    return Err(worker.protocol_error("hello", format!("invalid spec: {detail}"), String::new()));
+                }
+                worker.spec = spec;
+            }
+            other => return Err(worker.unexpected("hello", &other)),
+        }
+        worker.timeout = options.timeout;
+        Ok(worker)
+    }
+
+    /// Sets the longest wait for an answer from now on.
+    pub fn set_timeout(&mut self, timeout: Duration) {
+        self.timeout = timeout;
+    }
+
+    /// The worker's process id (for tests that kill it).
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Sends one request and waits for its answer. An `error` answer becomes `Refused`; the
+    /// worker stays usable. Any other failure marks the worker dead.
+    pub fn request(&mut self, request: &Request<'_>) -> Result<Response, BridgeError> {
+        let kind = request.kind();
+        if let Some(cause) = &self.failed {
+            return Err(BridgeError::WorkerExited {
+                env: self.env.clone(),
+                request: kind.into(),
+                status: format!("already failed: {cause}"),
+                stderr: self.stderr_tail(),
+            });
+        }
+        let mut line = serde_json::to_string(request).expect("requests serialise");
+        line.push('\n');
+        let written = match self.stdin.as_mut() {
+            Some(stdin) => stdin.write_all(line.as_bytes()).and_then(|()| stdin.flush()),
+            None => Err(std::io::Error::new(std::io::ErrorKind::BrokenPipe, "stdin closed")),
+        };
+        if written.is_err() {
+            return Err(self.exited(kind));
+        }
+        let answer = match self.lines.read_line(self.timeout) {
+            Ok(ReadOutcome::Line(answer)) => answer,
+            Ok(ReadOutcome::Eof) => return Err(self.exited(kind)),
+            Ok(ReadOutcome::TimedOut) => {
+                let _ = self.child.kill();
+                let _ = self.child.wait();
+                self.failed = Some(format!("no answer within {:?}", self.timeout));
+                return Err(BridgeError::Timeout {
+                    env: self.env.clone(),
+                    request: kind.into(),
+                    timeout: self.timeout,
+                    stderr: self.stderr_tail_after_exit(),
+                });
+            }
+            Err(e) => {
+                self.failed = Some(e.to_string());
+                return Err(BridgeError::Io { env: self.env.clone(), source: e });
+            }
+        };
+        match serde_json::from_str::<Response>(&answer) {
+            Ok(Response::Error { message }) => Err(BridgeError::Refused { env: self.env.clone(), request: kind.into(), message }),
+            Ok(response) => Ok(response),
+            Err(e) => Err(self.protocol_error(kind, e.to_string(), answer)),
+        }
+    }
+
+    fn exited(&mut self, kind: &str) -> BridgeError {
+        let status = match self.child.wait() {
+            Ok(status) => status.to_string(),
+            Err(e) => format!("unknown status: {e}"),
+        };
+        self.failed = Some(format!("exited ({status})"));
+        BridgeError::WorkerExited {
+            env: self.env.clone(),
+            request: kind.into(),
+            status,
+            stderr: self.stderr_tail_after_exit(),
+        }
+    }
+
+    fn protocol_error(&mut self, kind: &str, detail: String, mut line: String) -> BridgeError {
+        // After a protocol violation nothing the worker says can be trusted: stop it.
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        self.failed = Some(format!("protocol violation: {detail}"));
+        if line.len() > 300 {
+            line.truncate(300);
+            line.push_str("...");
+        }
+        BridgeError::Protocol { env: self.env.clone(), request: kind.into(), detail, line }
+    }
+
+    fn unexpected(&mut self, kind: &str, got: &Response) -> BridgeError {
+        self.protocol_error(kind, format!("expected an answer to `{kind}`, got `{}`", got.kind()), String::new())
+    }
+
+    fn stderr_tail(&self) -> String {
+        self.stderr.lock().unwrap().iter().cloned().collect::<Vec<_>>().join("\n")
+    }
+
+    /// The stderr tail once the process is gone, after the reader has drained the pipe.
+    fn stderr_tail_after_exit(&mut self) -> String {
+        if let Some(reader) = self.stderr_reader.take() {
+            let _ = reader.join();
+        }
+        self.stderr_tail()
+    }
+
+    fn transition(&mut self, kind: &str, response: Response, expert: bool) -> Result<Transition, BridgeError> {
+        match response {
+            Response::Transition(t) => {
+                match (&t.expert_action, expert) {
+                    (Some(a), true) if a.len() == self.spec.action_size => {}
+                    (None, false) => {}
+                    (a, _) => {
+                        let detail = format!("expert action {a:?} does not answer the request (asked: {expert})");
+                        return Err(self.protocol_error(kind, detail, String::new()));
+                    }
+                }
+                if t.observation.len() != self.spec.observation_size {
+                    let detail = format!("observation has {} values, the spec says {}", t.observation.len(), self.spec.observation_size);
+                    return Err(self.protocol_error(kind, detail, String::new()));
+                }
+                if self.spec.subtask_index(&t.subtask).is_none() {
+                    let detail = format!("unknown subtask `{}`", t.subtask);
+                    return Err(self.protocol_error(kind, detail, String::new()));
+                }
+                Ok(t)
+            }
+            other => Err(self.unexpected(kind, &other)),
+        }
+    }
+
+    fn check_action(&self, action: &[f32]) -> Result<(), BridgeError> {
+        let invalid = |reason: String| BridgeError::InvalidAction { env: self.env.clone(), reason };
+        if action.len() != self.spec.action_size {
+            return Err(invalid(format!("{} values, the environment takes {}", action.len(), self.spec.action_size)));
+        }
+        if let Some((i, v)) = action.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(invalid(format!("{} (`{}`) is {v}", i, self.spec.action_names[i])));
+        }
+        Ok(())
+    }
+}
+
+impl Env for Worker {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset_with(&mut self, seed: Option<u64>, task: Option<&str>, perturb: bool, expert: Option<ExpertQuery<'_>>) -> Result<Transition, BridgeError> {
+        let response = self.request(&Request::Reset { seed, task, perturb, expert })?;
+        self.transition("reset", response, expert.is_some())
+    }
+
+    fn step_with(&mut self, action: &[f32], expert: Option<ExpertQuery<'_>>) -> Result<Transition, BridgeError> {
+        self.check_action(action)?;
+        let response = self.request(&Request::Step { action, expert })?;
+        self.transition("step", response, expert.is_some())
+    }
+
+    fn expert_action(&mut self, task: &str, noise: f32) -> Result<Vec<f32>, BridgeError> {
+        match self.request(&Request::ExpertAction { task, noise })? {
+            Response::Action { action } if action.len() == self.spec.action_size => Ok(action),
+            Response::Action { action } => {
+                let detail = format!("expert action has {} values, the spec says {}", action.len(), self.spec.action_size);
+                Err(self.protocol_error("expert_action", detail, String::new()))
+            }
+            other => Err(self.unexpected("expert_action", &other)),
+        }
+    }
+
+    fn get_state(&mut self) -> Result<EnvState, BridgeError> {
+        match self.request(&Request::GetState)? {
+            Response::State { state } => Ok(EnvState(state)),
+            other => Err(self.unexpected("get_state", &other)),
+        }
+    }
+
+    fn set_state(&mut self, state: &EnvState) -> Result<Transition, BridgeError> {
+        let response = self.request(&Request::SetState { state: &state.0 })?;
+        self.transition("set_state", response, false)
+    }
+}
+
+impl Drop for Worker {
+    fn drop(&mut self) {
+        if self.failed.is_none() {
+            if let Some(mut stdin) = self.stdin.take() {
+                let _ = stdin.write_all(b"{\"type\":\"close\"}\n");
+            }
+            // Give a polite close a moment before making sure.
+            for _ in 0..20 {
+                if let Ok(Some(_)) = self.child.try_wait() {
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn placeholder_spec() -> EnvSpec {
+    EnvSpec {
+        name: String::new(),
+        observation_size: 0,
+        observation_slices: vec![],
+        observation_names: vec![],
+        action_size: 0,
+        action_low: vec![],
+        action_high: vec![],
+        action_names: vec![],
+        control_hz: 0.0,
+        max_episode_steps: 0,
+        tasks: vec![],
+        subtasks: vec![],
+        default_expert_noise: 0.0,
+    }
+}

@@ -1,0 +1,177 @@
+//! Drives the real worker (real MuJoCo) through every message of the protocol, and checks that
+//! each way a worker can misbehave becomes a typed error instead of a hang or a panic.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use pato_sim_bridge::{BridgeError, Env, Worker, WorkerOptions};
+
+fn blocks() -> Worker {
+    Worker::spawn(&WorkerOptions::new("blocks", 0)).expect("the blocks worker starts")
+}
+
+#[test]
+fn handshake_returns_a_consistent_spec() {
+    let env = blocks();
+    let spec = env.spec();
+    assert_eq!(spec.name, "blocks");
+    assert_eq!(spec.action_size, 4);
+    assert_eq!(spec.control_hz, 10.0);
+    assert_eq!(spec.tasks, ["stack_left", "stack_right"]);
+    for s in ["reach", "grasp", "lift", "carry", "place", "release"] {
+        assert!(spec.subtask_index(s).is_some(), "subtask {s} missing from {:?}", spec.subtasks);
+    }
+    for slice in ["eef_pos", "eef_vel", "gripper", "block_left_pos", "block_middle_pos", "block_right_quat"] {
+        assert!(spec.slice(slice).is_some(), "slice {slice} missing");
+    }
+    assert_eq!(spec.slice("eef_pos").unwrap().size, 3);
+}
+
+#[test]
+fn reset_step_expert_and_state_round_trip() {
+    let mut env = blocks();
+    let first = env.reset(Some(3), Some("stack_left")).unwrap();
+    assert_eq!(first.step, 0);
+    assert_eq!(first.subtask, "reach");
+    assert!(!first.done && !first.success);
+    let again = env.reset(Some(3), Some("stack_left")).unwrap();
+    assert_eq!(first.observation, again.observation, "a seeded reset is reproducible");
+
+    for _ in 0..5 {
+        let a = env.expert_action("stack_left", 0.0).unwrap();
+        env.step(&a).unwrap();
+    }
+    let saved = env.get_state().unwrap();
+    let run = |env: &mut Worker| {
+        (0..5)
+            .map(|_| {
+                let a = env.expert_action("stack_left", 0.0).unwrap();
+                env.step(&a).unwrap().observation
+            })
+            .collect::<Vec<_>>()
+    };
+    let a = run(&mut env);
+    let restored = env.set_state(&saved).unwrap();
+    assert_eq!(restored.step, 5);
+    let b = run(&mut env);
+    assert_eq!(a, b, "set_state reproduces the same continuation");
+}
+
+#[test]
+fn invalid_actions_are_rejected_before_they_reach_the_simulator() {
+    let mut env = blocks();
+    env.reset(Some(0), None).unwrap();
+    match env.step(&[0.0, 0.0]) {
+        Err(BridgeError::InvalidAction { reason, .. }) => assert!(reason.contains("2 values"), "{reason}"),
+        other => panic!("expected InvalidAction, got {other:?}"),
+    }
+    match env.step(&[0.0, f32::NAN, 0.0, 0.0]) {
+        Err(BridgeError::InvalidAction { reason, .. }) => assert!(reason.contains("NaN"), "{reason}"),
+        other => panic!("expected InvalidAction, got {other:?}"),
+    }
+    match env.step(&[f32::INFINITY, 0.0, 0.0, 0.0]) {
+        Err(BridgeError::InvalidAction { .. }) => {}
+        other => panic!("expected InvalidAction, got {other:?}"),
+    }
+    // The worker is still fine afterwards.
+    assert_eq!(env.step(&[0.0; 4]).unwrap().step, 1);
+}
+
+#[test]
+fn refused_requests_name_the_problem_and_keep_the_worker() {
+    let mut env = blocks();
+    match env.reset(Some(0), Some("stack_sideways")) {
+        Err(BridgeError::Refused { request, message, .. }) => {
+            assert_eq!(request, "reset");
+            assert!(message.contains("stack_sideways"), "{message}");
+        }
+        other => panic!("expected Refused, got {other:?}"),
+    }
+    assert!(env.reset(Some(0), Some("stack_right")).is_ok());
+}
+
+#[test]
+fn a_killed_worker_is_reported_with_its_stderr_not_waited_on() {
+    let mut env = blocks();
+    env.reset(Some(0), None).unwrap();
+    let status = Command::new("kill").args(["-9", &env.pid().to_string()]).status().unwrap();
+    assert!(status.success());
+    std::thread::sleep(Duration::from_millis(100));
+    let start = Instant::now();
+    match env.step(&[0.0; 4]) {
+        Err(BridgeError::WorkerExited { status, .. }) => assert!(status.contains("signal") || status.contains('9'), "{status}"),
+        other => panic!("expected WorkerExited, got {other:?}"),
+    }
+    assert!(start.elapsed() < Duration::from_secs(5), "the dead worker was waited on");
+    // Later calls keep reporting the same cause.
+    assert!(matches!(env.step(&[0.0; 4]), Err(BridgeError::WorkerExited { .. })));
+}
+
+#[test]
+fn a_worker_that_dies_on_start_shows_why() {
+    match Worker::spawn(&WorkerOptions::new("no_such_env", 0)) {
+        Err(BridgeError::WorkerExited { stderr, .. }) => assert!(stderr.contains("no_such_env"), "stderr: {stderr}"),
+        Err(other) => panic!("expected WorkerExited, got {other}"),
+        Ok(_) => panic!("an unknown environment started"),
+    }
+}
+
+#[test]
+fn a_silent_worker_times_out() {
+    let mut options = WorkerOptions::new("silent", 0);
+    options.startup_timeout = Duration::from_millis(500);
+    let mut cmd = Command::new("sleep");
+    cmd.arg("30");
+    match Worker::spawn_command(cmd, &options) {
+        Err(BridgeError::Timeout { request, .. }) => assert_eq!(request, "hello"),
+        Err(other) => panic!("expected Timeout, got {other}"),
+        Ok(_) => panic!("sleep answered the handshake"),
+    }
+}
+
+#[test]
+fn nonsense_is_a_protocol_violation() {
+    let mut cmd = Command::new("sh");
+    cmd.args(["-c", "read line; echo 'this is not json'; sleep 30"]);
+    match Worker::spawn_command(cmd, &WorkerOptions::new("nonsense", 0)) {
+        Err(BridgeError::Protocol { line, .. }) => assert!(line.contains("not json"), "{line}"),
+        Err(other) => panic!("expected Protocol, got {other}"),
+        Ok(_) => panic!("nonsense passed the handshake"),
+    }
+}
+
+#[test]
+fn dropping_a_worker_ends_its_process() {
+    let env = blocks();
+    let proc_dir = format!("/proc/{}", env.pid());
+    assert!(std::path::Path::new(&proc_dir).exists());
+    drop(env);
+    assert!(!std::path::Path::new(&proc_dir).exists(), "the worker outlived its owner");
+}
+
+#[test]
+fn a_fleet_is_several_independent_workers() {
+    let mut fleet = pato_sim_bridge::spawn_fleet("blocks", 10, 2).unwrap();
+    let a = fleet[0].reset(Some(1), None).unwrap();
+    let b = fleet[1].reset(Some(2), None).unwrap();
+    assert_ne!(a.observation, b.observation, "different seeds place the blocks differently");
+    fleet[0].step(&[0.02, 0.0, 0.0, -1.0]).unwrap();
+    assert_eq!(fleet[1].step(&[0.0; 4]).unwrap().step, 1);
+}
+
+#[test]
+fn a_step_can_carry_the_experts_next_action() {
+    use pato_sim_bridge::ExpertQuery;
+    let mut env = blocks();
+    let query = Some(ExpertQuery { task: "stack_right", noise: 0.0 });
+    let fused = env.reset_with(Some(4), Some("stack_right"), false, query).unwrap();
+    let separate = env.expert_action("stack_right", 0.0).unwrap();
+    assert_eq!(fused.expert_action.as_deref(), Some(separate.as_slice()), "same state, same noise-free expert");
+    let next = env.step_with(&separate, query).unwrap();
+    assert_eq!(next.expert_action.as_ref().map(Vec::len), Some(4));
+    assert!(env.step(&separate).unwrap().expert_action.is_none(), "only when asked");
+    match env.step_with(&separate, Some(ExpertQuery { task: "stack_up", noise: 0.0 })) {
+        Err(BridgeError::Refused { message, .. }) => assert!(message.contains("stack_up"), "{message}"),
+        other => panic!("expected Refused, got {other:?}"),
+    }
+}
