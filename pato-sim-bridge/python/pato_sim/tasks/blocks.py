@@ -36,15 +36,17 @@ Per-step labels come from the physical state, never from the expert:
   otherwise                                                             -> reach
   The lift origin is where the middle block last stood on the table (its reset position
   unless it was pushed or dropped and picked up again); it is part of the episode state.
-- decision_point: held, lifted to carrying height (at least 6 cm, so its bottom clears the
-  other blocks) and still within 2.5 cm of the lift origin: the end of "lift", before the carry
-  commits to a side. These states are labelled "lift".
+- decision_point: the "lift" states: held, off the table (lifted at least 1 cm) and still within
+  2.5 cm of the lift origin, before the carry commits to a side. From every one of them D_pre
+  continues both left and right, and the subgoal H steps ahead already lies on one side, so this
+  is where PATO must ask.
 - achieved: "stack_left"/"stack_right" when the middle block rests on that block (xy within
   2 cm, its bottom on the other's top within 8 mm, moving slower than 5 cm/s) and the gripper
   is open (opening > 0.6) and not touching it.
 - failure: a block fell off the table or left the 0.35 m square around the table centre, or
   the left or right block was pushed more than 8 cm from where the episode put it.
-- unseen: the episode was reset with perturb = true, which shifts the middle block 8..10 cm in
+- unseen: the episode was reset with perturb = true, which turns the middle block 26..34 degrees
+  about z and shifts it 8..10 cm in
   y (random side), outside the training distribution.
 """
 
@@ -77,6 +79,7 @@ DEFAULT_EXPERT_NOISE = 0.1
 POS_NOISE = 0.01
 YAW_NOISE = 0.15
 PERTURB_Y = (0.08, 0.10)
+PERTURB_YAW = (0.45, 0.6)  # rad, about 26..34 degrees
 EEF_START = (0.0, 0.0, 0.18)
 EEF_START_NOISE = (0.05, 0.05, 0.02)
 ANTI_WINDUP = 0.04
@@ -84,7 +87,6 @@ ANTI_WINDUP = 0.04
 # Label thresholds (metres).
 NEAR_START = 0.025
 LIFTED = 0.01
-CARRY_LIFT = 0.06  # block bottom 1 cm above the tops of the other blocks
 OVER_TARGET_XY = 0.025
 ON_TARGET_XY = 0.02
 ON_TARGET_Z = 0.008
@@ -200,9 +202,12 @@ class BlocksTask:
         # Always drawn so that the random stream does not depend on the perturb flag.
         side = 1.0 if rng.uniform() < 0.5 else -1.0
         shift = rng.uniform(*PERTURB_Y)
+        turn = rng.uniform(*PERTURB_YAW) * (1.0 if rng.uniform() < 0.5 else -1.0)
         if perturb:
             starts[1, 1] += side * shift
-            d.qpos[self.block_qadr[1] + 1] = starts[1, 1]
+            adr = self.block_qadr[1]
+            d.qpos[adr + 1] = starts[1, 1]
+            d.qpos[adr + 3:adr + 7] = (np.cos(turn / 2), 0.0, 0.0, np.sin(turn / 2))
         starts[3] = starts[1]
         eef = np.array(EEF_START) + rng.uniform(-1, 1, size=3) * EEF_START_NOISE
         d.qpos[self.hand_qadr] = eef
@@ -284,7 +289,9 @@ class BlocksTask:
                 subtask = "grasp"
             elif near_start:
                 subtask = "lift"
-                decision = lift >= CARRY_LIFT
+                # The whole lift: from here the demonstrations continue left or right, and the
+                # H-step future the subgoal predictor sees already branches.
+                decision = True
             else:
                 subtask = "carry"
         elif on_target[0] or on_target[1]:

@@ -97,8 +97,9 @@ class ExpertEpisodes(unittest.TestCase):
                 for a, b in zip(left[:k + 1], right[:k + 1]):
                     self.assertEqual(a.observation, b.observation)
                     self.assertEqual(a.subtask, b.subtask)
-                # ... and they diverge afterwards.
-                self.assertNotEqual(left[k + 8].observation, right[k + 8].observation)
+                # ... and they diverge once the decision region is left behind.
+                end = max(i for i, t in enumerate(left) if t.decision_point)
+                self.assertNotEqual(left[end + 4].observation, right[end + 4].observation)
 
     def test_reproducible_given_seed_task_noise(self):
         again = run_episode(self.env, 7, "stack_right", DEFAULT_NOISE)

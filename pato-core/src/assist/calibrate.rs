@@ -1,0 +1,382 @@
+//! `pato-train calibrate`: both signals along labelled trajectories, thresholds chosen from
+//! them, and one plot per trajectory in the style of the paper's qualitative figure.
+//!
+//! Trajectories: held-out D_pre episodes (the validation split; their decision points are where
+//! task uncertainty must ask) and expert episodes with the objects moved off the training
+//! distribution (every step unseen: policy uncertainty must ask there). Omega is calibrated on
+//! the held-out steps (decision point vs not), gamma on unseen vs held-out steps.
+
+use std::path::{Path, PathBuf};
+
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+
+use super::Gate;
+use crate::assistive_policy::AssistivePolicy;
+use crate::bridge::{Env, ExpertQuery};
+use crate::config::{ExperimentConfig, ThresholdRule};
+use crate::data::Dataset;
+use crate::report::{Band, HLine, LineChart, PALETTE, Series, draw_stacked};
+use crate::train::{RunFolder, RunError, write_atomic};
+use crate::{Error, progress};
+
+/// The signals and labels at one step of a calibration trajectory.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepSignals {
+    pub step: usize,
+    pub task_uncertainty: f32,
+    pub policy_uncertainty: f32,
+    pub decision_point: bool,
+    pub unseen: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrajectoryKind {
+    HeldOut,
+    Perturbed,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationTrajectory {
+    pub name: String,
+    pub kind: TrajectoryKind,
+    pub steps: Vec<StepSignals>,
+}
+
+/// A chosen threshold and how it does on the calibration steps.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ThresholdChoice {
+    pub value: f32,
+    /// Should-ask steps above the threshold, of all should-ask steps.
+    pub caught: usize,
+    pub should_ask: usize,
+    /// Should-not-ask steps above the threshold, of all such steps.
+    pub false_asks: usize,
+    pub should_not_ask: usize,
+    /// Whether some threshold separates the two sets completely.
+    pub separable: bool,
+}
+
+impl ThresholdChoice {
+    fn evaluate(value: f32, positives: &[f32], negatives: &[f32], separable: bool) -> Self {
+        let above = |v: &[f32]| v.iter().filter(|x| !(**x <= value)).count();
+        Self { value, caught: above(positives), should_ask: positives.len(), false_asks: above(negatives), should_not_ask: negatives.len(), separable }
+    }
+
+    pub fn catch_rate(&self) -> f64 {
+        self.caught as f64 / self.should_ask.max(1) as f64
+    }
+
+    pub fn false_ask_rate(&self) -> f64 {
+        self.false_asks as f64 / self.should_not_ask.max(1) as f64
+    }
+}
+
+impl std::fmt::Display for ThresholdChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:.3e}: catches {}/{} should-ask steps ({:.0} %), false asks {}/{} ({:.1} %){}",
+            self.value,
+            self.caught,
+            self.should_ask,
+            100.0 * self.catch_rate(),
+            self.false_asks,
+            self.should_not_ask,
+            100.0 * self.false_ask_rate(),
+            if self.separable { ", fully separable" } else { "" }
+        )
+    }
+}
+
+/// The paper's rule, automated: among thresholds between consecutive observed values (in log
+/// space), the one with the best catch rate minus false-ask rate, ties going to the widest gap.
+/// When the sets separate, that is the geometric midpoint of the gap between them.
+pub fn max_margin(positives: &[f32], negatives: &[f32]) -> ThresholdChoice {
+    let floor = 1e-12f64;
+    let mut all: Vec<(f64, bool)> = positives.iter().map(|v| (*v as f64, true)).chain(negatives.iter().map(|v| (*v as f64, false))).filter(|p| p.0.is_finite()).collect();
+    all.sort_by(|a, b| a.0.total_cmp(&b.0));
+    if all.is_empty() || positives.is_empty() || negatives.is_empty() {
+        let value = all.last().map_or(0.0, |p| p.0) as f32;
+        return ThresholdChoice::evaluate(value, positives, negatives, false);
+    }
+    let (np, nn) = (positives.len() as f64, negatives.len() as f64);
+    // Counts above a split after index i (exclusive).
+    let mut pos_above = all.iter().filter(|p| p.1).count() as f64;
+    let mut neg_above = all.iter().filter(|p| !p.1).count() as f64;
+    let mut best: Option<(f64, f64, f64)> = None; // (score, gap, threshold)
+    for i in 0..all.len() {
+        if all[i].1 {
+            pos_above -= 1.0;
+        } else {
+            neg_above -= 1.0;
+        }
+        let lo = all[i].0.max(floor);
+        let hi = all.get(i + 1).map_or(lo * 10.0, |p| p.0.max(floor));
+        if hi <= lo {
+            continue;
+        }
+        let score = pos_above / np - neg_above / nn;
+        let gap = hi.ln() - lo.ln();
+        let t = (lo.ln() + 0.5 * gap).exp();
+        if best.is_none_or(|(s, g, _)| score > s + 1e-12 || ((score - s).abs() <= 1e-12 && gap > g)) {
+            best = Some((score, gap, t));
+        }
+    }
+    let (score, _, t) = best.unwrap_or((0.0, 0.0, all.last().unwrap().0));
+    ThresholdChoice::evaluate(t as f32, positives, negatives, (score - 1.0).abs() < 1e-12)
+}
+
+/// ThriftyDAgger's rule: the threshold above which `rate` of all steps lie.
+pub fn target_rate(positives: &[f32], negatives: &[f32], rate: f64) -> ThresholdChoice {
+    let mut all: Vec<f32> = positives.iter().chain(negatives).copied().filter(|v| v.is_finite()).collect();
+    all.sort_by(f32::total_cmp);
+    let value = if all.is_empty() { 0.0 } else { all[(((1.0 - rate) * all.len() as f64).floor() as usize).min(all.len() - 1)] };
+    let sep = max_margin(positives, negatives).separable;
+    ThresholdChoice::evaluate(value, positives, negatives, sep)
+}
+
+/// What calibration writes to `thresholds.toml` in the run folder.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Thresholds {
+    /// Policy-uncertainty threshold in effect, (m/step)^2.
+    pub gamma: f32,
+    /// Task-uncertainty threshold in effect, m^2.
+    pub omega: f32,
+    pub calibrated_gamma: ThresholdChoice,
+    pub calibrated_omega: ThresholdChoice,
+    /// "calibrated" or "config" for each threshold.
+    pub gamma_source: String,
+    pub omega_source: String,
+    pub rule: ThresholdRule,
+}
+
+impl Thresholds {
+    pub fn gate(&self) -> Gate {
+        Gate { gamma: self.gamma, omega: self.omega }
+    }
+
+    pub fn path(run: &RunFolder) -> PathBuf {
+        run.root.join("thresholds.toml")
+    }
+
+    /// Reads the calibrated thresholds; values set in the config win.
+    pub fn load(config: &ExperimentConfig) -> Result<Self, Error> {
+        let run = RunFolder::new(config.run_dir());
+        let path = Self::path(&run);
+        let text = std::fs::read_to_string(&path).map_err(|_| RunError::Io { path: path.clone(), message: "no thresholds; run `pato-train calibrate <config>` first".into() })?;
+        let mut t: Thresholds = toml::from_str(&text).map_err(|e| RunError::Io { path: path.clone(), message: e.to_string() })?;
+        t.apply_overrides(config);
+        Ok(t)
+    }
+
+    fn apply_overrides(&mut self, config: &ExperimentConfig) {
+        (self.gamma, self.gamma_source) = match config.gate.gamma {
+            Some(g) => (g, "config".into()),
+            None => (self.calibrated_gamma.value, "calibrated".into()),
+        };
+        (self.omega, self.omega_source) = match config.gate.omega {
+            Some(o) => (o, "config".into()),
+            None => (self.calibrated_omega.value, "calibrated".into()),
+        };
+    }
+}
+
+/// Both signals at each of `observations`, with their labels.
+pub fn signals_along(policy: &AssistivePolicy, frames: &[(Vec<f32>, bool, bool)], samples: usize) -> Vec<StepSignals> {
+    frames
+        .iter()
+        .enumerate()
+        .map(|(step, (obs, decision_point, unseen))| {
+            let s = policy.signals(obs, samples);
+            StepSignals { step, task_uncertainty: s.task_uncertainty, policy_uncertainty: s.policy_uncertainty, decision_point: *decision_point, unseen: *unseen }
+        })
+        .collect()
+}
+
+/// Collects the calibration trajectories (see the module docs).
+pub fn collect(config: &ExperimentConfig, policy: &AssistivePolicy, env: &mut dyn Env) -> Result<Vec<CalibrationTrajectory>, Error> {
+    let g = &config.gate;
+    // Seeded, so that calibration is deterministic for a fixed seed.
+    policy.reseed(g.seed);
+    let run = RunFolder::new(config.run_dir());
+    let manifest = run.read_manifest()?;
+    let dataset = Dataset::open(&config.dataset_dir())?;
+    let episodes = dataset.load_episodes()?;
+    let held_out: Vec<usize> = manifest.validation_episodes.iter().copied().take(g.held_out_episodes).collect();
+    let total = held_out.len() + g.perturbed_episodes;
+    let bar = progress::bar(total as u64, "trajectories");
+    let mut out = Vec::with_capacity(total);
+    for &i in &held_out {
+        let e = &episodes[i];
+        let frames: Vec<_> = e.frames.iter().map(|f| (f.observation.clone(), f.decision_point, f.unseen)).collect();
+        out.push(CalibrationTrajectory { name: format!("held_out_{i:03}_{}", e.task), kind: TrajectoryKind::HeldOut, steps: signals_along(policy, &frames, g.subgoal_samples) });
+        bar.inc(1);
+    }
+    let tasks = env.spec().tasks.clone();
+    let noise = env.spec().default_expert_noise;
+    let limit = env.spec().max_episode_steps;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(g.seed);
+    for j in 0..g.perturbed_episodes {
+        let task = &tasks[j % tasks.len()];
+        let seed = 500_000 + g.seed * 1000 + j as u64 + rand::Rng::random_range(&mut rng, 0..1000);
+        let query = Some(ExpertQuery { task, noise });
+        let mut t = env.reset_with(Some(seed), Some(task), true, query)?;
+        let mut frames = vec![];
+        while frames.len() < limit {
+            frames.push((t.observation.clone(), t.decision_point, t.unseen));
+            let action = t.expert_action.take().expect("asked for the expert's action");
+            t = env.step_with(&action, query)?;
+            if t.done {
+                break;
+            }
+        }
+        out.push(CalibrationTrajectory { name: format!("perturbed_{j:02}_{task}"), kind: TrajectoryKind::Perturbed, steps: signals_along(policy, &frames, g.subgoal_samples) });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+/// The should-ask / should-not-ask values for omega and gamma.
+pub fn labelled_values(trajectories: &[CalibrationTrajectory]) -> ((Vec<f32>, Vec<f32>), (Vec<f32>, Vec<f32>)) {
+    let (mut task_pos, mut task_neg, mut pol_pos, mut pol_neg) = (vec![], vec![], vec![], vec![]);
+    for t in trajectories {
+        for s in &t.steps {
+            match t.kind {
+                TrajectoryKind::HeldOut => {
+                    if s.decision_point { task_pos.push(s.task_uncertainty) } else { task_neg.push(s.task_uncertainty) }
+                    pol_neg.push(s.policy_uncertainty);
+                }
+                TrajectoryKind::Perturbed if s.unseen => pol_pos.push(s.policy_uncertainty),
+                TrajectoryKind::Perturbed => {}
+            }
+        }
+    }
+    ((task_pos, task_neg), (pol_pos, pol_neg))
+}
+
+/// Chooses both thresholds by the config's rule.
+pub fn choose(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory]) -> Thresholds {
+    let ((tp, tn), (pp, pn)) = labelled_values(trajectories);
+    let pick = |p: &[f32], n: &[f32]| match config.gate.rule {
+        ThresholdRule::MaxMargin => max_margin(p, n),
+        ThresholdRule::TargetRate => target_rate(p, n, config.gate.target_rate),
+    };
+    let (calibrated_omega, calibrated_gamma) = (pick(&tp, &tn), pick(&pp, &pn));
+    let mut t = Thresholds { gamma: 0.0, omega: 0.0, calibrated_gamma, calibrated_omega, gamma_source: String::new(), omega_source: String::new(), rule: config.gate.rule };
+    t.apply_overrides(config);
+    t
+}
+
+/// Runs calibration end to end: trajectories, thresholds (written to the run folder, with the
+/// trajectories as JSON), one plot per trajectory under `reports/<name>/calibration/`.
+pub fn calibrate(config: &ExperimentConfig, policy: &AssistivePolicy, env: &mut dyn Env) -> Result<(Thresholds, Vec<CalibrationTrajectory>, Vec<PathBuf>), Error> {
+    let trajectories = collect(config, policy, env)?;
+    let thresholds = choose(config, &trajectories);
+    let run = RunFolder::new(config.run_dir());
+    let mut text = String::from("# Written by `pato-train calibrate`. Thresholds set in the config's [gate] section win over these.\n");
+    text.push_str(&toml::to_string_pretty(&thresholds).expect("thresholds serialise"));
+    write_atomic(&Thresholds::path(&run), text.as_bytes())?;
+    write_atomic(&run.root.join("calibration_signals.json"), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
+    let dir = config.reports_dir().join("calibration");
+    let mut plots = vec![];
+    for t in &trajectories {
+        let path = dir.join(format!("{}.png", t.name));
+        plot_trajectory(&path, t, &thresholds, config.model.skill_horizon)?;
+        plots.push(path);
+    }
+    Ok((thresholds, trajectories, plots))
+}
+
+/// Runs of consecutive steps where `pred` holds, as x-intervals [start - 0.5, end + 0.5].
+fn bands(steps: &[StepSignals], pred: impl Fn(&StepSignals) -> bool) -> Vec<(f64, f64)> {
+    let mut out = vec![];
+    let mut start = None;
+    for (i, s) in steps.iter().enumerate() {
+        match (pred(s), start) {
+            (true, None) => start = Some(i),
+            (false, Some(a)) => {
+                out.push((a as f64 - 0.5, i as f64 - 0.5));
+                start = None;
+            }
+            _ => {}
+        }
+    }
+    if let Some(a) = start {
+        out.push((a as f64 - 0.5, steps.len() as f64 - 0.5));
+    }
+    out
+}
+
+/// The paper's qualitative figure for one trajectory: task uncertainty (top) and policy
+/// uncertainty (bottom) over time on log scales, thresholds as dashed lines (calibrated and,
+/// when the config overrides, the value in effect), shaded decision-point and unseen steps,
+/// and dots where the gate would ask.
+pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, skill_horizon: usize) -> Result<(), Error> {
+    let gate = th.gate();
+    let asks: Vec<&StepSignals> = t.steps.iter().filter(|s| !gate.decide(s.policy_uncertainty, s.task_uncertainty, false).assist).collect();
+    let panel = |title: &str, y: &str, value: fn(&StepSignals) -> f32, threshold: (&str, f32, f32, &str)| {
+        let mut c = LineChart::new(title, "control step (10 Hz)", y);
+        c.log_y = true;
+        c.series.push(Series { name: y.split(" [").next().unwrap_or(y).into(), points: t.steps.iter().map(|s| (s.step as f64, value(s).max(1e-12) as f64)).collect(), color: PALETTE[0], dots: false });
+        c.series.push(Series { name: "gate asks".into(), points: asks.iter().map(|s| (s.step as f64, value(s).max(1e-12) as f64)).collect(), color: PALETTE[3], dots: true });
+        let (name, in_effect, calibrated, source) = threshold;
+        c.hlines.push(HLine { name: format!("{name} = {in_effect:.2e} ({source})"), y: in_effect as f64, color: PALETTE[1] });
+        if source == "config" {
+            c.hlines.push(HLine { name: format!("calibrated {name} = {calibrated:.2e}"), y: calibrated as f64, color: PALETTE[4] });
+        }
+        c.bands.push(Band { name: "decision point".into(), ranges: bands(&t.steps, |s| s.decision_point), color: PALETTE[2] });
+        c.bands.push(Band { name: "unseen state".into(), ranges: bands(&t.steps, |s| s.unseen), color: PALETTE[5] });
+        c
+    };
+    let kind = match t.kind {
+        TrajectoryKind::HeldOut => "held-out D_pre episode",
+        TrajectoryKind::Perturbed => "objects moved off the training distribution",
+    };
+    let top = panel(
+        &format!("{} ({kind}): task uncertainty", t.name),
+        "subgoal variance [m^2]",
+        |s| s.task_uncertainty,
+        ("omega", th.omega, th.calibrated_omega.value, &th.omega_source),
+    );
+    let bottom = panel(
+        &format!("policy uncertainty (gate evaluated every step; PATO replans every {skill_horizon})"),
+        "ensemble disagreement [(m/step)^2]",
+        |s| s.policy_uncertainty,
+        ("gamma", th.gamma, th.calibrated_gamma.value, &th.gamma_source),
+    );
+    draw_stacked(path, &[top, bottom], 430)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn separable_sets_get_the_geometric_midpoint_of_the_gap() {
+        let c = max_margin(&[1e-2, 5e-2], &[1e-5, 1e-4]);
+        assert!(c.separable);
+        assert!((c.value - 1e-3).abs() < 1e-6, "{c}");
+        assert_eq!((c.caught, c.false_asks), (2, 0));
+    }
+
+    #[test]
+    fn overlapping_sets_get_the_best_catch_minus_false_split() {
+        let pos = [1.0, 2.0, 3.0, 0.05];
+        let neg = [0.01, 0.02, 0.03, 1.5];
+        let c = max_margin(&pos, &neg);
+        assert!(!c.separable);
+        // Best split catches 3 of 4 with 0 or 1 false asks.
+        assert!(c.caught >= 3 && c.false_asks <= 1, "{c}");
+    }
+
+    #[test]
+    fn target_rate_asks_at_that_rate() {
+        let values: Vec<f32> = (1..=100).map(|i| i as f32).collect();
+        let c = target_rate(&values[90..], &values[..90], 0.1);
+        assert_eq!(c.caught + c.false_asks, 10, "{c}");
+    }
+}

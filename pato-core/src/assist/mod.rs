@@ -1,0 +1,9 @@
+//! Deciding when to ask: the two uncertainty signals, the gate, and threshold calibration.
+
+pub mod calibrate;
+mod gate;
+mod uncertainty;
+
+pub use gate::{AskReason, Decision, Gate, SignalSchedule};
+pub use uncertainty::{Signals, plan_disagreement, position_spread};
+pub use calibrate::{CalibrationTrajectory, StepSignals, ThresholdChoice, Thresholds, TrajectoryKind, calibrate, max_margin, target_rate};

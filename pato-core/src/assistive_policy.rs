@@ -1,0 +1,180 @@
+//! The hierarchical assistive policy as one object, loaded from a run folder: sample subgoals
+//! for a state, get each ensemble member's L-step plan toward a subgoal, and the plan PATO
+//! executes (z from the prior -> one subgoal -> ensemble mean). The uncertainty gate is built on
+//! exactly these calls.
+
+use std::sync::Mutex;
+
+use burn::prelude::*;
+use burn::tensor::activation::softmax;
+use rand::rngs::SmallRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+use crate::Error;
+use crate::bridge::EnvSpec;
+use crate::config::ExperimentConfig;
+use crate::data::{Dataset, Normalizer};
+use crate::model::{SkillEnsemble, SubgoalCvae};
+use crate::train::{self, RunFolder, SKILL_ENSEMBLE, SUBGOAL_CVAE};
+
+/// Each member's plan for one state and subgoal, in world units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MemberPlans {
+    pub members: usize,
+    pub horizon: usize,
+    pub continuous_actions: usize,
+    /// `[K, L, continuous]` delta end-effector positions (metres per step).
+    pub continuous: Vec<f32>,
+    /// `[K, L]` probability that the gripper should be closed.
+    pub close_probability: Vec<f32>,
+}
+
+impl MemberPlans {
+    /// The ensemble-mean plan as environment actions: `L` rows of `[continuous..., gripper]`,
+    /// the gripper closed (+1) where the members' mean close probability exceeds one half.
+    pub fn mean_actions(&self) -> Vec<Vec<f32>> {
+        let (k, l, c) = (self.members, self.horizon, self.continuous_actions);
+        (0..l)
+            .map(|t| {
+                let mut a: Vec<f32> = (0..c).map(|j| (0..k).map(|m| self.continuous[(m * l + t) * c + j]).sum::<f32>() / k as f32).collect();
+                let p = (0..k).map(|m| self.close_probability[m * l + t]).sum::<f32>() / k as f32;
+                a.push(if p > 0.5 { 1.0 } else { -1.0 });
+                a
+            })
+            .collect()
+    }
+}
+
+/// A trained hierarchical policy, in inference mode.
+pub struct AssistivePolicy {
+    pub device: Device,
+    pub spec: EnvSpec,
+    pub norm: Normalizer,
+    pub cvae: SubgoalCvae,
+    pub skills: SkillEnsemble,
+    pub members: usize,
+    pub skill_horizon: usize,
+    /// Where the end-effector position sits in the observation.
+    pub eef_start: usize,
+    /// The policy's own random stream for prior samples, so that results are reproducible for
+    /// a seed whatever else draws random numbers in the process.
+    rng: Mutex<SmallRng>,
+}
+
+impl AssistivePolicy {
+    /// Loads the CVAE and skill ensemble of `config`'s run folder, refusing checkpoints trained
+    /// with other settings than the config has now.
+    pub fn load(config: &ExperimentConfig, device: &Device) -> Result<Self, Error> {
+        let dataset = Dataset::open(&config.dataset_dir())?;
+        let run = RunFolder::new(config.run_dir());
+        let manifest = run.read_manifest()?;
+        for model in [SUBGOAL_CVAE, SKILL_ENSEMBLE] {
+            run.checked_entry(&manifest, model, &train::model_settings(config, &dataset, model))?;
+        }
+        let spec = dataset.spec().clone();
+        let norm = run.read_normalizer()?;
+        let cvae = train::load(train::cvae_config(config, &spec).init(device), &run, SUBGOAL_CVAE)?;
+        let skills = train::load(train::skill_config(config, &spec).init(device), &run, SKILL_ENSEMBLE)?;
+        let eef_start = spec
+            .slice("eef_pos")
+            .map(|s| s.start)
+            .ok_or_else(|| Error::Generate(format!("environment `{}` has no `eef_pos` observation slice", spec.name)))?;
+        Ok(Self {
+            device: device.clone(),
+            members: config.model.ensemble_size,
+            skill_horizon: config.model.skill_horizon,
+            spec,
+            norm,
+            cvae,
+            skills,
+            eef_start,
+            rng: Mutex::new(SmallRng::seed_from_u64(config.gate.seed)),
+        })
+    }
+
+    /// Restarts the policy's random stream.
+    pub fn reseed(&self, seed: u64) {
+        *self.rng.lock().unwrap() = SmallRng::seed_from_u64(seed);
+    }
+
+    /// `rows` latent vectors from the unit Gaussian prior, `[rows, latent]`.
+    pub fn prior_samples(&self, rows: usize) -> Tensor<2> {
+        let latent = self.cvae.latent;
+        let mut rng = self.rng.lock().unwrap();
+        let data: Vec<f32> = (0..rows * latent).map(|_| rng.sample(StandardNormal)).collect();
+        Tensor::from_data(TensorData::new(data, [rows, latent]), &self.device)
+    }
+
+    /// The normalised state as a `[1, state]` tensor.
+    pub fn state(&self, observation: &[f32]) -> Tensor<2> {
+        self.states(&[observation])
+    }
+
+    /// Normalised states of several robots as one `[R, state]` tensor.
+    pub fn states(&self, observations: &[&[f32]]) -> Tensor<2> {
+        let d = self.spec.observation_size;
+        let mut data = Vec::with_capacity(observations.len() * d);
+        for o in observations {
+            self.norm.observation(o, &mut data);
+        }
+        Tensor::from_data(TensorData::new(data, [observations.len(), d]), &self.device)
+    }
+
+    /// `n` subgoals sampled from the prior for one state, normalised: `[n, state]`.
+    pub fn sample_subgoals(&self, observation: &[f32], n: usize) -> Tensor<2> {
+        self.sample_subgoals_batch(&[observation], n).squeeze_dim(0)
+    }
+
+    /// `n` subgoals for each of R states: `[R, n, state]`.
+    pub fn sample_subgoals_batch(&self, observations: &[&[f32]], n: usize) -> Tensor<3> {
+        let z = self.prior_samples(observations.len() * n);
+        self.cvae.sample_with(self.states(observations), z)
+    }
+
+    /// End-effector positions of normalised subgoals `[n, state]`, in world units (`n` rows of x, y, z).
+    pub fn subgoal_eef_positions(&self, subgoals: Tensor<2>) -> Vec<[f32; 3]> {
+        let [n, _] = subgoals.dims();
+        let eef: Vec<f32> = subgoals.narrow(1, self.eef_start, 3).into_data().try_into_vec::<f32>().expect("f32 tensor");
+        (0..n)
+            .map(|i| std::array::from_fn(|j| self.norm.denormalize_observation(self.eef_start + j, eef[i * 3 + j])))
+            .collect()
+    }
+
+    /// Every member's plan toward a normalised subgoal `[1, state]`.
+    pub fn member_plans(&self, observation: &[f32], subgoal: Tensor<2>) -> MemberPlans {
+        self.member_plans_batch(&[observation], subgoal).pop().expect("one robot")
+    }
+
+    /// Every member's plan for each of R robots, toward their normalised subgoals `[R, state]`,
+    /// in one batched forward pass.
+    pub fn member_plans_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>) -> Vec<MemberPlans> {
+        let plan = self.skills.forward(self.states(observations).unsqueeze_dim(0), subgoals.unsqueeze_dim(0));
+        let [k, r, l, c] = plan.continuous.dims();
+        let raw: Vec<f32> = plan.continuous.into_data().try_into_vec::<f32>().expect("f32 tensor");
+        let close: Vec<f32> = softmax(plan.gripper_logits, 3).narrow(3, 1, 1).into_data().try_into_vec::<f32>().expect("f32 tensor");
+        (0..r)
+            .map(|robot| {
+                let mut continuous = Vec::with_capacity(k * l * c);
+                let mut close_probability = Vec::with_capacity(k * l);
+                for m in 0..k {
+                    let base = (m * r + robot) * l;
+                    for t in 0..l {
+                        for j in 0..c {
+                            continuous.push(self.norm.denormalize_action(j, raw[(base + t) * c + j]));
+                        }
+                        close_probability.push(close[base + t]);
+                    }
+                }
+                MemberPlans { members: k, horizon: l, continuous_actions: c, continuous, close_probability }
+            })
+            .collect()
+    }
+
+    /// What PATO executes: one subgoal from the prior, the ensemble-mean plan toward it.
+    pub fn executed_plan(&self, observation: &[f32]) -> (Tensor<2>, MemberPlans) {
+        let subgoal = self.sample_subgoals(observation, 1);
+        let plans = self.member_plans(observation, subgoal.clone());
+        (subgoal, plans)
+    }
+}

@@ -1,0 +1,125 @@
+//! Generating D_pre with the environment's scripted expert.
+
+use std::time::Instant;
+
+use pato_sim_bridge::{Env, ExpertQuery, Transition};
+
+use super::{DatasetWriter, Episode, Frame};
+use crate::config::ExperimentConfig;
+use crate::{Error, progress};
+
+/// What a `generate` run did, for the closing summary line.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GenerateSummary {
+    pub episodes: usize,
+    /// Episodes written by this run (0 when a complete dataset was reused).
+    pub new_episodes: usize,
+    pub frames: usize,
+    /// Per task: (task, episodes in the dataset, expert attempts this run, expert successes this run).
+    pub per_task: Vec<(String, usize, usize, usize)>,
+    pub seconds: f64,
+}
+
+impl std::fmt::Display for GenerateSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.new_episodes == 0 {
+            write!(f, "dataset complete: {} episodes, {} frames (reused)", self.episodes, self.frames)?;
+        } else {
+            write!(f, "{} episodes ({} new), {} frames in {:.1} s", self.episodes, self.new_episodes, self.frames, self.seconds)?;
+        }
+        for (task, episodes, attempts, successes) in &self.per_task {
+            write!(f, "; {task}: {episodes} episodes")?;
+            if *attempts > 0 {
+                write!(f, ", expert success {successes}/{attempts}")?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Records one expert episode from a reset with `seed`.
+pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, noise: f32) -> Result<Episode, Error> {
+    let limit = env.spec().max_episode_steps + 1;
+    // Each answer carries the expert's next action: one round trip per control step.
+    let query = Some(ExpertQuery { task, noise });
+    let mut state: Transition = env.reset_with(Some(seed), Some(task), false, query)?;
+    let mut frames = Vec::with_capacity(limit);
+    while frames.len() < limit {
+        let action = state.expert_action.take().expect("the reset/step asked for the expert's action");
+        let next = env.step_with(&action, query)?;
+        frames.push(Frame {
+            observation: std::mem::take(&mut state.observation),
+            action,
+            subtask: std::mem::take(&mut state.subtask),
+            decision_point: state.decision_point,
+            unseen: state.unseen,
+            intervention: false,
+            task_uncertainty: None,
+            policy_uncertainty: None,
+            done: next.done,
+            success: next.success,
+        });
+        state = next;
+        if state.done {
+            break;
+        }
+    }
+    Ok(Episode { task: task.to_string(), seed: Some(seed), success: state.success, frames })
+}
+
+/// Writes the config's D_pre, resuming an incomplete dataset and reusing a complete one
+/// (`force` starts over). Failed expert episodes are discarded and retried with the next seed.
+pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: bool) -> Result<GenerateSummary, Error> {
+    let start = Instant::now();
+    config.check_tasks(&env.spec().tasks)?;
+    let dir = config.dataset_dir();
+    let mut writer = DatasetWriter::open(&dir, env.spec(), force)?;
+    let ds = &config.dataset;
+    let noise = ds.expert_noise.unwrap_or(env.spec().default_expert_noise);
+    let mut attempts = vec![0usize; ds.tasks.len()];
+    let mut successes = vec![0usize; ds.tasks.len()];
+    let existing = writer.episodes().len();
+
+    let bar = progress::bar(ds.episodes as u64, "episodes");
+    bar.set_position(existing.min(ds.episodes) as u64);
+    for i in existing..ds.episodes {
+        let t = i % ds.tasks.len();
+        let task = &ds.tasks[t];
+        let mut recorded = None;
+        for attempt in 0..ds.max_attempts {
+            let seed = ds.seed + 1000 * i as u64 + attempt;
+            let episode = record_expert_episode(env, task, seed, noise)?;
+            attempts[t] += 1;
+            if episode.success {
+                successes[t] += 1;
+                recorded = Some(episode);
+                break;
+            }
+        }
+        let Some(episode) = recorded else {
+            return Err(Error::Generate(format!(
+                "the scripted expert failed {} times in a row on `{task}` (episode {i}); lower dataset.expert_noise or raise dataset.max_attempts",
+                ds.max_attempts
+            )));
+        };
+        writer.append(&episode)?;
+        bar.set_message(format!("{task}, {} frames", episode.len()));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+
+    let metas = writer.episodes();
+    let per_task = ds
+        .tasks
+        .iter()
+        .enumerate()
+        .map(|(t, task)| (task.clone(), metas.iter().filter(|m| &m.task == task).count(), attempts[t], successes[t]))
+        .collect();
+    Ok(GenerateSummary {
+        episodes: metas.len(),
+        new_episodes: metas.len() - existing.min(metas.len()),
+        frames: metas.last().map_or(0, |m| m.to_index),
+        per_task,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}

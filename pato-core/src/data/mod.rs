@@ -1,0 +1,13 @@
+//! Episodes and datasets on disk (LeRobot v3 layout with PATO's own columns).
+
+mod dataset;
+mod episode;
+mod generate;
+mod normalize;
+mod windows;
+
+pub use dataset::{Dataset, DatasetError, DatasetWriter, EpisodeMeta};
+pub use episode::{Episode, Frame};
+pub use generate::{GenerateSummary, generate_dataset, record_expert_episode};
+pub use normalize::{MIN_STD, Normalizer};
+pub use windows::{Transitions, Windows, gripper_closes};

@@ -1,0 +1,75 @@
+//! Normalisation statistics, computed on the training split and stored beside the checkpoints.
+
+use serde::{Deserialize, Serialize};
+
+use super::Episode;
+
+/// Smallest standard deviation used: a dimension that barely varies in the data (a quaternion
+/// component, say) must not blow up under normalisation.
+pub const MIN_STD: f32 = 1e-2;
+
+/// Per-dimension mean and standard deviation of observations and of the continuous actions.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Normalizer {
+    pub observation_mean: Vec<f32>,
+    pub observation_std: Vec<f32>,
+    /// Statistics of the continuous action dimensions (the gripper is a class, not normalised).
+    pub action_mean: Vec<f32>,
+    pub action_std: Vec<f32>,
+}
+
+fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize) -> (Vec<f32>, Vec<f32>) {
+    let mut sum = vec![0f64; width];
+    let mut sq = vec![0f64; width];
+    let mut n = 0usize;
+    for row in rows {
+        for (j, v) in row[..width].iter().enumerate() {
+            sum[j] += *v as f64;
+            sq[j] += (*v as f64) * (*v as f64);
+        }
+        n += 1;
+    }
+    let n = n.max(1) as f64;
+    let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
+    let std = sq.iter().zip(&mean).map(|(q, m)| ((q / n - m * m).max(0.0).sqrt() as f32).max(MIN_STD)).collect();
+    (mean.into_iter().map(|m| m as f32).collect(), std)
+}
+
+impl Normalizer {
+    /// Statistics over every frame of `episodes`; the first `continuous_actions` action
+    /// dimensions are normalised.
+    pub fn fit(episodes: &[&Episode], continuous_actions: usize) -> Self {
+        let frames = || episodes.iter().flat_map(|e| e.frames.iter());
+        let width = frames().next().map_or(0, |f| f.observation.len());
+        let (observation_mean, observation_std) = mean_std(frames().map(|f| f.observation.as_slice()), width);
+        let (action_mean, action_std) = mean_std(frames().map(|f| f.action.as_slice()), continuous_actions);
+        Self { observation_mean, observation_std, action_mean, action_std }
+    }
+
+    pub fn observation(&self, raw: &[f32], out: &mut Vec<f32>) {
+        out.extend(raw.iter().zip(&self.observation_mean).zip(&self.observation_std).map(|((v, m), s)| (v - m) / s));
+    }
+
+    pub fn observation_vec(&self, raw: &[f32]) -> Vec<f32> {
+        let mut out = Vec::with_capacity(raw.len());
+        self.observation(raw, &mut out);
+        out
+    }
+
+    /// Back to world units for dimension `j` of the observation.
+    pub fn denormalize_observation(&self, j: usize, v: f32) -> f32 {
+        v * self.observation_std[j] + self.observation_mean[j]
+    }
+
+    pub fn continuous_action(&self, raw: &[f32], out: &mut Vec<f32>) {
+        out.extend(raw.iter().zip(&self.action_mean).zip(&self.action_std).map(|((v, m), s)| (v - m) / s));
+    }
+
+    pub fn denormalize_action(&self, j: usize, v: f32) -> f32 {
+        v * self.action_std[j] + self.action_mean[j]
+    }
+
+    pub fn continuous_actions(&self) -> usize {
+        self.action_mean.len()
+    }
+}

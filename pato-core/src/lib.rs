@@ -1,0 +1,34 @@
+//! PATO: the assistive policy, its uncertainty gate, and the data and fleet machinery around it.
+
+pub mod assist;
+pub mod assistive_policy;
+mod atomic;
+pub mod config;
+pub mod data;
+pub mod model;
+pub mod progress;
+pub mod report;
+pub mod train;
+
+pub use pato_sim_bridge as bridge;
+
+/// Errors of the PATO library; the binary adds context.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error(transparent)]
+    Config(#[from] config::ConfigError),
+    #[error(transparent)]
+    Dataset(#[from] data::DatasetError),
+    #[error(transparent)]
+    Bridge(#[from] pato_sim_bridge::BridgeError),
+    #[error(transparent)]
+    Run(#[from] train::RunError),
+    #[error(transparent)]
+    Diverged(#[from] train::Diverged),
+    #[error(transparent)]
+    Plot(#[from] report::PlotError),
+    #[error("generating the dataset failed: {0}")]
+    Generate(String),
+}
+
+pub use assistive_policy::{AssistivePolicy, MemberPlans};

@@ -1,0 +1,14 @@
+//! PATO's networks (burn, CPU): the subgoal CVAE, the skill-policy ensemble, the flat-policy
+//! ensemble and ThriftyDAgger's twin Q-function, all built from member-batched MLPs.
+
+mod ensemble_mlp;
+mod flat_policy;
+mod q_function;
+mod skill_policy;
+mod subgoal_cvae;
+
+pub use ensemble_mlp::{EnsembleBatchNorm, EnsembleLinear, EnsembleLinearConfig, EnsembleMlp, EnsembleMlpConfig, LEAKY_SLOPE};
+pub use flat_policy::{FlatEnsemble, FlatEnsembleConfig, GaussianActions};
+pub use q_function::{TwinQ, TwinQConfig};
+pub use skill_policy::{GRIPPER_CLASSES, SkillEnsemble, SkillEnsembleConfig, SkillPlan};
+pub use subgoal_cvae::{CvaeLoss, SubgoalCvae, SubgoalCvaeConfig};

@@ -1,0 +1,141 @@
+//! The subgoal-reaching policy pi_LL(a_t..a_{t+L-1} | s_t, s_g) and its ensemble, batched over the
+//! K members: state and goal each through an input MLP (256 x 3), concatenated, an LSTM with 256
+//! hidden units unrolled for the L steps of a skill, and an output MLP (256 x 3) per step.
+//!
+//! The LSTM's input is the same at every step (the embedded state and goal), so its input
+//! projection is computed once per sequence; the sequence is carried by the recurrent state.
+//! Each step outputs the delta end-effector position (normalised) and two gripper logits
+//! (open, close).
+
+use burn::module::Param;
+use burn::prelude::*;
+use burn::tensor::activation::{log_softmax, sigmoid};
+
+use super::ensemble_mlp::{EnsembleMlp, EnsembleMlpConfig, kaiming};
+
+/// Gripper classes: index 0 = open, 1 = close.
+pub const GRIPPER_CLASSES: usize = 2;
+
+#[derive(Config, Debug)]
+pub struct SkillEnsembleConfig {
+    /// K, the number of ensemble members.
+    #[config(default = 5)]
+    pub members: usize,
+    pub state_size: usize,
+    /// Continuous action dimensions (delta end-effector position).
+    pub continuous_actions: usize,
+    /// L, the skill horizon: actions predicted per subgoal.
+    pub horizon: usize,
+    #[config(default = 256)]
+    pub mlp_width: usize,
+    #[config(default = 3)]
+    pub mlp_depth: usize,
+    #[config(default = 256)]
+    pub lstm_hidden: usize,
+    #[config(default = true)]
+    pub batch_norm: bool,
+}
+
+#[derive(Module, Debug)]
+pub struct SkillEnsemble {
+    pub state_mlp: EnsembleMlp,
+    pub goal_mlp: EnsembleMlp,
+    /// `[K, 2 * width, 4 * hidden]`, gates in the order input, forget, cell, output.
+    pub lstm_input: Param<Tensor<3>>,
+    /// `[K, hidden, 4 * hidden]`
+    pub lstm_recurrent: Param<Tensor<3>>,
+    /// `[K, 1, 4 * hidden]`
+    pub lstm_bias: Param<Tensor<3>>,
+    pub output_mlp: EnsembleMlp,
+    pub horizon: usize,
+    pub hidden: usize,
+    pub continuous_actions: usize,
+}
+
+impl SkillEnsembleConfig {
+    pub fn init(&self, device: &Device) -> SkillEnsemble {
+        let (k, w, h) = (self.members, self.mlp_width, self.lstm_hidden);
+        let mlp = |d_in, d_out| {
+            EnsembleMlpConfig::new(k, d_in, d_out)
+                .with_width(w)
+                .with_depth(self.mlp_depth)
+                .with_batch_norm(self.batch_norm)
+                .init(device)
+        };
+        SkillEnsemble {
+            state_mlp: mlp(self.state_size, w),
+            goal_mlp: mlp(self.state_size, w),
+            lstm_input: kaiming([k, 2 * w, 4 * h], 2 * w, 4 * h, device),
+            lstm_recurrent: kaiming([k, h, 4 * h], h, 4 * h, device),
+            lstm_bias: kaiming([k, 1, 4 * h], h, 4 * h, device),
+            output_mlp: mlp(h, self.continuous_actions + GRIPPER_CLASSES),
+            horizon: self.horizon,
+            hidden: h,
+            continuous_actions: self.continuous_actions,
+        }
+    }
+}
+
+/// The members' predicted plans.
+#[derive(Debug, Clone)]
+pub struct SkillPlan {
+    /// Normalised delta end-effector positions, `[K, batch, L, continuous]`.
+    pub continuous: Tensor<4>,
+    /// Gripper logits, `[K, batch, L, 2]`.
+    pub gripper_logits: Tensor<4>,
+}
+
+impl SkillEnsemble {
+    /// # Shapes
+    /// - state: `[K, batch, state]` or `[1, batch, state]` (shared by all members)
+    /// - goal: same as state
+    /// - output: plans of `[K, batch, L, ...]`
+    pub fn forward(&self, state: Tensor<3>, goal: Tensor<3>) -> SkillPlan {
+        let embedded = Tensor::cat(vec![self.state_mlp.forward(state), self.goal_mlp.forward(goal)], 2);
+        let [k, b, _] = embedded.dims();
+        let h = self.hidden;
+        // Constant over the unroll: computed once.
+        let projected = embedded.matmul(self.lstm_input.val()) + self.lstm_bias.val();
+        let recurrent = self.lstm_recurrent.val();
+        let mut hidden = Tensor::<3>::zeros([k, b, h], &projected.device());
+        let mut cell = hidden.clone();
+        let mut outputs = Vec::with_capacity(self.horizon);
+        for step in 0..self.horizon {
+            let gates = if step == 0 { projected.clone() } else { projected.clone() + hidden.matmul(recurrent.clone()) };
+            let input = sigmoid(gates.clone().narrow(2, 0, h));
+            let forget = sigmoid(gates.clone().narrow(2, h, h));
+            let candidate = gates.clone().narrow(2, 2 * h, h).tanh();
+            let output = sigmoid(gates.narrow(2, 3 * h, h));
+            cell = forget * cell + input * candidate;
+            hidden = output * cell.clone().tanh();
+            outputs.push(hidden.clone());
+        }
+        // [K, B, L, H] -> one batched output MLP over all steps.
+        let steps = Tensor::stack::<4>(outputs, 2).reshape([k, b * self.horizon, h]);
+        let out = self.output_mlp.forward(steps).reshape([k, b, self.horizon, self.continuous_actions + GRIPPER_CLASSES]);
+        SkillPlan {
+            continuous: out.clone().narrow(3, 0, self.continuous_actions),
+            gripper_logits: out.narrow(3, self.continuous_actions, GRIPPER_CLASSES),
+        }
+    }
+
+    /// Behavioural-cloning loss per member, summed over members: MSE on the continuous actions
+    /// and cross-entropy on the gripper, both over unmasked steps only.
+    ///
+    /// # Shapes
+    /// - plan: from `forward` with a distinct batch per member
+    /// - continuous: `[K, batch, L, continuous]` targets (normalised)
+    /// - gripper: `[K, batch, L, 2]` one-hot targets
+    /// - mask: `[K, batch, L, 1]`, 1 where the step exists in the episode
+    /// - output: `([1], [1])` the two loss terms
+    pub fn loss(&self, plan: SkillPlan, continuous: Tensor<4>, gripper: Tensor<4>, mask: Tensor<4>) -> (Tensor<1>, Tensor<1>) {
+        let k = continuous.dims()[0] as f64;
+        let valid = mask.clone().sum().clamp_min(1.0);
+        let sq = (plan.continuous - continuous).powf_scalar(2.0) * mask.clone();
+        let mse = sq.sum() / (valid.clone() * self.continuous_actions as f64);
+        let ce = (log_softmax(plan.gripper_logits, 3) * gripper).sum_dim(3) * mask;
+        let ce = -ce.sum() / valid;
+        // Members are independent: the sum keeps each member's gradient the size it would have alone.
+        (mse * k, ce * k)
+    }
+}

@@ -1,0 +1,576 @@
+//! `pato-train train`: fits the subgoal CVAE, the skill ensemble, the flat ensemble and the twin
+//! Q-function on D_pre into the run folder, reusing checkpoints whose settings have not changed.
+
+mod fit;
+mod run_folder;
+
+use std::collections::BTreeMap;
+use std::fmt;
+
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use serde_json::json;
+use sha2::{Digest, Sha256};
+
+pub use fit::{Diverged, FitOptions, LossCurve, fit};
+pub use run_folder::{Manifest, ModelEntry, RunError, RunFolder, differences, write_atomic};
+
+use crate::config::ExperimentConfig;
+use crate::data::{Dataset, Episode, Normalizer, Transitions, Windows};
+use crate::model::{FlatEnsemble, FlatEnsembleConfig, SkillEnsemble, SkillEnsembleConfig, SubgoalCvae, SubgoalCvaeConfig, TwinQ, TwinQConfig};
+use crate::report::LineChart;
+use crate::{Error, bridge::EnvSpec};
+
+pub const SUBGOAL_CVAE: &str = "subgoal_cvae";
+pub const SKILL_ENSEMBLE: &str = "skill_ensemble";
+pub const FLAT_ENSEMBLE: &str = "flat_ensemble";
+pub const Q_FUNCTION: &str = "q_function";
+pub const MODELS: [&str; 4] = [SUBGOAL_CVAE, SKILL_ENSEMBLE, FLAT_ENSEMBLE, Q_FUNCTION];
+
+/// The last action dimension is the gripper command; the others are continuous.
+pub fn continuous_actions(spec: &EnvSpec) -> usize {
+    spec.action_size - 1
+}
+
+pub fn cvae_config(config: &ExperimentConfig, spec: &EnvSpec) -> SubgoalCvaeConfig {
+    let m = &config.model.subgoal;
+    SubgoalCvaeConfig::new(spec.observation_size).with_latent(m.latent).with_width(m.width).with_depth(m.depth)
+}
+
+pub fn skill_config(config: &ExperimentConfig, spec: &EnvSpec) -> SkillEnsembleConfig {
+    let m = &config.model;
+    SkillEnsembleConfig::new(spec.observation_size, continuous_actions(spec), m.skill_horizon)
+        .with_members(m.ensemble_size)
+        .with_mlp_width(m.skill.mlp_width)
+        .with_mlp_depth(m.skill.mlp_depth)
+        .with_lstm_hidden(m.skill.lstm_hidden)
+}
+
+pub fn flat_config(config: &ExperimentConfig, spec: &EnvSpec) -> FlatEnsembleConfig {
+    let m = &config.model;
+    FlatEnsembleConfig::new(spec.observation_size, spec.action_size).with_members(m.ensemble_size).with_width(m.flat.width).with_depth(m.flat.depth)
+}
+
+pub fn q_config(config: &ExperimentConfig, spec: &EnvSpec) -> TwinQConfig {
+    TwinQConfig::new(spec.observation_size, spec.action_size).with_width(config.model.q.width).with_depth(config.model.q.depth)
+}
+
+/// What a model's checkpoint depends on. Two runs with equal settings produce interchangeable
+/// checkpoints; the backend is left out on purpose (a checkpoint loads on either).
+pub fn model_settings(config: &ExperimentConfig, dataset: &Dataset, model: &str) -> serde_json::Value {
+    let m = &config.model;
+    let t = &config.train;
+    let specific = match model {
+        SUBGOAL_CVAE => json!({ "goal_horizon": m.goal_horizon, "subgoal": m.subgoal }),
+        SKILL_ENSEMBLE => json!({ "goal_horizon": m.goal_horizon, "skill_horizon": m.skill_horizon, "ensemble_size": m.ensemble_size, "skill": m.skill }),
+        FLAT_ENSEMBLE => json!({ "ensemble_size": m.ensemble_size, "flat": m.flat }),
+        Q_FUNCTION => json!({ "q": m.q }),
+        other => panic!("unknown model {other}"),
+    };
+    json!({
+        "model": specific,
+        "train": { "seed": t.seed, "batch_size": t.batch_size, "learning_rate": t.learning_rate, "validation_fraction": t.validation_fraction, "eval_every": t.eval_every },
+        "dataset": dataset_fingerprint(dataset),
+    })
+}
+
+fn dataset_fingerprint(dataset: &Dataset) -> serde_json::Value {
+    let mut h = Sha256::new();
+    for m in &dataset.episodes {
+        h.update(format!("{}:{}:{}:{:?};", m.task, m.length, m.from_index, m.seed));
+    }
+    // The frames themselves: a dataset regenerated with other labels or values is another dataset.
+    let mut files: Vec<(usize, usize)> = dataset.episodes.iter().map(|m| (m.chunk_index, m.file_index)).collect();
+    files.dedup();
+    for (chunk, file) in files {
+        let path = dataset.root.join("data").join(format!("chunk-{chunk:03}")).join(format!("file-{file:03}.parquet"));
+        h.update(std::fs::read(&path).unwrap_or_default());
+    }
+    h.update(serde_json::to_string(dataset.spec()).unwrap_or_default());
+    let digest: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
+    json!({ "episodes": dataset.episodes.len(), "frames": dataset.total_frames(), "hash": digest })
+}
+
+fn fingerprint(settings: &serde_json::Value) -> String {
+    Sha256::digest(settings.to_string().as_bytes()).iter().take(12).map(|b| format!("{b:02x}")).collect()
+}
+
+/// Whole episodes held out for validation, the same fraction of each task, chosen by seed.
+pub fn split_episodes(episodes: &[Episode], fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut tasks: Vec<&str> = episodes.iter().map(|e| e.task.as_str()).collect();
+    tasks.sort();
+    tasks.dedup();
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x5eed_5911);
+    let (mut train, mut val) = (vec![], vec![]);
+    for task in tasks {
+        let mut idx: Vec<usize> = (0..episodes.len()).filter(|&i| episodes[i].task == task).collect();
+        idx.shuffle(&mut rng);
+        let n_val = ((idx.len() as f64) * fraction).round() as usize;
+        let n_val = n_val.min(idx.len().saturating_sub(1));
+        val.extend_from_slice(&idx[..n_val]);
+        train.extend_from_slice(&idx[n_val..]);
+    }
+    train.sort();
+    val.sort();
+    (train, val)
+}
+
+/// Epoch-wise shuffled indices, one stream per ensemble member (its own batch order).
+pub struct Sampler {
+    rng: StdRng,
+    order: Vec<usize>,
+    pos: usize,
+}
+
+impl Sampler {
+    pub fn new(len: usize, seed: u64) -> Self {
+        let mut s = Self { rng: StdRng::seed_from_u64(seed), order: (0..len).collect(), pos: len };
+        s.pos = s.order.len();
+        s
+    }
+
+    pub fn next(&mut self, batch: usize, out: &mut Vec<usize>) {
+        for _ in 0..batch {
+            if self.pos == self.order.len() {
+                self.order.shuffle(&mut self.rng);
+                self.pos = 0;
+            }
+            out.push(self.order[self.pos]);
+            self.pos += 1;
+        }
+    }
+}
+
+/// Gathers rows `idx` of a row-major `[n, width]` buffer.
+pub fn gather(data: &[f32], width: usize, idx: &[usize], out: &mut Vec<f32>) {
+    for &i in idx {
+        out.extend_from_slice(&data[i * width..(i + 1) * width]);
+    }
+}
+
+/// One model's line in the closing table.
+#[derive(Debug, Clone)]
+pub struct ModelReport {
+    pub name: String,
+    pub steps: usize,
+    pub train_loss: f32,
+    pub validation_loss: Option<f32>,
+    pub seconds: f64,
+    pub reused: bool,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct TrainReport {
+    pub models: Vec<ModelReport>,
+}
+
+impl fmt::Display for TrainReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(f, "{:<16} {:>7} {:>12} {:>12} {:>9}", "model", "steps", "train loss", "val loss", "time")?;
+        for m in &self.models {
+            let val = m.validation_loss.map_or("-".to_string(), |v| format!("{v:.5}"));
+            let time = if m.reused { "reused".to_string() } else { format!("{:.1} s", m.seconds) };
+            writeln!(f, "{:<16} {:>7} {:>12.5} {:>12} {:>9}", m.name, m.steps, m.train_loss, val, time)?;
+        }
+        Ok(())
+    }
+}
+
+/// Everything the trainers read: the split, its statistics, windows and transitions.
+pub struct TrainingData {
+    pub spec: EnvSpec,
+    pub norm: Normalizer,
+    pub train: Windows,
+    pub validation: Windows,
+    pub train_transitions: Transitions,
+    pub validation_transitions: Transitions,
+    pub train_episodes: Vec<usize>,
+    pub validation_episodes: Vec<usize>,
+}
+
+impl TrainingData {
+    pub fn new(config: &ExperimentConfig, dataset: &Dataset) -> Result<Self, Error> {
+        let episodes = dataset.load_episodes()?;
+        let spec = dataset.spec().clone();
+        let (train_idx, val_idx) = split_episodes(&episodes, config.train.validation_fraction, config.train.seed);
+        let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i]).collect::<Vec<_>>();
+        let (train_eps, val_eps) = (pick(&train_idx), pick(&val_idx));
+        let norm = Normalizer::fit(&train_eps, continuous_actions(&spec));
+        let (h, l) = (config.model.goal_horizon, config.model.skill_horizon);
+        Ok(Self {
+            train: Windows::cut(&train_eps, &norm, h, l),
+            validation: Windows::cut(&val_eps, &norm, h, l),
+            train_transitions: Transitions::from_episodes(&train_eps, &norm),
+            validation_transitions: Transitions::from_episodes(&val_eps, &norm),
+            spec,
+            norm,
+            train_episodes: train_idx,
+            validation_episodes: val_idx,
+        })
+    }
+}
+
+fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(data, shape), device)
+}
+
+/// Skill-policy batch tensors for member-specific indices.
+struct SkillBatch {
+    states: Tensor<3>,
+    goals: Tensor<3>,
+    continuous: Tensor<4>,
+    gripper: Tensor<4>,
+    mask: Tensor<4>,
+}
+
+fn skill_batch(w: &Windows, members: &[Vec<usize>], device: &Device) -> SkillBatch {
+    let (k, b, d, l, c) = (members.len(), members[0].len(), w.state_size, w.skill_horizon, w.continuous_actions);
+    let (mut s, mut g, mut a, mut grip, mut m) = (vec![], vec![], vec![], Vec::with_capacity(k * b * l * 2), vec![]);
+    for idx in members {
+        gather(&w.states, d, idx, &mut s);
+        gather(&w.goals, d, idx, &mut g);
+        gather(&w.actions, l * c, idx, &mut a);
+        gather(&w.mask, l, idx, &mut m);
+        let mut close = vec![];
+        gather(&w.gripper_close, l, idx, &mut close);
+        for v in close {
+            grip.extend_from_slice(&[1.0 - v, v]);
+        }
+    }
+    SkillBatch {
+        states: tensor(s, [k, b, d], device),
+        goals: tensor(g, [k, b, d], device),
+        continuous: tensor(a, [k, b, l, c], device),
+        gripper: tensor(grip, [k, b, l, 2], device),
+        mask: tensor(m, [k, b, l, 1], device),
+    }
+}
+
+fn eval_indices(len: usize, cap: usize) -> Vec<usize> {
+    // Evenly spread, so validation cost stays bounded on big datasets.
+    let n = len.min(cap);
+    (0..n).map(|i| i * len / n.max(1)).collect()
+}
+
+/// Trains (or reuses) every model of the config into its run folder.
+pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> Result<TrainReport, Error> {
+    let dataset = Dataset::open(&config.dataset_dir())?;
+    let data = TrainingData::new(config, &dataset)?;
+    let run = RunFolder::new(config.run_dir());
+    let mut manifest = run.read_manifest().unwrap_or_default();
+    if manifest.train_episodes != data.train_episodes || run.read_normalizer().ok().as_ref() != Some(&data.norm) {
+        // A different split or statistics invalidate every checkpoint.
+        manifest = Manifest { models: BTreeMap::new(), train_episodes: data.train_episodes.clone(), validation_episodes: data.validation_episodes.clone() };
+    }
+    run.write_normalizer(&data.norm)?;
+    let config_text = std::fs::read_to_string(&config.source).unwrap_or_default();
+    write_atomic(&run.config_path(), config_text.as_bytes())?;
+
+    let mut report = TrainReport::default();
+    for (i, name) in MODELS.iter().enumerate() {
+        let settings = model_settings(config, &dataset, name);
+        let fp = fingerprint(&settings);
+        if !retrain
+            && let Some(entry) = manifest.models.get(*name)
+            && entry.fingerprint == fp
+            && run.model_path(name).exists()
+        {
+            report.models.push(ModelReport { name: name.to_string(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds: entry.seconds, reused: true });
+            continue;
+        }
+        let seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(i as u64);
+        device.seed(seed);
+        let (curve, seconds) = match *name {
+            SUBGOAL_CVAE => train_cvae(config, &data, device, seed, &run)?,
+            SKILL_ENSEMBLE => train_skills(config, &data, device, seed, &run)?,
+            FLAT_ENSEMBLE => train_flat(config, &data, device, seed, &run)?,
+            Q_FUNCTION => train_q(config, &data, device, seed, &run, &[])?,
+            _ => unreachable!(),
+        };
+        write_curve(&run, name, &curve)?;
+        let entry = ModelEntry { fingerprint: fp, settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds };
+        report.models.push(ModelReport { name: name.to_string(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds, reused: false });
+        manifest.models.insert(name.to_string(), entry);
+        // Written after each model, so an interrupted run keeps what it finished.
+        run.write_manifest(&manifest)?;
+    }
+    run.write_manifest(&manifest)?;
+    Ok(report)
+}
+
+fn write_curve(run: &RunFolder, name: &str, curve: &LossCurve) -> Result<(), Error> {
+    write_atomic(&run.loss_csv(name), curve.to_csv().as_bytes())?;
+    let positive = curve.rows.iter().all(|r| r.1 > 0.0 && r.2.is_none_or(|v| v > 0.0));
+    let mut chart = LineChart::new(format!("{name}: training loss"), "training step", "loss")
+        .series("train (mean since last point)", curve.rows.iter().map(|r| (r.0 as f64, r.1 as f64)).collect());
+    if curve.rows.iter().any(|r| r.2.is_some()) {
+        chart = chart.series("validation", curve.rows.iter().filter_map(|r| r.2.map(|v| (r.0 as f64, v as f64))).collect());
+    }
+    chart.log_y = positive;
+    chart.draw(&run.loss_png(name))?;
+    Ok(())
+}
+
+fn save<M: Module>(model: &M, run: &RunFolder, name: &str) -> Result<(), Error> {
+    let path = run.model_path(name);
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| RunError::Io { path: dir.to_path_buf(), message: e.to_string() })?;
+    }
+    // valid() first: it syncs batch-norm running statistics into what is recorded.
+    model.valid().save_file(&path).map_err(|e| RunError::Record { path: path.clone(), message: e.to_string() })?;
+    Ok(())
+}
+
+/// Loads a checkpoint into a freshly initialised module on `device`.
+pub fn load<M: Module>(fresh: M, run: &RunFolder, name: &str) -> Result<M, RunError> {
+    let path = run.model_path(name);
+    fresh.try_load_file(&path).map_err(|e| RunError::Record { path, message: e.to_string() })
+}
+
+fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
+    let ad = device.clone().autodiff();
+    let model: SubgoalCvae = cvae_config(config, &data.spec).init(&ad);
+    let (b, d, beta) = (config.train.batch_size, data.spec.observation_size, config.model.subgoal.beta);
+    let w = &data.train;
+    let mut sampler = Sampler::new(w.len, seed);
+    let val_idx = eval_indices(data.validation.len, 1024);
+    let (mut idx, mut s, mut g) = (vec![], vec![], vec![]);
+    let opts = FitOptions { name: SUBGOAL_CVAE, steps: config.model.subgoal.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let (model, curve, secs) = fit(
+        model,
+        &opts,
+        |m, _| {
+            idx.clear();
+            s.clear();
+            g.clear();
+            sampler.next(b, &mut idx);
+            gather(&w.states, d, &idx, &mut s);
+            gather(&w.goals, d, &idx, &mut g);
+            let l = m.loss(tensor(s.clone(), [b, d], &ad), tensor(g.clone(), [b, d], &ad));
+            l.reconstruction + l.kl * beta
+        },
+        |m| {
+            if val_idx.is_empty() {
+                return None;
+            }
+            let v = m.valid();
+            let (mut s, mut g) = (vec![], vec![]);
+            gather(&data.validation.states, d, &val_idx, &mut s);
+            gather(&data.validation.goals, d, &val_idx, &mut g);
+            let l = v.loss(tensor(s, [val_idx.len(), d], device), tensor(g, [val_idx.len(), d], device));
+            Some((l.reconstruction + l.kl * beta).into_scalar())
+        },
+        |_| {},
+    )?;
+    save(&model, run, SUBGOAL_CVAE)?;
+    Ok((curve, secs))
+}
+
+fn train_skills(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
+    let ad = device.clone().autodiff();
+    let model: SkillEnsemble = skill_config(config, &data.spec).init(&ad);
+    let (k, b) = (config.model.ensemble_size, config.train.batch_size);
+    let w = &data.train;
+    let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seed.wrapping_add(7919 * (m as u64 + 1)))).collect();
+    let val_idx = eval_indices(data.validation.len, 512);
+    let opts = FitOptions { name: SKILL_ENSEMBLE, steps: config.model.skill.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let (model, curve, secs) = fit(
+        model,
+        &opts,
+        |m, _| {
+            let members: Vec<Vec<usize>> = samplers
+                .iter_mut()
+                .map(|s| {
+                    let mut idx = Vec::with_capacity(b);
+                    s.next(b, &mut idx);
+                    idx
+                })
+                .collect();
+            let batch = skill_batch(w, &members, &ad);
+            let plan = m.forward(batch.states, batch.goals);
+            let (mse, ce) = m.loss(plan, batch.continuous, batch.gripper, batch.mask);
+            // Reported per member, like the validation loss.
+            (mse + ce) / k as f64
+        },
+        |m| {
+            if val_idx.is_empty() {
+                return None;
+            }
+            let v = m.valid();
+            // Every member on the same validation windows.
+            let batch = skill_batch(&data.validation, &vec![val_idx.clone(); k], device);
+            let plan = v.forward(batch.states, batch.goals);
+            let (mse, ce) = v.loss(plan, batch.continuous, batch.gripper, batch.mask);
+            Some((mse + ce).into_scalar::<f32>() / k as f32)
+        },
+        |_| {},
+    )?;
+    save(&model, run, SKILL_ENSEMBLE)?;
+    Ok((curve, secs))
+}
+
+fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
+    let ad = device.clone().autodiff();
+    let model: FlatEnsemble = flat_config(config, &data.spec).init(&ad);
+    let (k, b, d, a) = (config.model.ensemble_size, config.train.batch_size, data.spec.observation_size, data.spec.action_size);
+    let w = &data.train;
+    let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seed.wrapping_add(104_729 * (m as u64 + 1)))).collect();
+    let val_idx = eval_indices(data.validation.len, 1024);
+    let opts = FitOptions { name: FLAT_ENSEMBLE, steps: config.model.flat.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let batch = |w: &Windows, members: &[Vec<usize>], dev: &Device| {
+        let (mut s, mut act) = (vec![], vec![]);
+        for idx in members {
+            gather(&w.states, d, idx, &mut s);
+            gather(&w.first_action, a, idx, &mut act);
+        }
+        let n = members[0].len();
+        (tensor(s, [members.len(), n, d], dev), tensor(act, [members.len(), n, a], dev))
+    };
+    let (model, curve, secs) = fit(
+        model,
+        &opts,
+        |m, _| {
+            let members: Vec<Vec<usize>> = samplers
+                .iter_mut()
+                .map(|s| {
+                    let mut idx = Vec::with_capacity(b);
+                    s.next(b, &mut idx);
+                    idx
+                })
+                .collect();
+            let (s, act) = batch(w, &members, &ad);
+            m.loss(m.forward(s), act) / k as f64
+        },
+        |m| {
+            if val_idx.is_empty() {
+                return None;
+            }
+            let v = m.valid();
+            let (s, act) = batch(&data.validation, &vec![val_idx.clone(); k], device);
+            Some(v.loss(v.forward(s), act).into_scalar::<f32>() / k as f32)
+        },
+        |_| {},
+    )?;
+    save(&model, run, FLAT_ENSEMBLE)?;
+    Ok((curve, secs))
+}
+
+/// Offline twin-Q learning on D_pre plus `extra` transitions (autonomous rollouts, labelled by
+/// the environment's success). Target: y = r + discount * (1 - done) * min_k Q_target_k(s', a').
+pub fn train_q(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder, extra: &[&Transitions]) -> Result<(LossCurve, f64), Error> {
+    let ad = device.clone().autodiff();
+    let model: TwinQ = q_config(config, &data.spec).init(&ad);
+    let mut target = model.valid();
+    let (b, d, a) = (config.train.batch_size, data.spec.observation_size, data.spec.action_size);
+    let q = &config.model.q;
+    let sets: Vec<&Transitions> = std::iter::once(&data.train_transitions).chain(extra.iter().copied()).collect();
+    let total: usize = sets.iter().map(|t| t.len).sum();
+    let locate = |mut i: usize| {
+        for t in &sets {
+            if i < t.len {
+                return (*t, i);
+            }
+            i -= t.len;
+        }
+        unreachable!("index within the total")
+    };
+    let mut sampler = Sampler::new(total, seed);
+    let opts = FitOptions { name: Q_FUNCTION, steps: q.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let val = &data.validation_transitions;
+    let val_idx = eval_indices(val.len, 1024);
+    let td = |m: &TwinQ, target: &TwinQ, rows: &[(&Transitions, usize)], dev: &Device| {
+        let (mut s, mut act, mut ns, mut na, mut r, mut done) = (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for &(t, i) in rows {
+            s.extend_from_slice(&t.states[i * d..(i + 1) * d]);
+            act.extend_from_slice(&t.actions[i * a..(i + 1) * a]);
+            ns.extend_from_slice(&t.next_states[i * d..(i + 1) * d]);
+            na.extend_from_slice(&t.next_actions[i * a..(i + 1) * a]);
+            r.push(t.rewards[i]);
+            done.push(t.dones[i]);
+        }
+        let n = rows.len();
+        let plain = dev.clone().inner();
+        let next_q = target.min_q(tensor(ns, [n, d], &plain), tensor(na, [n, a], &plain));
+        let y = tensor(r, [n], &plain) + (tensor(done, [n], &plain).neg() + 1.0) * next_q * q.discount;
+        let y = y.clamp(0.0, 1.0).to_device(dev).unsqueeze_dim::<2>(0);
+        let pred = m.forward(tensor(s, [n, d], dev), tensor(act, [n, a], dev));
+        (pred - y).powf_scalar(2.0).mean() * 2.0
+    };
+    let mut idx = vec![];
+    let target_cell = std::cell::RefCell::new(&mut target);
+    let (model, curve, secs) = fit(
+        model,
+        &opts,
+        |m, _| {
+            idx.clear();
+            sampler.next(b, &mut idx);
+            let rows: Vec<_> = idx.iter().map(|&i| locate(i)).collect();
+            td(m, &target_cell.borrow(), &rows, &ad)
+        },
+        |m| {
+            if val_idx.is_empty() {
+                return None;
+            }
+            let rows: Vec<_> = val_idx.iter().map(|&i| (val, i)).collect();
+            Some(td(&m.valid(), &target_cell.borrow(), &rows, device).into_scalar())
+        },
+        |m| {
+            let mut t = target_cell.borrow_mut();
+            let updated = polyak(std::mem::replace(&mut **t, m.valid()), m, q.polyak);
+            **t = updated;
+        },
+    )?;
+    save(&model, run, Q_FUNCTION)?;
+    Ok((curve, secs))
+}
+
+/// target <- (1 - tau) * target + tau * source, parameter by parameter (paired by module path).
+pub fn polyak<M: Module>(target: M, source: &M, tau: f64) -> M {
+    use burn::module::{ModuleMapper, ModuleVisitor, Param};
+    use std::collections::HashMap;
+    struct Collect {
+        path: Vec<String>,
+        out: HashMap<String, Tensor<1>>,
+    }
+    impl ModuleVisitor for Collect {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let t = param.val().inner();
+            let n = t.shape().num_elements();
+            self.out.insert(self.path.join("."), t.reshape([n]));
+        }
+    }
+    struct Mix {
+        path: Vec<String>,
+        src: HashMap<String, Tensor<1>>,
+        tau: f64,
+    }
+    impl ModuleMapper for Mix {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
+        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+            let key = self.path.join(".");
+            let src = self.src.remove(&key).unwrap_or_else(|| panic!("polyak: no source parameter for {key}"));
+            let tau = self.tau;
+            param.map(|t| {
+                let dims = t.dims();
+                let src = src.reshape(dims).to_device(&t.device());
+                (t.mul_scalar(1.0 - tau) + src.mul_scalar(tau)).detach()
+            })
+        }
+    }
+    let mut c = Collect { path: vec![], out: HashMap::new() };
+    source.visit(&mut c);
+    target.map(&mut Mix { path: vec![], src: c.out, tau })
+}

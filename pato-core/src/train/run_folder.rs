@@ -1,0 +1,148 @@
+//! The run folder: everything training produced, and what it was produced from.
+//!
+//! ```text
+//! runs/<name>/config.toml          the exact config of the last training
+//! runs/<name>/normalization.json   statistics of the training split
+//! runs/<name>/manifest.json        per model: fingerprint, settings, losses, time; the split
+//! runs/<name>/models/<model>.bpk   burn records
+//! runs/<name>/losses/<model>.csv   loss curves, and .png plots of them
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::data::Normalizer;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("no trained models in {0} (manifest.json is missing); run `pato-train train <config>` first")]
+    NotTrained(PathBuf),
+    #[error("{path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error("model `{model}` in {run} was trained with different settings than the config has now ({differences}); retrain with `pato-train train <config> --retrain`")]
+    Mismatch { run: PathBuf, model: String, differences: String },
+    #[error("model `{model}` is missing from {run}; run `pato-train train <config>`")]
+    MissingModel { run: PathBuf, model: String },
+    #[error("cannot load {path}: {message}")]
+    Record { path: PathBuf, message: String },
+}
+
+fn io(path: &Path, e: impl std::fmt::Display) -> RunError {
+    RunError::Io { path: path.to_path_buf(), message: e.to_string() }
+}
+
+/// What the manifest records about one trained model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelEntry {
+    /// Hash of `settings`; equal fingerprints mean the checkpoint can be reused.
+    pub fingerprint: String,
+    /// Everything the model depends on: its config section, the shared training settings, the
+    /// dataset's identity.
+    pub settings: serde_json::Value,
+    pub steps: usize,
+    pub final_train_loss: f32,
+    pub final_validation_loss: Option<f32>,
+    pub seconds: f64,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    pub models: BTreeMap<String, ModelEntry>,
+    /// Episode indices of the training and validation splits.
+    pub train_episodes: Vec<usize>,
+    pub validation_episodes: Vec<usize>,
+}
+
+/// A run folder on disk.
+#[derive(Debug, Clone)]
+pub struct RunFolder {
+    pub root: PathBuf,
+}
+
+impl RunFolder {
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+    pub fn normalizer_path(&self) -> PathBuf {
+        self.root.join("normalization.json")
+    }
+    pub fn manifest_path(&self) -> PathBuf {
+        self.root.join("manifest.json")
+    }
+    pub fn model_path(&self, model: &str) -> PathBuf {
+        self.root.join("models").join(format!("{model}.bpk"))
+    }
+    pub fn loss_csv(&self, model: &str) -> PathBuf {
+        self.root.join("losses").join(format!("{model}.csv"))
+    }
+    pub fn loss_png(&self, model: &str) -> PathBuf {
+        self.root.join("losses").join(format!("{model}.png"))
+    }
+
+    pub fn read_manifest(&self) -> Result<Manifest, RunError> {
+        let path = self.manifest_path();
+        if !path.exists() {
+            return Err(RunError::NotTrained(self.root.clone()));
+        }
+        let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| io(&path, e))
+    }
+
+    pub fn write_manifest(&self, manifest: &Manifest) -> Result<(), RunError> {
+        write_atomic(&self.manifest_path(), serde_json::to_string_pretty(manifest).expect("manifest serialises").as_bytes())
+    }
+
+    pub fn read_normalizer(&self) -> Result<Normalizer, RunError> {
+        let path = self.normalizer_path();
+        let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
+        serde_json::from_str(&text).map_err(|e| io(&path, e))
+    }
+
+    pub fn write_normalizer(&self, norm: &Normalizer) -> Result<(), RunError> {
+        write_atomic(&self.normalizer_path(), serde_json::to_string_pretty(norm).expect("stats serialise").as_bytes())
+    }
+
+    /// The manifest entry of `model`, checked against the settings the config implies now.
+    pub fn checked_entry(&self, manifest: &Manifest, model: &str, settings: &serde_json::Value) -> Result<ModelEntry, RunError> {
+        let entry = manifest.models.get(model).ok_or_else(|| RunError::MissingModel { run: self.root.clone(), model: model.into() })?;
+        if &entry.settings != settings {
+            let differences = differences("", &entry.settings, settings).join(", ");
+            return Err(RunError::Mismatch { run: self.root.clone(), model: model.into(), differences });
+        }
+        if !self.model_path(model).exists() {
+            return Err(RunError::MissingModel { run: self.root.clone(), model: model.into() });
+        }
+        Ok(entry.clone())
+    }
+}
+
+/// Writes a file atomically (see [`crate::atomic`]).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
+    crate::atomic::write_bytes(path, bytes).map_err(|e| io(path, e))
+}
+
+/// Dotted keys whose values differ between two JSON trees, with both values.
+pub fn differences(prefix: &str, old: &serde_json::Value, new: &serde_json::Value) -> Vec<String> {
+    use serde_json::Value;
+    match (old, new) {
+        (Value::Object(a), Value::Object(b)) => {
+            let mut keys: Vec<&String> = a.keys().chain(b.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            keys.into_iter()
+                .flat_map(|k| {
+                    let key = if prefix.is_empty() { k.clone() } else { format!("{prefix}.{k}") };
+                    differences(&key, a.get(k).unwrap_or(&Value::Null), b.get(k).unwrap_or(&Value::Null))
+                })
+                .collect()
+        }
+        (a, b) if a == b => vec![],
+        (a, b) => vec![format!("{prefix}: trained with {a}, config has {b}")],
+    }
+}

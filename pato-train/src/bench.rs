@@ -1,0 +1,241 @@
+//! `pato-train bench ...`: speed figures as ratios against a reference measured in the same run.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Subcommand;
+use pato_core::config::Backend;
+use pato_sim_bridge::{Env, ExpertQuery, Worker, WorkerOptions, python_env};
+
+#[derive(Subcommand)]
+pub enum Bench {
+    /// Control steps per second through the bridge vs. the same environment stepped in-process in Python.
+    Bridge {
+        #[arg(long, default_value = "blocks")]
+        env: String,
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+    },
+    /// Training-step and inference times of the models (blocks sizes), with achieved GFLOP/s
+    /// next to a large matrix product measured in the same run, on each backend.
+    Train {
+        /// `flex`, `ndarray` or `both`.
+        #[arg(long, default_value = "both")]
+        backend: String,
+        /// Timed repetitions per figure.
+        #[arg(long, default_value_t = 30)]
+        reps: usize,
+    },
+    /// Latency of full gate decisions (N subgoals + K plans + both signals) for 1, 4, 16 and 64
+    /// robots in one batch, with the trained policy of a config.
+    Gate {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value_t = 30)]
+        reps: usize,
+    },
+}
+
+pub fn run(which: Bench) -> Result<()> {
+    match which {
+        Bench::Bridge { env, steps } => bridge(&env, steps),
+        Bench::Gate { config, reps } => gate_bench(&config, reps),
+        Bench::Train { backend, reps } => {
+            let backends: Vec<Backend> = match backend.as_str() {
+                "flex" => vec![Backend::Flex],
+                "ndarray" => vec![Backend::Ndarray],
+                "both" => vec![Backend::Flex, Backend::Ndarray],
+                other => bail!("unknown backend `{other}` (flex, ndarray or both)"),
+            };
+            for b in backends {
+                train_bench(b, reps);
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Steps with the expert's actions (what data generation does), resetting at episode ends.
+fn bridge(env_name: &str, steps: usize) -> Result<()> {
+    let mut env = Worker::spawn(&WorkerOptions::new(env_name, 0))?;
+    let task = env.spec().tasks[0].clone();
+    let noise = env.spec().default_expert_noise;
+    // One round trip per control step: the step also returns the expert's next action.
+    let drive = |n: usize, env: &mut Worker| -> Result<()> {
+        let query = Some(ExpertQuery { task: &task, noise });
+        let mut seed = 0;
+        let mut t = env.reset_with(Some(seed), Some(&task), false, query)?;
+        for _ in 0..n {
+            let action = t.expert_action.take().expect("asked for the expert's action");
+            t = env.step_with(&action, query)?;
+            if t.done {
+                seed += 1;
+                t = env.reset_with(Some(seed), Some(&task), false, query)?;
+            }
+        }
+        Ok(())
+    };
+    drive(steps / 10, &mut env)?; // warm-up
+    let start = Instant::now();
+    drive(steps, &mut env)?;
+    let bridge_rate = steps as f64 / start.elapsed().as_secs_f64();
+
+    let out = python_env::python_command()?
+        .args(["-m", "pato_sim.bench", "--env", env_name, "--steps", &steps.to_string(), "--seed", "0"])
+        .output()
+        .context("running the in-process Python benchmark")?;
+    if !out.status.success() {
+        bail!("pato_sim.bench failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let report: serde_json::Value = serde_json::from_slice(&out.stdout).context("reading pato_sim.bench's JSON line")?;
+    let python_rate = report["steps_per_second"].as_f64().context("pato_sim.bench printed no steps_per_second")?;
+    println!("bench bridge ({env_name}, {steps} control steps, each returning the expert's next action)");
+    println!("  through the bridge : {bridge_rate:9.0} steps/s");
+    println!("  in-process Python  : {python_rate:9.0} steps/s");
+    println!("  ratio              : {:9.2}  (goal >= 0.80)", bridge_rate / python_rate);
+    Ok(())
+}
+
+/// Floating-point operations of one forward pass of a member-batched MLP per sample.
+fn mlp_flops(d_in: usize, width: usize, depth: usize, d_out: usize) -> f64 {
+    let mut d = d_in;
+    let mut flops = 0.0;
+    for i in 0..depth {
+        let out = if i + 1 == depth { d_out } else { width };
+        flops += 2.0 * (d * out) as f64;
+        d = out;
+    }
+    flops
+}
+
+/// Mean seconds per call of `f` over `reps` calls after `warmup` calls.
+fn time_it(warmup: usize, reps: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..warmup {
+        f();
+    }
+    let start = Instant::now();
+    for _ in 0..reps {
+        f();
+    }
+    start.elapsed().as_secs_f64() / reps as f64
+}
+
+/// GFLOP/s of a large square matrix product on `device`: the reference rate of the run.
+pub fn matmul_reference(device: &burn::prelude::Device) -> f64 {
+    use burn::prelude::*;
+    use burn::tensor::Distribution;
+    let n = 1024;
+    let a = Tensor::<2>::random([n, n], Distribution::Normal(0.0, 1.0), device);
+    let b = Tensor::<2>::random([n, n], Distribution::Normal(0.0, 1.0), device);
+    let secs = time_it(2, 8, || {
+        let _: f32 = a.clone().matmul(b.clone()).slice(s![0..1, 0..1]).into_scalar();
+    });
+    2.0 * (n * n * n) as f64 / secs / 1e9
+}
+
+/// The blocks sizes: 28 observation values, 3 continuous actions + gripper, H = L = 7, K = 5.
+fn train_bench(backend: Backend, reps: usize) {
+    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::prelude::*;
+    use burn::tensor::Distribution;
+    use pato_core::model::{SkillEnsembleConfig, SubgoalCvaeConfig};
+
+    let (d, c, l, k, batch, n) = (28usize, 3usize, 7usize, 5usize, 16usize, 1024usize);
+    let device = crate::stages::device(backend);
+    device.seed(0);
+    let ad = device.clone().autodiff();
+    let reference = matmul_reference(&device);
+    let normal = |shape: Vec<usize>, dev: &Device| Tensor::<4>::random(shape, Distribution::Normal(0.0, 1.0), dev);
+    println!("bench train on {backend:?}: reference 1024^3 matrix product {reference:.1} GFLOP/s");
+    let row = |what: &str, secs: f64, flops: f64| {
+        let gflops = flops / secs / 1e9;
+        println!("  {what:<44} {:>9.3} ms  {gflops:>7.2} GFLOP/s ({:.0} % of reference)", secs * 1e3, 100.0 * gflops / reference);
+    };
+
+    // CVAE training step at batch 16: encoder + decoder forward, about 3x that with backward.
+    let cvae_cfg = SubgoalCvaeConfig::new(d);
+    let cvae_fwd = mlp_flops(2 * d, 128, 5, 256) + mlp_flops(d + 128, 128, 5, d);
+    let mut cvae = cvae_cfg.init(&ad);
+    let mut optim = AdamConfig::new().init();
+    let s = Tensor::<2>::random([batch, d], Distribution::Normal(0.0, 1.0), &ad);
+    let g = Tensor::<2>::random([batch, d], Distribution::Normal(0.0, 1.0), &ad);
+    let secs = time_it(5, reps, || {
+        let l = cvae.loss(s.clone(), g.clone());
+        let loss = l.reconstruction + l.kl;
+        let grads = GradientsParams::from_grads(loss.backward(), &cvae);
+        cvae = optim.step(1e-3, cvae.clone(), grads);
+    });
+    row("CVAE training step (batch 16)", secs, 3.0 * cvae_fwd * batch as f64);
+
+    // Skill ensemble training step, K members batched, each on its own batch of 16.
+    let skill_fwd = |members: usize| {
+        members as f64
+            * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + (l - 1) as f64 * 2.0 * (256 * 1024) as f64 + l as f64 * mlp_flops(256, 256, 3, c + 2))
+    };
+    let skill_step = |members: usize, reps: usize| {
+        let cfg = SkillEnsembleConfig::new(d, c, l).with_members(members);
+        let mut model = cfg.init(&ad);
+        let mut optim = AdamConfig::new().init();
+        let st = Tensor::<3>::random([members, batch, d], Distribution::Normal(0.0, 1.0), &ad);
+        let goal = Tensor::<3>::random([members, batch, d], Distribution::Normal(0.0, 1.0), &ad);
+        let target = normal(vec![members, batch, l, c], &ad);
+        let grip = Tensor::<4>::ones([members, batch, l, 2], &ad) * 0.5;
+        let mask = Tensor::<4>::ones([members, batch, l, 1], &ad);
+        time_it(5, reps, || {
+            let plan = model.forward(st.clone(), goal.clone());
+            let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
+            let grads = GradientsParams::from_grads((mse + ce).backward(), &model);
+            model = optim.step(1e-3, model.clone(), grads);
+        })
+    };
+    let batched = skill_step(k, reps);
+    row(&format!("skill ensemble step, K = {k} batched"), batched, 3.0 * skill_fwd(k) * batch as f64);
+    let single = skill_step(1, reps);
+    row(&format!("skill ensemble step, K = {k} as separate models"), single * k as f64, 3.0 * skill_fwd(k) * batch as f64);
+
+    // One gate's worth of inference: 1024 subgoals from the prior + the K plans for one state.
+    let cvae_eval = cvae_cfg.init(&device);
+    let skills_eval = SkillEnsembleConfig::new(d, c, l).with_members(k).init(&device);
+    let state = Tensor::<2>::random([1, d], Distribution::Normal(0.0, 1.0), &device);
+    let secs = time_it(5, reps, || {
+        let goals = cvae_eval.sample(state.clone(), n);
+        let var: f32 = goals.clone().narrow(2, 0, 3).squeeze_dim::<2>(0).var(0).mean().into_scalar();
+        let goal = goals.narrow(1, 0, 1).squeeze_dim::<2>(0);
+        let plan = skills_eval.forward(state.clone().unsqueeze_dim(0), goal.unsqueeze_dim(0));
+        let _: f32 = plan.continuous.sum().into_scalar::<f32>() + var;
+    });
+    let flops = n as f64 * mlp_flops(d + 128, 128, 5, d) + skill_fwd(k);
+    row(&format!("{n} subgoals + K = {k} plans, one state"), secs, flops);
+    println!("  goals: ensemble step <= 20 ms, CVAE step <= 1 ms, subgoals + plans <= 1.5 ms");
+}
+
+fn gate_bench(config_path: &std::path::Path, reps: usize) -> Result<()> {
+    let config = crate::stages::load(config_path)?;
+    let device = crate::stages::device(config.train.backend);
+    let policy = pato_core::AssistivePolicy::load(&config, &device).context("the gate bench needs a trained run: run `pato-train train <config>` first")?;
+    let reference = matmul_reference(&device);
+    let n = config.gate.subgoal_samples;
+    let obs = pato_core::data::Dataset::open(&config.dataset_dir())?.load_episodes()?[0].frames[10].observation.clone();
+    println!("bench gate ({}, N = {n}, K = {}): reference 1024^3 matrix product {reference:.1} GFLOP/s", config.name, policy.members);
+    let mut single = 0.0;
+    for robots in [1usize, 4, 16, 64] {
+        let batch: Vec<&[f32]> = (0..robots).map(|_| obs.as_slice()).collect();
+        let secs = time_it(3, reps.max(3) / robots.min(8).max(1) + 2, || {
+            let gate = pato_core::assist::Gate { gamma: 1.0, omega: 1.0 };
+            for s in policy.signals_batch(&batch, n) {
+                std::hint::black_box(gate.decide(s.policy_uncertainty, s.task_uncertainty, false));
+            }
+        });
+        if robots == 1 {
+            single = secs;
+        }
+        println!(
+            "  {robots:>3} robots: {:>8.3} ms per batch, {:>7.3} ms per robot ({:.2}x the single-robot cost per robot)",
+            secs * 1e3,
+            secs * 1e3 / robots as f64,
+            secs / robots as f64 / single
+        );
+    }
+    println!("  goal: <= 1.5 ms for one robot; cost per robot falling as the batch grows");
+    Ok(())
+}

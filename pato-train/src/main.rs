@@ -1,0 +1,58 @@
+//! `pato-train`: the command line over pato-core. Each stage reads and writes files, so each can
+//! run alone; given just a config, every stage that exists runs in order.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+
+mod bench;
+mod stages;
+
+#[derive(Parser)]
+#[command(name = "pato-train", version, about = "PATO: assisted teleoperation with a learned assistive policy")]
+#[command(args_conflicts_with_subcommands = true, arg_required_else_help = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+    /// Run every stage of this experiment config in order (generate, train, calibrate).
+    config: Option<PathBuf>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate the pre-training dataset D_pre with the scripted expert.
+    Generate {
+        config: PathBuf,
+        /// Delete an existing dataset and generate it again.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Train the subgoal CVAE, skill ensemble, flat ensemble and Q-function into the run folder.
+    Train {
+        config: PathBuf,
+        /// Train again even where the checkpoint matches the config.
+        #[arg(long)]
+        retrain: bool,
+    },
+    /// Compute both uncertainty signals along labelled trajectories, choose gamma and omega, plot them.
+    Calibrate { config: PathBuf },
+    /// Benchmarks that print rates and ratios against a reference measured in the same run.
+    Bench {
+        #[command(subcommand)]
+        which: bench::Bench,
+    },
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    match (cli.command, cli.config) {
+        (Some(Command::Generate { config, force }), _) => stages::generate(&config, force).map(|_| ()),
+        (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
+        (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
+        (Some(Command::Bench { which }), _) => bench::run(which),
+        (None, Some(config)) => stages::run_all(&config),
+        (None, None) => unreachable!("clap requires a config or a subcommand"),
+    }
+    .context("pato-train failed")
+}

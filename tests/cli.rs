@@ -1,0 +1,135 @@
+//! End-to-end tests of the real `pato-train` binary on small configs (real MuJoCo).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use pato_core::data::Dataset;
+
+fn pato_train(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).output().expect("pato-train runs")
+}
+
+fn text(out: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+/// A blocks config with `episodes` demonstrations in a fresh folder.
+fn small_config(dir: &Path, episodes: usize) -> PathBuf {
+    let path = dir.join("small.toml");
+    let text = format!(
+        "name = \"small\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data/small\"\nepisodes = {episodes}\ntasks = [\"stack_left\", \"stack_right\"]\nexpert_noise = 0.1\n"
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn generate_writes_resumes_and_reuses_the_dataset() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = small_config(dir.path(), 6);
+    let out = pato_train(&["generate", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("6 episodes"), "{}", text(&out));
+
+    let root = dir.path().join("data/small");
+    let ds = Dataset::open(&root).unwrap();
+    let episodes = ds.load_episodes().unwrap();
+    assert_eq!(episodes.len(), 6);
+    for task in ["stack_left", "stack_right"] {
+        assert_eq!(episodes.iter().filter(|e| e.task == task && e.success).count(), 3, "three successful {task} episodes");
+    }
+    for (i, e) in episodes.iter().enumerate() {
+        let first_lift = e.frames.iter().position(|f| f.subtask == "lift").expect("every episode lifts");
+        let first_decision = e.frames.iter().position(|f| f.decision_point);
+        let first_decision = first_decision.unwrap_or_else(|| panic!("episode {i} has no decision point"));
+        assert!(first_decision >= first_lift, "episode {i}: the decision point is not before the lift");
+        assert!(
+            e.frames.iter().filter(|f| f.decision_point).all(|f| f.subtask == "lift" || f.subtask == "carry"),
+            "episode {i}: decision points lie between lift and carry"
+        );
+        assert!(e.frames[first_decision..].iter().any(|f| f.subtask == "carry"), "episode {i}: the carry follows the decision");
+        assert!(e.frames.last().unwrap().done && e.frames.last().unwrap().success);
+        assert!(e.frames.iter().all(|f| !f.intervention && f.task_uncertainty.is_none()));
+    }
+    // Both outcomes: the middle block ends on different sides.
+    let middle_x = ds.spec().slice("block_middle_pos").unwrap().start;
+    let end_x = |e: &pato_core::data::Episode| e.frames.last().unwrap().observation[middle_x];
+    assert!(end_x(&episodes[0]) < -0.05 && end_x(&episodes[1]) > 0.05, "left ends left, right ends right");
+
+    // A complete dataset is reused.
+    let out = pato_train(&["generate", config.to_str().unwrap()]);
+    assert!(text(&out).contains("reused"), "{}", text(&out));
+
+    // Asking for more resumes from what is there.
+    let config = small_config(dir.path(), 8);
+    let out = pato_train(&["generate", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("8 episodes (2 new)"), "{}", text(&out));
+    let again = Dataset::open(&root).unwrap().load_episodes().unwrap();
+    assert_eq!(&again[..6], &episodes[..], "resuming keeps what was written");
+}
+
+#[test]
+fn a_malformed_config_is_rejected_with_key_and_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, "name = \"x\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"d\"\nepisodes = 2\ntasks = [\"stack_left\"]\nexpert_nosie = 0.1\n").unwrap();
+    let out = pato_train(&["generate", path.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let msg = text(&out);
+    assert!(msg.contains("bad.toml") && msg.contains("expert_nosie") && msg.contains("line 8"), "{msg}");
+    assert!(!dir.path().join("d").exists(), "nothing is written for a bad config");
+
+    let out = pato_train(&["generate", dir.path().join("missing.toml").to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("missing.toml"), "{}", text(&out));
+}
+
+#[test]
+fn an_unknown_task_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("task.toml");
+    std::fs::write(&path, "name = \"x\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"d\"\nepisodes = 2\ntasks = [\"stack_up\"]\n").unwrap();
+    let out = pato_train(&["generate", path.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("dataset.tasks") && text(&out).contains("stack_up"), "{}", text(&out));
+}
+
+#[test]
+fn train_reuses_unchanged_checkpoints_and_calibrate_writes_thresholds_and_plots() {
+    let dir = tempfile::tempdir().unwrap();
+    // Tiny budgets: this checks the stages' plumbing; model quality is tested in pato-core.
+    let config = dir.path().join("tiny.toml");
+    let text = "name = \"tiny\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
+        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
+        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\n";
+    std::fs::write(&config, text).unwrap();
+    let c = config.to_str().unwrap();
+    assert!(pato_train(&["generate", c]).status.success());
+    let out = pato_train(&["train", c]);
+    assert!(out.status.success(), "{}", text_of(&out));
+    let first = text_of(&out);
+    for model in ["subgoal_cvae", "skill_ensemble", "flat_ensemble", "q_function"] {
+        assert!(first.contains(model), "{first}");
+        assert!(dir.path().join(format!("run/models/{model}.bpk")).exists());
+        let csv = std::fs::read_to_string(dir.path().join(format!("run/losses/{model}.csv"))).unwrap();
+        assert!(csv.lines().count() >= 3 && csv.starts_with("step,train_loss,validation_loss"), "{csv}");
+        assert!(dir.path().join(format!("run/losses/{model}.png")).exists());
+    }
+    let again = text_of(&pato_train(&["train", c]));
+    assert_eq!(again.matches("reused").count(), 4, "{again}");
+    let retrain = text_of(&pato_train(&["train", c, "--retrain"]));
+    assert_eq!(retrain.matches("reused").count(), 0, "{retrain}");
+
+    let out = pato_train(&["calibrate", c]);
+    assert!(out.status.success(), "{}", text_of(&out));
+    let thresholds = std::fs::read_to_string(dir.path().join("run/thresholds.toml")).unwrap();
+    assert!(thresholds.contains("gamma") && thresholds.contains("omega"), "{thresholds}");
+    let plots = std::fs::read_dir(dir.path().join("reports/calibration")).unwrap().count();
+    assert_eq!(plots, 3, "one plot per trajectory (2 held-out, 1 perturbed)");
+}
+
+fn text_of(out: &Output) -> String {
+    text(out)
+}
