@@ -132,7 +132,12 @@ pub fn max_margin(positives: &[f32], negatives: &[f32]) -> ThresholdChoice {
 pub fn target_rate(positives: &[f32], negatives: &[f32], rate: f64) -> ThresholdChoice {
     let mut all: Vec<f32> = positives.iter().chain(negatives).copied().filter(|v| v.is_finite()).collect();
     all.sort_by(f32::total_cmp);
-    let value = if all.is_empty() { 0.0 } else { all[(((1.0 - rate) * all.len() as f64).floor() as usize).min(all.len() - 1)] };
+    // The largest value that must not ask: the `asks` values above it are the target share.
+    let asks = ((rate * all.len() as f64).round() as usize).min(all.len());
+    let value = match all.len().checked_sub(asks + 1) {
+        Some(i) => all[i],
+        None => all.first().map_or(0.0, |v| v - v.abs().max(f32::MIN_POSITIVE)),
+    };
     let sep = max_margin(positives, negatives).separable;
     ThresholdChoice::evaluate(value, positives, negatives, sep)
 }
