@@ -79,7 +79,7 @@ impl AssistivePolicy {
         let eef_start = spec
             .slice("eef_pos")
             .map(|s| s.start)
-            .ok_or_else(|| Error::Generate(format!("environment `{}` has no `eef_pos` observation slice", spec.name)))?;
+            .ok_or_else(|| Error::Environment(format!("`{}` has no `eef_pos` observation slice", spec.name)))?;
         Ok(Self {
             device: device.clone(),
             members: config.model.ensemble_size,

@@ -29,6 +29,8 @@ pub enum Error {
     Plot(#[from] report::PlotError),
     #[error("generating the dataset failed: {0}")]
     Generate(String),
+    #[error("the environment does not fit PATO: {0}")]
+    Environment(String),
 }
 
 pub use assistive_policy::{AssistivePolicy, MemberPlans};

@@ -91,11 +91,14 @@ impl LineChart {
         let xs = self.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(self.bands.iter().flat_map(|b| b.ranges.iter().flat_map(|r| [r.0, r.1])));
         let ys = self.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).chain(self.hlines.iter().map(|h| h.y)).filter(|v| finite(*v));
         let (x0, x1) = bounds(xs, 0.0);
-        let (mut y0, mut y1) = bounds(ys, 0.05);
-        if self.log_y {
-            y0 = (y0 / 1.5).max(1e-12);
-            y1 *= 1.5;
-        }
+        let (y0, y1) = if self.log_y {
+            // Padded by a factor, not an offset: an offset below zero would stretch a log axis
+            // down to its floor.
+            let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+            if lo.is_finite() { (lo / 1.5, if hi > lo { hi * 1.5 } else { lo * 10.0 }) } else { (1e-6, 1.0) }
+        } else {
+            bounds(ys, 0.05)
+        };
         let mut builder = ChartBuilder::on(area);
         builder.caption(&self.title, ("sans-serif", 22)).margin(14).x_label_area_size(44).y_label_area_size(86);
         macro_rules! finish {
