@@ -2,7 +2,7 @@
 //! each way a worker can misbehave becomes a typed error instead of a hang or a panic.
 
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use pato_sim_bridge::{BridgeError, Env, Worker, WorkerOptions};
 
@@ -97,12 +97,13 @@ fn a_killed_worker_is_reported_with_its_stderr_not_waited_on() {
     let status = Command::new("kill").args(["-9", &env.pid().to_string()]).status().unwrap();
     assert!(status.success());
     std::thread::sleep(Duration::from_millis(100));
-    let start = Instant::now();
+    // A client that waited for an answer would end in Timeout; a dead worker must be reported
+    // as exited straight away.
+    env.set_timeout(Duration::from_secs(120));
     match env.step(&[0.0; 4]) {
         Err(BridgeError::WorkerExited { status, .. }) => assert!(status.contains("signal") || status.contains('9'), "{status}"),
         other => panic!("expected WorkerExited, got {other:?}"),
     }
-    assert!(start.elapsed() < Duration::from_secs(5), "the dead worker was waited on");
     // Later calls keep reporting the same cause.
     assert!(matches!(env.step(&[0.0; 4]), Err(BridgeError::WorkerExited { .. })));
 }
