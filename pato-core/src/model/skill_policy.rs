@@ -102,10 +102,13 @@ impl SkillEnsemble {
         let mut outputs = Vec::with_capacity(self.horizon);
         for step in 0..self.horizon {
             let gates = if step == 0 { projected.clone() } else { projected.clone() + hidden.matmul(recurrent.clone()) };
-            let input = sigmoid(gates.clone().narrow(2, 0, h));
-            let forget = sigmoid(gates.clone().narrow(2, h, h));
-            let candidate = gates.clone().narrow(2, 2 * h, h).tanh();
-            let output = sigmoid(gates.narrow(2, 3 * h, h));
+            // One sigmoid over all four gates; the candidate is 2 sigmoid(x) - 1 = tanh(x / 2),
+            // tanh up to a scale the weights absorb. Fewer kernels on the hot path.
+            let all = sigmoid(gates);
+            let input = all.clone().narrow(2, 0, h);
+            let forget = all.clone().narrow(2, h, h);
+            let candidate = all.clone().narrow(2, 2 * h, h) * 2.0 - 1.0;
+            let output = all.narrow(2, 3 * h, h);
             cell = forget * cell + input * candidate;
             hidden = output * cell.clone().tanh();
             outputs.push(hidden.clone());

@@ -29,6 +29,11 @@ pub const FLAT_ENSEMBLE: &str = "flat_ensemble";
 pub const Q_FUNCTION: &str = "q_function";
 pub const MODELS: [&str; 4] = [SUBGOAL_CVAE, SKILL_ENSEMBLE, FLAT_ENSEMBLE, Q_FUNCTION];
 
+/// Version of the networks' code; part of every checkpoint's settings, so checkpoints written
+/// by older code are retrained (or refused at load) instead of being misread.
+/// 2: the LSTM's candidate gate is 2 sigmoid(x) - 1.
+pub const ARCHITECTURE_VERSION: u32 = 2;
+
 /// The last action dimension is the gripper command; the others are continuous.
 pub fn continuous_actions(spec: &EnvSpec) -> usize {
     spec.action_size - 1
@@ -70,6 +75,8 @@ pub fn model_settings(config: &ExperimentConfig, dataset: &Dataset, model: &str)
         other => panic!("unknown model {other}"),
     };
     json!({
+        // Bumped whenever a network's code changes what its checkpoint means.
+        "architecture": ARCHITECTURE_VERSION,
         "model": specific,
         "train": { "seed": t.seed, "batch_size": t.batch_size, "learning_rate": t.learning_rate, "validation_fraction": t.validation_fraction, "eval_every": t.eval_every },
         "dataset": dataset_fingerprint(dataset),
