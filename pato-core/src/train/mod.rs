@@ -133,9 +133,8 @@ pub struct Sampler {
 
 impl Sampler {
     pub fn new(len: usize, seed: u64) -> Self {
-        let mut s = Self { rng: StdRng::seed_from_u64(seed), order: (0..len).collect(), pos: len };
-        s.pos = s.order.len();
-        s
+        // Starts at the end, so the first call shuffles.
+        Self { rng: StdRng::seed_from_u64(seed), order: (0..len).collect(), pos: len }
     }
 
     pub fn next(&mut self, batch: usize, out: &mut Vec<usize>) {
@@ -148,6 +147,18 @@ impl Sampler {
             self.pos += 1;
         }
     }
+}
+
+/// The next batch of every member, each from its own stream.
+fn member_batches(samplers: &mut [Sampler], batch: usize) -> Vec<Vec<usize>> {
+    samplers
+        .iter_mut()
+        .map(|s| {
+            let mut idx = Vec::with_capacity(batch);
+            s.next(batch, &mut idx);
+            idx
+        })
+        .collect()
 }
 
 /// Gathers rows `idx` of a row-major `[n, width]` buffer.
@@ -387,14 +398,7 @@ fn train_skills(config: &ExperimentConfig, data: &TrainingData, device: &Device,
         model,
         &opts,
         |m, _| {
-            let members: Vec<Vec<usize>> = samplers
-                .iter_mut()
-                .map(|s| {
-                    let mut idx = Vec::with_capacity(b);
-                    s.next(b, &mut idx);
-                    idx
-                })
-                .collect();
+            let members = member_batches(&mut samplers, b);
             let batch = skill_batch(w, &members, &ad);
             let plan = m.forward(batch.states, batch.goals);
             let (mse, ce) = m.loss(plan, batch.continuous, batch.gripper, batch.mask);
@@ -439,14 +443,7 @@ fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, s
         model,
         &opts,
         |m, _| {
-            let members: Vec<Vec<usize>> = samplers
-                .iter_mut()
-                .map(|s| {
-                    let mut idx = Vec::with_capacity(b);
-                    s.next(b, &mut idx);
-                    idx
-                })
-                .collect();
+            let members = member_batches(&mut samplers, b);
             let (s, act) = batch(w, &members, &ad);
             m.loss(m.forward(s), act) / k as f64
         },
