@@ -100,16 +100,16 @@ fn train_reuses_unchanged_checkpoints_and_calibrate_writes_thresholds_and_plots(
     let dir = tempfile::tempdir().unwrap();
     // Tiny budgets: this checks the stages' plumbing; model quality is tested in pato-core.
     let config = dir.path().join("tiny.toml");
-    let text = "name = \"tiny\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
+    let tiny = "name = \"tiny\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
         [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
         [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
         [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\n";
-    std::fs::write(&config, text).unwrap();
+    std::fs::write(&config, tiny).unwrap();
     let c = config.to_str().unwrap();
     assert!(pato_train(&["generate", c]).status.success());
     let out = pato_train(&["train", c]);
-    assert!(out.status.success(), "{}", text_of(&out));
-    let first = text_of(&out);
+    assert!(out.status.success(), "{}", text(&out));
+    let first = text(&out);
     for model in ["subgoal_cvae", "skill_ensemble", "flat_ensemble", "q_function"] {
         assert!(first.contains(model), "{first}");
         assert!(dir.path().join(format!("run/models/{model}.bpk")).exists());
@@ -117,19 +117,15 @@ fn train_reuses_unchanged_checkpoints_and_calibrate_writes_thresholds_and_plots(
         assert!(csv.lines().count() >= 3 && csv.starts_with("step,train_loss,validation_loss"), "{csv}");
         assert!(dir.path().join(format!("run/losses/{model}.png")).exists());
     }
-    let again = text_of(&pato_train(&["train", c]));
+    let again = text(&pato_train(&["train", c]));
     assert_eq!(again.matches("reused").count(), 4, "{again}");
-    let retrain = text_of(&pato_train(&["train", c, "--retrain"]));
+    let retrain = text(&pato_train(&["train", c, "--retrain"]));
     assert_eq!(retrain.matches("reused").count(), 0, "{retrain}");
 
     let out = pato_train(&["calibrate", c]);
-    assert!(out.status.success(), "{}", text_of(&out));
+    assert!(out.status.success(), "{}", text(&out));
     let thresholds = std::fs::read_to_string(dir.path().join("run/thresholds.toml")).unwrap();
     assert!(thresholds.contains("gamma") && thresholds.contains("omega"), "{thresholds}");
     let plots = std::fs::read_dir(dir.path().join("reports/calibration")).unwrap().count();
     assert_eq!(plots, 3, "one plot per trajectory (2 held-out, 1 perturbed)");
-}
-
-fn text_of(out: &Output) -> String {
-    text(out)
 }

@@ -77,10 +77,6 @@ impl Windows {
         }
         w
     }
-
-    pub fn action_size(&self) -> usize {
-        self.first_action.len() / self.len.max(1)
-    }
 }
 
 /// Transitions for offline Q-learning with reward 1 on the step that reaches success.
