@@ -172,6 +172,10 @@ pub struct Transition {
     pub success: bool,
     pub done: bool,
     pub step: usize,
+    /// The episode's tasks this state is still consistent with: all of them until the robot
+    /// commits to a branch.
+    #[serde(default)]
+    pub consistent: Vec<String>,
     /// The expert's action in this state, when the request asked for it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert_action: Option<Vec<f32>>,

@@ -112,7 +112,8 @@ class Environment:
     def _transition(self):
         f = self.task.features()
         self._features = f  # reused by expert_action for the same state
-        subtask, decision, achieved, failed = self.task.labels(f, self.episode)
+        lab = self.task.labels(f, self.episode)
+        achieved = lab.achieved
         if self.episode_task is None:
             success = achieved is not None
         else:
@@ -121,10 +122,11 @@ class Environment:
         if not np.all(np.isfinite(obs)):
             raise FloatingPointError("simulation produced non-finite values")
         return Transition(
-            observation=obs.tolist(), subtask=subtask, decision_point=bool(decision),
-            unseen=self.perturb, achieved=achieved, success=bool(success),
-            done=bool(success or failed or self.steps >= self.task.max_episode_steps),
-            step=self.steps,
+            observation=obs.tolist(), subtask=lab.subtask, decision_point=bool(lab.decision_point),
+            unseen=bool(self.perturb if lab.unseen is None else lab.unseen), achieved=achieved,
+            success=bool(success),
+            done=bool(success or lab.failed or self.steps >= self.task.max_episode_steps),
+            step=self.steps, consistent=list(lab.consistent),
         )
 
     # -- state ----------------------------------------------------------------------------

@@ -211,6 +211,9 @@ class Transition:
     success: bool
     done: bool
     step: int
+    # The episode's tasks this state is still consistent with: every task before the robot
+    # commits to a branch, then the ones its progress allows (see PROTOCOL.md).
+    consistent: list
 
 
 def hello_message(spec):
@@ -222,7 +225,7 @@ def transition_message(t):
     return {
         "type": "transition", "observation": t.observation, "subtask": t.subtask,
         "decision_point": t.decision_point, "unseen": t.unseen, "achieved": t.achieved,
-        "success": t.success, "done": t.done, "step": t.step,
+        "success": t.success, "done": t.done, "step": t.step, "consistent": t.consistent,
     }
 
 

@@ -45,6 +45,8 @@ Per-step labels come from the physical state, never from the expert:
   is open (opening > 0.6) and not touching it.
 - failure: a block fell off the table or left the 0.35 m square around the table centre, or
   the left or right block was pushed more than 8 cm from where the episode put it.
+- consistent: both tasks, except in carry, place and release states, where only the task of the
+  target nearer to the middle block (the side the carry has committed to).
 - unseen: the episode was reset with perturb = true, which turns the middle block 26..34 degrees
   about z and shifts it 8..10 cm in
   y (random side), outside the training distribution.
@@ -57,6 +59,7 @@ import numpy as np
 from dm_control import mjcf
 
 from pato_sim.entities.block import BLOCK_HALF_SIZE, Block
+from pato_sim.labels import Labels
 from pato_sim.entities.gripper import (
     FINGER_TRAVEL, WORKSPACE_HIGH, WORKSPACE_LOW, Gripper,
 )
@@ -261,8 +264,8 @@ class BlocksTask:
         return np.concatenate([f.eef, f.eef_vel, [f.opening], per_block])
 
     def labels(self, f, episode):
-        """Returns (subtask, decision_point, achieved, failed) for a state, and updates the
-        lift origin in `episode` (a function of the state, so recomputing it is harmless)."""
+        """Returns the state's `Labels`, and updates the lift origin in `episode` (a function of
+        the state, so recomputing it is harmless)."""
         starts = episode
         mid = f.middle
         lift = mid[2] - BLOCK_HALF_SIZE
@@ -270,10 +273,12 @@ class BlocksTask:
             episode[3, :2] = mid[:2]
         on_target = [None, None]
         over_target = False
+        target_dist = [0.0, 0.0]
         achieved = None
         for k, ti in enumerate((0, 2)):
             t = f.blocks[ti]
             dxy = np.hypot(mid[0] - t[0], mid[1] - t[1])
+            target_dist[k] = dxy
             on = dxy < ON_TARGET_XY and abs(mid[2] - t[2] - 2 * BLOCK_HALF_SIZE) < ON_TARGET_Z
             on_target[k] = on
             over_target = over_target or dxy < OVER_TARGET_XY
@@ -306,4 +311,9 @@ class BlocksTask:
         failed = bool(np.any(b[:, 2] < -BLOCK_HALF_SIZE) or np.any(np.abs(b[:, :2]) > OFF_TABLE)
                       or np.hypot(*(b[0, :2] - starts[0, :2])) > TARGET_MOVED
                       or np.hypot(*(b[2, :2] - starts[2, :2])) > TARGET_MOVED)
-        return subtask, decision, achieved, failed
+        if subtask in ("carry", "place", "release"):
+            # Committed: the block is carried to, or rests on, the nearer target.
+            consistent = (TASKS[int(target_dist[1] < target_dist[0])],)
+        else:
+            consistent = TASKS
+        return Labels(subtask, decision, achieved, failed, consistent)

@@ -88,6 +88,18 @@ class ExpertEpisodes(unittest.TestCase):
         for eps in self.episodes.values():
             self.assertFalse(any(t.unseen for ep in eps for t in ep))
 
+    def test_consistent_tasks_narrow_after_the_decision_point(self):
+        both = set(self.env.tasks)
+        for (task, noise), eps in self.episodes.items():
+            for ep in eps:
+                if not ep[-1].success:
+                    continue
+                self.assertEqual(ep[-1].consistent, [task])
+                k = next(i for i, t in enumerate(ep) if t.decision_point)
+                self.assertTrue(all(set(t.consistent) == both for t in ep[:k + 1]), (task, noise))
+                # Once narrowed, an expert episode never points at the other task.
+                self.assertTrue(all(t.consistent in ([task], list(self.env.tasks)) for t in ep))
+
     def test_tasks_identical_until_decision_point(self):
         for noise in (0.0, DEFAULT_NOISE):
             for seed in range(10):
