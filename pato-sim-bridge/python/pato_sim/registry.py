@@ -12,9 +12,15 @@ def _blocks(seed):
     return Environment(BlocksTask(), BlocksExpert(), seed)
 
 
+def _kitchen(seed):
+    from pato_sim.experts.kitchen_expert import KitchenExpert
+    from pato_sim.tasks.kitchen import KitchenEnvironment, KitchenTask
+    return KitchenEnvironment(KitchenTask(), KitchenExpert(), seed)
+
+
 _FACTORIES = {
     "blocks": _blocks,
-    # "kitchen": to be added.
+    "kitchen": _kitchen,
 }
 
 

@@ -1,0 +1,487 @@
+"""Kitchen (the PATO paper's real-robot kitchen, simulated with the Kinova Jaco of dm_control).
+
+Scene: a table (top at z = 0) with the Jaco arm at its back edge (base at y = -0.38), an
+open-top oven (24 x 24 cm inside, 4.5 cm walls) at (-0.22, 0.22) and a plate (10 cm radius) at
+(+0.22, 0.22), and two foods, "meat" (a brown 4 x 7 x 4 cm box) and "vegetable" (a green
+5 x 5 x 6 cm upright block). Two starting layouts, each with +-1 cm position noise and a small
+yaw per seed (the layout is the reset task's; see `KitchenEnvironment`):
+  layout 1: meat at (-0.10, -0.05), vegetable at (+0.10, -0.05)
+  layout 2: meat at (+0.15, -0.02), vegetable at (-0.12, -0.04)
+From every start the oven and the plate lie in directions at least 70 degrees apart, so a carry
+has clearly committed to one of them 7 cm from its start.
+
+Tasks: a long-horizon task is a meat subtask (cook = put it in the oven, serve = put it on the
+plate) then a vegetable subtask, from one layout: `meat_{oven|plate}_veg_{oven|plate}_{1|2}`, 8
+tasks. Each subtask chains the skills reach, grasp, lift, carry, place, release.
+
+Action (4): delta end-effector (pinch site) position, clipped to +-0.04 m per axis per control
+step, and a gripper command (> 0 close). The delta moves the *commanded* position, which is the
+forward kinematics of the arm's servo targets; the new target is clipped to 4 cm around the
+measured position (anti wind-up) and to the workspace box, then one damped-least-squares IK
+solve (3 Gauss-Newton iterations from the current servo targets, position and a fixed
+fingers-down orientation) gives the joint targets. A solution whose pinch site would leave the
+workspace (an unreachable target, where the damped solve trades position for orientation) is
+discarded and the servo targets are kept. The IK runs on a scratch MjData, so it never
+disturbs the simulation state. 10 Hz control: 20 physics steps of 5 ms.
+
+Observation (21 floats): eef_pos (3), eef_vel (3), gripper (1: finger opening, 0 closed .. 1
+open), meat_pos (3), meat_quat (4), vegetable_pos (3), vegetable_quat (4) (quaternions w x y z,
+sign chosen so that w >= 0).
+
+Grasping is real physics: friction between the Jaco fingers (force-limited velocity actuators
+that keep squeezing when closed, at twice dm_control's torque limit) and the food (mu 1.5,
+torsional friction). No weld or other grasp constraint is used; the foods are boxes sized so
+that all three fingers close on them (an upright cylinder vegetable tipped over and rolled away
+on release too often, and a 3 cm thin meat slipped out under noisy carries).
+
+Labels (from the physical state only; "held" = the gripper is commanded closed and at least two
+fingers touch the food):
+- active food: the meat, until it lies in a destination and the hand has left it; then the
+  vegetable.
+- subtask (`{skill}_{meat|veg}` for the active food): held and over a destination -> place;
+  held and still on the table -> grasp; held, lifted and within 4 cm (xy) of where it last stood
+  on the table (its lift origin) -> lift; held otherwise -> carry; in a destination and not held
+  -> release; gripper closed around it -> grasp; otherwise reach.
+- commitment of a food to a destination: it is over it (xy, at any height: carried, falling
+  or lying in it), or it is held and 7 cm or more (xy) from its lift origin, then the
+  destination it has made more progress towards.
+- consistent: the 4 tasks of the episode's layout, narrowed by the meat's and then the
+  vegetable's commitment.
+- decision_point: lift states whose continuation branches in D_pre (see below).
+- unseen: the active food is committed to a destination that D_pre never carries it to from
+  this layout. Only the food's own skill counts, not where the other food already is.
+- achieved: both foods rest (slower than 5 cm/s, untouched) in their destinations and the hand
+  is open (opening > 0.6).
+- failed: a food fell off the table (or left its 0.4 m half-square).
+
+The D_pre split (DPRE_TASKS; copy it to the experiment's config):
+
+| task                   | D_pre | (1) decision point   | (2) unseen     | (3) new continuation   |
+|------------------------|-------|----------------------|----------------|------------------------|
+| meat_oven_veg_oven_1   | yes   | meat lift            | -              | -                      |
+| meat_plate_veg_plate_1 | yes   | meat lift, veg lift  | -              | -                      |
+| meat_plate_veg_oven_1  | yes   | meat lift, veg lift  | -              | -                      |
+| meat_oven_veg_plate_1  | no    | meat lift            | -              | veg after meat in oven |
+| meat_oven_veg_oven_2   | yes   | -                    | -              | -                      |
+| meat_oven_veg_plate_2  | no    | -                    | veg to plate   | -                      |
+| meat_plate_veg_oven_2  | no    | -                    | meat to plate  | -                      |
+| meat_plate_veg_plate_2 | no    | -                    | both to plate  | -                      |
+
+(1) In layout 1 D_pre takes the lifted meat to both the oven and the plate, and, with the meat on
+the plate, the vegetable to both: task uncertainty is high there and PATO must ask.
+(2) D_pre never carries anything to the plate in layout 2: policy uncertainty should be high.
+(3) After the meat is in the oven in layout 1, D_pre always takes the vegetable to the oven; the
+operator wanting it on the plate must override (a seen state, neither a decision point nor
+unseen).
+"""
+
+import dataclasses
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+
+from pato_sim.entities.jaco import FINGER_CLOSED, FINGER_OPEN, FINGER_SPEED, build_jaco
+from pato_sim.entities.kitchen_props import (
+    MEAT_HALF, OVEN_INNER_HALF, PLATE_HALF_HEIGHT, PLATE_RADIUS, VEG_HALF, Food, Oven, Plate,
+)
+from pato_sim.entities.table import Table
+from pato_sim.env import Environment
+from pato_sim.labels import Labels
+
+FOODS = ("meat", "veg")
+DESTINATIONS = ("oven", "plate")
+LAYOUTS = (1, 2)
+TASKS = tuple(f"meat_{m}_veg_{v}_{layout}"
+              for layout in LAYOUTS for m in DESTINATIONS for v in DESTINATIONS)
+DPRE_TASKS = ("meat_oven_veg_oven_1", "meat_plate_veg_plate_1", "meat_plate_veg_oven_1",
+              "meat_oven_veg_oven_2")
+SKILLS = ("reach", "grasp", "lift", "carry", "place", "release")
+SUBTASKS = tuple(f"{s}_{food}" for food in FOODS for s in SKILLS)
+
+ARM_BASE = (0.0, -0.38, 0.0)
+OVEN_XY = (-0.22, 0.22)
+PLATE_XY = (0.22, 0.22)
+START_XY = {1: ((-0.10, -0.05), (0.10, -0.05)), 2: ((0.15, -0.02), (-0.12, -0.04))}
+# Where each food goes within a destination (offset from its centre), so both fit.
+PLACE_OFFSET = ((0.0, -0.04), (0.0, 0.04))
+
+CONTROL_HZ = 10
+TIMESTEP = 0.005
+N_SUBSTEPS = 20
+MAX_EPISODE_STEPS = 300
+MAX_DELTA = 0.04
+DEFAULT_EXPERT_NOISE = 0.1
+ANTI_WINDUP = 0.04
+WORKSPACE_LOW = (-0.32, -0.15, 0.01)
+WORKSPACE_HIGH = (0.32, 0.32, 0.35)
+WORKSPACE_SLACK = 0.005
+EEF_START = (0.0, 0.05, 0.25)
+EEF_START_NOISE = (0.04, 0.04, 0.02)
+POS_NOISE = 0.01
+YAW_NOISE = 0.15
+IK_ITERS = 3
+IK_DAMPING = 1e-3
+IK_MAX_STEP = 0.2  # rad per iteration
+HOME_SEED = (np.pi / 2, 3.5, 1.2, 0.0, 0.0, 0.0)  # elbow-up posture the home IK starts from
+# Fingers down (site z along -z world), fingers closing along world x.
+HAND_ROTATION = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+
+# Label thresholds (metres, m/s).
+LIFTED = 0.01
+NEAR_START = 0.04  # the grip settling can shift a lifted food by 2-3 cm
+COMMIT_DIST = 0.07
+IN_DEST_Z = 0.012
+DEST_MARGIN = 0.01
+RESTING_SPEED = 0.05
+OPEN_FOR_SUCCESS = 0.6
+OFF_TABLE = 0.4
+RELEASE_ZONE_XY = 0.05
+RELEASE_ZONE_Z = 0.07
+
+
+def parse_task(task):
+    """'meat_oven_veg_plate_2' -> ('oven', 'plate', 2)."""
+    _, m, _, v, layout = task.split("_")
+    return m, v, int(layout)
+
+
+def _branches(dpre):
+    """Next destinations D_pre shows, keyed (layout, None) for the meat and (layout, meat
+    destination) for the vegetable; and the (layout, food, destination) skills it shows."""
+    branches, seen = {}, set()
+    for task in dpre:
+        m, v, layout = parse_task(task)
+        branches.setdefault((layout, None), set()).add(m)
+        branches.setdefault((layout, m), set()).add(v)
+        seen.update({(layout, 0, m), (layout, 1, v)})
+    return branches, seen
+
+
+BRANCHES, SEEN_SKILLS = _branches(DPRE_TASKS)
+FOOD_HALF = np.array([MEAT_HALF[2], VEG_HALF[2]])  # half heights
+DEST_XY = np.array([OVEN_XY, PLATE_XY])
+
+
+def over_destination(p):
+    """The destination whose area (xy, with a small margin) the point is over, or None."""
+    if (abs(p[0] - OVEN_XY[0]) < OVEN_INNER_HALF[0] + DEST_MARGIN
+            and abs(p[1] - OVEN_XY[1]) < OVEN_INNER_HALF[1] + DEST_MARGIN):
+        return "oven"
+    if np.hypot(p[0] - PLATE_XY[0], p[1] - PLATE_XY[1]) < PLATE_RADIUS + DEST_MARGIN:
+        return "plate"
+    return None
+
+
+def surface(dest):
+    """Height of the surface food rests on in a destination (the table elsewhere)."""
+    return 2 * PLATE_HALF_HEIGHT if dest == "plate" else 0.0
+
+
+def in_destination(f, food):
+    """The destination the food lies in (over it and down on its surface), or None."""
+    dest = over_destination(f.pos[food])
+    if dest is None:
+        return None
+    height = f.pos[food, 2] - FOOD_HALF[food] - surface(dest)
+    return dest if height < IN_DEST_Z else None
+
+
+def _observation_layout():
+    slices = [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None),
+              ("meat_pos", 3, "xyz"), ("meat_quat", 4, "wxyz"),
+              ("vegetable_pos", 3, "xyz"), ("vegetable_quat", 4, "wxyz")]
+    out, names, start = [], [], 0
+    for name, size, axes in slices:
+        out.append({"name": name, "start": start, "size": size})
+        names.extend([name] if axes is None else [f"{name}.{a}" for a in axes])
+        start += size
+    return out, names
+
+
+OBSERVATION_SLICES, OBSERVATION_NAMES = _observation_layout()
+
+
+@dataclasses.dataclass
+class Features:
+    eef: np.ndarray          # measured pinch-site position
+    eef_vel: np.ndarray
+    eef_target: np.ndarray   # commanded position (forward kinematics of the servo targets)
+    opening: float           # 0 closed .. 1 open
+    closed_cmd: bool
+    pos: np.ndarray          # (2, 3) meat, vegetable
+    quat: np.ndarray         # (2, 4)
+    speed: np.ndarray        # (2,)
+    touch: np.ndarray        # (2, 3) bool: food x finger
+
+    def held(self, food):
+        return self.closed_cmd and int(self.touch[food].sum()) >= 2
+
+
+class KitchenTask:
+    name = "kitchen"
+    tasks = TASKS
+    subtasks = SUBTASKS
+    control_hz = CONTROL_HZ
+    n_substeps = N_SUBSTEPS
+    max_episode_steps = MAX_EPISODE_STEPS
+    default_expert_noise = DEFAULT_EXPERT_NOISE
+    observation_slices = OBSERVATION_SLICES
+    observation_names = OBSERVATION_NAMES
+    action_names = ("dx", "dy", "dz", "gripper")
+    action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
+    action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
+
+    def __init__(self):
+        self.episode_task = None
+        self.arena = Table(timestep=TIMESTEP)
+        self.arm, self.hand, arm_actuators = build_jaco()
+        self.arena.attach(self.arm).pos = ARM_BASE
+        self.arena.attach(Oven()).pos = OVEN_XY + (0.0,)
+        self.arena.attach(Plate()).pos = PLATE_XY + (0.0,)
+        self.foods = [Food(name="meat", half_size=MEAT_HALF, rgba=(0.55, 0.2, 0.15, 1)),
+                      Food(name="vegetable", half_size=VEG_HALF, rgba=(0.2, 0.65, 0.2, 1))]
+        food_joints = [self.arena.add_free_entity(f).freejoint for f in self.foods]
+
+        physics = mjcf.Physics.from_mjcf_model(self.arena.mjcf_model)
+        self._physics = physics
+        m = self.model = physics.model.ptr
+        self.data = physics.data.ptr
+        self._scratch = mujoco.MjData(m)  # IK and forward kinematics of the servo targets
+
+        def ids(elements, attr):
+            return np.array([getattr(physics.bind(e), attr) for e in elements], dtype=np.int64)
+
+        self.arm_qadr = ids(self.arm.joints, "qposadr")
+        self.arm_dadr = ids(self.arm.joints, "dofadr")
+        self.arm_act = ids(arm_actuators, "element_id")
+        self.finger_qadr = ids(self.hand.joints, "qposadr")
+        self.finger_act = ids(self.hand.actuators, "element_id")
+        self.site = int(physics.bind(self.hand.pinch_site).element_id)
+        food_qadr = ids(food_joints, "qposadr")
+        food_dadr = ids(food_joints, "dofadr")
+        self.food_qadr = food_qadr
+        self.food_pos_idx = (food_qadr[:, None] + np.arange(3)).ravel()
+        self.food_quat_idx = (food_qadr[:, None] + np.arange(3, 7)).ravel()
+        self.food_vel_idx = (food_dadr[:, None] + np.arange(3)).ravel()
+        # Geom -> finger index (0..2) and geom -> food index (0..1), -1 elsewhere.
+        self.geom_finger = np.full(m.ngeom, -1, dtype=np.int64)
+        for g in self.hand.finger_geoms:
+            self.geom_finger[physics.bind(g).element_id] = int(g.name[-1]) - 1
+        self.geom_food = np.full(m.ngeom, -1, dtype=np.int64)
+        for i, f in enumerate(self.foods):
+            self.geom_food[physics.bind(f.geom).element_id] = i
+        self.ctrl_low = m.actuator_ctrlrange[self.arm_act, 0].copy()
+        self.ctrl_high = m.actuator_ctrlrange[self.arm_act, 1].copy()
+        self.ctrl_limited = m.actuator_ctrllimited[self.arm_act].astype(bool)
+        self.ws_low = np.array(WORKSPACE_LOW)
+        self.ws_high = np.array(WORKSPACE_HIGH)
+        self.observation_size = len(OBSERVATION_NAMES)
+        self._jp = np.zeros((3, m.nv))
+        self._jr = np.zeros((3, m.nv))
+        self._vel = np.zeros(6)
+        self.home, err = self.ik(np.array(HOME_SEED), np.array(EEF_START), iters=300)
+        if err > 1e-4:
+            raise RuntimeError(f"kitchen: home posture IK did not converge ({err:.3g} m)")
+
+    # -- kinematics -----------------------------------------------------------------------
+
+    def fk(self, q):
+        s = self._scratch
+        s.qpos[self.arm_qadr] = q
+        mujoco.mj_kinematics(self.model, s)
+        return s.site_xpos[self.site].copy()
+
+    def ik(self, q0, target, iters=IK_ITERS):
+        """Damped least squares on the pinch site (position + fixed orientation) from q0.
+        Returns (joint targets, remaining position error of the last iterate)."""
+        m, s = self.model, self._scratch
+        q = np.array(q0, dtype=np.float64)
+        Rd = HAND_ROTATION
+        err = 0.0
+        for _ in range(iters):
+            s.qpos[self.arm_qadr] = q
+            mujoco.mj_kinematics(m, s)
+            mujoco.mj_comPos(m, s)
+            ep = target - s.site_xpos[self.site]
+            R = s.site_xmat[self.site].reshape(3, 3)
+            er = 0.5 * (np.cross(R[:, 0], Rd[:, 0]) + np.cross(R[:, 1], Rd[:, 1])
+                        + np.cross(R[:, 2], Rd[:, 2]))
+            err = float(np.linalg.norm(ep))
+            mujoco.mj_jacSite(m, s, self._jp, self._jr, self.site)
+            J = np.vstack([self._jp[:, self.arm_dadr], self._jr[:, self.arm_dadr]])
+            e = np.concatenate([ep, er])
+            dq = J.T @ np.linalg.solve(J @ J.T + IK_DAMPING * np.eye(6), e)
+            biggest = np.abs(dq).max()
+            if biggest > IK_MAX_STEP:
+                dq *= IK_MAX_STEP / biggest
+            q = q + dq
+            q = np.where(self.ctrl_limited, np.clip(q, self.ctrl_low, self.ctrl_high), q)
+        return q, err
+
+    # -- episode --------------------------------------------------------------------------
+
+    def initialize_episode(self, rng, perturb):
+        """New random initial state of a random layout's scene. Returns the episode record:
+        row 0 [layout, 0, 0], rows 1-2 the food start positions, rows 3-4 their lift origins.
+        The layout is the one of `self.episode_task` (set by `KitchenEnvironment.reset`), or
+        random without a task; it is drawn either way, so the random stream does not depend on
+        the task. `perturb` is accepted and ignored: the kitchen's novelty is task-level (see
+        `unseen`)."""
+        del perturb
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        layout = LAYOUTS[int(rng.integers(len(LAYOUTS)))]
+        if self.episode_task is not None:
+            layout = parse_task(self.episode_task)[2]
+        episode = np.zeros((5, 3))
+        episode[0, 0] = layout
+        for i, xy in enumerate(START_XY[layout]):
+            p = np.array(xy) + rng.uniform(-POS_NOISE, POS_NOISE, size=2)
+            yaw = rng.uniform(-YAW_NOISE, YAW_NOISE)
+            episode[1 + i] = (p[0], p[1], FOOD_HALF[i])
+            adr = self.food_qadr[i]
+            d.qpos[adr:adr + 3] = episode[1 + i]
+            d.qpos[adr + 3:adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+        episode[3:5] = episode[1:3]
+        eef = np.array(EEF_START) + rng.uniform(-1, 1, size=3) * EEF_START_NOISE
+        q, _ = self.ik(self.home, eef, iters=30)
+        d.qpos[self.arm_qadr] = q
+        d.ctrl[self.arm_act] = q
+        d.qpos[self.finger_qadr] = FINGER_OPEN
+        d.ctrl[self.finger_act] = -FINGER_SPEED
+        mujoco.mj_forward(m, d)
+        return episode
+
+    def apply_action(self, action):
+        d = self.data
+        q_cmd = d.ctrl[self.arm_act]
+        measured = d.site_xpos[self.site]
+        target = self.fk(q_cmd) + np.clip(action[:3], -MAX_DELTA, MAX_DELTA)
+        target = np.clip(target, measured - ANTI_WINDUP, measured + ANTI_WINDUP)
+        target = np.clip(target, self.ws_low, self.ws_high)
+        q, _ = self.ik(q_cmd, target)
+        # An unreachable target makes the damped solve trade position for orientation; never
+        # let that carry the hand out of the workspace.
+        p = self.fk(q)
+        if (np.all(p >= self.ws_low - WORKSPACE_SLACK)
+                and np.all(p <= self.ws_high + WORKSPACE_SLACK)):
+            d.ctrl[self.arm_act] = q
+        d.ctrl[self.finger_act] = FINGER_SPEED if action[3] > 0.0 else -FINGER_SPEED
+
+    # -- measurements ---------------------------------------------------------------------
+
+    def features(self):
+        m, d = self.model, self.data
+        touch = np.zeros((2, 3), dtype=bool)
+        ncon = d.ncon
+        if ncon:
+            geom = d.contact.geom[:ncon]
+            for a, b in ((0, 1), (1, 0)):
+                finger = self.geom_finger[geom[:, a]]
+                food = self.geom_food[geom[:, b]]
+                hit = (finger >= 0) & (food >= 0)
+                touch[food[hit], finger[hit]] = True
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, self.site, self._vel, 0)
+        fingers = d.qpos[self.finger_qadr]
+        return Features(
+            eef=d.site_xpos[self.site].copy(),
+            eef_vel=self._vel[3:].copy(),
+            eef_target=self.fk(d.ctrl[self.arm_act]),
+            opening=float(np.clip(1.0 - (fingers.mean() - FINGER_OPEN)
+                                  / (FINGER_CLOSED - FINGER_OPEN), 0.0, 1.0)),
+            closed_cmd=bool(d.ctrl[self.finger_act[0]] > 0.0),
+            pos=d.qpos[self.food_pos_idx].reshape(2, 3).copy(),
+            quat=d.qpos[self.food_quat_idx].reshape(2, 4).copy(),
+            speed=np.linalg.norm(d.qvel[self.food_vel_idx].reshape(2, 3), axis=1),
+            touch=touch,
+        )
+
+    def observation(self, f):
+        quat = f.quat * np.where(f.quat[:, :1] < 0.0, -1.0, 1.0)
+        return np.concatenate([f.eef, f.eef_vel, [f.opening],
+                               f.pos[0], quat[0], f.pos[1], quat[1]])
+
+    # -- labels ---------------------------------------------------------------------------
+
+    def _commitment(self, f, food, episode, in_dest):
+        if in_dest is not None:
+            return in_dest
+        p = f.pos[food]
+        over = over_destination(p)
+        if over is not None:
+            return over
+        if not f.held(food):
+            return None
+        origin = episode[3 + food, :2]
+        if (p[2] - FOOD_HALF[food] < LIFTED
+                or np.hypot(*(p[:2] - origin)) < COMMIT_DIST):
+            return None
+        progress = (np.hypot(*(DEST_XY - origin).T)
+                    - np.hypot(*(DEST_XY - p[:2]).T))
+        return DESTINATIONS[int(np.argmax(progress))]
+
+    def labels(self, f, episode):
+        """The state's `Labels`; updates the lift origins in `episode` (a function of the
+        state, so recomputing it is harmless)."""
+        layout = int(round(episode[0, 0]))
+        in_dest = [in_destination(f, i) for i in range(2)]
+        for i in range(2):
+            p = f.pos[i]
+            if p[2] - FOOD_HALF[i] < LIFTED and over_destination(p) is None:
+                episode[3 + i, :2] = p[:2]
+        commit = [self._commitment(f, i, episode, in_dest[i]) for i in range(2)]
+
+        meat_placed = in_dest[0] is not None and not f.held(0)
+        near_meat = (np.hypot(*(f.eef[:2] - f.pos[0, :2])) < RELEASE_ZONE_XY
+                     and f.eef[2] - f.pos[0, 2] < RELEASE_ZONE_Z)
+        active = 1 if meat_placed and not (near_meat or f.touch[0].any()) else 0
+        name = FOODS[active]
+        p = f.pos[active]
+        decision = False
+        if f.held(active):
+            over = over_destination(p)
+            height = p[2] - FOOD_HALF[active] - surface(over)
+            if over is not None:
+                skill = "place"
+            elif height < LIFTED:
+                skill = "grasp"
+            elif np.hypot(*(p[:2] - episode[3 + active, :2])) < NEAR_START:
+                skill = "lift"
+                key = (layout, None) if active == 0 else (layout, in_dest[0])
+                decision = len(BRANCHES.get(key, ())) >= 2
+            else:
+                skill = "carry"
+        elif in_dest[active] is not None:
+            skill = "release"
+        elif (f.closed_cmd and np.hypot(*(f.eef[:2] - p[:2])) < 0.03
+              and abs(f.eef[2] - p[2]) < 0.03):
+            skill = "grasp"
+        else:
+            skill = "reach"
+
+        unseen = (commit[active] is not None
+                  and (layout, active, commit[active]) not in SEEN_SKILLS)
+        consistent = tuple(
+            t for t in TASKS
+            if parse_task(t)[2] == layout
+            and (commit[0] is None or parse_task(t)[0] == commit[0])
+            and (commit[1] is None or parse_task(t)[1] == commit[1]))
+
+        achieved = None
+        if (in_dest[0] is not None and in_dest[1] is not None and not f.touch.any()
+                and f.opening > OPEN_FOR_SUCCESS and np.all(f.speed < RESTING_SPEED)):
+            achieved = f"meat_{in_dest[0]}_veg_{in_dest[1]}_{layout}"
+        failed = bool(np.any(f.pos[:, 2] < -0.05) or np.any(np.abs(f.pos[:, :2]) > OFF_TABLE))
+        return Labels(f"{skill}_{name}", decision, achieved, failed, consistent, bool(unseen))
+
+
+class KitchenEnvironment(Environment):
+    """The generic Environment, except that a reset with a task lays out that task's layout
+    (the generic reset does not pass the task to the scene)."""
+
+    def reset(self, seed=None, task=None, perturb=False):
+        if task is not None and task not in self.tasks:
+            raise ValueError(f"unknown task {task!r}")
+        self.task.episode_task = task
+        return super().reset(seed=seed, task=task, perturb=perturb)
