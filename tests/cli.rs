@@ -96,14 +96,15 @@ fn an_unknown_task_is_named() {
 }
 
 #[test]
-fn train_reuses_unchanged_checkpoints_and_calibrate_writes_thresholds_and_plots() {
+fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_collect_records_a_session() {
     let dir = tempfile::tempdir().unwrap();
     // Tiny budgets: this checks the stages' plumbing; model quality is tested in pato-core.
     let config = dir.path().join("tiny.toml");
     let tiny = "name = \"tiny\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
         [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
         [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
-        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\n";
+        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
+        [fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\n";
     std::fs::write(&config, tiny).unwrap();
     let c = config.to_str().unwrap();
     assert!(pato_train(&["generate", c]).status.success());
@@ -127,5 +128,21 @@ fn train_reuses_unchanged_checkpoints_and_calibrate_writes_thresholds_and_plots(
     let thresholds = std::fs::read_to_string(dir.path().join("run/thresholds.toml")).unwrap();
     assert!(thresholds.contains("gamma") && thresholds.contains("omega"), "{thresholds}");
     let plots = std::fs::read_dir(dir.path().join("reports/calibration")).unwrap().count();
-    assert_eq!(plots, 3, "one plot per trajectory (2 held-out, 1 perturbed)");
+    assert_eq!(plots, 4, "one plot per trajectory (2 held-out, 1 perturbed, 1 rollout)");
+
+    // One short session: the dataset, the event log and the metrics land in one folder.
+    let out = pato_train(&["collect", c, "--method", "pato", "--robots", "2", "--minutes", "0.5"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let session = dir.path().join("collected/pato-r2-m0.5-s0");
+    assert!(text(&out).contains("demonstrations") && text(&out).contains(session.file_name().unwrap().to_str().unwrap()), "{}", text(&out));
+    assert!(session.join("dataset/meta/info.json").exists() && session.join("events.parquet").exists());
+    let metrics: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(session.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics["robots"], 2);
+    assert!((metrics["session_seconds"].as_f64().unwrap() - 30.0).abs() < 1e-6, "{metrics}");
+    let log = text(&pato_train(&["events", session.to_str().unwrap()]));
+    assert_eq!(log.matches("episode_start").count() >= 2, true, "{log}");
+
+    let out = pato_train(&["collect", c, "--method", "pato_fast"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("pato_fast") && text(&out).contains("thriftydagger"), "{}", text(&out));
 }

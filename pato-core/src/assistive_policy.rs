@@ -55,6 +55,8 @@ pub struct AssistivePolicy {
     pub skills: SkillEnsemble,
     pub members: usize,
     pub skill_horizon: usize,
+    /// Plan steps the policy uncertainty averages over.
+    pub disagreement_steps: usize,
     /// Where the end-effector position sits in the observation.
     pub eef_start: usize,
     /// The policy's own random stream for prior samples, so that results are reproducible for
@@ -84,6 +86,7 @@ impl AssistivePolicy {
             device: device.clone(),
             members: config.model.ensemble_size,
             skill_horizon: config.model.skill_horizon,
+            disagreement_steps: config.gate.disagreement_steps,
             spec,
             norm,
             cvae,
@@ -149,7 +152,17 @@ impl AssistivePolicy {
     /// Every member's plan for each of R robots, toward their normalised subgoals `[R, state]`,
     /// in one batched forward pass.
     pub fn member_plans_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>) -> Vec<MemberPlans> {
-        let plan = self.skills.forward(self.states(observations).unsqueeze_dim(0), subgoals.unsqueeze_dim(0));
+        self.plans_batch(observations, subgoals, self.skill_horizon)
+    }
+
+    /// Every member's next action only, toward the subgoals `[R, state]` (closed-loop execution:
+    /// one LSTM step instead of L).
+    pub fn next_actions_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>) -> Vec<MemberPlans> {
+        self.plans_batch(observations, subgoals, 1)
+    }
+
+    fn plans_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>, steps: usize) -> Vec<MemberPlans> {
+        let plan = self.skills.forward_steps(self.states(observations).unsqueeze_dim(0), subgoals.unsqueeze_dim(0), steps);
         let [k, r, l, c] = plan.continuous.dims();
         let raw: Vec<f32> = plan.continuous.into_data().try_into_vec::<f32>().expect("f32 tensor");
         let close: Vec<f32> = softmax(plan.gripper_logits, 3).narrow(3, 1, 1).into_data().try_into_vec::<f32>().expect("f32 tensor");

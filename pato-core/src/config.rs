@@ -40,6 +40,15 @@ pub struct ExperimentConfig {
     /// The uncertainty gate: when signals are computed, thresholds, calibration.
     #[serde(default)]
     pub gate: GateConfig,
+    /// Assisted collection sessions: fleet size, length, method.
+    #[serde(default)]
+    pub fleet: FleetConfig,
+    /// The simulated operator's constants.
+    #[serde(default)]
+    pub operator: OperatorConfig,
+    /// The ThriftyDAgger++ baseline's own settings.
+    #[serde(default)]
+    pub thriftydagger: ThriftyConfig,
     /// Where reports (calibration plots, tables) go; default `../reports/<name>`.
     #[serde(default)]
     pub reports_dir: Option<PathBuf>,
@@ -197,6 +206,8 @@ pub struct GateConfig {
     pub subgoal_samples: usize,
     /// When the signals are computed: "every_skill" (a new subgoal every L steps, the paper) or "every_step".
     pub schedule: crate::assist::SignalSchedule,
+    /// Plan steps the policy uncertainty averages the members' disagreement over (1..=L).
+    pub disagreement_steps: usize,
     /// gamma (policy uncertainty, (m/step)^2): when set, it wins over the calibrated value.
     pub gamma: Option<f32>,
     /// omega (task uncertainty, m^2): when set, it wins over the calibrated value.
@@ -208,6 +219,10 @@ pub struct GateConfig {
     pub held_out_episodes: usize,
     /// Expert episodes with the objects moved off the training distribution (all steps unseen).
     pub perturbed_episodes: usize,
+    /// Autonomous episodes of the policy itself (closed loop, never asking) from D_pre's start
+    /// states: the states the gate will meet. Their decision points calibrate omega with the
+    /// held-out ones; the steps of the successful ones are should-not-ask steps for gamma.
+    pub rollout_episodes: usize,
     pub seed: u64,
 }
 
@@ -216,14 +231,181 @@ impl Default for GateConfig {
         Self {
             subgoal_samples: 1024,
             schedule: crate::assist::SignalSchedule::EverySkill,
+            disagreement_steps: 1,
             gamma: None,
             omega: None,
             rule: ThresholdRule::MaxMargin,
             target_rate: 0.1,
             held_out_episodes: 6,
             perturbed_episodes: 4,
+            rollout_episodes: 6,
             seed: 0,
         }
+    }
+}
+
+/// The assisted-collection methods, one agent type each; the names are shared by the config,
+/// the command line and the code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The operator teleoperates everything; a robot nobody drives stands still.
+    Unassisted,
+    /// Hierarchical policy + the calibrated gate + human override.
+    Pato,
+    /// ThriftyDAgger++: the hierarchical policy, asking on novelty or risk (no task uncertainty).
+    Thriftydagger,
+    /// PATO without hierarchy: the flat-policy ensemble and its two signals.
+    PatoFlat,
+    /// PATO without uncertainty: the hierarchical policy that never asks.
+    PatoNoUncertainty,
+}
+
+impl Method {
+    pub const ALL: [Method; 5] = [Method::Unassisted, Method::Pato, Method::Thriftydagger, Method::PatoFlat, Method::PatoNoUncertainty];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::Unassisted => "unassisted",
+            Method::Pato => "pato",
+            Method::Thriftydagger => "thriftydagger",
+            Method::PatoFlat => "pato_flat",
+            Method::PatoNoUncertainty => "pato_no_uncertainty",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| format!("unknown method `{s}` (one of: {})", Method::ALL.map(Method::as_str).join(", ")))
+    }
+}
+
+/// One assisted-collection session (`pato-train collect`); the command line can override the
+/// method, fleet size, length and seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FleetConfig {
+    pub method: Method,
+    /// Robots, each with its own simulator worker and agent, all served by one operator.
+    pub robots: usize,
+    /// Session length in simulated minutes.
+    pub minutes: f64,
+    pub seed: u64,
+    /// Simulated seconds to reset a robot's scene after an episode ends.
+    pub reset_seconds: f64,
+    /// The operator's intended tasks; a robot's episodes cycle through them.
+    pub intended_tasks: Vec<String>,
+    /// Share of episodes reset with the objects moved off the training distribution.
+    pub perturbed_fraction: f64,
+    /// An episode also ends after this many simulated seconds, waiting included; by default
+    /// only the environment's step limit applies (a waiting robot holds still, its steps do not
+    /// run out).
+    pub episode_seconds: Option<f64>,
+    /// Autonomous episodes of the hierarchical policy that give the Q-function its failures
+    /// before ThriftyDAgger++ runs.
+    pub q_rollouts: usize,
+    /// Where sessions are written; default `../collected/<name>`.
+    pub output_dir: Option<PathBuf>,
+}
+
+impl Default for FleetConfig {
+    fn default() -> Self {
+        Self {
+            method: Method::Pato,
+            robots: 1,
+            minutes: 4.0,
+            seed: 0,
+            reset_seconds: 1.0,
+            intended_tasks: vec![],
+            perturbed_fraction: 0.0,
+            episode_seconds: None,
+            q_rollouts: 20,
+            output_dir: None,
+        }
+    }
+}
+
+/// Which waiting robot the operator serves first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AttendRule {
+    /// The oldest open request first (first come, first served).
+    #[default]
+    OldestRequest,
+    /// The newest request first (the notification just seen).
+    NewestRequest,
+}
+
+/// The simulated operator. Times are simulated seconds; reaction and side-task times are
+/// log-normal with the given median and log-space spread.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorConfig {
+    /// Median time from a request to the operator starting to respond.
+    pub reaction_seconds: f64,
+    pub reaction_spread: f64,
+    /// Extra time to move to another robot's console.
+    pub switch_seconds: f64,
+    /// Std of the operator's action noise, as a fraction of the action bound.
+    pub teleop_noise: f32,
+    /// The operator's commanded motion as a fraction of the scripted expert's.
+    pub teleop_speed: f32,
+    /// The operator hands back after this many steps past the decision point or unseen part.
+    pub handback_steps: usize,
+    /// After handing back, the operator watches that robot this long before a side task.
+    pub watch_seconds: f64,
+    /// Time for a watching operator to notice a robot pursuing the wrong subtask.
+    pub detection_seconds: f64,
+    /// Median duration of one side task (the paper's odd-character game).
+    pub side_task_seconds: f64,
+    pub side_task_spread: f64,
+    pub attend: AttendRule,
+}
+
+impl Default for OperatorConfig {
+    fn default() -> Self {
+        Self {
+            reaction_seconds: 1.0,
+            reaction_spread: 0.3,
+            switch_seconds: 1.0,
+            teleop_noise: 0.2,
+            teleop_speed: 0.7,
+            handback_steps: 5,
+            watch_seconds: 2.0,
+            detection_seconds: 1.0,
+            side_task_seconds: 6.0,
+            side_task_spread: 0.3,
+            attend: AttendRule::OldestRequest,
+        }
+    }
+}
+
+/// ThriftyDAgger++ (the paper's baseline): asks on novelty (ensemble disagreement) or risk
+/// (1 - Q(s, a)); both thresholds are the quantiles at which the held-out D_pre states would
+/// ask at `target_rate`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ThriftyConfig {
+    pub target_rate: f64,
+    /// Control goes back to the robot when the operator's and robot's motions differ by less
+    /// than this (squared distance, (m/step)^2) and the risk is below its threshold.
+    pub handback_distance: f32,
+}
+
+impl Default for ThriftyConfig {
+    fn default() -> Self {
+        Self { target_rate: 0.1, handback_distance: 1e-4 }
     }
 }
 
@@ -339,6 +521,9 @@ impl ExperimentConfig {
         if !(0.0..0.9).contains(&self.train.validation_fraction) {
             return Err(self.invalid("train.validation_fraction", "must be in [0, 0.9)"));
         }
+        if self.gate.disagreement_steps == 0 || self.gate.disagreement_steps > self.model.skill_horizon {
+            return Err(self.invalid("gate.disagreement_steps", format!("must lie in 1..={} (the skill horizon)", self.model.skill_horizon)));
+        }
         if self.gate.subgoal_samples < 2 {
             return Err(self.invalid("gate.subgoal_samples", "must be at least 2 (a variance needs two samples)"));
         }
@@ -351,6 +536,41 @@ impl ExperimentConfig {
             {
                 return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
             }
+        }
+        let f = &self.fleet;
+        if f.robots == 0 {
+            return Err(self.invalid("fleet.robots", "must be at least 1"));
+        }
+        for (key, v) in [("fleet.minutes", f.minutes), ("fleet.reset_seconds", f.reset_seconds)] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
+            }
+        }
+        if !(0.0..=1.0).contains(&f.perturbed_fraction) {
+            return Err(self.invalid("fleet.perturbed_fraction", "must lie in [0, 1]"));
+        }
+        let o = &self.operator;
+        for (key, v) in [
+            ("operator.reaction_seconds", o.reaction_seconds),
+            ("operator.reaction_spread", o.reaction_spread),
+            ("operator.switch_seconds", o.switch_seconds),
+            ("operator.watch_seconds", o.watch_seconds),
+            ("operator.detection_seconds", o.detection_seconds),
+            ("operator.side_task_seconds", o.side_task_seconds),
+            ("operator.side_task_spread", o.side_task_spread),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
+            }
+        }
+        if !(o.teleop_speed > 0.0 && o.teleop_speed <= 1.0) {
+            return Err(self.invalid("operator.teleop_speed", "must lie in (0, 1]"));
+        }
+        if !(o.teleop_noise.is_finite() && o.teleop_noise >= 0.0) {
+            return Err(self.invalid("operator.teleop_noise", "must be a finite number >= 0"));
+        }
+        if !(self.thriftydagger.target_rate > 0.0 && self.thriftydagger.target_rate < 1.0) {
+            return Err(self.invalid("thriftydagger.target_rate", "must lie strictly between 0 and 1"));
         }
         if !(0.0..=1.0).contains(&self.model.q.discount) || !(0.0..=1.0).contains(&self.model.q.polyak) {
             return Err(self.invalid("model.q", "discount and polyak must lie in [0, 1]"));
@@ -378,8 +598,29 @@ impl ExperimentConfig {
         }
     }
 
+    /// Where collection sessions are written.
+    pub fn collected_dir(&self) -> PathBuf {
+        match &self.fleet.output_dir {
+            Some(p) => self.resolve(p),
+            None => self.resolve(&Path::new("..").join("collected").join(&self.name)),
+        }
+    }
+
+    /// The operator's intended tasks: `fleet.intended_tasks`, else the dataset's first task.
+    pub fn intended_tasks(&self) -> Vec<String> {
+        if self.fleet.intended_tasks.is_empty() { vec![self.dataset.tasks[0].clone()] } else { self.fleet.intended_tasks.clone() }
+    }
+
     /// Checks the config's task names against what the environment offers.
     pub fn check_tasks(&self, available: &[String]) -> Result<(), ConfigError> {
+        for task in &self.fleet.intended_tasks {
+            if !available.contains(task) {
+                return Err(self.invalid(
+                    "fleet.intended_tasks",
+                    format!("names `{task}`, which environment `{}` does not have (it has: {})", self.env.name, available.join(", ")),
+                ));
+            }
+        }
         for task in &self.dataset.tasks {
             if !available.contains(task) {
                 return Err(self.invalid(

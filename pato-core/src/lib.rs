@@ -1,10 +1,12 @@
 //! PATO: the assistive policy, its uncertainty gate, and the data and fleet machinery around it.
 
+pub mod agent;
 pub mod assist;
 pub mod assistive_policy;
 mod atomic;
 pub mod config;
 pub mod data;
+pub mod fleet;
 pub mod model;
 pub mod progress;
 pub mod report;

@@ -33,6 +33,7 @@ fn episode(task: &str, n: usize, offset: f32) -> Episode {
             intervention: i % 3 == 0,
             task_uncertainty: if i % 2 == 0 { Some(0.25 + i as f32) } else { None },
             policy_uncertainty: Some(1e-6 * i as f32),
+            gate_reason: (i % 3 == 0).then(|| "uncertain_task".to_string()),
             done: i == n - 1,
             success: i == n - 1 && task == "left",
         })

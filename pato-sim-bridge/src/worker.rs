@@ -52,6 +52,9 @@ pub struct Worker {
     timeout: Duration,
     /// Set once the worker has failed; every later call reports the same cause.
     failed: Option<String>,
+    /// A request sent with `send_step` whose answer `receive` has not read yet:
+    /// (kind, whether it asked for the expert's action).
+    pending: Option<(&'static str, bool)>,
 }
 
 impl Worker {
@@ -101,6 +104,7 @@ impl Worker {
             spec: placeholder_spec(),
             timeout: options.startup_timeout,
             failed: None,
+            pending: None,
         };
         worker.stdin = worker.child.stdin.take();
         match worker.request(&Request::Hello { protocol: PROTOCOL_VERSION })? {
@@ -132,6 +136,35 @@ impl Worker {
     /// Sends one request and waits for its answer. An `error` answer becomes `Refused`; the
     /// worker stays usable. Any other failure marks the worker dead.
     pub fn request(&mut self, request: &Request<'_>) -> Result<Response, BridgeError> {
+        self.send(request)?;
+        self.receive_response(request.kind())
+    }
+
+    /// Sends a `step` without waiting, so that several workers simulate at once; `receive`
+    /// reads its answer. One request may be in flight per worker.
+    pub fn send_step(&mut self, action: &[f32], expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError> {
+        self.check_action(action)?;
+        self.send(&Request::Step { action, expert })?;
+        self.pending = Some(("step", expert.is_some()));
+        Ok(())
+    }
+
+    /// Sends a `reset` without waiting (see `send_step`).
+    pub fn send_reset(&mut self, seed: Option<u64>, task: Option<&str>, perturb: bool, expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError> {
+        self.send(&Request::Reset { seed, task, perturb, expert })?;
+        self.pending = Some(("reset", expert.is_some()));
+        Ok(())
+    }
+
+    /// The transition answering the request sent last with `send_step` or `send_reset`.
+    pub fn receive(&mut self) -> Result<Transition, BridgeError> {
+        let (kind, expert) = self.pending.take().expect("receive follows send_step or send_reset");
+        let response = self.receive_response(kind)?;
+        self.transition(kind, response, expert)
+    }
+
+    fn send(&mut self, request: &Request<'_>) -> Result<(), BridgeError> {
+        assert!(self.pending.is_none(), "a request is already in flight on this worker");
         let kind = request.kind();
         if let Some(cause) = &self.failed {
             return Err(BridgeError::WorkerExited {
@@ -150,6 +183,10 @@ impl Worker {
         if written.is_err() {
             return Err(self.exited(kind));
         }
+        Ok(())
+    }
+
+    fn receive_response(&mut self, kind: &'static str) -> Result<Response, BridgeError> {
         let answer = match self.lines.read_line(self.timeout) {
             Ok(ReadOutcome::Line(answer)) => answer,
             Ok(ReadOutcome::Eof) => return Err(self.exited(kind)),

@@ -34,12 +34,27 @@ pub enum Bench {
         #[arg(long, default_value_t = 30)]
         reps: usize,
     },
+    /// Simulated minutes per wall-clock second of collection sessions with one operator, for
+    /// several fleet sizes, against real time and against the one-robot cost per robot.
+    Fleet {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value = "pato")]
+        method: pato_core::config::Method,
+        /// Fleet sizes, comma-separated.
+        #[arg(long, default_value = "1,4,16,64", value_delimiter = ',')]
+        robots: Vec<usize>,
+        /// Simulated minutes per session.
+        #[arg(long, default_value_t = 4.0)]
+        minutes: f64,
+    },
 }
 
 pub fn run(which: Bench) -> Result<()> {
     match which {
         Bench::Bridge { env, steps } => bridge(&env, steps),
         Bench::Gate { config, reps } => gate_bench(&config, reps),
+        Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),
         Bench::Train { backend, reps } => {
             let backends: Vec<Backend> = match backend.as_str() {
                 "flex" => vec![Backend::Flex],
@@ -237,5 +252,35 @@ fn gate_bench(config_path: &std::path::Path, reps: usize) -> Result<()> {
         );
     }
     println!("  goal: <= 1.5 ms for one robot; cost per robot falling as the batch grows");
+    Ok(())
+}
+
+fn fleet_bench(config_path: &std::path::Path, method: pato_core::config::Method, fleet_sizes: &[usize], minutes: f64) -> Result<()> {
+    let mut config = crate::stages::load(config_path)?;
+    let device = crate::stages::device(config.train.backend);
+    config.fleet.method = method;
+    config.fleet.minutes = minutes;
+    println!("bench fleet ({}, {method}, {minutes} simulated min per session, one operator)", config.name);
+    let mut single = None;
+    for &robots in fleet_sizes {
+        config.fleet.robots = robots;
+        let mut workers = pato_sim_bridge::spawn_fleet(&config.env.name, config.fleet.seed, robots)?;
+        let (mut agent, _) = pato_core::agent::build(method, &config, &mut workers[0], &device).context("the fleet bench needs a trained and calibrated run")?;
+        let spec = workers[0].spec().clone();
+        let mut operator = pato_core::fleet::SimulatedOperator::new(config.operator.clone(), pato_core::train::continuous_actions(&spec), config.fleet.seed);
+        let start = Instant::now();
+        let outcome = pato_core::fleet::run_session(&config, workers, agent.as_mut(), &mut operator, |_| Ok(()), |_| {})?;
+        let wall = start.elapsed().as_secs_f64();
+        let speed = outcome.seconds / wall;
+        let per_robot_step = wall / (outcome.seconds * spec.control_hz * robots as f64);
+        let reference = *single.get_or_insert(per_robot_step);
+        println!(
+            "  {robots:>3} robots: {wall:>7.1} s wall, {:>6.2} simulated min per s ({speed:>6.1}x real time), {:>6.3} ms per robot-step ({:.2}x the one-robot cost)",
+            outcome.seconds / 60.0 / wall,
+            per_robot_step * 1e3,
+            per_robot_step / reference
+        );
+    }
+    println!("  goal: a 4-minute, 4-robot session at least 20x faster than real time; cost per robot roughly constant");
     Ok(())
 }

@@ -37,6 +37,28 @@ enum Command {
     },
     /// Compute both uncertainty signals along labelled trajectories, choose gamma and omega, plot them.
     Calibrate { config: PathBuf },
+    /// Run one assisted-collection session with the simulated operator and write its dataset,
+    /// event log and metrics.
+    Collect {
+        config: PathBuf,
+        /// unassisted, pato, thriftydagger, pato_flat or pato_no_uncertainty (default: the config's).
+        #[arg(long)]
+        method: Option<pato_core::config::Method>,
+        /// Robots served by the one operator (default: the config's).
+        #[arg(long)]
+        robots: Option<usize>,
+        /// Session length in simulated minutes (default: the config's).
+        #[arg(long)]
+        minutes: Option<f64>,
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+    /// Print a session's event log (`events.parquet` in a collect folder), optionally one robot's.
+    Events {
+        dir: PathBuf,
+        #[arg(long)]
+        robot: Option<usize>,
+    },
     /// Benchmarks that print rates and ratios against a reference measured in the same run.
     Bench {
         #[command(subcommand)]
@@ -50,6 +72,8 @@ fn main() -> Result<()> {
         (Some(Command::Generate { config, force }), _) => stages::generate(&config, force).map(|_| ()),
         (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
         (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
+        (Some(Command::Collect { config, method, robots, minutes, seed }), _) => stages::collect(&config, stages::SessionOverrides { method, robots, minutes, seed }).map(|_| ()),
+        (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),
         (Some(Command::Bench { which }), _) => bench::run(which),
         (None, Some(config)) => stages::run_all(&config),
         (None, None) => unreachable!("clap requires a config or a subcommand"),

@@ -49,7 +49,7 @@ pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
 pub fn calibrate(config_path: &Path) -> Result<()> {
     let config = load(config_path)?;
     let device = device(config.train.backend);
-    let policy = pato_core::AssistivePolicy::load(&config, &device).with_context(|| format!("loading the trained policy from {}", config.run_dir().display()))?;
+    let policy = std::sync::Arc::new(pato_core::AssistivePolicy::load(&config, &device).with_context(|| format!("loading the trained policy from {}", config.run_dir().display()))?);
     let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let (th, trajectories, plots) = pato_core::assist::calibrate(&config, &policy, &mut env).context("calibrating the gate")?;
     println!("calibrate: {} trajectories ({} rule)", trajectories.len(), match th.rule {
@@ -61,6 +61,58 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
     println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&pato_core::train::RunFolder::new(config.run_dir())).display());
     if let Some(dir) = plots.first().and_then(|p| p.parent()) {
         println!("  {} plots -> {}", plots.len(), dir.display());
+    }
+    Ok(())
+}
+
+/// Command-line values that win over the config's `[fleet]` section.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SessionOverrides {
+    pub method: Option<pato_core::config::Method>,
+    pub robots: Option<usize>,
+    pub minutes: Option<f64>,
+    pub seed: Option<u64>,
+}
+
+pub fn collect(config_path: &Path, o: SessionOverrides) -> Result<pato_core::fleet::CollectReport> {
+    let mut config = load(config_path)?;
+    let f = &mut config.fleet;
+    f.method = o.method.unwrap_or(f.method);
+    f.robots = o.robots.unwrap_or(f.robots);
+    f.minutes = o.minutes.unwrap_or(f.minutes);
+    f.seed = o.seed.unwrap_or(f.seed);
+    if f.robots == 0 {
+        anyhow::bail!("--robots must be at least 1");
+    }
+    if !(f.minutes.is_finite() && f.minutes > 0.0) {
+        anyhow::bail!("--minutes must be a positive number, got {}", f.minutes);
+    }
+    let device = device(config.train.backend);
+    let (method, robots, minutes) = (f.method, f.robots, f.minutes);
+    let report = pato_core::fleet::collect(&config, &device).with_context(|| format!("collecting with `{method}`, {robots} robot(s), {minutes} min"))?;
+    let i = &report.info;
+    println!("collect: {} with {} robot(s), {} simulated min in {:.1} s wall ({:.0}x real time) -> {}", i.method, i.robots, i.minutes, i.wall_seconds, i.speed, report.dir.display());
+    println!("  agent: {}", i.agent);
+    println!("{}", report.metrics);
+    Ok(report)
+}
+
+pub fn events(dir: &Path, robot: Option<usize>) -> Result<()> {
+    let path = if dir.is_dir() { dir.join("events.parquet") } else { dir.to_path_buf() };
+    let log = pato_core::fleet::EventLog::read(&path)?;
+    let show = |v: Option<usize>| v.map_or("-".to_string(), |v| v.to_string());
+    println!("{:>8} {:>5} {:>7} {:>5}  {:<15} {:<15} detail", "time [s]", "robot", "episode", "step", "event", "reason");
+    for e in log.events.iter().filter(|e| robot.is_none() || e.robot == robot) {
+        println!(
+            "{:>8.1} {:>5} {:>7} {:>5}  {:<15} {:<15} {}",
+            e.time,
+            show(e.robot),
+            show(e.episode),
+            show(e.step),
+            e.kind.as_str(),
+            e.reason.as_deref().unwrap_or("-"),
+            e.detail.as_deref().unwrap_or("")
+        );
     }
     Ok(())
 }

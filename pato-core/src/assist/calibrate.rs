@@ -2,9 +2,12 @@
 //! them, and one plot per trajectory in the style of the paper's qualitative figure.
 //!
 //! Trajectories: held-out D_pre episodes (the validation split; their decision points are where
-//! task uncertainty must ask) and expert episodes with the objects moved off the training
-//! distribution (every step unseen: policy uncertainty must ask there). Omega is calibrated on
-//! the held-out steps (decision point vs not), gamma on unseen vs held-out steps.
+//! task uncertainty must ask), expert episodes off the training distribution (the objects
+//! moved, and the tasks D_pre leaves out where there are any; their unseen steps are where
+//! policy uncertainty must ask), and autonomous rollouts
+//! of the policy itself from D_pre's start states (the states it actually visits; where it
+//! succeeds, it should not ask). Omega is calibrated on held-out and rollout steps (decision
+//! point vs not), gamma on unseen steps vs held-out steps and the steps of successful rollouts.
 
 use std::path::{Path, PathBuf};
 
@@ -12,6 +15,9 @@ use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
 use super::Gate;
+use std::sync::Arc;
+
+use crate::agent::{Agent, PatoNoUncertainty};
 use crate::assistive_policy::AssistivePolicy;
 use crate::bridge::{Env, ExpertQuery};
 use crate::config::{ExperimentConfig, ThresholdRule};
@@ -35,12 +41,16 @@ pub struct StepSignals {
 pub enum TrajectoryKind {
     HeldOut,
     Perturbed,
+    Rollout,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationTrajectory {
     pub name: String,
     pub kind: TrajectoryKind,
+    /// Whether the episode achieved a task (always for the expert's).
+    #[serde(default)]
+    pub success: bool,
     pub steps: Vec<StepSignals>,
 }
 
@@ -200,26 +210,61 @@ pub fn signals_along(policy: &AssistivePolicy, frames: &[(Vec<f32>, bool, bool)]
         .collect()
 }
 
+/// States of one calibration trajectory with their labels (observation, decision point, unseen).
+pub struct LabelledFrames {
+    pub name: String,
+    pub kind: TrajectoryKind,
+    pub success: bool,
+    pub frames: Vec<(Vec<f32>, bool, bool)>,
+}
+
+/// A policy that drives the calibration rollouts: the next action for a state (the first call
+/// of an episode comes with `restart`).
+pub type Actor<'a> = dyn FnMut(&[f32], bool) -> Vec<f32> + 'a;
+
 /// Collects the calibration trajectories (see the module docs).
-pub fn collect(config: &ExperimentConfig, policy: &AssistivePolicy, env: &mut dyn Env) -> Result<Vec<CalibrationTrajectory>, Error> {
-    let g = &config.gate;
+pub fn collect(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env) -> Result<Vec<CalibrationTrajectory>, Error> {
     // Seeded, so that calibration is deterministic for a fixed seed.
-    policy.reseed(g.seed);
+    policy.reseed(config.gate.seed);
+    let mut agent = PatoNoUncertainty::new(Arc::clone(policy));
+    let mut actor = |obs: &[f32], restart: bool| {
+        if restart {
+            agent.restart(0);
+        }
+        agent.decide(&[(0, obs)]).swap_remove(0).action.expect("never asks")
+    };
+    let trajectories = labelled_frames(config, env, &mut actor)?;
+    let bar = progress::bar(trajectories.len() as u64, "trajectories");
+    let out = trajectories
+        .into_iter()
+        .map(|t| {
+            let steps = signals_along(policy, &t.frames, config.gate.subgoal_samples);
+            bar.inc(1);
+            CalibrationTrajectory { name: t.name, kind: t.kind, success: t.success, steps }
+        })
+        .collect();
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+/// The held-out D_pre episodes, perturbed expert episodes and `actor`'s rollouts calibration
+/// runs on.
+pub fn labelled_frames(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<LabelledFrames>, Error> {
+    let g = &config.gate;
     let run = RunFolder::new(config.run_dir());
     let manifest = run.read_manifest()?;
     let dataset = Dataset::open(&config.dataset_dir())?;
     let episodes = dataset.load_episodes()?;
     let held_out: Vec<usize> = manifest.validation_episodes.iter().copied().take(g.held_out_episodes).collect();
-    let total = held_out.len() + g.perturbed_episodes;
-    let bar = progress::bar(total as u64, "trajectories");
-    let mut out = Vec::with_capacity(total);
+    let mut out = Vec::with_capacity(held_out.len() + g.perturbed_episodes);
     for &i in &held_out {
         let e = &episodes[i];
         let frames: Vec<_> = e.frames.iter().map(|f| (f.observation.clone(), f.decision_point, f.unseen)).collect();
-        out.push(CalibrationTrajectory { name: format!("held_out_{i:03}_{}", e.task), kind: TrajectoryKind::HeldOut, steps: signals_along(policy, &frames, g.subgoal_samples) });
-        bar.inc(1);
+        out.push(LabelledFrames { name: format!("held_out_{i:03}_{}", e.task), kind: TrajectoryKind::HeldOut, success: true, frames });
     }
-    let tasks = env.spec().tasks.clone();
+    // Off D_pre: perturbed scenes, and the tasks D_pre leaves out where there are such.
+    let left_out: Vec<String> = env.spec().tasks.iter().filter(|t| !config.dataset.tasks.contains(t)).cloned().collect();
+    let tasks = if left_out.is_empty() { env.spec().tasks.clone() } else { left_out };
     let noise = env.spec().default_expert_noise;
     let limit = env.spec().max_episode_steps;
     let mut rng = rand::rngs::StdRng::seed_from_u64(g.seed);
@@ -237,10 +282,24 @@ pub fn collect(config: &ExperimentConfig, policy: &AssistivePolicy, env: &mut dy
                 break;
             }
         }
-        out.push(CalibrationTrajectory { name: format!("perturbed_{j:02}_{task}"), kind: TrajectoryKind::Perturbed, steps: signals_along(policy, &frames, g.subgoal_samples) });
-        bar.inc(1);
+        out.push(LabelledFrames { name: format!("perturbed_{j:02}_{task}"), kind: TrajectoryKind::Perturbed, success: true, frames });
     }
-    bar.finish_and_clear();
+    for j in 0..g.rollout_episodes {
+        let seed = 600_000 + g.seed * 1000 + j as u64;
+        let mut t = env.reset_with(Some(seed), None, false, None)?;
+        let mut frames = vec![];
+        while frames.len() < limit {
+            frames.push((t.observation.clone(), t.decision_point, t.unseen));
+            let action = actor(&t.observation, frames.len() == 1);
+            t = env.step(&action)?;
+            if t.done || t.achieved.is_some() {
+                break;
+            }
+        }
+        let success = t.achieved.is_some();
+        let outcome = t.achieved.as_deref().unwrap_or("failed");
+        out.push(LabelledFrames { name: format!("rollout_{j:02}_{outcome}"), kind: TrajectoryKind::Rollout, success, frames });
+    }
     Ok(out)
 }
 
@@ -256,6 +315,13 @@ pub fn labelled_values(trajectories: &[CalibrationTrajectory]) -> ((Vec<f32>, Ve
                 }
                 TrajectoryKind::Perturbed if s.unseen => pol_pos.push(s.policy_uncertainty),
                 TrajectoryKind::Perturbed => {}
+                TrajectoryKind::Rollout => {
+                    if s.decision_point { task_pos.push(s.task_uncertainty) } else { task_neg.push(s.task_uncertainty) }
+                    // Where the policy succeeds on its own, asking only costs the operator.
+                    if t.success && !s.unseen {
+                        pol_neg.push(s.policy_uncertainty);
+                    }
+                }
             }
         }
     }
@@ -277,7 +343,7 @@ pub fn choose(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory])
 
 /// Runs calibration end to end: trajectories, thresholds (written to the run folder, with the
 /// trajectories as JSON), one plot per trajectory under `reports/<name>/calibration/`.
-pub fn calibrate(config: &ExperimentConfig, policy: &AssistivePolicy, env: &mut dyn Env) -> Result<(Thresholds, Vec<CalibrationTrajectory>, Vec<PathBuf>), Error> {
+pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env) -> Result<(Thresholds, Vec<CalibrationTrajectory>, Vec<PathBuf>), Error> {
     let trajectories = collect(config, policy, env)?;
     let thresholds = choose(config, &trajectories);
     let run = RunFolder::new(config.run_dir());
@@ -339,6 +405,7 @@ pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, 
     let kind = match t.kind {
         TrajectoryKind::HeldOut => "held-out D_pre episode",
         TrajectoryKind::Perturbed => "objects moved off the training distribution",
+        TrajectoryKind::Rollout => "the policy on its own",
     };
     let top = panel(
         &format!("{} ({kind}): task uncertainty", t.name),

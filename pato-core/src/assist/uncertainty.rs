@@ -5,7 +5,9 @@
 //!   continuations spread the subgoals out; one continuation keeps them together.
 //! - Policy uncertainty: the disagreement of the K skill policies on the chosen subgoal: the
 //!   variance across members of each continuous action (delta end-effector position, in
-//!   (m/step)^2), averaged over action dimensions and the L steps of the plan. The gripper is
+//!   (m/step)^2), averaged over action dimensions and the first `gate.disagreement_steps` steps
+//!   of the plan (default 1: the action about to be executed; the later, autoregressively
+//!   extrapolated steps disagree even on seen states and blur the signal). The gripper is
 //!   left out: its command is a class, and a variance of probabilities would not share the
 //!   continuous dimensions' units (its disagreement shows up in the positions that follow it).
 
@@ -24,18 +26,19 @@ pub fn position_spread(positions: &[[f32; 3]]) -> f32 {
     (total / 3.0) as f32
 }
 
-/// Ensemble disagreement of a set of member plans (see the module docs).
-pub fn plan_disagreement(plans: &MemberPlans) -> f32 {
+/// Ensemble disagreement of the first `steps` steps of a set of member plans (see the module docs).
+pub fn plan_disagreement(plans: &MemberPlans, steps: usize) -> f32 {
     let (k, l, c) = (plans.members, plans.horizon, plans.continuous_actions);
+    let steps = steps.clamp(1, l.max(1));
     let mut total = 0.0f64;
-    for t in 0..l {
+    for t in 0..steps {
         for j in 0..c {
             let v = |m: usize| plans.continuous[(m * l + t) * c + j] as f64;
             let mean = (0..k).map(v).sum::<f64>() / k as f64;
             total += (0..k).map(|m| (v(m) - mean).powi(2)).sum::<f64>() / k as f64;
         }
     }
-    (total / (l * c).max(1) as f64) as f32
+    (total / (steps * c).max(1) as f64) as f32
 }
 
 /// Both signals for one state, plus what the policy would execute.
@@ -79,7 +82,7 @@ impl AssistivePolicy {
                     .collect();
                 Signals {
                     task_uncertainty: position_spread(&positions),
-                    policy_uncertainty: plan_disagreement(&plans),
+                    policy_uncertainty: plan_disagreement(&plans, self.disagreement_steps),
                     subgoal: chosen.clone().narrow(0, robot, 1),
                     plans,
                 }
@@ -102,9 +105,13 @@ mod tests {
     #[test]
     fn disagreement_is_zero_when_members_agree() {
         let agree = MemberPlans { members: 2, horizon: 1, continuous_actions: 2, continuous: vec![0.1, 0.2, 0.1, 0.2], close_probability: vec![0.0, 1.0] };
-        assert_eq!(plan_disagreement(&agree), 0.0);
-        let differ = MemberPlans { continuous: vec![0.0, 0.0, 0.2, 0.0], ..agree };
+        assert_eq!(plan_disagreement(&agree, 1), 0.0);
+        let differ = MemberPlans { continuous: vec![0.0, 0.0, 0.2, 0.0], ..agree.clone() };
         // var of {0, 0.2} = 0.01 in one of two dimensions.
-        assert!((plan_disagreement(&differ) - 0.005).abs() < 1e-7);
+        assert!((plan_disagreement(&differ, 1) - 0.005).abs() < 1e-7);
+        // Two steps, members differ only in the second: counted only when asked for.
+        let later = MemberPlans { horizon: 2, continuous_actions: 1, continuous: vec![0.0, 0.0, 0.0, 0.2], close_probability: vec![0.0; 4], ..agree };
+        assert_eq!(plan_disagreement(&later, 1), 0.0);
+        assert!((plan_disagreement(&later, 2) - 0.005).abs() < 1e-7);
     }
 }

@@ -8,7 +8,7 @@
 //! ```
 //!
 //! PATO adds per-frame columns `intervention`, `subtask`, `decision_point`, `unseen`,
-//! `task_uncertainty` and `policy_uncertainty`. Writes are atomic per episode: each file is
+//! `task_uncertainty`, `policy_uncertainty` and `gate_reason`. Writes are atomic per episode: each file is
 //! written beside its final name and renamed, and the episode table is the commit record, so a
 //! crash loses at most the episode in flight.
 
@@ -126,6 +126,7 @@ fn new_info(spec: &EnvSpec) -> DatasetInfo {
         features.insert(name.into(), f("bool", 1, None));
     }
     features.insert("subtask".into(), f("string", 1, Some(spec.subtasks.clone())));
+    features.insert("gate_reason".into(), f("string", 1, None));
     for name in ["task_uncertainty", "policy_uncertainty"] {
         features.insert(name.into(), f("float32", 1, None));
     }
@@ -203,6 +204,7 @@ fn episode_frame(spec: &EnvSpec, ep: &Episode, episode_index: usize, from_index:
         Column::new("unseen".into(), fr.iter().map(|f| f.unseen).collect::<Vec<_>>()),
         Column::new("task_uncertainty".into(), fr.iter().map(|f| f.task_uncertainty).collect::<Vec<_>>()),
         Column::new("policy_uncertainty".into(), fr.iter().map(|f| f.policy_uncertainty).collect::<Vec<_>>()),
+        Column::new("gate_reason".into(), fr.iter().map(|f| f.gate_reason.as_deref()).collect::<Vec<_>>()),
     ];
     DataFrame::new(n, cols)
 }
@@ -477,6 +479,11 @@ fn decode_frames(path: &Path, df: &DataFrame, spec: &EnvSpec) -> Result<Vec<(usi
     let subtask = df.column("subtask").map_err(ferr)?.str().map_err(ferr)?;
     let task_u = df.column("task_uncertainty").map_err(ferr)?.f32().map_err(ferr)?;
     let policy_u = df.column("policy_uncertainty").map_err(ferr)?.f32().map_err(ferr)?;
+    // Optional: files written before the column existed have no gate decisions.
+    let gate_reason = match df.column("gate_reason") {
+        Ok(c) => Some(c.str().map_err(ferr)?.clone()),
+        Err(_) => None,
+    };
 
     let mut out = Vec::with_capacity(df.height());
     for i in 0..df.height() {
@@ -518,6 +525,7 @@ fn decode_frames(path: &Path, df: &DataFrame, spec: &EnvSpec) -> Result<Vec<(usi
                 intervention: intervention.get(i).unwrap_or(false),
                 task_uncertainty: uncertainty(task_u, "task_uncertainty")?,
                 policy_uncertainty: uncertainty(policy_u, "policy_uncertainty")?,
+                gate_reason: gate_reason.as_ref().and_then(|c| c.get(i)).map(str::to_string),
                 done: done.get(i).unwrap_or(false),
                 success: success.get(i).unwrap_or(false),
             },

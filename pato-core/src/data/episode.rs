@@ -18,6 +18,9 @@ pub struct Frame {
     pub task_uncertainty: Option<f32>,
     /// Policy uncertainty at this step, when an assistive policy computed one.
     pub policy_uncertainty: Option<f32>,
+    /// Why the assist gate handed this step to the operator (`uncertain_task`, `unseen_state`,
+    /// `override`, ...); `None` where the policy acted or no gate ran.
+    pub gate_reason: Option<String>,
     /// The episode ended after this action.
     pub done: bool,
     /// The task was achieved after this action.

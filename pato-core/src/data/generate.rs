@@ -56,6 +56,7 @@ pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, noise: f3
             intervention: false,
             task_uncertainty: None,
             policy_uncertainty: None,
+            gate_reason: None,
             done: next.done,
             success: next.success,
         });

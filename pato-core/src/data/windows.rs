@@ -136,6 +136,7 @@ mod tests {
                 intervention: false,
                 task_uncertainty: None,
                 policy_uncertainty: None,
+            gate_reason: None,
                 done: i + 1 == n,
                 success: i + 1 == n,
             })

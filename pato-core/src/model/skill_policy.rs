@@ -91,6 +91,15 @@ impl SkillEnsemble {
     /// - goal: same as state
     /// - output: plans of `[K, batch, L, ...]`
     pub fn forward(&self, state: Tensor<3>, goal: Tensor<3>) -> SkillPlan {
+        self.forward_steps(state, goal, self.horizon)
+    }
+
+    /// The first `steps` actions of each plan only (executing closed loop needs just the first).
+    ///
+    /// # Shapes
+    /// - state, goal: as in `forward`
+    /// - output: plans of `[K, batch, steps, ...]`
+    pub fn forward_steps(&self, state: Tensor<3>, goal: Tensor<3>, steps: usize) -> SkillPlan {
         let embedded = Tensor::cat(vec![self.state_mlp.forward(state), self.goal_mlp.forward(goal)], 2);
         let [k, b, _] = embedded.dims();
         let h = self.hidden;
@@ -99,8 +108,8 @@ impl SkillEnsemble {
         let recurrent = self.lstm_recurrent.val();
         let mut hidden = Tensor::<3>::zeros([k, b, h], &projected.device());
         let mut cell = hidden.clone();
-        let mut outputs = Vec::with_capacity(self.horizon);
-        for step in 0..self.horizon {
+        let mut outputs = Vec::with_capacity(steps);
+        for step in 0..steps {
             let gates = if step == 0 { projected.clone() } else { projected.clone() + hidden.matmul(recurrent.clone()) };
             // One sigmoid over all four gates; the candidate is 2 sigmoid(x) - 1 = tanh(x / 2),
             // tanh up to a scale the weights absorb. Fewer kernels on the hot path.
@@ -114,8 +123,8 @@ impl SkillEnsemble {
             outputs.push(hidden.clone());
         }
         // [K, B, L, H] -> one batched output MLP over all steps.
-        let steps = Tensor::stack::<4>(outputs, 2).reshape([k, b * self.horizon, h]);
-        let out = self.output_mlp.forward(steps).reshape([k, b, self.horizon, self.continuous_actions + GRIPPER_CLASSES]);
+        let hidden_states = Tensor::stack::<4>(outputs, 2).reshape([k, b * steps, h]);
+        let out = self.output_mlp.forward(hidden_states).reshape([k, b, steps, self.continuous_actions + GRIPPER_CLASSES]);
         SkillPlan {
             continuous: out.clone().narrow(3, 0, self.continuous_actions),
             gripper_logits: out.narrow(3, self.continuous_actions, GRIPPER_CLASSES),

@@ -100,7 +100,7 @@ fn dataset_fingerprint(dataset: &Dataset) -> serde_json::Value {
     json!({ "episodes": dataset.episodes.len(), "frames": dataset.total_frames(), "hash": digest })
 }
 
-fn fingerprint(settings: &serde_json::Value) -> String {
+pub(crate) fn fingerprint(settings: &serde_json::Value) -> String {
     Sha256::digest(settings.to_string().as_bytes()).iter().take(12).map(|b| format!("{b:02x}")).collect()
 }
 
@@ -304,7 +304,7 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
             SUBGOAL_CVAE => train_cvae(config, &data, device, seed, &run)?,
             SKILL_ENSEMBLE => train_skills(config, &data, device, seed, &run)?,
             FLAT_ENSEMBLE => train_flat(config, &data, device, seed, &run)?,
-            Q_FUNCTION => train_q(config, &data, device, seed, &run, &[])?,
+            Q_FUNCTION => train_q(config, &data, device, seed, &run, Q_FUNCTION, &[])?,
             _ => unreachable!(),
         };
         write_curve(&run, name, &curve)?;
@@ -318,7 +318,7 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
     Ok(report)
 }
 
-fn write_curve(run: &RunFolder, name: &str, curve: &LossCurve) -> Result<(), Error> {
+pub(crate) fn write_curve(run: &RunFolder, name: &str, curve: &LossCurve) -> Result<(), Error> {
     write_atomic(&run.loss_csv(name), curve.to_csv().as_bytes())?;
     let positive = curve.rows.iter().all(|r| r.1 > 0.0 && r.2.is_none_or(|v| v > 0.0));
     let mut chart = LineChart::new(format!("{name}: training loss"), "training step", "loss")
@@ -462,8 +462,8 @@ fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, s
 }
 
 /// Offline twin-Q learning on D_pre plus `extra` transitions (autonomous rollouts, labelled by
-/// the environment's success). Target: y = r + discount * (1 - done) * min_k Q_target_k(s', a').
-pub fn train_q(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder, extra: &[&Transitions]) -> Result<(LossCurve, f64), Error> {
+/// the environment's success), saved as `name`. Target: y = r + discount * (1 - done) * min_k Q_target_k(s', a').
+pub fn train_q(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder, name: &str, extra: &[&Transitions]) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
     let model: TwinQ = q_config(config, &data.spec).init(&ad);
     let mut target = model.valid();
@@ -481,7 +481,7 @@ pub fn train_q(config: &ExperimentConfig, data: &TrainingData, device: &Device, 
         unreachable!("index within the total")
     };
     let mut sampler = Sampler::new(total, seed);
-    let opts = FitOptions { name: Q_FUNCTION, steps: q.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let opts = FitOptions { name, steps: q.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
     let val = &data.validation_transitions;
     let val_idx = eval_indices(val.len, 1024);
     let td = |m: &TwinQ, target: &TwinQ, rows: &[(&Transitions, usize)], dev: &Device| {
@@ -526,7 +526,7 @@ pub fn train_q(config: &ExperimentConfig, data: &TrainingData, device: &Device, 
             **t = updated;
         },
     )?;
-    save(&model, run, Q_FUNCTION)?;
+    save(&model, run, name)?;
     Ok((curve, secs))
 }
 

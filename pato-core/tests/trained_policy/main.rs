@@ -1,6 +1,9 @@
-//! The trained assistive policy on real blocks data (small budgets): a multi-modal subgoal
-//! predictor at the decision point, a hierarchical policy that stacks in the real simulator,
-//! exact checkpoint round trips, and clear errors for mismatched configs and bad data.
+//! Everything that needs a trained assistive policy, on real blocks data at small budgets, in
+//! one test binary so that the policy is trained once: the models (this file), the gate and
+//! its calibration (`gate.rs`), and assisted collection with the fleet runtime (`fleet.rs`).
+
+mod fleet;
+mod gate;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -28,16 +31,19 @@ steps = 300
 [train]
 run_dir = "run"
 eval_every = 250
+[fleet]
+output_dir = "collected"
+q_rollouts = 6
 "#;
 
 fn config_text() -> String {
     format!(
-        "name = \"models-test\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 60\ntasks = [\"stack_left\", \"stack_right\"]\nexpert_noise = 0.1\n{TEST_MODEL}"
+        "name = \"models-test\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 60\ntasks = [\"stack_left\", \"stack_right\"]\nexpert_noise = 0.1\n{TEST_MODEL}"
     )
 }
 
 /// Generates the dataset and trains once per test binary; every test reads the same run.
-fn trained() -> &'static ExperimentConfig {
+pub fn trained() -> &'static ExperimentConfig {
     static CONFIG: OnceLock<ExperimentConfig> = OnceLock::new();
     CONFIG.get_or_init(|| {
         // A fresh folder per run: checkpoints from older code must never be reused here.
@@ -53,7 +59,7 @@ fn trained() -> &'static ExperimentConfig {
     })
 }
 
-fn policy() -> AssistivePolicy {
+pub fn policy() -> AssistivePolicy {
     AssistivePolicy::load(trained(), &Device::flex()).unwrap()
 }
 
@@ -70,7 +76,7 @@ fn spread(positions: &[[f32; 3]]) -> f32 {
 }
 
 /// Held-out (validation) episodes of the trained run.
-fn held_out_episodes() -> (pato_sim_bridge::EnvSpec, Vec<pato_core::data::Episode>) {
+pub fn held_out_episodes() -> (pato_sim_bridge::EnvSpec, Vec<pato_core::data::Episode>) {
     let config = trained();
     let ds = Dataset::open(&config.dataset_dir()).unwrap();
     let manifest = pato_core::train::RunFolder::new(config.run_dir()).read_manifest().unwrap();
@@ -109,19 +115,16 @@ fn subgoals_are_multimodal_at_the_decision_point_and_not_while_reaching() {
 
 #[test]
 fn the_hierarchical_policy_stacks_the_block_in_the_real_simulator() {
-    let policy = policy();
+    use pato_core::agent::{Agent, PatoNoUncertainty};
+    let mut agent = PatoNoUncertainty::new(std::sync::Arc::new(policy()));
     let mut env = Worker::spawn(&WorkerOptions::new("blocks", 1)).unwrap();
-    let (mut stacked, mut left, rollouts) = (0, 0, 50);
+    let (mut stacked, mut left, rollouts) = (0, 0, 40);
     for seed in 0..rollouts {
         let mut t = env.reset(Some(10_000 + seed), None).unwrap();
-        'episode: while !t.done {
-            let (_, plans) = policy.executed_plan(&t.observation);
-            for action in plans.mean_actions() {
-                t = env.step(&action).unwrap();
-                if t.done {
-                    break 'episode;
-                }
-            }
+        agent.restart(0);
+        while !t.done && t.achieved.is_none() {
+            let action = agent.decide(&[(0, &t.observation)]).swap_remove(0).action.expect("never asks");
+            t = env.step(&action).unwrap();
         }
         if t.achieved.is_some() {
             stacked += 1;
@@ -129,9 +132,9 @@ fn the_hierarchical_policy_stacks_the_block_in_the_real_simulator() {
         }
     }
     println!("stacked {stacked}/{rollouts}, {left} on the left");
-    // The issue's target is 80 %; at the test budget this policy reaches about 40 % (see the
-    // issue note): this bound guards against regressions, not the target.
-    assert!(stacked * 100 >= 25 * rollouts as usize, "stacked in {stacked} of {rollouts} rollouts");
+    // Closed-loop skills (a subgoal kept for L steps, the next action recomputed each step).
+    // The issue's target is 80 %; this bound guards against regressions (see the issue note).
+    assert!(stacked * 100 >= 60 * rollouts as usize, "stacked in {stacked} of {rollouts} rollouts");
     assert!(left > 0 && left < stacked, "both outcomes appear: {left} of {stacked} on the left");
 }
 
@@ -210,112 +213,3 @@ fn copy_dir(from: &Path, to: &Path) {
     }
 }
 
-// --- the gate and its calibration (same trained run) ---------------------------------------
-
-use pato_core::assist::{CalibrationTrajectory, TrajectoryKind};
-
-/// Calibration once per test binary (it is deterministic, see the test below).
-fn calibrated() -> &'static (pato_core::assist::Thresholds, Vec<CalibrationTrajectory>, Vec<PathBuf>) {
-    static CAL: OnceLock<(pato_core::assist::Thresholds, Vec<CalibrationTrajectory>, Vec<PathBuf>)> = OnceLock::new();
-    CAL.get_or_init(|| {
-        let mut env = Worker::spawn(&WorkerOptions::new("blocks", 3)).unwrap();
-        pato_core::assist::calibrate(trained(), &policy(), &mut env).unwrap()
-    })
-}
-
-fn median(mut v: Vec<f32>) -> f32 {
-    v.sort_by(f32::total_cmp);
-    v[v.len() / 2]
-}
-
-#[test]
-fn task_uncertainty_peaks_at_the_decision_point() {
-    let (_, trajectories, _) = calibrated();
-    let held_out: Vec<_> = trajectories.iter().filter(|t| t.kind == TrajectoryKind::HeldOut).collect();
-    assert!(held_out.len() >= 4, "{} held-out trajectories", held_out.len());
-    for t in held_out {
-        let at: Vec<f32> = t.steps.iter().filter(|s| s.decision_point).map(|s| s.task_uncertainty).collect();
-        let other: Vec<f32> = t.steps.iter().filter(|s| !s.decision_point).map(|s| s.task_uncertainty).collect();
-        let (at, other) = (median(at), median(other));
-        assert!(at >= 3.0 * other, "{}: task uncertainty {at:.2e} at the decision point vs median {other:.2e} elsewhere", t.name);
-    }
-}
-
-#[test]
-fn calibrated_thresholds_ask_at_decision_points_and_rarely_elsewhere() {
-    let (th, trajectories, plots) = calibrated();
-    let gate = th.gate();
-    let (mut asked_at, mut decisions, mut asked_else, mut others, mut task_asks_else) = (0, 0, 0, 0, 0);
-    for t in trajectories.iter().filter(|t| t.kind == TrajectoryKind::HeldOut) {
-        for s in &t.steps {
-            let d = gate.decide(s.policy_uncertainty, s.task_uncertainty, false);
-            if s.decision_point {
-                decisions += 1;
-                asked_at += !d.assist as usize;
-            } else {
-                others += 1;
-                asked_else += !d.assist as usize;
-                task_asks_else += d.uncertain_task as usize;
-            }
-        }
-    }
-    println!("gamma {}\nomega {}", th.calibrated_gamma, th.calibrated_omega);
-    println!("whole gate: asks at {asked_at}/{decisions} decision-point steps, {asked_else}/{others} other steps");
-    assert!(asked_at * 100 >= 80 * decisions, "asked at {asked_at} of {decisions} decision-point steps");
-    // The issue's target (at most 10 % of other steps for the whole gate) is not reached yet:
-    // policy uncertainty separates unseen from seen states only partly (see the issue note).
-    // Task uncertainty alone stays within 15 %.
-    assert!(task_asks_else * 100 <= 15 * others, "omega asked at {task_asks_else} of {others} other steps");
-    // One readable plot per trajectory.
-    assert_eq!(plots.len(), trajectories.len());
-    for p in plots {
-        let bytes = std::fs::read(p).unwrap();
-        assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 20_000, "{} looks empty", p.display());
-    }
-}
-
-#[test]
-fn policy_uncertainty_is_higher_off_the_training_distribution() {
-    let policy = policy();
-    let (spec, episodes) = held_out_episodes();
-    let pos = spec.slice("block_middle_pos").unwrap().start;
-    let quat = spec.slice("block_middle_quat").unwrap().start;
-    // Pairs: a held-out state, and the same state with the middle block where D_pre never has
-    // it (turned 30 degrees and moved 9 cm in y); the gripper and the other blocks stay put.
-    let (mut higher, mut pairs) = (0, 0);
-    for frame in episodes.iter().flat_map(|e| e.frames.iter()) {
-        let mut off = frame.observation.clone();
-        (off[quat], off[quat + 3]) = (0.966, 0.259);
-        off[pos + 1] += 0.09;
-        let seen = policy.signals(&frame.observation, 64).policy_uncertainty;
-        let unseen = policy.signals(&off, 64).policy_uncertainty;
-        higher += (unseen > seen) as usize;
-        pairs += 1;
-    }
-    assert!(higher * 100 >= 90 * pairs, "perturbed higher in {higher} of {pairs} pairs");
-
-    // Whole perturbed episodes (the scene moved consistently) are harder: the policy partly
-    // generalises to them. Pairs of steps at the same position in the lists.
-    let (_, trajectories, _) = calibrated();
-    let seen: Vec<f32> = trajectories.iter().filter(|t| t.kind == TrajectoryKind::HeldOut).flat_map(|t| t.steps.iter().map(|s| s.policy_uncertainty)).collect();
-    let unseen: Vec<f32> = trajectories.iter().filter(|t| t.kind == TrajectoryKind::Perturbed).flat_map(|t| t.steps.iter().map(|s| s.policy_uncertainty)).collect();
-    let n = unseen.len().min(seen.len());
-    let higher = (0..n).filter(|&i| unseen[i] > seen[i]).count();
-    println!("perturbed episodes: higher in {higher} of {n} step pairs");
-    assert!(higher * 100 >= 65 * n, "perturbed episodes higher in {higher} of {n} pairs");
-}
-
-#[test]
-fn calibration_is_deterministic_and_config_thresholds_win() {
-    let (first, trajectories, _) = calibrated();
-    let mut env = Worker::spawn(&WorkerOptions::new("blocks", 3)).unwrap();
-    let again = pato_core::assist::calibrate::collect(trained(), &policy(), &mut env).unwrap();
-    assert_eq!(&again, trajectories, "same seed, same signals");
-
-    let mut config = trained().clone();
-    config.gate.omega = Some(0.5);
-    let th = pato_core::assist::calibrate::choose(&config, &again);
-    assert_eq!((th.omega, th.omega_source.as_str()), (0.5, "config"));
-    assert_eq!(th.calibrated_omega, first.calibrated_omega);
-    assert_eq!((th.gamma, th.gamma_source.as_str()), (first.gamma, "calibrated"));
-}

@@ -1,0 +1,164 @@
+//! The assisted-collection methods, one type each behind [`Agent`], chosen by [`Method`] name.
+//!
+//! An agent serves every robot of a fleet: the networks are shared, so the robots that need a
+//! decision on the same tick are evaluated in one batch, while each robot keeps its own plan.
+
+mod pato;
+mod pato_flat;
+mod pato_no_uncertainty;
+mod skill_runner;
+mod thriftydagger;
+mod unassisted;
+
+pub use pato::Pato;
+pub use pato_flat::{FlatThresholds, PatoFlat};
+pub use pato_no_uncertainty::PatoNoUncertainty;
+pub use thriftydagger::{ThriftyDagger, ThriftyThresholds, q_with_rollouts};
+pub use unassisted::Unassisted;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::Method;
+
+/// Why a robot asks the operator for help.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RequestReason {
+    /// Several tasks continue from here (task uncertainty above omega).
+    UncertainTask,
+    /// A state the policy has not seen (policy uncertainty / novelty above its threshold).
+    UnseenState,
+    /// ThriftyDAgger's risk: the Q-function doubts the task will succeed from here.
+    Risk,
+    /// No policy: the robot only moves when teleoperated.
+    Teleoperation,
+}
+
+impl RequestReason {
+    pub const ALL: [RequestReason; 4] = [RequestReason::UncertainTask, RequestReason::UnseenState, RequestReason::Risk, RequestReason::Teleoperation];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RequestReason::UncertainTask => "uncertain_task",
+            RequestReason::UnseenState => "unseen_state",
+            RequestReason::Risk => "risk",
+            RequestReason::Teleoperation => "teleoperation",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.as_str() == s)
+    }
+}
+
+/// What an agent does with one robot on one tick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct AgentDecision {
+    /// The action to execute; `None` when the robot asks and holds still.
+    pub action: Option<Vec<f32>>,
+    pub ask: Option<RequestReason>,
+    /// The signals the decision rests on (the last computed ones while a plan runs).
+    pub task_uncertainty: Option<f32>,
+    pub policy_uncertainty: Option<f32>,
+}
+
+impl AgentDecision {
+    pub fn act(action: Vec<f32>, task_uncertainty: Option<f32>, policy_uncertainty: Option<f32>) -> Self {
+        Self { action: Some(action), ask: None, task_uncertainty, policy_uncertainty }
+    }
+
+    pub fn ask(reason: RequestReason, task_uncertainty: Option<f32>, policy_uncertainty: Option<f32>) -> Self {
+        Self { action: None, ask: Some(reason), task_uncertainty, policy_uncertainty }
+    }
+}
+
+/// One method's control of a fleet's robots.
+pub trait Agent {
+    fn method(&self) -> Method;
+
+    /// A robot starts an episode, or gets control back from the operator: its plan restarts.
+    fn restart(&mut self, robot: usize);
+
+    /// The operator offers control back at `observation`: `true` takes it (the robot's next
+    /// skill starts here), `false` declines because the robot would ask again at once.
+    fn resume(&mut self, robot: usize, _observation: &[f32]) -> bool {
+        self.restart(robot);
+        true
+    }
+
+    /// Decides for each `(robot, observation)`, in one batch where the method allows.
+    fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision>;
+
+    /// While the operator drives `robot`: `Some(true)` takes control back now (ThriftyDAgger's
+    /// robot-gated switch), `Some(false)` keeps waiting; `None` leaves the hand-back to the
+    /// operator.
+    fn takes_back(&mut self, _robot: usize, _observation: &[f32], _operator_action: &[f32]) -> Option<bool> {
+        None
+    }
+
+    /// Whether `takes_back` decides the hand-back instead of the operator.
+    fn robot_gated_handback(&self) -> bool {
+        false
+    }
+
+    /// Whether the operator may hand control back at all (not when there is no policy).
+    fn accepts_handback(&self) -> bool {
+        true
+    }
+}
+
+/// Builds the agent of `method` from the config's run folder. `env` serves the set-up some
+/// methods need (ThriftyDAgger++'s Q-function rollouts, the flat policy's calibration);
+/// `describe` says what the agent runs with, for the session summary.
+pub fn build(method: Method, config: &crate::config::ExperimentConfig, env: &mut dyn crate::bridge::Env, device: &burn::prelude::Device) -> Result<(Box<dyn Agent>, String), crate::Error> {
+    use std::sync::Arc;
+
+    use crate::assist::Thresholds;
+    use crate::assistive_policy::AssistivePolicy;
+
+    let policy = || -> Result<Arc<AssistivePolicy>, crate::Error> {
+        let p = AssistivePolicy::load(config, device)?;
+        p.reseed(config.fleet.seed);
+        Ok(Arc::new(p))
+    };
+    Ok(match method {
+        Method::Unassisted => (Box::new(Unassisted), "no policy: the operator drives every episode".into()),
+        Method::Pato => {
+            let th = Thresholds::load(config)?;
+            let g = &config.gate;
+            let text = format!("gamma {:.3e} [{}], omega {:.3e} [{}], N = {}, {:?}", th.gamma, th.gamma_source, th.omega, th.omega_source, g.subgoal_samples, g.schedule);
+            (Box::new(Pato::new(policy()?, th.gate(), g.subgoal_samples, g.schedule)), text)
+        }
+        Method::PatoNoUncertainty => (Box::new(PatoNoUncertainty::new(policy()?)), "never asks".into()),
+        Method::Thriftydagger => {
+            let policy = policy()?;
+            let (q, rollouts) = q_with_rollouts(config, &policy, env, device)?;
+            let states = held_out_states(config)?;
+            let th = ThriftyDagger::tune(&policy, &q, &states, config.thriftydagger.target_rate);
+            policy.reseed(config.fleet.seed);
+            let text = format!(
+                "novelty {:.3e}, risk {:.3} (each asks at {:.0} % of {} held-out states); Q-function with {} rollouts ({} successful)",
+                th.novelty,
+                th.risk,
+                100.0 * config.thriftydagger.target_rate,
+                th.states,
+                rollouts.rollouts,
+                rollouts.successes
+            );
+            (Box::new(ThriftyDagger::new(policy, q, th, config.thriftydagger.handback_distance)), text)
+        }
+        Method::PatoFlat => {
+            let agent = PatoFlat::load(config, env, device)?;
+            let text = format!("flat gamma {}, flat omega {}", agent.thresholds.gamma, agent.thresholds.omega);
+            (Box::new(agent), text)
+        }
+    })
+}
+
+/// Every state of the held-out (validation) D_pre episodes.
+fn held_out_states(config: &crate::config::ExperimentConfig) -> Result<Vec<Vec<f32>>, crate::Error> {
+    let dataset = crate::data::Dataset::open(&config.dataset_dir())?;
+    let manifest = crate::train::RunFolder::new(config.run_dir()).read_manifest()?;
+    let episodes = dataset.load_episodes()?;
+    Ok(manifest.validation_episodes.iter().flat_map(|&i| episodes[i].frames.iter().map(|f| f.observation.clone())).collect())
+}

@@ -1,0 +1,100 @@
+//! How the hierarchical agents execute a skill: a subgoal is kept for L steps, and each step the
+//! ensemble's mean next action toward it is computed from the current state (closed loop; the
+//! paper's pi_LL(a_t | s_t, s_g)). A new subgoal, and the gate's decision, come at every skill
+//! boundary (or every step, by the gate's schedule).
+
+use burn::prelude::*;
+
+use super::{AgentDecision, RequestReason};
+use crate::assistive_policy::AssistivePolicy;
+
+/// What a hierarchical agent decides at a skill boundary for one robot.
+pub struct Boundary {
+    /// The normalised subgoal `[1, state]` to keep for the skill.
+    pub goal: Tensor<2>,
+    /// The first action toward it.
+    pub action: Vec<f32>,
+    pub task_uncertainty: Option<f32>,
+    pub policy_uncertainty: Option<f32>,
+    pub ask: Option<RequestReason>,
+}
+
+#[derive(Debug, Clone, Default)]
+struct Skill {
+    goal: Option<Tensor<2>>,
+    left: usize,
+    task_uncertainty: Option<f32>,
+    policy_uncertainty: Option<f32>,
+}
+
+#[derive(Debug, Clone)]
+pub struct SkillRunner {
+    horizon: usize,
+    every_step: bool,
+    robots: Vec<Skill>,
+}
+
+impl SkillRunner {
+    pub fn new(horizon: usize, every_step: bool) -> Self {
+        Self { horizon, every_step, robots: vec![] }
+    }
+
+    fn skill(&mut self, robot: usize) -> &mut Skill {
+        if self.robots.len() <= robot {
+            self.robots.resize_with(robot + 1, Skill::default);
+        }
+        &mut self.robots[robot]
+    }
+
+    /// The robot's skill ends now: the next decision is a boundary.
+    pub fn clear(&mut self, robot: usize) {
+        *self.skill(robot) = Skill::default();
+    }
+
+    /// Starts a skill from a boundary decided outside `decide` (when control comes back).
+    pub fn begin(&mut self, robot: usize, b: Boundary) {
+        let horizon = self.horizon;
+        *self.skill(robot) = Skill { goal: Some(b.goal), left: horizon, task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty };
+    }
+
+    /// Decides for every robot: boundaries through `boundary` (one batch), the others by one
+    /// closed-loop step toward their kept subgoal (one batch).
+    pub fn decide(&mut self, policy: &AssistivePolicy, robots: &[(usize, &[f32])], boundary: impl FnOnce(&[&[f32]]) -> Vec<Boundary>) -> Vec<AgentDecision> {
+        let every_step = self.every_step;
+        let (mut at_boundary, mut continuing) = (vec![], vec![]);
+        for (i, &(robot, _)) in robots.iter().enumerate() {
+            let s = self.skill(robot);
+            if every_step || s.left == 0 || s.goal.is_none() { at_boundary.push(i) } else { continuing.push(i) }
+        }
+        let mut out: Vec<Option<AgentDecision>> = vec![None; robots.len()];
+        if !continuing.is_empty() {
+            let observations: Vec<&[f32]> = continuing.iter().map(|&i| robots[i].1).collect();
+            let goals: Vec<Tensor<2>> = continuing.iter().map(|&i| self.robots[robots[i].0].goal.clone().expect("a running skill has a goal")).collect();
+            let plans = policy.next_actions_batch(&observations, Tensor::cat(goals, 0));
+            for (&i, plan) in continuing.iter().zip(plans) {
+                let s = self.skill(robots[i].0);
+                s.left -= 1;
+                let action = plan.mean_actions().swap_remove(0);
+                out[i] = Some(AgentDecision::act(action, s.task_uncertainty, s.policy_uncertainty));
+            }
+        }
+        if !at_boundary.is_empty() {
+            let observations: Vec<&[f32]> = at_boundary.iter().map(|&i| robots[i].1).collect();
+            let horizon = self.horizon;
+            for (&i, b) in at_boundary.iter().zip(boundary(&observations)) {
+                let s = self.skill(robots[i].0);
+                out[i] = Some(match b.ask {
+                    Some(reason) => {
+                        *s = Skill::default();
+                        AgentDecision::ask(reason, b.task_uncertainty, b.policy_uncertainty)
+                    }
+                    None => {
+                        *s = Skill { goal: Some(b.goal), left: horizon.saturating_sub(1), task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty };
+                        AgentDecision::act(b.action, b.task_uncertainty, b.policy_uncertainty)
+                    }
+                });
+            }
+        }
+        out.into_iter().map(|d| d.expect("every robot decided")).collect()
+    }
+}

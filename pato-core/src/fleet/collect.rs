@@ -1,0 +1,108 @@
+//! `pato-train collect`: one assisted-collection session end to end, written to
+//! `<collected>/<method>-r<R>-m<M>-s<S>/`: the recorded `dataset/` (LeRobot layout; successful
+//! episodes of the intended task are the demonstrations, the rest are flagged by
+//! `success = false` in the episode table), `events.parquet`, `metrics.json` and `session.json`.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use super::{EventLog, Metrics, SimulatedOperator, run_session};
+use crate::bridge::{Env, spawn_fleet};
+use crate::config::{ExperimentConfig, Method};
+use crate::data::DatasetWriter;
+use crate::train::{RunError, continuous_actions, write_atomic};
+use crate::{Error, agent, progress};
+
+/// What `session.json` records beside the metrics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionInfo {
+    pub experiment: String,
+    pub method: Method,
+    pub robots: usize,
+    pub minutes: f64,
+    pub seed: u64,
+    pub intended_tasks: Vec<String>,
+    /// What the agent ran with (thresholds, ...).
+    pub agent: String,
+    pub wall_seconds: f64,
+    /// Simulated seconds per wall-clock second.
+    pub speed: f64,
+    pub episodes_recorded: usize,
+}
+
+pub struct CollectReport {
+    pub dir: PathBuf,
+    pub info: SessionInfo,
+    pub metrics: Metrics,
+    pub log: EventLog,
+}
+
+/// The folder a session of `config.fleet` is written to.
+pub fn session_dir(config: &ExperimentConfig) -> PathBuf {
+    let f = &config.fleet;
+    config.collected_dir().join(format!("{}-r{}-m{}-s{}", f.method, f.robots, f.minutes, f.seed))
+}
+
+/// Runs the session `config.fleet` describes.
+pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Result<CollectReport, Error> {
+    let f = &config.fleet;
+    let mut workers = spawn_fleet(&config.env.name, f.seed, f.robots)?;
+    let spec = workers[0].spec().clone();
+    config.check_tasks(&spec.tasks)?;
+    let (mut agent, description) = agent::build(f.method, config, &mut workers[0], device)?;
+    let mut operator = SimulatedOperator::new(config.operator.clone(), continuous_actions(&spec), f.seed);
+
+    // Written beside the final folder and moved in place at the end, so an earlier session's
+    // results stay whole until this one is complete.
+    let dir = session_dir(config);
+    let partial = dir.with_extension("partial");
+    let io = |path: &PathBuf, e: std::io::Error| RunError::Io { path: path.clone(), message: e.to_string() };
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial).map_err(|e| io(&partial, e))?;
+    }
+    std::fs::create_dir_all(&partial).map_err(|e| io(&partial, e))?;
+    let mut writer = DatasetWriter::open(&partial.join("dataset"), &spec, true)?;
+
+    let seconds = f.minutes * 60.0;
+    let bar = progress::bar((seconds / 6.0).round() as u64, "simulated min/10");
+    bar.set_prefix(f.method.to_string());
+    let start = Instant::now();
+    let outcome = run_session(
+        config,
+        workers,
+        agent.as_mut(),
+        &mut operator,
+        |episode| writer.append(episode).map_err(Error::from),
+        |t| bar.set_position((t / 6.0) as u64),
+    )?;
+    bar.finish_and_clear();
+    let wall_seconds = start.elapsed().as_secs_f64();
+    let metrics = Metrics::from_log(&outcome.log, outcome.seconds, outcome.robots);
+    outcome.log.write(&partial.join("events.parquet"))?;
+    let info = SessionInfo {
+        experiment: config.name.clone(),
+        method: f.method,
+        robots: f.robots,
+        minutes: f.minutes,
+        seed: f.seed,
+        intended_tasks: config.intended_tasks(),
+        agent: description,
+        wall_seconds,
+        speed: outcome.seconds / wall_seconds.max(1e-9),
+        episodes_recorded: outcome.episodes,
+    };
+    write_atomic(&partial.join("metrics.json"), pretty(&metrics).as_bytes())?;
+    write_atomic(&partial.join("session.json"), pretty(&info).as_bytes())?;
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(|e| io(&dir, e))?;
+    }
+    std::fs::rename(&partial, &dir).map_err(|e| io(&dir, e))?;
+    Ok(CollectReport { dir, info, metrics, log: outcome.log })
+}
+
+fn pretty(value: &impl Serialize) -> String {
+    // NaN (e.g. a ratio without demonstrations) is written as null.
+    serde_json::to_string_pretty(value).expect("serialises")
+}

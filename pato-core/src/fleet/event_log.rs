@@ -1,0 +1,204 @@
+//! The session's event log: everything that happens, in time order, as one Parquet table
+//! (`events.parquet`). Every metric is computed from it.
+
+use std::path::Path;
+
+use polars::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::data::DatasetError;
+
+/// What happened. The names are the `kind` column's values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// A robot's scene is reset and its episode starts (detail: the intended task).
+    EpisodeStart,
+    /// A robot asks for help and holds still (reason: why; detail: the subtask it is in).
+    Request,
+    /// The operator arrives at a robot (after reaction and switch time).
+    Arrival,
+    /// The operator takes control (reason: the request's reason, or `override`).
+    Takeover,
+    /// Control returns to the robot (detail: `operator` or `robot`, who decided).
+    Handback,
+    /// The operator offered control back, but the robot's gate would ask again at once.
+    HandbackRefused,
+    /// A watching operator stops a robot pursuing the wrong subtask.
+    Override,
+    /// A robot enters a decision point for the first time in its episode.
+    DecisionPoint,
+    /// The episode commits to a branch (reason: `robot`, or why the operator was driving: a
+    /// request reason or `override`; detail: the tasks still consistent).
+    Commit,
+    /// The robot, on its own, pursues a subtask the operator does not want (detail: its task).
+    WrongSubtask,
+    SideTaskStart,
+    SideTaskDone,
+    /// The intended task was achieved (step: steps the episode took).
+    Success,
+    /// The episode failed (detail: why).
+    Failure,
+    /// The episode ran out of time.
+    Timeout,
+    /// An open request was withdrawn because its episode ended.
+    RequestClosed,
+    /// A robot's simulator failed; its episode ends and the robot leaves the session.
+    Error,
+}
+
+impl EventKind {
+    pub const ALL: [EventKind; 17] = [
+        EventKind::EpisodeStart,
+        EventKind::Request,
+        EventKind::Arrival,
+        EventKind::Takeover,
+        EventKind::Handback,
+        EventKind::HandbackRefused,
+        EventKind::Override,
+        EventKind::DecisionPoint,
+        EventKind::Commit,
+        EventKind::WrongSubtask,
+        EventKind::SideTaskStart,
+        EventKind::SideTaskDone,
+        EventKind::Success,
+        EventKind::Failure,
+        EventKind::Timeout,
+        EventKind::RequestClosed,
+        EventKind::Error,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EventKind::EpisodeStart => "episode_start",
+            EventKind::Request => "request",
+            EventKind::Arrival => "arrival",
+            EventKind::Takeover => "takeover",
+            EventKind::Handback => "handback",
+            EventKind::HandbackRefused => "handback_refused",
+            EventKind::Override => "override",
+            EventKind::DecisionPoint => "decision_point",
+            EventKind::Commit => "commit",
+            EventKind::WrongSubtask => "wrong_subtask",
+            EventKind::SideTaskStart => "side_task_start",
+            EventKind::SideTaskDone => "side_task_done",
+            EventKind::Success => "success",
+            EventKind::Failure => "failure",
+            EventKind::Timeout => "timeout",
+            EventKind::RequestClosed => "request_closed",
+            EventKind::Error => "error",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.as_str() == s)
+    }
+}
+
+/// One row of the log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Event {
+    /// Simulated seconds since the session started.
+    pub time: f64,
+    pub kind: EventKind,
+    pub robot: Option<usize>,
+    /// The robot's episode number (0, 1, ...).
+    pub episode: Option<usize>,
+    /// Control steps since the episode's reset.
+    pub step: Option<usize>,
+    pub reason: Option<String>,
+    pub detail: Option<String>,
+}
+
+impl Event {
+    pub fn new(time: f64, kind: EventKind) -> Self {
+        Self { time, kind, robot: None, episode: None, step: None, reason: None, detail: None }
+    }
+
+    pub fn robot(mut self, robot: usize, episode: usize, step: usize) -> Self {
+        (self.robot, self.episode, self.step) = (Some(robot), Some(episode), Some(step));
+        self
+    }
+
+    pub fn reason(mut self, reason: impl Into<String>) -> Self {
+        self.reason = Some(reason.into());
+        self
+    }
+
+    pub fn detail(mut self, detail: impl Into<String>) -> Self {
+        self.detail = Some(detail.into());
+        self
+    }
+}
+
+/// Appends events in time order.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EventLog {
+    pub events: Vec<Event>,
+}
+
+impl EventLog {
+    pub fn push(&mut self, event: Event) {
+        debug_assert!(self.events.last().is_none_or(|e| e.time <= event.time), "events arrive in time order");
+        self.events.push(event);
+    }
+
+    pub fn count(&self, kind: EventKind) -> usize {
+        self.events.iter().filter(|e| e.kind == kind).count()
+    }
+
+    fn frame(&self) -> PolarsResult<DataFrame> {
+        let e = &self.events;
+        let opt = |f: fn(&Event) -> Option<usize>| e.iter().map(|x| f(x).map(|v| v as i64)).collect::<Vec<_>>();
+        DataFrame::new(
+            e.len(),
+            vec![
+                Column::new("time".into(), e.iter().map(|x| x.time).collect::<Vec<_>>()),
+                Column::new("kind".into(), e.iter().map(|x| x.kind.as_str()).collect::<Vec<_>>()),
+                Column::new("robot".into(), opt(|x| x.robot)),
+                Column::new("episode".into(), opt(|x| x.episode)),
+                Column::new("step".into(), opt(|x| x.step)),
+                Column::new("reason".into(), e.iter().map(|x| x.reason.as_deref()).collect::<Vec<_>>()),
+                Column::new("detail".into(), e.iter().map(|x| x.detail.as_deref()).collect::<Vec<_>>()),
+            ],
+        )
+    }
+
+    /// Writes the log as Parquet.
+    pub fn write(&self, path: &Path) -> Result<(), DatasetError> {
+        let err = |e: &dyn std::fmt::Display| DatasetError::Io { path: path.to_path_buf(), message: e.to_string() };
+        let mut df = self.frame().map_err(|e| err(&e))?;
+        let mut bytes = vec![];
+        ParquetWriter::new(&mut bytes).finish(&mut df).map_err(|e| err(&e))?;
+        crate::train::write_atomic(path, &bytes).map_err(|e| err(&e))
+    }
+
+    /// Reads a log written by `write`.
+    pub fn read(path: &Path) -> Result<Self, DatasetError> {
+        let bad = |m: String| DatasetError::Format { path: path.to_path_buf(), message: m };
+        let file = std::fs::File::open(path).map_err(|e| DatasetError::Io { path: path.to_path_buf(), message: e.to_string() })?;
+        let df = ParquetReader::new(file).finish().map_err(|e| bad(e.to_string()))?;
+        let col = |name: &str| df.column(name).map_err(|e| bad(e.to_string()));
+        let time = col("time")?.f64().map_err(|e| bad(e.to_string()))?.clone();
+        let kind = col("kind")?.str().map_err(|e| bad(e.to_string()))?.clone();
+        let ints = |name: &str| -> Result<Int64Chunked, DatasetError> { Ok(col(name)?.i64().map_err(|e| bad(e.to_string()))?.clone()) };
+        let (robot, episode, step) = (ints("robot")?, ints("episode")?, ints("step")?);
+        let reason = col("reason")?.str().map_err(|e| bad(e.to_string()))?.clone();
+        let detail = col("detail")?.str().map_err(|e| bad(e.to_string()))?.clone();
+        let mut events = Vec::with_capacity(df.height());
+        for i in 0..df.height() {
+            let k = kind.get(i).unwrap_or("");
+            let kind = EventKind::parse(k).ok_or_else(|| bad(format!("row {i}: unknown event kind `{k}`")))?;
+            events.push(Event {
+                time: time.get(i).ok_or_else(|| bad(format!("row {i}: `time` is missing")))?,
+                kind,
+                robot: robot.get(i).map(|v| v as usize),
+                episode: episode.get(i).map(|v| v as usize),
+                step: step.get(i).map(|v| v as usize),
+                reason: reason.get(i).map(str::to_string),
+                detail: detail.get(i).map(str::to_string),
+            });
+        }
+        Ok(Self { events })
+    }
+}

@@ -1,0 +1,125 @@
+//! Session metrics, computed from the event log alone.
+
+use std::collections::{BTreeMap, HashMap};
+
+use serde::{Deserialize, Serialize};
+
+use super::event_log::{EventKind, EventLog};
+use crate::agent::RequestReason;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Metrics {
+    /// Simulated seconds the session lasted.
+    pub session_seconds: f64,
+    pub robots: usize,
+    /// Successful episodes of the intended task.
+    pub demonstrations: usize,
+    /// Episodes that ended (success, failure, timeout or error).
+    pub episodes_ended: usize,
+    pub failures: usize,
+    pub timeouts: usize,
+    pub errors: usize,
+    pub side_tasks: usize,
+    /// Side tasks completed per demonstration (NaN without demonstrations).
+    pub side_tasks_per_demonstration: f64,
+    /// Session seconds per demonstration.
+    pub seconds_per_demonstration: f64,
+    /// Seconds the operator drove a robot (takeover to hand-back or episode end).
+    pub human_input_seconds: f64,
+    pub human_input_seconds_per_demonstration: f64,
+    /// Requests by reason.
+    pub requests: BTreeMap<String, usize>,
+    pub overrides: usize,
+    /// Episodes that reached a decision point and then committed to a branch.
+    pub decision_commits: usize,
+    /// Of those, branches chosen by the operator after the robot's policy asked (correct
+    /// elicitation; not counting plain teleoperation or overrides).
+    pub commits_after_request: usize,
+    pub correct_elicitation: f64,
+    /// Times a robot, on its own, pursued a subtask the operator did not want.
+    pub wrong_subtask: usize,
+    /// Mean control steps of the successful episodes.
+    pub steps_to_completion: f64,
+}
+
+fn ratio(a: f64, b: usize) -> f64 {
+    if b == 0 { f64::NAN } else { a / b as f64 }
+}
+
+impl Metrics {
+    pub fn from_log(log: &EventLog, session_seconds: f64, robots: usize) -> Self {
+        let count = |k| log.count(k);
+        let demonstrations = count(EventKind::Success);
+        let mut requests: BTreeMap<String, usize> = BTreeMap::new();
+        let mut driving: HashMap<usize, f64> = HashMap::new();
+        let mut human = 0.0;
+        let mut steps = vec![];
+        for e in &log.events {
+            let robot = e.robot.unwrap_or(usize::MAX);
+            match e.kind {
+                EventKind::Request => *requests.entry(e.reason.clone().unwrap_or_default()).or_default() += 1,
+                EventKind::Takeover => {
+                    driving.insert(robot, e.time);
+                }
+                EventKind::Handback | EventKind::Success | EventKind::Failure | EventKind::Timeout | EventKind::Error => {
+                    if let Some(start) = driving.remove(&robot) {
+                        human += e.time - start;
+                    }
+                    if e.kind == EventKind::Success {
+                        steps.push(e.step.unwrap_or(0) as f64);
+                    }
+                }
+                _ => {}
+            }
+        }
+        human += driving.values().map(|start| session_seconds - start).sum::<f64>();
+        let (commits, after_request) = first_commit_per_episode(log);
+        Self {
+            session_seconds,
+            robots,
+            demonstrations,
+            episodes_ended: count(EventKind::Success) + count(EventKind::Failure) + count(EventKind::Timeout) + count(EventKind::Error),
+            failures: count(EventKind::Failure),
+            timeouts: count(EventKind::Timeout),
+            errors: count(EventKind::Error),
+            side_tasks: count(EventKind::SideTaskDone),
+            side_tasks_per_demonstration: ratio(count(EventKind::SideTaskDone) as f64, demonstrations),
+            seconds_per_demonstration: ratio(session_seconds, demonstrations),
+            human_input_seconds: human,
+            human_input_seconds_per_demonstration: ratio(human, demonstrations),
+            requests,
+            overrides: count(EventKind::Override),
+            decision_commits: commits,
+            commits_after_request: after_request,
+            correct_elicitation: ratio(after_request as f64, commits),
+            wrong_subtask: count(EventKind::WrongSubtask),
+            steps_to_completion: ratio(steps.iter().sum(), steps.len()),
+        }
+    }
+}
+
+/// (episodes with a commit after a decision point, of which the first commit, the one that
+/// decides the branch, was the operator's after a request).
+fn first_commit_per_episode(log: &EventLog) -> (usize, usize) {
+    let mut seen: HashMap<(Option<usize>, Option<usize>), bool> = HashMap::new();
+    for e in log.events.iter().filter(|e| e.kind == EventKind::Commit) {
+        let asked = e.reason.as_deref().and_then(RequestReason::parse).is_some_and(|r| r != RequestReason::Teleoperation);
+        seen.entry((e.robot, e.episode)).or_insert(asked);
+    }
+    (seen.len(), seen.values().filter(|v| **v).count())
+}
+
+impl std::fmt::Display for Metrics {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "  demonstrations           {} in {:.1} simulated minutes with {} robot(s) ({} episodes ended: {} failed, {} timed out, {} errors)", self.demonstrations, self.session_seconds / 60.0, self.robots, self.episodes_ended, self.failures, self.timeouts, self.errors)?;
+        writeln!(f, "  time per demonstration   {:.1} s", self.seconds_per_demonstration)?;
+        writeln!(f, "  human input              {:.1} s ({:.1} s per demonstration)", self.human_input_seconds, self.human_input_seconds_per_demonstration)?;
+        writeln!(f, "  side tasks               {} ({:.2} per demonstration)", self.side_tasks, self.side_tasks_per_demonstration)?;
+        let reasons: Vec<String> = self.requests.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        writeln!(f, "  requests                 {}", if reasons.is_empty() { "none".into() } else { reasons.join(", ") })?;
+        writeln!(f, "  overrides                {}", self.overrides)?;
+        writeln!(f, "  decision points          {} commits, {} chosen by the operator after the robot asked ({:.0} % correct elicitation)", self.decision_commits, self.commits_after_request, 100.0 * self.correct_elicitation)?;
+        writeln!(f, "  wrong-subtask executions {}", self.wrong_subtask)?;
+        write!(f, "  steps to completion      {:.1}", self.steps_to_completion)
+    }
+}

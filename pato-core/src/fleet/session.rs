@@ -1,0 +1,361 @@
+//! The fleet runtime: R robots, each with its own simulator worker, one agent serving them and
+//! one operator, on a simulated clock at the environment's control rate, as fast as the
+//! machine allows. Robots that need a decision on the same tick are decided in one batch, and
+//! the workers simulate their steps in parallel (every step is sent before any answer is read).
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use super::event_log::{Event, EventKind, EventLog};
+use super::operator::{FleetView, OpenRequest, Operator, OperatorCommand, RobotStatus, RobotView};
+use crate::Error;
+use crate::agent::{Agent, AgentDecision};
+use crate::bridge::{BridgeError, Env, ExpertQuery, Transition, Worker};
+use crate::config::ExperimentConfig;
+use crate::data::{Episode, Frame};
+
+/// How the session went; the metrics come from `log` alone.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionOutcome {
+    pub log: EventLog,
+    /// Simulated seconds the session lasted.
+    pub seconds: f64,
+    pub robots: usize,
+    /// Episodes recorded (finished or cut off by the session's end).
+    pub episodes: usize,
+}
+
+struct Robot {
+    worker: Worker,
+    status: RobotStatus,
+    transition: Option<Transition>,
+    /// Episodes started so far; the current one is `episodes - 1`.
+    episodes: usize,
+    episode_start: f64,
+    reset_until: f64,
+    frames: Vec<Frame>,
+    intended: String,
+    seed: u64,
+    /// While teleoperated: the request's reason, or `override`.
+    control_reason: Option<String>,
+    decision_seen: bool,
+    wrong_logged: bool,
+}
+
+impl Robot {
+    fn episode(&self) -> usize {
+        self.episodes.saturating_sub(1)
+    }
+
+    fn step(&self) -> usize {
+        self.transition.as_ref().map_or(0, |t| t.step)
+    }
+
+    fn event(&self, time: f64, kind: EventKind, index: usize) -> Event {
+        Event::new(time, kind).robot(index, self.episode(), self.step())
+    }
+}
+
+/// Runs one session. Every finished episode goes to `record` as soon as it ends (so an
+/// interrupted session keeps them); `on_tick` sees the simulated time (for a progress bar).
+pub fn run_session(
+    config: &ExperimentConfig,
+    workers: Vec<Worker>,
+    agent: &mut dyn Agent,
+    operator: &mut dyn Operator,
+    mut record: impl FnMut(&Episode) -> Result<(), Error>,
+    mut on_tick: impl FnMut(f64),
+) -> Result<SessionOutcome, Error> {
+    let spec = workers.first().map(|w| w.spec().clone()).ok_or_else(|| Error::Environment("a session needs at least one robot".into()))?;
+    let fleet = &config.fleet;
+    let dt = 1.0 / spec.control_hz;
+    let ticks = (fleet.minutes * 60.0 / dt).round() as u64;
+    let episode_seconds = fleet.episode_seconds.unwrap_or(f64::INFINITY);
+    let intended = config.intended_tasks();
+    let all_tasks = spec.tasks.len();
+    let mut rng = StdRng::seed_from_u64(fleet.seed ^ 0x5eed_f1ee7);
+    let mut log = EventLog::default();
+    let mut requests: Vec<OpenRequest> = vec![];
+    let mut recorded = 0usize;
+    let mut robots: Vec<Robot> = workers
+        .into_iter()
+        .map(|worker| Robot {
+            worker,
+            status: RobotStatus::Resetting,
+            transition: None,
+            episodes: 0,
+            episode_start: 0.0,
+            reset_until: 0.0,
+            frames: vec![],
+            intended: String::new(),
+            seed: 0,
+            control_reason: None,
+            decision_seen: false,
+            wrong_logged: false,
+        })
+        .collect();
+    let noise = operator.expert_noise();
+    let robot_gated = agent.robot_gated_handback();
+
+    for tick in 0..ticks {
+        let now = tick as f64 * dt;
+        on_tick(now);
+
+        // Resets that are due, simulated in parallel.
+        let due: Vec<usize> = (0..robots.len()).filter(|&i| robots[i].status == RobotStatus::Resetting && robots[i].reset_until <= now).collect();
+        let mut sent = vec![];
+        for &i in &due {
+            let r = &mut robots[i];
+            let k = r.episodes;
+            r.intended = intended[(i + k) % intended.len()].clone();
+            r.seed = 7_000_000 + fleet.seed * 100_000 + (i as u64) * 1000 + k as u64;
+            let perturb = fleet.perturbed_fraction > 0.0 && rng.random::<f64>() < fleet.perturbed_fraction;
+            match r.worker.send_reset(Some(r.seed), Some(&r.intended), perturb, None) {
+                Ok(()) => sent.push(i),
+                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+            }
+        }
+        for i in sent {
+            match robots[i].worker.receive() {
+                Ok(t) => {
+                    let r = &mut robots[i];
+                    r.transition = Some(t);
+                    r.episodes += 1;
+                    r.episode_start = now;
+                    r.frames.clear();
+                    r.status = RobotStatus::Autonomous;
+                    r.control_reason = None;
+                    r.decision_seen = false;
+                    r.wrong_logged = false;
+                    agent.restart(i);
+                    let event = r.event(now, EventKind::EpisodeStart, i).detail(r.intended.clone());
+                    log.push(event);
+                }
+                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+            }
+        }
+
+        // Episodes out of time, waiting included.
+        for i in 0..robots.len() {
+            let r = &robots[i];
+            if matches!(r.status, RobotStatus::Autonomous | RobotStatus::Waiting | RobotStatus::Teleoperated) && now - r.episode_start >= episode_seconds {
+                end_episode(&mut robots[i], i, now, EventKind::Timeout, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
+            }
+        }
+
+        // The operator.
+        let accepts = agent.accepts_handback();
+        let command = {
+            let views: Vec<RobotView<'_>> = robots
+                .iter()
+                .map(|r| RobotView { status: r.status, episode: r.episode(), transition: r.transition.as_ref(), intended_task: &r.intended, accepts_handback: accepts, takes_back_itself: robot_gated })
+                .collect();
+            operator.tick(&FleetView { time: now, dt, requests: &requests, robots: &views }, &mut log)
+        };
+        let mut drive: Vec<Option<Vec<f32>>> = vec![None; robots.len()];
+        match command {
+            Some(OperatorCommand::TakeOver { robot, overriding }) => {
+                let r = &mut robots[robot];
+                let allowed = if overriding { r.status == RobotStatus::Autonomous } else { r.status == RobotStatus::Waiting };
+                if allowed {
+                    let reason = if overriding {
+                        "override".to_string()
+                    } else {
+                        let at = requests.iter().position(|q| q.robot == robot).expect("a waiting robot has an open request");
+                        requests.remove(at).reason.as_str().to_string()
+                    };
+                    r.status = RobotStatus::Teleoperated;
+                    log.push(r.event(now, EventKind::Takeover, robot).reason(reason.clone()));
+                    r.control_reason = Some(reason);
+                    if let Some(noise) = noise {
+                        match r.worker.expert_action(&r.intended, noise) {
+                            Ok(a) => r.transition.as_mut().expect("running robots have a state").expert_action = Some(a),
+                            Err(e) => kill(&mut robots[robot], robot, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+                        }
+                    }
+                }
+            }
+            Some(OperatorCommand::Drive { robot, action }) => {
+                if robots[robot].status == RobotStatus::Teleoperated {
+                    drive[robot] = Some(action);
+                }
+            }
+            Some(OperatorCommand::HandBack { robot }) => {
+                let r = &mut robots[robot];
+                if r.status == RobotStatus::Teleoperated && accepts {
+                    // The robot takes over only if it would not ask again right away; otherwise
+                    // the operator, still at its console, keeps driving.
+                    let obs = &r.transition.as_ref().expect("running").observation;
+                    if agent.resume(robot, obs) {
+                        r.status = RobotStatus::Autonomous;
+                        r.control_reason = None;
+                        log.push(r.event(now, EventKind::Handback, robot).detail("operator"));
+                    } else {
+                        log.push(r.event(now, EventKind::HandbackRefused, robot));
+                    }
+                }
+            }
+            None => {}
+        }
+
+        // The agent decides for every robot it drives, in one batch.
+        let autonomous: Vec<usize> = (0..robots.len()).filter(|&i| robots[i].status == RobotStatus::Autonomous).collect();
+        let mut decisions: Vec<Option<AgentDecision>> = vec![None; robots.len()];
+        if !autonomous.is_empty() {
+            let inputs: Vec<(usize, &[f32])> = autonomous.iter().map(|&i| (i, robots[i].transition.as_ref().expect("running").observation.as_slice())).collect();
+            for (&i, d) in autonomous.iter().zip(agent.decide(&inputs)) {
+                if let Some(reason) = d.ask {
+                    let r = &mut robots[i];
+                    r.status = RobotStatus::Waiting;
+                    requests.push(OpenRequest { robot: i, since: now, reason });
+                    let subtask = r.transition.as_ref().map(|t| t.subtask.clone()).unwrap_or_default();
+                    log.push(r.event(now, EventKind::Request, i).reason(reason.as_str()).detail(subtask));
+                }
+                decisions[i] = Some(d);
+            }
+        }
+
+        // Every moving robot steps; the workers simulate at once.
+        let mut stepping = vec![];
+        for i in 0..robots.len() {
+            let r = &mut robots[i];
+            let (action, intervention) = match (r.status, &decisions[i], drive[i].take()) {
+                (RobotStatus::Autonomous, Some(d), _) => match &d.action {
+                    Some(a) => (a.clone(), false),
+                    None => continue,
+                },
+                (RobotStatus::Teleoperated, _, Some(a)) => (a, true),
+                _ => continue,
+            };
+            let mut gated_back = false;
+            if intervention && robot_gated {
+                let obs = &r.transition.as_ref().expect("running").observation;
+                gated_back = agent.takes_back(i, obs, &action) == Some(true);
+            }
+            // The expert's next action is needed while the operator keeps driving.
+            let query = match noise {
+                Some(noise) if intervention && !gated_back => Some(ExpertQuery { task: &r.intended, noise }),
+                _ => None,
+            };
+            match r.worker.send_step(&action, query) {
+                Ok(()) => stepping.push((i, action, intervention, gated_back)),
+                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+            }
+        }
+        // From the tick count, not now + dt: the next tick's `now` must equal it exactly.
+        let time = (tick + 1) as f64 * dt;
+        for (i, action, intervention, gated_back) in stepping {
+            let next = match robots[i].worker.receive() {
+                Ok(t) => t,
+                Err(e) => {
+                    kill(&mut robots[i], i, time, e, &mut log, &mut requests, &mut record, &mut recorded)?;
+                    continue;
+                }
+            };
+            let r = &mut robots[i];
+            let state = r.transition.take().expect("a stepping robot has a state");
+            let (tu, pu) = decisions[i].as_ref().map_or((None, None), |d| (d.task_uncertainty, d.policy_uncertainty));
+            r.frames.push(Frame {
+                observation: state.observation,
+                action,
+                subtask: state.subtask,
+                decision_point: state.decision_point,
+                unseen: state.unseen,
+                intervention,
+                task_uncertainty: tu,
+                policy_uncertainty: pu,
+                gate_reason: if intervention { r.control_reason.clone() } else { None },
+                done: next.done,
+                success: next.success,
+            });
+            let narrowed = next.consistent.len() < state.consistent.len() || (state.consistent.is_empty() && !next.consistent.is_empty() && next.consistent.len() < all_tasks);
+            r.transition = Some(next);
+            let t = r.transition.as_ref().expect("just set");
+            if t.decision_point && !r.decision_seen {
+                r.decision_seen = true;
+                log.push(r.event(time, EventKind::DecisionPoint, i));
+            }
+            if narrowed && r.decision_seen {
+                // Who chose the branch: the robot, or the operator and why it was driving.
+                let by = if intervention { r.control_reason.clone().unwrap_or_default() } else { "robot".into() };
+                log.push(r.event(time, EventKind::Commit, i).reason(by).detail(t.consistent.join(",")));
+            }
+            if !intervention && !r.wrong_logged && !t.consistent.is_empty() && !t.consistent.contains(&r.intended) {
+                r.wrong_logged = true;
+                log.push(r.event(time, EventKind::WrongSubtask, i).detail(t.consistent.join(",")));
+            }
+            if gated_back {
+                r.status = RobotStatus::Autonomous;
+                r.control_reason = None;
+                agent.restart(i);
+                log.push(r.event(time, EventKind::Handback, i).detail("robot"));
+            }
+            let (success, achieved, done) = (t.success, t.achieved.clone(), t.done);
+            if success {
+                end_episode(&mut robots[i], i, time, EventKind::Success, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
+            } else if let Some(other) = achieved {
+                end_episode(&mut robots[i], i, time, EventKind::Failure, Some(format!("achieved `{other}`")), fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
+            } else if done {
+                let why = if robots[i].step() >= spec.max_episode_steps { "step limit" } else { "the task failed" };
+                end_episode(&mut robots[i], i, time, EventKind::Failure, Some(why.into()), fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
+            }
+        }
+    }
+    // Episodes cut off by the end of the session are kept, flagged as unsuccessful.
+    for r in &mut robots {
+        if !r.frames.is_empty() {
+            record(&Episode { task: r.intended.clone(), seed: Some(r.seed), success: false, frames: std::mem::take(&mut r.frames) })?;
+            recorded += 1;
+        }
+    }
+    Ok(SessionOutcome { log, seconds: ticks as f64 * dt, robots: robots.len(), episodes: recorded })
+}
+
+#[allow(clippy::too_many_arguments)]
+fn end_episode(
+    r: &mut Robot,
+    index: usize,
+    now: f64,
+    kind: EventKind,
+    detail: Option<String>,
+    reset_seconds: f64,
+    log: &mut EventLog,
+    requests: &mut Vec<OpenRequest>,
+    record: &mut impl FnMut(&Episode) -> Result<(), Error>,
+    recorded: &mut usize,
+) -> Result<(), Error> {
+    let mut event = r.event(now, kind, index);
+    event.detail = detail;
+    log.push(event);
+    if let Some(at) = requests.iter().position(|q| q.robot == index) {
+        requests.remove(at);
+        log.push(r.event(now, EventKind::RequestClosed, index));
+    }
+    if !r.frames.is_empty() {
+        record(&Episode { task: r.intended.clone(), seed: Some(r.seed), success: kind == EventKind::Success, frames: std::mem::take(&mut r.frames) })?;
+        *recorded += 1;
+    }
+    r.status = RobotStatus::Resetting;
+    r.reset_until = now + reset_seconds;
+    r.control_reason = None;
+    Ok(())
+}
+
+/// A robot whose simulator failed: its episode ends with an error event and it leaves the
+/// session; the rest go on.
+#[allow(clippy::too_many_arguments)]
+fn kill(
+    r: &mut Robot,
+    index: usize,
+    now: f64,
+    error: BridgeError,
+    log: &mut EventLog,
+    requests: &mut Vec<OpenRequest>,
+    record: &mut impl FnMut(&Episode) -> Result<(), Error>,
+    recorded: &mut usize,
+) -> Result<(), Error> {
+    let first_line = error.to_string().lines().next().unwrap_or_default().to_string();
+    end_episode(r, index, now, EventKind::Error, Some(first_line), 0.0, log, requests, record, recorded)?;
+    r.status = RobotStatus::Dead;
+    Ok(())
+}

@@ -1,0 +1,164 @@
+//! The simulated operator: reacts to requests after a reaction time (plus a switch cost when it
+//! moves to another robot), teleoperates through the scripted expert toward its own intended
+//! task, slower and noisier than the script, hands back once the decision point or unseen part
+//! is behind (after a question about the task or an override: once the episode has committed
+//! to the operator's task), watches the robot it just left and overrides it when it pursues the wrong
+//! subtask, and plays side tasks (the paper's odd-character game) when nothing needs it.
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+
+use super::event_log::{Event, EventKind, EventLog};
+use super::operator::{FleetView, Operator, OperatorCommand, RobotStatus};
+use crate::agent::RequestReason;
+use crate::config::{AttendRule, OperatorConfig};
+
+#[derive(Debug, Clone, PartialEq)]
+enum Mode {
+    Idle,
+    SideTask,
+    Moving { robot: usize, arrive: f64, reason: RequestReason },
+    /// `settle`: the operator keeps driving until the episode has committed to its task (after
+    /// an override or a question about the task).
+    Driving { robot: usize, clear_steps: usize, settle: bool },
+    Watching { robot: usize, until: f64, wrong_since: Option<f64> },
+}
+
+pub struct SimulatedOperator {
+    config: OperatorConfig,
+    continuous_actions: usize,
+    mode: Mode,
+    last_robot: Option<usize>,
+    /// Time left on the side task in progress (kept while the operator helps a robot).
+    side_task_left: Option<f64>,
+    rng: StdRng,
+}
+
+impl SimulatedOperator {
+    pub fn new(config: OperatorConfig, continuous_actions: usize, seed: u64) -> Self {
+        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, side_task_left: None, rng: StdRng::seed_from_u64(seed) }
+    }
+
+    fn log_normal(&mut self, median: f64, spread: f64) -> f64 {
+        let z: f64 = self.rng.sample(StandardNormal);
+        median * (spread * z).exp()
+    }
+
+    /// Starts moving to the request the attend rule picks, if any.
+    fn respond(&mut self, view: &FleetView<'_>) -> bool {
+        let pick = match self.config.attend {
+            AttendRule::OldestRequest => view.requests.first(),
+            AttendRule::NewestRequest => view.requests.last(),
+        };
+        let Some(request) = pick else { return false };
+        let mut delay = self.log_normal(self.config.reaction_seconds, self.config.reaction_spread);
+        if self.last_robot != Some(request.robot) {
+            delay += self.config.switch_seconds;
+        }
+        self.mode = Mode::Moving { robot: request.robot, arrive: view.time + delay, reason: request.reason };
+        self.last_robot = Some(request.robot);
+        true
+    }
+}
+
+impl Operator for SimulatedOperator {
+    fn tick(&mut self, view: &FleetView<'_>, log: &mut EventLog) -> Option<OperatorCommand> {
+        let now = view.time;
+        match self.mode.clone() {
+            Mode::Driving { robot, clear_steps, settle } => {
+                let r = &view.robots[robot];
+                if r.status != RobotStatus::Teleoperated {
+                    // The episode ended or the robot took control back.
+                    self.mode = Mode::Watching { robot, until: now + self.config.watch_seconds, wrong_since: None };
+                    return None;
+                }
+                let t = r.transition.expect("a teleoperated robot has a state");
+                let committed = t.consistent.len() == 1 && t.consistent[0] == r.intended_task;
+                let passed = !t.decision_point && !t.unseen && (!settle || committed);
+                let clear_steps = if passed { clear_steps + 1 } else { 0 };
+                if r.accepts_handback && !r.takes_back_itself && clear_steps >= self.config.handback_steps {
+                    // If the robot declines, the operator drives on and offers again later.
+                    self.mode = Mode::Driving { robot, clear_steps: 0, settle };
+                    return Some(OperatorCommand::HandBack { robot });
+                }
+                self.mode = Mode::Driving { robot, clear_steps, settle };
+                let mut action = t.expert_action.clone().expect("the runtime asks for the expert's action while teleoperating");
+                for a in action.iter_mut().take(self.continuous_actions) {
+                    *a *= self.config.teleop_speed;
+                }
+                return Some(OperatorCommand::Drive { robot, action });
+            }
+            Mode::Moving { robot, arrive, reason } => {
+                if now < arrive {
+                    return None;
+                }
+                let r = &view.robots[robot];
+                let asked = view.requests.iter().any(|q| q.robot == robot);
+                log.push(Event::new(now, EventKind::Arrival).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
+                if asked && r.status == RobotStatus::Waiting {
+                    self.mode = Mode::Driving { robot, clear_steps: 0, settle: reason == RequestReason::UncertainTask };
+                    return Some(OperatorCommand::TakeOver { robot, overriding: false });
+                }
+                self.mode = Mode::Idle;
+                return None;
+            }
+            _ => {}
+        }
+        // Free (idle, watching, or in a side task): requests come first.
+        if self.respond(view) {
+            return None;
+        }
+        match self.mode.clone() {
+            Mode::Watching { robot, until, wrong_since } => {
+                let r = &view.robots[robot];
+                let wrong = r.status == RobotStatus::Autonomous
+                    && r.transition.is_some_and(|t| !t.consistent.is_empty() && !t.consistent.iter().any(|c| c == r.intended_task));
+                let wrong_since = if wrong { Some(wrong_since.unwrap_or(now)) } else { None };
+                if let Some(since) = wrong_since
+                    && now - since >= self.config.detection_seconds
+                {
+                    log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
+                    self.mode = Mode::Driving { robot, clear_steps: 0, settle: true };
+                    return Some(OperatorCommand::TakeOver { robot, overriding: true });
+                }
+                // Keep watching while the robot is off course or the watch time lasts.
+                self.mode = if wrong_since.is_some() || now < until { Mode::Watching { robot, until, wrong_since } } else { Mode::Idle };
+                None
+            }
+            Mode::Idle => {
+                let left = match self.side_task_left.take() {
+                    Some(left) => left,
+                    None => self.log_normal(self.config.side_task_seconds, self.config.side_task_spread),
+                };
+                self.side_task_left = Some(left);
+                log.push(Event::new(now, EventKind::SideTaskStart));
+                self.mode = Mode::SideTask;
+                None
+            }
+            Mode::SideTask => {
+                let left = self.side_task_left.unwrap_or(0.0) - view.dt;
+                if left <= 0.0 {
+                    log.push(Event::new(now, EventKind::SideTaskDone));
+                    self.side_task_left = None;
+                    self.mode = Mode::Idle;
+                } else {
+                    self.side_task_left = Some(left);
+                }
+                None
+            }
+            Mode::Driving { .. } | Mode::Moving { .. } => unreachable!("handled above"),
+        }
+    }
+
+    fn attending(&self) -> Option<usize> {
+        match self.mode {
+            Mode::Moving { robot, .. } | Mode::Driving { robot, .. } | Mode::Watching { robot, .. } => Some(robot),
+            Mode::Idle | Mode::SideTask => None,
+        }
+    }
+
+    fn expert_noise(&self) -> Option<f32> {
+        Some(self.config.teleop_noise)
+    }
+}

@@ -1,0 +1,186 @@
+//! Assisted collection with the fleet runtime and the simulated operator, on the trained run of
+//! `main.rs` and the thresholds `gate.rs` calibrates.
+
+use std::collections::HashMap;
+use std::sync::OnceLock;
+
+use burn::prelude::*;
+use pato_core::agent;
+use pato_core::config::{ExperimentConfig, Method};
+use pato_core::fleet::{self, CollectReport, EventKind, EventLog, Metrics, SimulatedOperator};
+use pato_core::train::continuous_actions;
+use pato_sim_bridge::{Env, spawn_fleet};
+
+use super::gate::calibrated;
+use super::trained;
+
+fn session_config(method: Method, robots: usize, minutes: f64, seed: u64) -> ExperimentConfig {
+    calibrated();
+    let mut config = trained().clone();
+    config.fleet.method = method;
+    config.fleet.robots = robots;
+    config.fleet.minutes = minutes;
+    config.fleet.seed = seed;
+    config
+}
+
+/// One session through `pato_core::fleet::collect`, as `pato-train collect` runs it.
+fn collect(method: Method, robots: usize, minutes: f64) -> CollectReport {
+    let report = fleet::collect(&session_config(method, robots, minutes, 0), &Device::flex()).unwrap();
+    println!("{method}, {robots} robot(s), {minutes} min ({:.1} s wall):\n{}", report.info.wall_seconds, report.metrics);
+    report
+}
+
+fn pato_session() -> &'static CollectReport {
+    static S: OnceLock<CollectReport> = OnceLock::new();
+    S.get_or_init(|| collect(Method::Pato, 4, 2.0))
+}
+
+/// (robot, episode) -> the event kinds of that episode, in order.
+fn by_episode(log: &EventLog) -> HashMap<(usize, usize), Vec<&pato_core::fleet::Event>> {
+    let mut out: HashMap<(usize, usize), Vec<_>> = HashMap::new();
+    for e in &log.events {
+        if let (Some(r), Some(k)) = (e.robot, e.episode) {
+            out.entry((r, k)).or_default().push(e);
+        }
+    }
+    out
+}
+
+#[test]
+fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
+    let report = pato_session();
+    let log = &report.log;
+    assert!(log.count(EventKind::Request) > 0 && log.count(EventKind::Takeover) > 0, "the session exercised the operator");
+
+    // The operator drives at most one robot at a time: takeovers and their ends alternate.
+    let mut driving: Option<usize> = None;
+    for e in &log.events {
+        match e.kind {
+            EventKind::Takeover => {
+                assert!(driving.is_none(), "takeover of robot {:?} at {:.1} s while driving robot {driving:?}", e.robot, e.time);
+                driving = e.robot;
+            }
+            EventKind::Handback | EventKind::Success | EventKind::Failure | EventKind::Timeout | EventKind::Error if driving == e.robot => driving = None,
+            _ => {}
+        }
+    }
+
+    for ((robot, episode), events) in by_episode(log) {
+        // Every request is answered (takeover) or withdrawn with its episode, or open at the end,
+        // and a waiting robot does not move: it is answered at the step it asked.
+        let mut open: Option<usize> = None;
+        for e in &events {
+            match e.kind {
+                EventKind::Request => {
+                    assert!(open.is_none(), "robot {robot} episode {episode}: a second request while one is open");
+                    open = e.step;
+                }
+                EventKind::Takeover if e.reason.as_deref() != Some("override") => {
+                    let asked = open.take().unwrap_or_else(|| panic!("robot {robot} episode {episode}: takeover without a request"));
+                    assert_eq!(Some(asked), e.step, "robot {robot} episode {episode} moved while waiting");
+                }
+                EventKind::RequestClosed => {
+                    assert!(open.take().is_some(), "robot {robot} episode {episode}: closed a request that was not open");
+                }
+                _ => {}
+            }
+        }
+        if open.is_some() {
+            let last = events.last().unwrap();
+            assert_eq!(last.kind, EventKind::Request, "robot {robot} episode {episode}: an open request must be the episode's last event");
+        }
+    }
+
+    // The files: the dataset holds every recorded episode, the log reads back as written, and
+    // the metrics come from the log.
+    let dataset = pato_core::data::Dataset::open(&report.dir.join("dataset")).unwrap();
+    let episodes = dataset.load_episodes().unwrap();
+    assert_eq!(episodes.len(), report.info.episodes_recorded);
+    assert_eq!(episodes.iter().filter(|e| e.success).count(), report.metrics.demonstrations);
+    assert!(episodes.iter().any(|e| e.frames.iter().any(|f| f.intervention && f.gate_reason.is_some())), "operator frames carry the gate's reason");
+    assert!(episodes.iter().any(|e| e.frames.iter().any(|f| !f.intervention && f.task_uncertainty.is_some())), "policy frames carry the signals");
+    assert_eq!(&EventLog::read(&report.dir.join("events.parquet")).unwrap(), log);
+    let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(report.dir.join("metrics.json")).unwrap()).unwrap();
+    let recomputed = Metrics::from_log(log, report.metrics.session_seconds, 4);
+    assert_eq!(written["demonstrations"], recomputed.demonstrations);
+    assert_eq!(written["side_tasks"], recomputed.side_tasks);
+}
+
+#[test]
+fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
+    let pato = &pato_session().metrics;
+    assert!(pato.decision_commits >= 5, "{} episodes reached a branch", pato.decision_commits);
+    assert!(pato.correct_elicitation >= 0.8, "pato asked before committing in {} of {} episodes", pato.commits_after_request, pato.decision_commits);
+    let thrifty = collect(Method::Thriftydagger, 4, 2.0).metrics;
+    assert!(thrifty.decision_commits >= 5, "{} episodes reached a branch", thrifty.decision_commits);
+    assert!(
+        thrifty.correct_elicitation <= pato.correct_elicitation - 0.3,
+        "ThriftyDAgger++ asked before committing in {:.0} % of episodes, PATO in {:.0} %",
+        100.0 * thrifty.correct_elicitation,
+        100.0 * pato.correct_elicitation
+    );
+}
+
+#[test]
+fn without_uncertainty_the_policy_never_asks() {
+    let m = collect(Method::PatoNoUncertainty, 2, 1.0).metrics;
+    assert!(m.requests.is_empty(), "{:?}", m.requests);
+    assert!(m.episodes_ended >= 4 && m.demonstrations >= 1, "{m}");
+}
+
+#[test]
+fn unassisted_collects_about_as_much_with_two_robots_as_with_one() {
+    let one = collect(Method::Unassisted, 1, 2.0).metrics;
+    let two = collect(Method::Unassisted, 2, 2.0).metrics;
+    assert!(one.demonstrations >= 4, "{one}");
+    let (a, b) = (one.demonstrations as f64, two.demonstrations as f64);
+    // The second robot idles while the operator drives the first; only its reset overlaps.
+    assert!(b <= 1.3 * a && b >= 0.7 * a, "1 robot: {a} demonstrations, 2 robots: {b}");
+    assert_eq!(one.requests.keys().collect::<Vec<_>>(), vec!["teleoperation"]);
+}
+
+/// A session straight through `run_session`, without files.
+fn run(config: &ExperimentConfig, kill_robot_at: Option<(usize, f64)>) -> EventLog {
+    let mut workers = spawn_fleet(&config.env.name, config.fleet.seed, config.fleet.robots).unwrap();
+    let (mut agent, _) = agent::build(config.fleet.method, config, &mut workers[0], &Device::flex()).unwrap();
+    let pids: Vec<u32> = workers.iter().map(|w| w.pid()).collect();
+    let spec = workers[0].spec().clone();
+    let mut operator = SimulatedOperator::new(config.operator.clone(), continuous_actions(&spec), config.fleet.seed);
+    let mut killed = false;
+    let outcome = fleet::run_session(config, workers, agent.as_mut(), &mut operator, |_| Ok(()), |t| {
+        if let Some((robot, at)) = kill_robot_at
+            && t >= at
+            && !killed
+        {
+            killed = true;
+            std::process::Command::new("kill").args(["-9", &pids[robot].to_string()]).status().unwrap();
+        }
+    })
+    .unwrap();
+    outcome.log
+}
+
+#[test]
+fn the_same_seed_gives_the_same_event_log() {
+    let config = session_config(Method::Pato, 2, 0.5, 11);
+    let (a, b) = (run(&config, None), run(&config, None));
+    assert!(a.events.len() > 10);
+    assert_eq!(a, b);
+    let other = run(&session_config(Method::Pato, 2, 0.5, 12), None);
+    assert_ne!(a, other, "another seed gives another session");
+}
+
+#[test]
+fn a_dead_worker_ends_its_episode_and_the_session_goes_on() {
+    let config = session_config(Method::PatoNoUncertainty, 2, 1.0, 5);
+    let log = run(&config, Some((1, 10.0)));
+    let errors: Vec<_> = log.events.iter().filter(|e| e.kind == EventKind::Error).collect();
+    assert_eq!(errors.len(), 1, "one error event");
+    let error = errors[0];
+    assert_eq!(error.robot, Some(1));
+    assert!(error.time >= 10.0 && error.detail.as_deref().is_some_and(|d| d.contains("exited")), "{error:?}");
+    assert!(!log.events.iter().any(|e| e.robot == Some(1) && e.time > error.time), "the dead robot is out of the session");
+    let later = log.events.iter().filter(|e| e.robot == Some(0) && e.time > error.time + 5.0).count();
+    assert!(later > 0, "robot 0 went on after robot 1 died");
+}
