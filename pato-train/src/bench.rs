@@ -34,6 +34,14 @@ pub enum Bench {
         #[arg(long, default_value_t = 30)]
         reps: usize,
     },
+    /// The scripted expert's success rate per task, noise-free and at the default noise, through
+    /// the bridge (the full-count check; the test suite runs fewer seeds).
+    Expert {
+        #[arg(long, default_value = "kitchen")]
+        env: String,
+        #[arg(long, default_value_t = 100)]
+        seeds: u64,
+    },
     /// Simulated minutes per wall-clock second of collection sessions with one operator, for
     /// several fleet sizes, against real time and against the one-robot cost per robot.
     Fleet {
@@ -54,6 +62,7 @@ pub fn run(which: Bench) -> Result<()> {
     match which {
         Bench::Bridge { env, steps } => bridge(&env, steps),
         Bench::Gate { config, reps } => gate_bench(&config, reps),
+        Bench::Expert { env, seeds } => expert_bench(&env, seeds),
         Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),
         Bench::Train { backend, reps } => {
             let backends: Vec<Backend> = match backend.as_str() {
@@ -282,5 +291,29 @@ fn fleet_bench(config_path: &std::path::Path, method: pato_core::config::Method,
         );
     }
     println!("  goal: a 4-minute, 4-robot session at least 20x faster than real time; cost per robot roughly constant");
+    Ok(())
+}
+
+fn expert_bench(env_name: &str, seeds: u64) -> Result<()> {
+    let mut env = Worker::spawn(&WorkerOptions::new(env_name, 0))?;
+    let spec = env.spec().clone();
+    println!("bench expert ({env_name}, {seeds} seeds per task and noise level, through the bridge)");
+    let start = Instant::now();
+    let mut steps = 0usize;
+    for task in &spec.tasks {
+        let mut rates = vec![];
+        for noise in [0.0, spec.default_expert_noise] {
+            let mut ok = 0;
+            for seed in 0..seeds {
+                let episode = pato_core::data::record_expert_episode(&mut env, task, 100_000 + seed, noise)?;
+                steps += episode.len();
+                ok += episode.success as u64;
+            }
+            rates.push(format!("{:>5.1} % at noise {noise}", 100.0 * ok as f64 / seeds as f64));
+        }
+        println!("  {task:<28} {}", rates.join(", "));
+    }
+    let secs = start.elapsed().as_secs_f64();
+    println!("  {steps} control steps in {secs:.1} s ({:.0} steps/s); goal: >= 95 % noise-free and >= 85 % at the default noise for every task", steps as f64 / secs);
     Ok(())
 }

@@ -193,19 +193,7 @@ fn autonomous_rollouts(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>,
         while frames.len() < limit {
             let action = agent.decide(&[(0, &t.observation)]).remove(0).action.expect("never asks");
             let next = env.step(&action)?;
-            frames.push(Frame {
-                observation: std::mem::take(&mut t.observation),
-                action,
-                subtask: std::mem::take(&mut t.subtask),
-                decision_point: t.decision_point,
-                unseen: t.unseen,
-                intervention: false,
-                task_uncertainty: None,
-                policy_uncertainty: None,
-                gate_reason: None,
-                done: next.done,
-                success: next.success,
-            });
+            frames.push(Frame::step(&mut t, action, &next));
             t = next;
             if t.done {
                 break;

@@ -404,7 +404,7 @@ pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, 
     };
     let kind = match t.kind {
         TrajectoryKind::HeldOut => "held-out D_pre episode",
-        TrajectoryKind::Perturbed => "objects moved off the training distribution",
+        TrajectoryKind::Perturbed => "expert off D_pre: objects moved or a task D_pre leaves out",
         TrajectoryKind::Rollout => "the policy on its own",
     };
     let top = panel(

@@ -27,6 +27,26 @@ pub struct Frame {
     pub success: bool,
 }
 
+impl Frame {
+    /// The step from `state` by `action` to `next`, with `state`'s observation and labels (taken
+    /// out of it) and no operator or gate involved.
+    pub fn step(state: &mut crate::bridge::Transition, action: Vec<f32>, next: &crate::bridge::Transition) -> Self {
+        Self {
+            observation: std::mem::take(&mut state.observation),
+            action,
+            subtask: std::mem::take(&mut state.subtask),
+            decision_point: state.decision_point,
+            unseen: state.unseen,
+            intervention: false,
+            task_uncertainty: None,
+            policy_uncertainty: None,
+            gate_reason: None,
+            done: next.done,
+            success: next.success,
+        }
+    }
+}
+
 /// A whole episode.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Episode {

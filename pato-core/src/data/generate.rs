@@ -47,19 +47,7 @@ pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, noise: f3
     while frames.len() < limit {
         let action = state.expert_action.take().expect("the reset/step asked for the expert's action");
         let next = env.step_with(&action, query)?;
-        frames.push(Frame {
-            observation: std::mem::take(&mut state.observation),
-            action,
-            subtask: std::mem::take(&mut state.subtask),
-            decision_point: state.decision_point,
-            unseen: state.unseen,
-            intervention: false,
-            task_uncertainty: None,
-            policy_uncertainty: None,
-            gate_reason: None,
-            done: next.done,
-            success: next.success,
-        });
+        frames.push(Frame::step(&mut state, action, &next));
         state = next;
         if state.done {
             break;

@@ -253,21 +253,10 @@ pub fn run_session(
                 }
             };
             let r = &mut robots[i];
-            let state = r.transition.take().expect("a stepping robot has a state");
-            let (tu, pu) = decisions[i].as_ref().map_or((None, None), |d| (d.task_uncertainty, d.policy_uncertainty));
-            r.frames.push(Frame {
-                observation: state.observation,
-                action,
-                subtask: state.subtask,
-                decision_point: state.decision_point,
-                unseen: state.unseen,
-                intervention,
-                task_uncertainty: tu,
-                policy_uncertainty: pu,
-                gate_reason: if intervention { r.control_reason.clone() } else { None },
-                done: next.done,
-                success: next.success,
-            });
+            let mut state = r.transition.take().expect("a stepping robot has a state");
+            let (task_uncertainty, policy_uncertainty) = decisions[i].as_ref().map_or((None, None), |d| (d.task_uncertainty, d.policy_uncertainty));
+            let gate_reason = if intervention { r.control_reason.clone() } else { None };
+            r.frames.push(Frame { intervention, task_uncertainty, policy_uncertainty, gate_reason, ..Frame::step(&mut state, action, &next) });
             let narrowed = next.consistent.len() < state.consistent.len() || (state.consistent.is_empty() && !next.consistent.is_empty() && next.consistent.len() < all_tasks);
             r.transition = Some(next);
             let t = r.transition.as_ref().expect("just set");
