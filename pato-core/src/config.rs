@@ -367,6 +367,9 @@ pub struct OperatorConfig {
     pub watch_seconds: f64,
     /// Time for a watching operator to notice a robot pursuing the wrong subtask.
     pub detection_seconds: f64,
+    /// After each side task, a look at the next robot working on its own (longer if it is off
+    /// course, until the operator has noticed).
+    pub glance_seconds: f64,
     /// Median duration of one side task (the paper's odd-character game).
     pub side_task_seconds: f64,
     pub side_task_spread: f64,
@@ -384,6 +387,7 @@ impl Default for OperatorConfig {
             handback_steps: 5,
             watch_seconds: 2.0,
             detection_seconds: 1.0,
+            glance_seconds: 1.0,
             side_task_seconds: 6.0,
             side_task_spread: 0.3,
             attend: AttendRule::OldestRequest,
@@ -556,6 +560,7 @@ impl ExperimentConfig {
             ("operator.switch_seconds", o.switch_seconds),
             ("operator.watch_seconds", o.watch_seconds),
             ("operator.detection_seconds", o.detection_seconds),
+            ("operator.glance_seconds", o.glance_seconds),
             ("operator.side_task_seconds", o.side_task_seconds),
             ("operator.side_task_spread", o.side_task_spread),
         ] {

@@ -2,8 +2,9 @@
 //! moves to another robot), teleoperates through the scripted expert toward its own intended
 //! task, slower and noisier than the script, hands back once the decision point or unseen part
 //! is behind (after a question about the task or an override: once the episode has committed
-//! to the operator's task), watches the robot it just left and overrides it when it pursues the wrong
-//! subtask, and plays side tasks (the paper's odd-character game) when nothing needs it.
+//! to the operator's task), watches the robot it just left and overrides it when it pursues the
+//! wrong subtask, and plays side tasks (the paper's odd-character game) when nothing needs it,
+//! glancing at the next robot working on its own after each one.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -32,12 +33,15 @@ pub struct SimulatedOperator {
     last_robot: Option<usize>,
     /// Time left on the side task in progress (kept while the operator helps a robot).
     side_task_left: Option<f64>,
+    /// After each side task the operator glances at the next robot working on its own.
+    glance_due: bool,
+    next_glance: usize,
     rng: StdRng,
 }
 
 impl SimulatedOperator {
     pub fn new(config: OperatorConfig, continuous_actions: usize, seed: u64) -> Self {
-        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, side_task_left: None, rng: StdRng::seed_from_u64(seed) }
+        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, side_task_left: None, glance_due: false, next_glance: 0, rng: StdRng::seed_from_u64(seed) }
     }
 
     fn log_normal(&mut self, median: f64, spread: f64) -> f64 {
@@ -127,6 +131,16 @@ impl Operator for SimulatedOperator {
                 None
             }
             Mode::Idle => {
+                let n = view.robots.len();
+                let autonomous = (0..n).map(|k| (self.next_glance + k) % n).find(|&i| view.robots[i].status == RobotStatus::Autonomous);
+                if self.glance_due
+                    && let Some(robot) = autonomous
+                {
+                    self.glance_due = false;
+                    self.next_glance = robot + 1;
+                    self.mode = Mode::Watching { robot, until: now + self.config.glance_seconds, wrong_since: None };
+                    return None;
+                }
                 let left = match self.side_task_left.take() {
                     Some(left) => left,
                     None => self.log_normal(self.config.side_task_seconds, self.config.side_task_spread),
@@ -141,6 +155,7 @@ impl Operator for SimulatedOperator {
                 if left <= 0.0 {
                     log.push(Event::new(now, EventKind::SideTaskDone));
                     self.side_task_left = None;
+                    self.glance_due = true;
                     self.mode = Mode::Idle;
                 } else {
                     self.side_task_left = Some(left);
