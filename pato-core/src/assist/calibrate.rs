@@ -352,6 +352,14 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     write_atomic(&Thresholds::path(&run), text.as_bytes())?;
     write_atomic(&run.root.join("calibration_signals.json"), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
     let dir = config.reports_dir().join("calibration");
+    // Plots of an earlier calibration (other trajectory names) would mix with these.
+    if let Ok(entries) = std::fs::read_dir(&dir) {
+        for entry in entries.flatten() {
+            if entry.path().extension().is_some_and(|e| e == "png") {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
     let mut plots = vec![];
     for t in &trajectories {
         let path = dir.join(format!("{}.png", t.name));
@@ -404,7 +412,7 @@ pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, 
     };
     let kind = match t.kind {
         TrajectoryKind::HeldOut => "held-out D_pre episode",
-        TrajectoryKind::Perturbed => "expert off D_pre: objects moved or a task D_pre leaves out",
+        TrajectoryKind::Perturbed => "expert, off D_pre",
         TrajectoryKind::Rollout => "the policy on its own",
     };
     let top = panel(

@@ -20,9 +20,11 @@ enum Mode {
     Idle,
     SideTask,
     Moving { robot: usize, arrive: f64, reason: RequestReason },
-    /// `settle`: the operator keeps driving until the episode has committed to its task (after
-    /// an override or a question about the task).
-    Driving { robot: usize, clear_steps: usize, settle: bool },
+    /// `settle`: after a question about the task or an override, the operator keeps driving
+    /// until the episode has committed on the operator's side: fewer tasks consistent than
+    /// this many (the count at a question's takeover; one more than the wrong branch had at an
+    /// override), the intended one among them.
+    Driving { robot: usize, clear_steps: usize, settle: Option<usize> },
     Watching { robot: usize, until: f64, wrong_since: Option<f64> },
 }
 
@@ -78,8 +80,9 @@ impl Operator for SimulatedOperator {
                     return None;
                 }
                 let t = r.transition.expect("a teleoperated robot has a state");
-                let committed = t.consistent.len() == 1 && t.consistent[0] == r.intended_task;
-                let passed = !t.decision_point && !t.unseen && (!settle || committed);
+                let on_course = t.consistent.is_empty() || t.consistent.iter().any(|c| c == r.intended_task);
+                let settled = settle.is_none_or(|before| on_course && t.consistent.len() < before);
+                let passed = !t.decision_point && !t.unseen && settled;
                 let clear_steps = if passed { clear_steps + 1 } else { 0 };
                 if r.accepts_handback && !r.takes_back_itself && clear_steps >= self.config.handback_steps {
                     // If the robot declines, the operator drives on and offers again later.
@@ -101,7 +104,8 @@ impl Operator for SimulatedOperator {
                 let asked = view.requests.iter().any(|q| q.robot == robot);
                 log.push(Event::new(now, EventKind::Arrival).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
                 if asked && r.status == RobotStatus::Waiting {
-                    self.mode = Mode::Driving { robot, clear_steps: 0, settle: reason == RequestReason::UncertainTask };
+                    let settle = (reason == RequestReason::UncertainTask).then(|| r.transition.map_or(usize::MAX, |t| t.consistent.len()));
+                    self.mode = Mode::Driving { robot, clear_steps: 0, settle };
                     return Some(OperatorCommand::TakeOver { robot, overriding: false });
                 }
                 self.mode = Mode::Idle;
@@ -123,7 +127,8 @@ impl Operator for SimulatedOperator {
                     && now - since >= self.config.detection_seconds
                 {
                     log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
-                    self.mode = Mode::Driving { robot, clear_steps: 0, settle: true };
+                    let wrong_branch = r.transition.map_or(0, |t| t.consistent.len());
+                    self.mode = Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) };
                     return Some(OperatorCommand::TakeOver { robot, overriding: true });
                 }
                 // Keep watching while the robot is off course or the watch time lasts.
