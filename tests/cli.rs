@@ -140,7 +140,7 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     assert_eq!(metrics["robots"], 2);
     assert!((metrics["session_seconds"].as_f64().unwrap() - 30.0).abs() < 1e-6, "{metrics}");
     let log = text(&pato_train(&["events", session.to_str().unwrap()]));
-    assert_eq!(log.matches("episode_start").count() >= 2, true, "{log}");
+    assert!(log.matches("episode_start").count() >= 2, "{log}");
 
     let out = pato_train(&["collect", c, "--method", "pato_fast"]);
     assert!(!out.status.success());
