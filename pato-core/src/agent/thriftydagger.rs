@@ -17,7 +17,7 @@ use crate::bridge::Env;
 use crate::config::{ExperimentConfig, Method};
 use crate::data::{Dataset, Episode, Frame, Transitions};
 use crate::model::TwinQ;
-use crate::train::{self, Q_FUNCTION, RunError, RunFolder, TrainingData, write_atomic};
+use crate::train::{self, Q_FUNCTION, RunFolder, TrainingData, write_atomic};
 use crate::{Error, progress};
 
 /// The thresholds ThriftyDAgger++ runs with.
@@ -147,7 +147,7 @@ pub fn q_with_rollouts(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>,
     });
     let fingerprint = train::fingerprint(&settings);
     let meta_path = run.root.join(format!("{Q_THRIFTY}.json"));
-    let fresh = train::q_config(config, &dataset.spec().clone()).init(device);
+    let fresh = train::q_config(config, dataset.spec()).init(device);
     if let Ok(text) = std::fs::read_to_string(&meta_path)
         && let Ok(summary) = serde_json::from_str::<RolloutSummary>(&text)
         && summary.fingerprint == fingerprint
@@ -165,7 +165,7 @@ pub fn q_with_rollouts(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>,
     train::write_curve(&run, Q_THRIFTY, &curve)?;
     let summary = RolloutSummary { fingerprint, rollouts: episodes.len(), successes: episodes.iter().filter(|e| e.success).count(), frames: extra.len };
     write_atomic(&meta_path, serde_json::to_string_pretty(&summary).expect("summary serialises").as_bytes())?;
-    Ok((train::load(fresh, &run, Q_THRIFTY).map_err(|e| RunError::Io { path: run.model_path(Q_THRIFTY), message: e.to_string() })?, summary))
+    Ok((train::load(fresh, &run, Q_THRIFTY)?, summary))
 }
 
 /// What the Q-function's rollouts were.
@@ -177,8 +177,9 @@ pub struct RolloutSummary {
     pub frames: usize,
 }
 
-/// Episodes of the hierarchical policy alone (it never asks), from D_pre's tasks' start states;
-/// success is whatever task the environment sees achieved.
+/// Episodes of the hierarchical policy alone (it never asks), from resets without a task;
+/// success is whatever task the environment sees achieved (the episodes' task names only
+/// label them for the dataset types).
 fn autonomous_rollouts(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env) -> Result<Vec<Episode>, Error> {
     let mut agent = PatoNoUncertainty::new(Arc::clone(policy));
     let n = config.fleet.q_rollouts;

@@ -18,6 +18,7 @@ block is first used by the carry phase).
 
 import numpy as np
 
+from pato_sim.experts.scripted import ScriptedExpert
 from pato_sim.tasks.blocks import BLOCK_HALF_SIZE, MAX_DELTA, TASK_TARGET
 
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "open", "retreat")
@@ -30,60 +31,16 @@ PLACE_CLEARANCE = 0.003
 RETREAT_DZ = 0.08
 NOISE_REFERENCE = 0.1   # noise level at which the style variation below has unit scale
 
-# Per-episode style draws, in this order (unit normal / uniform; scaled at use by noise).
-_N_NORMAL = 7           # grasp dx, dy, place dx, dy, carry dz, hover dz, speed
-_N_STEP_NORMAL = 4      # per call: action noise
-_N_STEP_UNIFORM = 2     # per call: pause trigger, pause length
+# Per-episode style (ScriptedExpert.style), 7 unit normals in this order, scaled at use by the
+# noise: grasp dx, dy, place dx, dy, carry dz, hover dz, speed.
 
 
-class BlocksExpert:
-    def __init__(self):
-        self.phase = "approach"
-        self.phase_step = 0
-        self.pause_until = -1
-        self.last_step = -1
-        self.style = np.zeros(_N_NORMAL)
-        self.grasp_xy = np.zeros(2)
-
-    def reset(self, rng):
-        self.phase = "approach"
-        self.phase_step = 0
-        self.pause_until = -1
-        self.last_step = -1
-        self.style = rng.standard_normal(_N_NORMAL)
-        self.grasp_xy = np.zeros(2)
-
-    # -- state ----------------------------------------------------------------------------
-
-    def get_state(self):
-        return {
-            "phase": self.phase, "phase_step": self.phase_step, "pause_until": self.pause_until,
-            "last_step": self.last_step,
-            "style": [float(v).hex() for v in self.style],
-            "grasp_xy": [float(v).hex() for v in self.grasp_xy],
-        }
-
-    def set_state(self, s):
-        if s["phase"] not in PHASES:
-            raise ValueError(f"unknown expert phase {s['phase']!r}")
-        self.phase = s["phase"]
-        self.phase_step = int(s["phase_step"])
-        self.pause_until = int(s["pause_until"])
-        self.last_step = int(s["last_step"])
-        self.style = np.array([float.fromhex(v) for v in s["style"]])
-        self.grasp_xy = np.array([float.fromhex(v) for v in s["grasp_xy"]])
-
-    # -- policy ---------------------------------------------------------------------------
-
-    def _enter(self, phase, step):
-        self.phase = phase
-        self.phase_step = step
+class BlocksExpert(ScriptedExpert):
+    PHASES = PHASES
 
     def act(self, f, task, noise, step, rng):
         """Action for the state `f` at control step `step` of the episode."""
-        # Always drawn, whatever the task, noise or phase: keeps the random stream identical.
-        draws = rng.standard_normal(_N_STEP_NORMAL)
-        pause_draws = rng.random(_N_STEP_UNIFORM)
+        draws = self._draw(rng)
         j = noise / NOISE_REFERENCE
         s = self.style
         speed = NOMINAL_SPEED * float(np.clip(1.0 - 0.1 * j * abs(s[6]), 0.6, 1.0))
@@ -165,17 +122,4 @@ class BlocksExpert:
         # Deltas are taken from the commanded position so the hand lands on the waypoint
         # instead of overshooting by the servo lag.
         delta = np.clip(wp - f.eef_target, -speed, speed)
-
-        # Human-like hesitation: occasionally hold still for 1-3 steps (gripper unchanged).
-        if step != self.last_step and step > self.pause_until:
-            if pause_draws[0] < 0.04 * min(j, 2.5):
-                self.pause_until = step + int(pause_draws[1] * 3)  # 1..3 steps
-        self.last_step = step
-        if step <= self.pause_until:
-            delta = np.zeros(3)
-
-        action = np.empty(4)
-        action[:3] = delta + noise * MAX_DELTA * draws[:3]
-        action[3] = grip + noise * draws[3]
-        np.clip(action, (-MAX_DELTA,) * 3 + (-1.0,), (MAX_DELTA,) * 3 + (1.0,), out=action)
-        return action
+        return self._finish(delta, grip, noise, j, step, draws, MAX_DELTA)

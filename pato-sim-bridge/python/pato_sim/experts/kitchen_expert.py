@@ -19,6 +19,7 @@ prefix (same layout and meat destination) produce the same trajectory until they
 
 import numpy as np
 
+from pato_sim.experts.scripted import ScriptedExpert
 from pato_sim.tasks.kitchen import (
     DEST_XY, DESTINATIONS, FOOD_HALF, MAX_DELTA, PLACE_OFFSET, in_destination, parse_task,
     surface,
@@ -35,59 +36,28 @@ RETREAT_DZ = 0.1
 CLOSE_MIN, CLOSE_TIMEOUT = 3, 14   # control steps
 NOISE_REFERENCE = 0.1
 
-_N_NORMAL = 7           # grasp dx, dy, place dx, dy, carry dz, hover dz, speed
-_N_STEP_NORMAL = 4
-_N_STEP_UNIFORM = 2
+# Per-episode style (ScriptedExpert.style), 7 unit normals in this order, scaled at use by the
+# noise: grasp dx, dy, place dx, dy, carry dz, hover dz, speed.
 
 
-class KitchenExpert:
+class KitchenExpert(ScriptedExpert):
+    PHASES = PHASES
+
     def __init__(self):
-        self.food = 0
-        self.phase = "approach"
-        self.phase_step = 0
-        self.pause_until = -1
-        self.last_step = -1
-        self.style = np.zeros(_N_NORMAL)
-        self.grasp_xy = np.zeros(2)
-
-    def reset(self, rng):
-        self.__init__()
-        self.style = rng.standard_normal(_N_NORMAL)
-
-    # -- state ----------------------------------------------------------------------------
+        super().__init__()
+        self.food = 0   # 0 meat, 1 vegetable
 
     def get_state(self):
-        return {
-            "food": self.food, "phase": self.phase, "phase_step": self.phase_step,
-            "pause_until": self.pause_until, "last_step": self.last_step,
-            "style": [float(v).hex() for v in self.style],
-            "grasp_xy": [float(v).hex() for v in self.grasp_xy],
-        }
+        return {"food": self.food, **super().get_state()}
 
     def set_state(self, s):
-        if s["phase"] not in PHASES:
-            raise ValueError(f"unknown expert phase {s['phase']!r}")
         if s["food"] not in (0, 1):
             raise ValueError(f"unknown expert food {s['food']!r}")
+        super().set_state(s)
         self.food = int(s["food"])
-        self.phase = s["phase"]
-        self.phase_step = int(s["phase_step"])
-        self.pause_until = int(s["pause_until"])
-        self.last_step = int(s["last_step"])
-        self.style = np.array([float.fromhex(v) for v in s["style"]])
-        self.grasp_xy = np.array([float.fromhex(v) for v in s["grasp_xy"]])
-        if self.style.size != _N_NORMAL or self.grasp_xy.size != 2:
-            raise ValueError("bad expert style or grasp point")
-
-    # -- policy ---------------------------------------------------------------------------
-
-    def _enter(self, phase, step):
-        self.phase = phase
-        self.phase_step = step
 
     def act(self, f, task, noise, step, rng):
-        draws = rng.standard_normal(_N_STEP_NORMAL)
-        pause_draws = rng.random(_N_STEP_UNIFORM)
+        draws = self._draw(rng)
         j = noise / NOISE_REFERENCE
         s = self.style
         speed = NOMINAL_SPEED * float(np.clip(1.0 - 0.1 * j * abs(s[6]), 0.6, 1.0))
@@ -181,17 +151,4 @@ class KitchenExpert:
                 self._enter("approach", step)
 
         delta = np.clip(wp - f.eef_target, -speed, speed)
-
-        # Human-like hesitation: occasionally hold still for 1-3 steps (gripper unchanged).
-        if step != self.last_step and step > self.pause_until:
-            if pause_draws[0] < 0.04 * min(j, 2.5):
-                self.pause_until = step + int(pause_draws[1] * 3)
-        self.last_step = step
-        if step <= self.pause_until:
-            delta = np.zeros(3)
-
-        action = np.empty(4)
-        action[:3] = delta + noise * MAX_DELTA * draws[:3]
-        action[3] = grip + noise * draws[3]
-        np.clip(action, (-MAX_DELTA,) * 3 + (-1.0,), (MAX_DELTA,) * 3 + (1.0,), out=action)
-        return action
+        return self._finish(delta, grip, noise, j, step, draws, MAX_DELTA)

@@ -59,11 +59,12 @@ import numpy as np
 from dm_control import mjcf
 
 from pato_sim.entities.block import BLOCK_HALF_SIZE, Block
-from pato_sim.labels import Labels
 from pato_sim.entities.gripper import (
     FINGER_TRAVEL, WORKSPACE_HIGH, WORKSPACE_LOW, Gripper,
 )
 from pato_sim.entities.table import Table
+from pato_sim.labels import Labels
+from pato_sim.tasks.observation import observation_layout
 
 BLOCK_NAMES = ("left", "middle", "right")
 BLOCK_X = (-0.12, 0.0, 0.12)
@@ -99,20 +100,9 @@ TARGET_MOVED = 0.08
 OFF_TABLE = 0.35
 
 
-def _observation_layout():
-    slices = [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None)]
-    for name in BLOCK_NAMES:
-        slices.append((f"block_{name}_pos", 3, "xyz"))
-        slices.append((f"block_{name}_quat", 4, "wxyz"))
-    out, names, start = [], [], 0
-    for name, size, axes in slices:
-        out.append({"name": name, "start": start, "size": size})
-        names.extend([name] if axes is None else [f"{name}.{a}" for a in axes])
-        start += size
-    return out, names
-
-
-OBSERVATION_SLICES, OBSERVATION_NAMES = _observation_layout()
+OBSERVATION_SLICES, OBSERVATION_NAMES = observation_layout(
+    [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None)]
+    + [s for name in BLOCK_NAMES for s in ((f"block_{name}_pos", 3, "xyz"), (f"block_{name}_quat", 4, "wxyz"))])
 
 
 @dataclasses.dataclass

@@ -88,6 +88,7 @@ from pato_sim.entities.kitchen_props import (
 from pato_sim.entities.table import Table
 from pato_sim.env import Environment
 from pato_sim.labels import Labels
+from pato_sim.tasks.observation import observation_layout
 
 FOODS = ("meat", "veg")
 DESTINATIONS = ("oven", "plate")
@@ -187,19 +188,10 @@ def in_destination(f, food):
     return dest if height < IN_DEST_Z else None
 
 
-def _observation_layout():
-    slices = [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None),
-              ("meat_pos", 3, "xyz"), ("meat_quat", 4, "wxyz"),
-              ("vegetable_pos", 3, "xyz"), ("vegetable_quat", 4, "wxyz")]
-    out, names, start = [], [], 0
-    for name, size, axes in slices:
-        out.append({"name": name, "start": start, "size": size})
-        names.extend([name] if axes is None else [f"{name}.{a}" for a in axes])
-        start += size
-    return out, names
-
-
-OBSERVATION_SLICES, OBSERVATION_NAMES = _observation_layout()
+OBSERVATION_SLICES, OBSERVATION_NAMES = observation_layout(
+    [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None),
+     ("meat_pos", 3, "xyz"), ("meat_quat", 4, "wxyz"),
+     ("vegetable_pos", 3, "xyz"), ("vegetable_quat", 4, "wxyz")])
 
 
 @dataclasses.dataclass
