@@ -49,6 +49,9 @@ pub struct ExperimentConfig {
     /// The ThriftyDAgger++ baseline's own settings.
     #[serde(default)]
     pub thriftydagger: ThriftyConfig,
+    /// The paper's studies, run as sweeps of sessions and merged into reports.
+    #[serde(default)]
+    pub studies: StudiesConfig,
     /// Where reports (calibration plots, tables) go; default `../reports/<name>`.
     #[serde(default)]
     pub reports_dir: Option<PathBuf>,
@@ -317,6 +320,11 @@ pub struct FleetConfig {
     pub q_rollouts: usize,
     /// Where sessions are written; default `../collected/<name>`.
     pub output_dir: Option<PathBuf>,
+    /// The session ends once this many demonstrations are collected (the user study's "collect
+    /// these tasks"); `minutes` stays the cap.
+    pub stop_after_demonstrations: Option<usize>,
+    /// A robot retries a task until it succeeds instead of moving on to the next one.
+    pub retry_failed: bool,
 }
 
 impl Default for FleetConfig {
@@ -332,6 +340,8 @@ impl Default for FleetConfig {
             episode_seconds: None,
             q_rollouts: 20,
             output_dir: None,
+            stop_after_demonstrations: None,
+            retry_failed: false,
         }
     }
 }
@@ -395,6 +405,26 @@ impl Default for OperatorConfig {
     }
 }
 
+impl OperatorConfig {
+    /// The time constants a study may scale (sensitivity variants, per-operator differences).
+    pub const SCALABLE: [&'static str; 5] = ["reaction_seconds", "switch_seconds", "side_task_seconds", "detection_seconds", "watch_seconds"];
+
+    /// A copy with the time constant `key` multiplied by `factor`; `None` for another key.
+    pub fn scaled(&self, key: &str, factor: f64) -> Option<Self> {
+        let mut o = self.clone();
+        let v = match key {
+            "reaction_seconds" => &mut o.reaction_seconds,
+            "switch_seconds" => &mut o.switch_seconds,
+            "side_task_seconds" => &mut o.side_task_seconds,
+            "detection_seconds" => &mut o.detection_seconds,
+            "watch_seconds" => &mut o.watch_seconds,
+            _ => return None,
+        };
+        *v *= factor;
+        Some(o)
+    }
+}
+
 /// ThriftyDAgger++ (the paper's baseline): asks on novelty (ensemble disagreement) or risk
 /// (1 - Q(s, a)); both thresholds are the quantiles at which the held-out D_pre states would
 /// ask at `target_rate`.
@@ -410,6 +440,138 @@ pub struct ThriftyConfig {
 impl Default for ThriftyConfig {
     fn default() -> Self {
         Self { target_rate: 0.1, handback_distance: 1e-4 }
+    }
+}
+
+/// The paper's studies (`pato-train sweep`, `pato-train report`). A study runs when its section
+/// is present; every (study, variant, method, fleet size, operator, seed) cell is one job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StudiesConfig {
+    /// Where each job writes its result file; default `../results/<name>`.
+    pub results_dir: Option<PathBuf>,
+    /// Jobs run at once; default: the machine's cores.
+    pub parallel: Option<usize>,
+    /// Log-space spread of each simulated operator's own reaction, switch and side-task times
+    /// around the `[operator]` medians: operators differ from one another, as people do.
+    pub operator_spread: f64,
+    pub user_study: Option<UserStudyConfig>,
+    pub fleet_scaling: Option<FleetScalingConfig>,
+    pub ablations: Option<AblationsConfig>,
+    pub bc: Option<BcConfig>,
+    pub sensitivity: Option<SensitivityConfig>,
+}
+
+impl Default for StudiesConfig {
+    fn default() -> Self {
+        Self { results_dir: None, parallel: None, operator_spread: 0.2, user_study: None, fleet_scaling: None, ablations: None, bc: None, sensitivity: None }
+    }
+}
+
+/// The kitchen user study: each operator collects `tasks_per_operator` tasks drawn from
+/// `fleet.intended_tasks` with every method, one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UserStudyConfig {
+    pub operators: usize,
+    pub methods: Vec<Method>,
+    pub tasks_per_operator: usize,
+    /// A session that has not collected its tasks by then ends anyway (simulated minutes).
+    pub max_minutes: f64,
+}
+
+impl Default for UserStudyConfig {
+    fn default() -> Self {
+        Self { operators: 16, methods: vec![Method::Unassisted, Method::Thriftydagger, Method::Pato], tasks_per_operator: 3, max_minutes: 15.0 }
+    }
+}
+
+/// Demonstrations collected in `minutes` with each fleet size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FleetScalingConfig {
+    pub operators: usize,
+    pub robots: Vec<usize>,
+    pub methods: Vec<Method>,
+    pub minutes: f64,
+}
+
+impl Default for FleetScalingConfig {
+    fn default() -> Self {
+        Self { operators: 10, robots: vec![1, 2, 4], methods: vec![Method::Unassisted, Method::Pato], minutes: 4.0 }
+    }
+}
+
+/// PATO against its ablations at one fleet size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AblationsConfig {
+    pub operators: usize,
+    pub robots: usize,
+    pub methods: Vec<Method>,
+    pub minutes: f64,
+}
+
+impl Default for AblationsConfig {
+    fn default() -> Self {
+        Self { operators: 10, robots: 4, methods: vec![Method::Pato, Method::PatoFlat, Method::PatoNoUncertainty], minutes: 4.0 }
+    }
+}
+
+/// One collection session whose demonstrations a BC policy is trained on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BcSession {
+    /// The method that collects the data.
+    pub method: Method,
+    pub robots: usize,
+    pub minutes: f64,
+}
+
+/// Behavioural cloning on collected data: a Gaussian MLP policy (the flat policy's network,
+/// one member) trained on a session's demonstrations only, then rolled out alone.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    /// The paper's: unassisted with one robot for 4 and about 10 minutes, PATO with 4 robots
+    /// for 4 minutes.
+    pub sessions: Vec<BcSession>,
+    /// Training seeds per session.
+    pub seeds: usize,
+    pub steps: usize,
+    /// Evaluation rollouts per trained policy.
+    pub rollouts: usize,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self {
+            sessions: vec![
+                BcSession { method: Method::Unassisted, robots: 1, minutes: 4.0 },
+                BcSession { method: Method::Unassisted, robots: 1, minutes: 10.0 },
+                BcSession { method: Method::Pato, robots: 4, minutes: 4.0 },
+            ],
+            seeds: 3,
+            steps: 3000,
+            rollouts: 100,
+        }
+    }
+}
+
+/// The fleet-scaling study again with one operator constant scaled at a time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensitivityConfig {
+    /// `[operator]` keys to scale: `reaction_seconds`, `switch_seconds`.
+    pub constants: Vec<String>,
+    pub factors: Vec<f64>,
+    /// Operators per variant; default: the fleet-scaling study's.
+    pub operators: Option<usize>,
+}
+
+impl Default for SensitivityConfig {
+    fn default() -> Self {
+        Self { constants: vec!["reaction_seconds".into(), "switch_seconds".into()], factors: vec![0.5, 2.0], operators: None }
     }
 }
 
@@ -574,6 +736,7 @@ impl ExperimentConfig {
         if !(o.teleop_noise.is_finite() && o.teleop_noise >= 0.0) {
             return Err(self.invalid("operator.teleop_noise", "must be a finite number >= 0"));
         }
+        self.validate_studies()?;
         if !(self.thriftydagger.target_rate > 0.0 && self.thriftydagger.target_rate < 1.0) {
             return Err(self.invalid("thriftydagger.target_rate", "must lie strictly between 0 and 1"));
         }
@@ -581,6 +744,79 @@ impl ExperimentConfig {
             return Err(self.invalid("model.q", "discount and polyak must lie in [0, 1]"));
         }
         Ok(())
+    }
+
+    fn validate_studies(&self) -> Result<(), ConfigError> {
+        let s = &self.studies;
+        if !(s.operator_spread.is_finite() && s.operator_spread >= 0.0) {
+            return Err(self.invalid("studies.operator_spread", "must be a finite number >= 0"));
+        }
+        if s.parallel == Some(0) {
+            return Err(self.invalid("studies.parallel", "must be at least 1"));
+        }
+        let positive = |key: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(self.invalid(key, format!("must be a positive number, got {v}"))) };
+        let some = |key: &str, n: usize| if n > 0 { Ok(()) } else { Err(self.invalid(key, "must be at least 1")) };
+        let methods = |key: &str, m: &[Method]| if m.is_empty() { Err(self.invalid(key, "must list at least one method")) } else { Ok(()) };
+        if let Some(u) = &s.user_study {
+            some("studies.user_study.operators", u.operators)?;
+            some("studies.user_study.tasks_per_operator", u.tasks_per_operator)?;
+            methods("studies.user_study.methods", &u.methods)?;
+            positive("studies.user_study.max_minutes", u.max_minutes)?;
+            if self.fleet.intended_tasks.len() < u.tasks_per_operator {
+                return Err(self.invalid("studies.user_study.tasks_per_operator", format!("is {}, but fleet.intended_tasks lists only {} tasks to draw from", u.tasks_per_operator, self.fleet.intended_tasks.len())));
+            }
+        }
+        if let Some(f) = &s.fleet_scaling {
+            some("studies.fleet_scaling.operators", f.operators)?;
+            methods("studies.fleet_scaling.methods", &f.methods)?;
+            positive("studies.fleet_scaling.minutes", f.minutes)?;
+            if f.robots.is_empty() || f.robots.contains(&0) {
+                return Err(self.invalid("studies.fleet_scaling.robots", "must list fleet sizes of at least 1"));
+            }
+        }
+        if let Some(a) = &s.ablations {
+            some("studies.ablations.operators", a.operators)?;
+            some("studies.ablations.robots", a.robots)?;
+            methods("studies.ablations.methods", &a.methods)?;
+            positive("studies.ablations.minutes", a.minutes)?;
+        }
+        if let Some(b) = &s.bc {
+            some("studies.bc.seeds", b.seeds)?;
+            some("studies.bc.steps", b.steps)?;
+            some("studies.bc.rollouts", b.rollouts)?;
+            if b.sessions.is_empty() {
+                return Err(self.invalid("studies.bc.sessions", "must list at least one session"));
+            }
+            for (i, session) in b.sessions.iter().enumerate() {
+                some(&format!("studies.bc.sessions[{i}].robots"), session.robots)?;
+                positive(&format!("studies.bc.sessions[{i}].minutes"), session.minutes)?;
+            }
+        }
+        if let Some(v) = &s.sensitivity {
+            if s.fleet_scaling.is_none() {
+                return Err(self.invalid("studies.sensitivity", "reruns the fleet-scaling study, so [studies.fleet_scaling] must be present"));
+            }
+            for c in &v.constants {
+                if OperatorConfig::default().scaled(c, 1.0).is_none() {
+                    return Err(self.invalid("studies.sensitivity.constants", format!("names `{c}`; it can scale: {}", OperatorConfig::SCALABLE.join(", "))));
+                }
+            }
+            for &f in &v.factors {
+                positive("studies.sensitivity.factors", f)?;
+            }
+            if v.operators == Some(0) {
+                return Err(self.invalid("studies.sensitivity.operators", "must be at least 1"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Where sweep jobs write their result files.
+    pub fn results_dir(&self) -> PathBuf {
+        match &self.studies.results_dir {
+            Some(p) => self.resolve(p),
+            None => self.resolve(&Path::new("..").join("results").join(&self.name)),
+        }
     }
 
     /// Resolves a path from the config against the config's folder.

@@ -10,6 +10,7 @@ pub mod fleet;
 pub mod model;
 pub mod progress;
 pub mod report;
+pub mod study;
 pub mod train;
 
 pub use pato_sim_bridge as bridge;

@@ -18,12 +18,24 @@ use crate::BridgeError;
 /// The pinned requirements the venv is built from (also listed in `python/pyproject.toml`).
 const REQUIREMENTS: &str = include_str!("../python/requirements.txt");
 
-/// The folder that holds the `pato_sim` package.
+/// The folder that holds the `pato_sim` package: `$PATO_SIM_PATH`, else the checkout this
+/// process runs in (found from cargo's `CARGO_MANIFEST_DIR` at run time, or the working
+/// folder), else the one this crate was compiled in. The compile-time path alone is not enough:
+/// a build shared between clones (one `CARGO_TARGET_DIR`) can carry another clone's path.
 pub fn package_dir() -> PathBuf {
-    match std::env::var_os("PATO_SIM_PATH") {
-        Some(p) => PathBuf::from(p),
-        None => Path::new(env!("CARGO_MANIFEST_DIR")).join("python"),
+    if let Some(p) = std::env::var_os("PATO_SIM_PATH") {
+        return PathBuf::from(p);
     }
+    let starts = [std::env::var_os("CARGO_MANIFEST_DIR").map(PathBuf::from), std::env::current_dir().ok()];
+    for start in starts.into_iter().flatten() {
+        for dir in start.ancestors() {
+            let candidate = dir.join("pato-sim-bridge").join("python");
+            if candidate.join("pato_sim").is_dir() {
+                return candidate;
+            }
+        }
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("python")
 }
 
 /// Where per-user caches live: `$PATO_CACHE_DIR`, else `$XDG_CACHE_HOME/pato`, else `~/.cache/pato`.

@@ -15,7 +15,8 @@ mod stages;
 struct Cli {
     #[command(subcommand)]
     command: Option<Command>,
-    /// Run every stage of this experiment config in order (generate, train, calibrate).
+    /// Run every stage of this experiment config in order (generate, train, calibrate, and the
+    /// studies with their reports when the config has a [studies] section).
     config: Option<PathBuf>,
 }
 
@@ -53,6 +54,24 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Run the config's studies: every job without an up-to-date result file, in parallel;
+    /// an interrupted sweep resumes where it stopped.
+    Sweep {
+        config: PathBuf,
+        /// Run only these jobs (ids as in the Slurm job lists); repeatable.
+        #[arg(long = "job")]
+        jobs: Vec<String>,
+        /// Write a Slurm array script and job lists into DIR instead of running.
+        #[arg(long, value_name = "DIR")]
+        emit_slurm: Option<PathBuf>,
+    },
+    /// Merge the studies' result files into reports/<experiment>/ (tables, plots, summary.json).
+    Report {
+        config: PathBuf,
+        /// Folders to read result files from (default: the config's results folder); repeatable.
+        #[arg(long = "results", value_name = "DIR")]
+        results: Vec<PathBuf>,
+    },
     /// Print a session's event log (`events.parquet` in a collect folder), optionally one robot's.
     Events {
         dir: PathBuf,
@@ -73,6 +92,8 @@ fn main() -> Result<()> {
         (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
         (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
         (Some(Command::Collect { config, method, robots, minutes, seed }), _) => stages::collect(&config, stages::SessionOverrides { method, robots, minutes, seed }).map(|_| ()),
+        (Some(Command::Sweep { config, jobs, emit_slurm }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref()),
+        (Some(Command::Report { config, results }), _) => stages::report(&config, &results),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),
         (Some(Command::Bench { which }), _) => bench::run(which),
         (None, Some(config)) => stages::run_all(&config),

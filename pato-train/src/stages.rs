@@ -25,6 +25,11 @@ pub fn run_all(config_path: &Path) -> Result<()> {
     generate(config_path, false)?;
     train(config_path, false)?;
     calibrate(config_path)?;
+    let config = load(config_path)?;
+    if !pato_core::study::plan(&config).is_empty() {
+        sweep(config_path, &[], None)?;
+        report(config_path, &[])?;
+    }
     Ok(())
 }
 
@@ -114,5 +119,58 @@ pub fn events(dir: &Path, robot: Option<usize>) -> Result<()> {
             e.detail.as_deref().unwrap_or("")
         );
     }
+    Ok(())
+}
+
+pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>) -> Result<()> {
+    let config = load(config_path)?;
+    let plan = pato_core::study::plan(&config);
+    if plan.is_empty() {
+        anyhow::bail!("{} has no [studies] section, so there is nothing to sweep", config_path.display());
+    }
+    if let Some(dir) = emit_slurm {
+        let export = pato_core::study::emit_slurm(&plan, config_path, dir).with_context(|| format!("writing the Slurm export to {}", dir.display()))?;
+        println!("sweep: {} jobs as Slurm arrays -> {}", plan.len(), dir.display());
+        for list in &export.job_lists {
+            println!("  job list {}", list.display());
+        }
+        println!("  submit with: sh {}", export.submit.display());
+        println!("  results land in {}; merge them with: pato-train report {}", pato_core::study::results_root(&config).display(), config_path.display());
+        return Ok(());
+    }
+    let pending = pato_core::study::pending(&config);
+    let only = (!jobs.is_empty()).then_some(jobs);
+    let todo = pending.iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).count();
+    let selected = only.map_or(plan.len(), |ids| ids.len());
+    println!("sweep: {} jobs, {} with an up-to-date result, {} to run -> {}", selected, selected.saturating_sub(todo), todo, pato_core::study::results_root(&config).display());
+    let device = device(config.train.backend);
+    let summary = pato_core::study::run_sweep(&config, &device, only).context("running the sweep")?;
+    for (study, t) in &summary.studies {
+        println!("  {:<14} {:>4} jobs ({} reused, {} ran, {} failed) in {:.1} min", study.as_str(), t.jobs, t.reused, t.ran, t.failed, t.wall_seconds / 60.0);
+    }
+    if !summary.failures.is_empty() {
+        for (id, e) in &summary.failures {
+            eprintln!("  failed: {id}: {e}");
+        }
+        anyhow::bail!("{} of the sweep's jobs failed; run the sweep again to retry them", summary.failures.len());
+    }
+    Ok(())
+}
+
+pub fn report(config_path: &Path, results: &[std::path::PathBuf]) -> Result<()> {
+    let config = load(config_path)?;
+    let out = pato_core::study::write_report(&config, results).context("writing the reports")?;
+    let index = pato_core::study::update_index(&config, &out.summary).context("updating the reports index")?;
+    let j = &out.summary.jobs;
+    println!("report: {} of {} job results{} -> {}", j.found, j.planned, if j.missing.is_empty() { String::new() } else { format!(" ({} missing or stale: run the sweep)", j.missing.len()) }, out.dir.display());
+    for c in &out.summary.comparisons {
+        let verdict = match c.same_direction {
+            Some(true) => "as in the paper",
+            Some(false) => "differs from the paper",
+            None => "",
+        };
+        println!("  {}: {} [{verdict}]", c.result, c.ours);
+    }
+    println!("  {} files; index {}", out.files.len(), index.display());
     Ok(())
 }

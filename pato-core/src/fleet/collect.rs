@@ -45,8 +45,28 @@ pub fn session_dir(config: &ExperimentConfig) -> PathBuf {
     config.collected_dir().join(format!("{}-r{}-m{}-s{}", f.method, f.robots, f.minutes, f.seed))
 }
 
+/// What a caller wants from [`collect_with`] beside the metrics.
+#[derive(Debug, Clone, Copy)]
+pub struct CollectOptions {
+    /// A progress bar over simulated time (off when many sessions run at once).
+    pub progress: bool,
+    /// Record the episodes as a dataset (`dataset/`); the event log is always written.
+    pub dataset: bool,
+}
+
+impl Default for CollectOptions {
+    fn default() -> Self {
+        Self { progress: true, dataset: true }
+    }
+}
+
 /// Runs the session `config.fleet` describes.
 pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Result<CollectReport, Error> {
+    collect_with(config, device, CollectOptions::default())
+}
+
+/// [`collect`] with options.
+pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, options: CollectOptions) -> Result<CollectReport, Error> {
     let f = &config.fleet;
     let mut workers = spawn_fleet(&config.env.name, f.seed, f.robots)?;
     let spec = workers[0].spec().clone();
@@ -63,10 +83,10 @@ pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Res
         std::fs::remove_dir_all(&partial).map_err(|e| io(&partial, e))?;
     }
     std::fs::create_dir_all(&partial).map_err(|e| io(&partial, e))?;
-    let mut writer = DatasetWriter::open(&partial.join("dataset"), &spec, true)?;
+    let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, true)?) } else { None };
 
     let seconds = f.minutes * 60.0;
-    let bar = progress::bar((seconds / 6.0).round() as u64, "simulated min/10");
+    let bar = if options.progress { progress::bar((seconds / 6.0).round() as u64, "simulated min/10") } else { indicatif::ProgressBar::hidden() };
     bar.set_prefix(f.method.to_string());
     let start = Instant::now();
     let outcome = run_session(
@@ -74,7 +94,7 @@ pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Res
         workers,
         agent.as_mut(),
         &mut operator,
-        |episode| writer.append(episode).map_err(Error::from),
+        |episode| writer.as_mut().map_or(Ok(()), |w| w.append(episode).map_err(Error::from)),
         |t| bar.set_position((t / 6.0) as u64),
     )?;
     bar.finish_and_clear();
@@ -85,7 +105,7 @@ pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Res
         experiment: config.name.clone(),
         method: f.method,
         robots: f.robots,
-        minutes: f.minutes,
+        minutes: outcome.seconds / 60.0,
         seed: f.seed,
         intended_tasks: config.intended_tasks(),
         agent: description,

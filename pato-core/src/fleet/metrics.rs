@@ -10,6 +10,7 @@ use crate::agent::RequestReason;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     /// Simulated seconds the session lasted.
+    #[serde(deserialize_with = "nan_if_null")]
     pub session_seconds: f64,
     pub robots: usize,
     /// Successful episodes of the intended task.
@@ -21,11 +22,15 @@ pub struct Metrics {
     pub errors: usize,
     pub side_tasks: usize,
     /// Side tasks completed per demonstration (NaN without demonstrations).
+    #[serde(deserialize_with = "nan_if_null")]
     pub side_tasks_per_demonstration: f64,
     /// Session seconds per demonstration.
+    #[serde(deserialize_with = "nan_if_null")]
     pub seconds_per_demonstration: f64,
     /// Seconds the operator drove a robot (takeover to hand-back or episode end).
+    #[serde(deserialize_with = "nan_if_null")]
     pub human_input_seconds: f64,
+    #[serde(deserialize_with = "nan_if_null")]
     pub human_input_seconds_per_demonstration: f64,
     /// Requests by reason.
     pub requests: BTreeMap<String, usize>,
@@ -35,11 +40,18 @@ pub struct Metrics {
     /// Of those, branches chosen by the operator after the robot's policy asked (correct
     /// elicitation; not counting plain teleoperation or overrides).
     pub commits_after_request: usize,
+    #[serde(deserialize_with = "nan_if_null")]
     pub correct_elicitation: f64,
     /// Times a robot, on its own, pursued a subtask the operator did not want.
     pub wrong_subtask: usize,
     /// Mean control steps of the successful episodes.
+    #[serde(deserialize_with = "nan_if_null")]
     pub steps_to_completion: f64,
+}
+
+/// serde_json writes NaN as null; read it back as NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 fn ratio(a: f64, b: usize) -> f64 {

@@ -8,7 +8,7 @@ mod operator;
 mod session;
 mod simulated_operator;
 
-pub use collect::{CollectReport, SessionInfo, collect, session_dir};
+pub use collect::{CollectOptions, CollectReport, SessionInfo, collect, collect_with, session_dir};
 pub use event_log::{Event, EventKind, EventLog};
 pub use metrics::Metrics;
 pub use operator::{FleetView, OpenRequest, Operator, OperatorCommand, RobotStatus, RobotView};

@@ -40,6 +40,7 @@ struct Robot {
     control_reason: Option<String>,
     decision_seen: bool,
     wrong_logged: bool,
+    successes: usize,
 }
 
 impl Robot {
@@ -92,12 +93,19 @@ pub fn run_session(
             control_reason: None,
             decision_seen: false,
             wrong_logged: false,
+            successes: 0,
         })
         .collect();
     let noise = operator.expert_noise();
     let robot_gated = agent.robot_gated_handback();
 
+    let mut demonstrations = 0usize;
+    let mut elapsed_ticks = ticks;
     for tick in 0..ticks {
+        if fleet.stop_after_demonstrations.is_some_and(|n| demonstrations >= n) {
+            elapsed_ticks = tick;
+            break;
+        }
         let now = tick as f64 * dt;
         on_tick(now);
 
@@ -107,7 +115,8 @@ pub fn run_session(
         for &i in &due {
             let r = &mut robots[i];
             let k = r.episodes;
-            r.intended = intended[(i + k) % intended.len()].clone();
+            let next = if fleet.retry_failed { r.successes } else { k };
+            r.intended = intended[(i + next) % intended.len()].clone();
             r.seed = 7_000_000 + fleet.seed * 100_000 + (i as u64) * 1000 + k as u64;
             let perturb = fleet.perturbed_fraction > 0.0 && rng.random::<f64>() < fleet.perturbed_fraction;
             match r.worker.send_reset(Some(r.seed), Some(&r.intended), perturb, None) {
@@ -281,6 +290,8 @@ pub fn run_session(
             }
             let (success, achieved, done) = (t.success, t.achieved.clone(), t.done);
             if success {
+                robots[i].successes += 1;
+                demonstrations += 1;
                 end_episode(&mut robots[i], i, time, EventKind::Success, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
             } else if let Some(other) = achieved {
                 end_episode(&mut robots[i], i, time, EventKind::Failure, Some(format!("achieved `{other}`")), fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
@@ -297,7 +308,7 @@ pub fn run_session(
             recorded += 1;
         }
     }
-    Ok(SessionOutcome { log, seconds: ticks as f64 * dt, robots: robots.len(), episodes: recorded })
+    Ok(SessionOutcome { log, seconds: elapsed_ticks as f64 * dt, robots: robots.len(), episodes: recorded })
 }
 
 #[allow(clippy::too_many_arguments)]

@@ -1,5 +1,9 @@
 //! What a person reads: plots (and, later, tables).
 
+pub mod bars;
 pub mod plot;
+pub mod stats;
 
+pub use bars::{BarChart, BarSeries};
 pub use plot::{Band, HLine, LineChart, PALETTE, PlotError, Series, draw_stacked};
+pub use stats::{Summary, Wilcoxon, summarize, wilcoxon_signed_rank};

@@ -210,14 +210,17 @@ pub struct TrainingData {
 
 impl TrainingData {
     pub fn new(config: &ExperimentConfig, dataset: &Dataset) -> Result<Self, Error> {
-        let episodes = dataset.load_episodes()?;
-        let spec = dataset.spec().clone();
+        Ok(Self::from_episodes(config, dataset.spec().clone(), &dataset.load_episodes()?))
+    }
+
+    /// The same from episodes already in memory (e.g. only a session's demonstrations).
+    pub fn from_episodes(config: &ExperimentConfig, spec: EnvSpec, episodes: &[Episode]) -> Self {
         let (train_idx, val_idx) = split_episodes(&episodes, config.train.validation_fraction, config.train.seed);
         let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i]).collect::<Vec<_>>();
         let (train_eps, val_eps) = (pick(&train_idx), pick(&val_idx));
         let norm = Normalizer::fit(&train_eps, continuous_actions(&spec));
         let (h, l) = (config.model.goal_horizon, config.model.skill_horizon);
-        Ok(Self {
+        Self {
             train: Windows::cut(&train_eps, &norm, h, l),
             validation: Windows::cut(&val_eps, &norm, h, l),
             train_transitions: Transitions::from_episodes(&train_eps, &norm),
@@ -226,7 +229,7 @@ impl TrainingData {
             norm,
             train_episodes: train_idx,
             validation_episodes: val_idx,
-        })
+        }
     }
 }
 
@@ -422,7 +425,7 @@ fn train_skills(config: &ExperimentConfig, data: &TrainingData, device: &Device,
     Ok((curve, secs))
 }
 
-fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
+pub(crate) fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
     let model: FlatEnsemble = flat_config(config, &data.spec).init(&ad);
     let (k, b, d, a) = (config.model.ensemble_size, config.train.batch_size, data.spec.observation_size, data.spec.action_size);

@@ -4,6 +4,7 @@
 
 mod fleet;
 mod gate;
+mod study;
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;

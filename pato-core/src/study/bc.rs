@@ -1,0 +1,86 @@
+//! Behavioural cloning on collected data: what the paper measures a collection method by in the
+//! end. The policy is the flat policy's network with one member (a Gaussian MLP, pi(a | s),
+//! trained by likelihood on the session's successful episodes only), executed by its mean, the
+//! gripper by sign. It knows nothing of D_pre: only what the session collected.
+
+use std::path::Path;
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::bridge::{Env, Worker, WorkerOptions};
+use crate::config::ExperimentConfig;
+use crate::data::{Dataset, Normalizer};
+use crate::model::FlatEnsemble;
+use crate::train::{self, FLAT_ENSEMBLE, RunFolder, TrainingData};
+use crate::Error;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BcOutcome {
+    /// Successful episodes of the session: the training set.
+    pub demonstrations: usize,
+    pub frames: usize,
+    pub rollouts: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub final_train_loss: f64,
+    pub train_seconds: f64,
+}
+
+/// Trains a BC policy on the demonstrations in `dataset_dir` with `seed` into `out_dir`, then
+/// rolls it out `rollouts` times on the config's intended tasks.
+pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u64, steps: usize, rollouts: usize, out_dir: &Path, device: &Device) -> Result<BcOutcome, Error> {
+    let dataset = Dataset::open(dataset_dir)?;
+    let spec = dataset.spec().clone();
+    let demos: Vec<_> = dataset.load_episodes()?.into_iter().filter(|e| e.success).collect();
+    let frames = demos.iter().map(|e| e.frames.len()).sum();
+    if demos.is_empty() {
+        // Nothing to clone: a policy that never succeeds, stated as such.
+        return Ok(BcOutcome { demonstrations: 0, frames: 0, rollouts, successes: 0, success_rate: 0.0, final_train_loss: f64::NAN, train_seconds: 0.0 });
+    }
+    let mut c = config.clone();
+    c.model.ensemble_size = 1;
+    c.model.flat.steps = steps;
+    c.train.seed = seed;
+    // Every demonstration trains: with a dozen episodes a held-out one is too costly.
+    c.train.validation_fraction = 0.0;
+    let data = TrainingData::from_episodes(&c, spec.clone(), &demos);
+    let run = RunFolder::new(out_dir);
+    device.seed(seed);
+    let (curve, train_seconds) = train::train_flat(&c, &data, device, seed, &run)?;
+    train::write_curve(&run, FLAT_ENSEMBLE, &curve)?;
+    let policy: FlatEnsemble = train::load(train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;
+
+    let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, 9_000 + seed))?;
+    let tasks = config.intended_tasks();
+    let mut successes = 0;
+    for r in 0..rollouts {
+        let task = &tasks[r % tasks.len()];
+        // The same evaluation scenes for every policy, none of them a session's.
+        let mut t = env.reset(Some(90_000_000 + r as u64), Some(task))?;
+        while !t.done && !t.success {
+            let action = act(&policy, &data.norm, &t.observation, device);
+            t = env.step(&action)?;
+        }
+        successes += t.success as usize;
+    }
+    Ok(BcOutcome {
+        demonstrations: demos.len(),
+        frames,
+        rollouts,
+        successes,
+        success_rate: successes as f64 / rollouts.max(1) as f64,
+        final_train_loss: curve.final_train() as f64,
+        train_seconds,
+    })
+}
+
+/// The policy's mean action for one raw observation, in environment units.
+fn act(policy: &FlatEnsemble, norm: &Normalizer, observation: &[f32], device: &Device) -> Vec<f32> {
+    let state = norm.observation_vec(observation);
+    let d = state.len();
+    let dist = policy.forward(Tensor::<3>::from_data(TensorData::new(state, [1, 1, d]), device));
+    let mean: Vec<f32> = dist.mean.into_data().try_into_vec::<f32>().expect("f32 tensor");
+    let c = norm.continuous_actions();
+    mean.iter().enumerate().map(|(j, &v)| if j < c { norm.denormalize_action(j, v) } else if v > 0.0 { 1.0 } else { -1.0 }).collect()
+}

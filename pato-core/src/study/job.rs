@@ -1,0 +1,288 @@
+//! The jobs of a sweep: every (study, variant, method, fleet size, operator, seed) cell of the
+//! config's `[studies]`, each with a stable id that names its result file.
+
+use rand::SeedableRng;
+use rand::rngs::StdRng;
+use rand::seq::SliceRandom;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{ExperimentConfig, Method, OperatorConfig};
+
+/// The paper's studies, in the order a sweep runs them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StudyKind {
+    UserStudy,
+    FleetScaling,
+    Ablations,
+    Sensitivity,
+    Bc,
+}
+
+impl StudyKind {
+    pub const ALL: [StudyKind; 5] = [StudyKind::UserStudy, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StudyKind::UserStudy => "user_study",
+            StudyKind::FleetScaling => "fleet_scaling",
+            StudyKind::Ablations => "ablations",
+            StudyKind::Sensitivity => "sensitivity",
+            StudyKind::Bc => "bc",
+        }
+    }
+}
+
+impl std::fmt::Display for StudyKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One operator constant scaled for a sensitivity variant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scale {
+    pub constant: String,
+    pub factor: f64,
+}
+
+impl Scale {
+    /// How the variant is named in ids and tables, e.g. `reaction_seconds-x0.5`.
+    pub fn label(&self) -> String {
+        format!("{}-x{}", self.constant, self.factor)
+    }
+}
+
+/// One collection session with the simulated operator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionJob {
+    pub method: Method,
+    pub robots: usize,
+    /// Session length (the cap, when `tasks` is set), simulated minutes.
+    pub minutes: f64,
+    pub operator: usize,
+    /// The tasks to collect, each retried until it succeeds, after which the session ends;
+    /// empty: cycle through `fleet.intended_tasks` for `minutes`.
+    pub tasks: Vec<String>,
+    /// Position of `method` in this operator's (counterbalanced) order of methods.
+    pub order: usize,
+    pub scale: Option<Scale>,
+    /// Keep the recorded dataset (a BC job trains on it).
+    pub keep_dataset: bool,
+}
+
+/// A behavioural-cloning policy trained on one session's demonstrations, then evaluated.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BcJob {
+    /// The id of the session job whose dataset it trains on.
+    pub session: String,
+    pub method: Method,
+    pub robots: usize,
+    pub minutes: f64,
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Work {
+    Session(SessionJob),
+    Bc(BcJob),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Job {
+    /// Unique within the sweep; the result file is `<results>/<id>.json`.
+    pub id: String,
+    pub study: StudyKind,
+    /// Jobs of phase 2 read what phase 1 wrote (BC trains on collected sessions).
+    pub phase: u8,
+    pub work: Work,
+}
+
+impl Job {
+    pub fn session(&self) -> Option<&SessionJob> {
+        match &self.work {
+            Work::Session(s) => Some(s),
+            Work::Bc(_) => None,
+        }
+    }
+}
+
+/// The seed of operator `k`'s sessions: the same across methods and fleet sizes, so their
+/// results pair up for a paired test.
+pub fn operator_seed(operator: usize) -> u64 {
+    100 + operator as u64
+}
+
+/// Operator `k` of a study: the `[operator]` medians with this person's own reaction, switch
+/// and side-task times (log-normal around them, `spread` in log space), then `scale`.
+pub fn operator_config(base: &OperatorConfig, operator: usize, spread: f64, scale: Option<&Scale>) -> OperatorConfig {
+    let mut rng = StdRng::seed_from_u64(0x0be7_a70e ^ operator as u64);
+    let mut draw = || {
+        let z: f64 = StandardNormal.sample(&mut rng);
+        (spread * z).exp()
+    };
+    let mut o = base.clone();
+    o.reaction_seconds *= draw();
+    o.switch_seconds *= draw();
+    o.side_task_seconds *= draw();
+    match scale {
+        Some(s) => o.scaled(&s.constant, s.factor).expect("validated constant"),
+        None => o,
+    }
+}
+
+/// The user study's tasks for operator `k`: `n` distinct ones drawn from `tasks`.
+fn user_tasks(tasks: &[String], n: usize, operator: usize) -> Vec<String> {
+    let mut rng = StdRng::seed_from_u64(0x7a5c ^ operator as u64);
+    let mut pool = tasks.to_vec();
+    pool.shuffle(&mut rng);
+    pool.truncate(n);
+    pool
+}
+
+/// Every ordering of `methods` in a fixed sequence, so operator k takes ordering k mod m!: the
+/// counterbalanced design of the paper's study.
+fn orders(methods: &[Method]) -> Vec<Vec<Method>> {
+    if methods.len() <= 1 {
+        return vec![methods.to_vec()];
+    }
+    let mut out = vec![];
+    for (i, &first) in methods.iter().enumerate() {
+        let rest: Vec<Method> = methods.iter().enumerate().filter(|&(j, _)| j != i).map(|(_, &m)| m).collect();
+        for mut tail in orders(&rest) {
+            tail.insert(0, first);
+            out.push(tail);
+        }
+    }
+    out
+}
+
+/// Every job of the config's studies, in run order.
+pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
+    let s = &config.studies;
+    let mut jobs = vec![];
+    let session = |study: StudyKind, id: String, job: SessionJob| Job { id: format!("{study}/{id}"), study, phase: 1, work: Work::Session(job) };
+    if let Some(u) = &s.user_study {
+        let orders = orders(&u.methods);
+        for op in 0..u.operators {
+            let tasks = user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op);
+            for (order, &method) in orders[op % orders.len()].iter().enumerate() {
+                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false };
+                jobs.push(session(StudyKind::UserStudy, format!("op{op:02}-{method}"), job));
+            }
+        }
+    }
+    let fleet_cells = |study: StudyKind, operators: usize, robots: &[usize], methods: &[Method], minutes: f64, scale: Option<Scale>, jobs: &mut Vec<Job>| {
+        let prefix = scale.as_ref().map_or(String::new(), |s| format!("{}/", s.label()));
+        for &r in robots {
+            for &method in methods {
+                for op in 0..operators {
+                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false };
+                    jobs.push(session(study, format!("{prefix}r{r}-{method}-op{op:02}"), job));
+                }
+            }
+        }
+    };
+    if let Some(f) = &s.fleet_scaling {
+        fleet_cells(StudyKind::FleetScaling, f.operators, &f.robots, &f.methods, f.minutes, None, &mut jobs);
+    }
+    if let Some(a) = &s.ablations {
+        fleet_cells(StudyKind::Ablations, a.operators, &[a.robots], &a.methods, a.minutes, None, &mut jobs);
+    }
+    if let (Some(v), Some(f)) = (&s.sensitivity, &s.fleet_scaling) {
+        for constant in &v.constants {
+            for &factor in &v.factors {
+                let scale = Scale { constant: constant.clone(), factor };
+                fleet_cells(StudyKind::Sensitivity, v.operators.unwrap_or(f.operators), &f.robots, &f.methods, f.minutes, Some(scale), &mut jobs);
+            }
+        }
+    }
+    if let Some(b) = &s.bc {
+        for c in &b.sessions {
+            let source = format!("session-{}-r{}-m{}", c.method, c.robots, c.minutes);
+            let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: 0, tasks: vec![], order: 0, scale: None, keep_dataset: true };
+            jobs.push(session(StudyKind::Bc, source.clone(), job));
+            for seed in 0..b.seeds as u64 {
+                let work = Work::Bc(BcJob { session: format!("bc/{source}"), method: c.method, robots: c.robots, minutes: c.minutes, seed });
+                jobs.push(Job { id: format!("bc/{}-r{}-m{}-seed{seed}", c.method, c.robots, c.minutes), study: StudyKind::Bc, phase: 2, work });
+            }
+        }
+    }
+    jobs
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::HashSet;
+    use std::path::Path;
+
+    fn config(studies: &str) -> ExperimentConfig {
+        let text = format!(
+            r#"
+name = "t"
+[env]
+name = "blocks"
+[dataset]
+path = "d"
+episodes = 2
+tasks = ["a", "b"]
+[fleet]
+intended_tasks = ["a", "b", "c", "d"]
+{studies}"#
+        );
+        ExperimentConfig::parse(&text, Path::new("t.toml")).unwrap()
+    }
+
+    #[test]
+    fn every_cell_is_one_job_with_a_unique_id() {
+        let c = config(
+            "[studies.user_study]\noperators = 6\n[studies.fleet_scaling]\noperators = 3\n[studies.ablations]\noperators = 2\n[studies.sensitivity]\n[studies.bc]\nseeds = 2\n",
+        );
+        let jobs = plan(&c);
+        let ids: HashSet<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
+        assert_eq!(ids.len(), jobs.len());
+        let count = |k: StudyKind| jobs.iter().filter(|j| j.study == k).count();
+        assert_eq!(count(StudyKind::UserStudy), 6 * 3);
+        assert_eq!(count(StudyKind::FleetScaling), 3 * 3 * 2);
+        assert_eq!(count(StudyKind::Ablations), 2 * 3);
+        assert_eq!(count(StudyKind::Sensitivity), 2 * 2 * 3 * 3 * 2);
+        assert_eq!(count(StudyKind::Bc), 3 + 3 * 2);
+        // BC jobs train on a session job of the plan.
+        for j in &jobs {
+            if let Work::Bc(b) = &j.work {
+                assert!(ids.contains(b.session.as_str()), "{}", b.session);
+                assert_eq!(j.phase, 2);
+            }
+        }
+    }
+
+    #[test]
+    fn user_study_is_counterbalanced_and_tasks_are_distinct_per_operator() {
+        let c = config("[studies.user_study]\noperators = 6\n");
+        let jobs = plan(&c);
+        let mut firsts = HashSet::new();
+        for op in 0..6 {
+            let mine: Vec<&SessionJob> = jobs.iter().filter_map(Job::session).filter(|s| s.operator == op).collect();
+            assert_eq!(mine.len(), 3);
+            let tasks: HashSet<&String> = mine[0].tasks.iter().collect();
+            assert_eq!(tasks.len(), 3, "three distinct tasks");
+            assert!(mine.iter().all(|s| s.tasks == mine[0].tasks), "the same tasks with every method");
+            firsts.insert(mine.iter().find(|s| s.order == 0).unwrap().method);
+        }
+        assert_eq!(firsts.len(), 3, "each method comes first for some operators");
+    }
+
+    #[test]
+    fn operators_differ_and_scales_apply() {
+        let base = OperatorConfig::default();
+        let a = operator_config(&base, 0, 0.2, None);
+        let b = operator_config(&base, 1, 0.2, None);
+        assert_ne!(a.reaction_seconds, b.reaction_seconds);
+        assert_eq!(operator_config(&base, 3, 0.0, None), base);
+        let doubled = operator_config(&base, 0, 0.2, Some(&Scale { constant: "switch_seconds".into(), factor: 2.0 }));
+        assert!((doubled.switch_seconds - 2.0 * a.switch_seconds).abs() < 1e-12);
+    }
+}

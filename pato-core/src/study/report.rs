@@ -1,0 +1,694 @@
+//! `pato-train report <config>`: merges the sweep's result files (from one or more folders)
+//! into `reports/<experiment>/`: per study a Markdown and a CSV table (mean ± std over
+//! operators or seeds, n, the paper's value, a paired Wilcoxon signed-rank test where the paper
+//! compares methods per person) and grouped-bar PNGs; `summary.json` with every figure, the
+//! config and the code version; `README.md` with the tables, plots, commands and times; and the
+//! experiment's block of the top-level `reports/README.md`, comparing each result with the paper.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use polars::prelude::*;
+use serde::Serialize;
+
+use super::job::{Job, StudyKind, Work, plan};
+use super::paper::{self, PaperValue};
+use super::sweep::{JobResult, StudyTiming, inputs_fingerprint, read_timing, results_root};
+use crate::Error;
+use crate::config::{ExperimentConfig, Method};
+use crate::fleet::Metrics;
+use crate::report::{BarChart, Summary, summarize, wilcoxon_signed_rank};
+use crate::train::{RunError, write_atomic};
+
+/// One row of a study table.
+#[derive(Debug, Clone, Serialize)]
+pub struct Row {
+    /// What is measured, or the cell (fleet size, variant, data set).
+    pub group: String,
+    pub method: String,
+    #[serde(flatten)]
+    pub ours: Summary,
+    pub paper: Option<String>,
+    pub paper_mean: Option<f64>,
+    /// The paired test against `versus` over the same operators (or seeds).
+    pub versus: Option<String>,
+    pub p_value: Option<f64>,
+    pub pairs: Option<usize>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Table {
+    pub name: String,
+    pub title: String,
+    pub group_header: String,
+    /// How the rows were measured (operators, seeds, sessions).
+    pub note: String,
+    pub rows: Vec<Row>,
+}
+
+/// A result of the paper next to ours.
+#[derive(Debug, Clone, Serialize)]
+pub struct Comparison {
+    pub result: String,
+    pub paper: String,
+    pub ours: String,
+    /// Whether ours points the same way as the paper's.
+    pub same_direction: Option<bool>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct JobsFound {
+    pub planned: usize,
+    pub found: usize,
+    pub stale: usize,
+    pub missing: Vec<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ReportSummary {
+    pub experiment: String,
+    pub config_file: String,
+    pub code_versions: Vec<String>,
+    pub inputs_fingerprint: String,
+    pub jobs: JobsFound,
+    pub timing: BTreeMap<StudyKind, StudyTiming>,
+    pub tables: Vec<Table>,
+    pub comparisons: Vec<Comparison>,
+    pub config: serde_json::Value,
+}
+
+pub struct ReportOutput {
+    pub dir: PathBuf,
+    pub files: Vec<PathBuf>,
+    pub summary: ReportSummary,
+}
+
+/// Every result file under `dirs` (searched recursively), by job id; of several for one id the
+/// one with `fingerprint` wins.
+pub fn load_results(dirs: &[PathBuf], fingerprint: &str) -> HashMap<String, JobResult> {
+    let mut out: HashMap<String, JobResult> = HashMap::new();
+    let mut stack: Vec<PathBuf> = dirs.to_vec();
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.extension().is_some_and(|e| e == "json")
+                && let Some(r) = super::sweep::read_result(&path)
+            {
+                let better = out.get(&r.job.id).is_none_or(|old| old.fingerprint != fingerprint);
+                if better {
+                    out.insert(r.job.id.clone(), r);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The results of one study's session jobs, keyed by (method, robots, variant label), each a
+/// list of (operator, metrics).
+type Cells<'a> = BTreeMap<(String, usize, String), Vec<(usize, &'a Metrics)>>;
+
+fn cells<'a>(results: &[&'a JobResult], study: StudyKind) -> Cells<'a> {
+    let mut out: Cells<'a> = BTreeMap::new();
+    for r in results.iter().filter(|r| r.job.study == study) {
+        if let (Work::Session(s), Some(m)) = (&r.job.work, &r.metrics) {
+            let variant = s.scale.as_ref().map_or("base".to_string(), |s| s.label());
+            out.entry((s.method.to_string(), s.robots, variant)).or_default().push((s.operator, m));
+        }
+    }
+    for v in out.values_mut() {
+        v.sort_by_key(|(op, _)| *op);
+    }
+    out
+}
+
+fn values(cell: &[(usize, &Metrics)], f: &dyn Fn(&Metrics) -> f64) -> BTreeMap<usize, f64> {
+    cell.iter().map(|(op, m)| (*op, f(m))).collect()
+}
+
+/// A row of `cell`'s values, with a paired test against `reference` where given.
+fn row(group: &str, method: &str, ours: &BTreeMap<usize, f64>, paper: Option<PaperValue>, versus: Option<(&str, &BTreeMap<usize, f64>)>) -> Row {
+    let list: Vec<f64> = ours.values().copied().collect();
+    let (mut name, mut p, mut pairs) = (None, None, None);
+    if let Some((vname, reference)) = versus {
+        let (x, y): (Vec<f64>, Vec<f64>) = ours.iter().filter_map(|(op, v)| reference.get(op).map(|r| (*v, *r))).filter(|(a, b)| a.is_finite() && b.is_finite()).unzip();
+        name = Some(vname.to_string());
+        pairs = Some(x.len());
+        // All pairs equal: no evidence either way.
+        p = Some(wilcoxon_signed_rank(&x, &y).map_or(1.0, |w| w.p_value));
+    }
+    Row { group: group.into(), method: method.into(), ours: summarize(&list), paper: paper.map(|v| v.text()), paper_mean: paper.map(|v| v.mean), versus: name, p_value: p, pairs }
+}
+
+fn percent(v: f64) -> f64 {
+    100.0 * v
+}
+
+type MetricFn = fn(&Metrics) -> f64;
+
+fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let u = config.studies.user_study.as_ref()?;
+    let cells = cells(results, StudyKind::UserStudy);
+    let methods: Vec<Method> = u.methods.clone();
+    let get = |m: Method| cells.get(&(m.to_string(), 1, "base".to_string())).cloned().unwrap_or_default();
+    let mut reasons: Vec<String> = cells.values().flatten().flat_map(|(_, m)| m.requests.keys().cloned()).collect();
+    reasons.sort();
+    reasons.dedup();
+    let mut metrics: Vec<(String, Box<dyn Fn(&Metrics) -> f64>, Option<fn(Method) -> Option<PaperValue>>)> = vec![
+        ("side tasks per demonstration".into(), Box::new(|m: &Metrics| m.side_tasks_per_demonstration), Some(paper::side_tasks)),
+        ("time per demonstration [s]".into(), Box::new(|m: &Metrics| m.seconds_per_demonstration), Some(paper::time_per_demonstration)),
+        ("human input per demonstration [s]".into(), Box::new(|m: &Metrics| m.human_input_seconds_per_demonstration), None),
+        ("demonstrations".into(), Box::new(|m: &Metrics| m.demonstrations as f64), None),
+        ("failed episodes".into(), Box::new(|m: &Metrics| m.failures as f64), None),
+        ("correct elicitation at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.correct_elicitation)), Some(paper::correct_elicitation)),
+        ("wrong-branch executions [% of decision points]".into(), Box::new(|m: &Metrics| if m.decision_commits == 0 { f64::NAN } else { 100.0 * m.wrong_subtask as f64 / m.decision_commits as f64 }), Some(paper::wrong_branch_rate)),
+        ("wrong-branch executions".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
+        ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
+    ];
+    for reason in reasons {
+        let key = reason.clone();
+        metrics.push((format!("requests: {reason}"), Box::new(move |m: &Metrics| *m.requests.get(&key).unwrap_or(&0) as f64), None));
+    }
+    let mut rows = vec![];
+    let reference = methods.iter().copied().find(|&m| m == Method::Pato);
+    for (name, f, paper) in &metrics {
+        let pato = reference.map(|m| values(&get(m), f.as_ref()));
+        for &m in &methods {
+            let ours = values(&get(m), f.as_ref());
+            let versus = match (&pato, Some(m) == reference) {
+                (Some(p), false) => Some(("pato", p)),
+                _ => None,
+            };
+            rows.push(row(name, m.as_str(), &ours, paper.and_then(|p| p(m)), versus));
+        }
+    }
+    let operators = cells.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "user_study".into(),
+        title: format!("User study ({}): {} tasks per operator, one robot", config.env.name, u.tasks_per_operator),
+        group_header: "measure".into(),
+        note: format!("mean ± std over {operators} simulated operators (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes); p: Wilcoxon signed-rank test against PATO, paired by operator", u.max_minutes),
+        rows,
+    };
+    let mean = |group: &str, m: Method| table.rows.iter().find(|r| r.group == group && r.method == m.as_str()).map(|r| r.ours.mean);
+    let mut cmp = vec![];
+    let (s_u, s_t, s_p) = (mean("side tasks per demonstration", Method::Unassisted), mean("side tasks per demonstration", Method::Thriftydagger), mean("side tasks per demonstration", Method::Pato));
+    if let (Some(u), Some(t), Some(p)) = (s_u, s_t, s_p) {
+        cmp.push(Comparison {
+            result: format!("{}: side tasks per demonstration", config.env.name),
+            paper: "unassisted 0.25 < ThriftyDAgger++ 13.06 < PATO 15.88".into(),
+            ours: format!("unassisted {u:.2}, ThriftyDAgger++ {t:.2}, PATO {p:.2}"),
+            same_direction: Some(u < t && t < p),
+        });
+    }
+    let (t_u, t_t, t_p) = (mean("time per demonstration [s]", Method::Unassisted), mean("time per demonstration [s]", Method::Thriftydagger), mean("time per demonstration [s]", Method::Pato));
+    if let (Some(u), Some(t), Some(p)) = (t_u, t_t, t_p) {
+        cmp.push(Comparison {
+            result: format!("{}: time per demonstration", config.env.name),
+            paper: "PATO 85.0 s < ThriftyDAgger++ 105.9 s < unassisted 109.5 s".into(),
+            ours: format!("PATO {p:.1} s, ThriftyDAgger++ {t:.1} s, unassisted {u:.1} s"),
+            same_direction: Some(p < t && t < u),
+        });
+    }
+    if let Some(p) = mean("correct elicitation at decision points [%]", Method::Pato) {
+        cmp.push(Comparison { result: format!("{}: PATO asks at decision points", config.env.name), paper: "82 % correct elicitation".into(), ours: format!("{p:.0} %"), same_direction: Some(p >= 50.0) });
+    }
+    if let Some(t) = mean("wrong-branch executions [% of decision points]", Method::Thriftydagger) {
+        let p = mean("wrong-branch executions [% of decision points]", Method::Pato).unwrap_or(f64::NAN);
+        cmp.push(Comparison {
+            result: format!("{}: ThriftyDAgger++ executes the wrong branch", config.env.name),
+            paper: "48 % of decision points (PATO: rarely)".into(),
+            ours: format!("ThriftyDAgger++ {t:.0} %, PATO {p:.0} %"),
+            same_direction: Some(t > p),
+        });
+    }
+    Some((table, cmp))
+}
+
+fn fleet_rows(cells: &Cells<'_>, variant: &str, robots: &[usize], methods: &[Method], metric: MetricFn, group: &dyn Fn(usize) -> String, paper: &dyn Fn(Method) -> Option<PaperValue>) -> Vec<Row> {
+    let mut rows = vec![];
+    for &r in robots {
+        let get = |m: Method| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| values(c, &metric)).unwrap_or_default();
+        let pato = methods.contains(&Method::Pato).then(|| get(Method::Pato));
+        for &m in methods {
+            let ours = get(m);
+            let versus = pato.as_ref().filter(|_| m != Method::Pato).map(|p| ("pato", p));
+            rows.push(row(&group(r), m.as_str(), &ours, paper(m), versus));
+        }
+    }
+    rows
+}
+
+fn robots_label(r: usize) -> String {
+    if r == 1 { "1 robot".into() } else { format!("{r} robots") }
+}
+
+fn fleet_scaling(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let f = config.studies.fleet_scaling.as_ref()?;
+    let cells = cells(results, StudyKind::FleetScaling);
+    let rows = fleet_rows(&cells, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &robots_label, &|m| match m {
+        Method::Pato | Method::Unassisted => None,
+        _ => None,
+    });
+    let operators = cells.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "fleet_scaling".into(),
+        title: format!("Demonstrations in {} minutes by fleet size", f.minutes),
+        group_header: "fleet".into(),
+        note: format!("mean ± std over {operators} simulated operators; p: Wilcoxon signed-rank test against PATO, paired by operator. The paper gives this result as a figure: PATO grows with the fleet, unassisted cannot use more than one robot"),
+        rows,
+    };
+    let series = |m: Method| -> Vec<f64> { f.robots.iter().map(|&r| table.rows.iter().find(|x| x.group == robots_label(r) && x.method == m.as_str()).map_or(f64::NAN, |x| x.ours.mean)).collect() };
+    let mut cmp = vec![];
+    if f.methods.contains(&Method::Pato) && f.methods.contains(&Method::Unassisted) && f.robots.len() >= 2 {
+        let (p, u) = (series(Method::Pato), series(Method::Unassisted));
+        let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(" / ");
+        let sizes = f.robots.iter().map(|r| r.to_string()).collect::<Vec<_>>().join("/");
+        let grows = p.last() > p.first();
+        let beats_at_max = p.last().zip(u.last()).is_some_and(|(a, b)| a > b);
+        cmp.push(Comparison {
+            result: format!("{}: demonstrations in {} min with {sizes} robots", config.env.name, f.minutes),
+            paper: "PATO grows with the fleet and collects more than unassisted with 4 robots; unassisted stays flat".into(),
+            ours: format!("PATO {}; unassisted {}", fmt(&p), fmt(&u)),
+            same_direction: Some(grows && beats_at_max),
+        });
+    }
+    Some((table, cmp))
+}
+
+fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let a = config.studies.ablations.as_ref()?;
+    let cells = cells(results, StudyKind::Ablations);
+    let mut rows = fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.demonstrations as f64, &|_| "demonstrations".into(), &|_| None);
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.steps_to_completion, &|_| "steps to completion".into(), &paper::steps_to_completion));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.failures as f64, &|_| "failed episodes".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.wrong_subtask as f64, &|_| "wrong-branch executions".into(), &|_| None));
+    let operators = cells.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "ablations".into(),
+        title: format!("Ablations with {} robots, {} minutes", a.robots, a.minutes),
+        group_header: "measure".into(),
+        note: format!("mean ± std over {operators} simulated operators; p: Wilcoxon signed-rank test against PATO, paired by operator"),
+        rows,
+    };
+    let get = |g: &str, m: Method| table.rows.iter().find(|r| r.group == g && r.method == m.as_str()).map(|r| r.ours.mean);
+    let mut cmp = vec![];
+    let demos: Vec<(Method, f64)> = a.methods.iter().filter_map(|&m| get("demonstrations", m).map(|v| (m, v))).collect();
+    if let Some(&(_, p)) = demos.iter().find(|(m, _)| *m == Method::Pato) {
+        let others = demos.iter().filter(|(m, _)| *m != Method::Pato).map(|(m, v)| format!("{m} {v:.1}")).collect::<Vec<_>>().join(", ");
+        cmp.push(Comparison {
+            result: format!("{} ablations: demonstrations in {} min, {} robots", config.env.name, a.minutes, a.robots),
+            paper: "PATO collects the most".into(),
+            ours: format!("pato {p:.1}; {others}"),
+            same_direction: Some(demos.iter().all(|(m, v)| *m == Method::Pato || *v < p)),
+        });
+    }
+    let steps: Vec<(Method, f64)> = a.methods.iter().filter_map(|&m| get("steps to completion", m).map(|v| (m, v))).collect();
+    if let Some(&(_, p)) = steps.iter().find(|(m, _)| *m == Method::Pato) {
+        let others = steps.iter().filter(|(m, _)| *m != Method::Pato).map(|(m, v)| format!("{m} {v:.0}")).collect::<Vec<_>>().join(", ");
+        cmp.push(Comparison {
+            result: format!("{} ablations: steps to completion", config.env.name),
+            paper: "PATO 322 < w/o uncertainty 375 < w/o hierarchy 398".into(),
+            ours: format!("pato {p:.0}; {others}"),
+            same_direction: Some(steps.iter().all(|(m, v)| *m == Method::Pato || *v > p)),
+        });
+    }
+    Some((table, cmp))
+}
+
+fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let v = config.studies.sensitivity.as_ref()?;
+    let f = config.studies.fleet_scaling.as_ref()?;
+    let base = cells(results, StudyKind::FleetScaling);
+    let scaled = cells(results, StudyKind::Sensitivity);
+    let mut variants = vec!["base".to_string()];
+    for c in &v.constants {
+        for x in &v.factors {
+            variants.push(super::job::Scale { constant: c.clone(), factor: *x }.label());
+        }
+    }
+    let mut rows = vec![];
+    let mut held = (0, 0);
+    let mut flips = vec![];
+    let leader = |cells: &Cells<'_>, variant: &str, r: usize| -> Option<(String, f64)> {
+        let means: Vec<(String, f64)> = f.methods.iter().filter_map(|m| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| (m.to_string(), summarize(&c.iter().map(|(_, x)| x.demonstrations as f64).collect::<Vec<_>>()).mean))).collect();
+        means.into_iter().max_by(|a, b| a.1.total_cmp(&b.1))
+    };
+    for variant in &variants {
+        let cells = if variant == "base" { &base } else { &scaled };
+        rows.extend(fleet_rows(cells, variant, &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
+        if variant != "base" {
+            for &r in &f.robots {
+                if let (Some((a, _)), Some((b, _))) = (leader(&base, "base", r), leader(cells, variant, r)) {
+                    held.1 += 1;
+                    if a == b {
+                        held.0 += 1;
+                    } else {
+                        flips.push(format!("{variant} with {}: {b} leads (base: {a})", robots_label(r)));
+                    }
+                }
+            }
+        }
+    }
+    let operators = scaled.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "sensitivity".into(),
+        title: "Operator-model sensitivity: fleet scaling with one constant scaled".into(),
+        group_header: "variant, fleet".into(),
+        note: format!("demonstrations in {} minutes; mean ± std over {operators} simulated operators per variant; p: Wilcoxon signed-rank test against PATO, paired by operator", f.minutes),
+        rows,
+    };
+    let ours = if flips.is_empty() { format!("the leading method is the same in all {} scaled cells", held.1) } else { format!("the leading method is the same in {} of {} scaled cells; it changes in: {}", held.0, held.1, flips.join("; ")) };
+    let cmp = vec![Comparison { result: format!("{}: does the ordering of methods survive scaling the operator's {}?", config.env.name, v.constants.join(" and ").replace("_seconds", " time")), paper: "(not studied in the paper)".into(), ours, same_direction: None }];
+    Some((table, cmp))
+}
+
+fn bc(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let b = config.studies.bc.as_ref()?;
+    let mut rows = vec![];
+    let mut cmp_parts = vec![];
+    for s in &b.sessions {
+        let label = format!("{}, {}, {} min", s.method, robots_label(s.robots), s.minutes);
+        let outcomes: Vec<&super::bc::BcOutcome> = results
+            .iter()
+            .filter(|r| matches!(&r.job.work, Work::Bc(j) if j.method == s.method && j.robots == s.robots && j.minutes == s.minutes))
+            .filter_map(|r| r.bc.as_ref())
+            .collect();
+        let paper = paper::bc(s.method, s.robots, s.minutes);
+        let success: BTreeMap<usize, f64> = outcomes.iter().enumerate().map(|(i, o)| (i, 100.0 * o.success_rate)).collect();
+        let demos: BTreeMap<usize, f64> = outcomes.iter().take(1).map(|o| (0, o.demonstrations as f64)).collect();
+        rows.push(row(&label, "success rate [%]", &success, paper.map(|p| p.1), None));
+        rows.push(row(&label, "trajectories collected", &demos, paper.map(|p| PaperValue { mean: p.0 as f64, std: None }), None));
+        if let Some((_, p)) = paper {
+            cmp_parts.push((label, summarize(&success.values().copied().collect::<Vec<_>>()).mean, p.mean, demos.get(&0).copied().unwrap_or(f64::NAN)));
+        }
+    }
+    let table = Table {
+        name: "bc".into(),
+        title: "Behavioural cloning on collected data".into(),
+        group_header: "data".into(),
+        note: format!("a Gaussian MLP policy (the flat policy's network, one member) trained {} steps on the session's successful episodes only; success over {} rollouts, mean ± std over {} training seeds; one collection session per row (operator 0)", b.steps, b.rollouts, b.seeds),
+        rows,
+    };
+    let mut cmp = vec![];
+    if cmp_parts.len() == 3 {
+        let ours = cmp_parts.iter().map(|(l, s, _, d)| format!("{l}: {s:.1} % ({d:.0} demos)")).collect::<Vec<_>>().join("; ");
+        let paper = cmp_parts.iter().map(|(l, _, p, _)| format!("{l}: {p} %")).collect::<Vec<_>>().join("; ");
+        // The paper's point: 4 robots in 4 minutes beat 1 robot in 4 minutes and come close to 1 robot in 10.
+        let same = cmp_parts[2].1 > cmp_parts[0].1;
+        cmp.push(Comparison { result: format!("{}: BC success on collected data", config.env.name), paper, ours, same_direction: Some(same) });
+    }
+    Some((table, cmp))
+}
+
+fn fmt_value(v: f64) -> String {
+    if !v.is_finite() {
+        "–".into()
+    } else if v.abs() >= 100.0 {
+        format!("{v:.0}")
+    } else if v.abs() >= 10.0 {
+        format!("{v:.1}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+fn fmt_p(p: f64) -> String {
+    if p < 0.001 { "< 0.001".into() } else { format!("{p:.3}") }
+}
+
+impl Table {
+    pub fn markdown(&self) -> String {
+        let mut s = format!("### {}\n\n{}.\n\n| {} | method | ours (mean ± std) | n | paper | paired test |\n| --- | --- | --- | --- | --- | --- |\n", self.title, self.note, self.group_header);
+        for r in &self.rows {
+            let ours = if r.ours.n == 0 { "–".to_string() } else { format!("{} ± {}", fmt_value(r.ours.mean), fmt_value(r.ours.std)) };
+            let test = match (&r.versus, r.p_value, r.pairs) {
+                (Some(v), Some(p), Some(n)) => format!("vs {v}: p = {} (n = {n})", fmt_p(p)),
+                _ => String::new(),
+            };
+            s.push_str(&format!("| {} | {} | {} | {} | {} | {} |\n", r.group, r.method, ours, r.ours.n, r.paper.as_deref().unwrap_or(""), test));
+        }
+        s
+    }
+
+    fn frame(&self) -> PolarsResult<DataFrame> {
+        let n = self.rows.len();
+        let text = |f: &dyn Fn(&Row) -> Option<String>| self.rows.iter().map(f).collect::<Vec<Option<String>>>();
+        let num = |f: &dyn Fn(&Row) -> Option<f64>| self.rows.iter().map(f).collect::<Vec<Option<f64>>>();
+        DataFrame::new(
+            n,
+            vec![
+                Column::new(self.group_header.as_str().into(), text(&|r| Some(r.group.clone()))),
+                Column::new("method".into(), text(&|r| Some(r.method.clone()))),
+                Column::new("mean".into(), num(&|r| Some(r.ours.mean).filter(|v| v.is_finite()))),
+                Column::new("std".into(), num(&|r| Some(r.ours.std).filter(|v| v.is_finite()))),
+                Column::new("n".into(), self.rows.iter().map(|r| r.ours.n as u32).collect::<Vec<_>>()),
+                Column::new("paper".into(), text(&|r| r.paper.clone())),
+                Column::new("paper_mean".into(), num(&|r| r.paper_mean)),
+                Column::new("versus".into(), text(&|r| r.versus.clone())),
+                Column::new("wilcoxon_p".into(), num(&|r| r.p_value)),
+                Column::new("pairs".into(), self.rows.iter().map(|r| r.pairs.map(|p| p as u32)).collect::<Vec<_>>()),
+            ],
+        )
+    }
+
+    /// Writes `<dir>/<name>.md` and `<dir>/<name>.csv`.
+    pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>, Error> {
+        let md = dir.join(format!("{}.md", self.name));
+        write_atomic(&md, self.markdown().as_bytes())?;
+        let csv = dir.join(format!("{}.csv", self.name));
+        let mut df = self.frame().map_err(|e| RunError::Io { path: csv.clone(), message: e.to_string() })?;
+        let mut bytes = vec![];
+        CsvWriter::new(&mut bytes).finish(&mut df).map_err(|e| RunError::Io { path: csv.clone(), message: e.to_string() })?;
+        write_atomic(&csv, &bytes)?;
+        Ok(vec![md, csv])
+    }
+
+    fn mean_std(&self, group: &str, method: &str) -> Option<(f64, f64)> {
+        self.rows.iter().find(|r| r.group == group && r.method == method).filter(|r| r.ours.n > 0 && r.ours.mean.is_finite()).map(|r| (r.ours.mean, if r.ours.std.is_finite() { r.ours.std } else { 0.0 }))
+    }
+
+    fn paper_of(&self, group: &str, method: &str) -> Option<(f64, f64)> {
+        self.rows.iter().find(|r| r.group == group && r.method == method).and_then(|r| r.paper_mean.map(|m| (m, 0.0)))
+    }
+
+    fn groups(&self) -> Vec<String> {
+        let mut g: Vec<String> = vec![];
+        for r in &self.rows {
+            if !g.contains(&r.group) {
+                g.push(r.group.clone());
+            }
+        }
+        g
+    }
+
+    fn methods(&self) -> Vec<String> {
+        let mut m: Vec<String> = vec![];
+        for r in &self.rows {
+            if !m.contains(&r.method) {
+                m.push(r.method.clone());
+            }
+        }
+        m
+    }
+}
+
+/// A chart of one measure across methods: ours and, where it has one, the paper's.
+fn per_method(table: &Table, group: &str, title: &str, y: &str, path: &Path) -> Result<(), Error> {
+    let methods = table.methods();
+    let mut chart = BarChart::new(title, "method", y, methods.clone()).series("ours (mean ± std)", methods.iter().map(|m| table.mean_std(group, m)).collect());
+    let paper: Vec<Option<(f64, f64)>> = methods.iter().map(|m| table.paper_of(group, m)).collect();
+    if paper.iter().any(Option::is_some) {
+        chart = chart.series("paper", paper);
+    }
+    chart.draw(path)?;
+    Ok(())
+}
+
+fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<PathBuf>, Error> {
+    let mut files = vec![];
+    let mut push = |name: &str| {
+        let p = dir.join(name);
+        files.push(p.clone());
+        p
+    };
+    match table.name.as_str() {
+        "user_study" => {
+            per_method(table, "side tasks per demonstration", "User study: side tasks completed per demonstration", "side tasks per demonstration", &push("user_study_side_tasks.png"))?;
+            per_method(table, "time per demonstration [s]", "User study: time per demonstration", "seconds per demonstration (simulated)", &push("user_study_time.png"))?;
+            per_method(table, "human input per demonstration [s]", "User study: operator driving time per demonstration", "seconds per demonstration (simulated)", &push("user_study_human_input.png"))?;
+            let methods = table.methods();
+            let reasons: Vec<String> = table.groups().into_iter().filter(|g| g.starts_with("requests: ")).collect();
+            let mut chart = BarChart::new("User study: requests for input per session, by reason", "method", "requests per session", methods.clone());
+            for g in &reasons {
+                chart = chart.series(g.trim_start_matches("requests: "), methods.iter().map(|m| table.mean_std(g, m)).collect());
+            }
+            chart.draw(&push("user_study_requests.png"))?;
+        }
+        "fleet_scaling" => {
+            let minutes = config.studies.fleet_scaling.as_ref().map_or(0.0, |f| f.minutes);
+            let groups = table.groups();
+            let mut chart = BarChart::new(format!("Demonstrations collected in {minutes} minutes by one operator"), "fleet size", "demonstrations", groups.clone());
+            for m in table.methods() {
+                chart = chart.series(m.clone(), groups.iter().map(|g| table.mean_std(g, &m)).collect());
+            }
+            chart.draw(&push("fleet_scaling.png"))?;
+        }
+        "ablations" => {
+            per_method(table, "demonstrations", "Ablations: demonstrations collected", "demonstrations", &push("ablations_demos.png"))?;
+            per_method(table, "steps to completion", "Ablations: control steps to complete a demonstration", "steps", &push("ablations_steps.png"))?;
+        }
+        "sensitivity" => {
+            let Some(f) = config.studies.fleet_scaling.as_ref() else { return Ok(files) };
+            let r = *f.robots.iter().max().unwrap_or(&1);
+            let suffix = format!(", {}", robots_label(r));
+            let groups: Vec<String> = table.groups().into_iter().filter(|g| g.ends_with(&suffix)).collect();
+            let labels: Vec<String> = groups.iter().map(|g| g.trim_end_matches(&suffix).replace("_seconds", "")).collect();
+            let mut chart = BarChart::new(format!("Operator sensitivity: demonstrations with {}", robots_label(r)), "operator variant", "demonstrations", labels);
+            for m in table.methods() {
+                chart = chart.series(m.clone(), groups.iter().map(|g| table.mean_std(g, &m)).collect());
+            }
+            chart.draw(&push("sensitivity.png"))?;
+        }
+        "bc" => {
+            let groups: Vec<String> = table.groups();
+            let chart = BarChart::new("BC success rate on collected data", "collected data", "success rate [%]", groups.clone())
+                .series("ours (mean ± std over seeds)", groups.iter().map(|g| table.mean_std(g, "success rate [%]")).collect())
+                .series("paper", groups.iter().map(|g| table.paper_of(g, "success rate [%]")).collect());
+            chart.draw(&push("bc.png"))?;
+        }
+        _ => {}
+    }
+    Ok(files)
+}
+
+/// Merges the results found under `dirs` (default: the config's results folder) into the
+/// config's reports folder.
+pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<ReportOutput, Error> {
+    let fp = inputs_fingerprint(config);
+    let root = results_root(config);
+    let dirs: Vec<PathBuf> = if dirs.is_empty() { vec![root.clone()] } else { dirs.to_vec() };
+    let found = load_results(&dirs, &fp);
+    let planned: Vec<Job> = plan(config);
+    let (mut used, mut stale, mut missing) = (vec![], 0, vec![]);
+    for job in &planned {
+        match found.get(&job.id) {
+            Some(r) if r.fingerprint == fp && r.job == *job => used.push(r),
+            Some(_) => {
+                stale += 1;
+                missing.push(job.id.clone());
+            }
+            None => missing.push(job.id.clone()),
+        }
+    }
+    let dir = config.reports_dir();
+    std::fs::create_dir_all(&dir).map_err(|e| RunError::Io { path: dir.clone(), message: e.to_string() })?;
+    let mut tables = vec![];
+    let mut comparisons = vec![];
+    for (table, cmp) in [user_study(config, &used), fleet_scaling(config, &used), ablations(config, &used), sensitivity(config, &used), bc(config, &used)].into_iter().flatten() {
+        tables.push(table);
+        comparisons.extend(cmp);
+    }
+    let mut files = vec![];
+    for t in &tables {
+        files.extend(t.write(&dir)?);
+        files.extend(plots(config, t, &dir)?);
+    }
+    let mut versions: Vec<String> = used.iter().map(|r| r.code_version.clone()).collect();
+    versions.sort();
+    versions.dedup();
+    let timing = [root.clone()].iter().chain(dirs.iter()).fold(BTreeMap::new(), |mut acc, d| {
+        for (k, v) in read_timing(d) {
+            acc.entry(k).or_insert(v);
+        }
+        acc
+    });
+    let summary = ReportSummary {
+        experiment: config.name.clone(),
+        config_file: config.source.display().to_string(),
+        code_versions: versions,
+        inputs_fingerprint: fp,
+        jobs: JobsFound { planned: planned.len(), found: used.len(), stale, missing },
+        timing,
+        tables,
+        comparisons,
+        config: serde_json::to_value(config).expect("config serialises"),
+    };
+    let json = dir.join("summary.json");
+    write_atomic(&json, serde_json::to_string_pretty(&summary).expect("serialises").as_bytes())?;
+    files.push(json);
+    let readme = dir.join("README.md");
+    write_atomic(&readme, experiment_readme(config, &summary, &files).as_bytes())?;
+    files.push(readme);
+    Ok(ReportOutput { dir, files, summary })
+}
+
+/// The command that makes a config's reports, as the README shows it.
+fn command(config: &ExperimentConfig) -> String {
+    let name = config.source.file_name().map_or_else(|| config.source.display().to_string(), |n| format!("experiments/{}", n.to_string_lossy()));
+    format!("cargo run -p pato-train -- {name}")
+}
+
+fn timing_line(summary: &ReportSummary) -> String {
+    let parts: Vec<String> = summary.timing.iter().map(|(k, t)| format!("{k} {:.1} min ({} jobs)", t.wall_seconds / 60.0, t.jobs)).collect();
+    let total: f64 = summary.timing.values().map(|t| t.wall_seconds).sum();
+    format!("{} — {:.1} min in all", parts.join(", "), total / 60.0)
+}
+
+fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: &[PathBuf]) -> String {
+    let mut s = format!(
+        "# Reports: {}\n\nMade by `{}` (studies: `pato-train sweep`, tables and plots: `pato-train report`) from {} of {} job results{}; code {}.\n\nStudy wall times on the machine that ran them: {}.\n\n",
+        summary.experiment,
+        command(config),
+        summary.jobs.found,
+        summary.jobs.planned,
+        if summary.jobs.missing.is_empty() { String::new() } else { format!(" ({} missing or stale)", summary.jobs.missing.len()) },
+        summary.code_versions.join(", "),
+        timing_line(summary)
+    );
+    s.push_str("## Compared with the paper\n\n| result | paper | ours | same direction |\n| --- | --- | --- | --- |\n");
+    for c in &summary.comparisons {
+        s.push_str(&format!("| {} | {} | {} | {} |\n", c.result, c.paper, c.ours, match c.same_direction {
+            Some(true) => "yes",
+            Some(false) => "no",
+            None => "–",
+        }));
+    }
+    for t in &summary.tables {
+        s.push_str(&format!("\n{}\n", t.markdown()));
+        for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "png")) {
+            let name = f.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            if name.starts_with(&t.name) {
+                s.push_str(&format!("![{name}]({name})\n"));
+            }
+        }
+    }
+    s
+}
+
+/// Rewrites this experiment's block of `reports/README.md` (between its markers), leaving the
+/// rest of the page, written by people, as it is.
+pub fn update_index(config: &ExperimentConfig, summary: &ReportSummary) -> Result<PathBuf, Error> {
+    let dir = config.reports_dir();
+    let index = dir.parent().map_or_else(|| PathBuf::from("README.md"), |p| p.join("README.md"));
+    let (begin, end) = (format!("<!-- {}: begin (written by pato-train report) -->", config.name), format!("<!-- {}: end -->", config.name));
+    let mut block = format!("{begin}\n### {}\n\nCommand: `{}`. Study wall times: {}.\n\n| result | paper | ours | same direction |\n| --- | --- | --- | --- |\n", config.name, command(config), timing_line(summary));
+    for c in &summary.comparisons {
+        block.push_str(&format!("| {} | {} | {} | {} |\n", c.result, c.paper, c.ours, match c.same_direction {
+            Some(true) => "yes",
+            Some(false) => "no",
+            None => "–",
+        }));
+    }
+    block.push_str(&format!("\nAll tables and plots: [{0}/README.md]({0}/README.md).\n{end}", config.name));
+    let old = std::fs::read_to_string(&index).unwrap_or_else(|_| "# Reports\n\n".into());
+    let new = match (old.find(&begin), old.find(&end)) {
+        (Some(a), Some(b)) if b > a => format!("{}{}{}", &old[..a], block, &old[b + end.len()..]),
+        _ => format!("{}\n{}\n", old.trim_end(), block),
+    };
+    write_atomic(&index, new.as_bytes())?;
+    Ok(index)
+}

@@ -1,0 +1,109 @@
+//! `pato-train sweep <config> --emit-slurm DIR`: the same sweep as Slurm job arrays, so a lab
+//! runs it on its cluster. One job list per phase (phase 2 reads what phase 1 wrote), one array
+//! task per line, each running `pato-train sweep <config> --job <id>`; `submit.sh` chains the
+//! arrays with a dependency. The result files land in the config's results folder, and
+//! `pato-train report` merges them from there (or from wherever they are copied).
+
+use std::path::{Path, PathBuf};
+
+use super::job::Job;
+use crate::Error;
+use crate::train::{RunError, write_atomic};
+
+/// The files written.
+#[derive(Debug, Clone)]
+pub struct SlurmExport {
+    pub job_lists: Vec<PathBuf>,
+    pub script: PathBuf,
+    pub submit: PathBuf,
+}
+
+/// Writes `phase<N>.txt` (one job id per line), `pato-sweep.sbatch` and `submit.sh` into `dir`.
+/// `config` is written into the script as given, so pass a path valid on the cluster.
+pub fn emit_slurm(jobs: &[Job], config: &Path, dir: &Path) -> Result<SlurmExport, Error> {
+    std::fs::create_dir_all(dir).map_err(|e| RunError::Io { path: dir.to_path_buf(), message: e.to_string() })?;
+    let mut phases: Vec<u8> = jobs.iter().map(|j| j.phase).collect();
+    phases.sort();
+    phases.dedup();
+    let mut job_lists = vec![];
+    let mut submit = String::from("#!/bin/sh\n# Submits the sweep's arrays in order; each phase waits for the one before.\nset -e\ncd \"$(dirname \"$0\")\"\n");
+    let mut previous: Option<String> = None;
+    for phase in phases {
+        let ids: Vec<&str> = jobs.iter().filter(|j| j.phase == phase).map(|j| j.id.as_str()).collect();
+        let list = dir.join(format!("phase{phase}.txt"));
+        write_atomic(&list, format!("{}\n", ids.join("\n")).as_bytes())?;
+        let var = format!("PHASE{phase}");
+        let dependency = previous.as_ref().map_or(String::new(), |p| format!("--dependency=afterok:${p} "));
+        submit.push_str(&format!("{var}=$(sbatch --parsable {dependency}--array=1-{} pato-sweep.sbatch phase{phase}.txt)\necho \"phase {phase}: {} jobs, array ${var}\"\n", ids.len(), ids.len()));
+        previous = Some(var);
+        job_lists.push(list);
+    }
+    let script = dir.join("pato-sweep.sbatch");
+    let config = config.display();
+    write_atomic(
+        &script,
+        format!(
+            "#!/bin/sh\n\
+             #SBATCH --job-name=pato-sweep\n\
+             #SBATCH --cpus-per-task=2\n\
+             #SBATCH --mem=8G\n\
+             #SBATCH --time=01:00:00\n\
+             #SBATCH --output=pato-sweep-%A_%a.out\n\
+             # One array task per line of the job list given as the first argument.\n\
+             set -e\n\
+             ID=$(sed -n \"${{SLURM_ARRAY_TASK_ID}}p\" \"$1\")\n\
+             exec pato-train sweep {config} --job \"$ID\"\n"
+        )
+        .as_bytes(),
+    )?;
+    let submit_path = dir.join("submit.sh");
+    write_atomic(&submit_path, submit.as_bytes())?;
+    Ok(SlurmExport { job_lists, script, submit: submit_path })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::ExperimentConfig;
+
+    #[test]
+    fn the_export_lists_every_job_exactly_once_in_its_phase() {
+        let text = r#"
+name = "t"
+[env]
+name = "blocks"
+[dataset]
+path = "d"
+episodes = 2
+tasks = ["a", "b"]
+[fleet]
+intended_tasks = ["a", "b", "c"]
+[studies.user_study]
+operators = 3
+[studies.fleet_scaling]
+operators = 2
+[studies.sensitivity]
+[studies.bc]
+seeds = 2
+"#;
+        let config = ExperimentConfig::parse(text, Path::new("experiments/t.toml")).unwrap();
+        let jobs = crate::study::plan(&config);
+        let dir = tempfile::tempdir().unwrap();
+        let export = emit_slurm(&jobs, Path::new("experiments/t.toml"), dir.path()).unwrap();
+        let mut listed: Vec<(u8, String)> = vec![];
+        for (i, list) in export.job_lists.iter().enumerate() {
+            let phase = (i + 1) as u8;
+            listed.extend(std::fs::read_to_string(list).unwrap().lines().map(|l| (phase, l.to_string())));
+        }
+        let mut expected: Vec<(u8, String)> = jobs.iter().map(|j| (j.phase, j.id.clone())).collect();
+        let mut got = listed.clone();
+        expected.sort();
+        got.sort();
+        assert_eq!(got, expected, "every job once, in its own phase");
+        let submit = std::fs::read_to_string(&export.submit).unwrap();
+        let phase2 = jobs.iter().filter(|j| j.phase == 2).count();
+        assert!(submit.contains(&format!("--dependency=afterok:$PHASE1 --array=1-{phase2} pato-sweep.sbatch phase2.txt")), "{submit}");
+        let script = std::fs::read_to_string(&export.script).unwrap();
+        assert!(script.contains("pato-train sweep experiments/t.toml --job \"$ID\""), "{script}");
+    }
+}

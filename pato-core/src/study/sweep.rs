@@ -1,0 +1,249 @@
+//! Running a sweep: every job of the plan that has no up-to-date result file runs, jobs in
+//! parallel on the machine's cores, each writing `<results>/<id>.json` when it finishes. An
+//! interrupted sweep therefore resumes where it stopped, and result files computed elsewhere
+//! (a cluster, see `slurm`) merge by being copied in.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use super::bc::{BcOutcome, train_and_evaluate};
+use super::job::{Job, StudyKind, Work, operator_config, operator_seed, plan};
+use crate::config::ExperimentConfig;
+use crate::fleet::{CollectOptions, Metrics, collect_with};
+use crate::train::{RunError, RunFolder, write_atomic};
+use crate::{Error, progress};
+
+/// What a job wrote: its cell, the inputs it ran with (by fingerprint) and what it measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobResult {
+    pub job: Job,
+    /// Of everything the job's outcome depends on besides the job itself; a result with another
+    /// fingerprint is stale.
+    pub fingerprint: String,
+    pub code_version: String,
+    pub wall_seconds: f64,
+    pub intended_tasks: Vec<String>,
+    pub metrics: Option<Metrics>,
+    /// The session folder, relative to the results folder.
+    pub session_dir: Option<String>,
+    pub bc: Option<BcOutcome>,
+}
+
+/// The result file of `job` under `results`.
+pub fn result_path(results: &Path, id: &str) -> PathBuf {
+    results.join(format!("{id}.json"))
+}
+
+/// Reads a result file; `None` when absent or unreadable (the job then runs again).
+pub fn read_result(path: &Path) -> Option<JobResult> {
+    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+}
+
+/// The fingerprint of the inputs every job of `config` shares: the config without its
+/// `[studies]` presentation, the trained models and the thresholds.
+pub fn inputs_fingerprint(config: &ExperimentConfig) -> String {
+    let mut value = serde_json::to_value(config).expect("config serialises");
+    if let Some(map) = value.as_object_mut() {
+        map.remove("studies");
+        map.remove("reports_dir");
+    }
+    let run = RunFolder::new(config.run_dir());
+    let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
+    let manifest = read(run.manifest_path());
+    let thresholds = read(crate::assist::Thresholds::path(&run));
+    let bc = config.studies.bc.as_ref().map(|b| (b.steps, b.rollouts));
+    crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, config.studies.operator_spread, bc]))
+}
+
+/// The code that ran: `git describe` of the config's checkout, else the crate version.
+pub fn code_version(config: &ExperimentConfig) -> String {
+    let dir = if config.base_dir.as_os_str().is_empty() { Path::new(".") } else { config.base_dir.as_path() };
+    std::process::Command::new("git")
+        .args(["describe", "--always", "--dirty", "--tags"])
+        .current_dir(dir)
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .and_then(|o| String::from_utf8(o.stdout).ok())
+        .map(|s| s.trim().to_string())
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| format!("pato-core {}", env!("CARGO_PKG_VERSION")))
+}
+
+/// The results folder, absolute, so job configs can point into it.
+pub fn results_root(config: &ExperimentConfig) -> PathBuf {
+    let dir = config.results_dir();
+    std::path::absolute(&dir).unwrap_or(dir)
+}
+
+/// Runs one job and writes its result file.
+pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint: &str, version: &str, device: &burn::prelude::Device) -> Result<JobResult, Error> {
+    let start = Instant::now();
+    let io = |path: &Path, e: std::io::Error| Error::from(RunError::Io { path: path.to_path_buf(), message: e.to_string() });
+    let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None };
+    match &job.work {
+        Work::Session(s) => {
+            let mut c = config.clone();
+            let f = &mut c.fleet;
+            f.method = s.method;
+            f.robots = s.robots;
+            f.minutes = s.minutes;
+            f.seed = operator_seed(s.operator);
+            f.output_dir = Some(results.join(&job.id));
+            if !s.tasks.is_empty() {
+                f.intended_tasks = s.tasks.clone();
+                f.stop_after_demonstrations = Some(s.tasks.len());
+                f.retry_failed = true;
+            }
+            c.operator = operator_config(&config.operator, s.operator, config.studies.operator_spread, s.scale.as_ref());
+            let report = collect_with(&c, device, CollectOptions { progress: false, dataset: s.keep_dataset })?;
+            result.intended_tasks = c.intended_tasks();
+            result.session_dir = report.dir.strip_prefix(results).ok().map(|p| p.to_string_lossy().into_owned());
+            result.metrics = Some(report.metrics);
+        }
+        Work::Bc(b) => {
+            let source = read_result(&result_path(results, &b.session))
+                .and_then(|r| r.session_dir)
+                .ok_or_else(|| Error::Environment(format!("BC job `{}` trains on session `{}`, whose result is missing in {}; run phase 1 first", job.id, b.session, results.display())))?;
+            let bc = config.studies.bc.clone().unwrap_or_default();
+            let out = results.join(&job.id);
+            std::fs::create_dir_all(&out).map_err(|e| io(&out, e))?;
+            result.intended_tasks = config.intended_tasks();
+            result.bc = Some(train_and_evaluate(config, &results.join(source).join("dataset"), b.seed, bc.steps, bc.rollouts, &out, device)?);
+        }
+    }
+    result.wall_seconds = start.elapsed().as_secs_f64();
+    let path = result_path(results, &job.id);
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+    }
+    write_atomic(&path, serde_json::to_string_pretty(&result).expect("serialises").as_bytes())?;
+    Ok(result)
+}
+
+/// How a study went in this run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StudyTiming {
+    pub jobs: usize,
+    pub reused: usize,
+    pub ran: usize,
+    pub failed: usize,
+    /// Wall time of this run's share of the study.
+    pub wall_seconds: f64,
+}
+
+#[derive(Debug, Clone, Default)]
+pub struct SweepSummary {
+    pub studies: BTreeMap<StudyKind, StudyTiming>,
+    /// (job id, error) of the jobs that failed; their result files are absent, so the next
+    /// run retries them.
+    pub failures: Vec<(String, String)>,
+}
+
+/// The jobs that would run now: those without a result of the current fingerprint.
+pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
+    let results = results_root(config);
+    let fp = inputs_fingerprint(config);
+    plan(config).into_iter().filter(|j| read_result(&result_path(&results, &j.id)).is_none_or(|r| r.fingerprint != fp || r.job != *j)).collect()
+}
+
+/// Runs every pending job of `config`'s studies, `studies.parallel` at once (default: the
+/// machine's cores), study by study so each study's wall time
+/// is its own. `only` restricts the run to some job ids (a cluster task runs one).
+pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only: Option<&[String]>) -> Result<SweepSummary, Error> {
+    let results = results_root(config);
+    let fp = inputs_fingerprint(config);
+    let version = code_version(config);
+    let all = plan(config);
+    if let Some(ids) = only
+        && let Some(unknown) = ids.iter().find(|id| !all.iter().any(|j| &j.id == *id))
+    {
+        return Err(Error::Environment(format!("job `{unknown}` is not in the sweep of {}", config.source.display())));
+    }
+    let selected: Vec<Job> = all.into_iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).collect();
+    let todo: Vec<&Job> = selected.iter().filter(|j| read_result(&result_path(&results, &j.id)).is_none_or(|r| r.fingerprint != fp || r.job != **j)).collect();
+    let threads = config.studies.parallel.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1);
+    prepare(config, &todo, device)?;
+    let bar = progress::bar(todo.len() as u64, "jobs");
+    let failures = Mutex::new(vec![]);
+    let mut summary = SweepSummary::default();
+    for study in StudyKind::ALL {
+        let jobs = selected.iter().filter(|j| j.study == study).count();
+        if jobs == 0 {
+            continue;
+        }
+        let start = Instant::now();
+        let mut ran = 0;
+        let before = failures.lock().expect("not poisoned").len();
+        for phase in [1u8, 2] {
+            let batch: Vec<&&Job> = todo.iter().filter(|j| j.study == study && j.phase == phase).collect();
+            ran += batch.len();
+            // Plain threads pulling from one queue, not a rayon pool: burn parallelises inside
+            // a job with rayon, and a rayon worker waiting on that nested work steals whole
+            // other jobs onto its stack, so one job's time would include another's.
+            let next = AtomicUsize::new(0);
+            std::thread::scope(|scope| {
+                for _ in 0..threads.min(batch.len()) {
+                    scope.spawn(|| {
+                        while let Some(job) = batch.get(next.fetch_add(1, Ordering::Relaxed)) {
+                            bar.set_message(job.id.clone());
+                            match run_job(config, job, &results, &fp, &version, device) {
+                                // Without a terminal the bar is hidden; a log still shows progress.
+                                Ok(r) if bar.is_hidden() => println!("[{}/{}] {} ({:.1} s)", bar.position() + 1, bar.length().unwrap_or(0), job.id, r.wall_seconds),
+                                Ok(_) => {}
+                                Err(e) => {
+                                    bar.println(format!("job {} failed: {e}", job.id));
+                                    failures.lock().expect("not poisoned").push((job.id.clone(), e.to_string()));
+                                }
+                            }
+                            bar.inc(1);
+                        }
+                    });
+                }
+            });
+        }
+        let failed = failures.lock().expect("not poisoned").len() - before;
+        let timing = StudyTiming { jobs, reused: jobs - ran, ran: ran - failed, failed, wall_seconds: start.elapsed().as_secs_f64() };
+        summary.studies.insert(study, timing);
+    }
+    bar.finish_and_clear();
+    summary.failures = failures.into_inner().expect("not poisoned");
+    write_timing(&results, &summary)?;
+    Ok(summary)
+}
+
+/// Work every job of a method would otherwise repeat at once: ThriftyDAgger++'s Q-function
+/// retraining (cached in the run folder) is done once, before the jobs fan out.
+fn prepare(config: &ExperimentConfig, todo: &[&Job], device: &burn::prelude::Device) -> Result<(), Error> {
+    let needs_thrifty = todo.iter().filter_map(|j| j.session()).any(|s| s.method == crate::config::Method::Thriftydagger);
+    if needs_thrifty {
+        let mut env = crate::bridge::Worker::spawn(&crate::bridge::WorkerOptions::new(&config.env.name, config.fleet.seed))?;
+        crate::agent::build(crate::config::Method::Thriftydagger, config, &mut env, device)?;
+    }
+    Ok(())
+}
+
+/// `timing.json` in the results folder: per study, the latest run that ran all its jobs.
+fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
+    let path = results.join("timing.json");
+    let mut all: BTreeMap<StudyKind, StudyTiming> = std::fs::read(&path).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    for (study, t) in &summary.studies {
+        // A run that reused results says nothing about the study's full cost.
+        if t.reused == 0 && t.failed == 0 || !all.contains_key(study) {
+            all.insert(*study, t.clone());
+        }
+    }
+    std::fs::create_dir_all(results).map_err(|e| RunError::Io { path: results.to_path_buf(), message: e.to_string() })?;
+    write_atomic(&path, serde_json::to_string_pretty(&all).expect("serialises").as_bytes())?;
+    Ok(())
+}
+
+/// Reads `timing.json` of a results folder.
+pub fn read_timing(results: &Path) -> BTreeMap<StudyKind, StudyTiming> {
+    std::fs::read(results.join("timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default()
+}
