@@ -82,4 +82,8 @@ pub trait Operator {
     fn expert_noise(&self) -> Option<f32> {
         None
     }
+
+    /// An episode of `robot` ended (the scene resets in view of the operator): its intended
+    /// task, whether it succeeded, and the last state.
+    fn episode_ended(&mut self, _robot: usize, _intended: &str, _success: bool, _last: Option<&Transition>) {}
 }

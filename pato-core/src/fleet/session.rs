@@ -289,6 +289,9 @@ pub fn run_session(
                 log.push(r.event(time, EventKind::Handback, i).detail("robot"));
             }
             let (success, achieved, done) = (t.success, t.achieved.clone(), t.done);
+            if success || achieved.is_some() || done {
+                operator.episode_ended(i, &robots[i].intended, success, robots[i].transition.as_ref());
+            }
             if success {
                 robots[i].successes += 1;
                 demonstrations += 1;

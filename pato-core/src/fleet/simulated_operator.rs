@@ -4,7 +4,10 @@
 //! is behind (after a question about the task or an override: once the episode has committed
 //! to the operator's task), watches the robot it just left and overrides it when it pursues the
 //! wrong subtask, and plays side tasks (the paper's odd-character game) when nothing needs it,
-//! glancing at the next robot working on its own after each one.
+//! glancing at the next robot working on its own after each one. It never hands back a robot
+//! headed for the wrong branch, and once it has seen a robot go wrong on a task (an override,
+//! or an episode failing off course) it keeps an eye on robots doing that task at the same
+//! stage until they have committed to a branch: the distrust a person learns.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -13,6 +16,7 @@ use rand_distr::StandardNormal;
 use super::event_log::{Event, EventKind, EventLog};
 use super::operator::{FleetView, Operator, OperatorCommand, RobotStatus};
 use crate::agent::RequestReason;
+use crate::bridge::Transition;
 use crate::config::{AttendRule, OperatorConfig};
 
 #[derive(Debug, Clone, PartialEq)]
@@ -38,12 +42,31 @@ pub struct SimulatedOperator {
     /// After each side task the operator glances at the next robot working on its own.
     glance_due: bool,
     next_glance: usize,
+    /// (intended task, stage) where this operator has seen a robot go wrong.
+    distrust: Vec<(String, String)>,
     rng: StdRng,
+}
+
+/// The stage of a subtask label that distrust remembers: the object it acts on
+/// (`carry_veg` -> `veg`), or the whole episode where labels name no object.
+fn stage(subtask: &str) -> &str {
+    subtask.split_once('_').map_or("", |(_, object)| object)
+}
+
+fn off_course(t: &Transition, intended: &str) -> bool {
+    !t.consistent.is_empty() && !t.consistent.iter().any(|c| c == intended)
 }
 
 impl SimulatedOperator {
     pub fn new(config: OperatorConfig, continuous_actions: usize, seed: u64) -> Self {
-        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, side_task_left: None, glance_due: false, next_glance: 0, rng: StdRng::seed_from_u64(seed) }
+        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, side_task_left: None, glance_due: false, next_glance: 0, distrust: vec![], rng: StdRng::seed_from_u64(seed) }
+    }
+
+    fn distrust(&mut self, intended: &str, subtask: &str) {
+        let key = (intended.to_string(), stage(subtask).to_string());
+        if !self.distrust.contains(&key) {
+            self.distrust.push(key);
+        }
     }
 
     fn log_normal(&mut self, median: f64, spread: f64) -> f64 {
@@ -80,9 +103,12 @@ impl Operator for SimulatedOperator {
                     return None;
                 }
                 let t = r.transition.expect("a teleoperated robot has a state");
-                let on_course = t.consistent.is_empty() || t.consistent.iter().any(|c| c == r.intended_task);
+                let on_course = !off_course(t, r.intended_task);
+                if !on_course {
+                    self.distrust(r.intended_task, &t.subtask);
+                }
                 let settled = settle.is_none_or(|before| on_course && t.consistent.len() < before);
-                let passed = !t.decision_point && !t.unseen && settled;
+                let passed = !t.decision_point && !t.unseen && settled && on_course;
                 let clear_steps = if passed { clear_steps + 1 } else { 0 };
                 if r.accepts_handback && !r.takes_back_itself && clear_steps >= self.config.handback_steps {
                     // If the robot declines, the operator drives on and offers again later.
@@ -120,13 +146,15 @@ impl Operator for SimulatedOperator {
         match self.mode.clone() {
             Mode::Watching { robot, until, wrong_since } => {
                 let r = &view.robots[robot];
-                let wrong = r.status == RobotStatus::Autonomous
-                    && r.transition.is_some_and(|t| !t.consistent.is_empty() && !t.consistent.iter().any(|c| c == r.intended_task));
+                let wrong = r.status == RobotStatus::Autonomous && r.transition.is_some_and(|t| off_course(t, r.intended_task));
                 let wrong_since = if wrong { Some(wrong_since.unwrap_or(now)) } else { None };
                 if let Some(since) = wrong_since
                     && now - since >= self.config.detection_seconds
                 {
                     log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
+                    if let Some(t) = r.transition {
+                        self.distrust(r.intended_task, &t.subtask);
+                    }
                     let wrong_branch = r.transition.map_or(0, |t| t.consistent.len());
                     self.mode = Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) };
                     return Some(OperatorCommand::TakeOver { robot, overriding: true });
@@ -137,6 +165,15 @@ impl Operator for SimulatedOperator {
             }
             Mode::Idle => {
                 let n = view.robots.len();
+                let suspect = (0..n).find(|&i| {
+                    let r = &view.robots[i];
+                    r.status == RobotStatus::Autonomous
+                        && r.transition.is_some_and(|t| t.consistent.len() > 1 && self.distrust.iter().any(|(task, at)| task == r.intended_task && at == stage(&t.subtask)))
+                });
+                if let Some(robot) = suspect {
+                    self.mode = Mode::Watching { robot, until: now + self.config.glance_seconds, wrong_since: None };
+                    return None;
+                }
                 let autonomous = (0..n).map(|k| (self.next_glance + k) % n).find(|&i| view.robots[i].status == RobotStatus::Autonomous);
                 if self.glance_due
                     && let Some(robot) = autonomous
@@ -180,5 +217,11 @@ impl Operator for SimulatedOperator {
 
     fn expert_noise(&self) -> Option<f32> {
         Some(self.config.teleop_noise)
+    }
+
+    fn episode_ended(&mut self, _robot: usize, intended: &str, success: bool, last: Option<&Transition>) {
+        if let Some(t) = last.filter(|t| !success && off_course(t, intended)) {
+            self.distrust(intended, &t.subtask);
+        }
     }
 }

@@ -657,6 +657,15 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
             None => "–",
         }));
     }
+    let calibration = config.reports_dir().join("calibration");
+    if let Ok(entries) = std::fs::read_dir(&calibration) {
+        let mut plots: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".png")).collect();
+        plots.sort();
+        s.push_str(&format!("\n## Calibration\n\nThe gate's thresholds come from `pato-train calibrate` (run by the command above): both uncertainties along {} labelled trajectories, one plot each, in [calibration/](calibration/):\n\n", plots.len()));
+        for p in &plots {
+            s.push_str(&format!("- [{p}](calibration/{p})\n"));
+        }
+    }
     for t in &summary.tables {
         s.push_str(&format!("\n{}\n", t.markdown()));
         for f in files.iter().filter(|f| f.extension().is_some_and(|e| e == "png")) {

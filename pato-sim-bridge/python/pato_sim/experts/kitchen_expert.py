@@ -87,6 +87,12 @@ class KitchenExpert(ScriptedExpert):
 
         if self.phase in ("lift", "carry", "lower") and not f.held(food):
             self._enter("approach", step)
+        elif self.phase in ("approach", "descend") and f.held(food):
+            # Taken over with the food already in hand (the robot picked it): carry on from
+            # there instead of opening the hand wherever it is. Never met in the expert's own
+            # episodes, whose approach follows an opened hand.
+            self.grasp_xy = f.eef[:2].copy()
+            self._enter("lift", step)
 
         grasp_point = np.array([p[0] + grasp_off[0], p[1] + grasp_off[1], p[2] + GRASP_DZ])
         goal = DEST_XY[dest] + PLACE_OFFSET[food] + place_off
