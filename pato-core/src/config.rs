@@ -226,6 +226,10 @@ pub struct GateConfig {
     /// states: the states the gate will meet. Their decision points calibrate omega with the
     /// held-out ones; the steps of the successful ones are should-not-ask steps for gamma.
     pub rollout_episodes: usize,
+    /// Calibrate gamma on one should-ask value per unseen stretch (its highest policy
+    /// uncertainty: one ask covers it, the operator drives through the rest) instead of on
+    /// every unseen step.
+    pub unseen_per_segment: bool,
     pub seed: u64,
 }
 
@@ -242,6 +246,7 @@ impl Default for GateConfig {
             held_out_episodes: 6,
             perturbed_episodes: 4,
             rollout_episodes: 6,
+            unseen_per_segment: true,
             seed: 0,
         }
     }

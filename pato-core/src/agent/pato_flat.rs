@@ -68,7 +68,7 @@ impl PatoFlat {
                 CalibrationTrajectory { name: t.name, kind: t.kind, success: t.success, steps }
             })
             .collect();
-        let ((tp, tn), (pp, pn)) = labelled_values(&trajectories);
+        let ((tp, tn), (pp, pn)) = labelled_values(&trajectories, config.gate.unseen_per_segment);
         agent.thresholds = FlatThresholds { omega: max_margin(&tp, &tn), gamma: max_margin(&pp, &pn) };
         Ok(agent)
     }

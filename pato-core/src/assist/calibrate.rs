@@ -303,10 +303,29 @@ pub fn labelled_frames(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut
     Ok(out)
 }
 
-/// The should-ask / should-not-ask values for omega and gamma.
-pub fn labelled_values(trajectories: &[CalibrationTrajectory]) -> ((Vec<f32>, Vec<f32>), (Vec<f32>, Vec<f32>)) {
+/// Should-ask and should-not-ask values of one signal.
+pub type Labelled = (Vec<f32>, Vec<f32>);
+
+/// The should-ask / should-not-ask values for omega and gamma. With `per_segment`, each unseen
+/// stretch of a trajectory is one should-ask value for gamma, its highest policy uncertainty:
+/// one ask is all it needs, since the operator then drives through the rest of it, while
+/// every false ask costs the operator a reaction and a switch. Counting every unseen step
+/// instead pulls gamma down to where the gate asks at a good share of ordinary steps too.
+pub fn labelled_values(trajectories: &[CalibrationTrajectory], per_segment: bool) -> (Labelled, Labelled) {
     let (mut task_pos, mut task_neg, mut pol_pos, mut pol_neg) = (vec![], vec![], vec![], vec![]);
     for t in trajectories {
+        if per_segment && t.kind == TrajectoryKind::Perturbed {
+            let mut stretch: Option<f32> = None;
+            for s in &t.steps {
+                if s.unseen {
+                    stretch = Some(stretch.map_or(s.policy_uncertainty, |m: f32| m.max(s.policy_uncertainty)));
+                } else if let Some(m) = stretch.take() {
+                    pol_pos.push(m);
+                }
+            }
+            pol_pos.extend(stretch);
+            continue;
+        }
         for s in &t.steps {
             match t.kind {
                 TrajectoryKind::HeldOut => {
@@ -330,7 +349,7 @@ pub fn labelled_values(trajectories: &[CalibrationTrajectory]) -> ((Vec<f32>, Ve
 
 /// Chooses both thresholds by the config's rule.
 pub fn choose(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory]) -> Thresholds {
-    let ((tp, tn), (pp, pn)) = labelled_values(trajectories);
+    let ((tp, tn), (pp, pn)) = labelled_values(trajectories, config.gate.unseen_per_segment);
     let pick = |p: &[f32], n: &[f32]| match config.gate.rule {
         ThresholdRule::MaxMargin => max_margin(p, n),
         ThresholdRule::TargetRate => target_rate(p, n, config.gate.target_rate),

@@ -148,6 +148,9 @@ fn percent(v: f64) -> f64 {
 }
 
 type MetricFn = fn(&Metrics) -> f64;
+/// A measure of a session, and where the paper has one, its value per method.
+type Measure = Box<dyn Fn(&Metrics) -> f64>;
+type PaperFn = fn(Method) -> Option<PaperValue>;
 
 fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
     let u = config.studies.user_study.as_ref()?;
@@ -157,7 +160,7 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
     let mut reasons: Vec<String> = cells.values().flatten().flat_map(|(_, m)| m.requests.keys().cloned()).collect();
     reasons.sort();
     reasons.dedup();
-    let mut metrics: Vec<(String, Box<dyn Fn(&Metrics) -> f64>, Option<fn(Method) -> Option<PaperValue>>)> = vec![
+    let mut metrics: Vec<(String, Measure, Option<PaperFn>)> = vec![
         ("side tasks per demonstration".into(), Box::new(|m: &Metrics| m.side_tasks_per_demonstration), Some(paper::side_tasks)),
         ("time per demonstration [s]".into(), Box::new(|m: &Metrics| m.seconds_per_demonstration), Some(paper::time_per_demonstration)),
         ("human input per demonstration [s]".into(), Box::new(|m: &Metrics| m.human_input_seconds_per_demonstration), None),
@@ -249,10 +252,7 @@ fn robots_label(r: usize) -> String {
 fn fleet_scaling(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
     let f = config.studies.fleet_scaling.as_ref()?;
     let cells = cells(results, StudyKind::FleetScaling);
-    let rows = fleet_rows(&cells, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &robots_label, &|m| match m {
-        Method::Pato | Method::Unassisted => None,
-        _ => None,
-    });
+    let rows = fleet_rows(&cells, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &robots_label, &|_| None);
     let operators = cells.values().map(Vec::len).max().unwrap_or(0);
     let table = Table {
         name: "fleet_scaling".into(),
