@@ -455,6 +455,24 @@ mod tests {
     use super::*;
 
     #[test]
+    fn each_unseen_stretch_is_one_should_ask_value_its_highest() {
+        let step = |i: usize, policy_uncertainty: f32, unseen: bool| StepSignals { step: i, task_uncertainty: 0.0, policy_uncertainty, decision_point: false, unseen };
+        let perturbed = CalibrationTrajectory {
+            name: "p".into(),
+            kind: TrajectoryKind::Perturbed,
+            success: true,
+            steps: vec![step(0, 9.0, false), step(1, 2.0, true), step(2, 5.0, true), step(3, 1.0, false), step(4, 3.0, true)],
+        };
+        let held_out = CalibrationTrajectory { name: "h".into(), kind: TrajectoryKind::HeldOut, success: true, steps: vec![step(0, 1.0, false), step(1, 2.0, false)] };
+        let both = [perturbed, held_out];
+        let (_, (pos, neg)) = labelled_values(&both, true);
+        assert_eq!(pos, vec![5.0, 3.0], "one value per stretch, the stretch's highest");
+        assert_eq!(neg, vec![1.0, 2.0]);
+        let (_, (pos, _)) = labelled_values(&both, false);
+        assert_eq!(pos, vec![2.0, 5.0, 3.0], "every unseen step");
+    }
+
+    #[test]
     fn separable_sets_get_the_geometric_midpoint_of_the_gap() {
         let c = max_margin(&[1e-2, 5e-2], &[1e-5, 1e-4]);
         assert!(c.separable);
