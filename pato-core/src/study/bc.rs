@@ -1,11 +1,14 @@
 //! Behavioural cloning on collected data: what the paper measures a collection method by in the
 //! end. The policy is the flat policy's network with one member (a Gaussian MLP, pi(a | s),
 //! trained by likelihood on the session's successful episodes only), executed by its mean, the
-//! gripper by sign. It knows nothing of D_pre: only what the session collected.
+//! gripper by a draw from its Gaussian (see `act`). It knows nothing of D_pre: only what the session collected.
 
 use std::path::Path;
 
 use burn::prelude::*;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::bridge::{Env, Worker, WorkerOptions};
@@ -54,12 +57,13 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, 9_000 + seed))?;
     let tasks = config.intended_tasks();
     let mut successes = 0;
+    let mut rng = StdRng::seed_from_u64(seed ^ 0xbc);
     for r in 0..rollouts {
         let task = &tasks[r % tasks.len()];
         // The same evaluation scenes for every policy, none of them a session's.
         let mut t = env.reset(Some(90_000_000 + r as u64), Some(task))?;
         while !t.done && !t.success {
-            let action = act(&policy, &data.norm, &t.observation, device);
+            let action = act(&policy, &data.norm, &t.observation, device, &mut rng);
             t = env.step(&action)?;
         }
         successes += t.success as usize;
@@ -75,12 +79,27 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     })
 }
 
-/// The policy's mean action for one raw observation, in environment units.
-fn act(policy: &FlatEnsemble, norm: &Normalizer, observation: &[f32], device: &Device) -> Vec<f32> {
+/// The policy's action for one raw observation, in environment units: continuous dimensions by
+/// the mean, the gripper by a draw from its Gaussian. Driven by the mean the gripper never
+/// closes: where the demonstrations hover over the object they mostly still wait with the hand
+/// open, so the mean says "open" for ever and the rollout stalls there.
+pub fn act(policy: &FlatEnsemble, norm: &Normalizer, observation: &[f32], device: &Device, rng: &mut StdRng) -> Vec<f32> {
     let state = norm.observation_vec(observation);
     let d = state.len();
     let dist = policy.forward(Tensor::<3>::from_data(TensorData::new(state, [1, 1, d]), device));
     let mean: Vec<f32> = dist.mean.into_data().try_into_vec::<f32>().expect("f32 tensor");
+    let log_std: Vec<f32> = dist.log_std.into_data().try_into_vec::<f32>().expect("f32 tensor");
     let c = norm.continuous_actions();
-    mean.iter().enumerate().map(|(j, &v)| if j < c { norm.denormalize_action(j, v) } else if v > 0.0 { 1.0 } else { -1.0 }).collect()
+    mean.iter()
+        .zip(&log_std)
+        .enumerate()
+        .map(|(j, (&m, &ls))| {
+            if j < c {
+                norm.denormalize_action(j, m)
+            } else {
+                let z: f32 = rng.sample(StandardNormal);
+                if m + ls.exp() * z > 0.0 { 1.0 } else { -1.0 }
+            }
+        })
+        .collect()
 }

@@ -167,7 +167,9 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         ("demonstrations".into(), Box::new(|m: &Metrics| m.demonstrations as f64), None),
         ("failed episodes".into(), Box::new(|m: &Metrics| m.failures as f64), None),
         ("correct elicitation at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.correct_elicitation)), Some(paper::correct_elicitation)),
-        ("wrong-branch executions [% of decision points]".into(), Box::new(|m: &Metrics| if m.decision_commits == 0 { f64::NAN } else { 100.0 * m.wrong_subtask as f64 / m.decision_commits as f64 }), Some(paper::wrong_branch_rate)),
+        // Per episode, not per labelled decision point: a branch D_pre never offers the operator's
+        // way (the kitchen's situation 3) is no decision point, yet the robot can take it wrongly.
+        ("episodes with a wrong-branch execution [%]".into(), Box::new(|m: &Metrics| if m.episodes_ended == 0 { f64::NAN } else { 100.0 * m.wrong_subtask as f64 / m.episodes_ended as f64 }), Some(paper::wrong_branch_rate)),
         ("wrong-branch executions".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
         ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
     ];
@@ -193,7 +195,7 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         name: "user_study".into(),
         title: format!("User study ({}): {} tasks per operator, one robot", config.env.name, u.tasks_per_operator),
         group_header: "measure".into(),
-        note: format!("mean ± std over {operators} simulated operators (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes); p: Wilcoxon signed-rank test against PATO, paired by operator", u.max_minutes),
+        note: format!("mean ± std over {operators} simulated operators (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others); p: Wilcoxon signed-rank test against PATO, paired by operator", u.max_minutes),
         rows,
     };
     let mean = |group: &str, m: Method| table.rows.iter().find(|r| r.group == group && r.method == m.as_str()).map(|r| r.ours.mean);
@@ -219,13 +221,14 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
     if let Some(p) = mean("correct elicitation at decision points [%]", Method::Pato) {
         cmp.push(Comparison { result: format!("{}: PATO asks at decision points", config.env.name), paper: "82 % correct elicitation".into(), ours: format!("{p:.0} %"), same_direction: Some(p >= 50.0) });
     }
-    if let Some(t) = mean("wrong-branch executions [% of decision points]", Method::Thriftydagger) {
-        let p = mean("wrong-branch executions [% of decision points]", Method::Pato).unwrap_or(f64::NAN);
+    if let Some(t) = mean("episodes with a wrong-branch execution [%]", Method::Thriftydagger) {
+        let p = mean("episodes with a wrong-branch execution [%]", Method::Pato).unwrap_or(f64::NAN);
         cmp.push(Comparison {
             result: format!("{}: ThriftyDAgger++ executes the wrong branch", config.env.name),
-            paper: "48 % of decision points (PATO: rarely)".into(),
+            paper: "48 % of the cases (PATO: rarely)".into(),
             ours: format!("ThriftyDAgger++ {t:.0} %, PATO {p:.0} %"),
-            same_direction: Some(t > p),
+            // "Rarely": at most half as often as ThriftyDAgger++.
+            same_direction: Some(p <= 0.5 * t),
         });
     }
     Some((table, cmp))
@@ -417,7 +420,7 @@ fn fmt_value(v: f64) -> String {
 }
 
 fn fmt_p(p: f64) -> String {
-    if p < 0.001 { "< 0.001".into() } else { format!("{p:.3}") }
+    if p < 0.001 { "p < 0.001".into() } else { format!("p = {p:.3}") }
 }
 
 impl Table {
@@ -426,7 +429,7 @@ impl Table {
         for r in &self.rows {
             let ours = if r.ours.n == 0 { "–".to_string() } else { format!("{} ± {}", fmt_value(r.ours.mean), fmt_value(r.ours.std)) };
             let test = match (&r.versus, r.p_value, r.pairs) {
-                (Some(v), Some(p), Some(n)) => format!("vs {v}: p = {} (n = {n})", fmt_p(p)),
+                (Some(v), Some(p), Some(n)) => format!("vs {v}: {} (n = {n})", fmt_p(p)),
                 _ => String::new(),
             };
             s.push_str(&format!("| {} | {} | {} | {} | {} | {} |\n", r.group, r.method, ours, r.ours.n, r.paper.as_deref().unwrap_or(""), test));
