@@ -6,8 +6,8 @@
 //! wrong subtask, and plays side tasks (the paper's odd-character game) when nothing needs it,
 //! glancing at the next robot working on its own after each one. It never hands back a robot
 //! headed for the wrong branch, and once it has seen a robot go wrong on a task (an override,
-//! or an episode failing off course) it keeps an eye on robots doing that task at the same
-//! stage until they have committed to a branch: the distrust a person learns.
+//! or an episode failing off course) it keeps an eye on robots doing that task until they have
+//! committed to a branch: the distrust a person learns.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -42,15 +42,9 @@ pub struct SimulatedOperator {
     /// After each side task the operator glances at the next robot working on its own.
     glance_due: bool,
     next_glance: usize,
-    /// (intended task, stage) where this operator has seen a robot go wrong.
-    distrust: Vec<(String, String)>,
+    /// Intended tasks on which this operator has seen a robot go wrong.
+    distrust: Vec<String>,
     rng: StdRng,
-}
-
-/// The stage of a subtask label that distrust remembers: the object it acts on
-/// (`carry_veg` -> `veg`), or the whole episode where labels name no object.
-fn stage(subtask: &str) -> &str {
-    subtask.split_once('_').map_or("", |(_, object)| object)
 }
 
 fn off_course(t: &Transition, intended: &str) -> bool {
@@ -62,10 +56,12 @@ impl SimulatedOperator {
         Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, side_task_left: None, glance_due: false, next_glance: 0, distrust: vec![], rng: StdRng::seed_from_u64(seed) }
     }
 
-    fn distrust(&mut self, intended: &str, subtask: &str) {
-        let key = (intended.to_string(), stage(subtask).to_string());
-        if !self.distrust.contains(&key) {
-            self.distrust.push(key);
+    /// Remembers the task: the wrong branch often shows only at a later stage than the one
+    /// that went wrong (the meat in the wrong place is noticed while the robot reaches for the
+    /// vegetable), so the whole task is watched, not a stage of it.
+    fn distrust(&mut self, intended: &str) {
+        if !self.distrust.iter().any(|t| t == intended) {
+            self.distrust.push(intended.to_string());
         }
     }
 
@@ -105,7 +101,7 @@ impl Operator for SimulatedOperator {
                 let t = r.transition.expect("a teleoperated robot has a state");
                 let on_course = !off_course(t, r.intended_task);
                 if !on_course {
-                    self.distrust(r.intended_task, &t.subtask);
+                    self.distrust(r.intended_task);
                 }
                 let settled = settle.is_none_or(|before| on_course && t.consistent.len() < before);
                 let passed = !t.decision_point && !t.unseen && settled && on_course;
@@ -152,9 +148,7 @@ impl Operator for SimulatedOperator {
                     && now - since >= self.config.detection_seconds
                 {
                     log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
-                    if let Some(t) = r.transition {
-                        self.distrust(r.intended_task, &t.subtask);
-                    }
+                    self.distrust(r.intended_task);
                     let wrong_branch = r.transition.map_or(0, |t| t.consistent.len());
                     self.mode = Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) };
                     return Some(OperatorCommand::TakeOver { robot, overriding: true });
@@ -168,7 +162,8 @@ impl Operator for SimulatedOperator {
                 let suspect = (0..n).find(|&i| {
                     let r = &view.robots[i];
                     r.status == RobotStatus::Autonomous
-                        && r.transition.is_some_and(|t| t.consistent.len() > 1 && self.distrust.iter().any(|(task, at)| task == r.intended_task && at == stage(&t.subtask)))
+                        && r.transition.is_some_and(|t| t.consistent.len() > 1)
+                        && self.distrust.iter().any(|task| task == r.intended_task)
                 });
                 if let Some(robot) = suspect {
                     self.mode = Mode::Watching { robot, until: now + self.config.glance_seconds, wrong_since: None };
@@ -220,8 +215,8 @@ impl Operator for SimulatedOperator {
     }
 
     fn episode_ended(&mut self, _robot: usize, intended: &str, success: bool, last: Option<&Transition>) {
-        if let Some(t) = last.filter(|t| !success && off_course(t, intended)) {
-            self.distrust(intended, &t.subtask);
+        if last.is_some_and(|t| !success && off_course(t, intended)) {
+            self.distrust(intended);
         }
     }
 }
