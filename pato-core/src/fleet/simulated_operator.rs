@@ -220,3 +220,68 @@ impl Operator for SimulatedOperator {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fleet::RobotView;
+
+    fn state(consistent: &[&str]) -> Transition {
+        Transition {
+            observation: vec![0.0; 4],
+            subtask: "carry_veg".into(),
+            decision_point: false,
+            unseen: false,
+            achieved: None,
+            success: false,
+            done: false,
+            step: 10,
+            consistent: consistent.iter().map(|s| s.to_string()).collect(),
+            expert_action: Some(vec![0.01, 0.0, 0.0, 1.0]),
+        }
+    }
+
+    fn view<'a>(time: f64, status: RobotStatus, t: &'a Transition, robots: &'a mut Vec<RobotView<'a>>) -> FleetView<'a> {
+        robots.push(RobotView { status, episode: 0, transition: Some(t), intended_task: "veg_plate", accepts_handback: true, takes_back_itself: false });
+        FleetView { time, dt: 0.1, requests: &[], robots }
+    }
+
+    #[test]
+    fn a_robot_headed_for_the_wrong_branch_is_not_handed_back() {
+        let config = OperatorConfig::default();
+        let steps = config.handback_steps + 3;
+        for (consistent, hands_back) in [(vec!["veg_oven"], false), (vec!["veg_plate"], true)] {
+            let mut op = SimulatedOperator::new(config.clone(), 3, 0);
+            op.mode = Mode::Driving { robot: 0, clear_steps: 0, settle: None };
+            let t = state(&consistent);
+            let mut log = EventLog::default();
+            let handed = (0..steps).any(|k| {
+                let mut robots = vec![];
+                matches!(op.tick(&view(k as f64 * 0.1, RobotStatus::Teleoperated, &t, &mut robots), &mut log), Some(OperatorCommand::HandBack { .. }))
+            });
+            assert_eq!(handed, hands_back, "consistent with {consistent:?}");
+        }
+    }
+
+    #[test]
+    fn after_a_failure_off_course_the_operator_watches_that_task_instead_of_a_side_task() {
+        let undecided = state(&["veg_oven", "veg_plate"]);
+        let mut log = EventLog::default();
+        let mut trusting = SimulatedOperator::new(OperatorConfig::default(), 3, 0);
+        let mut robots = vec![];
+        trusting.tick(&view(0.0, RobotStatus::Autonomous, &undecided, &mut robots), &mut log);
+        assert_eq!(trusting.attending(), None, "no reason to watch yet: a side task");
+
+        let mut wary = SimulatedOperator::new(OperatorConfig::default(), 3, 0);
+        wary.episode_ended(0, "veg_plate", false, Some(&state(&["veg_oven"])));
+        let mut robots = vec![];
+        wary.tick(&view(0.0, RobotStatus::Autonomous, &undecided, &mut robots), &mut log);
+        assert_eq!(wary.attending(), Some(0));
+        // A failure on course (a fumble, the step limit) teaches nothing.
+        let mut unmoved = SimulatedOperator::new(OperatorConfig::default(), 3, 0);
+        unmoved.episode_ended(0, "veg_plate", false, Some(&state(&["veg_plate"])));
+        let mut robots = vec![];
+        unmoved.tick(&view(0.0, RobotStatus::Autonomous, &undecided, &mut robots), &mut log);
+        assert_eq!(unmoved.attending(), None);
+    }
+}

@@ -214,12 +214,13 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use std::collections::HashSet;
     use std::path::Path;
 
-    fn config(studies: &str) -> ExperimentConfig {
+    /// A config with four intended tasks and the given `[studies]` sections.
+    pub(crate) fn config(studies: &str) -> ExperimentConfig {
         let text = format!(
             r#"
 name = "t"

@@ -579,7 +579,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<Repor
     let (mut used, mut stale, mut missing) = (vec![], 0, vec![]);
     for job in &planned {
         match found.get(&job.id) {
-            Some(r) if r.fingerprint == fp && r.job == *job => used.push(r),
+            Some(r) if r.is_current(job, &fp) => used.push(r),
             Some(_) => {
                 stale += 1;
                 missing.push(job.id.clone());
@@ -603,12 +603,13 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<Repor
     let mut versions: Vec<String> = used.iter().map(|r| r.code_version.clone()).collect();
     versions.sort();
     versions.dedup();
-    let timing = [root.clone()].iter().chain(dirs.iter()).fold(BTreeMap::new(), |mut acc, d| {
+    // The config's own results folder first: its timing wins.
+    let mut timing = BTreeMap::new();
+    for d in std::iter::once(&root).chain(&dirs) {
         for (k, v) in read_timing(d) {
-            acc.entry(k).or_insert(v);
+            timing.entry(k).or_insert(v);
         }
-        acc
-    });
+    }
     let summary = ReportSummary {
         experiment: config.name.clone(),
         config_file: config.source.display().to_string(),

@@ -64,29 +64,10 @@ pub fn emit_slurm(jobs: &[Job], config: &Path, dir: &Path) -> Result<SlurmExport
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::ExperimentConfig;
 
     #[test]
     fn the_export_lists_every_job_exactly_once_in_its_phase() {
-        let text = r#"
-name = "t"
-[env]
-name = "blocks"
-[dataset]
-path = "d"
-episodes = 2
-tasks = ["a", "b"]
-[fleet]
-intended_tasks = ["a", "b", "c"]
-[studies.user_study]
-operators = 3
-[studies.fleet_scaling]
-operators = 2
-[studies.sensitivity]
-[studies.bc]
-seeds = 2
-"#;
-        let config = ExperimentConfig::parse(text, Path::new("experiments/t.toml")).unwrap();
+        let config = crate::study::job::tests::config("[studies.user_study]\noperators = 3\n[studies.fleet_scaling]\noperators = 2\n[studies.sensitivity]\n[studies.bc]\nseeds = 2\n");
         let jobs = crate::study::plan(&config);
         let dir = tempfile::tempdir().unwrap();
         let export = emit_slurm(&jobs, Path::new("experiments/t.toml"), dir.path()).unwrap();

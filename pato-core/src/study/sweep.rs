@@ -34,6 +34,18 @@ pub struct JobResult {
     pub bc: Option<BcOutcome>,
 }
 
+impl JobResult {
+    /// Whether this is `job`'s result for the inputs with `fingerprint` (else it is stale).
+    pub fn is_current(&self, job: &Job, fingerprint: &str) -> bool {
+        self.fingerprint == fingerprint && self.job == *job
+    }
+}
+
+/// Whether `job` has a current result file under `results`.
+fn done(results: &Path, job: &Job, fingerprint: &str) -> bool {
+    read_result(&result_path(results, &job.id)).is_some_and(|r| r.is_current(job, fingerprint))
+}
+
 /// The result file of `job` under `results`.
 pub fn result_path(results: &Path, id: &str) -> PathBuf {
     results.join(format!("{id}.json"))
@@ -149,7 +161,7 @@ pub struct SweepSummary {
 pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
     let results = results_root(config);
     let fp = inputs_fingerprint(config);
-    plan(config).into_iter().filter(|j| read_result(&result_path(&results, &j.id)).is_none_or(|r| r.fingerprint != fp || r.job != *j)).collect()
+    plan(config).into_iter().filter(|j| !done(&results, j, &fp)).collect()
 }
 
 /// Runs every pending job of `config`'s studies, `studies.parallel` at once (default: the
@@ -166,7 +178,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
         return Err(Error::Environment(format!("job `{unknown}` is not in the sweep of {}", config.source.display())));
     }
     let selected: Vec<Job> = all.into_iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).collect();
-    let todo: Vec<&Job> = selected.iter().filter(|j| read_result(&result_path(&results, &j.id)).is_none_or(|r| r.fingerprint != fp || r.job != **j)).collect();
+    let todo: Vec<&Job> = selected.iter().filter(|j| !done(&results, j, &fp)).collect();
     let threads = config.studies.parallel.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1);
     prepare(config, &todo, device)?;
     let bar = progress::bar(todo.len() as u64, "jobs");

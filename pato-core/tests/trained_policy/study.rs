@@ -87,10 +87,13 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     let p = column(&fleet, "wilcoxon_p");
     assert!(fleet[1..].iter().filter(|r| r[method] == "unassisted").all(|r| r[p].parse::<f64>().is_ok_and(|p| (0.0..=1.0).contains(&p))), "paired test against PATO: {fleet:?}");
     let user = csv(&dir.join("user_study.csv"));
-    let group = column(&user, "measure");
+    let (group, mean, method) = (column(&user, "measure"), column(&user, "mean"), column(&user, "method"));
     let paper = column(&user, "paper_mean");
     let pato_side = user.iter().find(|r| r[group] == "side tasks per demonstration" && r[method] == "pato").expect("PATO's side tasks");
     assert_eq!(pato_side[paper], "15.88");
+    let demos = user.iter().filter(|r| r[group] == "demonstrations").collect::<Vec<_>>();
+    assert!(demos.iter().all(|r| r[mean].parse::<f64>().unwrap() <= 1.0), "user-study sessions end once their one task is collected: {demos:?}");
+    assert!(demos.iter().any(|r| r[method] == "unassisted" && r[mean] == "1.0"), "{demos:?}");
     let bc = csv(&dir.join("bc.csv"));
     assert_eq!(bc.len() - 1, 2 * 2, "success and trajectories per data set");
     for png in ["fleet_scaling.png", "ablations_demos.png", "ablations_steps.png", "sensitivity.png", "bc.png", "user_study_side_tasks.png", "user_study_time.png", "user_study_requests.png"] {

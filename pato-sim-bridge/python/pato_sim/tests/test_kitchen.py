@@ -199,3 +199,23 @@ class Control(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class TakeoverWithFoodInHand(unittest.TestCase):
+    def test_expert_carries_on_instead_of_opening_the_hand(self):
+        """An operator taking over a robot that holds the meat drives through the expert, whose
+        memory is stale (it last acted before the robot picked the meat): it must keep the hand
+        closed and still complete the task, not drop the meat where it is."""
+        env = registry.make("kitchen", 0)
+        task = "meat_oven_veg_oven_1"
+        t = env.reset(seed=3, task=task)
+        stale = env.expert.get_state()
+        while t.subtask != "carry_meat":
+            t = env.step(env.expert_action(task, 0.0))
+            self.assertFalse(t.done)
+        env.expert.set_state(stale)
+        first = env.expert_action(task, 0.0)
+        self.assertGreater(first[-1], 0.0, "the hand stays closed")
+        while not t.done:
+            t = env.step(env.expert_action(task, 0.0))
+        self.assertTrue(t.success)
