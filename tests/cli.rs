@@ -146,3 +146,17 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     assert!(!out.status.success());
     assert!(text(&out).contains("pato_fast") && text(&out).contains("thriftydagger"), "{}", text(&out));
 }
+
+#[test]
+fn sweep_and_report_name_what_is_missing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = small_config(dir.path(), 2);
+    let config = path.to_str().unwrap();
+    let out = pato_train(&["sweep", config]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("no [studies] section"), "{}", text(&out));
+    let missing = dir.path().join("elsewhere");
+    let out = pato_train(&["report", config, "--results", missing.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("elsewhere") && text(&out).contains("no such results folder"), "{}", text(&out));
+}

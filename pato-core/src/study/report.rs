@@ -573,6 +573,9 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
 pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<ReportOutput, Error> {
     let fp = inputs_fingerprint(config);
     let root = results_root(config);
+    if let Some(missing) = dirs.iter().find(|d| !d.is_dir()) {
+        return Err(Error::Run(RunError::Io { path: missing.clone(), message: "no such results folder".into() }));
+    }
     let dirs: Vec<PathBuf> = if dirs.is_empty() { vec![root.clone()] } else { dirs.to_vec() };
     let found = load_results(&dirs, &fp);
     let planned: Vec<Job> = plan(config);
