@@ -6,7 +6,6 @@
 use std::sync::Mutex;
 
 use burn::prelude::*;
-use burn::tensor::activation::softmax;
 use rand::rngs::SmallRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
@@ -15,7 +14,7 @@ use crate::Error;
 use crate::bridge::EnvSpec;
 use crate::config::ExperimentConfig;
 use crate::data::{Dataset, Normalizer};
-use crate::model::{SkillEnsemble, SubgoalCvae};
+use crate::model::{FrozenDecoder, FrozenSkills, SkillEnsemble, SubgoalCvae};
 use crate::train::{self, RunFolder, SKILL_ENSEMBLE, SUBGOAL_CVAE};
 
 /// Each member's plan for one state and subgoal, in world units.
@@ -51,8 +50,12 @@ pub struct AssistivePolicy {
     pub device: Device,
     pub spec: EnvSpec,
     pub norm: Normalizer,
+    /// The trained burn modules (the reference implementation).
     pub cvae: SubgoalCvae,
     pub skills: SkillEnsemble,
+    /// Frozen copies of the decoder and the ensemble that every inference call below runs on.
+    pub decoder: FrozenDecoder,
+    pub frozen_skills: FrozenSkills,
     pub members: usize,
     pub skill_horizon: usize,
     /// Plan steps the policy uncertainty averages over.
@@ -89,6 +92,8 @@ impl AssistivePolicy {
             disagreement_steps: config.gate.disagreement_steps,
             spec,
             norm,
+            decoder: FrozenDecoder::new(&cvae),
+            frozen_skills: FrozenSkills::new(&skills),
             cvae,
             skills,
             eef_start,
@@ -103,10 +108,13 @@ impl AssistivePolicy {
 
     /// `rows` latent vectors from the unit Gaussian prior, `[rows, latent]`.
     pub fn prior_samples(&self, rows: usize) -> Tensor<2> {
-        let latent = self.cvae.latent;
+        Tensor::from_data(TensorData::new(self.prior_latents(rows), [rows, self.cvae.latent]), &self.device)
+    }
+
+    /// The same draws as `prior_samples`, as a row-major `[rows, latent]` vector.
+    pub fn prior_latents(&self, rows: usize) -> Vec<f32> {
         let mut rng = self.rng.lock().unwrap();
-        let data: Vec<f32> = (0..rows * latent).map(|_| rng.sample(StandardNormal)).collect();
-        Tensor::from_data(TensorData::new(data, [rows, latent]), &self.device)
+        (0..rows * self.cvae.latent).map(|_| rng.sample(StandardNormal)).collect()
     }
 
     /// The normalised state as a `[1, state]` tensor.
@@ -116,12 +124,16 @@ impl AssistivePolicy {
 
     /// Normalised states of several robots as one `[R, state]` tensor.
     pub fn states(&self, observations: &[&[f32]]) -> Tensor<2> {
-        let d = self.spec.observation_size;
-        let mut data = Vec::with_capacity(observations.len() * d);
+        Tensor::from_data(TensorData::new(self.normalized(observations), [observations.len(), self.spec.observation_size]), &self.device)
+    }
+
+    /// Normalised states, row-major `[R, state]`.
+    pub fn normalized(&self, observations: &[&[f32]]) -> Vec<f32> {
+        let mut data = Vec::with_capacity(observations.len() * self.spec.observation_size);
         for o in observations {
             self.norm.observation(o, &mut data);
         }
-        Tensor::from_data(TensorData::new(data, [observations.len(), d]), &self.device)
+        data
     }
 
     /// `n` subgoals sampled from the prior for one state, normalised: `[n, state]`.
@@ -131,8 +143,14 @@ impl AssistivePolicy {
 
     /// `n` subgoals for each of R states: `[R, n, state]`.
     pub fn sample_subgoals_batch(&self, observations: &[&[f32]], n: usize) -> Tensor<3> {
-        let z = self.prior_samples(observations.len() * n);
-        self.cvae.sample_with(self.states(observations), z)
+        let data = self.subgoals_raw(observations, n);
+        Tensor::from_data(TensorData::new(data, [observations.len(), n, self.spec.observation_size]), &self.device)
+    }
+
+    /// `n` normalised subgoals for each of R states, row-major `[R * n, state]`.
+    pub fn subgoals_raw(&self, observations: &[&[f32]], n: usize) -> Vec<f32> {
+        let z = self.prior_latents(observations.len() * n);
+        self.decoder.sample_with(&self.normalized(observations), &z)
     }
 
     /// End-effector positions of normalised subgoals `[n, state]`, in world units (`n` rows of x, y, z).
@@ -162,10 +180,15 @@ impl AssistivePolicy {
     }
 
     fn plans_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>, steps: usize) -> Vec<MemberPlans> {
-        let plan = self.skills.forward_steps(self.states(observations).unsqueeze_dim(0), subgoals.unsqueeze_dim(0), steps);
-        let [k, r, l, c] = plan.continuous.dims();
-        let raw: Vec<f32> = plan.continuous.into_data().try_into_vec::<f32>().expect("f32 tensor");
-        let close: Vec<f32> = softmax(plan.gripper_logits, 3).narrow(3, 1, 1).into_data().try_into_vec::<f32>().expect("f32 tensor");
+        let goals: Vec<f32> = subgoals.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor");
+        self.plans_raw(observations, &goals, steps)
+    }
+
+    /// Every member's first `steps` actions toward normalised subgoals, row-major `[R, state]`.
+    pub fn plans_raw(&self, observations: &[&[f32]], goals: &[f32], steps: usize) -> Vec<MemberPlans> {
+        let plan = self.frozen_skills.forward_steps(&self.normalized(observations), goals, steps);
+        let (k, r, l, c) = (self.frozen_skills.members.len(), observations.len(), steps, self.frozen_skills.continuous_actions);
+        let (raw, close) = (plan.continuous, plan.close_probability);
         (0..r)
             .map(|robot| {
                 let mut continuous = Vec::with_capacity(k * l * c);

@@ -6,6 +6,7 @@ pub mod assistive_policy;
 mod atomic;
 pub mod config;
 pub mod data;
+pub mod evaluate;
 pub mod fleet;
 pub mod model;
 pub mod progress;

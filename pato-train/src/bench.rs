@@ -230,6 +230,22 @@ fn train_bench(backend: Backend, reps: usize) {
     });
     let flops = n as f64 * mlp_flops(d + 128, 128, 5, d) + skill_fwd(k);
     row(&format!("{n} subgoals + K = {k} plans, one state"), secs, flops);
+    // The same networks frozen (batch norm folded, one sgemm per layer): what the gate runs.
+    let (decoder, skills) = (pato_core::model::FrozenDecoder::new(&cvae_eval), pato_core::model::FrozenSkills::new(&skills_eval));
+    let state_row: Vec<f32> = state.clone().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32");
+    let z: Vec<f32> = (0..n * 128).map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0).collect();
+    let secs = time_it(5, reps, || {
+        let goals = decoder.sample_with(&state_row, &z);
+        let plans = skills.forward_steps(&state_row, &goals[..d], l);
+        std::hint::black_box((goals, plans));
+    });
+    row("  frozen inference path, L steps", secs, flops);
+    let secs = time_it(5, reps, || {
+        let goals = decoder.sample_with(&state_row, &z);
+        let plans = skills.forward_steps(&state_row, &goals[..d], 1);
+        std::hint::black_box((goals, plans));
+    });
+    row("  frozen, first step (the gate)", secs, n as f64 * mlp_flops(d + 128, 128, 5, d) + k as f64 * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + mlp_flops(256, 256, 3, c + 2)));
     println!("  goals: ensemble step <= 20 ms, CVAE step <= 1 ms, subgoals + plans <= 1.5 ms");
 }
 

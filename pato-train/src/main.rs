@@ -38,6 +38,17 @@ enum Command {
     },
     /// Compute both uncertainty signals along labelled trajectories, choose gamma and omega, plot them.
     Calibrate { config: PathBuf },
+    /// Roll the trained hierarchical policy out alone (no operator, no gate) and count the tasks
+    /// it achieves; writes evaluation.json into the run folder.
+    Evaluate {
+        config: PathBuf,
+        /// Episodes, from evaluation seeds no dataset or study uses.
+        #[arg(long, default_value_t = 50)]
+        episodes: usize,
+        /// Simulator workers stepping in parallel.
+        #[arg(long, default_value_t = 2)]
+        workers: usize,
+    },
     /// Run one assisted-collection session with the simulated operator and write its dataset,
     /// event log and metrics.
     Collect {
@@ -91,6 +102,7 @@ fn main() -> Result<()> {
         (Some(Command::Generate { config, force }), _) => stages::generate(&config, force).map(|_| ()),
         (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
         (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
+        (Some(Command::Evaluate { config, episodes, workers }), _) => stages::evaluate(&config, episodes, workers).map(|_| ()),
         (Some(Command::Collect { config, method, robots, minutes, seed }), _) => stages::collect(&config, stages::SessionOverrides { method, robots, minutes, seed }).map(|_| ()),
         (Some(Command::Sweep { config, jobs, emit_slurm }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref()),
         (Some(Command::Report { config, results }), _) => stages::report(&config, &results),

@@ -25,6 +25,7 @@ pub fn run_all(config_path: &Path) -> Result<()> {
     generate(config_path, false)?;
     train(config_path, false)?;
     calibrate(config_path)?;
+    evaluate(config_path, 50, 2)?;
     let config = load(config_path)?;
     if !pato_core::study::plan(&config).is_empty() {
         sweep(config_path, &[], None)?;
@@ -68,6 +69,27 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
         println!("  {} plots -> {}", plots.len(), dir.display());
     }
     Ok(())
+}
+
+pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<pato_core::evaluate::Evaluation> {
+    let config = load(config_path)?;
+    if episodes == 0 || workers == 0 {
+        anyhow::bail!("--episodes and --workers must be at least 1");
+    }
+    let device = device(config.train.backend);
+    let policy = std::sync::Arc::new(pato_core::AssistivePolicy::load(&config, &device).with_context(|| format!("loading the trained policy from {}", config.run_dir().display()))?);
+    let mut fleet = pato_sim_bridge::spawn_fleet(&config.env.name, pato_core::evaluate::EVALUATION_SEED, workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let bar = pato_core::progress::bar(episodes as u64, "episodes");
+    let eval = pato_core::evaluate::evaluate(policy, &mut fleet, episodes, pato_core::evaluate::EVALUATION_SEED, |e| {
+        bar.set_position(e.episodes as u64);
+        bar.set_message(format!("{} achieved", e.successes()));
+    })
+    .context("evaluating the policy")?;
+    bar.finish_and_clear();
+    let path = config.run_dir().join("evaluation.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&eval)?).with_context(|| format!("writing {}", path.display()))?;
+    println!("evaluate: {eval} -> {}", path.display());
+    Ok(eval)
 }
 
 /// Command-line values that win over the config's `[fleet]` section.

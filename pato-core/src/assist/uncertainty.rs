@@ -64,26 +64,25 @@ impl AssistivePolicy {
     }
 
     /// Both signals for R robots in one batch: `R * n` subgoals through the decoder at once,
-    /// then the K plans of every robot in one ensemble pass.
+    /// then the K plans of every robot in one ensemble pass. The plans hold only the
+    /// `gate.disagreement_steps` steps the signal averages over (the first is what executes).
     pub fn signals_batch(&self, observations: &[&[f32]], n: usize) -> Vec<Signals> {
-        let r = observations.len();
         let n = n.max(1);
         let d = self.spec.observation_size;
-        let subgoals = self.sample_subgoals_batch(observations, n); // [R, n, D]
-        let eef: Vec<f32> = subgoals.clone().narrow(2, self.eef_start, 3).into_data().try_into_vec::<f32>().expect("f32 tensor");
-        let chosen = subgoals.narrow(1, 0, 1).reshape([r, d]);
-        let plans = self.member_plans_batch(observations, chosen.clone());
+        let subgoals = self.subgoals_raw(observations, n); // [R * n, D]
+        let chosen: Vec<f32> = (0..observations.len()).flat_map(|robot| subgoals[robot * n * d..(robot * n + 1) * d].iter().copied()).collect();
+        let plans = self.plans_raw(observations, &chosen, self.disagreement_steps.max(1));
         plans
             .into_iter()
             .enumerate()
             .map(|(robot, plans)| {
                 let positions: Vec<[f32; 3]> = (0..n)
-                    .map(|i| std::array::from_fn(|j| self.norm.denormalize_observation(self.eef_start + j, eef[(robot * n + i) * 3 + j])))
+                    .map(|i| std::array::from_fn(|j| self.norm.denormalize_observation(self.eef_start + j, subgoals[(robot * n + i) * d + self.eef_start + j])))
                     .collect();
                 Signals {
                     task_uncertainty: position_spread(&positions),
                     policy_uncertainty: plan_disagreement(&plans, self.disagreement_steps),
-                    subgoal: chosen.clone().narrow(0, robot, 1),
+                    subgoal: Tensor::from_data(TensorData::new(chosen[robot * d..(robot + 1) * d].to_vec(), [1, d]), &self.device),
                     plans,
                 }
             })

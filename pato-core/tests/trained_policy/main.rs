@@ -116,27 +116,17 @@ fn subgoals_are_multimodal_at_the_decision_point_and_not_while_reaching() {
 
 #[test]
 fn the_hierarchical_policy_stacks_the_block_in_the_real_simulator() {
-    use pato_core::agent::{Agent, PatoNoUncertainty};
-    let mut agent = PatoNoUncertainty::new(std::sync::Arc::new(policy()));
-    let mut env = Worker::spawn(&WorkerOptions::new("blocks", 1)).unwrap();
-    let (mut stacked, mut left, rollouts) = (0, 0, 40);
-    for seed in 0..rollouts {
-        let mut t = env.reset(Some(10_000 + seed), None).unwrap();
-        agent.restart(0);
-        while !t.done && t.achieved.is_none() {
-            let action = agent.decide(&[(0, &t.observation)]).swap_remove(0).action.expect("never asks");
-            t = env.step(&action).unwrap();
-        }
-        if t.achieved.is_some() {
-            stacked += 1;
-            left += (t.achieved.as_deref() == Some("stack_left")) as usize;
-        }
-    }
-    println!("stacked {stacked}/{rollouts}, {left} on the left");
-    // Closed-loop skills (a subgoal kept for L steps, the next action recomputed each step).
-    // The issue's target is 80 %; this bound guards against regressions (see the issue note).
-    assert!(stacked * 100 >= 60 * rollouts as usize, "stacked in {stacked} of {rollouts} rollouts");
-    assert!(left > 0 && left < stacked, "both outcomes appear: {left} of {stacked} on the left");
+    use pato_core::evaluate::{EVALUATION_SEED, evaluate};
+    let mut workers = pato_sim_bridge::spawn_fleet("blocks", 1, 2).unwrap();
+    let eval = evaluate(std::sync::Arc::new(policy()), &mut workers, 50, EVALUATION_SEED, |_| {}).unwrap();
+    println!("{eval}");
+    let left = eval.achieved.get("stack_left").copied().unwrap_or(0);
+    assert_eq!(eval.episodes, 50);
+    assert_eq!(eval.successes() + eval.failed, 50, "every episode ends in a task or a failure");
+    // The issue's target is 80 % at the experiment's budget (`pato-train evaluate`); the test's
+    // smaller budget gets less far, and this bound guards against regressions (see the issue note).
+    assert!(eval.successes() * 100 >= 60 * 50, "{eval}");
+    assert!(left > 0 && left < eval.successes(), "both outcomes appear: {eval}");
 }
 
 #[test]

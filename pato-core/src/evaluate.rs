@@ -1,0 +1,111 @@
+//! How well the hierarchical policy does alone: autonomous rollouts with no operator and no gate
+//! (the `pato_no_uncertainty` agent), counting which task each rollout achieved. The workers
+//! step in lockstep, so their simulations run in parallel while the policy decides for all.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::sync::Arc;
+
+use serde::{Deserialize, Serialize};
+
+use crate::Error;
+use crate::agent::{Agent, PatoNoUncertainty};
+use crate::assistive_policy::AssistivePolicy;
+use crate::bridge::Worker;
+
+/// Evaluation scenes start here: far from D_pre's seeds (`seed + 1000 * episode + attempt`) and
+/// from the BC study's (90,000,000 on).
+pub const EVALUATION_SEED: u64 = 80_000_000;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Evaluation {
+    pub episodes: usize,
+    /// Episodes that achieved each task.
+    pub achieved: BTreeMap<String, usize>,
+    /// Episodes that ended (time limit or a failure) without achieving any task.
+    pub failed: usize,
+    /// Failed episodes by the subtask they ended in: where the policy gets stuck.
+    pub failed_in: BTreeMap<String, usize>,
+    /// Control steps per episode, averaged.
+    pub mean_steps: f64,
+    pub first_seed: u64,
+}
+
+impl Evaluation {
+    pub fn successes(&self) -> usize {
+        self.achieved.values().sum()
+    }
+
+    pub fn success_rate(&self) -> f64 {
+        self.successes() as f64 / self.episodes.max(1) as f64
+    }
+}
+
+impl fmt::Display for Evaluation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let list = |m: &BTreeMap<String, usize>| if m.is_empty() { "none".to_string() } else { m.iter().map(|(t, n)| format!("{t} {n}")).collect::<Vec<_>>().join(", ") };
+        write!(
+            f,
+            "{}/{} achieved a task ({:.0} %): {}; {} failed (ended in: {}); {:.0} steps per episode",
+            self.successes(),
+            self.episodes,
+            100.0 * self.success_rate(),
+            list(&self.achieved),
+            self.failed,
+            list(&self.failed_in),
+            self.mean_steps
+        )
+    }
+}
+
+/// `episodes` autonomous rollouts from seeds `first_seed..`, spread over `workers`. `on_episode`
+/// is called once per finished episode (for a progress bar).
+pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: usize, first_seed: u64, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
+    let mut agent = PatoNoUncertainty::new(policy);
+    let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), mean_steps: 0.0, first_seed };
+    let mut total_steps = 0usize;
+    let mut next = 0usize;
+    // The observation each worker's running episode is at, or None when it has nothing to do.
+    let mut current: Vec<Option<Vec<f32>>> = vec![None; workers.len()];
+    let start = |w: &mut Worker, next: &mut usize| -> Result<Option<Vec<f32>>, Error> {
+        if *next >= episodes {
+            return Ok(None);
+        }
+        w.send_reset(Some(first_seed + *next as u64), None, false, None)?;
+        *next += 1;
+        Ok(Some(w.receive()?.observation))
+    };
+    for (i, w) in workers.iter_mut().enumerate() {
+        current[i] = start(w, &mut next)?;
+        agent.restart(i);
+    }
+    while current.iter().any(Option::is_some) {
+        let robots: Vec<(usize, &[f32])> = current.iter().enumerate().filter_map(|(i, o)| o.as_deref().map(|o| (i, o))).collect();
+        let decisions = agent.decide(&robots);
+        let active: Vec<usize> = robots.iter().map(|&(i, _)| i).collect();
+        for (&i, d) in active.iter().zip(&decisions) {
+            workers[i].send_step(d.action.as_deref().expect("the autonomous agent never asks"), None)?;
+        }
+        for &i in &active {
+            let t = workers[i].receive()?;
+            total_steps += 1;
+            if t.done || t.achieved.is_some() {
+                eval.episodes += 1;
+                match t.achieved {
+                    Some(task) => *eval.achieved.entry(task).or_default() += 1,
+                    None => {
+                        eval.failed += 1;
+                        *eval.failed_in.entry(t.subtask.clone()).or_default() += 1;
+                    }
+                }
+                eval.mean_steps = total_steps as f64 / eval.episodes as f64;
+                on_episode(&eval);
+                agent.restart(i);
+                current[i] = start(&mut workers[i], &mut next)?;
+            } else {
+                current[i] = Some(t.observation);
+            }
+        }
+    }
+    Ok(eval)
+}
