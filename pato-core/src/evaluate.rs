@@ -26,6 +26,8 @@ pub struct Evaluation {
     pub failed: usize,
     /// Failed episodes by the subtask they ended in: where the policy gets stuck.
     pub failed_in: BTreeMap<String, usize>,
+    /// The reset seeds of the failed episodes, to replay them.
+    pub failed_seeds: Vec<u64>,
     /// Control steps per episode, averaged.
     pub mean_steps: f64,
     pub first_seed: u64,
@@ -62,21 +64,23 @@ impl fmt::Display for Evaluation {
 /// is called once per finished episode (for a progress bar).
 pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: usize, first_seed: u64, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
     let mut agent = PatoNoUncertainty::new(policy);
-    let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), mean_steps: 0.0, first_seed };
+    let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), failed_seeds: vec![], mean_steps: 0.0, first_seed };
     let mut total_steps = 0usize;
     let mut next = 0usize;
     // The observation each worker's running episode is at, or None when it has nothing to do.
     let mut current: Vec<Option<Vec<f32>>> = vec![None; workers.len()];
-    let start = |w: &mut Worker, next: &mut usize| -> Result<Option<Vec<f32>>, Error> {
+    let mut seeds = vec![0u64; workers.len()];
+    let start = |w: &mut Worker, next: &mut usize, seed: &mut u64| -> Result<Option<Vec<f32>>, Error> {
         if *next >= episodes {
             return Ok(None);
         }
-        w.send_reset(Some(first_seed + *next as u64), None, false, None)?;
+        *seed = first_seed + *next as u64;
+        w.send_reset(Some(*seed), None, false, None)?;
         *next += 1;
         Ok(Some(w.receive()?.observation))
     };
     for (i, w) in workers.iter_mut().enumerate() {
-        current[i] = start(w, &mut next)?;
+        current[i] = start(w, &mut next, &mut seeds[i])?;
         agent.restart(i);
     }
     while current.iter().any(Option::is_some) {
@@ -96,12 +100,13 @@ pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: 
                     None => {
                         eval.failed += 1;
                         *eval.failed_in.entry(t.subtask.clone()).or_default() += 1;
+                        eval.failed_seeds.push(seeds[i]);
                     }
                 }
                 eval.mean_steps = total_steps as f64 / eval.episodes as f64;
                 on_episode(&eval);
                 agent.restart(i);
-                current[i] = start(&mut workers[i], &mut next)?;
+                current[i] = start(&mut workers[i], &mut next, &mut seeds[i])?;
             } else {
                 current[i] = Some(t.observation);
             }

@@ -63,7 +63,8 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
         pato_core::config::ThresholdRule::TargetRate => "target-rate",
     });
     println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
-    println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma);
+    let gamma_positives = if config.gate.unseen_per_segment { "unseen stretches" } else { "should-ask steps" };
+    println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(gamma_positives));
     println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&pato_core::train::RunFolder::new(config.run_dir())).display());
     if let Some(dir) = plots.first().and_then(|p| p.parent()) {
         println!("  {} plots -> {}", plots.len(), dir.display());

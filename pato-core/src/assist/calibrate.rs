@@ -83,11 +83,12 @@ impl ThresholdChoice {
     }
 }
 
-impl std::fmt::Display for ThresholdChoice {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "{:.3e}: catches {}/{} should-ask steps ({:.0} %), false asks {}/{} ({:.1} %){}",
+impl ThresholdChoice {
+    /// The choice in words, naming what its should-ask values are ("should-ask steps", or
+    /// "unseen stretches" when each stretch counts once).
+    pub fn describe(&self, should_ask: &str) -> String {
+        format!(
+            "{:.3e}: catches {}/{} {should_ask} ({:.0} %), false asks {}/{} steps ({:.1} %){}",
             self.value,
             self.caught,
             self.should_ask,
@@ -97,6 +98,12 @@ impl std::fmt::Display for ThresholdChoice {
             100.0 * self.false_ask_rate(),
             if self.separable { ", fully separable" } else { "" }
         )
+    }
+}
+
+impl std::fmt::Display for ThresholdChoice {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.describe("should-ask steps"))
     }
 }
 

@@ -27,6 +27,8 @@ pub struct BarChart {
     pub y_label: String,
     pub groups: Vec<String>,
     pub series: Vec<BarSeries>,
+    /// Error bars stop here (0 for counts, times and rates, which cannot be negative).
+    pub floor: Option<f64>,
 }
 
 /// Share of a group's width the bars take; the rest separates groups.
@@ -34,7 +36,17 @@ const GROUP_FILL: f64 = 0.8;
 
 impl BarChart {
     pub fn new(title: impl Into<String>, x_label: impl Into<String>, y_label: impl Into<String>, groups: Vec<String>) -> Self {
-        Self { title: title.into(), x_label: x_label.into(), y_label: y_label.into(), groups, series: vec![] }
+        Self { title: title.into(), x_label: x_label.into(), y_label: y_label.into(), groups, series: vec![], floor: None }
+    }
+
+    /// Error bars do not reach below `floor` (a std of a non-negative quantity can).
+    pub fn floor(mut self, floor: f64) -> Self {
+        self.floor = Some(floor);
+        self
+    }
+
+    fn lower(&self, mean: f64, err: f64) -> f64 {
+        self.floor.map_or(mean - err, |f| (mean - err).max(f.min(mean)))
     }
 
     pub fn series(mut self, name: impl Into<String>, values: Vec<Option<(f64, f64)>>) -> Self {
@@ -59,7 +71,7 @@ impl BarChart {
     fn y_range(&self) -> (f64, f64) {
         let (mut lo, mut hi) = (0.0f64, 0.0f64);
         for (_, _, mean, err) in self.bars() {
-            lo = lo.min(mean - err);
+            lo = lo.min(self.lower(mean, err));
             hi = hi.max(mean + err);
         }
         if hi - lo < 1e-12 {
@@ -115,11 +127,12 @@ impl BarChart {
                 if e > 0.0 {
                     let cap = width * 0.18;
                     let style = BLACK.stroke_width(2);
-                    let lines = [vec![(centre, mean - e), (centre, mean + e)], vec![(centre - cap, mean - e), (centre + cap, mean - e)], vec![(centre - cap, mean + e), (centre + cap, mean + e)]];
+                    let low = self.lower(mean, e);
+                    let lines = [vec![(centre, low), (centre, mean + e)], vec![(centre - cap, low), (centre + cap, low)], vec![(centre - cap, mean + e), (centre + cap, mean + e)]];
                     chart.draw_series(lines.into_iter().map(|l| PathElement::new(l, style))).map_err(|e| err(&e))?;
                 }
                 // Above the bar and its error bar, or below them for a negative mean.
-                let (anchor, offset, vpos) = if mean >= 0.0 { (mean + e, -4, VPos::Bottom) } else { (mean - e, 4, VPos::Top) };
+                let (anchor, offset, vpos) = if mean >= 0.0 { (mean + e, -4, VPos::Bottom) } else { (self.lower(mean, e), 4, VPos::Top) };
                 let style = TextStyle::from(("sans-serif", 13).into_font()).pos(Pos::new(HPos::Center, vpos));
                 let label = EmptyElement::at((centre, anchor)) + Text::new(value_label(mean), (0, offset), style);
                 chart.draw_series(std::iter::once(label)).map_err(|e| err(&e))?;
@@ -200,6 +213,15 @@ mod tests {
         let empty = BarChart::new("Nothing", "x", "y", vec![]);
         assert_eq!(empty.y_range(), (0.0, 1.0));
         empty.draw(&dir.path().join("empty.png")).unwrap();
+    }
+
+    #[test]
+    fn a_floor_stops_error_bars_of_counts_at_zero() {
+        let counts = || BarChart::new("Demonstrations", "method", "demos", vec!["a".into()]).series("x", vec![Some((1.0, 3.0))]);
+        assert!(counts().y_range().0 < 0.0, "without a floor the std reaches below zero");
+        assert_eq!(counts().floor(0.0).y_range().0, 0.0);
+        assert_eq!(counts().floor(0.0).lower(1.0, 3.0), 0.0);
+        assert_eq!(counts().floor(0.0).lower(5.0, 3.0), 2.0);
     }
 
     #[test]

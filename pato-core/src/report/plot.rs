@@ -60,6 +60,9 @@ pub const PALETTE: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
+/// Share of the data's y span added above it, where the legend sits.
+const LEGEND_HEADROOM: f64 = 0.45;
+
 pub(crate) fn register_fonts() {
     static FONTS: Once = Once::new();
     FONTS.call_once(|| {
@@ -95,9 +98,12 @@ impl LineChart {
             // Padded by a factor, not an offset: an offset below zero would stretch a log axis
             // down to its floor.
             let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
-            if lo.is_finite() { (lo / 1.5, if hi > lo { hi * 1.5 } else { lo * 10.0 }) } else { (1e-6, 1.0) }
+            let (lo, hi) = if lo.is_finite() { (lo / 1.5, if hi > lo { hi * 1.5 } else { lo * 10.0 }) } else { (1e-6, 1.0) };
+            // Headroom above the data for the legend, so it never hides a curve or a band.
+            (lo, hi * (hi / lo).powf(LEGEND_HEADROOM))
         } else {
-            bounds(ys, 0.05)
+            let (lo, hi) = bounds(ys, 0.05);
+            (lo, hi + LEGEND_HEADROOM * (hi - lo))
         };
         let mut builder = ChartBuilder::on(area);
         builder.caption(&self.title, ("sans-serif", 22)).margin(14).x_label_area_size(44).y_label_area_size(86);

@@ -502,7 +502,7 @@ impl Table {
 /// A chart of one measure across methods: ours and, where it has one, the paper's.
 fn per_method(table: &Table, group: &str, title: &str, y: &str, path: &Path) -> Result<(), Error> {
     let methods = table.methods();
-    let mut chart = BarChart::new(title, "method", y, methods.clone()).series("ours (mean ± std)", methods.iter().map(|m| table.mean_std(group, m)).collect());
+    let mut chart = BarChart::new(title, "method", y, methods.clone()).floor(0.0).series("ours (mean ± std)", methods.iter().map(|m| table.mean_std(group, m)).collect());
     let paper: Vec<Option<(f64, f64)>> = methods.iter().map(|m| table.paper_of(group, m)).collect();
     if paper.iter().any(Option::is_some) {
         chart = chart.series("paper", paper);
@@ -525,7 +525,7 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
             per_method(table, "human input per demonstration [s]", "User study: operator driving time per demonstration", "seconds per demonstration (simulated)", &push("user_study_human_input.png"))?;
             let methods = table.methods();
             let reasons: Vec<String> = table.groups().into_iter().filter(|g| g.starts_with("requests: ")).collect();
-            let mut chart = BarChart::new("User study: requests for input per session, by reason", "method", "requests per session", methods.clone());
+            let mut chart = BarChart::new("User study: requests for input per session, by reason", "method", "requests per session", methods.clone()).floor(0.0);
             for g in &reasons {
                 chart = chart.series(g.trim_start_matches("requests: "), methods.iter().map(|m| table.mean_std(g, m)).collect());
             }
@@ -534,7 +534,7 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
         "fleet_scaling" => {
             let minutes = config.studies.fleet_scaling.as_ref().map_or(0.0, |f| f.minutes);
             let groups = table.groups();
-            let mut chart = BarChart::new(format!("Demonstrations collected in {minutes} minutes by one operator"), "fleet size", "demonstrations", groups.clone());
+            let mut chart = BarChart::new(format!("Demonstrations collected in {minutes} minutes by one operator"), "fleet size", "demonstrations", groups.clone()).floor(0.0);
             for m in table.methods() {
                 chart = chart.series(m.clone(), groups.iter().map(|g| table.mean_std(g, &m)).collect());
             }
@@ -550,7 +550,7 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
             let suffix = format!(", {}", robots_label(r));
             let groups: Vec<String> = table.groups().into_iter().filter(|g| g.ends_with(&suffix)).collect();
             let labels: Vec<String> = groups.iter().map(|g| g.trim_end_matches(&suffix).replace("_seconds", "")).collect();
-            let mut chart = BarChart::new(format!("Operator sensitivity: demonstrations with {}", robots_label(r)), "operator variant", "demonstrations", labels);
+            let mut chart = BarChart::new(format!("Operator sensitivity: demonstrations with {}", robots_label(r)), "operator variant", "demonstrations", labels).floor(0.0);
             for m in table.methods() {
                 chart = chart.series(m.clone(), groups.iter().map(|g| table.mean_std(g, &m)).collect());
             }
@@ -558,7 +558,7 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
         }
         "bc" => {
             let groups: Vec<String> = table.groups();
-            let chart = BarChart::new("BC success rate on collected data", "collected data", "success rate [%]", groups.clone())
+            let chart = BarChart::new("BC success rate on collected data", "collected data", "success rate [%]", groups.clone()).floor(0.0)
                 .series("ours (mean ± std over seeds)", groups.iter().map(|g| table.mean_std(g, "success rate [%]")).collect())
                 .series("paper", groups.iter().map(|g| table.paper_of(g, "success rate [%]")).collect());
             chart.draw(&push("bc.png"))?;
@@ -663,6 +663,14 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
             Some(false) => "no",
             None => "–",
         }));
+    }
+    // Written by `pato-train evaluate`; read as found, so that an older file says what it says.
+    let evaluation = config.run_dir().join("evaluation.json");
+    if let Some(e) = std::fs::read_to_string(&evaluation).ok().and_then(|t| serde_json::from_str::<crate::evaluate::Evaluation>(&t).ok()) {
+        s.push_str(&format!(
+            "\n## The policy alone\n\n`pato-train evaluate` (run by the command above) rolls the hierarchical policy out with no operator and no gate, from seeds {}..: {e}.\n",
+            e.first_seed
+        ));
     }
     let calibration = config.reports_dir().join("calibration");
     if let Ok(entries) = std::fs::read_dir(&calibration) {
