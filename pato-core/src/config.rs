@@ -192,7 +192,7 @@ impl Default for QModelConfig {
 }
 
 /// How calibration picks a threshold from labelled steps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ThresholdRule {
     /// The paper's rule: the threshold that separates should-ask from should-not-ask steps
@@ -200,6 +200,10 @@ pub enum ThresholdRule {
     MaxMargin,
     /// ThriftyDAgger's rule: the quantile that makes the gate ask at `target_rate` of the steps.
     TargetRate,
+    /// `rule = { catch_rate = 0.8 }`: the highest threshold that still catches this share of the
+    /// should-ask values, so as few false asks as that catch allows (max-margin where the
+    /// values separate).
+    CatchRate(f64),
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -698,6 +702,11 @@ impl ExperimentConfig {
         if self.gate.subgoal_samples < 2 {
             return Err(self.invalid("gate.subgoal_samples", "must be at least 2 (a variance needs two samples)"));
         }
+        if let ThresholdRule::CatchRate(rate) = self.gate.rule
+            && !(rate > 0.0 && rate <= 1.0)
+        {
+            return Err(self.invalid("gate.rule.catch_rate", "must lie in (0, 1]"));
+        }
         if !(self.gate.target_rate > 0.0 && self.gate.target_rate < 1.0) {
             return Err(self.invalid("gate.target_rate", "must lie strictly between 0 and 1"));
         }
@@ -924,5 +933,13 @@ tasks = ["stack_left", "stack_right"]
         let c = ExperimentConfig::parse(GOOD, Path::new("b.toml")).unwrap();
         let err = c.check_tasks(&["stack_left".into()]).unwrap_err().to_string();
         assert!(err.contains("stack_right"), "{err}");
+    }
+
+    #[test]
+    fn the_catch_rate_rule_reads_from_an_inline_table_and_is_checked() {
+        let c = ExperimentConfig::parse(&format!("{GOOD}\n[gate]\nrule = {{ catch_rate = 0.8 }}\n"), Path::new("b.toml")).unwrap();
+        assert_eq!(c.gate.rule, ThresholdRule::CatchRate(0.8));
+        let err = ExperimentConfig::parse(&format!("{GOOD}\n[gate]\nrule = {{ catch_rate = 1.5 }}\n"), Path::new("b.toml")).unwrap_err().to_string();
+        assert!(err.contains("gate.rule.catch_rate"), "{err}");
     }
 }

@@ -59,8 +59,9 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
     let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let (th, trajectories, plots) = pato_core::assist::calibrate(&config, &policy, &mut env).context("calibrating the gate")?;
     println!("calibrate: {} trajectories ({} rule)", trajectories.len(), match th.rule {
-        pato_core::config::ThresholdRule::MaxMargin => "max-margin",
-        pato_core::config::ThresholdRule::TargetRate => "target-rate",
+        pato_core::config::ThresholdRule::MaxMargin => "max-margin".to_string(),
+        pato_core::config::ThresholdRule::TargetRate => "target-rate".to_string(),
+        pato_core::config::ThresholdRule::CatchRate(rate) => format!("catch-rate {:.0} %", 100.0 * rate),
     });
     println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
     let gamma_positives = if config.gate.unseen_per_segment { "unseen stretches" } else { "should-ask steps" };

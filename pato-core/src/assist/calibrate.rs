@@ -159,6 +159,28 @@ pub fn target_rate(positives: &[f32], negatives: &[f32], rate: f64) -> Threshold
     ThresholdChoice::evaluate(value, positives, negatives, sep)
 }
 
+/// The highest threshold that still catches `rate` of the positives: just below the positive
+/// that has to be caught last, in the middle (log space) of the gap to the next lower value.
+/// Separable sets get the max-margin split, which catches them all with no false ask.
+pub fn catch_rate(positives: &[f32], negatives: &[f32], rate: f64) -> ThresholdChoice {
+    let mut pos: Vec<f64> = positives.iter().map(|v| *v as f64).filter(|v| v.is_finite()).collect();
+    pos.sort_by(f64::total_cmp);
+    // Separable sets: the max-margin split already catches every positive with no false ask.
+    let margin = max_margin(positives, negatives);
+    let Some(&top) = pos.last().filter(|_| !margin.separable) else {
+        return margin;
+    };
+    let need = ((rate * pos.len() as f64).ceil() as usize).clamp(1, pos.len());
+    let last_caught = pos[pos.len() - need];
+    let below = positives.iter().chain(negatives).map(|v| *v as f64).filter(|v| v.is_finite() && *v < last_caught).fold(f64::NEG_INFINITY, f64::max);
+    let floor = 1e-12f64;
+    let hi = last_caught.max(floor);
+    let lo = if below.is_finite() { below.max(floor).min(hi) } else { hi / 10.0 };
+    let t = if lo < hi { (lo * hi).sqrt() } else { hi * (1.0 - 1e-6) };
+    debug_assert!(t <= top);
+    ThresholdChoice::evaluate(t as f32, positives, negatives, false)
+}
+
 /// What calibration writes to `thresholds.toml` in the run folder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Thresholds {
@@ -360,6 +382,7 @@ pub fn choose(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory])
     let pick = |p: &[f32], n: &[f32]| match config.gate.rule {
         ThresholdRule::MaxMargin => max_margin(p, n),
         ThresholdRule::TargetRate => target_rate(p, n, config.gate.target_rate),
+        ThresholdRule::CatchRate(rate) => catch_rate(p, n, rate),
     };
     let (calibrated_omega, calibrated_gamma) = (pick(&tp, &tn), pick(&pp, &pn));
     let mut t = Thresholds { gamma: 0.0, omega: 0.0, calibrated_gamma, calibrated_omega, gamma_source: String::new(), omega_source: String::new(), rule: config.gate.rule };
@@ -495,6 +518,22 @@ mod tests {
         assert!(!c.separable);
         // Best split catches 3 of 4 with 0 or 1 false asks.
         assert!(c.caught >= 3 && c.false_asks <= 1, "{c}");
+    }
+
+    #[test]
+    fn catch_rate_takes_the_highest_threshold_that_catches_enough() {
+        // Positives 1..=10, negatives 0.5 and 4.5: catching 80 % means keeping 3..=10.
+        let pos: Vec<f32> = (1..=10).map(|i| i as f32).collect();
+        let c = catch_rate(&pos, &[0.5, 4.5], 0.8);
+        assert_eq!((c.caught, c.false_asks), (8, 1), "{c}");
+        assert!(c.value > 2.0 && c.value < 3.0, "{c}");
+        // Catching 60 % (5..=10) drops the false ask at 4.5.
+        let c = catch_rate(&pos, &[0.5, 4.5], 0.6);
+        assert_eq!((c.caught, c.false_asks), (6, 0), "{c}");
+        assert!(c.value > 4.5 && c.value < 5.0, "{c}");
+        // Separable sets: the max-margin split, every positive caught.
+        let c = catch_rate(&pos, &[0.5], 0.8);
+        assert!(c.separable && c.caught == 10 && c.false_asks == 0, "{c}");
     }
 
     #[test]
