@@ -1,6 +1,8 @@
 //! How well the hierarchical policy does alone: autonomous rollouts with no operator and no gate
 //! (the `pato_no_uncertainty` agent), counting which task each rollout achieved. The workers
 //! step in lockstep, so their simulations run in parallel while the policy decides for all.
+//! The policy draws its prior samples from one seeded stream in the order the robots decide, so
+//! a result is reproducible for a given number of workers, not across numbers of workers.
 
 use std::collections::BTreeMap;
 use std::fmt;
