@@ -160,3 +160,16 @@ fn sweep_and_report_name_what_is_missing() {
     assert!(!out.status.success());
     assert!(text(&out).contains("elsewhere") && text(&out).contains("no such results folder"), "{}", text(&out));
 }
+
+#[test]
+fn evaluate_names_a_bad_flag_and_what_is_missing() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = small_config(dir.path(), 2);
+    let config = path.to_str().unwrap();
+    let out = pato_train(&["evaluate", config, "--episodes", "0"]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("--episodes"), "{}", text(&out));
+    let out = pato_train(&["evaluate", config]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("no dataset") && text(&out).contains("pato-train generate"), "{}", text(&out));
+}

@@ -6,6 +6,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt;
+use std::path::PathBuf;
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
@@ -14,6 +15,7 @@ use crate::Error;
 use crate::agent::{Agent, PatoNoUncertainty};
 use crate::assistive_policy::AssistivePolicy;
 use crate::bridge::Worker;
+use crate::train::{RunError, RunFolder, write_atomic};
 
 /// Evaluation scenes start here: far from D_pre's seeds (`seed + 1000 * episode + attempt`) and
 /// from the BC study's (90,000,000 on).
@@ -43,6 +45,18 @@ impl Evaluation {
     pub fn success_rate(&self) -> f64 {
         self.successes() as f64 / self.episodes.max(1) as f64
     }
+
+    /// Writes `evaluation.json` into the run folder (atomically).
+    pub fn write(&self, run: &RunFolder) -> Result<PathBuf, RunError> {
+        let path = run.evaluation_path();
+        write_atomic(&path, serde_json::to_string_pretty(self).expect("evaluation serialises").as_bytes())?;
+        Ok(path)
+    }
+
+    /// The run folder's evaluation, if `pato-train evaluate` has written a readable one.
+    pub fn read(run: &RunFolder) -> Option<Self> {
+        std::fs::read_to_string(run.evaluation_path()).ok().and_then(|t| serde_json::from_str(&t).ok())
+    }
 }
 
 impl fmt::Display for Evaluation {
@@ -67,7 +81,9 @@ impl fmt::Display for Evaluation {
 pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: usize, first_seed: u64, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
     let mut agent = PatoNoUncertainty::new(policy);
     let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), failed_seeds: vec![], mean_steps: 0.0, first_seed };
-    let mut total_steps = 0usize;
+    // Steps of the finished episodes, and of each worker's running one.
+    let mut finished_steps = 0usize;
+    let mut running_steps = vec![0usize; workers.len()];
     let mut next = 0usize;
     // The observation each worker's running episode is at, or None when it has nothing to do.
     let mut current: Vec<Option<Vec<f32>>> = vec![None; workers.len()];
@@ -94,7 +110,7 @@ pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: 
         }
         for &i in &active {
             let t = workers[i].receive()?;
-            total_steps += 1;
+            running_steps[i] += 1;
             if t.done || t.achieved.is_some() {
                 eval.episodes += 1;
                 match t.achieved {
@@ -105,7 +121,8 @@ pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: 
                         eval.failed_seeds.push(seeds[i]);
                     }
                 }
-                eval.mean_steps = total_steps as f64 / eval.episodes as f64;
+                finished_steps += std::mem::take(&mut running_steps[i]);
+                eval.mean_steps = finished_steps as f64 / eval.episodes as f64;
                 on_episode(&eval);
                 agent.restart(i);
                 current[i] = start(&mut workers[i], &mut next, &mut seeds[i])?;

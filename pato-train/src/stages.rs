@@ -88,8 +88,7 @@ pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<p
     })
     .context("evaluating the policy")?;
     bar.finish_and_clear();
-    let path = config.run_dir().join("evaluation.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&eval)?).with_context(|| format!("writing {}", path.display()))?;
+    let path = eval.write(&pato_core::train::RunFolder::new(config.run_dir()))?;
     println!("evaluate: {eval} -> {}", path.display());
     Ok(eval)
 }

@@ -18,7 +18,7 @@ use crate::Error;
 use crate::config::{ExperimentConfig, Method};
 use crate::fleet::Metrics;
 use crate::report::{BarChart, Summary, summarize, wilcoxon_signed_rank};
-use crate::train::{RunError, write_atomic};
+use crate::train::{RunError, RunFolder, write_atomic};
 
 /// One row of a study table.
 #[derive(Debug, Clone, Serialize)]
@@ -665,8 +665,7 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         }));
     }
     // Written by `pato-train evaluate`; read as found, so that an older file says what it says.
-    let evaluation = config.run_dir().join("evaluation.json");
-    if let Some(e) = std::fs::read_to_string(&evaluation).ok().and_then(|t| serde_json::from_str::<crate::evaluate::Evaluation>(&t).ok()) {
+    if let Some(e) = crate::evaluate::Evaluation::read(&RunFolder::new(config.run_dir())) {
         s.push_str(&format!(
             "\n## The policy alone\n\n`pato-train evaluate` (run by the command above) rolls the hierarchical policy out with no operator and no gate, from seeds {}..: {e}.\n",
             e.first_seed

@@ -84,6 +84,10 @@ impl RunFolder {
     pub fn loss_png(&self, model: &str) -> PathBuf {
         self.root.join("losses").join(format!("{model}.png"))
     }
+    /// What `pato-train evaluate` measured of the policy alone.
+    pub fn evaluation_path(&self) -> PathBuf {
+        self.root.join("evaluation.json")
+    }
 
     pub fn read_manifest(&self) -> Result<Manifest, RunError> {
         let path = self.manifest_path();
