@@ -57,10 +57,7 @@ fn calibrated_thresholds_ask_at_decision_points_and_rarely_elsewhere() {
     println!("gamma {}\nomega {}", th.calibrated_gamma, th.calibrated_omega);
     println!("whole gate: asks at {asked_at}/{decisions} decision-point steps, {asked_else}/{others} other steps");
     assert!(asked_at * 100 >= 80 * decisions, "asked at {asked_at} of {decisions} decision-point steps");
-    // The issue's target (at most 10 % of other steps for the whole gate) is not reached yet:
-    // policy uncertainty separates unseen from seen states only partly (see the issue note).
-    // Task uncertainty alone stays within 15 %.
-    assert!(task_asks_else * 100 <= 15 * others, "omega asked at {task_asks_else} of {others} other steps");
+    assert!(asked_else * 100 <= 10 * others, "asked at {asked_else} of {others} other steps ({task_asks_else} for the task)");
     // One readable plot per trajectory.
     assert_eq!(plots.len(), trajectories.len());
     for p in plots {

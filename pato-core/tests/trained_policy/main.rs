@@ -32,6 +32,9 @@ steps = 300
 [train]
 run_dir = "run"
 eval_every = 250
+[gate]
+# As experiments/blocks.toml.
+rule = { catch_rate = 0.85 }
 [fleet]
 output_dir = "collected"
 q_rollouts = 6
