@@ -212,6 +212,38 @@ fn train_bench(backend: Backend, reps: usize) {
             model = optim.step(1e-3, model.clone(), grads);
         })
     };
+    // Where a batched step's time goes: forward, backward, optimizer.
+    {
+        let cfg = SkillEnsembleConfig::new(d, c, l).with_members(k);
+        let mut model = cfg.init(&ad);
+        let mut optim = AdamConfig::new().init();
+        let st = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
+        let goal = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
+        let target = normal(vec![k, batch, l, c], &ad);
+        let grip = Tensor::<4>::ones([k, batch, l, 2], &ad) * 0.5;
+        let mask = Tensor::<4>::ones([k, batch, l, 1], &ad);
+        let (mut fwd, mut bwd, mut opt) = (0.0, 0.0, 0.0);
+        for rep in 0..reps + 5 {
+            let t0 = Instant::now();
+            let plan = model.forward(st.clone(), goal.clone());
+            let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
+            let loss = mse + ce;
+            let _: f32 = loss.clone().into_scalar();
+            let t1 = Instant::now();
+            let grads = GradientsParams::from_grads(loss.backward(), &model);
+            let t2 = Instant::now();
+            model = optim.step(1e-3, model.clone(), grads);
+            let _: f32 = model.lstm_bias.val().slice(s![0..1, 0..1, 0..1]).into_scalar();
+            let t3 = Instant::now();
+            if rep >= 5 {
+                fwd += (t1 - t0).as_secs_f64();
+                bwd += (t2 - t1).as_secs_f64();
+                opt += (t3 - t2).as_secs_f64();
+            }
+        }
+        let r = reps as f64;
+        println!("  (batched step: forward {:.1} ms, backward {:.1} ms, optimizer {:.1} ms)", fwd / r * 1e3, bwd / r * 1e3, opt / r * 1e3);
+    }
     let batched = skill_step(k, reps);
     row(&format!("skill ensemble step, K = {k} batched"), batched, 3.0 * skill_fwd(k) * batch as f64);
     let single = skill_step(1, reps);
@@ -246,6 +278,15 @@ fn train_bench(backend: Backend, reps: usize) {
         std::hint::black_box((goals, plans));
     });
     row("  frozen, first step (the gate)", secs, n as f64 * mlp_flops(d + 128, 128, 5, d) + k as f64 * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + mlp_flops(256, 256, 3, c + 2)));
+    let decoder_flops = n as f64 * mlp_flops(d + 128, 128, 5, d);
+    let secs = time_it(5, reps, || {
+        std::hint::black_box(decoder.sample_with(&state_row, &z));
+    });
+    row("    of which the 1024 subgoals", secs, decoder_flops);
+    let secs = time_it(5, reps, || {
+        std::hint::black_box(skills.forward_steps(&state_row, &state_row, 1));
+    });
+    row("    of which the K first actions", secs, k as f64 * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + mlp_flops(256, 256, 3, c + 2)));
     println!("  goals: ensemble step <= 20 ms, CVAE step <= 1 ms, subgoals + plans <= 1.5 ms");
 }
 
@@ -276,6 +317,10 @@ fn gate_bench(config_path: &std::path::Path, reps: usize) -> Result<()> {
             secs / robots as f64 / single
         );
     }
+    let secs = time_it(3, reps, || {
+        std::hint::black_box(policy.prior_latents(n));
+    });
+    println!("  of which drawing the {n} latents z for one robot: {:.3} ms", secs * 1e3);
     println!("  goal: <= 1.5 ms for one robot; cost per robot falling as the batch grows");
     Ok(())
 }
