@@ -206,6 +206,16 @@ pub enum ThresholdRule {
     CatchRate(f64),
 }
 
+impl std::fmt::Display for ThresholdRule {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::MaxMargin => write!(f, "max-margin"),
+            Self::TargetRate => write!(f, "target-rate"),
+            Self::CatchRate(rate) => write!(f, "catch-rate {:.0} %", 100.0 * rate),
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GateConfig {

@@ -58,14 +58,12 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
     let policy = std::sync::Arc::new(pato_core::AssistivePolicy::load(&config, &device).with_context(|| format!("loading the trained policy from {}", config.run_dir().display()))?);
     let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let (th, trajectories, plots) = pato_core::assist::calibrate(&config, &policy, &mut env).context("calibrating the gate")?;
-    println!("calibrate: {} trajectories ({} rule)", trajectories.len(), match th.rule {
-        pato_core::config::ThresholdRule::MaxMargin => "max-margin".to_string(),
-        pato_core::config::ThresholdRule::TargetRate => "target-rate".to_string(),
-        pato_core::config::ThresholdRule::CatchRate(rate) => format!("catch-rate {:.0} %", 100.0 * rate),
-    });
+    println!("calibrate: {} trajectories ({} rule)", trajectories.len(), th.rule);
     println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
     let gamma_positives = if config.gate.unseen_per_segment { "unseen stretches" } else { "should-ask steps" };
     println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(gamma_positives));
+    let held_out = pato_core::assist::GateRates::measure(&th.gate(), &trajectories, pato_core::assist::TrajectoryKind::HeldOut);
+    println!("  the whole gate on the held-out episodes {held_out}");
     println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&pato_core::train::RunFolder::new(config.run_dir())).display());
     if let Some(dir) = plots.first().and_then(|p| p.parent()) {
         println!("  {} plots -> {}", plots.len(), dir.display());

@@ -227,6 +227,61 @@ impl Thresholds {
     }
 }
 
+/// How often the whole gate asks along the calibration trajectories of one kind: at the
+/// decision-point steps, and at the other steps that are not unseen (where asking is a false ask).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct GateRates {
+    pub asked_at_decisions: usize,
+    pub decisions: usize,
+    pub asked_elsewhere: usize,
+    pub elsewhere: usize,
+    /// Of `asked_elsewhere`, the asks that task uncertainty alone would make.
+    pub elsewhere_for_the_task: usize,
+}
+
+impl GateRates {
+    pub fn measure(gate: &Gate, trajectories: &[CalibrationTrajectory], kind: TrajectoryKind) -> Self {
+        let mut r = Self::default();
+        for s in trajectories.iter().filter(|t| t.kind == kind).flat_map(|t| &t.steps) {
+            let d = gate.decide(s.policy_uncertainty, s.task_uncertainty, false);
+            if s.decision_point {
+                r.decisions += 1;
+                r.asked_at_decisions += !d.assist as usize;
+            } else if !s.unseen {
+                r.elsewhere += 1;
+                r.asked_elsewhere += !d.assist as usize;
+                r.elsewhere_for_the_task += d.uncertain_task as usize;
+            }
+        }
+        r
+    }
+
+    /// The signals of the last calibration (`calibration_signals.json` in the run folder).
+    pub fn read_trajectories(run: &RunFolder) -> Option<Vec<CalibrationTrajectory>> {
+        std::fs::read_to_string(signals_path(run)).ok().and_then(|t| serde_json::from_str(&t).ok())
+    }
+}
+
+impl std::fmt::Display for GateRates {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let pct = |a: usize, b: usize| 100.0 * a as f64 / b.max(1) as f64;
+        write!(
+            f,
+            "asks at {}/{} decision-point steps ({:.0} %) and at {}/{} other steps ({:.1} %)",
+            self.asked_at_decisions,
+            self.decisions,
+            pct(self.asked_at_decisions, self.decisions),
+            self.asked_elsewhere,
+            self.elsewhere,
+            pct(self.asked_elsewhere, self.elsewhere)
+        )
+    }
+}
+
+fn signals_path(run: &RunFolder) -> PathBuf {
+    run.root.join("calibration_signals.json")
+}
+
 /// Both signals at each of `observations`, with their labels.
 pub fn signals_along(policy: &AssistivePolicy, frames: &[(Vec<f32>, bool, bool)], samples: usize) -> Vec<StepSignals> {
     frames
@@ -399,7 +454,7 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     let mut text = String::from("# Written by `pato-train calibrate`. Thresholds set in the config's [gate] section win over these.\n");
     text.push_str(&toml::to_string_pretty(&thresholds).expect("thresholds serialise"));
     write_atomic(&Thresholds::path(&run), text.as_bytes())?;
-    write_atomic(&run.root.join("calibration_signals.json"), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
+    write_atomic(&signals_path(&run), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
     let dir = config.reports_dir().join("calibration");
     // Plots of an earlier calibration (other trajectory names) would mix with these.
     if let Ok(entries) = std::fs::read_dir(&dir) {
@@ -483,6 +538,24 @@ pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn gate_rates_count_decision_steps_and_false_asks_of_one_kind() {
+        let step = |task_uncertainty: f32, policy_uncertainty: f32, decision_point: bool, unseen: bool| StepSignals { step: 0, task_uncertainty, policy_uncertainty, decision_point, unseen };
+        let held_out = CalibrationTrajectory {
+            name: "h".into(),
+            kind: TrajectoryKind::HeldOut,
+            success: true,
+            // Asked at 1 of 2 decision steps; of 3 other steps, one ask for the task and one
+            // for the state; the unseen step counts in neither.
+            steps: vec![step(2.0, 0.0, true, false), step(0.5, 0.0, true, false), step(2.0, 0.0, false, false), step(0.0, 2.0, false, false), step(0.0, 0.0, false, false), step(0.0, 2.0, false, true)],
+        };
+        let rollout = CalibrationTrajectory { name: "r".into(), kind: TrajectoryKind::Rollout, success: true, steps: vec![step(2.0, 2.0, false, false)] };
+        let gate = Gate { gamma: 1.0, omega: 1.0 };
+        let r = GateRates::measure(&gate, &[held_out, rollout], TrajectoryKind::HeldOut);
+        assert_eq!(r, GateRates { asked_at_decisions: 1, decisions: 2, asked_elsewhere: 2, elsewhere: 3, elsewhere_for_the_task: 1 });
+        assert_eq!(r.to_string(), "asks at 1/2 decision-point steps (50 %) and at 2/3 other steps (66.7 %)");
+    }
 
     #[test]
     fn each_unseen_stretch_is_one_should_ask_value_its_highest() {

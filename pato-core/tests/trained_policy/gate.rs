@@ -39,25 +39,12 @@ fn task_uncertainty_peaks_at_the_decision_point() {
 #[test]
 fn calibrated_thresholds_ask_at_decision_points_and_rarely_elsewhere() {
     let (th, trajectories, plots) = calibrated();
-    let gate = th.gate();
-    let (mut asked_at, mut decisions, mut asked_else, mut others, mut task_asks_else) = (0, 0, 0, 0, 0);
-    for t in trajectories.iter().filter(|t| t.kind == TrajectoryKind::HeldOut) {
-        for s in &t.steps {
-            let d = gate.decide(s.policy_uncertainty, s.task_uncertainty, false);
-            if s.decision_point {
-                decisions += 1;
-                asked_at += !d.assist as usize;
-            } else {
-                others += 1;
-                asked_else += !d.assist as usize;
-                task_asks_else += d.uncertain_task as usize;
-            }
-        }
-    }
+    let rates = pato_core::assist::GateRates::measure(&th.gate(), trajectories, TrajectoryKind::HeldOut);
     println!("gamma {}\nomega {}", th.calibrated_gamma, th.calibrated_omega);
-    println!("whole gate: asks at {asked_at}/{decisions} decision-point steps, {asked_else}/{others} other steps");
-    assert!(asked_at * 100 >= 80 * decisions, "asked at {asked_at} of {decisions} decision-point steps");
-    assert!(asked_else * 100 <= 10 * others, "asked at {asked_else} of {others} other steps ({task_asks_else} for the task)");
+    println!("whole gate on held-out episodes: {rates}");
+    assert!(rates.decisions > 0 && rates.elsewhere > 0, "{rates}");
+    assert!(rates.asked_at_decisions * 100 >= 80 * rates.decisions, "{rates}");
+    assert!(rates.asked_elsewhere * 100 <= 10 * rates.elsewhere, "{rates}, {} of them for the task", rates.elsewhere_for_the_task);
     // One readable plot per trajectory.
     assert_eq!(plots.len(), trajectories.len());
     for p in plots {
