@@ -672,23 +672,34 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         ));
     }
     let calibration = config.reports_dir().join("calibration");
-    if let Ok(entries) = std::fs::read_dir(&calibration) {
+    let run = RunFolder::new(config.run_dir());
+    let thresholds = crate::assist::Thresholds::load(config).ok().zip(crate::assist::GateRates::read_trajectories(&run));
+    let plots: Option<Vec<String>> = std::fs::read_dir(&calibration).ok().map(|entries| {
         let mut plots: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".png")).collect();
         plots.sort();
-        s.push_str(&format!("\n## Calibration\n\nThe gate's thresholds come from `pato-train calibrate` (run by the command above): both uncertainties along {} labelled trajectories, one plot each, in [calibration/](calibration/):\n\n", plots.len()));
-        for p in &plots {
-            s.push_str(&format!("- [{p}](calibration/{p})\n"));
+        plots
+    });
+    if plots.is_some() || thresholds.is_some() {
+        s.push_str("\n## Calibration\n\nThe gate's thresholds come from `pato-train calibrate` (run by the command above)");
+    }
+    match &plots {
+        Some(plots) => {
+            s.push_str(&format!(": both uncertainties along {} labelled trajectories, one plot each, in [calibration/](calibration/):\n\n", plots.len()));
+            for p in plots {
+                s.push_str(&format!("- [{p}](calibration/{p})\n"));
+            }
         }
-        let run = RunFolder::new(config.run_dir());
-        if let (Ok(th), Some(trajectories)) = (crate::assist::Thresholds::load(config), crate::assist::GateRates::read_trajectories(&run)) {
-            let held_out = crate::assist::GateRates::measure(&th.gate(), &trajectories, crate::assist::TrajectoryKind::HeldOut);
-            let stretches = if config.gate.unseen_per_segment { "unseen stretches" } else { "should-ask steps" };
-            s.push_str("\n| threshold | in effect | from | the calibrated value |\n| --- | --- | --- | --- |\n");
-            let from = |source: &str| if source == "calibrated" { format!("calibrated ({} rule)", th.rule) } else { format!("{source} (overrides the calibrated value)") };
-            s.push_str(&format!("| omega, task uncertainty (m^2) | {:.3e} | {} | {} |\n", th.omega, from(&th.omega_source), th.calibrated_omega.describe("should-ask steps")));
-            s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(stretches)));
-            s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));
-        }
+        None if thresholds.is_some() => s.push_str(".\n"),
+        None => {}
+    }
+    if let Some((th, trajectories)) = thresholds {
+        let held_out = crate::assist::GateRates::measure(&th.gate(), &trajectories, crate::assist::TrajectoryKind::HeldOut);
+        let stretches = if config.gate.unseen_per_segment { "unseen stretches" } else { "should-ask steps" };
+        s.push_str("\n| threshold | in effect | from | the calibrated value |\n| --- | --- | --- | --- |\n");
+        let from = |source: &str| if source == "calibrated" { format!("calibrated ({} rule)", th.rule) } else { format!("{source} (overrides the calibrated value)") };
+        s.push_str(&format!("| omega, task uncertainty (m^2) | {:.3e} | {} | {} |\n", th.omega, from(&th.omega_source), th.calibrated_omega.describe("should-ask steps")));
+        s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(stretches)));
+        s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));
     }
     for t in &summary.tables {
         s.push_str(&format!("\n{}\n", t.markdown()));

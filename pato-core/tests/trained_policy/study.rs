@@ -100,6 +100,9 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
         let bytes = std::fs::read(dir.join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
         assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 5000, "{png}");
     }
+    // The run is calibrated: the page shows the thresholds and how the whole gate does.
+    let page = std::fs::read_to_string(dir.join("README.md")).unwrap();
+    assert!(page.contains("| omega, task uncertainty (m^2) |") && page.contains("on the held-out episodes the whole gate asks at"), "{page}");
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["jobs"]["found"], plan.len());
     assert!(summary["config"]["studies"]["fleet_scaling"].is_object() && !summary["code_versions"].as_array().unwrap().is_empty());
