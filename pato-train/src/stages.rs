@@ -67,6 +67,7 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
     println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&pato_core::train::RunFolder::new(config.run_dir())).display());
     if let Some(dir) = plots.first().and_then(|p| p.parent()) {
         println!("  {} plots -> {}", plots.len(), dir.display());
+        println!("  what every threshold would do -> {}", pato_core::assist::threshold_sweep_path(&config).display());
     }
     Ok(())
 }

@@ -470,6 +470,7 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
         plot_trajectory(&path, t, &thresholds, config.model.skill_horizon)?;
         plots.push(path);
     }
+    plot_threshold_sweep(&threshold_sweep_path(config), &trajectories, &thresholds, config.gate.unseen_per_segment)?;
     Ok((thresholds, trajectories, plots))
 }
 
@@ -531,6 +532,55 @@ pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, 
         |s| s.policy_uncertainty,
         ("gamma", th.gamma, th.calibrated_gamma.value, &th.gamma_source),
     );
+    draw_stacked(path, &[top, bottom], 430)?;
+    Ok(())
+}
+
+/// Where calibration draws its threshold sweep (beside the per-trajectory plots).
+pub fn threshold_sweep_path(config: &ExperimentConfig) -> PathBuf {
+    config.reports_dir().join("calibration").join(THRESHOLD_SWEEP)
+}
+
+const THRESHOLD_SWEEP: &str = "thresholds.png";
+
+/// Whether a file of the calibration folder is a trajectory's plot (not the threshold sweep).
+pub fn is_trajectory_plot(file_name: &str) -> bool {
+    file_name.ends_with(".png") && file_name != THRESHOLD_SWEEP
+}
+
+/// What every threshold would do, one panel per signal: the share of the should-ask values it
+/// catches and of the should-not-ask steps it asks at, over the values the rule chose from, with
+/// the threshold in effect (and the calibrated one, when the config overrides it) as a vertical
+/// line. Tuning by eye starts here; the per-trajectory plots show where the asks fall.
+pub fn plot_threshold_sweep(path: &Path, trajectories: &[CalibrationTrajectory], th: &Thresholds, per_segment: bool) -> Result<(), Error> {
+    let ((tp, tn), (pp, pn)) = labelled_values(trajectories, per_segment);
+    let panel = |title: &str, x_label: &str, positives: &[f32], negatives: &[f32], caught: &str, (name, in_effect, calibrated, source): (&str, f32, f32, &str)| {
+        let values: Vec<f64> = positives.iter().chain(negatives).map(|v| *v as f64).filter(|v| v.is_finite() && *v > 0.0).collect();
+        let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
+        let (lo, hi) = if lo.is_finite() { (lo / 2.0, hi * 2.0) } else { (1e-9, 1.0) };
+        let grid: Vec<f64> = (0..=240).map(|i| lo * (hi / lo).powf(i as f64 / 240.0)).collect();
+        let share = |set: &[f32], t: f64| 100.0 * set.iter().filter(|v| **v as f64 > t).count() as f64 / set.len().max(1) as f64;
+        let mut c = LineChart::new(title, x_label, "share of steps or stretches [%]");
+        c.log_x = true;
+        c.series.push(Series { name: format!("{caught} caught ({})", positives.len()), points: grid.iter().map(|&t| (t, share(positives, t))).collect(), color: PALETTE[2], dots: false });
+        c.series.push(Series { name: format!("false asks ({} should-not-ask steps)", negatives.len()), points: grid.iter().map(|&t| (t, share(negatives, t))).collect(), color: PALETTE[3], dots: false });
+        let vertical = |label: String, x: f32, color| Series { name: label, points: vec![(x as f64, 0.0), (x as f64, 100.0)], color, dots: false };
+        c.series.push(vertical(format!("{name} in effect = {in_effect:.2e} ({source})"), in_effect, PALETTE[1]));
+        if source == "config" {
+            c.series.push(vertical(format!("calibrated {name} = {calibrated:.2e}"), calibrated, PALETTE[4]));
+        }
+        c
+    };
+    let stretches = if per_segment { "unseen stretches" } else { "unseen steps" };
+    let top = panel(
+        &format!("omega: what each threshold would do ({} rule; all calibration trajectories)", th.rule),
+        "omega, task-uncertainty threshold [m^2]",
+        &tp,
+        &tn,
+        "decision-point steps",
+        ("omega", th.omega, th.calibrated_omega.value, &th.omega_source),
+    );
+    let bottom = panel("gamma: what each threshold would do (all calibration trajectories)", "gamma, policy-uncertainty threshold [(m/step)^2]", &pp, &pn, stretches, ("gamma", th.gamma, th.calibrated_gamma.value, &th.gamma_source));
     draw_stacked(path, &[top, bottom], 430)?;
     Ok(())
 }

@@ -45,6 +45,7 @@ pub struct LineChart {
     pub title: String,
     pub x_label: String,
     pub y_label: String,
+    pub log_x: bool,
     pub log_y: bool,
     pub series: Vec<Series>,
     pub hlines: Vec<HLine>,
@@ -74,7 +75,7 @@ pub(crate) fn register_fonts() {
 
 impl LineChart {
     pub fn new(title: impl Into<String>, x_label: impl Into<String>, y_label: impl Into<String>) -> Self {
-        Self { title: title.into(), x_label: x_label.into(), y_label: y_label.into(), log_y: false, series: vec![], hlines: vec![], bands: vec![] }
+        Self { title: title.into(), x_label: x_label.into(), y_label: y_label.into(), log_x: false, log_y: false, series: vec![], hlines: vec![], bands: vec![] }
     }
 
     pub fn series(mut self, name: impl Into<String>, points: Vec<(f64, f64)>) -> Self {
@@ -93,7 +94,12 @@ impl LineChart {
         let finite = |v: f64| v.is_finite() && (!self.log_y || v > 0.0);
         let xs = self.series.iter().flat_map(|s| s.points.iter().map(|p| p.0)).chain(self.bands.iter().flat_map(|b| b.ranges.iter().flat_map(|r| [r.0, r.1])));
         let ys = self.series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).chain(self.hlines.iter().map(|h| h.y)).filter(|v| finite(*v));
-        let (x0, x1) = bounds(xs, 0.0);
+        let (x0, x1) = if self.log_x {
+            let (lo, hi) = xs.filter(|v| v.is_finite() && *v > 0.0).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)));
+            if lo.is_finite() && hi > lo { (lo, hi) } else if lo.is_finite() { (lo / 10.0, lo * 10.0) } else { (1e-6, 1.0) }
+        } else {
+            bounds(xs, 0.0)
+        };
         let (y0, y1) = if self.log_y {
             // Padded by a factor, not an offset: an offset below zero would stretch a log axis
             // down to its floor.
@@ -141,10 +147,11 @@ impl LineChart {
                 chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 14)).position(SeriesLabelPosition::UpperRight).draw().map_err(|e| err(&e))?;
             }};
         }
-        if self.log_y {
-            finish!(builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| err(&e))?);
-        } else {
-            finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| err(&e))?);
+        match (self.log_x, self.log_y) {
+            (false, true) => finish!(builder.build_cartesian_2d(x0..x1, (y0..y1).log_scale()).map_err(|e| err(&e))?),
+            (false, false) => finish!(builder.build_cartesian_2d(x0..x1, y0..y1).map_err(|e| err(&e))?),
+            (true, true) => finish!(builder.build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale()).map_err(|e| err(&e))?),
+            (true, false) => finish!(builder.build_cartesian_2d((x0..x1).log_scale(), y0..y1).map_err(|e| err(&e))?),
         }
         Ok(())
     }

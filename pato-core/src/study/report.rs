@@ -675,7 +675,7 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
     let run = RunFolder::new(config.run_dir());
     let thresholds = crate::assist::Thresholds::load(config).ok().zip(crate::assist::GateRates::read_trajectories(&run));
     let plots: Option<Vec<String>> = std::fs::read_dir(&calibration).ok().map(|entries| {
-        let mut plots: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".png")).collect();
+        let mut plots: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| crate::assist::is_trajectory_plot(n)).collect();
         plots.sort();
         plots
     });
@@ -700,6 +700,9 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         s.push_str(&format!("| omega, task uncertainty (m^2) | {:.3e} | {} | {} |\n", th.omega, from(&th.omega_source), th.calibrated_omega.describe("should-ask steps")));
         s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(stretches)));
         s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));
+    }
+    if crate::assist::threshold_sweep_path(config).is_file() {
+        s.push_str("\nWhat every threshold would catch and falsely ask, with the ones in effect marked:\n\n![thresholds](calibration/thresholds.png)\n");
     }
     for t in &summary.tables {
         s.push_str(&format!("\n{}\n", t.markdown()));

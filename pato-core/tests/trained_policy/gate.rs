@@ -45,8 +45,10 @@ fn calibrated_thresholds_ask_at_decision_points_and_rarely_elsewhere() {
     assert!(rates.decisions > 0 && rates.elsewhere > 0, "{rates}");
     assert!(rates.asked_at_decisions * 100 >= 80 * rates.decisions, "{rates}");
     assert!(rates.asked_elsewhere * 100 <= 10 * rates.elsewhere, "{rates}, {} of them for the task", rates.elsewhere_for_the_task);
-    // One readable plot per trajectory.
+    // One readable plot per trajectory, and the threshold sweep beside them.
     assert_eq!(plots.len(), trajectories.len());
+    let sweep = std::fs::read(pato_core::assist::threshold_sweep_path(trained())).unwrap();
+    assert!(sweep.starts_with(b"\x89PNG") && sweep.len() > 20_000);
     for p in plots {
         let bytes = std::fs::read(p).unwrap();
         assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 20_000, "{} looks empty", p.display());
