@@ -127,8 +127,9 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     assert!(out.status.success(), "{}", text(&out));
     let thresholds = std::fs::read_to_string(dir.path().join("run/thresholds.toml")).unwrap();
     assert!(thresholds.contains("gamma") && thresholds.contains("omega"), "{thresholds}");
-    let plots = std::fs::read_dir(dir.path().join("reports/calibration")).unwrap().count();
-    assert_eq!(plots, 4, "one plot per trajectory (2 held-out, 1 perturbed, 1 rollout)");
+    let plots: Vec<String> = std::fs::read_dir(dir.path().join("reports/calibration")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(plots.iter().filter(|p| *p != "thresholds.png").count(), 4, "one plot per trajectory (2 held-out, 1 perturbed, 1 rollout): {plots:?}");
+    assert!(plots.iter().any(|p| p == "thresholds.png"), "the threshold sweep beside them: {plots:?}");
 
     // One short session: the dataset, the event log and the metrics land in one folder.
     let out = pato_train(&["collect", c, "--method", "pato", "--robots", "2", "--minutes", "0.5"]);
