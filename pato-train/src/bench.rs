@@ -196,6 +196,8 @@ fn train_bench(backend: Backend, reps: usize) {
         members as f64
             * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + (l - 1) as f64 * 2.0 * (256 * 1024) as f64 + l as f64 * mlp_flops(256, 256, 3, c + 2))
     };
+    // Mean seconds of a step's forward (with the loss), backward and optimizer parts; each part
+    // ends on a value read back, so that no work spills into the next.
     let skill_step = |members: usize, reps: usize| {
         let cfg = SkillEnsembleConfig::new(d, c, l).with_members(members);
         let mut model = cfg.init(&ad);
@@ -205,25 +207,9 @@ fn train_bench(backend: Backend, reps: usize) {
         let target = normal(vec![members, batch, l, c], &ad);
         let grip = Tensor::<4>::ones([members, batch, l, 2], &ad) * 0.5;
         let mask = Tensor::<4>::ones([members, batch, l, 1], &ad);
-        time_it(5, reps, || {
-            let plan = model.forward(st.clone(), goal.clone());
-            let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
-            let grads = GradientsParams::from_grads((mse + ce).backward(), &model);
-            model = optim.step(1e-3, model.clone(), grads);
-        })
-    };
-    // Where a batched step's time goes: forward, backward, optimizer.
-    {
-        let cfg = SkillEnsembleConfig::new(d, c, l).with_members(k);
-        let mut model = cfg.init(&ad);
-        let mut optim = AdamConfig::new().init();
-        let st = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
-        let goal = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
-        let target = normal(vec![k, batch, l, c], &ad);
-        let grip = Tensor::<4>::ones([k, batch, l, 2], &ad) * 0.5;
-        let mask = Tensor::<4>::ones([k, batch, l, 1], &ad);
-        let (mut fwd, mut bwd, mut opt) = (0.0, 0.0, 0.0);
-        for rep in 0..reps + 5 {
+        let warmup = 5;
+        let mut parts = [0.0f64; 3];
+        for rep in 0..reps + warmup {
             let t0 = Instant::now();
             let plan = model.forward(st.clone(), goal.clone());
             let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
@@ -235,18 +221,19 @@ fn train_bench(backend: Backend, reps: usize) {
             model = optim.step(1e-3, model.clone(), grads);
             let _: f32 = model.lstm_bias.val().slice(s![0..1, 0..1, 0..1]).into_scalar();
             let t3 = Instant::now();
-            if rep >= 5 {
-                fwd += (t1 - t0).as_secs_f64();
-                bwd += (t2 - t1).as_secs_f64();
-                opt += (t3 - t2).as_secs_f64();
+            if rep >= warmup {
+                for (part, (a, b)) in parts.iter_mut().zip([(t0, t1), (t1, t2), (t2, t3)]) {
+                    *part += (b - a).as_secs_f64() / reps as f64;
+                }
             }
         }
-        let r = reps as f64;
-        println!("  (batched step: forward {:.1} ms, backward {:.1} ms, optimizer {:.1} ms)", fwd / r * 1e3, bwd / r * 1e3, opt / r * 1e3);
-    }
+        parts
+    };
     let batched = skill_step(k, reps);
-    row(&format!("skill ensemble step, K = {k} batched"), batched, 3.0 * skill_fwd(k) * batch as f64);
-    let single = skill_step(1, reps);
+    row(&format!("skill ensemble step, K = {k} batched"), batched.iter().sum(), 3.0 * skill_fwd(k) * batch as f64);
+    let [fwd, bwd, opt] = batched.map(|s| s * 1e3);
+    println!("    (forward {fwd:.1} ms, backward {bwd:.1} ms, optimizer {opt:.1} ms)");
+    let single: f64 = skill_step(1, reps).iter().sum();
     row(&format!("skill ensemble step, K = {k} as separate models"), single * k as f64, 3.0 * skill_fwd(k) * batch as f64);
 
     // One gate's worth of inference: 1024 subgoals from the prior + the K plans for one state.
@@ -260,7 +247,9 @@ fn train_bench(backend: Backend, reps: usize) {
         let plan = skills_eval.forward(state.clone().unsqueeze_dim(0), goal.unsqueeze_dim(0));
         let _: f32 = plan.continuous.sum().into_scalar::<f32>() + var;
     });
-    let flops = n as f64 * mlp_flops(d + 128, 128, 5, d) + skill_fwd(k);
+    let decoder_flops = n as f64 * mlp_flops(d + 128, 128, 5, d);
+    let first_actions_flops = k as f64 * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + mlp_flops(256, 256, 3, c + 2));
+    let flops = decoder_flops + skill_fwd(k);
     row(&format!("{n} subgoals + K = {k} plans, one state"), secs, flops);
     // The same networks frozen (batch norm folded, one sgemm per layer): what the gate runs.
     let (decoder, skills) = (pato_core::model::FrozenDecoder::new(&cvae_eval), pato_core::model::FrozenSkills::new(&skills_eval));
@@ -277,8 +266,7 @@ fn train_bench(backend: Backend, reps: usize) {
         let plans = skills.forward_steps(&state_row, &goals[..d], 1);
         std::hint::black_box((goals, plans));
     });
-    row("  frozen, first step (the gate)", secs, n as f64 * mlp_flops(d + 128, 128, 5, d) + k as f64 * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + mlp_flops(256, 256, 3, c + 2)));
-    let decoder_flops = n as f64 * mlp_flops(d + 128, 128, 5, d);
+    row("  frozen, first step (the gate)", secs, decoder_flops + first_actions_flops);
     let secs = time_it(5, reps, || {
         std::hint::black_box(decoder.sample_with(&state_row, &z));
     });
@@ -286,7 +274,7 @@ fn train_bench(backend: Backend, reps: usize) {
     let secs = time_it(5, reps, || {
         std::hint::black_box(skills.forward_steps(&state_row, &state_row, 1));
     });
-    row("    of which the K first actions", secs, k as f64 * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + mlp_flops(256, 256, 3, c + 2)));
+    row("    of which the K first actions", secs, first_actions_flops);
     println!("  goals: ensemble step <= 20 ms, CVAE step <= 1 ms, subgoals + plans <= 1.5 ms");
 }
 

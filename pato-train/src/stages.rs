@@ -55,13 +55,12 @@ pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
 pub fn calibrate(config_path: &Path) -> Result<()> {
     let config = load(config_path)?;
     let device = device(config.train.backend);
-    let policy = std::sync::Arc::new(pato_core::AssistivePolicy::load(&config, &device).with_context(|| format!("loading the trained policy from {}", config.run_dir().display()))?);
+    let policy = load_policy(&config, &device)?;
     let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let (th, trajectories, plots) = pato_core::assist::calibrate(&config, &policy, &mut env).context("calibrating the gate")?;
     println!("calibrate: {} trajectories ({} rule)", trajectories.len(), th.rule);
     println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
-    let gamma_positives = if config.gate.unseen_per_segment { "unseen stretches" } else { "should-ask steps" };
-    println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(gamma_positives));
+    println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
     let held_out = pato_core::assist::GateRates::measure(&th.gate(), &trajectories, pato_core::assist::TrajectoryKind::HeldOut);
     println!("  the whole gate on the held-out episodes {held_out}");
     println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&pato_core::train::RunFolder::new(config.run_dir())).display());
@@ -72,13 +71,19 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The run folder's trained policy, shared by the stages that run it.
+fn load_policy(config: &pato_core::config::ExperimentConfig, device: &burn::prelude::Device) -> Result<std::sync::Arc<pato_core::AssistivePolicy>> {
+    let policy = pato_core::AssistivePolicy::load(config, device).with_context(|| format!("loading the trained policy from {}", config.run_dir().display()))?;
+    Ok(std::sync::Arc::new(policy))
+}
+
 pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<pato_core::evaluate::Evaluation> {
     let config = load(config_path)?;
     if episodes == 0 || workers == 0 {
         anyhow::bail!("--episodes and --workers must be at least 1");
     }
     let device = device(config.train.backend);
-    let policy = std::sync::Arc::new(pato_core::AssistivePolicy::load(&config, &device).with_context(|| format!("loading the trained policy from {}", config.run_dir().display()))?);
+    let policy = load_policy(&config, &device)?;
     let mut fleet = pato_sim_bridge::spawn_fleet(&config.env.name, pato_core::evaluate::EVALUATION_SEED, workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let bar = pato_core::progress::bar(episodes as u64, "episodes");
     let eval = pato_core::evaluate::evaluate(policy, &mut fleet, episodes, pato_core::evaluate::EVALUATION_SEED, |e| {

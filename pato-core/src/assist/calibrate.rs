@@ -278,6 +278,11 @@ impl std::fmt::Display for GateRates {
     }
 }
 
+/// What gamma's should-ask values are, in words: one per unseen stretch, or every unseen step.
+pub fn gamma_positives(per_segment: bool) -> &'static str {
+    if per_segment { "unseen stretches" } else { "unseen steps" }
+}
+
 fn signals_path(run: &RunFolder) -> PathBuf {
     run.root.join("calibration_signals.json")
 }
@@ -571,7 +576,6 @@ pub fn plot_threshold_sweep(path: &Path, trajectories: &[CalibrationTrajectory],
         }
         c
     };
-    let stretches = if per_segment { "unseen stretches" } else { "unseen steps" };
     let top = panel(
         &format!("omega: what each threshold would do ({} rule; all calibration trajectories)", th.rule),
         "omega, task-uncertainty threshold [m^2]",
@@ -580,7 +584,7 @@ pub fn plot_threshold_sweep(path: &Path, trajectories: &[CalibrationTrajectory],
         "decision-point steps",
         ("omega", th.omega, th.calibrated_omega.value, &th.omega_source),
     );
-    let bottom = panel("gamma: what each threshold would do (all calibration trajectories)", "gamma, policy-uncertainty threshold [(m/step)^2]", &pp, &pn, stretches, ("gamma", th.gamma, th.calibrated_gamma.value, &th.gamma_source));
+    let bottom = panel("gamma: what each threshold would do (all calibration trajectories)", "gamma, policy-uncertainty threshold [(m/step)^2]", &pp, &pn, gamma_positives(per_segment), ("gamma", th.gamma, th.calibrated_gamma.value, &th.gamma_source));
     draw_stacked(path, &[top, bottom], 430)?;
     Ok(())
 }

@@ -665,14 +665,14 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         }));
     }
     // Written by `pato-train evaluate`; read as found, so that an older file says what it says.
-    if let Some(e) = crate::evaluate::Evaluation::read(&RunFolder::new(config.run_dir())) {
+    let run = RunFolder::new(config.run_dir());
+    if let Some(e) = crate::evaluate::Evaluation::read(&run) {
         s.push_str(&format!(
             "\n## The policy alone\n\n`pato-train evaluate` (run by the command above) rolls the hierarchical policy out with no operator and no gate, from seeds {}..: {e}.\n",
             e.first_seed
         ));
     }
     let calibration = config.reports_dir().join("calibration");
-    let run = RunFolder::new(config.run_dir());
     let thresholds = crate::assist::Thresholds::load(config).ok().zip(crate::assist::GateRates::read_trajectories(&run));
     let plots: Option<Vec<String>> = std::fs::read_dir(&calibration).ok().map(|entries| {
         let mut plots: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| crate::assist::is_trajectory_plot(n)).collect();
@@ -694,15 +694,15 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
     }
     if let Some((th, trajectories)) = thresholds {
         let held_out = crate::assist::GateRates::measure(&th.gate(), &trajectories, crate::assist::TrajectoryKind::HeldOut);
-        let stretches = if config.gate.unseen_per_segment { "unseen stretches" } else { "should-ask steps" };
         s.push_str("\n| threshold | in effect | from | the calibrated value |\n| --- | --- | --- | --- |\n");
         let from = |source: &str| if source == "calibrated" { format!("calibrated ({} rule)", th.rule) } else { format!("{source} (overrides the calibrated value)") };
         s.push_str(&format!("| omega, task uncertainty (m^2) | {:.3e} | {} | {} |\n", th.omega, from(&th.omega_source), th.calibrated_omega.describe("should-ask steps")));
-        s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(stretches)));
+        s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(crate::assist::gamma_positives(config.gate.unseen_per_segment))));
         s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));
     }
-    if crate::assist::threshold_sweep_path(config).is_file() {
-        s.push_str("\nWhat every threshold would catch and falsely ask, with the ones in effect marked:\n\n![thresholds](calibration/thresholds.png)\n");
+    let sweep = crate::assist::threshold_sweep_path(config);
+    if let Some(name) = sweep.file_name().filter(|_| sweep.is_file()).map(|n| n.to_string_lossy()) {
+        s.push_str(&format!("\nWhat every threshold would catch and falsely ask, with the ones in effect marked:\n\n![thresholds](calibration/{name})\n"));
     }
     for t in &summary.tables {
         s.push_str(&format!("\n{}\n", t.markdown()));
