@@ -11,6 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
 use crate::Error;
+use crate::assist::SubgoalTracking;
 use crate::bridge::EnvSpec;
 use crate::config::ExperimentConfig;
 use crate::data::{Dataset, Normalizer};
@@ -60,6 +61,8 @@ pub struct AssistivePolicy {
     pub skill_horizon: usize,
     /// Plan steps the policy uncertainty averages over.
     pub disagreement_steps: usize,
+    /// How a running skill's subgoal follows the robot between boundaries.
+    pub subgoal_tracking: SubgoalTracking,
     /// Where the end-effector position sits in the observation.
     pub eef_start: usize,
     /// The policy's own random stream for prior samples, so that results are reproducible for
@@ -90,6 +93,7 @@ impl AssistivePolicy {
             members: config.model.ensemble_size,
             skill_horizon: config.model.skill_horizon,
             disagreement_steps: config.gate.disagreement_steps,
+            subgoal_tracking: config.gate.subgoal_tracking,
             spec,
             norm,
             decoder: FrozenDecoder::new(&cvae),
@@ -149,8 +153,21 @@ impl AssistivePolicy {
 
     /// `n` normalised subgoals for each of R states, row-major `[R * n, state]`.
     pub fn subgoals_raw(&self, observations: &[&[f32]], n: usize) -> Vec<f32> {
+        self.latents_and_subgoals(observations, n).1
+    }
+
+    /// `n` prior latents for each of R states and the normalised subgoals they decode to,
+    /// row-major: `([R * n, latent], [R * n, state])`.
+    pub fn latents_and_subgoals(&self, observations: &[&[f32]], n: usize) -> (Vec<f32>, Vec<f32>) {
         let z = self.prior_latents(observations.len() * n);
-        self.decoder.sample_with(&self.normalized(observations), &z)
+        let subgoals = self.decoder.sample_with(&self.normalized(observations), &z);
+        (z, subgoals)
+    }
+
+    /// The normalised subgoal each of R states decodes to with its own latent (`[R, latent]`),
+    /// row-major `[R, state]`.
+    pub fn subgoals_from_latents(&self, observations: &[&[f32]], latents: &[f32]) -> Vec<f32> {
+        self.decoder.sample_with(&self.normalized(observations), latents)
     }
 
     /// End-effector positions of normalised subgoals `[n, state]`, in world units (`n` rows of x, y, z).
@@ -171,12 +188,6 @@ impl AssistivePolicy {
     /// in one batched forward pass.
     pub fn member_plans_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>) -> Vec<MemberPlans> {
         self.plans_batch(observations, subgoals, self.skill_horizon)
-    }
-
-    /// Every member's next action only, toward the subgoals `[R, state]` (closed-loop execution:
-    /// one LSTM step instead of L).
-    pub fn next_actions_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>) -> Vec<MemberPlans> {
-        self.plans_batch(observations, subgoals, 1)
     }
 
     fn plans_batch(&self, observations: &[&[f32]], subgoals: Tensor<2>, steps: usize) -> Vec<MemberPlans> {

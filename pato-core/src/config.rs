@@ -136,11 +136,14 @@ pub struct SubgoalModelConfig {
     /// Weight of the KL term of the ELBO.
     pub beta: f64,
     pub steps: usize,
+    /// The learning rate over the steps: constant, as in the paper. Decaying it narrows the
+    /// prior's branches (fewer subgoals on the less likely side of a decision).
+    pub learning_rate_schedule: LearningRateSchedule,
 }
 
 impl Default for SubgoalModelConfig {
     fn default() -> Self {
-        Self { latent: 128, width: 128, depth: 5, beta: 1.0, steps: 4000 }
+        Self { latent: 128, width: 128, depth: 5, beta: 1.0, steps: 4000, learning_rate_schedule: LearningRateSchedule::Constant }
     }
 }
 
@@ -151,11 +154,14 @@ pub struct SkillModelConfig {
     pub mlp_depth: usize,
     pub lstm_hidden: usize,
     pub steps: usize,
+    /// The learning rate over the steps: decayed, so that the last steps average out the batch
+    /// noise a constant rate leaves in the weights (the paper's is constant).
+    pub learning_rate_schedule: LearningRateSchedule,
 }
 
 impl Default for SkillModelConfig {
     fn default() -> Self {
-        Self { mlp_width: 256, mlp_depth: 3, lstm_hidden: 256, steps: 3000 }
+        Self { mlp_width: 256, mlp_depth: 3, lstm_hidden: 256, steps: 3000, learning_rate_schedule: LearningRateSchedule::Cosine }
     }
 }
 
@@ -165,11 +171,14 @@ pub struct FlatModelConfig {
     pub width: usize,
     pub depth: usize,
     pub steps: usize,
+    /// As the skill ensemble's, so that the ablation (and BC, which trains this model) gets the
+    /// same recipe.
+    pub learning_rate_schedule: LearningRateSchedule,
 }
 
 impl Default for FlatModelConfig {
     fn default() -> Self {
-        Self { width: 256, depth: 3, steps: 3000 }
+        Self { width: 256, depth: 3, steps: 3000, learning_rate_schedule: LearningRateSchedule::Cosine }
     }
 }
 
@@ -183,11 +192,13 @@ pub struct QModelConfig {
     /// Target networks move this fraction toward the online ones per step.
     pub polyak: f64,
     pub steps: usize,
+    /// Constant, as in ThriftyDAgger (its targets move with the Polyak-averaged networks).
+    pub learning_rate_schedule: LearningRateSchedule,
 }
 
 impl Default for QModelConfig {
     fn default() -> Self {
-        Self { width: 128, depth: 3, discount: 0.99, polyak: 0.005, steps: 3000 }
+        Self { width: 128, depth: 3, discount: 0.99, polyak: 0.005, steps: 3000, learning_rate_schedule: LearningRateSchedule::Constant }
     }
 }
 
@@ -223,6 +234,8 @@ pub struct GateConfig {
     pub subgoal_samples: usize,
     /// When the signals are computed: "every_skill" (a new subgoal every L steps, the paper) or "every_step".
     pub schedule: crate::assist::SignalSchedule,
+    /// How a skill's subgoal follows the robot between boundaries.
+    pub subgoal_tracking: crate::assist::SubgoalTracking,
     /// Plan steps the policy uncertainty averages the members' disagreement over (1..=L).
     pub disagreement_steps: usize,
     /// gamma (policy uncertainty, (m/step)^2): when set, it wins over the calibrated value.
@@ -252,6 +265,7 @@ impl Default for GateConfig {
         Self {
             subgoal_samples: 1024,
             schedule: crate::assist::SignalSchedule::EverySkill,
+            subgoal_tracking: crate::assist::SubgoalTracking::Latent,
             disagreement_steps: 1,
             gamma: None,
             omega: None,
@@ -602,6 +616,30 @@ pub enum Backend {
     Ndarray,
 }
 
+/// The learning rate over a model's step budget.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LearningRateSchedule {
+    /// `learning_rate` throughout.
+    Constant,
+    /// From `learning_rate` down a half cosine to 2 % of it at the last step: the late,
+    /// small steps average out the batch noise that a constant rate keeps in the weights.
+    Cosine,
+}
+
+impl LearningRateSchedule {
+    /// The rate for step `step` (1-based) of `steps`.
+    pub fn rate(self, learning_rate: f64, step: usize, steps: usize) -> f64 {
+        match self {
+            Self::Constant => learning_rate,
+            Self::Cosine => {
+                let progress = step.saturating_sub(1) as f64 / steps.max(1) as f64;
+                learning_rate * (0.02 + 0.98 * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()))
+            }
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TrainConfig {
@@ -911,6 +949,17 @@ path = "../datasets/blocks"
 episodes = 4
 tasks = ["stack_left", "stack_right"]
 "#;
+
+    #[test]
+    fn the_cosine_schedule_starts_at_the_rate_and_decays_to_two_percent() {
+        let (lr, steps) = (1e-3, 3000);
+        let cosine = |step| LearningRateSchedule::Cosine.rate(lr, step, steps);
+        assert_eq!(cosine(1), lr);
+        assert!((cosine(steps / 2 + 1) - 0.51 * lr).abs() < 1e-9, "halfway: {}", cosine(steps / 2 + 1));
+        assert!((cosine(steps) - 0.02 * lr).abs() < 1e-4 * lr, "last step: {}", cosine(steps));
+        assert!((1..steps).all(|s| cosine(s + 1) <= cosine(s)), "never rises");
+        assert_eq!(LearningRateSchedule::Constant.rate(lr, steps, steps), lr);
+    }
 
     #[test]
     fn relative_paths_resolve_against_the_config_folder() {

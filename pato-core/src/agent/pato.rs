@@ -36,7 +36,7 @@ fn boundaries(policy: &AssistivePolicy, gate: Gate, samples: usize, observations
                 AskReason::Override => unreachable!("no override passed to the gate"),
             });
             let action = s.plans.mean_actions().swap_remove(0);
-            Boundary { goal: s.subgoal, action, task_uncertainty: Some(s.task_uncertainty), policy_uncertainty: Some(s.policy_uncertainty), ask }
+            Boundary { goal: s.subgoal, latent: s.latent, action, task_uncertainty: Some(s.task_uncertainty), policy_uncertainty: Some(s.policy_uncertainty), ask }
         })
         .collect()
 }

@@ -38,7 +38,7 @@ impl Agent for PatoNoUncertainty {
                 .into_iter()
                 .map(|s| {
                     let action = s.plans.mean_actions().swap_remove(0);
-                    Boundary { goal: s.subgoal, action, task_uncertainty: None, policy_uncertainty: Some(s.policy_uncertainty), ask: None }
+                    Boundary { goal: s.subgoal, latent: s.latent, action, task_uncertainty: None, policy_uncertainty: Some(s.policy_uncertainty), ask: None }
                 })
                 .collect()
         })

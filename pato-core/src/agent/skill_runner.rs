@@ -1,17 +1,22 @@
-//! How the hierarchical agents execute a skill: a subgoal is kept for L steps, and each step the
-//! ensemble's mean next action toward it is computed from the current state (closed loop; the
-//! paper's pi_LL(a_t | s_t, s_g)). A new subgoal, and the gate's decision, come at every skill
-//! boundary (or every step, by the gate's schedule).
+//! How the hierarchical agents execute a skill: it lasts L steps, and each step the ensemble's
+//! mean next action toward its subgoal is computed from the current state (closed loop; the
+//! paper's pi_LL(a_t | s_t, s_g)). By default the skill keeps the latent z its subgoal was
+//! decoded from and decodes the subgoal again from each new state, so the subgoal stays H steps
+//! ahead as in training (`SubgoalTracking`). A new z, and the gate's decision, come at every
+//! skill boundary (or every step, by the gate's schedule).
 
 use burn::prelude::*;
 
 use super::{AgentDecision, RequestReason};
+use crate::assist::SubgoalTracking;
 use crate::assistive_policy::AssistivePolicy;
 
 /// What a hierarchical agent decides at a skill boundary for one robot.
 pub struct Boundary {
-    /// The normalised subgoal `[1, state]` to keep for the skill.
+    /// The normalised subgoal `[1, state]` the first action heads for.
     pub goal: Tensor<2>,
+    /// The prior sample `goal` was decoded from, `[latent]`.
+    pub latent: Vec<f32>,
     /// The first action toward it.
     pub action: Vec<f32>,
     pub task_uncertainty: Option<f32>,
@@ -21,10 +26,19 @@ pub struct Boundary {
 
 #[derive(Debug, Clone, Default)]
 struct Skill {
-    goal: Option<Tensor<2>>,
+    /// The normalised subgoal decoded at the boundary, `[state]`.
+    goal: Option<Vec<f32>>,
+    latent: Vec<f32>,
     left: usize,
     task_uncertainty: Option<f32>,
     policy_uncertainty: Option<f32>,
+}
+
+impl Skill {
+    fn from_boundary(b: Boundary, left: usize) -> Self {
+        let goal = b.goal.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor");
+        Self { goal: Some(goal), latent: b.latent, left, task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty }
+    }
 }
 
 #[derive(Debug, Clone)]
@@ -54,7 +68,7 @@ impl SkillRunner {
     /// Starts a skill from a boundary decided outside `decide` (when control comes back).
     pub fn begin(&mut self, robot: usize, b: Boundary) {
         let horizon = self.horizon;
-        *self.skill(robot) = Skill { goal: Some(b.goal), left: horizon, task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty };
+        *self.skill(robot) = Skill::from_boundary(b, horizon);
     }
 
     /// Decides for every robot: boundaries through `boundary` (one batch), the others by one
@@ -69,8 +83,15 @@ impl SkillRunner {
         let mut out: Vec<Option<AgentDecision>> = vec![None; robots.len()];
         if !continuing.is_empty() {
             let observations: Vec<&[f32]> = continuing.iter().map(|&i| robots[i].1).collect();
-            let goals: Vec<Tensor<2>> = continuing.iter().map(|&i| self.robots[robots[i].0].goal.clone().expect("a running skill has a goal")).collect();
-            let plans = policy.next_actions_batch(&observations, Tensor::cat(goals, 0));
+            let running = |i: usize| &self.robots[robots[i].0];
+            let goals: Vec<f32> = match policy.subgoal_tracking {
+                SubgoalTracking::Latent => {
+                    let latents: Vec<f32> = continuing.iter().flat_map(|&i| running(i).latent.iter().copied()).collect();
+                    policy.subgoals_from_latents(&observations, &latents)
+                }
+                SubgoalTracking::State => continuing.iter().flat_map(|&i| running(i).goal.clone().expect("a running skill has a goal")).collect(),
+            };
+            let plans = policy.plans_raw(&observations, &goals, 1);
             for (&i, plan) in continuing.iter().zip(plans) {
                 let s = self.skill(robots[i].0);
                 s.left -= 1;
@@ -89,8 +110,10 @@ impl SkillRunner {
                         AgentDecision::ask(reason, b.task_uncertainty, b.policy_uncertainty)
                     }
                     None => {
-                        *s = Skill { goal: Some(b.goal), left: horizon.saturating_sub(1), task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty };
-                        AgentDecision::act(b.action, b.task_uncertainty, b.policy_uncertainty)
+                        let (action, task_uncertainty, policy_uncertainty) = (b.action.clone(), b.task_uncertainty, b.policy_uncertainty);
+                        // The boundary's own step is the skill's first.
+                        *s = Skill::from_boundary(b, horizon.saturating_sub(1));
+                        AgentDecision::act(action, task_uncertainty, policy_uncertainty)
                     }
                 });
             }

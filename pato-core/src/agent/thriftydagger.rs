@@ -65,11 +65,12 @@ impl ThriftyDagger {
 }
 
 /// Per state (one subgoal each): novelty, risk, the subgoal and the first action toward it.
-fn assess(policy: &AssistivePolicy, q: &TwinQ, observations: &[&[f32]]) -> (Vec<f32>, Vec<f32>, Vec<(Tensor<2>, Vec<f32>)>) {
+fn assess(policy: &AssistivePolicy, q: &TwinQ, observations: &[&[f32]]) -> (Vec<f32>, Vec<f32>, Vec<(Tensor<2>, Vec<f32>, Vec<f32>)>) {
     let signals = policy.signals_batch(observations, 1);
     let novelty = signals.iter().map(|s| s.policy_uncertainty).collect();
-    let plans: Vec<(Tensor<2>, Vec<f32>)> = signals.into_iter().map(|s| (s.subgoal, s.plans.mean_actions().swap_remove(0))).collect();
-    let first: Vec<&[f32]> = plans.iter().map(|p| p.1.as_slice()).collect();
+    // (subgoal, its latent, first action)
+    let plans: Vec<(Tensor<2>, Vec<f32>, Vec<f32>)> = signals.into_iter().map(|s| (s.subgoal, s.latent, s.plans.mean_actions().swap_remove(0))).collect();
+    let first: Vec<&[f32]> = plans.iter().map(|p| p.2.as_slice()).collect();
     (novelty, risk(policy, q, observations, &first), plans)
 }
 
@@ -104,7 +105,7 @@ impl Agent for ThriftyDagger {
             plans
                 .into_iter()
                 .zip(novelty.into_iter().zip(risk))
-                .map(|((goal, action), (n, r))| {
+                .map(|((goal, latent, action), (n, r))| {
                     let ask = if !(n <= th.novelty) {
                         Some(RequestReason::UnseenState)
                     } else if !(r <= th.risk) {
@@ -112,7 +113,7 @@ impl Agent for ThriftyDagger {
                     } else {
                         None
                     };
-                    Boundary { goal, action, task_uncertainty: None, policy_uncertainty: Some(n), ask }
+                    Boundary { goal, latent, action, task_uncertainty: None, policy_uncertainty: Some(n), ask }
                 })
                 .collect()
         })
@@ -125,7 +126,7 @@ impl Agent for ThriftyDagger {
     fn takes_back(&mut self, _robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
         let (novelty, risk, plans) = assess(&self.policy, &self.q, &[observation]);
         let c = self.policy.norm.continuous_actions();
-        let distance: f32 = plans[0].1[..c].iter().zip(&operator_action[..c]).map(|(r, h)| (r - h).powi(2)).sum();
+        let distance: f32 = plans[0].2[..c].iter().zip(&operator_action[..c]).map(|(r, h)| (r - h).powi(2)).sum();
         Some(distance < self.handback_distance && novelty[0] <= self.thresholds.novelty && risk[0] <= self.thresholds.risk)
     }
 }
@@ -142,6 +143,8 @@ pub fn q_with_rollouts(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>,
         "q": train::model_settings(config, &dataset, Q_FUNCTION),
         "skill_ensemble": train::model_settings(config, &dataset, train::SKILL_ENSEMBLE),
         "subgoal_cvae": train::model_settings(config, &dataset, train::SUBGOAL_CVAE),
+        // The rollouts are the policy's own behaviour, which the tracking changes.
+        "subgoal_tracking": config.gate.subgoal_tracking,
         "rollouts": config.fleet.q_rollouts,
         "seed": config.fleet.seed,
     });

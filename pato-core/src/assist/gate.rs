@@ -76,6 +76,20 @@ pub enum SignalSchedule {
     EveryStep,
 }
 
+/// How the subgoal of a running skill follows the robot between boundaries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum SubgoalTracking {
+    /// The skill keeps its latent z and decodes the subgoal again from the current state every
+    /// step: the subgoal stays H steps ahead, as in every window the skill policy was trained
+    /// on, and z keeps the intention (the branch) the boundary chose.
+    #[default]
+    Latent,
+    /// The skill keeps the subgoal state decoded at the boundary, which comes nearer every step
+    /// (a goal fewer than H steps ahead, which training never shows the skill policy).
+    State,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

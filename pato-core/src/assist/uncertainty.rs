@@ -48,6 +48,9 @@ pub struct Signals {
     pub policy_uncertainty: f32,
     /// The subgoal the plans head for, normalised, `[1, state]`.
     pub subgoal: Tensor<2>,
+    /// The prior sample it was decoded from, `[latent]`: a skill keeps it to decode its subgoal
+    /// again as the robot moves (`SubgoalTracking::Latent`).
+    pub latent: Vec<f32>,
     pub plans: MemberPlans,
 }
 
@@ -69,7 +72,8 @@ impl AssistivePolicy {
     pub fn signals_batch(&self, observations: &[&[f32]], n: usize) -> Vec<Signals> {
         let n = n.max(1);
         let d = self.spec.observation_size;
-        let subgoals = self.subgoals_raw(observations, n); // [R * n, D]
+        let (latents, subgoals) = self.latents_and_subgoals(observations, n); // [R * n, latent], [R * n, D]
+        let l = latents.len() / (observations.len() * n).max(1);
         let chosen: Vec<f32> = (0..observations.len()).flat_map(|robot| subgoals[robot * n * d..(robot * n + 1) * d].iter().copied()).collect();
         let plans = self.plans_raw(observations, &chosen, self.disagreement_steps.max(1));
         plans
@@ -83,6 +87,7 @@ impl AssistivePolicy {
                     task_uncertainty: position_spread(&positions),
                     policy_uncertainty: plan_disagreement(&plans, self.disagreement_steps),
                     subgoal: Tensor::from_data(TensorData::new(chosen[robot * d..(robot + 1) * d].to_vec(), [1, d]), &self.device),
+                    latent: latents[robot * n * l..(robot * n + 1) * l].to_vec(),
                     plans,
                 }
             })

@@ -7,6 +7,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::prelude::*;
 
+use crate::config::LearningRateSchedule;
 use crate::progress;
 
 /// Loss values over training: (step, mean train loss since the last row, validation loss).
@@ -44,10 +45,11 @@ pub struct FitOptions<'a> {
     pub name: &'a str,
     pub steps: usize,
     pub learning_rate: f64,
+    pub schedule: LearningRateSchedule,
     pub eval_every: usize,
 }
 
-/// Trains `model` for `opts.steps` Adam(0.9, 0.999) steps. `loss` builds the step's loss,
+/// Trains `model` for `opts.steps` Adam(0.9, 0.999) steps at the schedule's rate. `loss` builds the step's loss,
 /// `validate` measures the validation loss of an inference copy, `after_step` sees the
 /// updated model (target networks hook in there).
 pub fn fit<M: Module>(
@@ -72,7 +74,7 @@ pub fn fit<M: Module>(
             return Err(Diverged { model: opts.name.into(), step, loss: value });
         }
         let grads = GradientsParams::from_grads(l.backward(), &model);
-        model = optim.step(opts.learning_rate, model, grads);
+        model = optim.step(opts.schedule.rate(opts.learning_rate, step, opts.steps), model, grads);
         after_step(&model);
         interval_sum += value as f64;
         interval_n += 1;

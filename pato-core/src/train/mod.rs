@@ -358,7 +358,7 @@ fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device: &Device, s
     let mut sampler = Sampler::new(w.len, seed);
     let val_idx = eval_indices(data.validation.len, 1024);
     let (mut idx, mut s, mut g) = (vec![], vec![], vec![]);
-    let opts = FitOptions { name: SUBGOAL_CVAE, steps: config.model.subgoal.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let opts = FitOptions { name: SUBGOAL_CVAE, steps: config.model.subgoal.steps, learning_rate: config.train.learning_rate, schedule: config.model.subgoal.learning_rate_schedule, eval_every: config.train.eval_every };
     let (model, curve, secs) = fit(
         model,
         &opts,
@@ -396,7 +396,7 @@ fn train_skills(config: &ExperimentConfig, data: &TrainingData, device: &Device,
     let w = &data.train;
     let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seed.wrapping_add(7919 * (m as u64 + 1)))).collect();
     let val_idx = eval_indices(data.validation.len, 512);
-    let opts = FitOptions { name: SKILL_ENSEMBLE, steps: config.model.skill.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let opts = FitOptions { name: SKILL_ENSEMBLE, steps: config.model.skill.steps, learning_rate: config.train.learning_rate, schedule: config.model.skill.learning_rate_schedule, eval_every: config.train.eval_every };
     let (model, curve, secs) = fit(
         model,
         &opts,
@@ -432,7 +432,7 @@ pub(crate) fn train_flat(config: &ExperimentConfig, data: &TrainingData, device:
     let w = &data.train;
     let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seed.wrapping_add(104_729 * (m as u64 + 1)))).collect();
     let val_idx = eval_indices(data.validation.len, 1024);
-    let opts = FitOptions { name: FLAT_ENSEMBLE, steps: config.model.flat.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let opts = FitOptions { name: FLAT_ENSEMBLE, steps: config.model.flat.steps, learning_rate: config.train.learning_rate, schedule: config.model.flat.learning_rate_schedule, eval_every: config.train.eval_every };
     let batch = |w: &Windows, members: &[Vec<usize>], dev: &Device| {
         let (mut s, mut act) = (vec![], vec![]);
         for idx in members {
@@ -484,7 +484,7 @@ pub fn train_q(config: &ExperimentConfig, data: &TrainingData, device: &Device, 
         unreachable!("index within the total")
     };
     let mut sampler = Sampler::new(total, seed);
-    let opts = FitOptions { name, steps: q.steps, learning_rate: config.train.learning_rate, eval_every: config.train.eval_every };
+    let opts = FitOptions { name, steps: q.steps, learning_rate: config.train.learning_rate, schedule: q.learning_rate_schedule, eval_every: config.train.eval_every };
     let val = &data.validation_transitions;
     let val_idx = eval_indices(val.len, 1024);
     let td = |m: &TwinQ, target: &TwinQ, rows: &[(&Transitions, usize)], dev: &Device| {

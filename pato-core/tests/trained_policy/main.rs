@@ -126,11 +126,8 @@ fn the_hierarchical_policy_stacks_the_block_in_the_real_simulator() {
     let left = eval.achieved.get("stack_left").copied().unwrap_or(0);
     assert_eq!(eval.episodes, 50);
     assert_eq!(eval.successes() + eval.failed, 50, "every episode ends in a task or a failure");
-    // The issue's target is 80 %. At the experiment's budget `pato-train evaluate` measures 88 %
-    // on these seeds; the test's half budget gets about 72 %, and 3000 steps here gave 78 % while
-    // the ensemble then disagreed less off the training distribution. This bound guards against
-    // regressions (see the issue note).
-    assert!(eval.successes() * 100 >= 60 * 50, "{eval}");
+    // The issue's target: at least 80 % of 50 rollouts stack the block.
+    assert!(eval.successes() * 100 >= 80 * 50, "{eval}");
     assert!(left > 0 && left < eval.successes(), "both outcomes appear: {eval}");
 }
 
