@@ -71,14 +71,22 @@ pub fn python() -> Result<PathBuf, BridgeError> {
 
 /// A command running the project's Python with the `pato_sim` package importable.
 pub fn python_command() -> Result<Command, BridgeError> {
+    let package = package_dir();
+    check_package(&package)?;
     let mut cmd = Command::new(python()?);
-    let mut path = package_dir().into_os_string();
+    let mut path = package.into_os_string();
     if let Some(old) = std::env::var_os("PYTHONPATH").filter(|p| !p.is_empty()) {
         path.push(":");
         path.push(old);
     }
     cmd.env("PYTHONPATH", path).env("PYTHONUNBUFFERED", "1");
     Ok(cmd)
+}
+
+/// Without this, a missing package shows only as the worker exiting at its handshake (and the
+/// compile-time fallback of `package_dir` can name a clone that no longer exists).
+fn check_package(dir: &Path) -> Result<(), BridgeError> {
+    if dir.join("pato_sim").join("worker.py").is_file() { Ok(()) } else { Err(BridgeError::PackageNotFound(dir.to_path_buf())) }
 }
 
 fn resolve() -> Result<PathBuf, BridgeError> {
@@ -188,3 +196,17 @@ fn spinner(message: String) -> indicatif::ProgressBar {
     bar
 }
 
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_package_is_found_in_the_checkout_and_a_folder_without_it_is_named() {
+        check_package(&package_dir()).expect("this checkout has the package");
+        let empty = tempfile::tempdir().unwrap();
+        let err = check_package(empty.path()).unwrap_err();
+        assert!(matches!(&err, BridgeError::PackageNotFound(dir) if dir == empty.path()), "{err}");
+        assert!(err.to_string().contains("PATO_SIM_PATH"), "says how to fix it: {err}");
+    }
+}
