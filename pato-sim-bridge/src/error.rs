@@ -11,7 +11,7 @@ pub enum BridgeError {
     #[error("setting up the simulator's Python environment in {dir} failed while {step}:\n{output}")]
     Setup { dir: PathBuf, step: String, output: String },
 
-    #[error("cannot find the simulator package: {0} has no `pato_sim` folder; run from inside the PATO checkout, or set PATO_SIM_PATH to its `pato-sim-bridge/python` folder")]
+    #[error("cannot find the simulator package: {0} has no `pato_sim/worker.py`; run from inside the PATO checkout, or set PATO_SIM_PATH to its `pato-sim-bridge/python` folder")]
     PackageNotFound(PathBuf),
 
     #[error("cannot start the simulator worker `{command}`: {source}")]

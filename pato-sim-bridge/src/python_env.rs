@@ -196,7 +196,6 @@ fn spinner(message: String) -> indicatif::ProgressBar {
     bar
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -35,9 +35,10 @@ struct Skill {
 }
 
 impl Skill {
-    fn from_boundary(b: Boundary, left: usize) -> Self {
+    /// The skill a boundary starts, and the boundary's first action.
+    fn from_boundary(b: Boundary, left: usize) -> (Self, Vec<f32>) {
         let goal = b.goal.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 tensor");
-        Self { goal: Some(goal), latent: b.latent, left, task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty }
+        (Self { goal: Some(goal), latent: b.latent, left, task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty }, b.action)
     }
 }
 
@@ -68,7 +69,8 @@ impl SkillRunner {
     /// Starts a skill from a boundary decided outside `decide` (when control comes back).
     pub fn begin(&mut self, robot: usize, b: Boundary) {
         let horizon = self.horizon;
-        *self.skill(robot) = Skill::from_boundary(b, horizon);
+        // The first action is recomputed by the next `decide`, from the state it meets.
+        *self.skill(robot) = Skill::from_boundary(b, horizon).0;
     }
 
     /// Decides for every robot: boundaries through `boundary` (one batch), the others by one
@@ -110,10 +112,10 @@ impl SkillRunner {
                         AgentDecision::ask(reason, b.task_uncertainty, b.policy_uncertainty)
                     }
                     None => {
-                        let (action, task_uncertainty, policy_uncertainty) = (b.action.clone(), b.task_uncertainty, b.policy_uncertainty);
                         // The boundary's own step is the skill's first.
-                        *s = Skill::from_boundary(b, horizon.saturating_sub(1));
-                        AgentDecision::act(action, task_uncertainty, policy_uncertainty)
+                        let (skill, action) = Skill::from_boundary(b, horizon.saturating_sub(1));
+                        *s = skill;
+                        AgentDecision::act(action, s.task_uncertainty, s.policy_uncertainty)
                     }
                 });
             }

@@ -64,14 +64,20 @@ impl ThriftyDagger {
     }
 }
 
-/// Per state (one subgoal each): novelty, risk, the subgoal and the first action toward it.
-fn assess(policy: &AssistivePolicy, q: &TwinQ, observations: &[&[f32]]) -> (Vec<f32>, Vec<f32>, Vec<(Tensor<2>, Vec<f32>, Vec<f32>)>) {
+/// What the policy proposes for one state: a subgoal, the latent it came from, the first action.
+struct Proposal {
+    goal: Tensor<2>,
+    latent: Vec<f32>,
+    action: Vec<f32>,
+}
+
+/// Per state (one subgoal each): novelty, risk and the policy's proposal.
+fn assess(policy: &AssistivePolicy, q: &TwinQ, observations: &[&[f32]]) -> (Vec<f32>, Vec<f32>, Vec<Proposal>) {
     let signals = policy.signals_batch(observations, 1);
     let novelty = signals.iter().map(|s| s.policy_uncertainty).collect();
-    // (subgoal, its latent, first action)
-    let plans: Vec<(Tensor<2>, Vec<f32>, Vec<f32>)> = signals.into_iter().map(|s| (s.subgoal, s.latent, s.plans.mean_actions().swap_remove(0))).collect();
-    let first: Vec<&[f32]> = plans.iter().map(|p| p.2.as_slice()).collect();
-    (novelty, risk(policy, q, observations, &first), plans)
+    let proposals: Vec<Proposal> = signals.into_iter().map(|s| Proposal { action: s.plans.mean_actions().swap_remove(0), goal: s.subgoal, latent: s.latent }).collect();
+    let first: Vec<&[f32]> = proposals.iter().map(|p| p.action.as_slice()).collect();
+    (novelty, risk(policy, q, observations, &first), proposals)
 }
 
 /// 1 - min(Q1, Q2)(s, a) for raw states and actions.
@@ -105,7 +111,7 @@ impl Agent for ThriftyDagger {
             plans
                 .into_iter()
                 .zip(novelty.into_iter().zip(risk))
-                .map(|((goal, latent, action), (n, r))| {
+                .map(|(Proposal { goal, latent, action }, (n, r))| {
                     let ask = if !(n <= th.novelty) {
                         Some(RequestReason::UnseenState)
                     } else if !(r <= th.risk) {
@@ -126,7 +132,7 @@ impl Agent for ThriftyDagger {
     fn takes_back(&mut self, _robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
         let (novelty, risk, plans) = assess(&self.policy, &self.q, &[observation]);
         let c = self.policy.norm.continuous_actions();
-        let distance: f32 = plans[0].2[..c].iter().zip(&operator_action[..c]).map(|(r, h)| (r - h).powi(2)).sum();
+        let distance: f32 = plans[0].action[..c].iter().zip(&operator_action[..c]).map(|(r, h)| (r - h).powi(2)).sum();
         Some(distance < self.handback_distance && novelty[0] <= self.thresholds.novelty && risk[0] <= self.thresholds.risk)
     }
 }

@@ -255,11 +255,6 @@ impl GateRates {
         }
         r
     }
-
-    /// The signals of the last calibration (`calibration_signals.json` in the run folder).
-    pub fn read_trajectories(run: &RunFolder) -> Option<Vec<CalibrationTrajectory>> {
-        std::fs::read_to_string(signals_path(run)).ok().and_then(|t| serde_json::from_str(&t).ok())
-    }
 }
 
 impl std::fmt::Display for GateRates {
@@ -285,6 +280,11 @@ pub fn gamma_positives(per_segment: bool) -> &'static str {
 
 fn signals_path(run: &RunFolder) -> PathBuf {
     run.root.join("calibration_signals.json")
+}
+
+/// The signals of the last calibration (`calibration_signals.json` in the run folder), if readable.
+pub fn read_calibration_signals(run: &RunFolder) -> Option<Vec<CalibrationTrajectory>> {
+    std::fs::read_to_string(signals_path(run)).ok().and_then(|t| serde_json::from_str(&t).ok())
 }
 
 /// Both signals at each of `observations`, with their labels.

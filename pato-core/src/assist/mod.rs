@@ -6,4 +6,4 @@ mod uncertainty;
 
 pub use gate::{AskReason, Decision, Gate, SignalSchedule, SubgoalTracking};
 pub use uncertainty::{Signals, plan_disagreement, position_spread};
-pub use calibrate::{CalibrationTrajectory, GateRates, LabelledFrames, gamma_positives, is_trajectory_plot, threshold_sweep_path, StepSignals, ThresholdChoice, Thresholds, TrajectoryKind, calibrate, labelled_frames, labelled_values, max_margin, target_rate};
+pub use calibrate::{CalibrationTrajectory, GateRates, LabelledFrames, gamma_positives, is_trajectory_plot, read_calibration_signals, threshold_sweep_path, StepSignals, ThresholdChoice, Thresholds, TrajectoryKind, calibrate, labelled_frames, labelled_values, max_margin, target_rate};

@@ -673,7 +673,7 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         ));
     }
     let calibration = config.reports_dir().join("calibration");
-    let thresholds = crate::assist::Thresholds::load(config).ok().zip(crate::assist::GateRates::read_trajectories(&run));
+    let thresholds = crate::assist::Thresholds::load(config).ok().zip(crate::assist::read_calibration_signals(&run));
     let plots: Option<Vec<String>> = std::fs::read_dir(&calibration).ok().map(|entries| {
         let mut plots: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| crate::assist::is_trajectory_plot(n)).collect();
         plots.sort();
