@@ -493,11 +493,33 @@ pub struct StudiesConfig {
     pub ablations: Option<AblationsConfig>,
     pub bc: Option<BcConfig>,
     pub sensitivity: Option<SensitivityConfig>,
+    /// Log-space spread of each simulated operator's own teleoperation speed and noise around
+    /// `[operator] teleop_speed` and `teleop_noise`.
+    pub skill_spread: f64,
+    pub operator_calibration: Option<OperatorCalibrationConfig>,
 }
 
 impl Default for StudiesConfig {
     fn default() -> Self {
-        Self { results_dir: None, parallel: None, operator_spread: 0.2, user_study: None, fleet_scaling: None, ablations: None, bc: None, sensitivity: None }
+        Self { results_dir: None, parallel: None, operator_spread: 0.2, user_study: None, fleet_scaling: None, ablations: None, bc: None, sensitivity: None, skill_spread: 0.25, operator_calibration: None }
+    }
+}
+
+/// The operator's teleoperation speed against the paper's unassisted baseline: unassisted
+/// sessions at each speed, designed as the experiment's main study runs them (the user study's
+/// tasks, or one robot for the fleet-scaling study's minutes), and where they meet the paper's
+/// figure. Only unassisted sessions: every assisted result stays a prediction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorCalibrationConfig {
+    pub operators: usize,
+    /// Median `[operator] teleop_speed` values to run, fractions of the scripted expert's speed.
+    pub speeds: Vec<f64>,
+}
+
+impl Default for OperatorCalibrationConfig {
+    fn default() -> Self {
+        Self { operators: 10, speeds: vec![0.2, 0.3, 0.4, 0.5, 0.7] }
     }
 }
 
@@ -852,6 +874,23 @@ impl ExperimentConfig {
             for (i, session) in b.sessions.iter().enumerate() {
                 some(&format!("studies.bc.sessions[{i}].robots"), session.robots)?;
                 positive(&format!("studies.bc.sessions[{i}].minutes"), session.minutes)?;
+            }
+        }
+        if !(s.skill_spread.is_finite() && s.skill_spread >= 0.0) {
+            return Err(self.invalid("studies.skill_spread", "must be a finite number >= 0"));
+        }
+        if let Some(c) = &s.operator_calibration {
+            some("studies.operator_calibration.operators", c.operators)?;
+            if c.speeds.is_empty() {
+                return Err(self.invalid("studies.operator_calibration.speeds", "must list at least one speed"));
+            }
+            for &v in &c.speeds {
+                if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+                    return Err(self.invalid("studies.operator_calibration.speeds", format!("lists {v}; a speed is a fraction of the scripted expert's, in (0, 1]")));
+                }
+            }
+            if s.user_study.is_none() && s.fleet_scaling.is_none() {
+                return Err(self.invalid("studies.operator_calibration", "runs sessions as the user study or the fleet-scaling study does, so one of them must be present"));
             }
         }
         if let Some(v) = &s.sensitivity {

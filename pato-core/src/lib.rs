@@ -35,6 +35,8 @@ pub enum Error {
     Generate(String),
     #[error("the environment does not fit PATO: {0}")]
     Environment(String),
+    #[error("{report} would be written from uncommitted code ({versions}); commit first, or pass --allow-dirty for a report that will not be committed")]
+    DirtyCode { report: std::path::PathBuf, versions: String },
 }
 
 pub use assistive_policy::{AssistivePolicy, MemberPlans};

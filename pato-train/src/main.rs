@@ -18,6 +18,9 @@ struct Cli {
     /// Run every stage of this experiment config in order (generate, train, calibrate, and the
     /// studies with their reports when the config has a [studies] section).
     config: Option<PathBuf>,
+    /// With a config alone: write the reports although the code has uncommitted changes.
+    #[arg(long)]
+    allow_dirty: bool,
 }
 
 #[derive(Subcommand)]
@@ -82,6 +85,10 @@ enum Command {
         /// Folders to read result files from (default: the config's results folder); repeatable.
         #[arg(long = "results", value_name = "DIR")]
         results: Vec<PathBuf>,
+        /// Write the reports although the code has uncommitted changes (reports that will not
+        /// be committed); otherwise they are refused, so committed reports name a commit.
+        #[arg(long)]
+        allow_dirty: bool,
     },
     /// Print a session's event log (`events.parquet` in a collect folder), optionally one robot's.
     Events {
@@ -105,10 +112,10 @@ fn main() -> Result<()> {
         (Some(Command::Evaluate { config, episodes, workers }), _) => stages::evaluate(&config, episodes, workers).map(|_| ()),
         (Some(Command::Collect { config, method, robots, minutes, seed }), _) => stages::collect(&config, stages::SessionOverrides { method, robots, minutes, seed }).map(|_| ()),
         (Some(Command::Sweep { config, jobs, emit_slurm }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref()),
-        (Some(Command::Report { config, results }), _) => stages::report(&config, &results),
+        (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),
         (Some(Command::Bench { which }), _) => bench::run(which),
-        (None, Some(config)) => stages::run_all(&config),
+        (None, Some(config)) => stages::run_all(&config, cli.allow_dirty),
         (None, None) => unreachable!("clap requires a config or a subcommand"),
     }
     .context("pato-train failed")

@@ -21,7 +21,7 @@ pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
     Ok(summary)
 }
 
-pub fn run_all(config_path: &Path) -> Result<()> {
+pub fn run_all(config_path: &Path, allow_dirty: bool) -> Result<()> {
     generate(config_path, false)?;
     train(config_path, false)?;
     calibrate(config_path)?;
@@ -29,7 +29,8 @@ pub fn run_all(config_path: &Path) -> Result<()> {
     let config = load(config_path)?;
     if !pato_core::study::plan(&config).is_empty() {
         sweep(config_path, &[], None)?;
-        report(config_path, &[])?;
+        // The studies' results are kept, so a refused report costs only this command again.
+        report(config_path, &[], allow_dirty)?;
     }
     Ok(())
 }
@@ -184,19 +185,15 @@ pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>) -> 
     Ok(())
 }
 
-pub fn report(config_path: &Path, results: &[std::path::PathBuf]) -> Result<()> {
+pub fn report(config_path: &Path, results: &[std::path::PathBuf], allow_dirty: bool) -> Result<()> {
     let config = load(config_path)?;
-    let out = pato_core::study::write_report(&config, results).context("writing the reports")?;
+    let out = pato_core::study::write_report(&config, results, allow_dirty).context("writing the reports")?;
     let index = pato_core::study::update_index(&config, &out.summary).context("updating the reports index")?;
     let j = &out.summary.jobs;
     println!("report: {} of {} job results{} -> {}", j.found, j.planned, if j.missing.is_empty() { String::new() } else { format!(" ({} missing or stale: run the sweep)", j.missing.len()) }, out.dir.display());
     for c in &out.summary.comparisons {
-        let verdict = match c.same_direction {
-            Some(true) => "as in the paper",
-            Some(false) => "differs from the paper",
-            None => "",
-        };
-        println!("  {}: {} [{verdict}]", c.result, c.ours);
+        let verdict = c.verdict.map_or(String::new(), |v| format!(" [same direction: {}]", v.text()));
+        println!("  {}: {}{verdict}", c.result, c.ours);
     }
     println!("  {} files; index {}", out.files.len(), index.display());
     Ok(())

@@ -174,3 +174,36 @@ fn evaluate_names_a_bad_flag_and_what_is_missing() {
     assert!(!out.status.success());
     assert!(text(&out).contains("no dataset") && text(&out).contains("pato-train generate"), "{}", text(&out));
 }
+
+#[test]
+fn the_operator_calibration_sweeps_the_unassisted_speed_and_reports_the_fit() {
+    // Unassisted sessions only: no models needed, so this runs on a config without training.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("calib.toml");
+    let text_config = "name = \"calib\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\nintended_tasks = [\"stack_left\"]\n\
+        [studies]\nresults_dir = \"results\"\n\
+        [studies.fleet_scaling]\noperators = 2\nrobots = [1]\nmethods = [\"unassisted\"]\nminutes = 1.0\n\
+        [studies.operator_calibration]\noperators = 2\nspeeds = [0.2, 0.9]\n";
+    std::fs::write(&path, text_config).unwrap();
+    let config = path.to_str().unwrap();
+    let out = pato_train(&["sweep", config]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("operator_calibration"), "{}", text(&out));
+    // Not a git checkout: the code version is the crate's, so the report is written.
+    let out = pato_train(&["report", config]);
+    assert!(out.status.success(), "{}", text(&out));
+    let table = std::fs::read_to_string(dir.path().join("reports/operator_calibration.md")).unwrap();
+    for speed in ["teleop_speed 0.2", "teleop_speed 0.9", "the config's, in the studies"] {
+        assert!(table.contains(speed), "{table}");
+    }
+    assert!(dir.path().join("reports/operator_calibration.png").exists());
+    // A faster operator collects more: the mean at 0.9 is above the mean at 0.2.
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("reports/summary.json")).unwrap()).unwrap();
+    let rows = summary["tables"].as_array().unwrap().iter().find(|t| t["name"] == "operator_calibration").unwrap()["rows"].as_array().unwrap().clone();
+    let mean = |group: &str| rows.iter().find(|r| r["group"] == group).unwrap()["mean"].as_f64().unwrap();
+    assert!(mean("teleop_speed 0.9") > mean("teleop_speed 0.2"), "{rows:?}");
+    // The comparison states the paper's unassisted figure (1 robot, 1 minute: not in the paper, so no target here).
+    let readme = std::fs::read_to_string(dir.path().join("reports/README.md")).unwrap();
+    assert!(readme.contains("Same direction: the paired two-sided Wilcoxon"), "{readme}");
+}

@@ -3,7 +3,9 @@
 pub mod bars;
 pub mod plot;
 pub mod stats;
+pub mod verdict;
 
 pub use bars::{BarChart, BarSeries};
 pub use plot::{Band, HLine, LineChart, PALETTE, PlotError, Series, draw_stacked};
-pub use stats::{Summary, Wilcoxon, summarize, wilcoxon_signed_rank};
+pub use stats::{Summary, Wilcoxon, bootstrap_interval, summarize, wilcoxon_signed_rank};
+pub use verdict::{Direction, Judgement, Verdict, judge};

@@ -6,7 +6,8 @@ use std::f64::consts::{PI, SQRT_2};
 
 use serde::{Deserialize, Serialize};
 
-/// Mean and sample standard deviation of the finite values.
+/// Mean, sample standard deviation and a 95 % bootstrap interval of the mean of the finite
+/// values.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
     pub mean: f64,
@@ -14,7 +15,15 @@ pub struct Summary {
     pub std: f64,
     /// How many finite values were summarised.
     pub n: usize,
+    /// The 95 % percentile-bootstrap interval of the mean (`BOOTSTRAP_RESAMPLES` resamples);
+    /// NaN with no values, the value itself with one.
+    pub ci_low: f64,
+    pub ci_high: f64,
 }
+
+/// Resamples of the bootstrap interval: enough that its ends move by well under the std / 10
+/// between seeds of the resampling.
+pub const BOOTSTRAP_RESAMPLES: usize = 4000;
 
 /// Summarises `values`, skipping non-finite ones (a failed run's NaN must not poison a mean).
 /// With no finite values, mean and std are NaN and n is 0.
@@ -22,11 +31,42 @@ pub fn summarize(values: &[f64]) -> Summary {
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     let n = finite.len();
     if n == 0 {
-        return Summary { mean: f64::NAN, std: f64::NAN, n };
+        return Summary { mean: f64::NAN, std: f64::NAN, n, ci_low: f64::NAN, ci_high: f64::NAN };
     }
     let mean = finite.iter().sum::<f64>() / n as f64;
     let std = if n == 1 { 0.0 } else { (finite.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() };
-    Summary { mean, std, n }
+    let (ci_low, ci_high) = bootstrap_interval(&finite, 0.95);
+    Summary { mean, std, n, ci_low, ci_high }
+}
+
+/// The percentile-bootstrap interval of the mean of `values` (all finite) at `level`: the mean
+/// of `BOOTSTRAP_RESAMPLES` resamples with replacement, cut at the two tails. The resampling
+/// stream is fixed, so a report is reproducible; with fewer than two values the interval is
+/// the value itself.
+pub fn bootstrap_interval(values: &[f64], level: f64) -> (f64, f64) {
+    let n = values.len();
+    match n {
+        0 => return (f64::NAN, f64::NAN),
+        1 => return (values[0], values[0]),
+        _ => {}
+    }
+    // A fixed, dependency-free stream (SplitMix64): the interval must not change with the
+    // version of a random-number crate.
+    let mut state: u64 = 0x9e37_79b9_7f4a_7c15 ^ n as u64;
+    let mut next = move || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    let mut means: Vec<f64> = (0..BOOTSTRAP_RESAMPLES)
+        .map(|_| (0..n).map(|_| values[(next() % n as u64) as usize]).sum::<f64>() / n as f64)
+        .collect();
+    means.sort_by(f64::total_cmp);
+    let tail = (1.0 - level) / 2.0;
+    let at = |q: f64| means[((q * (BOOTSTRAP_RESAMPLES - 1) as f64).round() as usize).min(BOOTSTRAP_RESAMPLES - 1)];
+    (at(tail), at(1.0 - tail))
 }
 
 /// Result of the paired two-sided Wilcoxon signed-rank test.
@@ -198,7 +238,7 @@ mod tests {
         assert!((s.mean - 5.0).abs() < 1e-12);
         // Squared deviations sum to 32; 32 / 7.
         assert!((s.std - (32.0f64 / 7.0).sqrt()).abs() < 1e-12);
-        assert_eq!(summarize(&[3.5]), Summary { mean: 3.5, std: 0.0, n: 1 });
+        assert_eq!(summarize(&[3.5]), Summary { mean: 3.5, std: 0.0, n: 1, ci_low: 3.5, ci_high: 3.5 });
         let empty = summarize(&[f64::NAN]);
         assert_eq!(empty.n, 0);
         assert!(empty.mean.is_nan() && empty.std.is_nan());
@@ -321,5 +361,19 @@ mod tests {
     #[test]
     fn normal_p_at_the_mean_is_one() {
         assert_eq!(normal_p(60, 915.0, 0.0), 1.0);
+    }
+
+    #[test]
+    fn bootstrap_interval_brackets_the_mean_and_matches_the_normal_width() {
+        // 40 evenly spread values: std 11.69, so the normal interval is mean ± 1.96 * 11.69 / sqrt(40) = ± 3.62.
+        let values: Vec<f64> = (0..40).map(f64::from).collect();
+        let s = summarize(&values);
+        assert!(s.ci_low < s.mean && s.mean < s.ci_high);
+        let half = (s.ci_high - s.ci_low) / 2.0;
+        assert!((half - 3.62).abs() < 0.4, "half width {half}");
+        // Reproducible: the same values give the same interval.
+        assert_eq!(bootstrap_interval(&values, 0.95), bootstrap_interval(&values, 0.95));
+        // A constant sample has no spread to resample.
+        assert_eq!(bootstrap_interval(&[2.0; 5], 0.95), (2.0, 2.0));
     }
 }

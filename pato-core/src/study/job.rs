@@ -13,6 +13,7 @@ use crate::config::{ExperimentConfig, Method, OperatorConfig};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StudyKind {
+    OperatorCalibration,
     UserStudy,
     FleetScaling,
     Ablations,
@@ -21,10 +22,11 @@ pub enum StudyKind {
 }
 
 impl StudyKind {
-    pub const ALL: [StudyKind; 5] = [StudyKind::UserStudy, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc];
+    pub const ALL: [StudyKind; 6] = [StudyKind::OperatorCalibration, StudyKind::UserStudy, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc];
 
     pub fn as_str(self) -> &'static str {
         match self {
+            StudyKind::OperatorCalibration => "operator_calibration",
             StudyKind::UserStudy => "user_study",
             StudyKind::FleetScaling => "fleet_scaling",
             StudyKind::Ablations => "ablations",
@@ -70,6 +72,10 @@ pub struct SessionJob {
     pub scale: Option<Scale>,
     /// Keep the recorded dataset (a BC job trains on it).
     pub keep_dataset: bool,
+    /// The median teleoperation speed, in place of `[operator] teleop_speed` (the operator
+    /// calibration's grid); the operator's own speed is drawn around it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub teleop_speed: Option<f64>,
 }
 
 /// A behavioural-cloning policy trained on one session's demonstrations, then evaluated.
@@ -115,18 +121,38 @@ pub fn operator_seed(operator: usize) -> u64 {
     100 + operator as u64
 }
 
+/// How much simulated operators differ from one another, in log space around the `[operator]`
+/// medians.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OperatorSpread {
+    /// Reaction, switch and side-task times.
+    pub times: f64,
+    /// Teleoperation speed and noise.
+    pub skill: f64,
+}
+
+impl OperatorSpread {
+    pub fn of(config: &ExperimentConfig) -> Self {
+        Self { times: config.studies.operator_spread, skill: config.studies.skill_spread }
+    }
+}
+
 /// Operator `k` of a study: the `[operator]` medians with this person's own reaction, switch
-/// and side-task times (log-normal around them, `spread` in log space), then `scale`.
-pub fn operator_config(base: &OperatorConfig, operator: usize, spread: f64, scale: Option<&Scale>) -> OperatorConfig {
+/// and side-task times, teleoperation speed and noise (log-normal around them), then `scale`.
+/// A speed drawn above the scripted expert's is capped at it: the operator drives through it.
+pub fn operator_config(base: &OperatorConfig, operator: usize, spread: OperatorSpread, scale: Option<&Scale>) -> OperatorConfig {
     let mut rng = StdRng::seed_from_u64(0x0be7_a70e ^ operator as u64);
-    let mut draw = || {
+    let mut draw = |spread: f64| {
         let z: f64 = StandardNormal.sample(&mut rng);
         (spread * z).exp()
     };
     let mut o = base.clone();
-    o.reaction_seconds *= draw();
-    o.switch_seconds *= draw();
-    o.side_task_seconds *= draw();
+    o.reaction_seconds *= draw(spread.times);
+    o.switch_seconds *= draw(spread.times);
+    o.side_task_seconds *= draw(spread.times);
+    // Drawn after the times, so that adding them left every operator's times as they were.
+    o.teleop_speed = (o.teleop_speed * draw(spread.skill) as f32).min(1.0);
+    o.teleop_noise *= draw(spread.skill) as f32;
     match scale {
         Some(s) => o.scaled(&s.constant, s.factor).expect("validated constant"),
         None => o,
@@ -164,12 +190,26 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
     let s = &config.studies;
     let mut jobs = vec![];
     let session = |study: StudyKind, id: String, job: SessionJob| Job { id: format!("{study}/{id}"), study, phase: 1, work: Work::Session(job) };
+    if let Some(c) = &s.operator_calibration {
+        // As the main study runs unassisted sessions: the user study's tasks (as many, drawn
+        // the same way), else one robot for the fleet-scaling study's minutes.
+        for &speed in &c.speeds {
+            for op in 0..c.operators {
+                let job = match (&s.user_study, &s.fleet_scaling) {
+                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed) },
+                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed) },
+                    (None, None) => continue,
+                };
+                jobs.push(session(StudyKind::OperatorCalibration, format!("speed{speed}-op{op:02}"), job));
+            }
+        }
+    }
     if let Some(u) = &s.user_study {
         let orders = orders(&u.methods);
         for op in 0..u.operators {
             let tasks = user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op);
             for (order, &method) in orders[op % orders.len()].iter().enumerate() {
-                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false };
+                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None };
                 jobs.push(session(StudyKind::UserStudy, format!("op{op:02}-{method}"), job));
             }
         }
@@ -179,7 +219,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for &r in robots {
             for &method in methods {
                 for op in 0..operators {
-                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false };
+                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None };
                     jobs.push(session(study, format!("{prefix}r{r}-{method}-op{op:02}"), job));
                 }
             }
@@ -202,7 +242,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
     if let Some(b) = &s.bc {
         for c in &b.sessions {
             let source = format!("session-{}-r{}-m{}", c.method, c.robots, c.minutes);
-            let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: 0, tasks: vec![], order: 0, scale: None, keep_dataset: true };
+            let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: 0, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None };
             jobs.push(session(StudyKind::Bc, source.clone(), job));
             for seed in 0..b.seeds as u64 {
                 let work = Work::Bc(BcJob { session: format!("bc/{source}"), method: c.method, robots: c.robots, minutes: c.minutes, seed });
@@ -279,11 +319,14 @@ intended_tasks = ["a", "b", "c", "d"]
     #[test]
     fn operators_differ_and_scales_apply() {
         let base = OperatorConfig::default();
-        let a = operator_config(&base, 0, 0.2, None);
-        let b = operator_config(&base, 1, 0.2, None);
+        let spread = OperatorSpread { times: 0.2, skill: 0.25 };
+        let a = operator_config(&base, 0, spread, None);
+        let b = operator_config(&base, 1, spread, None);
         assert_ne!(a.reaction_seconds, b.reaction_seconds);
-        assert_eq!(operator_config(&base, 3, 0.0, None), base);
-        let doubled = operator_config(&base, 0, 0.2, Some(&Scale { constant: "switch_seconds".into(), factor: 2.0 }));
+        assert_ne!(a.teleop_speed, b.teleop_speed, "each operator teleoperates at their own speed");
+        assert_ne!(a.teleop_noise, b.teleop_noise);
+        assert_eq!(operator_config(&base, 3, OperatorSpread { times: 0.0, skill: 0.0 }, None), base);
+        let doubled = operator_config(&base, 0, spread, Some(&Scale { constant: "switch_seconds".into(), factor: 2.0 }));
         assert!((doubled.switch_seconds - 2.0 * a.switch_seconds).abs() < 1e-12);
     }
 }

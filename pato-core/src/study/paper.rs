@@ -3,6 +3,7 @@
 //! Table "BC on single- vs multi-robot data").
 
 use crate::config::Method;
+use crate::report::Direction;
 
 /// A value as the paper reports it: mean and, where given, the std.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,4 +73,56 @@ pub fn bc(method: Method, robots: usize, minutes: f64) -> Option<(usize, PaperVa
         (Method::Pato, 4, 4) => Some((28, PaperValue::new(56.8, Some(13.0)))),
         _ => None,
     }
+}
+
+/// A comparison the paper states in words or shows only as a figure, with the direction it
+/// gives the first of the two measurements against the second.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Statement {
+    /// The paper's words, quoted.
+    pub quote: &'static str,
+    pub direction: Direction,
+}
+
+/// Fleet scaling (Figure "scaling experiment"): PATO with the largest fleet against PATO with one robot.
+pub const PATO_GROWS_WITH_THE_FLEET: Statement =
+    Statement { quote: "PATO enables effective parallel teleoperation, leading to higher demonstration throughput with larger robot fleets", direction: Direction::Greater };
+
+/// Fleet scaling: PATO with the largest fleet against unassisted teleoperation with as many robots.
+pub const PATO_BEATS_UNASSISTED_WITH_A_FLEET: Statement =
+    Statement { quote: "with the same amount of human time and effort, we can collect a larger number of demonstrations with multiple robots via our approach", direction: Direction::Greater };
+
+/// Ablations (Figure "ablation study"): PATO's demonstrations against each ablation's.
+pub const ABLATIONS_COLLECT_LESS: Statement = Statement { quote: "Both ablated methods show much smaller throughputs than PATO", direction: Direction::Greater };
+
+/// Kitchen: PATO's share of decision points at which it asked about the task, against ThriftyDAgger++'s.
+pub const THRIFTYDAGGER_RARELY_ASKS: Statement =
+    Statement { quote: "ThriftyDAgger's risk-based objective is not sensitive to such decision points and thus, it rarely asks for user feedback", direction: Direction::Greater };
+
+/// What the operator's teleoperation speed is calibrated against: the paper's unassisted
+/// baseline, the one row of each study that no assistive policy touches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UnassistedBaseline {
+    /// Kitchen user study: seconds per demonstration.
+    SecondsPerDemonstration(PaperValue),
+    /// One robot, the given minutes: demonstrations collected (the BC table's trajectories).
+    Demonstrations { minutes: f64, value: PaperValue },
+}
+
+impl UnassistedBaseline {
+    pub fn value(&self) -> PaperValue {
+        match *self {
+            Self::SecondsPerDemonstration(v) | Self::Demonstrations { value: v, .. } => v,
+        }
+    }
+}
+
+/// The unassisted seconds per demonstration of the user study.
+pub fn unassisted_seconds_per_demonstration() -> UnassistedBaseline {
+    UnassistedBaseline::SecondsPerDemonstration(time_per_demonstration(Method::Unassisted).expect("the paper reports unassisted teleoperation time"))
+}
+
+/// Unassisted demonstrations with one robot in `minutes`, where the paper reports them.
+pub fn unassisted_demonstrations(minutes: f64) -> Option<UnassistedBaseline> {
+    bc(Method::Unassisted, 1, minutes).map(|(n, _)| UnassistedBaseline::Demonstrations { minutes, value: PaperValue::new(n as f64, None) })
 }

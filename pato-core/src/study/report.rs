@@ -17,7 +17,7 @@ use super::sweep::{JobResult, StudyTiming, inputs_fingerprint, read_timing, resu
 use crate::Error;
 use crate::config::{ExperimentConfig, Method};
 use crate::fleet::Metrics;
-use crate::report::{BarChart, Summary, summarize, wilcoxon_signed_rank};
+use crate::report::{BarChart, Direction, Judgement, Summary, Verdict, judge, summarize, wilcoxon_signed_rank};
 use crate::train::{RunError, RunFolder, write_atomic};
 
 /// One row of a study table.
@@ -51,9 +51,54 @@ pub struct Table {
 pub struct Comparison {
     pub result: String,
     pub paper: String,
+    /// Ours: each side's mean with its 95 % bootstrap interval.
     pub ours: String,
-    /// Whether ours points the same way as the paper's.
-    pub same_direction: Option<bool>,
+    /// Whether ours points the paper's way, by the rule of `report::verdict`; None where the
+    /// paper makes no directional claim.
+    pub verdict: Option<Verdict>,
+    /// The paired test the verdict rests on.
+    pub judgement: Option<Judgement>,
+}
+
+impl Comparison {
+    fn verdict_text(&self) -> &'static str {
+        self.verdict.map_or("–", Verdict::text)
+    }
+
+    fn evidence(&self) -> String {
+        self.judgement.as_ref().map_or_else(String::new, Judgement::evidence)
+    }
+}
+
+/// Paired values of two cells, by operator (a pair needs both).
+fn pairs(a: &BTreeMap<usize, f64>, b: &BTreeMap<usize, f64>) -> Vec<(f64, f64)> {
+    a.iter().filter_map(|(k, x)| b.get(k).map(|y| (*x, *y))).collect()
+}
+
+/// "15.2 [12.1, 18.0]": the mean and its 95 % bootstrap interval.
+pub(super) fn with_interval(values: &BTreeMap<usize, f64>) -> String {
+    let s = summarize(&values.values().copied().collect::<Vec<_>>());
+    if s.n == 0 { "–".into() } else { format!("{} [{}, {}]", fmt_value(s.mean), fmt_value(s.ci_low), fmt_value(s.ci_high)) }
+}
+
+/// The paper's claim that `a` lies `expected` of `b`, judged on our paired values.
+fn claim(result: String, paper: String, a: (&str, &BTreeMap<usize, f64>), b: (&str, &BTreeMap<usize, f64>), expected: Direction) -> Comparison {
+    let j = judge(&pairs(a.1, b.1), expected);
+    Comparison { result, paper, ours: format!("{} {} vs {} {}", a.0, with_interval(a.1), b.0, with_interval(b.1)), verdict: Some(j.verdict), judgement: Some(j) }
+}
+
+/// A claim the paper makes with numbers: its direction is the order of the paper's means.
+fn numeric_claim(result: String, a: (&str, &BTreeMap<usize, f64>, Option<PaperValue>), b: (&str, &BTreeMap<usize, f64>, Option<PaperValue>)) -> Option<Comparison> {
+    let (pa, pb) = (a.2?, b.2?);
+    let expected = Direction::of(pa.mean, pb.mean)?;
+    let paper = format!("{} {} {} {} {}", a.0, pa.text(), expected.symbol(), b.0, pb.text());
+    Some(claim(result, paper, (a.0, a.1), (b.0, b.1), expected))
+}
+
+/// A claim the paper makes in words or by a figure.
+fn stated_claim(result: String, statement: paper::Statement, a: (&str, &BTreeMap<usize, f64>), b: (&str, &BTreeMap<usize, f64>)) -> Comparison {
+    let paper = format!("{} {} {}: \"{}\"", a.0, statement.direction.symbol(), b.0, statement.quote);
+    claim(result, paper, a, b, statement.direction)
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -143,11 +188,21 @@ fn row(group: &str, method: &str, ours: &BTreeMap<usize, f64>, paper: Option<Pap
     Row { group: group.into(), method: method.into(), ours: summarize(&list), paper: paper.map(|v| v.text()), paper_mean: paper.map(|v| v.mean), versus: name, p_value: p, pairs }
 }
 
+/// A row of one cell's values with no paired test.
+pub(super) fn cell_row(group: &str, method: &str, values: &BTreeMap<usize, f64>, paper: Option<PaperValue>) -> Row {
+    row(group, method, values, paper, None)
+}
+
 fn percent(v: f64) -> f64 {
     100.0 * v
 }
 
 type MetricFn = fn(&Metrics) -> f64;
+
+/// Share of a session's ended episodes with a wrong-branch execution, percent.
+fn wrong_branch_rate(m: &Metrics) -> f64 {
+    if m.episodes_ended == 0 { f64::NAN } else { 100.0 * m.wrong_subtask as f64 / m.episodes_ended as f64 }
+}
 /// A measure of a session, and where the paper has one, its value per method.
 type Measure = Box<dyn Fn(&Metrics) -> f64>;
 type PaperFn = fn(Method) -> Option<PaperValue>;
@@ -169,7 +224,7 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         ("correct elicitation at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.correct_elicitation)), Some(paper::correct_elicitation)),
         // Per episode, not per labelled decision point: a branch D_pre never offers the operator's
         // way (the kitchen's situation 3) is no decision point, yet the robot can take it wrongly.
-        ("episodes with a wrong-branch execution [%]".into(), Box::new(|m: &Metrics| if m.episodes_ended == 0 { f64::NAN } else { 100.0 * m.wrong_subtask as f64 / m.episodes_ended as f64 }), Some(paper::wrong_branch_rate)),
+        ("episodes with a wrong-branch execution [%]".into(), Box::new(wrong_branch_rate), Some(paper::wrong_branch_rate)),
         ("wrong-branch executions".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
         ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
     ];
@@ -198,38 +253,35 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         note: format!("mean ± std over {operators} simulated operators (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others); p: Wilcoxon signed-rank test against PATO, paired by operator", u.max_minutes),
         rows,
     };
-    let mean = |group: &str, m: Method| table.rows.iter().find(|r| r.group == group && r.method == m.as_str()).map(|r| r.ours.mean);
+    let env = &config.env.name;
+    let has = |m: Method| methods.contains(&m);
+    let by = |m: Method, f: &dyn Fn(&Metrics) -> f64| values(&get(m), f);
+    let side = |m: Method| by(m, &|x| x.side_tasks_per_demonstration);
+    let time = |m: Method| by(m, &|x| x.seconds_per_demonstration);
+    let (u, t, p) = (Method::Unassisted, Method::Thriftydagger, Method::Pato);
     let mut cmp = vec![];
-    let (s_u, s_t, s_p) = (mean("side tasks per demonstration", Method::Unassisted), mean("side tasks per demonstration", Method::Thriftydagger), mean("side tasks per demonstration", Method::Pato));
-    if let (Some(u), Some(t), Some(p)) = (s_u, s_t, s_p) {
-        cmp.push(Comparison {
-            result: format!("{}: side tasks per demonstration", config.env.name),
-            paper: "unassisted 0.25 < ThriftyDAgger++ 13.06 < PATO 15.88".into(),
-            ours: format!("unassisted {u:.2}, ThriftyDAgger++ {t:.2}, PATO {p:.2}"),
-            same_direction: Some(u < t && t < p),
-        });
+    for (assisted, side_of) in [(p, side(p)), (t, side(t))] {
+        if has(assisted) && has(u) {
+            cmp.extend(numeric_claim(format!("{env}: side tasks per demonstration"), (assisted.as_str(), &side_of, paper::side_tasks(assisted)), (u.as_str(), &side(u), paper::side_tasks(u))));
+        }
     }
-    let (t_u, t_t, t_p) = (mean("time per demonstration [s]", Method::Unassisted), mean("time per demonstration [s]", Method::Thriftydagger), mean("time per demonstration [s]", Method::Pato));
-    if let (Some(u), Some(t), Some(p)) = (t_u, t_t, t_p) {
-        cmp.push(Comparison {
-            result: format!("{}: time per demonstration", config.env.name),
-            paper: "PATO 85.0 s < ThriftyDAgger++ 105.9 s < unassisted 109.5 s".into(),
-            ours: format!("PATO {p:.1} s, ThriftyDAgger++ {t:.1} s, unassisted {u:.1} s"),
-            same_direction: Some(p < t && t < u),
-        });
+    for other in [u, t] {
+        if has(p) && has(other) {
+            cmp.extend(numeric_claim(format!("{env}: time per demonstration [s]"), (p.as_str(), &time(p), paper::time_per_demonstration(p)), (other.as_str(), &time(other), paper::time_per_demonstration(other))));
+        }
     }
-    if let Some(p) = mean("correct elicitation at decision points [%]", Method::Pato) {
-        cmp.push(Comparison { result: format!("{}: PATO asks at decision points", config.env.name), paper: "82 % correct elicitation".into(), ours: format!("{p:.0} %"), same_direction: Some(p >= 50.0) });
-    }
-    if let Some(t) = mean("episodes with a wrong-branch execution [%]", Method::Thriftydagger) {
-        let p = mean("episodes with a wrong-branch execution [%]", Method::Pato).unwrap_or(f64::NAN);
-        cmp.push(Comparison {
-            result: format!("{}: ThriftyDAgger++ executes the wrong branch", config.env.name),
-            paper: "48 % of the cases (PATO: rarely)".into(),
-            ours: format!("ThriftyDAgger++ {t:.0} %, PATO {p:.0} %"),
-            // "Rarely": at most half as often as ThriftyDAgger++.
-            same_direction: Some(p <= 0.5 * t),
-        });
+    if has(p) && has(t) {
+        let elicit = |m: Method| by(m, &|x| percent(x.correct_elicitation));
+        cmp.push(stated_claim(format!("{env}: asks about the task at decision points [%] (paper: PATO {})", paper::correct_elicitation(p).map_or_else(String::new, |v| format!("{} %", v.text()))), paper::THRIFTYDAGGER_RARELY_ASKS, (p.as_str(), &elicit(p)), (t.as_str(), &elicit(t))));
+        let wrong = |m: Method| by(m, &wrong_branch_rate);
+        let paper_wrong = paper::wrong_branch_rate(t).map_or_else(String::new, |v| format!("{} %", v.text()));
+        cmp.push(claim(
+            format!("{env}: episodes with a wrong-branch execution [%]"),
+            format!("{} > {}: ThriftyDAgger++ erroneous in {paper_wrong} of the cases; PATO asks instead", t.as_str(), p.as_str()),
+            (t.as_str(), &wrong(t)),
+            (p.as_str(), &wrong(p)),
+            Direction::Greater,
+        ));
     }
     Some((table, cmp))
 }
@@ -252,6 +304,26 @@ fn robots_label(r: usize) -> String {
     if r == 1 { "1 robot".into() } else { format!("{r} robots") }
 }
 
+/// The paper's fleet-scaling claims on one variant's cells: PATO with the largest fleet against
+/// PATO with the smallest, and against unassisted teleoperation with the largest.
+fn fleet_claims(config: &ExperimentConfig, cells: &Cells<'_>, variant: &str) -> Vec<Comparison> {
+    let Some(f) = config.studies.fleet_scaling.as_ref() else { return vec![] };
+    let (Some(&small), Some(&large)) = (f.robots.iter().min(), f.robots.iter().max()) else { return vec![] };
+    let get = |m: Method, r: usize| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| values(c, &|x: &Metrics| x.demonstrations as f64)).unwrap_or_default();
+    let (p, u) = (Method::Pato, Method::Unassisted);
+    let env = &config.env.name;
+    let mut out = vec![];
+    if f.methods.contains(&p) && small != large {
+        let (a, b) = (format!("{p}, {}", robots_label(large)), format!("{p}, {}", robots_label(small)));
+        out.push(stated_claim(format!("{env}: demonstrations in {} min, PATO by fleet size", f.minutes), paper::PATO_GROWS_WITH_THE_FLEET, (&a, &get(p, large)), (&b, &get(p, small))));
+    }
+    if f.methods.contains(&p) && f.methods.contains(&u) && large > 1 {
+        let (a, b) = (format!("{p}, {}", robots_label(large)), format!("{u}, {}", robots_label(large)));
+        out.push(stated_claim(format!("{env}: demonstrations in {} min with {}", f.minutes, robots_label(large)), paper::PATO_BEATS_UNASSISTED_WITH_A_FLEET, (&a, &get(p, large)), (&b, &get(u, large))));
+    }
+    out
+}
+
 fn fleet_scaling(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
     let f = config.studies.fleet_scaling.as_ref()?;
     let cells = cells(results, StudyKind::FleetScaling);
@@ -264,21 +336,7 @@ fn fleet_scaling(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(T
         note: format!("mean ± std over {operators} simulated operators; p: Wilcoxon signed-rank test against PATO, paired by operator. The paper gives this result as a figure: PATO grows with the fleet, unassisted cannot use more than one robot"),
         rows,
     };
-    let series = |m: Method| -> Vec<f64> { f.robots.iter().map(|&r| table.rows.iter().find(|x| x.group == robots_label(r) && x.method == m.as_str()).map_or(f64::NAN, |x| x.ours.mean)).collect() };
-    let mut cmp = vec![];
-    if f.methods.contains(&Method::Pato) && f.methods.contains(&Method::Unassisted) && f.robots.len() >= 2 {
-        let (p, u) = (series(Method::Pato), series(Method::Unassisted));
-        let fmt = |v: &[f64]| v.iter().map(|x| format!("{x:.1}")).collect::<Vec<_>>().join(" / ");
-        let sizes = f.robots.iter().map(|r| r.to_string()).collect::<Vec<_>>().join("/");
-        let grows = p.last() > p.first();
-        let beats_at_max = p.last().zip(u.last()).is_some_and(|(a, b)| a > b);
-        cmp.push(Comparison {
-            result: format!("{}: demonstrations in {} min with {sizes} robots", config.env.name, f.minutes),
-            paper: "PATO grows with the fleet and collects more than unassisted with 4 robots; unassisted stays flat".into(),
-            ours: format!("PATO {}; unassisted {}", fmt(&p), fmt(&u)),
-            same_direction: Some(grows && beats_at_max),
-        });
-    }
+    let cmp = fleet_claims(config, &cells, "base");
     Some((table, cmp))
 }
 
@@ -297,27 +355,16 @@ fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
         note: format!("mean ± std over {operators} simulated operators; p: Wilcoxon signed-rank test against PATO, paired by operator"),
         rows,
     };
-    let get = |g: &str, m: Method| table.rows.iter().find(|r| r.group == g && r.method == m.as_str()).map(|r| r.ours.mean);
+    let get = |m: Method, f: MetricFn| cells.get(&(m.to_string(), a.robots, "base".to_string())).map(|c| values(c, &f)).unwrap_or_default();
+    let env = &config.env.name;
+    let p = Method::Pato;
     let mut cmp = vec![];
-    let demos: Vec<(Method, f64)> = a.methods.iter().filter_map(|&m| get("demonstrations", m).map(|v| (m, v))).collect();
-    if let Some(&(_, p)) = demos.iter().find(|(m, _)| *m == Method::Pato) {
-        let others = demos.iter().filter(|(m, _)| *m != Method::Pato).map(|(m, v)| format!("{m} {v:.1}")).collect::<Vec<_>>().join(", ");
-        cmp.push(Comparison {
-            result: format!("{} ablations: demonstrations in {} min, {} robots", config.env.name, a.minutes, a.robots),
-            paper: "PATO collects the most".into(),
-            ours: format!("pato {p:.1}; {others}"),
-            same_direction: Some(demos.iter().all(|(m, v)| *m == Method::Pato || *v < p)),
-        });
-    }
-    let steps: Vec<(Method, f64)> = a.methods.iter().filter_map(|&m| get("steps to completion", m).map(|v| (m, v))).collect();
-    if let Some(&(_, p)) = steps.iter().find(|(m, _)| *m == Method::Pato) {
-        let others = steps.iter().filter(|(m, _)| *m != Method::Pato).map(|(m, v)| format!("{m} {v:.0}")).collect::<Vec<_>>().join(", ");
-        cmp.push(Comparison {
-            result: format!("{} ablations: steps to completion", config.env.name),
-            paper: "PATO 322 < w/o uncertainty 375 < w/o hierarchy 398".into(),
-            ours: format!("pato {p:.0}; {others}"),
-            same_direction: Some(steps.iter().all(|(m, v)| *m == Method::Pato || *v > p)),
-        });
+    if a.methods.contains(&p) {
+        for &m in a.methods.iter().filter(|&&m| m != p) {
+            cmp.push(stated_claim(format!("{env} ablations: demonstrations in {} min, {} robots", a.minutes, a.robots), paper::ABLATIONS_COLLECT_LESS, (p.as_str(), &get(p, |x| x.demonstrations as f64)), (m.as_str(), &get(m, |x| x.demonstrations as f64))));
+            let steps = |m: Method| get(m, |x| x.steps_to_completion);
+            cmp.extend(numeric_claim(format!("{env} ablations: steps to completion"), (p.as_str(), &steps(p), paper::steps_to_completion(p)), (m.as_str(), &steps(m), paper::steps_to_completion(m))));
+        }
     }
     Some((table, cmp))
 }
@@ -327,34 +374,15 @@ fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tab
     let f = config.studies.fleet_scaling.as_ref()?;
     let base = cells(results, StudyKind::FleetScaling);
     let scaled = cells(results, StudyKind::Sensitivity);
-    let mut variants = vec!["base".to_string()];
+    let mut variants = vec![];
     for c in &v.constants {
         for x in &v.factors {
             variants.push(super::job::Scale { constant: c.clone(), factor: *x }.label());
         }
     }
-    let mut rows = vec![];
-    let mut held = (0, 0);
-    let mut flips = vec![];
-    let leader = |cells: &Cells<'_>, variant: &str, r: usize| -> Option<(String, f64)> {
-        let means: Vec<(String, f64)> = f.methods.iter().filter_map(|m| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| (m.to_string(), summarize(&c.iter().map(|(_, x)| x.demonstrations as f64).collect::<Vec<_>>()).mean))).collect();
-        means.into_iter().max_by(|a, b| a.1.total_cmp(&b.1))
-    };
+    let mut rows = fleet_rows(&base, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("base, {}", robots_label(r)), &|_| None);
     for variant in &variants {
-        let cells = if variant == "base" { &base } else { &scaled };
-        rows.extend(fleet_rows(cells, variant, &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
-        if variant != "base" {
-            for &r in &f.robots {
-                if let (Some((a, _)), Some((b, _))) = (leader(&base, "base", r), leader(cells, variant, r)) {
-                    held.1 += 1;
-                    if a == b {
-                        held.0 += 1;
-                    } else {
-                        flips.push(format!("{variant} with {}: {b} leads (base: {a})", robots_label(r)));
-                    }
-                }
-            }
-        }
+        rows.extend(fleet_rows(&scaled, variant, &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
     }
     let operators = scaled.values().map(Vec::len).max().unwrap_or(0);
     let table = Table {
@@ -364,30 +392,49 @@ fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tab
         note: format!("demonstrations in {} minutes; mean ± std over {operators} simulated operators per variant; p: Wilcoxon signed-rank test against PATO, paired by operator", f.minutes),
         rows,
     };
-    let ours = if flips.is_empty() { format!("the leading method is the same in all {} scaled cells", held.1) } else { format!("the leading method is the same in {} of {} scaled cells; it changes in: {}", held.0, held.1, flips.join("; ")) };
-    let cmp = vec![Comparison { result: format!("{}: does the ordering of methods survive scaling the operator's {}?", config.env.name, v.constants.join(" and ").replace("_seconds", " time")), paper: "(not studied in the paper)".into(), ours, same_direction: None }];
+    // Which verdicts hinge on which constant: each fleet-scaling claim judged again on every
+    // scaled variant.
+    let reference = fleet_claims(config, &base, "base");
+    let mut cmp = vec![];
+    for (k, claim) in reference.iter().enumerate() {
+        let mut changed = vec![];
+        let mut judged = 0;
+        for variant in &variants {
+            let Some(again) = fleet_claims(config, &scaled, variant).into_iter().nth(k) else { continue };
+            judged += 1;
+            if again.verdict != claim.verdict {
+                changed.push(format!("{variant}: {}", again.verdict_text()));
+            }
+        }
+        let ours = if changed.is_empty() {
+            format!("the verdict ({}) is the same with all {judged} scaled constants", claim.verdict_text())
+        } else {
+            format!("the verdict ({}) holds in {} of {judged} scaled variants; it changes with {}", claim.verdict_text(), judged - changed.len(), changed.join(", "))
+        };
+        cmp.push(Comparison { result: format!("{} — when one operator constant is halved or doubled", claim.result), paper: "(not studied in the paper)".into(), ours, verdict: None, judgement: None });
+    }
     Some((table, cmp))
 }
 
 fn bc(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
     let b = config.studies.bc.as_ref()?;
     let mut rows = vec![];
-    let mut cmp_parts = vec![];
+    let mut success: BTreeMap<String, BTreeMap<usize, f64>> = BTreeMap::new();
     for s in &b.sessions {
         let label = format!("{}, {}, {} min", s.method, robots_label(s.robots), s.minutes);
-        let outcomes: Vec<&super::bc::BcOutcome> = results
+        let outcomes: Vec<(u64, &super::bc::BcOutcome)> = results
             .iter()
-            .filter(|r| matches!(&r.job.work, Work::Bc(j) if j.method == s.method && j.robots == s.robots && j.minutes == s.minutes))
-            .filter_map(|r| r.bc.as_ref())
+            .filter_map(|r| match &r.job.work {
+                Work::Bc(j) if j.method == s.method && j.robots == s.robots && j.minutes == s.minutes => r.bc.as_ref().map(|o| (j.seed, o)),
+                _ => None,
+            })
             .collect();
         let paper = paper::bc(s.method, s.robots, s.minutes);
-        let success: BTreeMap<usize, f64> = outcomes.iter().enumerate().map(|(i, o)| (i, 100.0 * o.success_rate)).collect();
-        let demos: BTreeMap<usize, f64> = outcomes.iter().take(1).map(|o| (0, o.demonstrations as f64)).collect();
-        rows.push(row(&label, "success rate [%]", &success, paper.map(|p| p.1), None));
+        let by_seed: BTreeMap<usize, f64> = outcomes.iter().map(|(seed, o)| (*seed as usize, 100.0 * o.success_rate)).collect();
+        let demos: BTreeMap<usize, f64> = outcomes.iter().take(1).map(|(_, o)| (0, o.demonstrations as f64)).collect();
+        rows.push(row(&label, "success rate [%]", &by_seed, paper.map(|p| p.1), None));
         rows.push(row(&label, "trajectories collected", &demos, paper.map(|p| PaperValue { mean: p.0 as f64, std: None }), None));
-        if let Some((_, p)) = paper {
-            cmp_parts.push((label, summarize(&success.values().copied().collect::<Vec<_>>()).mean, p.mean, demos.get(&0).copied().unwrap_or(f64::NAN)));
-        }
+        success.insert(label, by_seed);
     }
     let table = Table {
         name: "bc".into(),
@@ -397,12 +444,17 @@ fn bc(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<C
         rows,
     };
     let mut cmp = vec![];
-    if cmp_parts.len() == 3 {
-        let ours = cmp_parts.iter().map(|(l, s, _, d)| format!("{l}: {s:.1} % ({d:.0} demos)")).collect::<Vec<_>>().join("; ");
-        let paper = cmp_parts.iter().map(|(l, _, p, _)| format!("{l}: {p} %")).collect::<Vec<_>>().join("; ");
-        // The paper's point: 4 robots in 4 minutes beat 1 robot in 4 minutes and come close to 1 robot in 10.
-        let same = cmp_parts[2].1 > cmp_parts[0].1;
-        cmp.push(Comparison { result: format!("{}: BC success on collected data", config.env.name), paper, ours, same_direction: Some(same) });
+    // The paper's point: 4 robots with PATO in 4 minutes train a better policy than 1 robot in
+    // the same time. Paired by training seed (one session per row).
+    let small = b.sessions.iter().find(|s| s.method == Method::Unassisted && s.robots == 1 && s.minutes.round() as i64 == 4);
+    let fleet = b.sessions.iter().find(|s| s.method == Method::Pato && s.robots > 1);
+    if let (Some(small), Some(fleet)) = (small, fleet) {
+        let label = |s: &crate::config::BcSession| format!("{}, {}, {} min", s.method, robots_label(s.robots), s.minutes);
+        let (la, lb) = (label(fleet), label(small));
+        let (pa, pb) = (paper::bc(fleet.method, fleet.robots, fleet.minutes).map(|p| p.1), paper::bc(small.method, small.robots, small.minutes).map(|p| p.1));
+        let empty = BTreeMap::new();
+        let of = |l: &str| success.get(l).unwrap_or(&empty);
+        cmp.extend(numeric_claim(format!("{}: BC success on collected data [%]", config.env.name), (&la, of(&la), pa), (&lb, of(&lb), pb)));
     }
     Some((table, cmp))
 }
@@ -425,14 +477,15 @@ fn fmt_p(p: f64) -> String {
 
 impl Table {
     pub fn markdown(&self) -> String {
-        let mut s = format!("### {}\n\n{}.\n\n| {} | method | ours (mean ± std) | n | paper | paired test |\n| --- | --- | --- | --- | --- | --- |\n", self.title, self.note, self.group_header);
+        let mut s = format!("### {}\n\n{}.\n\n| {} | method | ours (mean ± std) | 95 % interval | n | paper | paired test |\n| --- | --- | --- | --- | --- | --- | --- |\n", self.title, self.note, self.group_header);
         for r in &self.rows {
             let ours = if r.ours.n == 0 { "–".to_string() } else { format!("{} ± {}", fmt_value(r.ours.mean), fmt_value(r.ours.std)) };
+            let interval = if r.ours.n == 0 { "–".to_string() } else { format!("[{}, {}]", fmt_value(r.ours.ci_low), fmt_value(r.ours.ci_high)) };
             let test = match (&r.versus, r.p_value, r.pairs) {
                 (Some(v), Some(p), Some(n)) => format!("vs {v}: {} (n = {n})", fmt_p(p)),
                 _ => String::new(),
             };
-            s.push_str(&format!("| {} | {} | {} | {} | {} | {} |\n", r.group, r.method, ours, r.ours.n, r.paper.as_deref().unwrap_or(""), test));
+            s.push_str(&format!("| {} | {} | {} | {} | {} | {} | {} |\n", r.group, r.method, ours, interval, r.ours.n, r.paper.as_deref().unwrap_or(""), test));
         }
         s
     }
@@ -448,6 +501,8 @@ impl Table {
                 Column::new("method".into(), text(&|r| Some(r.method.clone()))),
                 Column::new("mean".into(), num(&|r| Some(r.ours.mean).filter(|v| v.is_finite()))),
                 Column::new("std".into(), num(&|r| Some(r.ours.std).filter(|v| v.is_finite()))),
+                Column::new("ci95_low".into(), num(&|r| Some(r.ours.ci_low).filter(|v| v.is_finite()))),
+                Column::new("ci95_high".into(), num(&|r| Some(r.ours.ci_high).filter(|v| v.is_finite()))),
                 Column::new("n".into(), self.rows.iter().map(|r| r.ours.n as u32).collect::<Vec<_>>()),
                 Column::new("paper".into(), text(&|r| r.paper.clone())),
                 Column::new("paper_mean".into(), num(&|r| r.paper_mean)),
@@ -569,8 +624,10 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
 }
 
 /// Merges the results found under `dirs` (default: the config's results folder) into the
-/// config's reports folder.
-pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<ReportOutput, Error> {
+/// config's reports folder. Reports are committed beside the code that made them, so unless
+/// `allow_dirty`, results of uncommitted code (or a report written by it) are refused before
+/// anything is written.
+pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bool) -> Result<ReportOutput, Error> {
     let fp = inputs_fingerprint(config);
     let root = results_root(config);
     if let Some(missing) = dirs.iter().find(|d| !d.is_dir()) {
@@ -591,10 +648,18 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<Repor
         }
     }
     let dir = config.reports_dir();
+    let mut versions: Vec<String> = used.iter().map(|r| r.code_version.clone()).chain(std::iter::once(super::sweep::code_version(config))).collect();
+    versions.sort();
+    versions.dedup();
+    let dirty: Vec<&String> = versions.iter().filter(|v| super::sweep::is_dirty(v)).collect();
+    if !allow_dirty && !dirty.is_empty() {
+        return Err(Error::DirtyCode { report: dir, versions: dirty.iter().map(|v| v.as_str()).collect::<Vec<_>>().join(", ") });
+    }
     std::fs::create_dir_all(&dir).map_err(|e| RunError::Io { path: dir.clone(), message: e.to_string() })?;
     let mut tables = vec![];
     let mut comparisons = vec![];
-    for (table, cmp) in [user_study(config, &used), fleet_scaling(config, &used), ablations(config, &used), sensitivity(config, &used), bc(config, &used)].into_iter().flatten() {
+    let studies = [super::operator_calibration::table(config, &used), user_study(config, &used), fleet_scaling(config, &used), ablations(config, &used), sensitivity(config, &used), bc(config, &used)];
+    for (table, cmp) in studies.into_iter().flatten() {
         tables.push(table);
         comparisons.extend(cmp);
     }
@@ -603,9 +668,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<Repor
         files.extend(t.write(&dir)?);
         files.extend(plots(config, t, &dir)?);
     }
-    let mut versions: Vec<String> = used.iter().map(|r| r.code_version.clone()).collect();
-    versions.sort();
-    versions.dedup();
+    files.extend(super::operator_calibration::plot(config, &used, &dir)?);
     // The config's own results folder first: its timing wins.
     let mut timing = BTreeMap::new();
     for d in std::iter::once(&root).chain(&dirs) {
@@ -633,6 +696,18 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf]) -> Result<Repor
     Ok(ReportOutput { dir, files, summary })
 }
 
+/// How "same direction" is decided, as every report states it.
+pub const VERDICT_RULE: &str = "Same direction: the paired two-sided Wilcoxon signed-rank test (paired by operator) on the two measurements the paper compares; p < 0.05 with the mean difference the paper's way is \"yes\", p < 0.05 the other way is \"no\", p >= 0.05 is \"not resolved\". Ours: mean [95 % bootstrap interval].";
+
+/// The comparisons as a Markdown table.
+fn comparison_table(comparisons: &[Comparison]) -> String {
+    let mut s = "| result | paper | ours | paired test | same direction |\n| --- | --- | --- | --- | --- |\n".to_string();
+    for c in comparisons {
+        s.push_str(&format!("| {} | {} | {} | {} | {} |\n", c.result, c.paper, c.ours, c.evidence(), c.verdict_text()));
+    }
+    s
+}
+
 /// The command that makes a config's reports, as the README shows it.
 fn command(config: &ExperimentConfig) -> String {
     let name = config.source.file_name().map_or_else(|| config.source.display().to_string(), |n| format!("experiments/{}", n.to_string_lossy()));
@@ -656,14 +731,7 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         summary.code_versions.join(", "),
         timing_line(summary)
     );
-    s.push_str("## Compared with the paper\n\n| result | paper | ours | same direction |\n| --- | --- | --- | --- |\n");
-    for c in &summary.comparisons {
-        s.push_str(&format!("| {} | {} | {} | {} |\n", c.result, c.paper, c.ours, match c.same_direction {
-            Some(true) => "yes",
-            Some(false) => "no",
-            None => "–",
-        }));
-    }
+    s.push_str(&format!("## Compared with the paper\n\n{}\n\n{}", VERDICT_RULE, comparison_table(&summary.comparisons)));
     // Written by `pato-train evaluate`; read as found, so that an older file says what it says.
     let run = RunFolder::new(config.run_dir());
     if let Some(e) = crate::evaluate::Evaluation::read(&run) {
@@ -722,14 +790,7 @@ pub fn update_index(config: &ExperimentConfig, summary: &ReportSummary) -> Resul
     let dir = config.reports_dir();
     let index = dir.parent().map_or_else(|| PathBuf::from("README.md"), |p| p.join("README.md"));
     let (begin, end) = (format!("<!-- {}: begin (written by pato-train report) -->", config.name), format!("<!-- {}: end -->", config.name));
-    let mut block = format!("{begin}\n### {}\n\nCommand: `{}`. Study wall times: {}.\n\n| result | paper | ours | same direction |\n| --- | --- | --- | --- |\n", config.name, command(config), timing_line(summary));
-    for c in &summary.comparisons {
-        block.push_str(&format!("| {} | {} | {} | {} |\n", c.result, c.paper, c.ours, match c.same_direction {
-            Some(true) => "yes",
-            Some(false) => "no",
-            None => "–",
-        }));
-    }
+    let mut block = format!("{begin}\n### {}\n\nCommand: `{}`. Study wall times: {}.\n\n{}", config.name, command(config), timing_line(summary), comparison_table(&summary.comparisons));
     block.push_str(&format!("\nAll tables and plots: [{0}/README.md]({0}/README.md).\n{end}", config.name));
     let old = std::fs::read_to_string(&index).unwrap_or_else(|_| "# Reports\n\n".into());
     let new = match (old.find(&begin), old.find(&end)) {

@@ -12,7 +12,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::bc::{BcOutcome, train_and_evaluate};
-use super::job::{Job, StudyKind, Work, operator_config, operator_seed, plan};
+use super::job::{Job, OperatorSpread, StudyKind, Work, operator_config, operator_seed, plan};
 use crate::config::ExperimentConfig;
 use crate::fleet::{CollectOptions, Metrics, collect_with};
 use crate::train::{RunError, RunFolder, write_atomic};
@@ -69,22 +69,30 @@ pub fn inputs_fingerprint(config: &ExperimentConfig) -> String {
     let manifest = read(run.manifest_path());
     let thresholds = read(crate::assist::Thresholds::path(&run));
     let bc = config.studies.bc.as_ref().map(|b| (b.steps, b.rollouts));
-    crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, config.studies.operator_spread, bc]))
+    crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, config.studies.operator_spread, config.studies.skill_spread, bc]))
 }
 
-/// The code that ran: `git describe` of the config's checkout, else the crate version.
+/// The code that ran: `git describe` of the config's checkout with `-dirty` when a tracked file
+/// outside `reports/` differs from the commit, else the crate version. The reports are what
+/// the run writes, not code: calibration plots written into the tracked `reports/` folder
+/// before the studies run must not mark the studies' code as uncommitted.
 pub fn code_version(config: &ExperimentConfig) -> String {
     let dir = if config.base_dir.as_os_str().is_empty() { Path::new(".") } else { config.base_dir.as_path() };
-    std::process::Command::new("git")
-        .args(["describe", "--always", "--dirty", "--tags"])
-        .current_dir(dir)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| String::from_utf8(o.stdout).ok())
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .unwrap_or_else(|| format!("pato-core {}", env!("CARGO_PKG_VERSION")))
+    let git = |args: &[&str]| {
+        std::process::Command::new("git").args(args).current_dir(dir).output().ok().filter(|o| o.status.success()).and_then(|o| String::from_utf8(o.stdout).ok())
+    };
+    let Some(described) = git(&["describe", "--always", "--tags"]).map(|s| s.trim().to_string()).filter(|s| !s.is_empty()) else {
+        return format!("pato-core {}", env!("CARGO_PKG_VERSION"));
+    };
+    // Porcelain paths are relative to the repository's root, whatever the working folder.
+    let changed = git(&["status", "--porcelain", "--untracked-files=no"]).unwrap_or_default();
+    let dirty = changed.lines().filter_map(|l| l.get(3..)).any(|path| !path.starts_with("reports/"));
+    if dirty { format!("{described}-dirty") } else { described }
+}
+
+/// Whether a code version names uncommitted code.
+pub fn is_dirty(version: &str) -> bool {
+    version.ends_with("-dirty")
 }
 
 /// The results folder, absolute, so job configs can point into it.
@@ -112,7 +120,11 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 f.stop_after_demonstrations = Some(s.tasks.len());
                 f.retry_failed = true;
             }
-            c.operator = operator_config(&config.operator, s.operator, config.studies.operator_spread, s.scale.as_ref());
+            let mut median = config.operator.clone();
+            if let Some(speed) = s.teleop_speed {
+                median.teleop_speed = speed as f32;
+            }
+            c.operator = operator_config(&median, s.operator, OperatorSpread::of(config), s.scale.as_ref());
             let report = collect_with(&c, device, CollectOptions { progress: false, dataset: s.keep_dataset })?;
             result.intended_tasks = c.intended_tasks();
             result.session_dir = report.dir.strip_prefix(results).ok().map(|p| p.to_string_lossy().into_owned());

@@ -13,7 +13,7 @@ use burn::prelude::*;
 use pato_core::AssistivePolicy;
 use pato_core::config::ExperimentConfig;
 use pato_core::data::{Dataset, generate_dataset};
-use pato_sim_bridge::{Env, Worker, WorkerOptions};
+use pato_sim_bridge::{Worker, WorkerOptions};
 
 /// Budgets for the test suite: enough to learn blocks, small enough for CI.
 const TEST_MODEL: &str = r#"

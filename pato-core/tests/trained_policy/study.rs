@@ -60,7 +60,7 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     let first = study::run_sweep(&config, &device, None).unwrap();
     assert!(first.failures.is_empty(), "{:?}", first.failures);
     assert_eq!(first.studies.values().map(|t| t.ran).sum::<usize>(), plan.len());
-    let report = study::write_report(&config, &[]).unwrap();
+    let report = study::write_report(&config, &[], true).unwrap();
     assert_eq!(report.summary.jobs.found, plan.len());
     let dir = config.reports_dir();
     for name in ["user_study", "fleet_scaling", "ablations", "sensitivity", "bc"] {
@@ -118,7 +118,7 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     let second = study::run_sweep(&config, &device, None).unwrap();
     assert_eq!(second.studies.values().map(|t| t.ran).sum::<usize>(), 3, "only the missing jobs ran: {:?}", second.studies);
     assert_eq!(second.studies[&StudyKind::FleetScaling].reused, 7);
-    study::write_report(&config, &[]).unwrap();
+    study::write_report(&config, &[], true).unwrap();
     let after: Vec<Vec<u8>> = ["user_study.csv", "fleet_scaling.csv", "bc.csv"].iter().map(|f| std::fs::read(dir.join(f)).unwrap()).collect();
     assert_eq!(before, after, "the same merged tables after resuming");
 }
