@@ -580,20 +580,29 @@ pub struct BcSession {
     /// The method that collects the data.
     pub method: Method,
     pub robots: usize,
+    /// The session's length; with `count_matched`, the longest it may run.
     pub minutes: f64,
+    /// Collect until this operator has as many demonstrations as in session `count_matched`
+    /// (an index into `sessions`): the paper's "same number of trajectories" row.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub count_matched: Option<usize>,
 }
 
 /// Behavioural cloning on collected data: a Gaussian MLP policy (the flat policy's network,
-/// one member) trained on a session's demonstrations only, then rolled out alone.
+/// one member) trained on a session's demonstrations only, then rolled out alone; one session
+/// per operator and row, `seeds` policies per session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BcConfig {
-    /// The paper's: unassisted with one robot for 4 and about 10 minutes, PATO with 4 robots
-    /// for 4 minutes.
+    /// The paper's: unassisted with one robot for 4 minutes; unassisted with one robot until
+    /// it has as many demonstrations as PATO with 4 robots; PATO with 4 robots for 4 minutes.
     pub sessions: Vec<BcSession>,
+    /// Operators, each collecting every session; default: the fleet-scaling study's.
+    pub operators: Option<usize>,
     /// Training seeds per session.
     pub seeds: usize,
-    pub steps: usize,
+    /// Passes over the session's frames (at `train.batch_size`): the budget scales with the data.
+    pub epochs: usize,
     /// Evaluation rollouts per trained policy.
     pub rollouts: usize,
 }
@@ -602,12 +611,13 @@ impl Default for BcConfig {
     fn default() -> Self {
         Self {
             sessions: vec![
-                BcSession { method: Method::Unassisted, robots: 1, minutes: 4.0 },
-                BcSession { method: Method::Unassisted, robots: 1, minutes: 10.0 },
-                BcSession { method: Method::Pato, robots: 4, minutes: 4.0 },
+                BcSession { method: Method::Unassisted, robots: 1, minutes: 4.0, count_matched: None },
+                BcSession { method: Method::Unassisted, robots: 1, minutes: 20.0, count_matched: Some(2) },
+                BcSession { method: Method::Pato, robots: 4, minutes: 4.0, count_matched: None },
             ],
+            operators: None,
             seeds: 3,
-            steps: 3000,
+            epochs: 12,
             rollouts: 100,
         }
     }
@@ -866,14 +876,26 @@ impl ExperimentConfig {
         }
         if let Some(b) = &s.bc {
             some("studies.bc.seeds", b.seeds)?;
-            some("studies.bc.steps", b.steps)?;
+            some("studies.bc.epochs", b.epochs)?;
             some("studies.bc.rollouts", b.rollouts)?;
+            if b.operators == Some(0) {
+                return Err(self.invalid("studies.bc.operators", "must be at least 1"));
+            }
+            if b.operators.is_none() && s.fleet_scaling.is_none() {
+                return Err(self.invalid("studies.bc.operators", "must be set when there is no [studies.fleet_scaling] to take it from"));
+            }
             if b.sessions.is_empty() {
                 return Err(self.invalid("studies.bc.sessions", "must list at least one session"));
             }
             for (i, session) in b.sessions.iter().enumerate() {
                 some(&format!("studies.bc.sessions[{i}].robots"), session.robots)?;
                 positive(&format!("studies.bc.sessions[{i}].minutes"), session.minutes)?;
+                if let Some(k) = session.count_matched {
+                    let target = b.sessions.get(k).filter(|t| k != i && t.count_matched.is_none());
+                    if target.is_none() {
+                        return Err(self.invalid(&format!("studies.bc.sessions[{i}].count_matched"), format!("is {k}; it must name another session of the list (0-based) that is not count-matched itself")));
+                    }
+                }
             }
         }
         if !(s.skill_spread.is_finite() && s.skill_spread >= 0.0) {

@@ -27,23 +27,27 @@ pub struct BcOutcome {
     pub successes: usize,
     pub success_rate: f64,
     pub final_train_loss: f64,
+    /// Training steps: the config's epochs over the frames at the batch size.
+    #[serde(default)]
+    pub steps: usize,
     pub train_seconds: f64,
 }
 
-/// Trains a BC policy on the demonstrations in `dataset_dir` with `seed` into `out_dir`, then
-/// rolls it out `rollouts` times on the config's intended tasks.
-pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u64, steps: usize, rollouts: usize, out_dir: &Path, device: &Device) -> Result<BcOutcome, Error> {
+/// Trains a BC policy on the demonstrations in `dataset_dir` with `seed` for `epochs` passes
+/// over their frames into `out_dir`, then rolls it out `rollouts` times on the config's
+/// intended tasks.
+pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u64, epochs: usize, rollouts: usize, out_dir: &Path, device: &Device) -> Result<BcOutcome, Error> {
     let dataset = Dataset::open(dataset_dir)?;
     let spec = dataset.spec().clone();
     let demos: Vec<_> = dataset.load_episodes()?.into_iter().filter(|e| e.success).collect();
-    let frames = demos.iter().map(|e| e.frames.len()).sum();
+    let frames: usize = demos.iter().map(|e| e.frames.len()).sum();
     if demos.is_empty() {
         // Nothing to clone: a policy that never succeeds, stated as such.
-        return Ok(BcOutcome { demonstrations: 0, frames: 0, rollouts, successes: 0, success_rate: 0.0, final_train_loss: f64::NAN, train_seconds: 0.0 });
+        return Ok(BcOutcome { demonstrations: 0, frames: 0, rollouts, successes: 0, success_rate: 0.0, final_train_loss: f64::NAN, steps: 0, train_seconds: 0.0 });
     }
     let mut c = config.clone();
     c.model.ensemble_size = 1;
-    c.model.flat.steps = steps;
+    c.model.flat.steps = (epochs * frames).div_ceil(c.train.batch_size.max(1)).max(1);
     c.train.seed = seed;
     // Every demonstration trains: with a dozen episodes a held-out one is too costly.
     c.train.validation_fraction = 0.0;
@@ -75,6 +79,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
         successes,
         success_rate: successes as f64 / rollouts.max(1) as f64,
         final_train_loss: curve.final_train() as f64,
+        steps: c.model.flat.steps,
         train_seconds,
     })
 }

@@ -76,6 +76,10 @@ pub struct SessionJob {
     /// calibration's grid); the operator's own speed is drawn around it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub teleop_speed: Option<f64>,
+    /// Collect until as many demonstrations as this session job (of the same operator) has;
+    /// `minutes` caps it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub count_matched_to: Option<String>,
 }
 
 /// A behavioural-cloning policy trained on one session's demonstrations, then evaluated.
@@ -83,9 +87,9 @@ pub struct SessionJob {
 pub struct BcJob {
     /// The id of the session job whose dataset it trains on.
     pub session: String,
-    pub method: Method,
-    pub robots: usize,
-    pub minutes: f64,
+    /// The row of `[studies.bc] sessions` the session belongs to.
+    pub row: usize,
+    pub operator: usize,
     pub seed: u64,
 }
 
@@ -101,7 +105,8 @@ pub struct Job {
     /// Unique within the sweep; the result file is `<results>/<id>.json`.
     pub id: String,
     pub study: StudyKind,
-    /// Jobs of phase 2 read what phase 1 wrote (BC trains on collected sessions).
+    /// Jobs of a phase read what earlier phases wrote: 1 sessions, 2 sessions count-matched to
+    /// a phase-1 session, 3 BC trainings on collected sessions.
     pub phase: u8,
     pub work: Work,
 }
@@ -196,8 +201,8 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for &speed in &c.speeds {
             for op in 0..c.operators {
                 let job = match (&s.user_study, &s.fleet_scaling) {
-                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed) },
-                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed) },
+                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None },
+                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None },
                     (None, None) => continue,
                 };
                 jobs.push(session(StudyKind::OperatorCalibration, format!("speed{speed}-op{op:02}"), job));
@@ -209,7 +214,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for op in 0..u.operators {
             let tasks = user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op);
             for (order, &method) in orders[op % orders.len()].iter().enumerate() {
-                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None };
+                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None };
                 jobs.push(session(StudyKind::UserStudy, format!("op{op:02}-{method}"), job));
             }
         }
@@ -219,7 +224,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for &r in robots {
             for &method in methods {
                 for op in 0..operators {
-                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None };
+                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None, count_matched_to: None };
                     jobs.push(session(study, format!("{prefix}r{r}-{method}-op{op:02}"), job));
                 }
             }
@@ -232,21 +237,34 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         fleet_cells(StudyKind::Ablations, a.operators, &[a.robots], &a.methods, a.minutes, None, &mut jobs);
     }
     if let (Some(v), Some(f)) = (&s.sensitivity, &s.fleet_scaling) {
+        // The fleet-scaling claims compare the smallest and the largest fleet only.
+        let mut ends: Vec<usize> = f.robots.iter().min().into_iter().chain(f.robots.iter().max()).copied().collect();
+        ends.dedup();
         for constant in &v.constants {
             for &factor in &v.factors {
                 let scale = Scale { constant: constant.clone(), factor };
-                fleet_cells(StudyKind::Sensitivity, v.operators.unwrap_or(f.operators), &f.robots, &f.methods, f.minutes, Some(scale), &mut jobs);
+                fleet_cells(StudyKind::Sensitivity, v.operators.unwrap_or(f.operators), &ends, &f.methods, f.minutes, Some(scale), &mut jobs);
             }
         }
     }
     if let Some(b) = &s.bc {
-        for c in &b.sessions {
-            let source = format!("session-{}-r{}-m{}", c.method, c.robots, c.minutes);
-            let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: 0, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None };
-            jobs.push(session(StudyKind::Bc, source.clone(), job));
-            for seed in 0..b.seeds as u64 {
-                let work = Work::Bc(BcJob { session: format!("bc/{source}"), method: c.method, robots: c.robots, minutes: c.minutes, seed });
-                jobs.push(Job { id: format!("bc/{}-r{}-m{}-seed{seed}", c.method, c.robots, c.minutes), study: StudyKind::Bc, phase: 2, work });
+        let operators = b.operators.or(s.fleet_scaling.as_ref().map(|f| f.operators)).unwrap_or(1);
+        let source = |row: usize, op: usize| {
+            let c = &b.sessions[row];
+            let matched = c.count_matched.map_or(String::new(), |k| format!("-matched{k}"));
+            format!("bc/session{row}-{}-r{}{matched}-op{op:02}", c.method, c.robots)
+        };
+        for (row, c) in b.sessions.iter().enumerate() {
+            for op in 0..operators {
+                let count_matched_to = c.count_matched.map(|k| source(k, op));
+                let phase = if count_matched_to.is_some() { 2 } else { 1 };
+                let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None, count_matched_to };
+                let id = source(row, op);
+                jobs.push(Job { id: id.clone(), study: StudyKind::Bc, phase, work: Work::Session(job) });
+                for seed in 0..b.seeds as u64 {
+                    let work = Work::Bc(BcJob { session: id.clone(), row, operator: op, seed });
+                    jobs.push(Job { id: format!("{id}-bc-seed{seed}"), study: StudyKind::Bc, phase: 3, work });
+                }
             }
         }
     }
@@ -289,13 +307,21 @@ intended_tasks = ["a", "b", "c", "d"]
         assert_eq!(count(StudyKind::UserStudy), 6 * 3);
         assert_eq!(count(StudyKind::FleetScaling), 3 * 3 * 2);
         assert_eq!(count(StudyKind::Ablations), 2 * 3);
-        assert_eq!(count(StudyKind::Sensitivity), 2 * 2 * 3 * 3 * 2);
-        assert_eq!(count(StudyKind::Bc), 3 + 3 * 2);
-        // BC jobs train on a session job of the plan.
+        // Two constants, two factors, the smallest and largest of the 3 fleet sizes, 3 operators, 2 methods.
+        assert_eq!(count(StudyKind::Sensitivity), 2 * 2 * 2 * 3 * 2);
+        // Three rows (one count-matched) for each of the fleet-scaling study's 3 operators, 2 seeds each.
+        assert_eq!(count(StudyKind::Bc), 3 * 3 + 3 * 3 * 2);
+        // BC jobs train on a session job of the plan, of an earlier phase; a count-matched
+        // session follows the session it matches.
+        let phase_of = |id: &str| jobs.iter().find(|j| j.id == id).unwrap().phase;
         for j in &jobs {
             if let Work::Bc(b) = &j.work {
                 assert!(ids.contains(b.session.as_str()), "{}", b.session);
-                assert_eq!(j.phase, 2);
+                assert!(j.phase > phase_of(&b.session));
+            }
+            if let Some(target) = j.session().and_then(|s| s.count_matched_to.as_deref()) {
+                assert!(j.phase > phase_of(target), "{} runs after {target}", j.id);
+                assert_eq!(jobs.iter().find(|t| t.id == target).unwrap().session().unwrap().operator, j.session().unwrap().operator);
             }
         }
     }

@@ -65,6 +65,12 @@ pub fn steps_to_completion(method: Method) -> Option<PaperValue> {
     }
 }
 
+/// The BC table's row for one of our BC sessions: a count-matched unassisted session is the
+/// paper's "1 robot, ~10 minutes, 28 trajectories" row, whatever its cap.
+pub fn bc_row(method: Method, robots: usize, minutes: f64, count_matched: bool) -> Option<(usize, PaperValue)> {
+    if count_matched && method == Method::Unassisted && robots == 1 { bc(method, robots, 10.0) } else { bc(method, robots, minutes) }
+}
+
 /// BC on collected data: (trajectories collected, success rate in percent).
 pub fn bc(method: Method, robots: usize, minutes: f64) -> Option<(usize, PaperValue)> {
     match (method, robots, minutes.round() as i64) {

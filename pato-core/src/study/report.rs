@@ -381,8 +381,13 @@ fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tab
         }
     }
     let mut rows = fleet_rows(&base, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("base, {}", robots_label(r)), &|_| None);
+    let ends: Vec<usize> = {
+        let mut e: Vec<usize> = f.robots.iter().min().into_iter().chain(f.robots.iter().max()).copied().collect();
+        e.dedup();
+        e
+    };
     for variant in &variants {
-        rows.extend(fleet_rows(&scaled, variant, &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
+        rows.extend(fleet_rows(&scaled, variant, &ends, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
     }
     let operators = scaled.values().map(Vec::len).max().unwrap_or(0);
     let table = Table {
@@ -416,45 +421,63 @@ fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tab
     Some((table, cmp))
 }
 
+/// A BC row's label: the session that collected its data.
+fn bc_label(c: &crate::config::BcSession, sessions: &[crate::config::BcSession]) -> String {
+    match c.count_matched.and_then(|k| sessions.get(k)) {
+        Some(t) => format!("{}, {}, count-matched to {} x{}", c.method, robots_label(c.robots), t.method, t.robots),
+        None => format!("{}, {}, {} min", c.method, robots_label(c.robots), c.minutes),
+    }
+}
+
 fn bc(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
     let b = config.studies.bc.as_ref()?;
     let mut rows = vec![];
-    let mut success: BTreeMap<String, BTreeMap<usize, f64>> = BTreeMap::new();
-    for s in &b.sessions {
-        let label = format!("{}, {}, {} min", s.method, robots_label(s.robots), s.minutes);
-        let outcomes: Vec<(u64, &super::bc::BcOutcome)> = results
-            .iter()
-            .filter_map(|r| match &r.job.work {
-                Work::Bc(j) if j.method == s.method && j.robots == s.robots && j.minutes == s.minutes => r.bc.as_ref().map(|o| (j.seed, o)),
-                _ => None,
-            })
-            .collect();
-        let paper = paper::bc(s.method, s.robots, s.minutes);
-        let by_seed: BTreeMap<usize, f64> = outcomes.iter().map(|(seed, o)| (*seed as usize, 100.0 * o.success_rate)).collect();
-        let demos: BTreeMap<usize, f64> = outcomes.iter().take(1).map(|(_, o)| (0, o.demonstrations as f64)).collect();
-        rows.push(row(&label, "success rate [%]", &by_seed, paper.map(|p| p.1), None));
+    // Per row: each operator's success rate (the mean over training seeds) and demonstrations.
+    let mut success: Vec<BTreeMap<usize, f64>> = vec![];
+    for (i, c) in b.sessions.iter().enumerate() {
+        let label = bc_label(c, &b.sessions);
+        let mut by_operator: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+        let mut demos: BTreeMap<usize, f64> = BTreeMap::new();
+        let mut minutes: BTreeMap<usize, f64> = BTreeMap::new();
+        for r in results {
+            match (&r.job.work, &r.bc, &r.metrics) {
+                (Work::Bc(j), Some(o), _) if j.row == i => by_operator.entry(j.operator).or_default().push(100.0 * o.success_rate),
+                (Work::Session(s), _, Some(m)) if r.job.study == StudyKind::Bc && r.job.id.starts_with(&format!("bc/session{i}-")) => {
+                    demos.insert(s.operator, m.demonstrations as f64);
+                    minutes.insert(s.operator, m.session_seconds / 60.0);
+                }
+                _ => {}
+            }
+        }
+        let per_operator: BTreeMap<usize, f64> = by_operator.iter().map(|(op, v)| (*op, summarize(v).mean)).collect();
+        let paper = paper::bc_row(c.method, c.robots, c.minutes, c.count_matched.is_some());
+        let versus = (i > 0).then(|| (bc_label(&b.sessions[0], &b.sessions), success[0].clone()));
+        rows.push(row(&label, "success rate [%]", &per_operator, paper.map(|p| p.1), versus.as_ref().map(|(l, v)| (l.as_str(), v))));
         rows.push(row(&label, "trajectories collected", &demos, paper.map(|p| PaperValue { mean: p.0 as f64, std: None }), None));
-        success.insert(label, by_seed);
+        rows.push(row(&label, "collection time [min]", &minutes, None, None));
+        success.push(per_operator);
     }
+    let operators = success.iter().map(BTreeMap::len).max().unwrap_or(0);
     let table = Table {
         name: "bc".into(),
         title: "Behavioural cloning on collected data".into(),
         group_header: "data".into(),
-        note: format!("a Gaussian MLP policy (the flat policy's network, one member) trained {} steps on the session's successful episodes only; success over {} rollouts, mean ± std over {} training seeds; one collection session per row (operator 0)", b.steps, b.rollouts, b.seeds),
+        note: format!(
+            "a Gaussian MLP policy (the flat policy's network, one member; the paper does not name its BC model) trained {} epochs over the session's successful episodes only, {} training seeds per session; success over {} rollouts from scenes no session used; mean ± std over {operators} simulated operators, one session per operator and row, each operator's success the mean over its seeds; p: Wilcoxon signed-rank test against the first row, paired by operator",
+            b.epochs, b.seeds, b.rollouts
+        ),
         rows,
     };
     let mut cmp = vec![];
     // The paper's point: 4 robots with PATO in 4 minutes train a better policy than 1 robot in
-    // the same time. Paired by training seed (one session per row).
-    let small = b.sessions.iter().find(|s| s.method == Method::Unassisted && s.robots == 1 && s.minutes.round() as i64 == 4);
-    let fleet = b.sessions.iter().find(|s| s.method == Method::Pato && s.robots > 1);
+    // the same time.
+    let small = b.sessions.iter().position(|s| s.method == Method::Unassisted && s.robots == 1 && s.count_matched.is_none());
+    let fleet = b.sessions.iter().position(|s| s.method == Method::Pato && s.robots > 1);
     if let (Some(small), Some(fleet)) = (small, fleet) {
-        let label = |s: &crate::config::BcSession| format!("{}, {}, {} min", s.method, robots_label(s.robots), s.minutes);
-        let (la, lb) = (label(fleet), label(small));
-        let (pa, pb) = (paper::bc(fleet.method, fleet.robots, fleet.minutes).map(|p| p.1), paper::bc(small.method, small.robots, small.minutes).map(|p| p.1));
-        let empty = BTreeMap::new();
-        let of = |l: &str| success.get(l).unwrap_or(&empty);
-        cmp.extend(numeric_claim(format!("{}: BC success on collected data [%]", config.env.name), (&la, of(&la), pa), (&lb, of(&lb), pb)));
+        let (cs, cf) = (&b.sessions[small], &b.sessions[fleet]);
+        let (ls, lf) = (bc_label(cs, &b.sessions), bc_label(cf, &b.sessions));
+        let (ps, pf) = (paper::bc_row(cs.method, cs.robots, cs.minutes, false).map(|p| p.1), paper::bc_row(cf.method, cf.robots, cf.minutes, false).map(|p| p.1));
+        cmp.extend(numeric_claim(format!("{}: BC success on collected data [%]", config.env.name), (&lf, &success[fleet], pf), (&ls, &success[small], ps)));
     }
     Some((table, cmp))
 }
@@ -614,7 +637,7 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
         "bc" => {
             let groups: Vec<String> = table.groups();
             let chart = BarChart::new("BC success rate on collected data", "collected data", "success rate [%]", groups.clone()).floor(0.0)
-                .series("ours (mean ± std over seeds)", groups.iter().map(|g| table.mean_std(g, "success rate [%]")).collect())
+                .series("ours (mean ± std over operators)", groups.iter().map(|g| table.mean_std(g, "success rate [%]")).collect())
                 .series("paper", groups.iter().map(|g| table.paper_of(g, "success rate [%]")).collect());
             chart.draw(&push("bc.png"))?;
         }

@@ -68,7 +68,7 @@ pub fn inputs_fingerprint(config: &ExperimentConfig) -> String {
     let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
     let manifest = read(run.manifest_path());
     let thresholds = read(crate::assist::Thresholds::path(&run));
-    let bc = config.studies.bc.as_ref().map(|b| (b.steps, b.rollouts));
+    let bc = config.studies.bc.as_ref().map(|b| (b.epochs, b.rollouts));
     crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, config.studies.operator_spread, config.studies.skill_spread, bc]))
 }
 
@@ -120,6 +120,12 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 f.stop_after_demonstrations = Some(s.tasks.len());
                 f.retry_failed = true;
             }
+            if let Some(target) = &s.count_matched_to {
+                let matched = read_result(&result_path(results, target)).and_then(|r| r.metrics).ok_or_else(|| {
+                    Error::Environment(format!("job `{}` collects as many demonstrations as `{target}`, whose result is missing in {}; run its phase first", job.id, results.display()))
+                })?;
+                f.stop_after_demonstrations = Some(matched.demonstrations);
+            }
             let mut median = config.operator.clone();
             if let Some(speed) = s.teleop_speed {
                 median.teleop_speed = speed as f32;
@@ -138,7 +144,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
             let out = results.join(&job.id);
             std::fs::create_dir_all(&out).map_err(|e| io(&out, e))?;
             result.intended_tasks = config.intended_tasks();
-            result.bc = Some(train_and_evaluate(config, &results.join(source).join("dataset"), b.seed, bc.steps, bc.rollouts, &out, device)?);
+            result.bc = Some(train_and_evaluate(config, &results.join(source).join("dataset"), b.seed, bc.epochs, bc.rollouts, &out, device)?);
         }
     }
     result.wall_seconds = start.elapsed().as_secs_f64();
@@ -204,7 +210,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
         let start = Instant::now();
         let mut ran = 0;
         let before = failures.lock().expect("not poisoned").len();
-        for phase in [1u8, 2] {
+        for phase in [1u8, 2, 3] {
             let batch: Vec<&&Job> = todo.iter().filter(|j| j.study == study && j.phase == phase).collect();
             ran += batch.len();
             // Plain threads pulling from one queue, not a rayon pool: burn parallelises inside

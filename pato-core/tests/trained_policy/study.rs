@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::prelude::*;
-use pato_core::config::{AblationsConfig, BcConfig, BcSession, ExperimentConfig, FleetScalingConfig, Method, SensitivityConfig, UserStudyConfig};
+use pato_core::config::{AblationsConfig, BcConfig, BcSession, ExperimentConfig, FleetScalingConfig, Method, OperatorCalibrationConfig, SensitivityConfig, UserStudyConfig};
 use pato_core::study::{self, StudyKind};
 
 use super::gate::calibrated;
@@ -20,7 +20,18 @@ fn smoke_config(root: &Path) -> ExperimentConfig {
     s.fleet_scaling = Some(FleetScalingConfig { operators: 2, robots: vec![1, 2], methods: vec![Method::Unassisted, Method::Pato], minutes: 1.0 });
     s.ablations = Some(AblationsConfig { operators: 2, robots: 2, methods: vec![Method::Pato, Method::PatoFlat, Method::PatoNoUncertainty], minutes: 1.0 });
     s.sensitivity = Some(SensitivityConfig { constants: vec!["switch_seconds".into()], factors: vec![2.0], operators: Some(2) });
-    s.bc = Some(BcConfig { sessions: vec![BcSession { method: Method::Unassisted, robots: 1, minutes: 1.0 }, BcSession { method: Method::Pato, robots: 2, minutes: 1.0 }], seeds: 2, steps: 200, rollouts: 3 });
+    s.bc = Some(BcConfig {
+        sessions: vec![
+            BcSession { method: Method::Unassisted, robots: 1, minutes: 1.0, count_matched: None },
+            BcSession { method: Method::Unassisted, robots: 1, minutes: 1.0, count_matched: Some(2) },
+            BcSession { method: Method::Pato, robots: 2, minutes: 1.0, count_matched: None },
+        ],
+        operators: Some(2),
+        seeds: 1,
+        epochs: 2,
+        rollouts: 3,
+    });
+    s.operator_calibration = Some(OperatorCalibrationConfig { operators: 2, speeds: vec![0.5] });
     c.reports_dir = Some(root.join("reports").join("smoke"));
     c
 }
@@ -55,7 +66,8 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     let config = smoke_config(&root);
     let device = Device::flex();
     let plan = study::plan(&config);
-    assert_eq!(plan.len(), 6 + 8 + 6 + 8 + (2 + 4));
+    // Calibration 2, user study 6, fleet 8, ablations 6, sensitivity 8, BC 3 rows x 2 operators x (a session and a policy).
+    assert_eq!(plan.len(), 2 + 6 + 8 + 6 + 8 + 12);
 
     let first = study::run_sweep(&config, &device, None).unwrap();
     assert!(first.failures.is_empty(), "{:?}", first.failures);
@@ -63,7 +75,7 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     let report = study::write_report(&config, &[], true).unwrap();
     assert_eq!(report.summary.jobs.found, plan.len());
     let dir = config.reports_dir();
-    for name in ["user_study", "fleet_scaling", "ablations", "sensitivity", "bc"] {
+    for name in ["operator_calibration", "user_study", "fleet_scaling", "ablations", "sensitivity", "bc"] {
         let rows = csv(&dir.join(format!("{name}.csv")));
         let md = std::fs::read_to_string(dir.join(format!("{name}.md"))).unwrap();
         assert_eq!(md.lines().filter(|l| l.starts_with("| ") && !l.starts_with("| ---")).count(), rows.len(), "{name}: the Markdown and CSV tables have the same rows");
@@ -95,8 +107,14 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     assert!(demos.iter().all(|r| r[mean].parse::<f64>().unwrap() <= 1.0), "user-study sessions end once their one task is collected: {demos:?}");
     assert!(demos.iter().any(|r| r[method] == "unassisted" && r[mean] == "1.0"), "{demos:?}");
     let bc = csv(&dir.join("bc.csv"));
-    assert_eq!(bc.len() - 1, 2 * 2, "success and trajectories per data set");
-    for png in ["fleet_scaling.png", "ablations_demos.png", "ablations_steps.png", "sensitivity.png", "bc.png", "user_study_side_tasks.png", "user_study_time.png", "user_study_requests.png"] {
+    assert_eq!(bc.len() - 1, 3 * 3, "success, trajectories and collection time per data set");
+    // The count-matched session stops at the PATO session's count, operator by operator.
+    let results = study::results_root(&config);
+    for op in 0..2 {
+        let demos = |id: &str| study::read_result(&study::result_path(&results, id)).unwrap().metrics.unwrap().demonstrations;
+        assert!(demos(&format!("bc/session1-unassisted-r1-matched2-op{op:02}")) <= demos(&format!("bc/session2-pato-r2-op{op:02}")));
+    }
+    for png in ["operator_calibration.png", "fleet_scaling.png", "ablations_demos.png", "ablations_steps.png", "sensitivity.png", "bc.png", "user_study_side_tasks.png", "user_study_time.png", "user_study_requests.png"] {
         let bytes = std::fs::read(dir.join(png)).unwrap_or_else(|e| panic!("{png}: {e}"));
         assert!(bytes.starts_with(b"\x89PNG") && bytes.len() > 5000, "{png}");
     }
@@ -109,8 +127,7 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     let before: Vec<Vec<u8>> = ["user_study.csv", "fleet_scaling.csv", "bc.csv"].iter().map(|f| std::fs::read(dir.join(f)).unwrap()).collect();
 
     // Interrupted: three results lost, one of them a BC job's session.
-    let results = study::results_root(&config);
-    let lost = ["fleet_scaling/r2-pato-op01", "ablations/r2-pato_flat-op00", "bc/session-unassisted-r1-m1"];
+    let lost = ["fleet_scaling/r2-pato-op01", "ablations/r2-pato_flat-op00", "bc/session0-unassisted-r1-op00"];
     for id in lost {
         std::fs::remove_file(study::result_path(&results, id)).unwrap();
     }
