@@ -126,7 +126,7 @@ class Environment:
             unseen=bool(self.perturb if lab.unseen is None else lab.unseen), achieved=achieved,
             success=bool(success),
             done=bool(success or lab.failed or self.steps >= self.task.max_episode_steps),
-            step=self.steps, consistent=list(lab.consistent),
+            step=self.steps, consistent=list(lab.consistent), failed=bool(lab.failed),
         )
 
     # -- state ----------------------------------------------------------------------------

@@ -214,6 +214,10 @@ class Transition:
     # The episode's tasks this state is still consistent with: every task before the robot
     # commits to a branch, then the ones its progress allows (see PROTOCOL.md).
     consistent: list
+    # The task failed (an object off the table, ...): no action can reach success from here.
+    # Unlike `done`, it says nothing about the step limit, so a client that runs longer
+    # episodes than `max_episode_steps` (the fleet runtime's own cap) can tell the two apart.
+    failed: bool = False
 
 
 def hello_message(spec):
@@ -226,6 +230,7 @@ def transition_message(t):
         "type": "transition", "observation": t.observation, "subtask": t.subtask,
         "decision_point": t.decision_point, "unseen": t.unseen, "achieved": t.achieved,
         "success": t.success, "done": t.done, "step": t.step, "consistent": t.consistent,
+        "failed": t.failed,
     }
 
 

@@ -2,7 +2,9 @@
 carry over the target block, lower, open, retreat upwards.
 
 It is a small phase machine driven by the physical state (`tasks.blocks.Features`), so it also
-recovers from a dropped block (back to approach) and can take over mid-episode. Its memory
+recovers from a dropped block (back to approach) and can take over mid-episode: with the block
+in hand it carries on from there, and with the block stacked on the wrong block it picks it up
+again (the simulated operator's undo of a wrong branch). Its memory
 (phase, the control step at which the phase began, pause end, per-episode style) is keyed on
 the environment's step counter, so asking twice for an action in the same state does not
 advance count-based phases twice; the state is saved/restored with the environment.
@@ -19,7 +21,7 @@ block is first used by the carry phase).
 import numpy as np
 
 from pato_sim.experts.scripted import ScriptedExpert
-from pato_sim.tasks.blocks import BLOCK_HALF_SIZE, MAX_DELTA, TASK_TARGET
+from pato_sim.tasks.blocks import BLOCK_HALF_SIZE, MAX_DELTA, ON_TARGET_XY, TASK_TARGET
 
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "open", "retreat")
 
@@ -33,6 +35,13 @@ NOISE_REFERENCE = 0.1   # noise level at which the style variation below has uni
 
 # Per-episode style (ScriptedExpert.style), 7 unit normals in this order, scaled at use by the
 # noise: grasp dx, dy, place dx, dy, carry dz, hover dz, speed.
+
+
+def _rests_on_other(f, task):
+    """Whether the middle block sits on the block that is not the task's target."""
+    other = f.blocks[2 - TASK_TARGET[task]]
+    return (np.hypot(*(f.middle[:2] - other[:2])) < ON_TARGET_XY
+            and f.middle[2] > other[2] + BLOCK_HALF_SIZE)
 
 
 class BlocksExpert(ScriptedExpert):
@@ -59,6 +68,16 @@ class BlocksExpert(ScriptedExpert):
 
         # Lost the block while it should be held: start over.
         if self.phase in ("lift", "carry", "lower") and not f.held:
+            self._enter("approach", step)
+        elif self.phase in ("approach", "descend") and f.held:
+            # Taken over with the block in hand (the robot lifted it, or was carrying it to the
+            # other block): carry on from here instead of opening the hand in mid-air. Never
+            # met in the expert's own episodes, whose approach follows an open hand.
+            self.grasp_xy = eef[:2].copy()
+            self._enter("lift", step)
+        elif self.phase == "retreat" and _rests_on_other(f, task):
+            # The block was stacked on the wrong block (by the robot, after the expert last
+            # acted): pick it up again. The expert never stacks there itself.
             self._enter("approach", step)
 
         grasp_point = np.array([mid[0] + grasp_off[0], mid[1] + grasp_off[1], mid[2] + GRASP_DZ])
