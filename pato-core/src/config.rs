@@ -338,15 +338,20 @@ pub struct FleetConfig {
     /// Session length in simulated minutes.
     pub minutes: f64,
     pub seed: u64,
-    /// Simulated seconds to reset a robot's scene after an episode ends.
+    /// Simulated seconds a robot's scene takes to reset and settle after an episode ends
+    /// (success, the step cap, or an operator's reset, whose own time is
+    /// `operator.reset_seconds`).
     pub reset_seconds: f64,
+    /// The session's step cap: an episode that has neither succeeded nor been reset by then
+    /// ends with a `step_cap` event. The environment's own `max_episode_steps` (D_pre's cap)
+    /// does not apply to sessions.
+    pub max_episode_steps: usize,
     /// The operator's intended tasks; a robot's episodes cycle through them.
     pub intended_tasks: Vec<String>,
     /// Share of episodes reset with the objects moved off the training distribution.
     pub perturbed_fraction: f64,
     /// An episode also ends after this many simulated seconds, waiting included; by default
-    /// only the environment's step limit applies (a waiting robot holds still, its steps do not
-    /// run out).
+    /// only `max_episode_steps` applies (a waiting robot holds still, its steps do not run out).
     pub episode_seconds: Option<f64>,
     /// Autonomous episodes of the hierarchical policy that give the Q-function its failures
     /// before ThriftyDAgger++ runs.
@@ -368,6 +373,7 @@ impl Default for FleetConfig {
             minutes: 4.0,
             seed: 0,
             reset_seconds: 1.0,
+            max_episode_steps: 1000,
             intended_tasks: vec![],
             perturbed_fraction: 0.0,
             episode_seconds: None,
@@ -388,6 +394,19 @@ pub enum AttendRule {
     OldestRequest,
     /// The newest request first (the notification just seen).
     NewestRequest,
+}
+
+/// How the simulated operator corrects a robot it sees pursuing the wrong task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WrongBranchCorrection {
+    /// Take over and teleoperate from where the robot left the scene (pick the block up again,
+    /// take the food out again), then on to the intended task.
+    #[default]
+    Undo,
+    /// Take over, reset the scene (`operator.reset_seconds`, then the scene's
+    /// `fleet.reset_seconds`), and demonstrate the intended branch in the new episode.
+    Reset,
 }
 
 /// The simulated operator. Times are simulated seconds; reaction and side-task times are
@@ -413,9 +432,18 @@ pub struct OperatorConfig {
     /// After each side task, a look at the next robot working on its own (longer if it is off
     /// course, until the operator has noticed).
     pub glance_seconds: f64,
-    /// Median duration of one side task (the paper's odd-character game).
+    /// Median time to answer one side-task item (one string of the paper's odd-character game).
     pub side_task_seconds: f64,
     pub side_task_spread: f64,
+    /// Items answered in a row before the operator switches back to the robot view to look
+    /// (requests and wrong branches show only there).
+    pub side_task_items_per_look: usize,
+    /// Time to switch the screen between the robot view and the side task (a button press).
+    pub view_switch_seconds: f64,
+    /// The operator's own time to reset a robot's scene, before the scene settles.
+    pub reset_seconds: f64,
+    /// Undo a wrong branch by teleoperation, or reset the scene.
+    pub wrong_branch_correction: WrongBranchCorrection,
     pub attend: AttendRule,
 }
 
@@ -431,8 +459,12 @@ impl Default for OperatorConfig {
             watch_seconds: 2.0,
             detection_seconds: 1.0,
             glance_seconds: 1.0,
-            side_task_seconds: 6.0,
+            side_task_seconds: 2.5,
             side_task_spread: 0.3,
+            side_task_items_per_look: 2,
+            view_switch_seconds: 0.5,
+            reset_seconds: 3.0,
+            wrong_branch_correction: WrongBranchCorrection::Undo,
             attend: AttendRule::OldestRequest,
         }
     }
@@ -440,7 +472,7 @@ impl Default for OperatorConfig {
 
 impl OperatorConfig {
     /// The time constants a study may scale (sensitivity variants, per-operator differences).
-    pub const SCALABLE: [&'static str; 5] = ["reaction_seconds", "switch_seconds", "side_task_seconds", "detection_seconds", "watch_seconds"];
+    pub const SCALABLE: [&'static str; 7] = ["reaction_seconds", "switch_seconds", "side_task_seconds", "detection_seconds", "watch_seconds", "view_switch_seconds", "reset_seconds"];
 
     /// A copy with the time constant `key` multiplied by `factor`; `None` for another key.
     pub fn scaled(&self, key: &str, factor: f64) -> Option<Self> {
@@ -451,6 +483,8 @@ impl OperatorConfig {
             "side_task_seconds" => &mut o.side_task_seconds,
             "detection_seconds" => &mut o.detection_seconds,
             "watch_seconds" => &mut o.watch_seconds,
+            "view_switch_seconds" => &mut o.view_switch_seconds,
+            "reset_seconds" => &mut o.reset_seconds,
             _ => return None,
         };
         *v *= factor;
@@ -769,6 +803,9 @@ impl ExperimentConfig {
         if f.robots == 0 {
             return Err(self.invalid("fleet.robots", "must be at least 1"));
         }
+        if f.max_episode_steps == 0 {
+            return Err(self.invalid("fleet.max_episode_steps", "must be at least 1"));
+        }
         for (key, v) in [("fleet.minutes", f.minutes), ("fleet.reset_seconds", f.reset_seconds)] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
@@ -787,10 +824,15 @@ impl ExperimentConfig {
             ("operator.glance_seconds", o.glance_seconds),
             ("operator.side_task_seconds", o.side_task_seconds),
             ("operator.side_task_spread", o.side_task_spread),
+            ("operator.view_switch_seconds", o.view_switch_seconds),
+            ("operator.reset_seconds", o.reset_seconds),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
             }
+        }
+        if o.side_task_items_per_look == 0 {
+            return Err(self.invalid("operator.side_task_items_per_look", "must be at least 1"));
         }
         if !(o.teleop_speed > 0.0 && o.teleop_speed <= 1.0) {
             return Err(self.invalid("operator.teleop_speed", "must lie in (0, 1]"));

@@ -176,6 +176,10 @@ pub struct Transition {
     /// commits to a branch.
     #[serde(default)]
     pub consistent: Vec<String>,
+    /// The task failed (an object off the table, ...); unlike `done`, the step limit does not
+    /// set it, so a client with its own cap can tell the two apart. Older workers omit it.
+    #[serde(default)]
+    pub failed: bool,
     /// The expert's action in this state, when the request asked for it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert_action: Option<Vec<f32>>,

@@ -33,13 +33,28 @@ pub enum EventKind {
     Commit,
     /// The robot, on its own, pursues a subtask the operator does not want (detail: its task).
     WrongSubtask,
-    SideTaskStart,
-    SideTaskDone,
-    /// The intended task was achieved (step: steps the episode took).
+    /// The scene satisfies a task other than the intended one (detail: that task). The episode
+    /// goes on, the scene as the robot left it; logged once per episode.
+    WrongTask,
+    /// The operator answered one side-task item (one string of the odd-character game).
+    SideTaskAnswer,
+    /// The operator's screen switched view (detail: `robots` or `side_task`), after the
+    /// switch time.
+    ViewSwitch,
+    /// The operator reset the robot's scene after its own reset time; the episode ends, not a
+    /// demonstration, and the scene settles for `fleet.reset_seconds`.
+    Reset,
+    /// The intended task was achieved: a demonstration (step: steps the episode took).
     Success,
+    /// The intended task was achieved after the scene had satisfied another task (undone by
+    /// the operator): the episode ends but is not a demonstration (recorded with
+    /// `success = false`; its frames hold the wrong task and its undoing).
+    SuccessAfterWrongTask,
     /// The episode failed (detail: why).
     Failure,
-    /// The episode ran out of time.
+    /// The episode reached the session's step cap (`fleet.max_episode_steps`).
+    StepCap,
+    /// The episode ran out of time (`fleet.episode_seconds`).
     Timeout,
     /// An open request was withdrawn because its episode ended.
     RequestClosed,
@@ -48,7 +63,7 @@ pub enum EventKind {
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 17] = [
+    pub const ALL: [EventKind; 21] = [
         EventKind::EpisodeStart,
         EventKind::Request,
         EventKind::Arrival,
@@ -59,10 +74,14 @@ impl EventKind {
         EventKind::DecisionPoint,
         EventKind::Commit,
         EventKind::WrongSubtask,
-        EventKind::SideTaskStart,
-        EventKind::SideTaskDone,
+        EventKind::WrongTask,
+        EventKind::SideTaskAnswer,
+        EventKind::ViewSwitch,
+        EventKind::Reset,
         EventKind::Success,
+        EventKind::SuccessAfterWrongTask,
         EventKind::Failure,
+        EventKind::StepCap,
         EventKind::Timeout,
         EventKind::RequestClosed,
         EventKind::Error,
@@ -80,10 +99,14 @@ impl EventKind {
             EventKind::DecisionPoint => "decision_point",
             EventKind::Commit => "commit",
             EventKind::WrongSubtask => "wrong_subtask",
-            EventKind::SideTaskStart => "side_task_start",
-            EventKind::SideTaskDone => "side_task_done",
+            EventKind::WrongTask => "wrong_task",
+            EventKind::SideTaskAnswer => "side_task_answer",
+            EventKind::ViewSwitch => "view_switch",
+            EventKind::Reset => "reset",
             EventKind::Success => "success",
+            EventKind::SuccessAfterWrongTask => "success_after_wrong_task",
             EventKind::Failure => "failure",
+            EventKind::StepCap => "step_cap",
             EventKind::Timeout => "timeout",
             EventKind::RequestClosed => "request_closed",
             EventKind::Error => "error",

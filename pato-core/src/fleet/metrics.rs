@@ -15,13 +15,24 @@ pub struct Metrics {
     pub robots: usize,
     /// Successful episodes of the intended task.
     pub demonstrations: usize,
-    /// Episodes that ended (success, failure, timeout or error).
+    /// Episodes that ended (success, success after a wrong task, failure, step cap, operator
+    /// reset, timeout or error).
     pub episodes_ended: usize,
     pub failures: usize,
+    /// Episodes that reached `fleet.max_episode_steps`.
+    #[serde(default)]
+    pub step_caps: usize,
+    /// Episodes the operator ended by resetting the scene.
+    #[serde(default)]
+    pub resets: usize,
+    /// Episodes whose scene satisfied another task than the intended one.
+    #[serde(default)]
+    pub wrong_tasks: usize,
     pub timeouts: usize,
     pub errors: usize,
+    /// Side-task items answered (`side_task_answer` events).
     pub side_tasks: usize,
-    /// Side tasks completed per demonstration (NaN without demonstrations).
+    /// Side-task items answered per demonstration (NaN without demonstrations).
     #[serde(deserialize_with = "nan_if_null")]
     pub side_tasks_per_demonstration: f64,
     /// Session seconds per demonstration.
@@ -73,7 +84,7 @@ impl Metrics {
                 EventKind::Takeover => {
                     driving.insert(robot, e.time);
                 }
-                EventKind::Handback | EventKind::Success | EventKind::Failure | EventKind::Timeout | EventKind::Error => {
+                EventKind::Handback | EventKind::Success | EventKind::SuccessAfterWrongTask | EventKind::Failure | EventKind::StepCap | EventKind::Reset | EventKind::Timeout | EventKind::Error => {
                     if let Some(start) = driving.remove(&robot) {
                         human += e.time - start;
                     }
@@ -90,12 +101,15 @@ impl Metrics {
             session_seconds,
             robots,
             demonstrations,
-            episodes_ended: count(EventKind::Success) + count(EventKind::Failure) + count(EventKind::Timeout) + count(EventKind::Error),
+            episodes_ended: [EventKind::Success, EventKind::SuccessAfterWrongTask, EventKind::Failure, EventKind::StepCap, EventKind::Reset, EventKind::Timeout, EventKind::Error].into_iter().map(count).sum(),
             failures: count(EventKind::Failure),
+            step_caps: count(EventKind::StepCap),
+            resets: count(EventKind::Reset),
+            wrong_tasks: count(EventKind::WrongTask),
             timeouts: count(EventKind::Timeout),
             errors: count(EventKind::Error),
-            side_tasks: count(EventKind::SideTaskDone),
-            side_tasks_per_demonstration: ratio(count(EventKind::SideTaskDone) as f64, demonstrations),
+            side_tasks: count(EventKind::SideTaskAnswer),
+            side_tasks_per_demonstration: ratio(count(EventKind::SideTaskAnswer) as f64, demonstrations),
             seconds_per_demonstration: ratio(session_seconds, demonstrations),
             human_input_seconds: human,
             human_input_seconds_per_demonstration: ratio(human, demonstrations),
@@ -123,10 +137,23 @@ fn first_commit_per_episode(log: &EventLog) -> (usize, usize) {
 
 impl std::fmt::Display for Metrics {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "  demonstrations           {} in {:.1} simulated minutes with {} robot(s) ({} episodes ended: {} failed, {} timed out, {} errors)", self.demonstrations, self.session_seconds / 60.0, self.robots, self.episodes_ended, self.failures, self.timeouts, self.errors)?;
+        writeln!(
+            f,
+            "  demonstrations           {} in {:.1} simulated minutes with {} robot(s) ({} episodes ended: {} failed, {} at the step cap, {} reset, {} timed out, {} errors; {} achieved a wrong task)",
+            self.demonstrations,
+            self.session_seconds / 60.0,
+            self.robots,
+            self.episodes_ended,
+            self.failures,
+            self.step_caps,
+            self.resets,
+            self.timeouts,
+            self.errors,
+            self.wrong_tasks
+        )?;
         writeln!(f, "  time per demonstration   {:.1} s", self.seconds_per_demonstration)?;
         writeln!(f, "  human input              {:.1} s ({:.1} s per demonstration)", self.human_input_seconds, self.human_input_seconds_per_demonstration)?;
-        writeln!(f, "  side tasks               {} ({:.2} per demonstration)", self.side_tasks, self.side_tasks_per_demonstration)?;
+        writeln!(f, "  side-task items answered {} ({:.2} per demonstration)", self.side_tasks, self.side_tasks_per_demonstration)?;
         let reasons: Vec<String> = self.requests.iter().map(|(k, v)| format!("{k} {v}")).collect();
         writeln!(f, "  requests                 {}", if reasons.is_empty() { "none".into() } else { reasons.join(", ") })?;
         writeln!(f, "  overrides                {}", self.overrides)?;

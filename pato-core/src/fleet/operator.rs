@@ -66,6 +66,9 @@ pub enum OperatorCommand {
     Drive { robot: usize, action: Vec<f32> },
     /// Give control back to the robot.
     HandBack { robot: usize },
+    /// Reset the robot's scene: its episode ends (not a demonstration) and a new one starts
+    /// once the scene has settled. The operator's own time for it is spent before the command.
+    Reset { robot: usize },
 }
 
 pub trait Operator {

@@ -1,13 +1,21 @@
-//! The simulated operator: reacts to requests after a reaction time (plus a switch cost when it
+//! The simulated operator. Its screen shows one view at a time, as in the paper: the robot
+//! views or the side task (the odd-character game), switched with a button
+//! (`view_switch_seconds`). Requests and wrong branches show only in the robot view; on the
+//! side task the operator answers items (`side_task_seconds` each) and looks back at the robots
+//! after every `side_task_items_per_look` of them.
+//!
+//! In the robot view it reacts to requests after a reaction time (plus a switch cost when it
 //! moves to another robot), teleoperates through the scripted expert toward its own intended
 //! task, slower and noisier than the script, hands back once the decision point or unseen part
 //! is behind (after a question about the task or an override: once the episode has committed
-//! to the operator's task), watches the robot it just left and overrides it when it pursues the
-//! wrong subtask, and plays side tasks (the paper's odd-character game) when nothing needs it,
-//! glancing at the next robot working on its own after each one. It never hands back a robot
-//! headed for the wrong branch, and once it has seen a robot go wrong on a task (an override,
-//! or an episode failing off course) it keeps an eye on robots doing that task until they have
-//! committed to a branch: the distrust a person learns.
+//! to the operator's task), watches the robot it just left and glances at the next robot working
+//! on its own after each look away from the side task. A robot it sees pursuing the wrong task
+//! it corrects (`wrong_branch_correction`): it takes over and undoes the branch by
+//! teleoperation, or it resets the scene (`reset_seconds` of its own time) and demonstrates the
+//! intended branch in the new episode. It never hands back a robot headed for the wrong
+//! branch, and once it has seen a robot go wrong on a task (an override, or an episode failing
+//! off course) it keeps an eye on robots doing that task until they have committed to a branch:
+//! the distrust a person learns.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -17,19 +25,46 @@ use super::event_log::{Event, EventKind, EventLog};
 use super::operator::{FleetView, Operator, OperatorCommand, RobotStatus};
 use crate::agent::RequestReason;
 use crate::bridge::Transition;
-use crate::config::{AttendRule, OperatorConfig};
+use crate::config::{AttendRule, OperatorConfig, WrongBranchCorrection};
+
+/// What the operator's screen shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum View {
+    /// The robots' camera views, with their request (red) and control (green) indicators.
+    Robots,
+    /// The side task.
+    SideTask,
+}
+
+impl View {
+    fn as_str(self) -> &'static str {
+        match self {
+            View::Robots => "robots",
+            View::SideTask => "side_task",
+        }
+    }
+}
 
 #[derive(Debug, Clone, PartialEq)]
 enum Mode {
+    /// In the robot view with nothing to do.
     Idle,
-    SideTask,
+    /// On the side task: `left` seconds to go on the current item, `answered` items since the
+    /// last look at the robots.
+    SideTask { left: f64, answered: usize },
+    /// Pressing the view button: the screen shows `to` from `until` on, and nothing before.
+    Switching { to: View, until: f64 },
     Moving { robot: usize, arrive: f64, reason: RequestReason },
-    /// `settle`: after a question about the task or an override, the operator keeps driving
-    /// until the episode has committed on the operator's side: fewer tasks consistent than
-    /// this many (the count at a question's takeover; one more than the wrong branch had at an
-    /// override), the intended one among them.
+    /// `settle`: after a question about the task, an override or a reset, the operator keeps
+    /// driving until the episode has committed on the operator's side: fewer tasks consistent
+    /// than this many (the count at a question's takeover or a new episode's start; one more
+    /// than the wrong branch had at an override), the intended one among them.
     Driving { robot: usize, clear_steps: usize, settle: Option<usize> },
     Watching { robot: usize, until: f64, wrong_since: Option<f64> },
+    /// Resetting a robot's scene (taken over, so it holds still) until `until`.
+    Resetting { robot: usize, until: f64 },
+    /// The reset scene settles; the operator waits to demonstrate the episode after `after`.
+    AwaitingEpisode { robot: usize, after: usize },
 }
 
 pub struct SimulatedOperator {
@@ -37,9 +72,8 @@ pub struct SimulatedOperator {
     continuous_actions: usize,
     mode: Mode,
     last_robot: Option<usize>,
-    /// Time left on the side task in progress (kept while the operator helps a robot).
-    side_task_left: Option<f64>,
-    /// After each side task the operator glances at the next robot working on its own.
+    /// After each look away from the side task the operator glances at the next robot working
+    /// on its own.
     glance_due: bool,
     next_glance: usize,
     /// Intended tasks on which this operator has seen a robot go wrong.
@@ -53,7 +87,16 @@ fn off_course(t: &Transition, intended: &str) -> bool {
 
 impl SimulatedOperator {
     pub fn new(config: OperatorConfig, continuous_actions: usize, seed: u64) -> Self {
-        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, side_task_left: None, glance_due: false, next_glance: 0, distrust: vec![], rng: StdRng::seed_from_u64(seed) }
+        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, glance_due: false, next_glance: 0, distrust: vec![], rng: StdRng::seed_from_u64(seed) }
+    }
+
+    /// What the screen shows now. While the view button is pressed it shows neither view.
+    pub fn view(&self) -> Option<View> {
+        match self.mode {
+            Mode::SideTask { .. } => Some(View::SideTask),
+            Mode::Switching { .. } => None,
+            _ => Some(View::Robots),
+        }
     }
 
     /// Remembers the task: the wrong branch often shows only at a later stage than the one
@@ -70,6 +113,10 @@ impl SimulatedOperator {
         median * (spread * z).exp()
     }
 
+    fn side_task_item(&mut self) -> f64 {
+        self.log_normal(self.config.side_task_seconds, self.config.side_task_spread)
+    }
+
     /// Starts moving to the request the attend rule picks, if any.
     fn respond(&mut self, view: &FleetView<'_>) -> bool {
         let pick = match self.config.attend {
@@ -84,6 +131,16 @@ impl SimulatedOperator {
         self.mode = Mode::Moving { robot: request.robot, arrive: view.time + delay, reason: request.reason };
         self.last_robot = Some(request.robot);
         true
+    }
+
+    /// The robot is on the wrong branch: the operator has taken it over; now it undoes the
+    /// branch by driving, or resets the scene. `wrong_branch`: tasks consistent with the
+    /// robot's state (the wrong branch's).
+    fn correct(&mut self, robot: usize, now: f64, wrong_branch: usize) {
+        self.mode = match self.config.wrong_branch_correction {
+            WrongBranchCorrection::Undo => Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) },
+            WrongBranchCorrection::Reset => Mode::Resetting { robot, until: now + self.config.reset_seconds },
+        };
     }
 }
 
@@ -102,6 +159,11 @@ impl Operator for SimulatedOperator {
                 let on_course = !off_course(t, r.intended_task);
                 if !on_course {
                     self.distrust(r.intended_task);
+                    if self.config.wrong_branch_correction == WrongBranchCorrection::Reset {
+                        // Found off course (left so before asking): this operator resets.
+                        self.correct(robot, now, t.consistent.len());
+                        return None;
+                    }
                 }
                 let settled = settle.is_none_or(|before| on_course && t.consistent.len() < before);
                 let passed = !t.decision_point && !t.unseen && settled && on_course;
@@ -133,9 +195,64 @@ impl Operator for SimulatedOperator {
                 self.mode = Mode::Idle;
                 return None;
             }
-            _ => {}
+            Mode::Resetting { robot, until } => {
+                if now < until {
+                    return None;
+                }
+                self.mode = Mode::AwaitingEpisode { robot, after: view.robots[robot].episode };
+                return Some(OperatorCommand::Reset { robot });
+            }
+            Mode::AwaitingEpisode { robot, after } => {
+                let r = &view.robots[robot];
+                if r.episode <= after && r.status == RobotStatus::Resetting {
+                    return None;
+                }
+                let consistent = r.transition.map_or(usize::MAX, |t| t.consistent.len());
+                // Demonstrates the intended branch from the start, as the robot went wrong
+                // from here before.
+                let overriding = match r.status {
+                    RobotStatus::Autonomous => true,
+                    RobotStatus::Waiting if view.requests.iter().any(|q| q.robot == robot) => false,
+                    _ => {
+                        self.mode = Mode::Idle;
+                        return None;
+                    }
+                };
+                self.mode = Mode::Driving { robot, clear_steps: 0, settle: Some(consistent) };
+                return Some(OperatorCommand::TakeOver { robot, overriding });
+            }
+            Mode::SideTask { left, answered } => {
+                let left = left - view.dt;
+                if left > 0.0 {
+                    self.mode = Mode::SideTask { left, answered };
+                    return None;
+                }
+                log.push(Event::new(now, EventKind::SideTaskAnswer));
+                if answered + 1 >= self.config.side_task_items_per_look {
+                    self.mode = Mode::Switching { to: View::Robots, until: now + self.config.view_switch_seconds };
+                } else {
+                    let next = self.side_task_item();
+                    self.mode = Mode::SideTask { left: next, answered: answered + 1 };
+                }
+                return None;
+            }
+            Mode::Switching { to, until } => {
+                if now < until {
+                    return None;
+                }
+                log.push(Event::new(now, EventKind::ViewSwitch).detail(to.as_str()));
+                if to == View::SideTask {
+                    let item = self.side_task_item();
+                    self.mode = Mode::SideTask { left: item, answered: 0 };
+                    return None;
+                }
+                // Back in the robot view: see what needs the operator, then glance.
+                self.glance_due = true;
+                self.mode = Mode::Idle;
+            }
+            Mode::Idle | Mode::Watching { .. } => {}
         }
-        // Free (idle, watching, or in a side task): requests come first.
+        // In the robot view and free (idle or watching): requests come first.
         if self.respond(view) {
             return None;
         }
@@ -149,8 +266,8 @@ impl Operator for SimulatedOperator {
                 {
                     log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
                     self.distrust(r.intended_task);
-                    let wrong_branch = r.transition.map_or(0, |t| t.consistent.len());
-                    self.mode = Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) };
+                    self.correct(robot, now, r.transition.map_or(0, |t| t.consistent.len()));
+                    self.last_robot = Some(robot);
                     return Some(OperatorCommand::TakeOver { robot, overriding: true });
                 }
                 // Keep watching while the robot is off course or the watch time lasts.
@@ -178,35 +295,18 @@ impl Operator for SimulatedOperator {
                     self.mode = Mode::Watching { robot, until: now + self.config.glance_seconds, wrong_since: None };
                     return None;
                 }
-                let left = match self.side_task_left.take() {
-                    Some(left) => left,
-                    None => self.log_normal(self.config.side_task_seconds, self.config.side_task_spread),
-                };
-                self.side_task_left = Some(left);
-                log.push(Event::new(now, EventKind::SideTaskStart));
-                self.mode = Mode::SideTask;
+                self.glance_due = false;
+                self.mode = Mode::Switching { to: View::SideTask, until: now + self.config.view_switch_seconds };
                 None
             }
-            Mode::SideTask => {
-                let left = self.side_task_left.unwrap_or(0.0) - view.dt;
-                if left <= 0.0 {
-                    log.push(Event::new(now, EventKind::SideTaskDone));
-                    self.side_task_left = None;
-                    self.glance_due = true;
-                    self.mode = Mode::Idle;
-                } else {
-                    self.side_task_left = Some(left);
-                }
-                None
-            }
-            Mode::Driving { .. } | Mode::Moving { .. } => unreachable!("handled above"),
+            _ => unreachable!("the other modes return above"),
         }
     }
 
     fn attending(&self) -> Option<usize> {
         match self.mode {
-            Mode::Moving { robot, .. } | Mode::Driving { robot, .. } | Mode::Watching { robot, .. } => Some(robot),
-            Mode::Idle | Mode::SideTask => None,
+            Mode::Moving { robot, .. } | Mode::Driving { robot, .. } | Mode::Watching { robot, .. } | Mode::Resetting { robot, .. } | Mode::AwaitingEpisode { robot, .. } => Some(robot),
+            Mode::Idle | Mode::SideTask { .. } | Mode::Switching { .. } => None,
         }
     }
 
@@ -224,7 +324,7 @@ impl Operator for SimulatedOperator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fleet::RobotView;
+    use crate::fleet::{OpenRequest, RobotView};
 
     fn state(consistent: &[&str]) -> Transition {
         Transition {
@@ -237,6 +337,7 @@ mod tests {
             done: false,
             step: 10,
             consistent: consistent.iter().map(|s| s.to_string()).collect(),
+            failed: false,
             expert_action: Some(vec![0.01, 0.0, 0.0, 1.0]),
         }
     }
@@ -277,11 +378,98 @@ mod tests {
         let mut robots = vec![];
         wary.tick(&view(0.0, RobotStatus::Autonomous, &undecided, &mut robots), &mut log);
         assert_eq!(wary.attending(), Some(0));
-        // A failure on course (a fumble, the step limit) teaches nothing.
+        // A failure on course (a fumble, the step cap) teaches nothing.
         let mut unmoved = SimulatedOperator::new(OperatorConfig::default(), 3, 0);
         unmoved.episode_ended(0, "veg_plate", false, Some(&state(&["veg_plate"])));
         let mut robots = vec![];
         unmoved.tick(&view(0.0, RobotStatus::Autonomous, &undecided, &mut robots), &mut log);
         assert_eq!(unmoved.attending(), None);
+    }
+
+    /// The operator's times without spread, so that waits can be compared exactly.
+    fn exact() -> OperatorConfig {
+        OperatorConfig { reaction_spread: 0.0, side_task_spread: 0.0, ..OperatorConfig::default() }
+    }
+
+    /// Ticks `op` over one robot that works on its own and asks from `ask_at` on; returns when
+    /// the operator takes it over.
+    fn takeover_time(op: &mut SimulatedOperator, ask_at: f64, log: &mut EventLog) -> f64 {
+        let t = state(&["veg_oven", "veg_plate"]);
+        for k in 0..1000 {
+            let now = k as f64 * 0.1;
+            let asking = now >= ask_at;
+            let requests = if asking { vec![OpenRequest { robot: 0, since: ask_at, reason: RequestReason::UncertainTask }] } else { vec![] };
+            let status = if asking { RobotStatus::Waiting } else { RobotStatus::Autonomous };
+            let robots = [RobotView { status, episode: 0, transition: Some(&t), intended_task: "veg_plate", accepts_handback: true, takes_back_itself: false }];
+            if let Some(OperatorCommand::TakeOver { .. }) = op.tick(&FleetView { time: now, dt: 0.1, requests: &requests, robots: &robots }, log) {
+                return now;
+            }
+        }
+        panic!("never taken over")
+    }
+
+    #[test]
+    fn a_request_made_during_a_side_task_waits_for_the_switch() {
+        let config = exact();
+        let ask_at = 1.0;
+        // On the side task when the robot asks (the view switched at 0.5 s).
+        let mut playing = SimulatedOperator::new(config.clone(), 3, 0);
+        let mut log = EventLog::default();
+        let on_side_task = takeover_time(&mut playing, ask_at, &mut log) - ask_at;
+        let back = log.events.iter().find(|e| e.kind == EventKind::ViewSwitch && e.detail.as_deref() == Some("robots")).expect("switched back to the robots");
+        assert!(back.time > ask_at);
+        assert_eq!(log.events.iter().filter(|e| e.kind == EventKind::SideTaskAnswer && e.time < back.time).count(), config.side_task_items_per_look, "it finishes its items first");
+        assert!(!log.events.iter().any(|e| e.kind == EventKind::Arrival && e.time < back.time));
+
+        // Watching the robot (it distrusts the task) when it asks: no switch to wait for.
+        let mut watching = SimulatedOperator::new(config.clone(), 3, 0);
+        watching.episode_ended(0, "veg_plate", false, Some(&state(&["veg_oven"])));
+        let mut log = EventLog::default();
+        let in_robot_view = takeover_time(&mut watching, ask_at, &mut log) - ask_at;
+        assert!(!log.events.iter().any(|e| e.kind == EventKind::ViewSwitch));
+        assert!((in_robot_view - config.reaction_seconds - config.switch_seconds).abs() < 0.15, "{in_robot_view:.2} s");
+        assert!(on_side_task >= in_robot_view + config.view_switch_seconds, "on the side task {on_side_task:.1} s, in the robot view {in_robot_view:.1} s");
+    }
+
+    #[test]
+    fn a_reset_costs_the_operator_its_reset_time_then_it_demonstrates() {
+        let config = OperatorConfig { wrong_branch_correction: WrongBranchCorrection::Reset, reset_seconds: 3.0, ..exact() };
+        let mut op = SimulatedOperator::new(config.clone(), 3, 0);
+        op.mode = Mode::Watching { robot: 0, until: 100.0, wrong_since: None };
+        let (wrong, fresh) = (state(&["veg_oven"]), state(&["veg_oven", "veg_plate"]));
+        let mut log = EventLog::default();
+        let (mut status, mut episode) = (RobotStatus::Autonomous, 0);
+        let (mut took, mut reset, mut demonstrated) = (None, None, None);
+        for k in 0..200 {
+            let now = k as f64 * 0.1;
+            // The scene settles for 1 s after the reset.
+            if status == RobotStatus::Resetting && reset.is_some_and(|r| now >= r + 1.0) {
+                (status, episode) = (RobotStatus::Autonomous, 1);
+            }
+            let t = if episode == 0 { &wrong } else { &fresh };
+            let robots = [RobotView { status, episode, transition: Some(t), intended_task: "veg_plate", accepts_handback: true, takes_back_itself: false }];
+            match op.tick(&FleetView { time: now, dt: 0.1, requests: &[], robots: &robots }, &mut log) {
+                Some(OperatorCommand::TakeOver { overriding: true, .. }) if took.is_none() => {
+                    took = Some(now);
+                    status = RobotStatus::Teleoperated;
+                }
+                Some(OperatorCommand::Reset { .. }) => {
+                    reset = Some(now);
+                    status = RobotStatus::Resetting;
+                }
+                Some(OperatorCommand::TakeOver { overriding: true, .. }) => {
+                    demonstrated = Some(now);
+                    break;
+                }
+                Some(OperatorCommand::Drive { .. }) => panic!("drove the wrong branch instead of resetting it"),
+                _ => {}
+            }
+        }
+        let (took, reset, demonstrated) = (took.unwrap(), reset.expect("reset"), demonstrated.expect("took the new episode over"));
+        assert!(took >= config.detection_seconds - 1e-9, "noticed after {took:.1} s");
+        assert!((reset - took - config.reset_seconds).abs() < 0.15, "reset {:.2} s after the takeover", reset - took);
+        assert!(demonstrated - reset >= 1.0 - 1e-9 && demonstrated - reset < 1.15);
+        assert!(!log.events.iter().any(|e| e.kind == EventKind::SideTaskAnswer), "busy throughout");
+        assert_eq!(log.count(EventKind::Override), 1);
     }
 }

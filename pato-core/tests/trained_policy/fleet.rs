@@ -61,7 +61,9 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
                 assert!(driving.is_none(), "takeover of robot {:?} at {:.1} s while driving robot {driving:?}", e.robot, e.time);
                 driving = e.robot;
             }
-            EventKind::Handback | EventKind::Success | EventKind::Failure | EventKind::Timeout | EventKind::Error if driving == e.robot => driving = None,
+            // Every way an episode ends releases the operator (a wrong task no longer ends one; an
+            // undone one ends in success_after_wrong_task, a reset in reset, a long one at the step cap).
+            EventKind::Handback | EventKind::Success | EventKind::SuccessAfterWrongTask | EventKind::Failure | EventKind::StepCap | EventKind::Reset | EventKind::Timeout | EventKind::Error if driving == e.robot => driving = None,
             _ => {}
         }
     }
