@@ -1043,4 +1043,16 @@ tasks = ["stack_left", "stack_right"]
         let err = ExperimentConfig::parse(&format!("{GOOD}\n[gate]\nrule = {{ catch_rate = 1.5 }}\n"), Path::new("b.toml")).unwrap_err().to_string();
         assert!(err.contains("gate.rule.catch_rate"), "{err}");
     }
+
+    #[test]
+    fn the_committed_experiments_load_with_their_session_protocol() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let blocks = ExperimentConfig::load(&dir.join("blocks.toml")).unwrap();
+        let kitchen = ExperimentConfig::load(&dir.join("kitchen.toml")).unwrap();
+        assert_eq!(blocks.operator.wrong_branch_correction, WrongBranchCorrection::Undo);
+        assert_eq!(kitchen.operator.wrong_branch_correction, WrongBranchCorrection::Reset);
+        assert!(blocks.fleet.max_episode_steps > 120 && kitchen.fleet.max_episode_steps > 300, "longer than the environments' D_pre caps");
+        let err = ExperimentConfig::parse(&format!("{GOOD}\n[operator]\nside_task_items_per_look = 0\n"), Path::new("b.toml")).unwrap_err().to_string();
+        assert!(err.contains("operator.side_task_items_per_look"), "{err}");
+    }
 }
