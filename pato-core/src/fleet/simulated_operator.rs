@@ -159,11 +159,6 @@ impl Operator for SimulatedOperator {
                 let on_course = !off_course(t, r.intended_task);
                 if !on_course {
                     self.distrust(r.intended_task);
-                    if self.config.wrong_branch_correction == WrongBranchCorrection::Reset {
-                        // Found off course (left so before asking): this operator resets.
-                        self.correct(robot, now, t.consistent.len());
-                        return None;
-                    }
                 }
                 let settled = settle.is_none_or(|before| on_course && t.consistent.len() < before);
                 let passed = !t.decision_point && !t.unseen && settled && on_course;
@@ -190,6 +185,12 @@ impl Operator for SimulatedOperator {
                 if asked && r.status == RobotStatus::Waiting {
                     let settle = (reason == RequestReason::UncertainTask).then(|| r.transition.map_or(usize::MAX, |t| t.consistent.len()));
                     self.mode = Mode::Driving { robot, clear_steps: 0, settle };
+                    if let Some(t) = r.transition.filter(|t| off_course(t, r.intended_task)) {
+                        // The robot went wrong before it asked: corrected like a wrong branch seen
+                        // while watching (its own driving afterwards the operator trusts).
+                        self.distrust(r.intended_task);
+                        self.correct(robot, now, t.consistent.len());
+                    }
                     return Some(OperatorCommand::TakeOver { robot, overriding: false });
                 }
                 self.mode = Mode::Idle;

@@ -175,7 +175,11 @@ fn the_same_seed_gives_the_same_event_log() {
 
 #[test]
 fn a_dead_worker_ends_its_episode_and_the_session_goes_on() {
-    let config = session_config(Method::PatoNoUncertainty, 2, 1.0, 5);
+    let mut config = session_config(Method::PatoNoUncertainty, 2, 1.0, 5);
+    // Robot 0's episodes must keep turning over for its events to show the session went on:
+    // with the session's own 1000-step cap a policy that stalls on course (it never asks) can
+    // hold one episode, silent, past the session's end; the environment's 120 steps did not.
+    config.fleet.max_episode_steps = 120;
     let log = run(&config, Some((1, 10.0)));
     let errors: Vec<_> = log.events.iter().filter(|e| e.kind == EventKind::Error).collect();
     assert_eq!(errors.len(), 1, "one error event");
@@ -184,5 +188,6 @@ fn a_dead_worker_ends_its_episode_and_the_session_goes_on() {
     assert!(error.time >= 10.0 && error.detail.as_deref().is_some_and(|d| d.contains("exited")), "{error:?}");
     assert!(!log.events.iter().any(|e| e.robot == Some(1) && e.time > error.time), "the dead robot is out of the session");
     let later = log.events.iter().filter(|e| e.robot == Some(0) && e.time > error.time + 5.0).count();
-    assert!(later > 0, "robot 0 went on after robot 1 died");
+    let robot0: Vec<String> = log.events.iter().filter(|e| e.robot == Some(0)).map(|e| format!("{:.1} {}", e.time, e.kind.as_str())).collect();
+    assert!(later > 0, "robot 0 went on after robot 1 died: {robot0:?}");
 }
