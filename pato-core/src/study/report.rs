@@ -13,7 +13,7 @@ use serde::Serialize;
 
 use super::job::{Job, StudyKind, Work, plan};
 use super::paper::{self, PaperValue};
-use super::sweep::{JobResult, StudyTiming, inputs_fingerprint, read_timing, results_root};
+use super::sweep::{Fingerprints, JobResult, StudyTiming, read_timing, results_root};
 use crate::Error;
 use crate::config::{ExperimentConfig, Method};
 use crate::fleet::Metrics;
@@ -129,8 +129,8 @@ pub struct ReportOutput {
 }
 
 /// Every result file under `dirs` (searched recursively), by job id; of several for one id the
-/// one with `fingerprint` wins.
-pub fn load_results(dirs: &[PathBuf], fingerprint: &str) -> HashMap<String, JobResult> {
+/// one with a current fingerprint wins.
+pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints) -> HashMap<String, JobResult> {
     let mut out: HashMap<String, JobResult> = HashMap::new();
     let mut stack: Vec<PathBuf> = dirs.to_vec();
     while let Some(dir) = stack.pop() {
@@ -142,7 +142,7 @@ pub fn load_results(dirs: &[PathBuf], fingerprint: &str) -> HashMap<String, JobR
             } else if path.extension().is_some_and(|e| e == "json")
                 && let Some(r) = super::sweep::read_result(&path)
             {
-                let better = out.get(&r.job.id).is_none_or(|old| old.fingerprint != fingerprint);
+                let better = out.get(&r.job.id).is_none_or(|old| old.fingerprint != fingerprints.for_job(&old.job));
                 if better {
                     out.insert(r.job.id.clone(), r);
                 }
@@ -651,18 +651,19 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
 /// `allow_dirty`, results of uncommitted code (or a report written by it) are refused before
 /// anything is written.
 pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bool) -> Result<ReportOutput, Error> {
-    let fp = inputs_fingerprint(config);
+    let fps = Fingerprints::of(config);
+    let fp = fps.models.clone();
     let root = results_root(config);
     if let Some(missing) = dirs.iter().find(|d| !d.is_dir()) {
         return Err(Error::Run(RunError::Io { path: missing.clone(), message: "no such results folder".into() }));
     }
     let dirs: Vec<PathBuf> = if dirs.is_empty() { vec![root.clone()] } else { dirs.to_vec() };
-    let found = load_results(&dirs, &fp);
+    let found = load_results(&dirs, &fps);
     let planned: Vec<Job> = plan(config);
     let (mut used, mut stale, mut missing) = (vec![], 0, vec![]);
     for job in &planned {
         match found.get(&job.id) {
-            Some(r) if r.is_current(job, &fp) => used.push(r),
+            Some(r) if r.is_current(job, fps.for_job(job)) => used.push(r),
             Some(_) => {
                 stale += 1;
                 missing.push(job.id.clone());

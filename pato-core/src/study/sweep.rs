@@ -42,8 +42,8 @@ impl JobResult {
 }
 
 /// Whether `job` has a current result file under `results`.
-fn done(results: &Path, job: &Job, fingerprint: &str) -> bool {
-    read_result(&result_path(results, &job.id)).is_some_and(|r| r.is_current(job, fingerprint))
+fn done(results: &Path, job: &Job, fingerprints: &Fingerprints) -> bool {
+    read_result(&result_path(results, &job.id)).is_some_and(|r| r.is_current(job, fingerprints.for_job(job)))
 }
 
 /// The result file of `job` under `results`.
@@ -59,17 +59,55 @@ pub fn read_result(path: &Path) -> Option<JobResult> {
 /// The fingerprint of the inputs every job of `config` shares: the config without its
 /// `[studies]` presentation, the trained models and the thresholds.
 pub fn inputs_fingerprint(config: &ExperimentConfig) -> String {
-    let mut value = serde_json::to_value(config).expect("config serialises");
-    if let Some(map) = value.as_object_mut() {
-        map.remove("studies");
-        map.remove("reports_dir");
+    Fingerprints::of(config).models
+}
+
+/// The fingerprints a sweep's jobs are checked against: jobs that run a policy depend on the
+/// whole config, the trained models and the thresholds; unassisted sessions only on the
+/// environment, the fleet and the operator, so retraining does not make them stale; and the
+/// operator calibration's sessions, which set the speed themselves, not even on the config's
+/// speed, so setting it from their fit does not make them stale either.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fingerprints {
+    pub models: String,
+    pub operator_only: String,
+    pub own_speed: String,
+}
+
+impl Fingerprints {
+    pub fn of(config: &ExperimentConfig) -> Self {
+        let mut value = serde_json::to_value(config).expect("config serialises");
+        if let Some(map) = value.as_object_mut() {
+            map.remove("studies");
+            map.remove("reports_dir");
+        }
+        let run = RunFolder::new(config.run_dir());
+        let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
+        let manifest = read(run.manifest_path());
+        let thresholds = read(crate::assist::Thresholds::path(&run));
+        let bc = config.studies.bc.as_ref().map(|b| (b.epochs, b.rollouts));
+        let spreads = (config.studies.operator_spread, config.studies.skill_spread);
+        let operator = serde_json::to_value(&config.operator).expect("config serialises");
+        let mut without_speed = operator.clone();
+        if let Some(map) = without_speed.as_object_mut() {
+            map.remove("teleop_speed");
+        }
+        let session = |operator: &serde_json::Value| crate::train::fingerprint(&serde_json::json!([config.env, config.fleet, operator, spreads]));
+        Self {
+            models: crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, spreads, bc])),
+            operator_only: session(&operator),
+            own_speed: session(&without_speed),
+        }
     }
-    let run = RunFolder::new(config.run_dir());
-    let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
-    let manifest = read(run.manifest_path());
-    let thresholds = read(crate::assist::Thresholds::path(&run));
-    let bc = config.studies.bc.as_ref().map(|b| (b.epochs, b.rollouts));
-    crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, config.studies.operator_spread, config.studies.skill_spread, bc]))
+
+    /// The fingerprint `job`'s result must carry to be current.
+    pub fn for_job(&self, job: &Job) -> &str {
+        match job.session() {
+            Some(s) if s.method == crate::config::Method::Unassisted && s.teleop_speed.is_some() => &self.own_speed,
+            Some(s) if s.method == crate::config::Method::Unassisted => &self.operator_only,
+            _ => &self.models,
+        }
+    }
 }
 
 /// The code that ran: `git describe` of the config's checkout with `-dirty` when a tracked file
@@ -178,7 +216,7 @@ pub struct SweepSummary {
 /// The jobs that would run now: those without a result of the current fingerprint.
 pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
     let results = results_root(config);
-    let fp = inputs_fingerprint(config);
+    let fp = Fingerprints::of(config);
     plan(config).into_iter().filter(|j| !done(&results, j, &fp)).collect()
 }
 
@@ -187,7 +225,7 @@ pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
 /// is its own. `only` restricts the run to some job ids (a cluster task runs one).
 pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only: Option<&[String]>) -> Result<SweepSummary, Error> {
     let results = results_root(config);
-    let fp = inputs_fingerprint(config);
+    let fp = Fingerprints::of(config);
     let version = code_version(config);
     let all = plan(config);
     if let Some(ids) = only
@@ -222,7 +260,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
                     scope.spawn(|| {
                         while let Some(job) = batch.get(next.fetch_add(1, Ordering::Relaxed)) {
                             bar.set_message(job.id.clone());
-                            match run_job(config, job, &results, &fp, &version, device) {
+                            match run_job(config, job, &results, fp.for_job(job), &version, device) {
                                 // Without a terminal the bar is hidden; a log still shows progress.
                                 Ok(r) if bar.is_hidden() => println!("[{}/{}] {} ({:.1} s)", bar.position() + 1, bar.length().unwrap_or(0), job.id, r.wall_seconds),
                                 Ok(_) => {}
@@ -276,4 +314,25 @@ fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
 /// Reads `timing.json` of a results folder.
 pub fn read_timing(results: &Path) -> BTreeMap<StudyKind, StudyTiming> {
     std::fs::read(results.join("timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unassisted_sessions_do_not_go_stale_with_the_models_nor_calibration_jobs_with_the_speed() {
+        let base = crate::study::job::tests::config("");
+        let a = Fingerprints::of(&base);
+        let mut retrained = base.clone();
+        retrained.model.skill.steps += 1;
+        let b = Fingerprints::of(&retrained);
+        assert_ne!(a.models, b.models);
+        assert_eq!(a.operator_only, b.operator_only, "an unassisted session uses no model");
+        let mut faster = base.clone();
+        faster.operator.teleop_speed = 0.3;
+        let c = Fingerprints::of(&faster);
+        assert_ne!(a.operator_only, c.operator_only, "the config's speed drives the studies' unassisted sessions");
+        assert_eq!(a.own_speed, c.own_speed, "a calibration session sets its own speed");
+    }
 }
