@@ -99,7 +99,7 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
     )?;
     bar.finish_and_clear();
     let wall_seconds = start.elapsed().as_secs_f64();
-    let metrics = Metrics::from_log(&outcome.log, outcome.seconds, outcome.robots);
+    let metrics = Metrics::from_log(&outcome.log, outcome.seconds, outcome.robots, spec.control_hz);
     outcome.log.write(&partial.join("events.parquet"))?;
     let info = SessionInfo {
         experiment: config.name.clone(),

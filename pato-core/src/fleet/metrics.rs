@@ -32,12 +32,17 @@ pub struct Metrics {
     pub errors: usize,
     /// Side-task items answered (`side_task_answer` events).
     pub side_tasks: usize,
-    /// Side-task items answered per demonstration (NaN without demonstrations).
+    /// Side-task items answered while each demonstration was under way (from its episode's
+    /// start to its success), averaged over the demonstrations (NaN without any).
     #[serde(deserialize_with = "nan_if_null")]
     pub side_tasks_per_demonstration: f64,
-    /// Session seconds per demonstration.
+    /// The time each demonstration took from its episode's start to its success, averaged
+    /// over the demonstrations (the paper's teleoperation time per demonstration).
     #[serde(deserialize_with = "nan_if_null")]
     pub seconds_per_demonstration: f64,
+    /// Session seconds over demonstrations: also counts failed attempts and scene resets.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub session_seconds_per_demonstration: f64,
     /// Seconds the operator drove a robot (takeover to hand-back or episode end).
     #[serde(deserialize_with = "nan_if_null")]
     pub human_input_seconds: f64,
@@ -46,18 +51,40 @@ pub struct Metrics {
     /// Requests by reason.
     pub requests: BTreeMap<String, usize>,
     pub overrides: usize,
-    /// Episodes that reached a decision point and then committed to a branch.
+    /// Branch choices after a labelled decision point: every narrowing of the tasks the scene is
+    /// still consistent with, once the episode has been at a decision point (`commit` events).
     pub decision_commits: usize,
-    /// Of those, branches chosen by the operator after the robot's policy asked (correct
-    /// elicitation; not counting plain teleoperation or overrides).
+    /// Of those, made by the operator driving because the robot asked (any reason; not plain
+    /// teleoperation, not an override).
     pub commits_after_request: usize,
+    /// Of those, after a question about the task (task uncertainty above omega).
+    #[serde(default)]
+    pub commits_after_task_request: usize,
+    /// `commits_after_task_request / decision_commits`: the paper's correct elicitation.
     #[serde(deserialize_with = "nan_if_null")]
     pub correct_elicitation: f64,
+    /// `commits_after_request / decision_commits`: the robot asked, for whatever reason.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub asked_at_decision: f64,
+    /// Branch choices the robot made on its own toward a task other than the intended one.
+    #[serde(default)]
+    pub wrong_branch_commits: usize,
+    /// `wrong_branch_commits / decision_commits`: the paper's erroneous skill executions.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub wrong_branch_rate: f64,
     /// Times a robot, on its own, pursued a subtask the operator did not want.
     pub wrong_subtask: usize,
-    /// Mean control steps of the successful episodes.
+    /// Control steps the robot moved in each demonstration, averaged over them.
     #[serde(deserialize_with = "nan_if_null")]
     pub steps_to_completion: f64,
+    /// The same with the steps it stood waiting for the operator: start-to-success time at the
+    /// control rate.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub steps_to_completion_with_waiting: f64,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// serde_json writes NaN as null; read it back as NaN.
@@ -70,7 +97,8 @@ fn ratio(a: f64, b: usize) -> f64 {
 }
 
 impl Metrics {
-    pub fn from_log(log: &EventLog, session_seconds: f64, robots: usize) -> Self {
+    /// The session's metrics from its event log; `control_hz` converts time to control steps.
+    pub fn from_log(log: &EventLog, session_seconds: f64, robots: usize, control_hz: f64) -> Self {
         let count = |k| log.count(k);
         let demonstrations = count(EventKind::Success);
         let mut requests: BTreeMap<String, usize> = BTreeMap::new();
@@ -96,7 +124,12 @@ impl Metrics {
             }
         }
         human += driving.values().map(|start| session_seconds - start).sum::<f64>();
-        let (commits, after_request) = first_commit_per_episode(log);
+        let windows = demonstration_windows(log);
+        let durations: Vec<f64> = windows.iter().map(|(a, b)| b - a).collect();
+        let answers: Vec<f64> = log.events.iter().filter(|e| e.kind == EventKind::SideTaskAnswer).map(|e| e.time).collect();
+        let side_per_demo: Vec<f64> = windows.iter().map(|(a, b)| answers.iter().filter(|&&t| t > *a && t <= *b).count() as f64).collect();
+        let branches = branch_choices(log);
+        let mean = |v: &[f64]| ratio(v.iter().sum(), v.len());
         Self {
             session_seconds,
             robots,
@@ -108,31 +141,88 @@ impl Metrics {
             wrong_tasks: count(EventKind::WrongTask),
             timeouts: count(EventKind::Timeout),
             errors: count(EventKind::Error),
-            side_tasks: count(EventKind::SideTaskAnswer),
-            side_tasks_per_demonstration: ratio(count(EventKind::SideTaskAnswer) as f64, demonstrations),
-            seconds_per_demonstration: ratio(session_seconds, demonstrations),
+            side_tasks: answers.len(),
+            side_tasks_per_demonstration: mean(&side_per_demo),
+            seconds_per_demonstration: mean(&durations),
+            session_seconds_per_demonstration: ratio(session_seconds, demonstrations),
             human_input_seconds: human,
             human_input_seconds_per_demonstration: ratio(human, demonstrations),
             requests,
             overrides: count(EventKind::Override),
-            decision_commits: commits,
-            commits_after_request: after_request,
-            correct_elicitation: ratio(after_request as f64, commits),
+            decision_commits: branches.choices,
+            commits_after_request: branches.after_request,
+            commits_after_task_request: branches.after_task_request,
+            correct_elicitation: ratio(branches.after_task_request as f64, branches.choices),
+            asked_at_decision: ratio(branches.after_request as f64, branches.choices),
+            wrong_branch_commits: branches.wrong_by_robot,
+            wrong_branch_rate: ratio(branches.wrong_by_robot as f64, branches.choices),
             wrong_subtask: count(EventKind::WrongSubtask),
-            steps_to_completion: ratio(steps.iter().sum(), steps.len()),
+            steps_to_completion: mean(&steps),
+            steps_to_completion_with_waiting: mean(&durations) * control_hz,
         }
     }
 }
 
-/// (episodes with a commit after a decision point, of which the first commit, the one that
-/// decides the branch, was the operator's after a request).
-fn first_commit_per_episode(log: &EventLog) -> (usize, usize) {
-    let mut seen: HashMap<(Option<usize>, Option<usize>), bool> = HashMap::new();
-    for e in log.events.iter().filter(|e| e.kind == EventKind::Commit) {
-        let asked = e.reason.as_deref().and_then(RequestReason::parse).is_some_and(|r| r != RequestReason::Teleoperation);
-        seen.entry((e.robot, e.episode)).or_insert(asked);
+/// (start, success) times of every demonstration: its episode's `episode_start` to its `success`.
+fn demonstration_windows(log: &EventLog) -> Vec<(f64, f64)> {
+    let mut starts: HashMap<(Option<usize>, Option<usize>), f64> = HashMap::new();
+    let mut out = vec![];
+    for e in &log.events {
+        match e.kind {
+            EventKind::EpisodeStart => {
+                starts.insert((e.robot, e.episode), e.time);
+            }
+            EventKind::Success => {
+                if let Some(&start) = starts.get(&(e.robot, e.episode)) {
+                    out.push((start, e.time));
+                }
+            }
+            _ => {}
+        }
     }
-    (seen.len(), seen.values().filter(|v| **v).count())
+    out
+}
+
+/// How a session's branch choices after decision points were made.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+struct BranchChoices {
+    choices: usize,
+    after_request: usize,
+    after_task_request: usize,
+    wrong_by_robot: usize,
+}
+
+/// Counts the `commit` events: who chose (the `reason`: `robot`, a request reason, `override`
+/// or `teleoperation`) and whether the tasks still consistent (`detail`) include the episode's
+/// intended task (its `episode_start` detail).
+fn branch_choices(log: &EventLog) -> BranchChoices {
+    let mut intended: HashMap<(Option<usize>, Option<usize>), String> = HashMap::new();
+    let mut b = BranchChoices::default();
+    for e in &log.events {
+        match e.kind {
+            EventKind::EpisodeStart => {
+                intended.insert((e.robot, e.episode), e.detail.clone().unwrap_or_default());
+            }
+            EventKind::Commit => {
+                b.choices += 1;
+                let reason = e.reason.as_deref().unwrap_or_default();
+                match RequestReason::parse(reason) {
+                    Some(RequestReason::Teleoperation) | None => {}
+                    Some(r) => {
+                        b.after_request += 1;
+                        b.after_task_request += usize::from(r == RequestReason::UncertainTask);
+                    }
+                }
+                let task = intended.get(&(e.robot, e.episode));
+                let consistent = e.detail.as_deref().unwrap_or_default();
+                if reason == "robot" && task.is_some_and(|t| !consistent.split(',').any(|c| c == t)) {
+                    b.wrong_by_robot += 1;
+                }
+            }
+            _ => {}
+        }
+    }
+    b
 }
 
 impl std::fmt::Display for Metrics {
@@ -151,14 +241,85 @@ impl std::fmt::Display for Metrics {
             self.errors,
             self.wrong_tasks
         )?;
-        writeln!(f, "  time per demonstration   {:.1} s", self.seconds_per_demonstration)?;
+        writeln!(f, "  time per demonstration   {:.1} s from each one's start to its success ({:.1} s of session per demonstration)", self.seconds_per_demonstration, self.session_seconds_per_demonstration)?;
         writeln!(f, "  human input              {:.1} s ({:.1} s per demonstration)", self.human_input_seconds, self.human_input_seconds_per_demonstration)?;
         writeln!(f, "  side-task items answered {} ({:.2} per demonstration)", self.side_tasks, self.side_tasks_per_demonstration)?;
         let reasons: Vec<String> = self.requests.iter().map(|(k, v)| format!("{k} {v}")).collect();
         writeln!(f, "  requests                 {}", if reasons.is_empty() { "none".into() } else { reasons.join(", ") })?;
         writeln!(f, "  overrides                {}", self.overrides)?;
-        writeln!(f, "  decision points          {} commits, {} chosen by the operator after the robot asked ({:.0} % correct elicitation)", self.decision_commits, self.commits_after_request, 100.0 * self.correct_elicitation)?;
+        writeln!(
+            f,
+            "  branch choices           {} after decision points: {} by the operator after a question about the task ({:.0} % correct elicitation), {} after any request, {} wrong by the robot ({:.0} %)",
+            self.decision_commits,
+            self.commits_after_task_request,
+            100.0 * self.correct_elicitation,
+            self.commits_after_request,
+            self.wrong_branch_commits,
+            100.0 * self.wrong_branch_rate
+        )?;
         writeln!(f, "  wrong-subtask executions {}", self.wrong_subtask)?;
-        write!(f, "  steps to completion      {:.1}", self.steps_to_completion)
+        write!(f, "  steps to completion      {:.1} moving, {:.1} with waiting", self.steps_to_completion, self.steps_to_completion_with_waiting)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fleet::Event;
+
+    fn at(time: f64, kind: EventKind, robot: usize, episode: usize) -> Event {
+        Event::new(time, kind).robot(robot, episode, (time * 10.0) as usize)
+    }
+
+    /// One robot, two episodes: the first asks about the task at its decision point and the
+    /// operator chooses (a demonstration from 0 s to 30 s, 3 side-task items meanwhile, one
+    /// after it); the second chooses the wrong branch itself, is undone and reset.
+    fn log() -> EventLog {
+        let mut log = EventLog::default();
+        let e = &mut log.events;
+        e.push(at(0.0, EventKind::EpisodeStart, 0, 0).detail("stack_left"));
+        e.push(Event::new(2.0, EventKind::SideTaskAnswer));
+        e.push(at(5.0, EventKind::DecisionPoint, 0, 0));
+        e.push(at(5.0, EventKind::Request, 0, 0).reason("uncertain_task"));
+        e.push(Event::new(6.0, EventKind::SideTaskAnswer));
+        e.push(at(7.0, EventKind::Takeover, 0, 0).reason("uncertain_task"));
+        e.push(at(8.0, EventKind::Commit, 0, 0).reason("uncertain_task").detail("stack_left"));
+        e.push(at(9.0, EventKind::Handback, 0, 0).detail("operator"));
+        e.push(Event::new(20.0, EventKind::SideTaskAnswer));
+        e.push(at(30.0, EventKind::Success, 0, 0));
+        e.push(Event::new(31.0, EventKind::SideTaskAnswer));
+        e.push(at(32.0, EventKind::EpisodeStart, 0, 1).detail("stack_left"));
+        e.push(at(37.0, EventKind::DecisionPoint, 0, 1));
+        e.push(at(38.0, EventKind::Commit, 0, 1).reason("robot").detail("stack_right"));
+        e.push(at(40.0, EventKind::Reset, 0, 1));
+        log
+    }
+
+    #[test]
+    fn time_per_demonstration_runs_from_its_start_to_its_success() {
+        let m = Metrics::from_log(&log(), 60.0, 1, 10.0);
+        assert_eq!(m.demonstrations, 1);
+        assert_eq!(m.seconds_per_demonstration, 30.0);
+        assert_eq!(m.session_seconds_per_demonstration, 60.0, "the session's time includes the reset episode");
+        // 30 s at 10 Hz, whether the robot moved or waited.
+        assert_eq!(m.steps_to_completion_with_waiting, 300.0);
+    }
+
+    #[test]
+    fn side_tasks_count_within_each_demonstration_s_window() {
+        let m = Metrics::from_log(&log(), 60.0, 1, 10.0);
+        assert_eq!(m.side_tasks, 4, "every item answered in the session");
+        assert_eq!(m.side_tasks_per_demonstration, 3.0, "the one after the success belongs to no demonstration");
+    }
+
+    #[test]
+    fn elicitation_and_wrong_branches_count_branch_choices_after_decision_points() {
+        let m = Metrics::from_log(&log(), 60.0, 1, 10.0);
+        assert_eq!(m.decision_commits, 2);
+        assert_eq!((m.commits_after_task_request, m.commits_after_request), (1, 1));
+        assert_eq!(m.correct_elicitation, 0.5);
+        assert_eq!(m.wrong_branch_commits, 1, "the robot chose stack_right on its own");
+        assert_eq!(m.wrong_branch_rate, 0.5);
+        assert_eq!(m.resets, 1);
     }
 }

@@ -582,7 +582,7 @@ mod tests {
         assert!(!recorded.success, "an episode that achieved the wrong task is not a demonstration");
         let driven = recorded.frames.iter().filter(|f| f.intervention).count();
         assert!(driven >= 20, "{driven} frames teleoperated");
-        let metrics = crate::fleet::Metrics::from_log(&log, 60.0, 1);
+        let metrics = crate::fleet::Metrics::from_log(&log, 60.0, 1, 10.0);
         assert!(metrics.wrong_tasks >= 1 && metrics.human_input_seconds >= 2.0, "{metrics}");
         assert_eq!(metrics.demonstrations, log.count(EventKind::Success));
     }
@@ -605,7 +605,7 @@ mod tests {
         // Then the operator demonstrates the intended branch from the new episode's start.
         let demo = first(&log, EventKind::Takeover, 1);
         assert!(demo.time - next.time < 0.2, "takes over at once: {demo:?}");
-        assert!(crate::fleet::Metrics::from_log(&log, 60.0, 1).resets >= 1);
+        assert!(crate::fleet::Metrics::from_log(&log, 60.0, 1, 10.0).resets >= 1);
     }
 
     #[test]

@@ -199,10 +199,6 @@ fn percent(v: f64) -> f64 {
 
 type MetricFn = fn(&Metrics) -> f64;
 
-/// Share of a session's ended episodes with a wrong-branch execution, percent.
-fn wrong_branch_rate(m: &Metrics) -> f64 {
-    if m.episodes_ended == 0 { f64::NAN } else { 100.0 * m.wrong_subtask as f64 / m.episodes_ended as f64 }
-}
 /// A measure of a session, and where the paper has one, its value per method.
 type Measure = Box<dyn Fn(&Metrics) -> f64>;
 type PaperFn = fn(Method) -> Option<PaperValue>;
@@ -218,14 +214,16 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
     let mut metrics: Vec<(String, Measure, Option<PaperFn>)> = vec![
         ("side tasks per demonstration".into(), Box::new(|m: &Metrics| m.side_tasks_per_demonstration), Some(paper::side_tasks)),
         ("time per demonstration [s]".into(), Box::new(|m: &Metrics| m.seconds_per_demonstration), Some(paper::time_per_demonstration)),
+        ("session time per demonstration [s]".into(), Box::new(|m: &Metrics| m.session_seconds_per_demonstration), None),
         ("human input per demonstration [s]".into(), Box::new(|m: &Metrics| m.human_input_seconds_per_demonstration), None),
         ("demonstrations".into(), Box::new(|m: &Metrics| m.demonstrations as f64), None),
         ("failed episodes".into(), Box::new(|m: &Metrics| m.failures as f64), None),
+        ("episodes at the step cap".into(), Box::new(|m: &Metrics| m.step_caps as f64), None),
+        ("scene resets".into(), Box::new(|m: &Metrics| m.resets as f64), None),
         ("correct elicitation at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.correct_elicitation)), Some(paper::correct_elicitation)),
-        // Per episode, not per labelled decision point: a branch D_pre never offers the operator's
-        // way (the kitchen's situation 3) is no decision point, yet the robot can take it wrongly.
-        ("episodes with a wrong-branch execution [%]".into(), Box::new(wrong_branch_rate), Some(paper::wrong_branch_rate)),
-        ("wrong-branch executions".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
+        ("asked at decision points, any reason [%]".into(), Box::new(|m: &Metrics| percent(m.asked_at_decision)), None),
+        ("wrong-branch executions at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.wrong_branch_rate)), Some(paper::wrong_branch_rate)),
+        ("wrong subtasks pursued".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
         ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
     ];
     for reason in reasons {
@@ -271,12 +269,14 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         }
     }
     if has(p) && has(t) {
-        let elicit = |m: Method| by(m, &|x| percent(x.correct_elicitation));
-        cmp.push(stated_claim(format!("{env}: asks about the task at decision points [%] (paper: PATO {})", paper::correct_elicitation(p).map_or_else(String::new, |v| format!("{} %", v.text()))), paper::THRIFTYDAGGER_RARELY_ASKS, (p.as_str(), &elicit(p)), (t.as_str(), &elicit(t))));
-        let wrong = |m: Method| by(m, &wrong_branch_rate);
+        // ThriftyDAgger++ has no task uncertainty to ask with: its asks at decision points are
+        // counted whatever their reason.
+        let asked = |m: Method| by(m, &|x| percent(x.asked_at_decision));
+        cmp.push(stated_claim(format!("{env}: asks before a branch choice at decision points [%] (paper: PATO's correct elicitation {})", paper::correct_elicitation(p).map_or_else(String::new, |v| format!("{} %", v.text()))), paper::THRIFTYDAGGER_RARELY_ASKS, (p.as_str(), &asked(p)), (t.as_str(), &asked(t))));
+        let wrong = |m: Method| by(m, &|x| percent(x.wrong_branch_rate));
         let paper_wrong = paper::wrong_branch_rate(t).map_or_else(String::new, |v| format!("{} %", v.text()));
         cmp.push(claim(
-            format!("{env}: episodes with a wrong-branch execution [%]"),
+            format!("{env}: wrong-branch executions at decision points [%]"),
             format!("{} > {}: ThriftyDAgger++ erroneous in {paper_wrong} of the cases; PATO asks instead", t.as_str(), p.as_str()),
             (t.as_str(), &wrong(t)),
             (p.as_str(), &wrong(p)),
@@ -345,8 +345,11 @@ fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
     let cells = cells(results, StudyKind::Ablations);
     let mut rows = fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.demonstrations as f64, &|_| "demonstrations".into(), &|_| None);
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.steps_to_completion, &|_| "steps to completion".into(), &paper::steps_to_completion));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.steps_to_completion_with_waiting, &|_| "steps to completion, waiting included".into(), &paper::steps_to_completion));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.failures as f64, &|_| "failed episodes".into(), &|_| None));
-    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.wrong_subtask as f64, &|_| "wrong-branch executions".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| percent(m.wrong_branch_rate), &|_| "wrong-branch executions at decision points [%]".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.resets as f64, &|_| "scene resets".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.step_caps as f64, &|_| "episodes at the step cap".into(), &|_| None));
     let operators = cells.values().map(Vec::len).max().unwrap_or(0);
     let table = Table {
         name: "ablations".into(),

@@ -104,7 +104,7 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
     assert!(episodes.iter().any(|e| e.frames.iter().any(|f| !f.intervention && f.task_uncertainty.is_some())), "policy frames carry the signals");
     assert_eq!(&EventLog::read(&report.dir.join("events.parquet")).unwrap(), log);
     let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(report.dir.join("metrics.json")).unwrap()).unwrap();
-    let recomputed = Metrics::from_log(log, report.metrics.session_seconds, 4);
+    let recomputed = Metrics::from_log(log, report.metrics.session_seconds, 4, 10.0);
     assert_eq!(written["demonstrations"], recomputed.demonstrations);
     assert_eq!(written["side_tasks"], recomputed.side_tasks);
 }
@@ -112,15 +112,15 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
 #[test]
 fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     let pato = &pato_session().metrics;
-    assert!(pato.decision_commits >= 5, "{} episodes reached a branch", pato.decision_commits);
-    assert!(pato.correct_elicitation >= 0.8, "pato asked before committing in {} of {} episodes", pato.commits_after_request, pato.decision_commits);
+    assert!(pato.decision_commits >= 5, "{} branch choices", pato.decision_commits);
+    assert!(pato.asked_at_decision >= 0.8, "pato asked before {} of {} branch choices", pato.commits_after_request, pato.decision_commits);
     let thrifty = collect(Method::Thriftydagger, 4, 2.0).metrics;
-    assert!(thrifty.decision_commits >= 5, "{} episodes reached a branch", thrifty.decision_commits);
+    assert!(thrifty.decision_commits >= 5, "{} branch choices", thrifty.decision_commits);
     assert!(
-        thrifty.correct_elicitation <= pato.correct_elicitation - 0.3,
-        "ThriftyDAgger++ asked before committing in {:.0} % of episodes, PATO in {:.0} %",
-        100.0 * thrifty.correct_elicitation,
-        100.0 * pato.correct_elicitation
+        thrifty.asked_at_decision <= pato.asked_at_decision - 0.3,
+        "ThriftyDAgger++ asked before {:.0} % of branch choices, PATO before {:.0} %",
+        100.0 * thrifty.asked_at_decision,
+        100.0 * pato.asked_at_decision
     );
 }
 
