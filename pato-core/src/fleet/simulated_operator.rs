@@ -277,6 +277,16 @@ impl Operator for SimulatedOperator {
             }
             Mode::Idle => {
                 let n = view.robots.len();
+                // The robot view shows every robot: one seen off course is watched until it is
+                // noticed, before robots that are merely suspect.
+                let astray = (0..n).find(|&i| {
+                    let r = &view.robots[i];
+                    r.status == RobotStatus::Autonomous && r.transition.is_some_and(|t| off_course(t, r.intended_task))
+                });
+                if let Some(robot) = astray {
+                    self.mode = Mode::Watching { robot, until: now + self.config.glance_seconds, wrong_since: None };
+                    return None;
+                }
                 let suspect = (0..n).find(|&i| {
                     let r = &view.robots[i];
                     r.status == RobotStatus::Autonomous
@@ -472,5 +482,25 @@ mod tests {
         assert!(demonstrated - reset >= 1.0 - 1e-9 && demonstrated - reset < 1.15);
         assert!(!log.events.iter().any(|e| e.kind == EventKind::SideTaskAnswer), "busy throughout");
         assert_eq!(log.count(EventKind::Override), 1);
+    }
+
+    #[test]
+    fn in_the_robot_view_a_robot_off_course_is_noticed_while_another_is_watched() {
+        let mut op = SimulatedOperator::new(exact(), 3, 0);
+        // It distrusts the task, so the undecided robot 0 would hold its eye for ever.
+        op.episode_ended(0, "veg_plate", false, Some(&state(&["veg_oven"])));
+        let (undecided, astray) = (state(&["veg_oven", "veg_plate"]), state(&["veg_oven"]));
+        let mut log = EventLog::default();
+        let overridden = (0..100).find_map(|k| {
+            let robots = [undecided.clone(), astray.clone()];
+            let views: Vec<RobotView<'_>> = robots.iter().map(|t| RobotView { status: RobotStatus::Autonomous, episode: 0, transition: Some(t), intended_task: "veg_plate", accepts_handback: true, takes_back_itself: false }).collect();
+            match op.tick(&FleetView { time: k as f64 * 0.1, dt: 0.1, requests: &[], robots: &views }, &mut log) {
+                Some(OperatorCommand::TakeOver { robot, overriding: true }) => Some((robot, k as f64 * 0.1)),
+                _ => None,
+            }
+        });
+        let (robot, at) = overridden.expect("the robot off course was overridden");
+        assert_eq!(robot, 1);
+        assert!(at <= exact().detection_seconds + 0.2, "after {at:.1} s");
     }
 }
