@@ -472,7 +472,7 @@ impl Default for OperatorConfig {
 
 impl OperatorConfig {
     /// The time constants a study may scale (sensitivity variants, per-operator differences).
-    pub const SCALABLE: [&'static str; 7] = ["reaction_seconds", "switch_seconds", "side_task_seconds", "detection_seconds", "watch_seconds", "view_switch_seconds", "reset_seconds"];
+    pub const SCALABLE: [&'static str; 8] = ["reaction_seconds", "switch_seconds", "side_task_seconds", "detection_seconds", "watch_seconds", "glance_seconds", "view_switch_seconds", "reset_seconds"];
 
     /// A copy with the time constant `key` multiplied by `factor`; `None` for another key.
     pub fn scaled(&self, key: &str, factor: f64) -> Option<Self> {
@@ -483,6 +483,7 @@ impl OperatorConfig {
             "side_task_seconds" => &mut o.side_task_seconds,
             "detection_seconds" => &mut o.detection_seconds,
             "watch_seconds" => &mut o.watch_seconds,
+            "glance_seconds" => &mut o.glance_seconds,
             "view_switch_seconds" => &mut o.view_switch_seconds,
             "reset_seconds" => &mut o.reset_seconds,
             _ => return None,

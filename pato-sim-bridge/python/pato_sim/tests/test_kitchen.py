@@ -118,7 +118,13 @@ class ExpertEpisodes(unittest.TestCase):
                     elif ep[-1].success:
                         self.assertEqual("carry_meat" in unseen, m == "plate")
                         self.assertEqual("carry_veg" in unseen, v == "plate")
-                        self.assertFalse(unseen & {"reach_meat", "reach_veg", "lift_meat"})
+                        self.assertFalse(unseen & {"lift_meat"})
+                        # A food's unseen stretch starts with the carry that commits it; a reach
+                        # is unseen only when the food fell short on the way and is fetched again.
+                        for i, t in enumerate(ep):
+                            if t.unseen and t.subtask.startswith("reach_"):
+                                food = t.subtask.removeprefix("reach_")
+                                self.assertTrue(any(u.unseen and u.subtask == f"carry_{food}" for u in ep[:i]), t.subtask)
 
     def test_subtask_order(self):
         order = self.env.spec["subtasks"]
