@@ -187,18 +187,25 @@ impl Default for FlatModelConfig {
 pub struct QModelConfig {
     pub width: usize,
     pub depth: usize,
-    /// Discount of the success-probability target.
+    /// Discount of the success-probability target (ThriftyDAgger: 0.9999, so that Q stays a
+    /// probability of success rather than a steps-to-go measure).
     pub discount: f64,
-    /// Target networks move this fraction toward the online ones per step.
+    /// Target networks move this fraction toward the online ones per step (ThriftyDAgger's
+    /// Polyak factor 0.995, i.e. tau = 0.005).
     pub polyak: f64,
     pub steps: usize,
+    /// Transitions per step (ThriftyDAgger: half its policy batch of 100).
+    pub batch_size: usize,
+    /// Share of each batch drawn from the rewarded (successful final) transitions, so that
+    /// success propagates back (ThriftyDAgger: 0.1).
+    pub positive_fraction: f64,
     /// Constant, as in ThriftyDAgger (its targets move with the Polyak-averaged networks).
     pub learning_rate_schedule: LearningRateSchedule,
 }
 
 impl Default for QModelConfig {
     fn default() -> Self {
-        Self { width: 128, depth: 3, discount: 0.99, polyak: 0.005, steps: 3000, learning_rate_schedule: LearningRateSchedule::Constant }
+        Self { width: 128, depth: 3, discount: 0.9999, polyak: 0.005, steps: 3000, batch_size: 50, positive_fraction: 0.1, learning_rate_schedule: LearningRateSchedule::Constant }
     }
 }
 
@@ -458,21 +465,29 @@ impl OperatorConfig {
     }
 }
 
-/// ThriftyDAgger++ (the paper's baseline): asks on novelty (ensemble disagreement) or risk
-/// (1 - Q(s, a)); both thresholds are the quantiles at which the held-out D_pre states would
-/// ask at `target_rate`.
+/// ThriftyDAgger++ (the paper's baseline), with ThriftyDAgger's own definitions: asks on
+/// novelty (ensemble disagreement) above the (1 - alpha) quantile, or on risk (1 - min Q)
+/// above its (1 - alpha) quantile, both over the states the robot has driven in the session
+/// so far and recomputed after every episode; control returns to the robot when the
+/// operator's and the policy's actions differ by less than the mean training discrepancy and
+/// the risk is below its median.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ThriftyConfig {
+    /// alpha: the target rate of switches to the operator.
     pub target_rate: f64,
-    /// Control goes back to the robot when the operator's and robot's motions differ by less
-    /// than this (squared distance, (m/step)^2) and the risk is below its threshold.
-    pub handback_distance: f32,
+    /// Risk above which the robot asks before the session has seen `min_states` states
+    /// (ThriftyDAgger's a-priori 1 - 0.48).
+    pub initial_risk: f32,
+    /// Risk below which control may return before then (ThriftyDAgger's 1 - 0.495).
+    pub initial_handback_risk: f32,
+    /// The thresholds are recomputed only from more states than this (ThriftyDAgger: 25).
+    pub min_states: usize,
 }
 
 impl Default for ThriftyConfig {
     fn default() -> Self {
-        Self { target_rate: 0.1, handback_distance: 1e-4 }
+        Self { target_rate: 0.01, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25 }
     }
 }
 
@@ -823,6 +838,9 @@ impl ExperimentConfig {
         self.validate_studies()?;
         if !(self.thriftydagger.target_rate > 0.0 && self.thriftydagger.target_rate < 1.0) {
             return Err(self.invalid("thriftydagger.target_rate", "must lie strictly between 0 and 1"));
+        }
+        if !(0.0..=1.0).contains(&self.model.q.positive_fraction) || self.model.q.batch_size == 0 {
+            return Err(self.invalid("model.q", "positive_fraction must lie in [0, 1] and batch_size be at least 1"));
         }
         if !(0.0..=1.0).contains(&self.model.q.discount) || !(0.0..=1.0).contains(&self.model.q.polyak) {
             return Err(self.invalid("model.q", "discount and polyak must lie in [0, 1]"));

@@ -48,8 +48,25 @@ pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
     let config = load(config_path)?;
     let device = device(config.train.backend);
     let start = std::time::Instant::now();
-    let report = pato_core::train::train_all(&config, &device, retrain).with_context(|| format!("training into {}", config.run_dir().display()))?;
+    let mut report = pato_core::train::train_all(&config, &device, retrain).with_context(|| format!("training into {}", config.run_dir().display()))?;
+    // ThriftyDAgger++'s Q-function needs the trained policy's own rollouts, so it comes last.
+    let policy = load_policy(&config, &device)?;
+    let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.train.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let mut actor = pato_core::agent::autonomous_actor(&policy);
+    let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
+    report.models.push(q);
     println!("train: {} in {:.1} s -> {}\n{report}", config.name, start.elapsed().as_secs_f64(), config.run_dir().display());
+    println!(
+        "  ThriftyDAgger++: Q on {} D_pre and {} rollout transitions ({} rollouts, {} successful); switch-back discrepancy {:.4}; first novelty threshold {:.3e} (alpha {}) -> {}",
+        prep.d_pre_transitions,
+        prep.rollout_transitions,
+        prep.rollouts,
+        prep.rollout_successes,
+        prep.switch_back_discrepancy,
+        prep.initial_novelty,
+        prep.target_rate,
+        pato_core::assist::thrifty::ThriftyPreparation::path(&pato_core::train::RunFolder::new(config.run_dir())).display()
+    );
     Ok(())
 }
 
@@ -58,13 +75,19 @@ pub fn calibrate(config_path: &Path) -> Result<()> {
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
-    let (th, trajectories, plots) = pato_core::assist::calibrate(&config, &policy, &mut env).context("calibrating the gate")?;
+    let mut actor = pato_core::agent::autonomous_actor(&policy);
+    let cal = pato_core::assist::calibrate(&config, &policy, &mut env, &mut actor, &device).context("calibrating the gate")?;
+    let (th, trajectories, plots) = (&cal.pato, &cal.trajectories, &cal.plots);
     println!("calibrate: {} trajectories ({} rule)", trajectories.len(), th.rule);
     println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
     println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
-    let held_out = pato_core::assist::GateRates::measure(&th.gate(), &trajectories, pato_core::assist::TrajectoryKind::HeldOut);
+    let held_out = pato_core::assist::GateRates::measure(&th.gate(), trajectories, pato_core::assist::TrajectoryKind::HeldOut);
     println!("  the whole gate on the held-out episodes {held_out}");
-    println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&pato_core::train::RunFolder::new(config.run_dir())).display());
+    let run = pato_core::train::RunFolder::new(config.run_dir());
+    println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&run).display());
+    let flat = &cal.flat;
+    println!("  pato_flat ({} rule, {} trajectories): omega {}; gamma {}", flat.rule, cal.flat_trajectories.len(), flat.calibrated_omega, flat.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
+    println!("  pato_flat thresholds -> {}", pato_core::assist::Thresholds::path_for(&run, pato_core::config::Method::PatoFlat).display());
     if let Some(dir) = plots.first().and_then(|p| p.parent()) {
         println!("  {} plots -> {}", plots.len(), dir.display());
         println!("  what every threshold would do -> {}", pato_core::assist::threshold_sweep_path(&config).display());

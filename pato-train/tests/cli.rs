@@ -118,6 +118,10 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
         assert!(csv.lines().count() >= 3 && csv.starts_with("step,train_loss,validation_loss"), "{csv}");
         assert!(dir.path().join(format!("run/losses/{model}.png")).exists());
     }
+    // ThriftyDAgger++ is prepared by `train`, not by its agent: the Q-function's data and the
+    // thresholds' starting values.
+    let prep = std::fs::read_to_string(dir.path().join("run/thriftydagger.toml")).unwrap();
+    assert!(prep.contains("switch_back_discrepancy") && prep.contains("initial_novelty") && prep.contains("rollouts = 2"), "{prep}");
     let again = text(&pato_train(&["train", c]));
     assert_eq!(again.matches("reused").count(), 4, "{again}");
     let retrain = text(&pato_train(&["train", c, "--retrain"]));
@@ -127,6 +131,9 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     assert!(out.status.success(), "{}", text(&out));
     let thresholds = std::fs::read_to_string(dir.path().join("run/thresholds.toml")).unwrap();
     assert!(thresholds.contains("gamma") && thresholds.contains("omega"), "{thresholds}");
+    // The flat ablation is calibrated here too, by the same rule, on the same expert episodes.
+    let flat = std::fs::read_to_string(dir.path().join("run/thresholds_pato_flat.toml")).unwrap();
+    assert!(flat.contains("method = \"pato_flat\"") && flat.contains("rule = \"max_margin\"") && flat.contains("rollout_policy = \"flat\""), "{flat}");
     let plots: Vec<String> = std::fs::read_dir(dir.path().join("reports/calibration")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert_eq!(plots.iter().filter(|p| *p != "thresholds.png").count(), 4, "one plot per trajectory (2 held-out, 1 perturbed, 1 rollout): {plots:?}");
     assert!(plots.iter().any(|p| p == "thresholds.png"), "the threshold sweep beside them: {plots:?}");
@@ -142,6 +149,13 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     assert!((metrics["session_seconds"].as_f64().unwrap() - 30.0).abs() < 1e-6, "{metrics}");
     let log = text(&pato_train(&["events", session.to_str().unwrap()]));
     assert!(log.matches("episode_start").count() >= 2, "{log}");
+
+    // The baselines only load what train and calibrate prepared.
+    for method in ["thriftydagger", "pato_flat"] {
+        let out = pato_train(&["collect", c, "--method", method, "--robots", "1", "--minutes", "0.3"]);
+        assert!(out.status.success(), "{method}: {}", text(&out));
+        assert!(!text(&out).contains("Q-function rollouts"), "{}", text(&out));
+    }
 
     let out = pato_train(&["collect", c, "--method", "pato_fast"]);
     assert!(!out.status.success());

@@ -11,13 +11,16 @@ mod thriftydagger;
 mod unassisted;
 
 pub use pato::Pato;
-pub use pato_flat::{FlatThresholds, PatoFlat};
+pub use pato_flat::PatoFlat;
 pub use pato_no_uncertainty::PatoNoUncertainty;
-pub use thriftydagger::{ThriftyDagger, ThriftyThresholds, q_with_rollouts};
+pub use thriftydagger::{ThriftyDagger, ThriftyRules};
 pub use unassisted::Unassisted;
+
+use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use crate::assistive_policy::AssistivePolicy;
 use crate::config::Method;
 
 /// Why a robot asks the operator for help.
@@ -107,14 +110,24 @@ pub trait Agent {
     }
 }
 
-/// Builds the agent of `method` from the config's run folder. `env` serves the set-up some
-/// methods need (ThriftyDAgger++'s Q-function rollouts, the flat policy's calibration);
-/// `describe` says what the agent runs with, for the session summary.
-pub fn build(method: Method, config: &crate::config::ExperimentConfig, env: &mut dyn crate::bridge::Env, device: &burn::prelude::Device) -> Result<(Box<dyn Agent>, String), crate::Error> {
-    use std::sync::Arc;
+/// The hierarchical policy alone as a calibration or rollout actor (it never asks): the next
+/// action for a state, its plan restarting on the episode's first call.
+pub fn autonomous_actor(policy: &Arc<AssistivePolicy>) -> impl FnMut(&[f32], bool) -> Vec<f32> + use<> {
+    let mut agent = PatoNoUncertainty::new(Arc::clone(policy));
+    move |observation: &[f32], restart: bool| {
+        if restart {
+            agent.restart(0);
+        }
+        agent.decide(&[(0, observation)]).swap_remove(0).action.expect("never asks")
+    }
+}
 
+/// Builds the agent of `method` from the config's run folder, loading only what `pato-train
+/// train` and `calibrate` prepared there; `describe` says what the agent runs with, for the
+/// session summary.
+pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &burn::prelude::Device) -> Result<(Box<dyn Agent>, String), crate::Error> {
     use crate::assist::Thresholds;
-    use crate::assistive_policy::AssistivePolicy;
+    use crate::assist::thrifty::ThriftyPreparation;
 
     let policy = || -> Result<Arc<AssistivePolicy>, crate::Error> {
         let p = AssistivePolicy::load(config, device)?;
@@ -131,34 +144,16 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, env: &mut
         }
         Method::PatoNoUncertainty => (Box::new(PatoNoUncertainty::new(policy()?)), "never asks".into()),
         Method::Thriftydagger => {
-            let policy = policy()?;
-            let (q, rollouts) = q_with_rollouts(config, &policy, env, device)?;
-            let states = held_out_states(config)?;
-            let th = ThriftyDagger::tune(&policy, &q, &states, config.thriftydagger.target_rate);
-            policy.reseed(config.fleet.seed);
-            let text = format!(
-                "novelty {:.3e}, risk {:.3} (each asks at {:.0} % of {} held-out states); Q-function with {} rollouts ({} successful)",
-                th.novelty,
-                th.risk,
-                100.0 * config.thriftydagger.target_rate,
-                th.states,
-                rollouts.rollouts,
-                rollouts.successes
-            );
-            (Box::new(ThriftyDagger::new(policy, q, th, config.thriftydagger.handback_distance)), text)
+            let prep = ThriftyPreparation::load(config)?;
+            let q = ThriftyPreparation::q_function(config, device)?;
+            let rules = ThriftyRules::new(&prep, &config.thriftydagger);
+            let text = format!("{rules}; Q-function on D_pre and {} rollouts ({} successful)", prep.rollouts, prep.rollout_successes);
+            (Box::new(ThriftyDagger::new(policy()?, q, rules)), text)
         }
         Method::PatoFlat => {
-            let agent = PatoFlat::load(config, env, device)?;
-            let text = format!("flat gamma {}, flat omega {}", agent.thresholds.gamma, agent.thresholds.omega);
-            (Box::new(agent), text)
+            let th = Thresholds::load_method(config, Method::PatoFlat)?;
+            let text = format!("flat gamma {:.3e} [{}], flat omega {:.3e} [{}] ({} rule)", th.gamma, th.gamma_source, th.omega, th.omega_source, th.rule);
+            (Box::new(PatoFlat::load(config, th.gate(), device)?), text)
         }
     })
-}
-
-/// Every state of the held-out (validation) D_pre episodes.
-fn held_out_states(config: &crate::config::ExperimentConfig) -> Result<Vec<Vec<f32>>, crate::Error> {
-    let dataset = crate::data::Dataset::open(&config.dataset_dir())?;
-    let manifest = crate::train::RunFolder::new(config.run_dir()).read_manifest()?;
-    let episodes = dataset.load_episodes()?;
-    Ok(manifest.validation_episodes.iter().flat_map(|&i| episodes[i].frames.iter().map(|f| f.observation.clone())).collect())
 }

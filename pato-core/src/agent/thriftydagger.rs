@@ -1,98 +1,134 @@
-//! ThriftyDAgger++ (the paper's baseline): the same hierarchical policy, asking when its state is
-//! novel (ensemble disagreement above delta) or risky (1 - Q(s, a) above beta), with both
-//! thresholds set, as ThriftyDAgger does, to the quantiles at which the held-out D_pre states
-//! would ask at the target rate. It has no task uncertainty, so at a decision point it picks a
-//! branch. Control goes back to the robot when the operator's and robot's motions agree and the
-//! state is neither novel nor risky.
+//! ThriftyDAgger++ (the paper's baseline: ThriftyDAgger with our hierarchical policy), with
+//! ThriftyDAgger's own rules (Hoque et al. 2021):
+//! - switch to the operator when the state is novel (ensemble action variance above its
+//!   threshold) or, if not novel, risky (1 - min Q above its threshold);
+//! - switch back when the operator's action and the policy's are within the mean training
+//!   discrepancy and the risk of the policy's action is below its median-based threshold;
+//! - after every episode, both switch-to thresholds become the (1 - alpha) quantiles and the
+//!   switch-back risk the median of the novelty and risk at the states the robot drove so far
+//!   in the session (all robots), once there are more than `min_states` of them.
+//! The signals are taken where the hierarchical policy decides, at its skill boundaries. It
+//! has no task uncertainty, so at a decision point it picks a branch.
 
 use std::sync::Arc;
 
-use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::skill_runner::{Boundary, SkillRunner};
-use super::{Agent, AgentDecision, PatoNoUncertainty, RequestReason};
+use super::{Agent, AgentDecision, RequestReason};
+use crate::assist::thrifty::{Proposal, ThriftyPreparation, discrepancy, median, propose, risk, upper_quantile};
 use crate::assistive_policy::AssistivePolicy;
-use crate::bridge::Env;
-use crate::config::{ExperimentConfig, Method};
-use crate::data::{Dataset, Episode, Frame, Transitions};
+use crate::config::{Method, ThriftyConfig};
 use crate::model::TwinQ;
-use crate::train::{self, Q_FUNCTION, RunFolder, TrainingData, write_atomic};
-use crate::{Error, progress};
 
-/// The thresholds ThriftyDAgger++ runs with.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ThriftyThresholds {
-    /// delta: novelty (ensemble disagreement, (m/step)^2).
+/// ThriftyDAgger's switching rules with their thresholds as they stand in the session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThriftyRules {
+    /// Switch to the operator when the novelty is above this.
     pub novelty: f32,
-    /// beta: risk, 1 - Q.
+    /// ... or, not novel, when the risk is above this.
     pub risk: f32,
-    /// Held-out states the quantiles were taken over.
-    pub states: usize,
+    /// Switch back when the discrepancy is below this ...
+    pub handback_discrepancy: f32,
+    /// ... and the risk below this.
+    pub handback_risk: f32,
+    pub target_rate: f64,
+    pub min_states: usize,
+    /// Times the thresholds were recomputed.
+    pub updates: usize,
+    /// Novelty and risk at every state the robot drove in the session so far.
+    #[serde(skip)]
+    seen: Vec<(f32, f32)>,
+}
+
+impl ThriftyRules {
+    /// The rules before the session: the prepared novelty quantile and switch-back discrepancy,
+    /// the a-priori risk thresholds.
+    pub fn new(prep: &ThriftyPreparation, config: &ThriftyConfig) -> Self {
+        Self {
+            novelty: prep.initial_novelty,
+            risk: config.initial_risk,
+            handback_discrepancy: prep.switch_back_discrepancy,
+            handback_risk: config.initial_handback_risk,
+            target_rate: config.target_rate,
+            min_states: config.min_states,
+            updates: 0,
+            seen: vec![],
+        }
+    }
+
+    /// Whether the robot, driving, asks at a state with these signals, and why. A NaN signal asks.
+    pub fn switch_to_human(&self, novelty: f32, risk: f32) -> Option<RequestReason> {
+        if !(novelty <= self.novelty) {
+            Some(RequestReason::UnseenState)
+        } else if !(risk <= self.risk) {
+            Some(RequestReason::Risk)
+        } else {
+            None
+        }
+    }
+
+    /// Whether the robot takes control back while the operator drives.
+    pub fn switch_back(&self, discrepancy: f32, risk: f32) -> bool {
+        discrepancy < self.handback_discrepancy && risk < self.handback_risk
+    }
+
+    /// A state the robot drove.
+    pub fn observe(&mut self, novelty: f32, risk: f32) {
+        self.seen.push((novelty, risk));
+    }
+
+    /// An episode ended: the thresholds from the states seen so far.
+    pub fn episode_ended(&mut self) {
+        if self.seen.len() <= self.min_states {
+            return;
+        }
+        let (novelty, risk): (Vec<f32>, Vec<f32>) = self.seen.iter().copied().unzip();
+        let (Some(n), Some(r), Some(m)) = (upper_quantile(&novelty, self.target_rate), upper_quantile(&risk, self.target_rate), median(&risk)) else {
+            return;
+        };
+        (self.novelty, self.risk, self.handback_risk) = (n, r, m);
+        self.updates += 1;
+    }
+
+    pub fn states_seen(&self) -> usize {
+        self.seen.len()
+    }
+}
+
+impl std::fmt::Display for ThriftyRules {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "asks at novelty > {:.3e} or risk > {:.3}; takes back at discrepancy < {:.3} and risk < {:.3}; alpha {}, recomputed after every episode from the states driven (> {})",
+            self.novelty, self.risk, self.handback_discrepancy, self.handback_risk, self.target_rate, self.min_states
+        )
+    }
 }
 
 pub struct ThriftyDagger {
     policy: Arc<AssistivePolicy>,
     q: TwinQ,
-    pub thresholds: ThriftyThresholds,
-    handback_distance: f32,
+    pub rules: ThriftyRules,
     skills: SkillRunner,
+    /// Per robot: it took control back, so its next restart is not a new episode.
+    taking_back: Vec<bool>,
+    /// Per robot: an episode has started (the next start ends it).
+    started: Vec<bool>,
 }
 
 impl ThriftyDagger {
-    pub fn new(policy: Arc<AssistivePolicy>, q: TwinQ, thresholds: ThriftyThresholds, handback_distance: f32) -> Self {
+    pub fn new(policy: Arc<AssistivePolicy>, q: TwinQ, rules: ThriftyRules) -> Self {
         let skills = SkillRunner::new(policy.skill_horizon, false);
-        Self { policy, q, thresholds, handback_distance, skills }
+        Self { policy, q, rules, skills, taking_back: vec![], started: vec![] }
     }
 
-    /// Sets both thresholds from `states` (held-out D_pre states) so that each alone would ask
-    /// at `target_rate` of them.
-    pub fn tune(policy: &AssistivePolicy, q: &TwinQ, states: &[Vec<f32>], target_rate: f64) -> ThriftyThresholds {
-        let (mut novelty, mut risk) = (vec![], vec![]);
-        for chunk in states.chunks(64) {
-            let obs: Vec<&[f32]> = chunk.iter().map(Vec::as_slice).collect();
-            let (n, r, _) = assess(policy, q, &obs);
-            novelty.extend(n);
-            risk.extend(r);
+    fn flags(&mut self, robot: usize) {
+        if self.started.len() <= robot {
+            self.started.resize(robot + 1, false);
+            self.taking_back.resize(robot + 1, false);
         }
-        let quantile = |v: &mut Vec<f32>| {
-            v.sort_by(f32::total_cmp);
-            let i = (((1.0 - target_rate) * v.len() as f64).ceil() as usize).clamp(1, v.len().max(1)) - 1;
-            v.get(i).copied().unwrap_or(0.0)
-        };
-        ThriftyThresholds { novelty: quantile(&mut novelty), risk: quantile(&mut risk), states: states.len() }
     }
-}
-
-/// What the policy proposes for one state: a subgoal, the latent it came from, the first action.
-struct Proposal {
-    goal: Tensor<2>,
-    latent: Vec<f32>,
-    action: Vec<f32>,
-}
-
-/// Per state (one subgoal each): novelty, risk and the policy's proposal.
-fn assess(policy: &AssistivePolicy, q: &TwinQ, observations: &[&[f32]]) -> (Vec<f32>, Vec<f32>, Vec<Proposal>) {
-    let signals = policy.signals_batch(observations, 1);
-    let novelty = signals.iter().map(|s| s.policy_uncertainty).collect();
-    let proposals: Vec<Proposal> = signals.into_iter().map(|s| Proposal { action: s.plans.mean_actions().swap_remove(0), goal: s.subgoal, latent: s.latent }).collect();
-    let first: Vec<&[f32]> = proposals.iter().map(|p| p.action.as_slice()).collect();
-    (novelty, risk(policy, q, observations, &first), proposals)
-}
-
-/// 1 - min(Q1, Q2)(s, a) for raw states and actions.
-fn risk(policy: &AssistivePolicy, q: &TwinQ, observations: &[&[f32]], actions: &[&[f32]]) -> Vec<f32> {
-    let n = observations.len();
-    let a = policy.spec.action_size;
-    let c = policy.norm.continuous_actions();
-    let mut act = Vec::with_capacity(n * a);
-    for x in actions {
-        policy.norm.continuous_action(&x[..c], &mut act);
-        act.extend_from_slice(&x[c..]);
-    }
-    let actions = Tensor::from_data(TensorData::new(act, [n, a]), &policy.device);
-    let v: Vec<f32> = q.min_q(policy.states(observations), actions).into_data().try_into_vec::<f32>().expect("f32 tensor");
-    v.into_iter().map(|p| 1.0 - p).collect()
 }
 
 impl Agent for ThriftyDagger {
@@ -100,25 +136,29 @@ impl Agent for ThriftyDagger {
         Method::Thriftydagger
     }
 
+    /// Called when an episode starts and when the robot has taken control back; the first
+    /// kind ends the robot's previous episode.
     fn restart(&mut self, robot: usize) {
+        self.flags(robot);
+        let took_back = std::mem::take(&mut self.taking_back[robot]);
+        if !took_back && std::mem::replace(&mut self.started[robot], true) {
+            self.rules.episode_ended();
+        }
         self.skills.clear(robot);
     }
 
     fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
-        let (policy, q, th) = (&self.policy, &self.q, self.thresholds);
+        let (policy, q, rules) = (&self.policy, &self.q, &mut self.rules);
         self.skills.decide(policy, robots, |obs| {
-            let (novelty, risk, plans) = assess(policy, q, obs);
-            plans
+            let (novelty, proposals) = propose(policy, obs);
+            let actions: Vec<&[f32]> = proposals.iter().map(|p| p.action.as_slice()).collect();
+            let risks = risk(policy, q, obs, &actions);
+            proposals
                 .into_iter()
-                .zip(novelty.into_iter().zip(risk))
+                .zip(novelty.into_iter().zip(risks))
                 .map(|(Proposal { goal, latent, action }, (n, r))| {
-                    let ask = if !(n <= th.novelty) {
-                        Some(RequestReason::UnseenState)
-                    } else if !(r <= th.risk) {
-                        Some(RequestReason::Risk)
-                    } else {
-                        None
-                    };
+                    rules.observe(n, r);
+                    let ask = rules.switch_to_human(n, r);
                     Boundary { goal, latent, action, task_uncertainty: None, policy_uncertainty: Some(n), ask }
                 })
                 .collect()
@@ -129,89 +169,78 @@ impl Agent for ThriftyDagger {
         true
     }
 
-    fn takes_back(&mut self, _robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
-        let (novelty, risk, plans) = assess(&self.policy, &self.q, &[observation]);
-        let c = self.policy.norm.continuous_actions();
-        let distance: f32 = plans[0].action[..c].iter().zip(&operator_action[..c]).map(|(r, h)| (r - h).powi(2)).sum();
-        Some(distance < self.handback_distance && novelty[0] <= self.thresholds.novelty && risk[0] <= self.thresholds.risk)
+    fn takes_back(&mut self, robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
+        let (_, proposals) = propose(&self.policy, &[observation]);
+        let action = proposals[0].action.as_slice();
+        let r = risk(&self.policy, &self.q, &[observation], &[action])[0];
+        let back = self.rules.switch_back(discrepancy(&self.policy, action, operator_action), r);
+        self.flags(robot);
+        self.taking_back[robot] = back;
+        Some(back)
     }
 }
 
-const Q_THRIFTY: &str = "q_function_thriftydagger";
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-/// The Q-function ThriftyDAgger++ runs with: the D_pre Q-function's training plus
-/// `fleet.q_rollouts` autonomous episodes of the hierarchical policy, labelled by the
-/// environment's success. Reused from the run folder while its settings match.
-pub fn q_with_rollouts(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, device: &Device) -> Result<(TwinQ, RolloutSummary), Error> {
-    let dataset = Dataset::open(&config.dataset_dir())?;
-    let run = RunFolder::new(config.run_dir());
-    let settings = serde_json::json!({
-        "q": train::model_settings(config, &dataset, Q_FUNCTION),
-        "skill_ensemble": train::model_settings(config, &dataset, train::SKILL_ENSEMBLE),
-        "subgoal_cvae": train::model_settings(config, &dataset, train::SUBGOAL_CVAE),
-        // The rollouts are the policy's own behaviour, which the tracking changes.
-        "subgoal_tracking": config.gate.subgoal_tracking,
-        "rollouts": config.fleet.q_rollouts,
-        "seed": config.fleet.seed,
-    });
-    let fingerprint = train::fingerprint(&settings);
-    let meta_path = run.root.join(format!("{Q_THRIFTY}.json"));
-    let fresh = train::q_config(config, dataset.spec()).init(device);
-    if let Ok(text) = std::fs::read_to_string(&meta_path)
-        && let Ok(summary) = serde_json::from_str::<RolloutSummary>(&text)
-        && summary.fingerprint == fingerprint
-        && run.model_path(Q_THRIFTY).exists()
-    {
-        return Ok((train::load(fresh, &run, Q_THRIFTY)?, summary));
+    fn rules() -> ThriftyRules {
+        let prep = ThriftyPreparation {
+            fingerprint: String::new(),
+            target_rate: 0.1,
+            rollouts: 0,
+            rollout_successes: 0,
+            d_pre_transitions: 0,
+            rollout_transitions: 0,
+            switch_back_discrepancy: 0.5,
+            discrepancy_states: 0,
+            initial_novelty: 1.0,
+            held_out_states: 0,
+        };
+        ThriftyRules::new(&prep, &ThriftyConfig { target_rate: 0.1, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25 })
     }
-    let episodes = autonomous_rollouts(config, policy, env)?;
-    let data = TrainingData::new(config, &dataset)?;
-    let refs: Vec<&Episode> = episodes.iter().collect();
-    let extra = Transitions::from_episodes(&refs, &data.norm);
-    let seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(17);
-    device.seed(seed);
-    let (curve, _) = train::train_q(config, &data, device, seed, &run, Q_THRIFTY, &[&extra])?;
-    train::write_curve(&run, Q_THRIFTY, &curve)?;
-    let summary = RolloutSummary { fingerprint, rollouts: episodes.len(), successes: episodes.iter().filter(|e| e.success).count(), frames: extra.len };
-    write_atomic(&meta_path, serde_json::to_string_pretty(&summary).expect("summary serialises").as_bytes())?;
-    Ok((train::load(fresh, &run, Q_THRIFTY)?, summary))
-}
 
-/// What the Q-function's rollouts were.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RolloutSummary {
-    pub fingerprint: String,
-    pub rollouts: usize,
-    pub successes: usize,
-    pub frames: usize,
-}
+    #[test]
+    fn switches_to_the_operator_on_novelty_first_then_on_risk() {
+        let r = rules();
+        // A hand-made trajectory of (novelty, risk) the robot meets.
+        let trajectory = [(0.2, 0.1), (0.9, 0.5), (1.5, 0.1), (1.5, 0.9), (0.5, 0.6), (f32::NAN, 0.1)];
+        let asks: Vec<_> = trajectory.iter().map(|&(n, k)| r.switch_to_human(n, k)).collect();
+        assert_eq!(asks, vec![None, None, Some(RequestReason::UnseenState), Some(RequestReason::UnseenState), Some(RequestReason::Risk), Some(RequestReason::UnseenState)]);
+    }
 
-/// Episodes of the hierarchical policy alone (it never asks), from resets without a task;
-/// success is whatever task the environment sees achieved (the episodes' task names only
-/// label them for the dataset types).
-fn autonomous_rollouts(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env) -> Result<Vec<Episode>, Error> {
-    let mut agent = PatoNoUncertainty::new(Arc::clone(policy));
-    let n = config.fleet.q_rollouts;
-    let bar = progress::bar(n as u64, "Q-function rollouts");
-    let limit = env.spec().max_episode_steps;
-    let mut out = Vec::with_capacity(n);
-    for i in 0..n {
-        let task = config.dataset.tasks[i % config.dataset.tasks.len()].clone();
-        let mut t = env.reset_with(Some(900_000 + config.fleet.seed * 1000 + i as u64), None, false, None)?;
-        agent.restart(0);
-        let mut frames = vec![];
-        while frames.len() < limit {
-            let action = agent.decide(&[(0, &t.observation)]).remove(0).action.expect("never asks");
-            let next = env.step(&action)?;
-            frames.push(Frame::step(&mut t, action, &next));
-            t = next;
-            if t.done {
-                break;
-            }
+    #[test]
+    fn switches_back_when_the_actions_agree_and_the_risk_is_below_its_median_threshold() {
+        let r = rules();
+        // (discrepancy, risk) while the operator drives: close but risky, safe but apart, both.
+        let trajectory = [(0.1, 0.6), (0.8, 0.1), (0.4, 0.5), (0.5, 0.1)];
+        let back: Vec<bool> = trajectory.iter().map(|&(d, k)| r.switch_back(d, k)).collect();
+        assert_eq!(back, vec![false, false, true, false], "at the threshold is not below it");
+        // No novelty condition: a novel state does not stop the hand-back (ThriftyDAgger's rule).
+        assert!(r.switch_back(0.1, 0.2));
+    }
+
+    #[test]
+    fn thresholds_are_recomputed_after_each_episode_from_the_states_seen_so_far() {
+        let mut r = rules();
+        for i in 0..20 {
+            r.observe(i as f32 * 0.1, 0.01 * i as f32);
         }
-        out.push(Episode { task, seed: None, success: t.success, frames });
-        bar.inc(1);
+        r.episode_ended();
+        assert_eq!((r.novelty, r.risk, r.updates), (1.0, 0.52, 0), "too few states: the initial values stay");
+        for i in 20..100 {
+            r.observe(i as f32 * 0.1, 0.01 * i as f32);
+        }
+        r.episode_ended();
+        // 100 states, alpha 0.1: the values at index 90 and the median at index 50.
+        assert_eq!(r.updates, 1);
+        assert!((r.novelty - 9.0).abs() < 1e-5 && (r.risk - 0.9).abs() < 1e-5 && (r.handback_risk - 0.5).abs() < 1e-5, "{r}");
+        // Each episode adds to what was seen: the quantiles move with the whole session.
+        for _ in 0..100 {
+            r.observe(0.0, 0.0);
+        }
+        r.episode_ended();
+        assert_eq!(r.updates, 2);
+        assert!((r.novelty - 8.0).abs() < 1e-5 && (r.handback_risk - 0.0).abs() < 1e-6, "{r}");
     }
-    bar.finish_and_clear();
-    Ok(out)
 }

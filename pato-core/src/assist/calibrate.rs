@@ -14,13 +14,12 @@ use std::path::{Path, PathBuf};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
-use super::Gate;
+use super::{FlatPolicy, Gate};
 use std::sync::Arc;
 
-use crate::agent::{Agent, PatoNoUncertainty};
 use crate::assistive_policy::AssistivePolicy;
 use crate::bridge::{Env, ExpertQuery};
-use crate::config::{ExperimentConfig, ThresholdRule};
+use crate::config::{ExperimentConfig, Method, ThresholdRule};
 use crate::data::Dataset;
 use crate::report::{Band, HLine, LineChart, PALETTE, Series, draw_stacked};
 use crate::train::{RunFolder, RunError, write_atomic};
@@ -181,9 +180,36 @@ pub fn catch_rate(positives: &[f32], negatives: &[f32], rate: f64) -> ThresholdC
     ThresholdChoice::evaluate(t as f32, positives, negatives, false)
 }
 
-/// What calibration writes to `thresholds.toml` in the run folder.
+/// The trajectories a method's thresholds were chosen on.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CalibrationData {
+    /// Held-out D_pre episodes and expert episodes off D_pre: the same for every method.
+    pub held_out: usize,
+    pub perturbed: usize,
+    /// Rollouts of the method's own policy from the same seeds, and how many achieved a task.
+    pub rollouts: usize,
+    pub rollout_successes: usize,
+    /// The policy that drove the rollouts ("hierarchical" or "flat").
+    pub rollout_policy: String,
+    /// Calibration seed (`gate.seed`).
+    pub seed: u64,
+}
+
+impl CalibrationData {
+    fn of(trajectories: &[CalibrationTrajectory], rollout_policy: &str, seed: u64) -> Self {
+        let count = |k: TrajectoryKind| trajectories.iter().filter(|t| t.kind == k).count();
+        let rollout_successes = trajectories.iter().filter(|t| t.kind == TrajectoryKind::Rollout && t.success).count();
+        Self { held_out: count(TrajectoryKind::HeldOut), perturbed: count(TrajectoryKind::Perturbed), rollouts: count(TrajectoryKind::Rollout), rollout_successes, rollout_policy: rollout_policy.into(), seed }
+    }
+}
+
+/// What calibration writes to the run folder for one method (`thresholds.toml` for PATO,
+/// `thresholds_<method>.toml` for the others).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Thresholds {
+    /// The method these thresholds gate.
+    #[serde(default = "pato_method")]
+    pub method: Method,
     /// Policy-uncertainty threshold in effect, (m/step)^2.
     pub gamma: f32,
     /// Task-uncertainty threshold in effect, m^2.
@@ -194,6 +220,12 @@ pub struct Thresholds {
     pub gamma_source: String,
     pub omega_source: String,
     pub rule: ThresholdRule,
+    #[serde(default)]
+    pub data: CalibrationData,
+}
+
+fn pato_method() -> Method {
+    Method::Pato
 }
 
 impl Thresholds {
@@ -201,14 +233,28 @@ impl Thresholds {
         Gate { gamma: self.gamma, omega: self.omega }
     }
 
+    /// PATO's thresholds file.
     pub fn path(run: &RunFolder) -> PathBuf {
-        run.root.join("thresholds.toml")
+        Self::path_for(run, Method::Pato)
     }
 
-    /// Reads the calibrated thresholds; values set in the config win.
+    /// The thresholds file of `method` (PATO's keeps its name `thresholds.toml`).
+    pub fn path_for(run: &RunFolder, method: Method) -> PathBuf {
+        match method {
+            Method::Pato => run.root.join("thresholds.toml"),
+            other => run.root.join(format!("thresholds_{}.toml", other.as_str())),
+        }
+    }
+
+    /// Reads PATO's calibrated thresholds; values set in the config win.
     pub fn load(config: &ExperimentConfig) -> Result<Self, Error> {
+        Self::load_method(config, Method::Pato)
+    }
+
+    /// Reads the calibrated thresholds of `method`.
+    pub fn load_method(config: &ExperimentConfig, method: Method) -> Result<Self, Error> {
         let run = RunFolder::new(config.run_dir());
-        let path = Self::path(&run);
+        let path = Self::path_for(&run, method);
         let text = std::fs::read_to_string(&path).map_err(|_| RunError::Io { path: path.clone(), message: "no thresholds; run `pato-train calibrate <config>` first".into() })?;
         let mut t: Thresholds = toml::from_str(&text).map_err(|e| RunError::Io { path: path.clone(), message: e.to_string() })?;
         t.apply_overrides(config);
@@ -216,6 +262,11 @@ impl Thresholds {
     }
 
     fn apply_overrides(&mut self, config: &ExperimentConfig) {
+        // The config's gamma and omega are PATO's (its signals' units); the ablation's are its own.
+        if self.method != Method::Pato {
+            (self.gamma, self.gamma_source, self.omega, self.omega_source) = (self.calibrated_gamma.value, "calibrated".into(), self.calibrated_omega.value, "calibrated".into());
+            return;
+        }
         (self.gamma, self.gamma_source) = match config.gate.gamma {
             Some(g) => (g, "config".into()),
             None => (self.calibrated_gamma.value, "calibrated".into()),
@@ -311,34 +362,64 @@ pub struct LabelledFrames {
 /// of an episode comes with `restart`).
 pub type Actor<'a> = dyn FnMut(&[f32], bool) -> Vec<f32> + 'a;
 
-/// Collects the calibration trajectories (see the module docs).
-pub fn collect(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env) -> Result<Vec<CalibrationTrajectory>, Error> {
+/// Collects PATO's calibration trajectories (see the module docs); `actor` is the hierarchical
+/// policy alone, driving the rollouts.
+pub fn collect(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<CalibrationTrajectory>, Error> {
+    let expert = expert_frames(config, env)?;
+    collect_with(config, policy, env, actor, &expert)
+}
+
+fn collect_with(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, actor: &mut Actor<'_>, expert: &[LabelledFrames]) -> Result<Vec<CalibrationTrajectory>, Error> {
     // Seeded, so that calibration is deterministic for a fixed seed.
     policy.reseed(config.gate.seed);
-    let mut agent = PatoNoUncertainty::new(Arc::clone(policy));
-    let mut actor = |obs: &[f32], restart: bool| {
-        if restart {
-            agent.restart(0);
-        }
-        agent.decide(&[(0, obs)]).swap_remove(0).action.expect("never asks")
-    };
-    let trajectories = labelled_frames(config, env, &mut actor)?;
-    let bar = progress::bar(trajectories.len() as u64, "trajectories");
-    let out = trajectories
-        .into_iter()
+    let rollouts = rollout_frames(config, env, actor)?;
+    let bar = progress::bar((expert.len() + rollouts.len()) as u64, "trajectories");
+    let out = expert
+        .iter()
+        .chain(&rollouts)
         .map(|t| {
             let steps = signals_along(policy, &t.frames, config.gate.subgoal_samples);
             bar.inc(1);
-            CalibrationTrajectory { name: t.name, kind: t.kind, success: t.success, steps }
+            CalibrationTrajectory { name: t.name.clone(), kind: t.kind, success: t.success, steps }
         })
         .collect();
     bar.finish_and_clear();
     Ok(out)
 }
 
+/// The flat ablation's calibration trajectories: the same held-out and expert episodes as
+/// PATO's, and the flat policy's own rollouts from the same seeds.
+pub fn collect_flat(config: &ExperimentConfig, flat: &FlatPolicy, env: &mut dyn Env, expert: &[LabelledFrames]) -> Result<Vec<CalibrationTrajectory>, Error> {
+    let mut actor = |obs: &[f32], _restart: bool| flat.signals(&[obs]).swap_remove(0).action;
+    let rollouts = rollout_frames(config, env, &mut actor)?;
+    Ok(expert
+        .iter()
+        .chain(&rollouts)
+        .map(|t| {
+            let obs: Vec<&[f32]> = t.frames.iter().map(|f| f.0.as_slice()).collect();
+            let steps = obs
+                .chunks(256)
+                .flat_map(|c| flat.signals(c))
+                .zip(&t.frames)
+                .enumerate()
+                .map(|(step, (s, f))| StepSignals { step, task_uncertainty: s.task_uncertainty, policy_uncertainty: s.policy_uncertainty, decision_point: f.1, unseen: f.2 })
+                .collect();
+            CalibrationTrajectory { name: t.name.clone(), kind: t.kind, success: t.success, steps }
+        })
+        .collect())
+}
+
 /// The held-out D_pre episodes, perturbed expert episodes and `actor`'s rollouts calibration
 /// runs on.
 pub fn labelled_frames(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<LabelledFrames>, Error> {
+    let mut out = expert_frames(config, env)?;
+    out.extend(rollout_frames(config, env, actor)?);
+    Ok(out)
+}
+
+/// The held-out D_pre episodes and the expert's episodes off D_pre: every method's
+/// calibration shares them.
+pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec<LabelledFrames>, Error> {
     let g = &config.gate;
     let run = RunFolder::new(config.run_dir());
     let manifest = run.read_manifest()?;
@@ -373,6 +454,14 @@ pub fn labelled_frames(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut
         }
         out.push(LabelledFrames { name: format!("perturbed_{j:02}_{task}"), kind: TrajectoryKind::Perturbed, success: true, frames });
     }
+    Ok(out)
+}
+
+/// `actor`'s rollouts from D_pre-like resets, seeded by `gate.seed`.
+pub fn rollout_frames(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<LabelledFrames>, Error> {
+    let g = &config.gate;
+    let limit = env.spec().max_episode_steps;
+    let mut out = Vec::with_capacity(g.rollout_episodes);
     for j in 0..g.rollout_episodes {
         let seed = 600_000 + g.seed * 1000 + j as u64;
         let mut t = env.reset_with(Some(seed), None, false, None)?;
@@ -436,8 +525,19 @@ pub fn labelled_values(trajectories: &[CalibrationTrajectory], per_segment: bool
     ((task_pos, task_neg), (pol_pos, pol_neg))
 }
 
-/// Chooses both thresholds by the config's rule.
+/// Chooses PATO's thresholds by the config's rule.
 pub fn choose(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory]) -> Thresholds {
+    choose_for(config, Method::Pato, trajectories).expect("PATO has thresholds")
+}
+
+/// Chooses `method`'s thresholds by the config's rule (`gate.rule`, the same for every method
+/// with a gate); `None` for a method that never asks or has no uncertainty gate.
+pub fn choose_for(config: &ExperimentConfig, method: Method, trajectories: &[CalibrationTrajectory]) -> Option<Thresholds> {
+    let rollout_policy = match method {
+        Method::Pato => "hierarchical",
+        Method::PatoFlat => "flat",
+        Method::Unassisted | Method::PatoNoUncertainty | Method::Thriftydagger => return None,
+    };
     let ((tp, tn), (pp, pn)) = labelled_values(trajectories, config.gate.unseen_per_segment);
     let pick = |p: &[f32], n: &[f32]| match config.gate.rule {
         ThresholdRule::MaxMargin => max_margin(p, n),
@@ -445,21 +545,46 @@ pub fn choose(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory])
         ThresholdRule::CatchRate(rate) => catch_rate(p, n, rate),
     };
     let (calibrated_omega, calibrated_gamma) = (pick(&tp, &tn), pick(&pp, &pn));
-    let mut t = Thresholds { gamma: 0.0, omega: 0.0, calibrated_gamma, calibrated_omega, gamma_source: String::new(), omega_source: String::new(), rule: config.gate.rule };
+    let data = CalibrationData::of(trajectories, rollout_policy, config.gate.seed);
+    let mut t = Thresholds { method, gamma: 0.0, omega: 0.0, calibrated_gamma, calibrated_omega, gamma_source: String::new(), omega_source: String::new(), rule: config.gate.rule, data };
     t.apply_overrides(config);
-    t
+    Some(t)
 }
 
-/// Runs calibration end to end: trajectories, thresholds (written to the run folder, with the
-/// trajectories as JSON), one plot per trajectory under `reports/<name>/calibration/`.
-pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env) -> Result<(Thresholds, Vec<CalibrationTrajectory>, Vec<PathBuf>), Error> {
-    let trajectories = collect(config, policy, env)?;
+fn write_thresholds(run: &RunFolder, th: &Thresholds, note: &str) -> Result<(), Error> {
+    let mut text = format!("# Written by `pato-train calibrate` for `{}`. {note}\n", th.method.as_str());
+    text.push_str(&toml::to_string_pretty(th).expect("thresholds serialise"));
+    write_atomic(&Thresholds::path_for(run, th.method), text.as_bytes())?;
+    Ok(())
+}
+
+/// What `calibrate` produced.
+pub struct Calibration {
+    pub pato: Thresholds,
+    pub trajectories: Vec<CalibrationTrajectory>,
+    pub plots: Vec<PathBuf>,
+    /// The flat ablation's, by the same rule on the same held-out and expert episodes.
+    pub flat: Thresholds,
+    pub flat_trajectories: Vec<CalibrationTrajectory>,
+}
+
+/// Runs calibration end to end: PATO's trajectories and thresholds (written to the run folder,
+/// with the trajectories as JSON), one plot per trajectory under `reports/<name>/calibration/`,
+/// and the flat ablation's thresholds by the same rule (`thresholds_pato_flat.toml`, its
+/// trajectories in `calibration_signals_pato_flat.json`). `actor` is the hierarchical policy
+/// alone; the flat ablation's rollouts are the flat policy's own.
+pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, actor: &mut Actor<'_>, device: &burn::prelude::Device) -> Result<Calibration, Error> {
+    let expert = expert_frames(config, env)?;
+    let trajectories = collect_with(config, policy, env, actor, &expert)?;
     let thresholds = choose(config, &trajectories);
     let run = RunFolder::new(config.run_dir());
-    let mut text = String::from("# Written by `pato-train calibrate`. Thresholds set in the config's [gate] section win over these.\n");
-    text.push_str(&toml::to_string_pretty(&thresholds).expect("thresholds serialise"));
-    write_atomic(&Thresholds::path(&run), text.as_bytes())?;
+    write_thresholds(&run, &thresholds, "Thresholds set in the config's [gate] section win over these.")?;
     write_atomic(&signals_path(&run), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
+    let flat = FlatPolicy::load(config, device)?;
+    let flat_trajectories = collect_flat(config, &flat, env, &expert)?;
+    let flat_thresholds = choose_for(config, Method::PatoFlat, &flat_trajectories).expect("the flat ablation has thresholds");
+    write_thresholds(&run, &flat_thresholds, "Chosen by PATO's rule ([gate] rule) on its own signals; [gate] gamma and omega do not apply.")?;
+    write_atomic(&run.root.join("calibration_signals_pato_flat.json"), serde_json::to_string(&flat_trajectories).expect("signals serialise").as_bytes())?;
     let dir = config.reports_dir().join("calibration");
     // Plots of an earlier calibration (other trajectory names) would mix with these.
     if let Ok(entries) = std::fs::read_dir(&dir) {
@@ -476,7 +601,7 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
         plots.push(path);
     }
     plot_threshold_sweep(&threshold_sweep_path(config), &trajectories, &thresholds, config.gate.unseen_per_segment)?;
-    Ok((thresholds, trajectories, plots))
+    Ok(Calibration { pato: thresholds, trajectories, plots, flat: flat_thresholds, flat_trajectories })
 }
 
 /// Runs of consecutive steps where `pred` holds, as x-intervals [start - 0.5, end + 0.5].
@@ -661,6 +786,41 @@ mod tests {
         // Separable sets: the max-margin split, every positive caught.
         let c = catch_rate(&pos, &[0.5], 0.8);
         assert!(c.separable && c.caught == 10 && c.false_asks == 0, "{c}");
+    }
+
+    #[test]
+    fn the_ablations_are_calibrated_by_patos_rule() {
+        let step = |i: usize, tu: f32, pu: f32, decision_point: bool, unseen: bool| StepSignals { step: i, task_uncertainty: tu, policy_uncertainty: pu, decision_point, unseen };
+        // Hand-made trajectories; the flat policy's signals are on another scale.
+        let trajectories = |scale: f32| {
+            vec![
+                CalibrationTrajectory { name: "h".into(), kind: TrajectoryKind::HeldOut, success: true, steps: (0..20).map(|i| step(i, scale * (i % 7) as f32, scale * (i % 5) as f32 * 0.1, i % 7 == 6, false)).collect() },
+                CalibrationTrajectory { name: "p".into(), kind: TrajectoryKind::Perturbed, success: true, steps: (0..10).map(|i| step(i, 0.0, scale * (0.3 + i as f32 * 0.05), false, i > 3)).collect() },
+                CalibrationTrajectory { name: "r".into(), kind: TrajectoryKind::Rollout, success: true, steps: (0..10).map(|i| step(i, scale * 0.5 * i as f32, scale * 0.02, i == 9, false)).collect() },
+            ]
+        };
+        let (pato_data, flat_data) = (trajectories(1.0), trajectories(1e-3));
+        for rule in [ThresholdRule::MaxMargin, ThresholdRule::TargetRate, ThresholdRule::CatchRate(0.8)] {
+            let text = "name = \"t\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"d\"\nepisodes = 4\ntasks = [\"stack_left\"]\n";
+            let mut config = ExperimentConfig::parse(text, std::path::Path::new("t.toml")).unwrap();
+            config.gate.rule = rule;
+            // A PATO override must not leak into the ablation's thresholds.
+            config.gate.gamma = Some(123.0);
+            let pato = choose_for(&config, Method::Pato, &pato_data).unwrap();
+            let flat = choose_for(&config, Method::PatoFlat, &flat_data).unwrap();
+            assert_eq!((pato.rule, flat.rule), (rule, rule));
+            assert_eq!((pato.gamma, pato.gamma_source.as_str()), (123.0, "config"));
+            assert_eq!((flat.gamma, flat.gamma_source.as_str()), (flat.calibrated_gamma.value, "calibrated"));
+            // The same rule on signals scaled by 1e-3 picks thresholds scaled by about 1e-3.
+            let ratio = flat.calibrated_omega.value / pato.calibrated_omega.value;
+            assert!((ratio - 1e-3).abs() < 1e-4, "{rule}: omega {} vs {}", flat.calibrated_omega.value, pato.calibrated_omega.value);
+            assert_eq!((flat.calibrated_omega.caught, flat.calibrated_omega.false_asks), (pato.calibrated_omega.caught, pato.calibrated_omega.false_asks), "{rule}");
+            assert_eq!(pato.data.rollouts, flat.data.rollouts);
+            assert_eq!((pato.data.held_out, pato.data.perturbed), (flat.data.held_out, flat.data.perturbed));
+            assert_eq!((pato.data.rollout_policy.as_str(), flat.data.rollout_policy.as_str()), ("hierarchical", "flat"));
+            // Without uncertainty there is no gate to calibrate.
+            assert!(choose_for(&config, Method::PatoNoUncertainty, &pato_data).is_none());
+        }
     }
 
     #[test]

@@ -1,9 +1,13 @@
-//! Deciding when to ask: the two uncertainty signals, the gate, and threshold calibration.
+//! Deciding when to ask: the two uncertainty signals, the gate, and threshold calibration;
+//! the flat ablation's signals and ThriftyDAgger++'s.
 
 pub mod calibrate;
+mod flat_signals;
 mod gate;
+pub mod thrifty;
 mod uncertainty;
 
 pub use gate::{AskReason, Decision, Gate, SignalSchedule, SubgoalTracking};
+pub use flat_signals::{FlatPolicy, FlatSignals};
 pub use uncertainty::{Signals, plan_disagreement, position_spread};
-pub use calibrate::{CalibrationTrajectory, GateRates, LabelledFrames, gamma_positives, is_trajectory_plot, read_calibration_signals, threshold_sweep_path, StepSignals, ThresholdChoice, Thresholds, TrajectoryKind, calibrate, labelled_frames, labelled_values, max_margin, target_rate};
+pub use calibrate::{Actor, Calibration, CalibrationData, CalibrationTrajectory, GateRates, LabelledFrames, gamma_positives, is_trajectory_plot, read_calibration_signals, threshold_sweep_path, StepSignals, ThresholdChoice, Thresholds, TrajectoryKind, calibrate, labelled_frames, labelled_values, max_margin, target_rate};

@@ -106,13 +106,17 @@ impl Transitions {
         for episode in episodes {
             let frames = &episode.frames;
             for (i, f) in frames.iter().enumerate() {
-                let next = frames.get(i + 1).unwrap_or(f);
+                let Some(next) = frames.get(i + 1).or(f.done.then_some(f)) else {
+                    // Cut off by a time limit, not ended: no successor and no outcome to learn
+                    // from (ThriftyDAgger drops these too).
+                    continue;
+                };
                 norm.observation(&f.observation, &mut t.states);
                 push_action(&mut t.actions, &f.action);
                 norm.observation(&next.observation, &mut t.next_states);
                 push_action(&mut t.next_actions, &next.action);
                 t.rewards.push(f.success as u8 as f32);
-                t.dones.push((f.done || i + 1 == frames.len()) as u8 as f32);
+                t.dones.push(f.done as u8 as f32);
                 t.len += 1;
             }
         }
@@ -176,5 +180,17 @@ mod tests {
         assert_eq!(t.dones, vec![0.0, 0.0, 1.0]);
         assert_eq!(&t.next_states[0..2], &[1.0, 10.0]);
         assert_eq!(&t.next_actions[0..2], &[0.1, -1.0]);
+    }
+
+    #[test]
+    fn an_episode_cut_off_by_the_time_limit_loses_only_its_last_step() {
+        let mut ep = episode(3);
+        let last = ep.frames.last_mut().unwrap();
+        (last.done, last.success) = (false, false);
+        let t = Transitions::from_episodes(&[&ep], &identity());
+        // The last step has no successor and no outcome: it is dropped, not a failure.
+        assert_eq!(t.len, 2);
+        assert_eq!(t.dones, vec![0.0, 0.0]);
+        assert_eq!(t.rewards, vec![0.0, 0.0]);
     }
 }

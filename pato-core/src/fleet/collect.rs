@@ -68,10 +68,10 @@ pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Res
 /// [`collect`] with options.
 pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, options: CollectOptions) -> Result<CollectReport, Error> {
     let f = &config.fleet;
-    let mut workers = spawn_fleet(&config.env.name, f.seed, f.robots)?;
+    let workers = spawn_fleet(&config.env.name, f.seed, f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
-    let (mut agent, description) = agent::build(f.method, config, &mut workers[0], device)?;
+    let (mut agent, description) = agent::build(f.method, config, device)?;
     let mut operator = SimulatedOperator::new(config.operator.clone(), continuous_actions(&spec), f.seed);
 
     // Written beside the final folder and moved in place at the end, so an earlier session's

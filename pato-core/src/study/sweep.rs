@@ -192,7 +192,6 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
     let selected: Vec<Job> = all.into_iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).collect();
     let todo: Vec<&Job> = selected.iter().filter(|j| !done(&results, j, &fp)).collect();
     let threads = config.studies.parallel.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1);
-    prepare(config, &todo, device)?;
     let bar = progress::bar(todo.len() as u64, "jobs");
     let failures = Mutex::new(vec![]);
     let mut summary = SweepSummary::default();
@@ -239,17 +238,6 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
     summary.failures = failures.into_inner().expect("not poisoned");
     write_timing(&results, &summary)?;
     Ok(summary)
-}
-
-/// Work every job of a method would otherwise repeat at once: ThriftyDAgger++'s Q-function
-/// retraining (cached in the run folder) is done once, before the jobs fan out.
-fn prepare(config: &ExperimentConfig, todo: &[&Job], device: &burn::prelude::Device) -> Result<(), Error> {
-    let needs_thrifty = todo.iter().filter_map(|j| j.session()).any(|s| s.method == crate::config::Method::Thriftydagger);
-    if needs_thrifty {
-        let mut env = crate::bridge::Worker::spawn(&crate::bridge::WorkerOptions::new(&config.env.name, config.fleet.seed))?;
-        crate::agent::build(crate::config::Method::Thriftydagger, config, &mut env, device)?;
-    }
-    Ok(())
 }
 
 /// `timing.json` in the results folder: per study, the latest run that ran all its jobs.

@@ -2,6 +2,7 @@
 //! Q-function on D_pre into the run folder, reusing checkpoints whose settings have not changed.
 
 mod fit;
+mod q_learning;
 mod run_folder;
 
 use std::collections::BTreeMap;
@@ -15,11 +16,12 @@ use serde_json::json;
 use sha2::{Digest, Sha256};
 
 pub use fit::{Diverged, FitOptions, LossCurve, fit};
+pub use q_learning::{polyak, train_q};
 pub use run_folder::{Manifest, ModelEntry, RunError, RunFolder, differences, write_atomic};
 
 use crate::config::ExperimentConfig;
 use crate::data::{Dataset, Episode, Normalizer, Transitions, Windows};
-use crate::model::{FlatEnsemble, FlatEnsembleConfig, SkillEnsemble, SkillEnsembleConfig, SubgoalCvae, SubgoalCvaeConfig, TwinQ, TwinQConfig};
+use crate::model::{FlatEnsemble, FlatEnsembleConfig, SkillEnsemble, SkillEnsembleConfig, SubgoalCvae, SubgoalCvaeConfig, TwinQConfig};
 use crate::report::LineChart;
 use crate::{Error, bridge::EnvSpec};
 
@@ -27,7 +29,9 @@ pub const SUBGOAL_CVAE: &str = "subgoal_cvae";
 pub const SKILL_ENSEMBLE: &str = "skill_ensemble";
 pub const FLAT_ENSEMBLE: &str = "flat_ensemble";
 pub const Q_FUNCTION: &str = "q_function";
-pub const MODELS: [&str; 4] = [SUBGOAL_CVAE, SKILL_ENSEMBLE, FLAT_ENSEMBLE, Q_FUNCTION];
+/// The models `train_all` fits on D_pre alone. The Q-function is trained after them, by
+/// ThriftyDAgger++'s preparation stage: its targets need the trained policy and its rollouts.
+pub const MODELS: [&str; 3] = [SUBGOAL_CVAE, SKILL_ENSEMBLE, FLAT_ENSEMBLE];
 
 /// Version of the networks' code; part of every checkpoint's settings, so checkpoints written
 /// by older code are retrained (or refused at load) instead of being misread.
@@ -233,7 +237,7 @@ impl TrainingData {
     }
 }
 
-fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+pub(crate) fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
     Tensor::from_data(TensorData::new(data, shape), device)
 }
 
@@ -269,7 +273,7 @@ fn skill_batch(w: &Windows, members: &[Vec<usize>], device: &Device) -> SkillBat
     }
 }
 
-fn eval_indices(len: usize, cap: usize) -> Vec<usize> {
+pub(crate) fn eval_indices(len: usize, cap: usize) -> Vec<usize> {
     // Evenly spread, so validation cost stays bounded on big datasets.
     let n = len.min(cap);
     (0..n).map(|i| i * len / n.max(1)).collect()
@@ -307,7 +311,6 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
             SUBGOAL_CVAE => train_cvae(config, &data, device, seed, &run)?,
             SKILL_ENSEMBLE => train_skills(config, &data, device, seed, &run)?,
             FLAT_ENSEMBLE => train_flat(config, &data, device, seed, &run)?,
-            Q_FUNCTION => train_q(config, &data, device, seed, &run, Q_FUNCTION, &[])?,
             _ => unreachable!(),
         };
         write_curve(&run, name, &curve)?;
@@ -334,7 +337,7 @@ pub(crate) fn write_curve(run: &RunFolder, name: &str, curve: &LossCurve) -> Res
     Ok(())
 }
 
-fn save<M: Module>(model: &M, run: &RunFolder, name: &str) -> Result<(), Error> {
+pub(crate) fn save<M: Module>(model: &M, run: &RunFolder, name: &str) -> Result<(), Error> {
     let path = run.model_path(name);
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| RunError::Io { path: dir.to_path_buf(), message: e.to_string() })?;
@@ -462,122 +465,4 @@ pub(crate) fn train_flat(config: &ExperimentConfig, data: &TrainingData, device:
     )?;
     save(&model, run, FLAT_ENSEMBLE)?;
     Ok((curve, secs))
-}
-
-/// Offline twin-Q learning on D_pre plus `extra` transitions (autonomous rollouts, labelled by
-/// the environment's success), saved as `name`. Target: y = r + discount * (1 - done) * min_k Q_target_k(s', a').
-pub fn train_q(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder, name: &str, extra: &[&Transitions]) -> Result<(LossCurve, f64), Error> {
-    let ad = device.clone().autodiff();
-    let model: TwinQ = q_config(config, &data.spec).init(&ad);
-    let mut target = model.valid();
-    let (b, d, a) = (config.train.batch_size, data.spec.observation_size, data.spec.action_size);
-    let q = &config.model.q;
-    let sets: Vec<&Transitions> = std::iter::once(&data.train_transitions).chain(extra.iter().copied()).collect();
-    let total: usize = sets.iter().map(|t| t.len).sum();
-    let locate = |mut i: usize| {
-        for t in &sets {
-            if i < t.len {
-                return (*t, i);
-            }
-            i -= t.len;
-        }
-        unreachable!("index within the total")
-    };
-    let mut sampler = Sampler::new(total, seed);
-    let opts = FitOptions { name, steps: q.steps, learning_rate: config.train.learning_rate, schedule: q.learning_rate_schedule, eval_every: config.train.eval_every };
-    let val = &data.validation_transitions;
-    let val_idx = eval_indices(val.len, 1024);
-    let td = |m: &TwinQ, target: &TwinQ, rows: &[(&Transitions, usize)], dev: &Device| {
-        let (mut s, mut act, mut ns, mut na, mut r, mut done) = (vec![], vec![], vec![], vec![], vec![], vec![]);
-        for &(t, i) in rows {
-            s.extend_from_slice(&t.states[i * d..(i + 1) * d]);
-            act.extend_from_slice(&t.actions[i * a..(i + 1) * a]);
-            ns.extend_from_slice(&t.next_states[i * d..(i + 1) * d]);
-            na.extend_from_slice(&t.next_actions[i * a..(i + 1) * a]);
-            r.push(t.rewards[i]);
-            done.push(t.dones[i]);
-        }
-        let n = rows.len();
-        let plain = dev.clone().inner();
-        let next_q = target.min_q(tensor(ns, [n, d], &plain), tensor(na, [n, a], &plain));
-        let y = tensor(r, [n], &plain) + (tensor(done, [n], &plain).neg() + 1.0) * next_q * q.discount;
-        let y = y.clamp(0.0, 1.0).to_device(dev).unsqueeze_dim::<2>(0);
-        let pred = m.forward(tensor(s, [n, d], dev), tensor(act, [n, a], dev));
-        (pred - y).powf_scalar(2.0).mean() * 2.0
-    };
-    let mut idx = vec![];
-    let target_cell = std::cell::RefCell::new(&mut target);
-    let (model, curve, secs) = fit(
-        model,
-        &opts,
-        |m, _| {
-            idx.clear();
-            sampler.next(b, &mut idx);
-            let rows: Vec<_> = idx.iter().map(|&i| locate(i)).collect();
-            td(m, &target_cell.borrow(), &rows, &ad)
-        },
-        |m| {
-            if val_idx.is_empty() {
-                return None;
-            }
-            let rows: Vec<_> = val_idx.iter().map(|&i| (val, i)).collect();
-            Some(td(&m.valid(), &target_cell.borrow(), &rows, device).into_scalar())
-        },
-        |m| {
-            let mut t = target_cell.borrow_mut();
-            let updated = polyak(std::mem::replace(&mut **t, m.valid()), m, q.polyak);
-            **t = updated;
-        },
-    )?;
-    save(&model, run, name)?;
-    Ok((curve, secs))
-}
-
-/// target <- (1 - tau) * target + tau * source, parameter by parameter (paired by module path).
-pub fn polyak<M: Module>(target: M, source: &M, tau: f64) -> M {
-    use burn::module::{ModuleMapper, ModuleVisitor, Param};
-    use std::collections::HashMap;
-    struct Collect {
-        path: Vec<String>,
-        out: HashMap<String, Tensor<1>>,
-    }
-    impl ModuleVisitor for Collect {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.path.push(name.to_string());
-        }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.path.pop();
-        }
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            let t = param.val().inner();
-            let n = t.shape().num_elements();
-            self.out.insert(self.path.join("."), t.reshape([n]));
-        }
-    }
-    struct Mix {
-        path: Vec<String>,
-        src: HashMap<String, Tensor<1>>,
-        tau: f64,
-    }
-    impl ModuleMapper for Mix {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.path.push(name.to_string());
-        }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.path.pop();
-        }
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            let key = self.path.join(".");
-            let src = self.src.remove(&key).unwrap_or_else(|| panic!("polyak: no source parameter for {key}"));
-            let tau = self.tau;
-            param.map(|t| {
-                let dims = t.dims();
-                let src = src.reshape(dims).to_device(&t.device());
-                (t.mul_scalar(1.0 - tau) + src.mul_scalar(tau)).detach()
-            })
-        }
-    }
-    let mut c = Collect { path: vec![], out: HashMap::new() };
-    source.visit(&mut c);
-    target.map(&mut Mix { path: vec![], src: c.out, tau })
 }

@@ -14,7 +14,10 @@ pub fn calibrated() -> &'static (pato_core::assist::Thresholds, Vec<CalibrationT
     static CAL: OnceLock<(pato_core::assist::Thresholds, Vec<CalibrationTrajectory>, Vec<PathBuf>)> = OnceLock::new();
     CAL.get_or_init(|| {
         let mut env = Worker::spawn(&WorkerOptions::new("blocks", 3)).unwrap();
-        pato_core::assist::calibrate(trained(), &Arc::new(policy()), &mut env).unwrap()
+        let policy = Arc::new(policy());
+        let mut actor = pato_core::agent::autonomous_actor(&policy);
+        let c = pato_core::assist::calibrate(trained(), &policy, &mut env, &mut actor, &burn::prelude::Device::flex()).unwrap();
+        (c.pato, c.trajectories, c.plots)
     })
 }
 
@@ -90,7 +93,9 @@ fn policy_uncertainty_is_higher_off_the_training_distribution() {
 fn calibration_is_deterministic_and_config_thresholds_win() {
     let (first, trajectories, _) = calibrated();
     let mut env = Worker::spawn(&WorkerOptions::new("blocks", 3)).unwrap();
-    let again = pato_core::assist::calibrate::collect(trained(), &Arc::new(policy()), &mut env).unwrap();
+    let policy = Arc::new(policy());
+    let mut actor = pato_core::agent::autonomous_actor(&policy);
+    let again = pato_core::assist::calibrate::collect(trained(), &policy, &mut env, &mut actor).unwrap();
     assert_eq!(&again, trajectories, "same seed, same signals");
 
     let mut config = trained().clone();

@@ -59,6 +59,11 @@ pub fn trained() -> &'static ExperimentConfig {
         generate_dataset(&config, &mut env, false).unwrap();
         let report = pato_core::train::train_all(&config, &Device::flex(), false).unwrap();
         println!("{report}");
+        // ThriftyDAgger++'s preparation, as `pato-train train` runs it after the models.
+        let policy = std::sync::Arc::new(AssistivePolicy::load(&config, &Device::flex()).unwrap());
+        let mut actor = pato_core::agent::autonomous_actor(&policy);
+        let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &Device::flex(), false).unwrap();
+        println!("{} {:.4}: {prep:?}", q.name, q.train_loss);
         config
     })
 }

@@ -1,0 +1,293 @@
+//! ThriftyDAgger++'s signals and its preparation stage (part of `pato-train train`).
+//!
+//! The signals follow ThriftyDAgger (Hoque et al. 2021): novelty is the ensemble's action
+//! variance at the state (our skill ensemble's disagreement on the next action), risk is
+//! 1 - min(Q1, Q2)(s, a) with Q the probability of succeeding from s after a.
+//!
+//! Preparing it, once per run folder: autonomous rollouts of the hierarchical policy (which
+//! bring the failures D_pre lacks), the twin Q trained on D_pre plus those rollouts with the
+//! policy's own next actions pi(s') in its targets, and the two values ThriftyDAgger takes from
+//! its offline data before collecting: the mean discrepancy between the policy's and the
+//! demonstrated actions on the training states (the switch-back distance) and the novelty
+//! quantile at the target rate on the held-out states (the first novelty threshold). Everything
+//! is cached in the run folder under a fingerprint of its settings; agents only load it.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::calibrate::Actor;
+use crate::assistive_policy::AssistivePolicy;
+use crate::bridge::Env;
+use crate::config::ExperimentConfig;
+use crate::data::{Dataset, Episode, Frame, Transitions};
+use crate::model::TwinQ;
+use crate::train::{self, ModelEntry, ModelReport, Q_FUNCTION, RunError, RunFolder, TrainingData, write_atomic};
+use crate::{Error, progress};
+
+/// What the policy proposes at one state: a subgoal, the latent it came from, the first action.
+pub struct Proposal {
+    pub goal: Tensor<2>,
+    pub latent: Vec<f32>,
+    pub action: Vec<f32>,
+}
+
+/// Per state (one subgoal each): the novelty and the policy's proposal.
+pub fn propose(policy: &AssistivePolicy, observations: &[&[f32]]) -> (Vec<f32>, Vec<Proposal>) {
+    let signals = policy.signals_batch(observations, 1);
+    let novelty = signals.iter().map(|s| s.policy_uncertainty).collect();
+    let proposals = signals.into_iter().map(|s| Proposal { action: s.plans.mean_actions().swap_remove(0), goal: s.subgoal, latent: s.latent }).collect();
+    (novelty, proposals)
+}
+
+/// An action in the networks' space: continuous dimensions standardised, the gripper's +-1 as
+/// is, so that every dimension has about unit scale (as in ThriftyDAgger's [-1, 1] actions).
+pub fn normalized_action(policy: &AssistivePolicy, action: &[f32], out: &mut Vec<f32>) {
+    let c = policy.norm.continuous_actions();
+    policy.norm.continuous_action(&action[..c], out);
+    out.extend_from_slice(&action[c..]);
+}
+
+/// ThriftyDAgger's discrepancy sum((a - a*)^2), over all action dimensions in the networks' space.
+pub fn discrepancy(policy: &AssistivePolicy, a: &[f32], b: &[f32]) -> f32 {
+    let (mut x, mut y) = (Vec::with_capacity(a.len()), Vec::with_capacity(b.len()));
+    normalized_action(policy, a, &mut x);
+    normalized_action(policy, b, &mut y);
+    x.iter().zip(&y).map(|(p, q)| (p - q).powi(2)).sum()
+}
+
+/// 1 - min(Q1, Q2)(s, a) for raw states and actions.
+pub fn risk(policy: &AssistivePolicy, q: &TwinQ, observations: &[&[f32]], actions: &[&[f32]]) -> Vec<f32> {
+    let n = observations.len();
+    let mut act = Vec::with_capacity(n * policy.spec.action_size);
+    for x in actions {
+        normalized_action(policy, x, &mut act);
+    }
+    let actions = Tensor::from_data(TensorData::new(act, [n, policy.spec.action_size]), &policy.device);
+    let v: Vec<f32> = q.min_q(policy.states(observations), actions).into_data().try_into_vec::<f32>().expect("f32 tensor");
+    v.into_iter().map(|p| 1.0 - p).collect()
+}
+
+/// What the preparation stage wrote (`thriftydagger.toml` in the run folder).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThriftyPreparation {
+    /// Of the settings below (`settings`); a preparation with another one is stale.
+    pub fingerprint: String,
+    /// alpha the first novelty threshold was taken at.
+    pub target_rate: f64,
+    /// Autonomous rollouts for the Q-function, and how many achieved their task.
+    pub rollouts: usize,
+    pub rollout_successes: usize,
+    /// Transitions the Q-function was trained on: D_pre's training split and the rollouts.
+    pub d_pre_transitions: usize,
+    pub rollout_transitions: usize,
+    /// Switch-back distance: the mean sum((pi(s) - a)^2) over the training states (networks'
+    /// action space).
+    pub switch_back_discrepancy: f32,
+    pub discrepancy_states: usize,
+    /// The novelty threshold before the session has seen enough states: the (1 - alpha)
+    /// quantile over the held-out D_pre states.
+    pub initial_novelty: f32,
+    pub held_out_states: usize,
+}
+
+impl ThriftyPreparation {
+    pub fn path(run: &RunFolder) -> PathBuf {
+        run.root.join("thriftydagger.toml")
+    }
+
+    /// Reads the preparation, refusing one made with other settings than the config has now.
+    pub fn load(config: &ExperimentConfig) -> Result<Self, Error> {
+        let run = RunFolder::new(config.run_dir());
+        let path = Self::path(&run);
+        let missing = || RunError::Io { path: path.clone(), message: "ThriftyDAgger++ is not prepared; run `pato-train train <config>`".into() };
+        let text = std::fs::read_to_string(&path).map_err(|_| missing())?;
+        let prep: Self = toml::from_str(&text).map_err(|e| RunError::Io { path: path.clone(), message: e.to_string() })?;
+        let dataset = Dataset::open(&config.dataset_dir())?;
+        let now = settings(config, &dataset);
+        if prep.fingerprint != train::fingerprint(&now) {
+            let manifest = run.read_manifest()?;
+            run.checked_entry(&manifest, Q_FUNCTION, &now)?;
+            return Err(missing().into());
+        }
+        Ok(prep)
+    }
+
+    /// The Q-function the preparation trained.
+    pub fn q_function(config: &ExperimentConfig, device: &Device) -> Result<TwinQ, Error> {
+        let dataset = Dataset::open(&config.dataset_dir())?;
+        let run = RunFolder::new(config.run_dir());
+        Ok(train::load(train::q_config(config, dataset.spec()).init(device), &run, Q_FUNCTION)?)
+    }
+}
+
+/// Everything the preparation depends on.
+pub fn settings(config: &ExperimentConfig, dataset: &Dataset) -> serde_json::Value {
+    serde_json::json!({
+        "q": train::model_settings(config, dataset, Q_FUNCTION),
+        // The rollouts and pi(s') are the policy's own behaviour.
+        "skill_ensemble": train::model_settings(config, dataset, train::SKILL_ENSEMBLE),
+        "subgoal_cvae": train::model_settings(config, dataset, train::SUBGOAL_CVAE),
+        "subgoal_tracking": config.gate.subgoal_tracking,
+        "disagreement_steps": config.gate.disagreement_steps,
+        "rollouts": config.fleet.q_rollouts,
+        "target_rate": config.thriftydagger.target_rate,
+    })
+}
+
+/// Prepares ThriftyDAgger++ into the run folder, or reuses the preparation whose settings
+/// match. `actor` drives the autonomous rollouts (the hierarchical policy alone).
+pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, actor: &mut Actor<'_>, device: &Device, retrain: bool) -> Result<(ThriftyPreparation, ModelReport), Error> {
+    let dataset = Dataset::open(&config.dataset_dir())?;
+    let run = RunFolder::new(config.run_dir());
+    let settings = settings(config, &dataset);
+    let fingerprint = train::fingerprint(&settings);
+    let mut manifest = run.read_manifest()?;
+    if !retrain
+        && let Ok(prep) = ThriftyPreparation::load(config)
+        && let Some(entry) = manifest.models.get(Q_FUNCTION)
+        && entry.fingerprint == fingerprint
+        && run.model_path(Q_FUNCTION).exists()
+    {
+        let report = ModelReport { name: Q_FUNCTION.into(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds: entry.seconds, reused: true };
+        return Ok((prep, report));
+    }
+    policy.reseed(config.train.seed);
+    let episodes = autonomous_rollouts(config, env, actor)?;
+    let data = TrainingData::new(config, &dataset)?;
+    let refs: Vec<&Episode> = episodes.iter().collect();
+    let mut rollouts = Transitions::from_episodes(&refs, &data.norm);
+    let (mut pre, mut validation) = (data.train_transitions.clone(), data.validation_transitions.clone());
+    let bar = progress::bar((pre.len + rollouts.len + validation.len) as u64, "pi(s') for the Q targets");
+    for t in [&mut pre, &mut rollouts, &mut validation] {
+        policy_next_actions(policy, &data.norm, t, &bar);
+    }
+    bar.finish_and_clear();
+    let seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(17);
+    device.seed(seed);
+    let (curve, seconds) = train::train_q(config, &data.spec, &[&pre, &rollouts], &validation, device, seed, &run, Q_FUNCTION)?;
+    train::write_curve(&run, Q_FUNCTION, &curve)?;
+    let entry = ModelEntry { fingerprint: fingerprint.clone(), settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds };
+    let report = ModelReport { name: Q_FUNCTION.into(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds, reused: false };
+    manifest.models.insert(Q_FUNCTION.into(), entry);
+    run.write_manifest(&manifest)?;
+
+    let all = dataset.load_episodes()?;
+    let observations = |idx: &[usize]| idx.iter().flat_map(|&i| all[i].frames.iter()).collect::<Vec<&Frame>>();
+    let (train_frames, held_out) = (observations(&data.train_episodes), observations(&data.validation_episodes));
+    let (switch_back_discrepancy, discrepancy_states) = mean_discrepancy(policy, &train_frames);
+    let mut novelty = vec![];
+    for chunk in held_out.chunks(256) {
+        let obs: Vec<&[f32]> = chunk.iter().map(|f| f.observation.as_slice()).collect();
+        novelty.extend(propose(policy, &obs).0);
+    }
+    let prep = ThriftyPreparation {
+        fingerprint,
+        target_rate: config.thriftydagger.target_rate,
+        rollouts: episodes.len(),
+        rollout_successes: episodes.iter().filter(|e| e.success).count(),
+        d_pre_transitions: pre.len,
+        rollout_transitions: rollouts.len,
+        switch_back_discrepancy,
+        discrepancy_states,
+        initial_novelty: upper_quantile(&novelty, config.thriftydagger.target_rate).unwrap_or(f32::INFINITY),
+        held_out_states: novelty.len(),
+    };
+    let mut text = String::from("# Written by `pato-train train`: ThriftyDAgger++'s Q-function data and its thresholds' starting values.\n");
+    text.push_str(&toml::to_string_pretty(&prep).expect("preparation serialises"));
+    write_atomic(&ThriftyPreparation::path(&run), text.as_bytes())?;
+    Ok((prep, report))
+}
+
+/// ThriftyDAgger's quantile: the value at index floor((1 - rate) n) of the sorted values, above
+/// which about `rate` of them lie. `None` without values.
+pub fn upper_quantile(values: &[f32], rate: f64) -> Option<f32> {
+    let mut v: Vec<f32> = values.iter().copied().filter(|x| x.is_finite()).collect();
+    v.sort_by(f32::total_cmp);
+    let i = (((1.0 - rate) * v.len() as f64).floor() as usize).min(v.len().checked_sub(1)?);
+    Some(v[i])
+}
+
+/// The median, as ThriftyDAgger's switch-back risk threshold takes it (index floor(n / 2)).
+pub fn median(values: &[f32]) -> Option<f32> {
+    upper_quantile(values, 0.5)
+}
+
+/// Replaces the transitions' next actions by the policy's own at the next states (pi(s') in the
+/// Q target, one subgoal sample each), in the networks' action space.
+fn policy_next_actions(policy: &AssistivePolicy, norm: &crate::data::Normalizer, t: &mut Transitions, bar: &indicatif::ProgressBar) {
+    let d = norm.observation_mean.len();
+    let a = policy.spec.action_size;
+    let raw: Vec<Vec<f32>> = t.next_states.chunks(d).map(|z| z.iter().enumerate().map(|(j, v)| norm.denormalize_observation(j, *v)).collect()).collect();
+    let mut out = Vec::with_capacity(t.len * a);
+    for chunk in raw.chunks(256) {
+        let obs: Vec<&[f32]> = chunk.iter().map(Vec::as_slice).collect();
+        for p in propose(policy, &obs).1 {
+            normalized_action(policy, &p.action, &mut out);
+        }
+        bar.inc(chunk.len() as u64);
+    }
+    t.next_actions = out;
+}
+
+/// Mean discrepancy between the policy's proposal and the demonstrated action over `frames`.
+fn mean_discrepancy(policy: &AssistivePolicy, frames: &[&Frame]) -> (f32, usize) {
+    let mut total = 0.0f64;
+    for chunk in frames.chunks(256) {
+        let obs: Vec<&[f32]> = chunk.iter().map(|f| f.observation.as_slice()).collect();
+        for (p, f) in propose(policy, &obs).1.iter().zip(chunk) {
+            total += discrepancy(policy, &p.action, &f.action) as f64;
+        }
+    }
+    ((total / frames.len().max(1) as f64) as f32, frames.len())
+}
+
+/// Episodes of the hierarchical policy alone, from resets without a task; success is whatever
+/// task the environment sees achieved. An episode cut off by the step limit is not ended (its
+/// last step has no outcome, as in ThriftyDAgger).
+fn autonomous_rollouts(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<Episode>, Error> {
+    let n = config.fleet.q_rollouts;
+    let bar = progress::bar(n as u64, "Q-function rollouts");
+    let limit = env.spec().max_episode_steps;
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let task = config.dataset.tasks[i % config.dataset.tasks.len()].clone();
+        let mut t = env.reset_with(Some(900_000 + config.train.seed * 1000 + i as u64), None, false, None)?;
+        let mut frames: Vec<Frame> = vec![];
+        while frames.len() < limit {
+            let action = actor(&t.observation, frames.is_empty());
+            let next = env.step(&action)?;
+            frames.push(Frame::step(&mut t, action, &next));
+            t = next;
+            if t.done {
+                break;
+            }
+        }
+        if !t.success
+            && frames.len() >= limit
+            && let Some(last) = frames.last_mut()
+        {
+            last.done = false;
+        }
+        out.push(Episode { task, seed: None, success: t.success, frames });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_are_thriftydaggers_indices() {
+        let v: Vec<f32> = (0..100).map(|i| i as f32).collect();
+        assert_eq!(upper_quantile(&v, 0.01), Some(99.0));
+        assert_eq!(upper_quantile(&v, 0.1), Some(90.0));
+        assert_eq!(median(&v), Some(50.0));
+        assert_eq!(upper_quantile(&[], 0.1), None);
+    }
+}
