@@ -112,8 +112,18 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     let pato = &pato_session().metrics;
     assert!(pato.decision_commits >= 5, "{} episodes reached a branch", pato.decision_commits);
     assert!(pato.correct_elicitation >= 0.8, "pato asked before committing in {} of {} episodes", pato.commits_after_request, pato.decision_commits);
-    let thrifty = collect(Method::Thriftydagger, 4, 2.0).metrics;
+    let report = collect(Method::Thriftydagger, 4, 2.0);
+    let thrifty = report.metrics;
     assert!(thrifty.decision_commits >= 5, "{} episodes reached a branch", thrifty.decision_commits);
+    // Its requests and hand-backs, countable from the event log: requests by reason (novelty
+    // is `unseen_state`, risk is `risk`), hand-backs are the robot's own (detail `robot`).
+    let log = EventLog::read(&report.dir.join("events.parquet")).unwrap();
+    let count = |kind: EventKind, detail: Option<&str>| log.events.iter().filter(|e| e.kind == kind && detail.is_none_or(|d| e.detail.as_deref() == Some(d))).count();
+    let (requests, takeovers, robot_handbacks) = (count(EventKind::Request, None), count(EventKind::Takeover, None), count(EventKind::Handback, Some("robot")));
+    println!("ThriftyDAgger++: {requests} requests {:?}, {takeovers} takeovers, {robot_handbacks} hand-backs by the robot", thrifty.requests);
+    assert!(thrifty.requests.keys().all(|r| r == "risk" || r == "unseen_state"), "{:?}", thrifty.requests);
+    assert_eq!(count(EventKind::Handback, None), robot_handbacks, "the operator never hands back to ThriftyDAgger++: the robot takes over itself");
+    assert!(robot_handbacks <= takeovers, "{robot_handbacks} hand-backs after {takeovers} takeovers");
     assert!(
         thrifty.correct_elicitation <= pato.correct_elicitation - 0.3,
         "ThriftyDAgger++ asked before committing in {:.0} % of episodes, PATO in {:.0} %",
