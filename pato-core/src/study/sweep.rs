@@ -84,7 +84,10 @@ impl Fingerprints {
         let run = RunFolder::new(config.run_dir());
         let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
         let manifest = read(run.manifest_path());
-        let thresholds = read(crate::assist::Thresholds::path(&run));
+        // Every method's prepared thresholds and ThriftyDAgger++'s preparation, as `calibrate`
+        // and `train` write them beside the models.
+        let root = config.run_dir();
+        let thresholds: Vec<String> = ["thresholds.toml", "thresholds_pato_flat.toml", "thriftydagger.toml"].iter().map(|f| read(root.join(f))).collect();
         let bc = config.studies.bc.as_ref().map(|b| (b.epochs, b.rollouts));
         let spreads = (config.studies.operator_spread, config.studies.skill_spread);
         let operator = serde_json::to_value(&config.operator).expect("config serialises");
@@ -236,7 +239,6 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
     let selected: Vec<Job> = all.into_iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).collect();
     let todo: Vec<&Job> = selected.iter().filter(|j| !done(&results, j, &fp)).collect();
     let threads = config.studies.parallel.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1);
-    prepare(config, &todo, device)?;
     let bar = progress::bar(todo.len() as u64, "jobs");
     let failures = Mutex::new(vec![]);
     let mut summary = SweepSummary::default();
@@ -283,17 +285,6 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
     summary.failures = failures.into_inner().expect("not poisoned");
     write_timing(&results, &summary)?;
     Ok(summary)
-}
-
-/// Work every job of a method would otherwise repeat at once: ThriftyDAgger++'s Q-function
-/// retraining (cached in the run folder) is done once, before the jobs fan out.
-fn prepare(config: &ExperimentConfig, todo: &[&Job], device: &burn::prelude::Device) -> Result<(), Error> {
-    let needs_thrifty = todo.iter().filter_map(|j| j.session()).any(|s| s.method == crate::config::Method::Thriftydagger);
-    if needs_thrifty {
-        let mut env = crate::bridge::Worker::spawn(&crate::bridge::WorkerOptions::new(&config.env.name, config.fleet.seed))?;
-        crate::agent::build(crate::config::Method::Thriftydagger, config, &mut env, device)?;
-    }
-    Ok(())
 }
 
 /// `timing.json` in the results folder: per study, the latest run that ran all its jobs.

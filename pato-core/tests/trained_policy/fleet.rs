@@ -114,8 +114,18 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     let pato = &pato_session().metrics;
     assert!(pato.decision_commits >= 5, "{} branch choices", pato.decision_commits);
     assert!(pato.asked_at_decision >= 0.8, "pato asked before {} of {} branch choices", pato.commits_after_request, pato.decision_commits);
-    let thrifty = collect(Method::Thriftydagger, 4, 2.0).metrics;
+    let report = collect(Method::Thriftydagger, 4, 2.0);
+    let thrifty = report.metrics;
     assert!(thrifty.decision_commits >= 5, "{} branch choices", thrifty.decision_commits);
+    // Its requests and hand-backs, countable from the event log: requests by reason (novelty
+    // is `unseen_state`, risk is `risk`), hand-backs are the robot's own (detail `robot`).
+    let log = EventLog::read(&report.dir.join("events.parquet")).unwrap();
+    let count = |kind: EventKind, detail: Option<&str>| log.events.iter().filter(|e| e.kind == kind && detail.is_none_or(|d| e.detail.as_deref() == Some(d))).count();
+    let (requests, takeovers, robot_handbacks) = (count(EventKind::Request, None), count(EventKind::Takeover, None), count(EventKind::Handback, Some("robot")));
+    println!("ThriftyDAgger++: {requests} requests {:?}, {takeovers} takeovers, {robot_handbacks} hand-backs by the robot", thrifty.requests);
+    assert!(thrifty.requests.keys().all(|r| r == "risk" || r == "unseen_state"), "{:?}", thrifty.requests);
+    assert_eq!(count(EventKind::Handback, None), robot_handbacks, "the operator never hands back to ThriftyDAgger++: the robot takes over itself");
+    assert!(robot_handbacks <= takeovers, "{robot_handbacks} hand-backs after {takeovers} takeovers");
     assert!(
         thrifty.asked_at_decision <= pato.asked_at_decision - 0.3,
         "ThriftyDAgger++ asked before {:.0} % of branch choices, PATO before {:.0} %",
@@ -145,7 +155,7 @@ fn unassisted_collects_about_as_much_with_two_robots_as_with_one() {
 /// A session straight through `run_session`, without files.
 fn run(config: &ExperimentConfig, kill_robot_at: Option<(usize, f64)>) -> EventLog {
     let mut workers = spawn_fleet(&config.env.name, config.fleet.seed, config.fleet.robots).unwrap();
-    let (mut agent, _) = agent::build(config.fleet.method, config, &mut workers[0], &Device::flex()).unwrap();
+    let (mut agent, _) = agent::build(config.fleet.method, config, &Device::flex()).unwrap();
     let pids: Vec<u32> = workers.iter().map(|w| w.pid()).collect();
     let spec = workers[0].spec().clone();
     let mut operator = SimulatedOperator::new(config.operator.clone(), continuous_actions(&spec), config.fleet.seed);
