@@ -16,8 +16,9 @@ pub enum Bench {
         #[arg(long, default_value_t = 3000)]
         steps: usize,
     },
-    /// Training-step and inference times of the models (blocks sizes), with achieved GFLOP/s
-    /// next to a large matrix product measured in the same run, on each backend.
+    /// Training-step times of the models (the skill ensemble at blocks and kitchen sizes) and
+    /// inference times, with FLOPs and achieved GFLOP/s next to a large matrix product measured
+    /// in the same run, and the peak RSS, on each backend.
     Train {
         /// `flex`, `ndarray` or `both`.
         #[arg(long, default_value = "both")]
@@ -157,12 +158,46 @@ pub fn matmul_reference(device: &burn::prelude::Device) -> f64 {
     2.0 * (n * n * n) as f64 / secs / 1e9
 }
 
-/// The blocks sizes: 28 observation values, 3 continuous actions + gripper, H = L = 7, K = 5.
+/// Peak resident memory of this process so far (Linux), in MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
+
+/// Shapes of one skill-ensemble training step.
+struct SkillShapes {
+    name: &'static str,
+    state: usize,
+    continuous: usize,
+    horizon: usize,
+    goal_ms: f64,
+}
+
+/// The experiments' shapes: blocks 28 observation values and L = 7; kitchen 21 and L = 15; both
+/// 3 continuous actions + gripper, K = 5, batch 16.
+const SKILL_SHAPES: [SkillShapes; 2] = [
+    SkillShapes { name: "blocks", state: 28, continuous: 3, horizon: 7, goal_ms: 25.0 },
+    SkillShapes { name: "kitchen", state: 21, continuous: 3, horizon: 15, goal_ms: 45.0 },
+];
+
+/// Forward FLOPs of the skill ensemble per sample: both input MLPs, the input projection, the
+/// L - 1 recurrent products and the output MLP at every step.
+fn skill_forward_flops(members: usize, state: usize, continuous: usize, horizon: usize) -> f64 {
+    members as f64
+        * (2.0 * mlp_flops(state, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + (horizon - 1) as f64 * 2.0 * (256 * 1024) as f64 + horizon as f64 * mlp_flops(256, 256, 3, continuous + 2))
+}
+
+/// Training steps as `pato-train train` runs them (fused LSTM, fused Adam) and inference
+/// times, with achieved GFLOP/s next to a large matrix product measured in the same run. A
+/// training step counts 3x its forward FLOPs (forward, input and weight gradients).
 fn train_bench(backend: Backend, reps: usize) {
-    use burn::optim::{AdamConfig, GradientsParams};
+    use burn::optim::GradientsParams;
     use burn::prelude::*;
     use burn::tensor::Distribution;
     use pato_core::model::{SkillEnsembleConfig, SubgoalCvaeConfig};
+    use pato_core::train::FusedAdam;
 
     let (d, c, l, k, batch, n) = (28usize, 3usize, 7usize, 5usize, 16usize, 1024usize);
     let device = crate::stages::device(backend);
@@ -173,40 +208,38 @@ fn train_bench(backend: Backend, reps: usize) {
     println!("bench train on {backend:?}: reference 1024^3 matrix product {reference:.1} GFLOP/s");
     let row = |what: &str, secs: f64, flops: f64| {
         let gflops = flops / secs / 1e9;
-        println!("  {what:<44} {:>9.3} ms  {gflops:>7.2} GFLOP/s ({:.0} % of reference)", secs * 1e3, 100.0 * gflops / reference);
+        println!("  {what:<44} {:>9.3} ms  {:>6.3} GFLOP  {gflops:>7.2} GFLOP/s ({:.0} % of reference)", secs * 1e3, flops / 1e9, 100.0 * gflops / reference);
     };
+    let adam = || FusedAdam::new(0.9, 0.999, 1e-8);
 
     // CVAE training step at batch 16: encoder + decoder forward, about 3x that with backward.
     let cvae_cfg = SubgoalCvaeConfig::new(d);
     let cvae_fwd = mlp_flops(2 * d, 128, 5, 256) + mlp_flops(d + 128, 128, 5, d);
     let mut cvae = cvae_cfg.init(&ad);
-    let mut optim = AdamConfig::new().init();
+    let mut optim = adam();
     let s = Tensor::<2>::random([batch, d], Distribution::Normal(0.0, 1.0), &ad);
     let g = Tensor::<2>::random([batch, d], Distribution::Normal(0.0, 1.0), &ad);
     let secs = time_it(5, reps, || {
         let l = cvae.loss(s.clone(), g.clone());
         let loss = l.reconstruction + l.kl;
+        let _: f32 = loss.clone().into_scalar();
         let grads = GradientsParams::from_grads(loss.backward(), &cvae);
         cvae = optim.step(1e-3, cvae.clone(), grads);
     });
     row("CVAE training step (batch 16)", secs, 3.0 * cvae_fwd * batch as f64);
 
-    // Skill ensemble training step, K members batched, each on its own batch of 16.
-    let skill_fwd = |members: usize| {
-        members as f64
-            * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + (l - 1) as f64 * 2.0 * (256 * 1024) as f64 + l as f64 * mlp_flops(256, 256, 3, c + 2))
-    };
-    // Mean seconds of a step's forward (with the loss), backward and optimizer parts; each part
-    // ends on a value read back, so that no work spills into the next.
-    let skill_step = |members: usize, reps: usize| {
-        let cfg = SkillEnsembleConfig::new(d, c, l).with_members(members);
+    // Mean seconds of a skill-ensemble step's forward (with the loss), backward and optimizer
+    // parts; each part ends on a value read back, so that no work spills into the next.
+    let skill_step = |shape: &SkillShapes, reps: usize| {
+        let (d, c, l) = (shape.state, shape.continuous, shape.horizon);
+        let cfg = SkillEnsembleConfig::new(d, c, l).with_members(k);
         let mut model = cfg.init(&ad);
-        let mut optim = AdamConfig::new().init();
-        let st = Tensor::<3>::random([members, batch, d], Distribution::Normal(0.0, 1.0), &ad);
-        let goal = Tensor::<3>::random([members, batch, d], Distribution::Normal(0.0, 1.0), &ad);
-        let target = normal(vec![members, batch, l, c], &ad);
-        let grip = Tensor::<4>::ones([members, batch, l, 2], &ad) * 0.5;
-        let mask = Tensor::<4>::ones([members, batch, l, 1], &ad);
+        let mut optim = adam();
+        let st = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
+        let goal = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
+        let target = normal(vec![k, batch, l, c], &ad);
+        let grip = Tensor::<4>::ones([k, batch, l, 2], &ad) * 0.5;
+        let mask = Tensor::<4>::ones([k, batch, l, 1], &ad);
         let warmup = 5;
         let mut parts = [0.0f64; 3];
         for rep in 0..reps + warmup {
@@ -229,14 +262,20 @@ fn train_bench(backend: Backend, reps: usize) {
         }
         parts
     };
-    let batched = skill_step(k, reps);
-    row(&format!("skill ensemble step, K = {k} batched"), batched.iter().sum(), 3.0 * skill_fwd(k) * batch as f64);
-    let [fwd, bwd, opt] = batched.map(|s| s * 1e3);
-    println!("    (forward {fwd:.1} ms, backward {bwd:.1} ms, optimizer {opt:.1} ms)");
-    let single: f64 = skill_step(1, reps).iter().sum();
-    row(&format!("skill ensemble step, K = {k} as separate models"), single * k as f64, 3.0 * skill_fwd(k) * batch as f64);
+    for shape in &SKILL_SHAPES {
+        let parts = skill_step(shape, reps);
+        let flops = 3.0 * skill_forward_flops(k, shape.state, shape.continuous, shape.horizon) * batch as f64;
+        row(&format!("skill ensemble step, {} (K = {k}, L = {})", shape.name, shape.horizon), parts.iter().sum(), flops);
+        let [fwd, bwd, opt] = parts.map(|s| s * 1e3);
+        println!("    (forward {fwd:.1} ms, backward {bwd:.1} ms, optimizer {opt:.1} ms; goal <= {} ms)", shape.goal_ms);
+    }
+    match peak_rss_mib() {
+        Some(mib) => println!("  peak RSS of the bench so far (the training steps above): {mib:.0} MiB (goal <= 2048 MiB)"),
+        None => println!("  peak RSS: not available on this platform"),
+    }
 
     // One gate's worth of inference: 1024 subgoals from the prior + the K plans for one state.
+    let skill_fwd = |members: usize| skill_forward_flops(members, d, c, l);
     let cvae_eval = cvae_cfg.init(&device);
     let skills_eval = SkillEnsembleConfig::new(d, c, l).with_members(k).init(&device);
     let state = Tensor::<2>::random([1, d], Distribution::Normal(0.0, 1.0), &device);
@@ -275,7 +314,7 @@ fn train_bench(backend: Backend, reps: usize) {
         std::hint::black_box(skills.forward_steps(&state_row, &state_row, 1));
     });
     row("    of which the K first actions", secs, first_actions_flops);
-    println!("  goals: ensemble step <= 20 ms, CVAE step <= 1 ms, subgoals + plans <= 1.5 ms");
+    println!("  goals: ensemble step <= 25 ms (blocks) / 45 ms (kitchen), CVAE step <= 1 ms, subgoals + plans <= 1.5 ms");
 }
 
 fn gate_bench(config_path: &std::path::Path, reps: usize) -> Result<()> {

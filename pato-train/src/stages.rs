@@ -48,7 +48,8 @@ pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
     let device = device(config.train.backend);
     let start = std::time::Instant::now();
     let report = pato_core::train::train_all(&config, &device, retrain).with_context(|| format!("training into {}", config.run_dir().display()))?;
-    println!("train: {} in {:.1} s -> {}\n{report}", config.name, start.elapsed().as_secs_f64(), config.run_dir().display());
+    let rss = crate::bench::peak_rss_mib().map_or(String::new(), |mib| format!(", peak RSS {mib:.0} MiB"));
+    println!("train: {} in {:.1} s{rss} -> {}\n{report}", config.name, start.elapsed().as_secs_f64(), config.run_dir().display());
     Ok(())
 }
 

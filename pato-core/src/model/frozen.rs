@@ -370,7 +370,7 @@ mod tests {
     fn assert_close(a: &[f32], b: &[f32]) {
         assert_eq!(a.len(), b.len());
         let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0f32, f32::max);
-        assert!(worst < 1e-4, "frozen and burn outputs differ by up to {worst:e}");
+        assert!(worst < 1e-5, "frozen and burn outputs differ by up to {worst:e}");
     }
 
     #[test]

@@ -5,11 +5,13 @@
 mod ensemble_mlp;
 mod flat_policy;
 mod frozen;
+mod fused_lstm;
 mod q_function;
 mod skill_policy;
 mod subgoal_cvae;
 
 pub use ensemble_mlp::{EnsembleBatchNorm, EnsembleLinear, EnsembleLinearConfig, EnsembleMlp, EnsembleMlpConfig, LEAKY_SLOPE};
+pub use fused_lstm::{unroll as lstm_unroll, unroll_composed as lstm_unroll_composed};
 pub use frozen::{FrozenDecoder, FrozenLinear, FrozenMlp, FrozenPlans, FrozenSkill, FrozenSkills};
 pub use flat_policy::{FlatEnsemble, FlatEnsembleConfig, GaussianActions};
 pub use q_function::{TwinQ, TwinQConfig};

@@ -4,12 +4,13 @@
 //!
 //! The LSTM's input is the same at every step (the embedded state and goal), so its input
 //! projection is computed once per sequence; the sequence is carried by the recurrent state.
+//! The unroll is one fused op with a hand-written backward pass (`fused_lstm`).
 //! Each step outputs the delta end-effector position (normalised) and two gripper logits
 //! (open, close).
 
 use burn::module::Param;
 use burn::prelude::*;
-use burn::tensor::activation::{log_softmax, sigmoid};
+use burn::tensor::activation::log_softmax;
 
 use super::ensemble_mlp::{EnsembleMlp, EnsembleMlpConfig, kaiming};
 
@@ -103,27 +104,10 @@ impl SkillEnsemble {
         let embedded = Tensor::cat(vec![self.state_mlp.forward(state), self.goal_mlp.forward(goal)], 2);
         let [k, b, _] = embedded.dims();
         let h = self.hidden;
-        // Constant over the unroll: computed once.
-        let projected = embedded.matmul(self.lstm_input.val()) + self.lstm_bias.val();
-        let recurrent = self.lstm_recurrent.val();
-        let mut hidden = Tensor::<3>::zeros([k, b, h], &projected.device());
-        let mut cell = hidden.clone();
-        let mut outputs = Vec::with_capacity(steps);
-        for step in 0..steps {
-            let gates = if step == 0 { projected.clone() } else { projected.clone() + hidden.matmul(recurrent.clone()) };
-            // One sigmoid over all four gates; the candidate is 2 sigmoid(x) - 1 = tanh(x / 2),
-            // tanh up to a scale the weights absorb. Fewer kernels on the hot path.
-            let all = sigmoid(gates);
-            let input = all.clone().narrow(2, 0, h);
-            let forget = all.clone().narrow(2, h, h);
-            let candidate = all.clone().narrow(2, 2 * h, h) * 2.0 - 1.0;
-            let output = all.narrow(2, 3 * h, h);
-            cell = forget * cell + input * candidate;
-            hidden = output * cell.clone().tanh();
-            outputs.push(hidden.clone());
-        }
+        // One fused op with its own backward pass (see `fused_lstm`).
+        let hidden_states = super::fused_lstm::unroll(embedded, self.lstm_input.val(), self.lstm_recurrent.val(), self.lstm_bias.val(), steps);
         // [K, B, L, H] -> one batched output MLP over all steps.
-        let hidden_states = Tensor::stack::<4>(outputs, 2).reshape([k, b * steps, h]);
+        let hidden_states = hidden_states.reshape([k, b * steps, h]);
         let out = self.output_mlp.forward(hidden_states).reshape([k, b, steps, self.continuous_actions + GRIPPER_CLASSES]);
         SkillPlan {
             continuous: out.clone().narrow(3, 0, self.continuous_actions),

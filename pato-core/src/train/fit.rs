@@ -1,13 +1,15 @@
-//! The training loop every model shares: Adam, a progress bar with the current loss, validation
+//! The training loop every model shares: Adam (fused, one pass per parameter), a progress bar
+//! with the current loss (or, without a terminal, a plain progress line every 30 s), validation
 //! every `eval_every` steps, a loss curve, and a clear error on divergence.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use burn::module::Module;
-use burn::optim::{AdamConfig, GradientsParams};
+use burn::optim::GradientsParams;
 use burn::prelude::*;
 
 use crate::config::LearningRateSchedule;
+use super::fused_adam::FusedAdam;
 use crate::progress;
 
 /// Loss values over training: (step, mean train loss since the last row, validation loss).
@@ -61,11 +63,13 @@ pub fn fit<M: Module>(
 ) -> Result<(M, LossCurve, f64), Diverged> {
     let start = Instant::now();
     // PyTorch's epsilon, as in the paper's setup (burn's default is 1e-5).
-    let mut optim = AdamConfig::new().with_beta_1(0.9).with_beta_2(0.999).with_epsilon(1e-8).init();
+    let mut optim = FusedAdam::new(0.9, 0.999, 1e-8);
     let bar = progress::bar(opts.steps as u64, "steps");
     bar.set_prefix(opts.name.to_string());
     let mut curve = LossCurve::default();
     let (mut interval_sum, mut interval_n) = (0f64, 0usize);
+    // indicatif draws nothing without a terminal (a log file, nohup, a batch job): print lines.
+    let mut plain = bar.is_hidden().then(|| PlainProgress::new(opts.name, opts.steps));
     for step in 1..=opts.steps {
         let l = loss(&model, step);
         let value: f32 = l.clone().into_scalar();
@@ -78,10 +82,16 @@ pub fn fit<M: Module>(
         after_step(&model);
         interval_sum += value as f64;
         interval_n += 1;
+        if let Some(p) = plain.as_mut() {
+            p.record(step, value);
+        }
         if step % opts.eval_every == 0 || step == opts.steps {
             let train = (interval_sum / interval_n as f64) as f32;
             let val = validate(&model);
             curve.rows.push((step, train, val));
+            if let Some(p) = plain.as_mut() {
+                p.validation = val.or(p.validation);
+            }
             bar.set_message(match val {
                 Some(v) => format!("{}: train {train:.4}, validation {v:.4}", opts.name),
                 None => format!("{}: train {train:.4}", opts.name),
@@ -91,5 +101,49 @@ pub fn fit<M: Module>(
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if let Some(p) = plain.as_mut() {
+        p.print(opts.steps);
+    }
     Ok((model, curve, start.elapsed().as_secs_f64()))
+}
+
+/// How often the plain progress line is printed.
+const PLAIN_EVERY: Duration = Duration::from_secs(15);
+
+/// The progress line printed when no terminal shows the bar: model, step, the mean loss since
+/// the last line, the last validation loss, the rate and the time left.
+struct PlainProgress {
+    name: String,
+    steps: usize,
+    start: Instant,
+    last_print: Instant,
+    loss_sum: f64,
+    loss_n: usize,
+    validation: Option<f32>,
+}
+
+impl PlainProgress {
+    fn new(name: &str, steps: usize) -> Self {
+        let now = Instant::now();
+        Self { name: name.to_string(), steps, start: now, last_print: now, loss_sum: 0.0, loss_n: 0, validation: None }
+    }
+
+    fn record(&mut self, step: usize, loss: f32) {
+        self.loss_sum += loss as f64;
+        self.loss_n += 1;
+        if self.last_print.elapsed() >= PLAIN_EVERY {
+            self.print(step);
+        }
+    }
+
+    fn print(&mut self, step: usize) {
+        let elapsed = self.start.elapsed().as_secs_f64();
+        let rate = step as f64 / elapsed.max(1e-9);
+        let eta = (self.steps - step.min(self.steps)) as f64 / rate.max(1e-9);
+        let loss = if self.loss_n > 0 { format!("{:.4}", self.loss_sum / self.loss_n as f64) } else { "-".into() };
+        let val = self.validation.map_or("-".to_string(), |v| format!("{v:.4}"));
+        println!("{}: step {step}/{}, loss {loss}, validation {val}, {rate:.1} steps/s, ETA {eta:.0} s", self.name, self.steps);
+        (self.loss_sum, self.loss_n) = (0.0, 0);
+        self.last_print = Instant::now();
+    }
 }

@@ -2,6 +2,7 @@
 //! Q-function on D_pre into the run folder, reusing checkpoints whose settings have not changed.
 
 mod fit;
+mod fused_adam;
 mod run_folder;
 
 use std::collections::BTreeMap;
@@ -15,6 +16,7 @@ use serde_json::json;
 use sha2::{Digest, Sha256};
 
 pub use fit::{Diverged, FitOptions, LossCurve, fit};
+pub use fused_adam::FusedAdam;
 pub use run_folder::{Manifest, ModelEntry, RunError, RunFolder, differences, write_atomic};
 
 use crate::config::ExperimentConfig;
