@@ -96,7 +96,21 @@ enum Command {
     },
 }
 
+/// A training step frees and reallocates the same multi-megabyte buffers (gradients, saved
+/// activations) every step. By default glibc hands blocks that large back to the kernel, and the
+/// next step pays a page fault per 4 KiB touching them again (a sixth of a skill-ensemble step
+/// in a profile); kept in the heap they cost no more than the peak working set.
+fn keep_freed_buffers() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: mallopt only changes allocator thresholds; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 512 << 20);
+    }
+}
+
 fn main() -> Result<()> {
+    keep_freed_buffers();
     let cli = Cli::parse();
     match (cli.command, cli.config) {
         (Some(Command::Generate { config, force }), _) => stages::generate(&config, force).map(|_| ()),

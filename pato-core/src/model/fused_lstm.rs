@@ -196,17 +196,17 @@ fn matmul(m: usize, k: usize, n: usize, a: &[f32], a_strides: (usize, usize), b:
     }
 }
 
-/// Per-member buffers of the forward pass.
-struct MemberForward {
-    out: Vec<f32>,
-    gates: Vec<f32>,
-    cell_in: Vec<f32>,
-    cell_tanh: Vec<f32>,
-    hidden_in: Vec<f32>,
+/// One member's slices of the saved state (see `Saved`).
+struct SavedChunks<'a> {
+    gates: &'a mut [f32],
+    cell_in: &'a mut [f32],
+    cell_tanh: &'a mut [f32],
+    hidden_in: &'a mut [f32],
 }
 
-/// One member's unroll. `save` keeps what the backward pass needs.
-fn member_forward(d: &Dims, member: usize, operands: &[FlexTensor; 4], save: bool) -> MemberForward {
+/// One member's unroll into `out` (`[batch, steps, hidden]`), keeping what the backward pass
+/// needs in `save`.
+fn member_forward(d: &Dims, member: usize, operands: &[FlexTensor; 4], out: &mut [f32], mut save: Option<SavedChunks<'_>>) {
     let (b, e, h, l) = (d.batch, d.input, d.hidden, d.steps);
     let g4 = 4 * h;
     let [x, w_in, w_rec, bias] = operands.each_ref().map(slice);
@@ -217,14 +217,6 @@ fn member_forward(d: &Dims, member: usize, operands: &[FlexTensor; 4], save: boo
     // Constant over the unroll: computed once.
     let mut projected = bias.repeat(b);
     matmul(b, e, g4, x, (e, 1), w_in, (g4, 1), &mut projected, g4, true);
-    let saved_len = if save { b * l } else { 0 };
-    let mut f = MemberForward {
-        out: vec![0.0; b * l * h],
-        gates: vec![0.0; saved_len * g4],
-        cell_in: vec![0.0; saved_len * h],
-        cell_tanh: vec![0.0; saved_len * h],
-        hidden_in: vec![0.0; saved_len * h],
-    };
     let (mut hidden, mut cell) = (vec![0f32; b * h], vec![0f32; b * h]);
     let mut pre = vec![0f32; b * g4];
     for step in 0..l {
@@ -234,16 +226,17 @@ fn member_forward(d: &Dims, member: usize, operands: &[FlexTensor; 4], save: boo
         }
         for row in 0..b {
             let at = row * l + step;
-            if save {
-                f.cell_in[at * h..(at + 1) * h].copy_from_slice(&cell[row * h..(row + 1) * h]);
-                f.hidden_in[at * h..(at + 1) * h].copy_from_slice(&hidden[row * h..(row + 1) * h]);
+            let (cell_row, hidden_row) = (&mut cell[row * h..(row + 1) * h], &mut hidden[row * h..(row + 1) * h]);
+            if let Some(s) = save.as_mut() {
+                s.cell_in[at * h..(at + 1) * h].copy_from_slice(cell_row);
+                s.hidden_in[at * h..(at + 1) * h].copy_from_slice(hidden_row);
             }
             let p = &mut pre[row * g4..(row + 1) * g4];
             for v in p.iter_mut() {
                 *v = logistic(*v);
             }
-            let (cell_row, hidden_row) = (&mut cell[row * h..(row + 1) * h], &mut hidden[row * h..(row + 1) * h]);
-            let out_row = &mut f.out[at * h..(at + 1) * h];
+            let out_row = &mut out[at * h..(at + 1) * h];
+            let mut tanh_row = save.as_mut().map(|s| &mut s.cell_tanh[at * h..(at + 1) * h]);
             for j in 0..h {
                 let (i, fg, cand, o) = (p[j], p[h + j], 2.0 * p[2 * h + j] - 1.0, p[3 * h + j]);
                 let c = fg * cell_row[j] + i * cand;
@@ -251,34 +244,35 @@ fn member_forward(d: &Dims, member: usize, operands: &[FlexTensor; 4], save: boo
                 cell_row[j] = c;
                 hidden_row[j] = o * t;
                 out_row[j] = o * t;
-                if save {
-                    f.cell_tanh[at * h + j] = t;
+                if let Some(r) = tanh_row.as_mut() {
+                    r[j] = t;
                 }
             }
-            if save {
-                f.gates[at * g4..(at + 1) * g4].copy_from_slice(p);
+            if let Some(s) = save.as_mut() {
+                s.gates[at * g4..(at + 1) * g4].copy_from_slice(p);
             }
         }
     }
-    f
 }
 
-/// All members' unroll: the output `[K, batch, steps, hidden]` and, if `save`, the backward state.
+/// All members' unroll, `[K, batch, steps, hidden]`, and, if `save`, the backward state.
 fn forward(d: &Dims, operands: &[FlexTensor; 4], save: bool) -> (FlexTensor, Option<(Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>)>) {
-    let per_member: Vec<MemberForward> = (0..d.members).into_par_iter().map(|m| member_forward(d, m, operands, save)).collect();
-    let mut out = Vec::with_capacity(d.members * d.batch * d.steps * d.hidden);
-    let (mut gates, mut cell_in, mut cell_tanh, mut hidden_in) = (vec![], vec![], vec![], vec![]);
-    for f in per_member {
-        out.extend_from_slice(&f.out);
-        if save {
-            gates.extend_from_slice(&f.gates);
-            cell_in.extend_from_slice(&f.cell_in);
-            cell_tanh.extend_from_slice(&f.cell_tanh);
-            hidden_in.extend_from_slice(&f.hidden_in);
-        }
+    let (rows, h) = (d.batch * d.steps, d.hidden);
+    let mut out = vec![0f32; d.members * rows * h];
+    if !save {
+        out.par_chunks_mut(rows * h).enumerate().for_each(|(m, out)| member_forward(d, m, operands, out, None));
+        return (flex(out, [d.members, d.batch, d.steps, h]), None);
     }
-    let out = flex(out, [d.members, d.batch, d.steps, d.hidden]);
-    (out, save.then_some((gates, cell_in, cell_tanh, hidden_in)))
+    let mut gates = vec![0f32; d.members * rows * 4 * h];
+    let (mut cell_in, mut cell_tanh, mut hidden_in) = (vec![0f32; d.members * rows * h], vec![0f32; d.members * rows * h], vec![0f32; d.members * rows * h]);
+    out.par_chunks_mut(rows * h)
+        .zip(gates.par_chunks_mut(rows * 4 * h))
+        .zip(cell_in.par_chunks_mut(rows * h))
+        .zip(cell_tanh.par_chunks_mut(rows * h))
+        .zip(hidden_in.par_chunks_mut(rows * h))
+        .enumerate()
+        .for_each(|(m, ((((out, gates), cell_in), cell_tanh), hidden_in))| member_forward(d, m, operands, out, Some(SavedChunks { gates, cell_in, cell_tanh, hidden_in })));
+    (flex(out, [d.members, d.batch, d.steps, h]), Some((gates, cell_in, cell_tanh, hidden_in)))
 }
 
 fn unroll_tracked(tracked: [TrackedFlex; 4], steps: usize) -> Tensor<4> {
@@ -303,15 +297,15 @@ fn unroll_tracked(tracked: [TrackedFlex; 4], steps: usize) -> Tensor<4> {
 #[derive(Debug)]
 struct FusedLstm;
 
-/// One member's gradients: embedded, input weights, recurrent weights, bias.
-struct MemberGrads {
-    embedded: Vec<f32>,
-    input: Vec<f32>,
-    recurrent: Vec<f32>,
-    bias: Vec<f32>,
+/// One member's slices of the gradients: embedded, input weights, recurrent weights, bias.
+struct MemberGrads<'a> {
+    embedded: &'a mut [f32],
+    input: &'a mut [f32],
+    recurrent: &'a mut [f32],
+    bias: &'a mut [f32],
 }
 
-fn member_backward(s: &Saved, member: usize, grad_out: &[f32]) -> MemberGrads {
+fn member_backward(s: &Saved, member: usize, grad_out: &[f32], g: MemberGrads<'_>) {
     let d = &s.dims;
     let (b, e, h, l) = (d.batch, d.input, d.hidden, d.steps);
     let g4 = 4 * h;
@@ -358,17 +352,16 @@ fn member_backward(s: &Saved, member: usize, grad_out: &[f32]) -> MemberGrads {
             matmul(b, g4, h, dp_step, (l * g4, 1), w_rec, (1, g4), &mut grad_hidden, h, false);
         }
     }
-    let mut g = MemberGrads { embedded: vec![0f32; b * e], input: vec![0f32; e * g4], recurrent: vec![0f32; h * g4], bias: vec![0f32; g4] };
     // dX = dP W_in^T, dW_in = X^T dP, dW_rec = sum over (batch, step) of h_in^T dG (h_in = 0 at step 0).
-    matmul(b, g4, e, &grad_projected, (g4, 1), w_in, (1, g4), &mut g.embedded, e, false);
-    matmul(e, b, g4, x, (1, e), &grad_projected, (g4, 1), &mut g.input, g4, false);
-    matmul(h, rows, g4, hidden_in, (1, h), &grad_pre, (g4, 1), &mut g.recurrent, g4, false);
+    matmul(b, g4, e, &grad_projected, (g4, 1), w_in, (1, g4), g.embedded, e, false);
+    matmul(e, b, g4, x, (1, e), &grad_projected, (g4, 1), g.input, g4, false);
+    matmul(h, rows, g4, hidden_in, (1, h), &grad_pre, (g4, 1), g.recurrent, g4, false);
+    g.bias.fill(0.0);
     for row in grad_projected.chunks(g4) {
         for (acc, v) in g.bias.iter_mut().zip(row) {
             *acc += v;
         }
     }
-    g
 }
 
 impl Backward<Flex, 4> for FusedLstm {
@@ -379,21 +372,27 @@ impl Backward<Flex, 4> for FusedLstm {
         let d = saved.dims;
         let grad_out = contiguous(grads.consume::<Flex>(&ops.node));
         let grad_out = slice(&grad_out);
-        let per_member: Vec<MemberGrads> = (0..d.members).into_par_iter().map(|m| member_backward(&saved, m, grad_out)).collect();
+        let (k, b, e, h, g4) = (d.members, d.batch, d.input, d.hidden, 4 * d.hidden);
+        let (mut embedded, mut input, mut recurrent, mut bias) = (vec![0f32; k * b * e], vec![0f32; k * e * g4], vec![0f32; k * h * g4], vec![0f32; k * g4]);
+        embedded
+            .par_chunks_mut(b * e)
+            .zip(input.par_chunks_mut(e * g4))
+            .zip(recurrent.par_chunks_mut(h * g4))
+            .zip(bias.par_chunks_mut(g4))
+            .enumerate()
+            .for_each(|(m, (((embedded, input), recurrent), bias))| member_backward(&saved, m, grad_out, MemberGrads { embedded, input, recurrent, bias }));
         let [pe, pi, pr, pb] = ops.parents;
-        let gather = |pick: fn(&MemberGrads) -> &Vec<f32>| per_member.iter().flat_map(|g| pick(g).iter().copied()).collect::<Vec<f32>>();
-        let (k, b, e, g4) = (d.members, d.batch, d.input, 4 * d.hidden);
         if let Some(node) = pe {
-            grads.register::<Flex>(node.id, flex(gather(|g| &g.embedded), [k, b, e]));
+            grads.register::<Flex>(node.id, flex(embedded, [k, b, e]));
         }
         if let Some(node) = pi {
-            grads.register::<Flex>(node.id, flex(gather(|g| &g.input), [k, e, g4]));
+            grads.register::<Flex>(node.id, flex(input, [k, e, g4]));
         }
         if let Some(node) = pr {
-            grads.register::<Flex>(node.id, flex(gather(|g| &g.recurrent), [k, d.hidden, g4]));
+            grads.register::<Flex>(node.id, flex(recurrent, [k, h, g4]));
         }
         if let Some(node) = pb {
-            grads.register::<Flex>(node.id, flex(gather(|g| &g.bias), [k, 1, g4]));
+            grads.register::<Flex>(node.id, flex(bias, [k, 1, g4]));
         }
     }
 }
