@@ -229,45 +229,55 @@ fn train_bench(backend: Backend, reps: usize) {
     row("CVAE training step (batch 16)", secs, 3.0 * cvae_fwd * batch as f64);
 
     // Mean seconds of a skill-ensemble step's forward (with the loss), backward and optimizer
-    // parts; each part ends on a value read back, so that no work spills into the next.
+    // parts; each part ends on a value read back, so that no work spills into the next. Each
+    // repetition runs the training step (fused LSTM, fused Adam) and then the same step composed
+    // from burn ops with burn's Adam (the code before the fused ops), so that both see the same
+    // load on a shared machine.
     let skill_step = |shape: &SkillShapes, reps: usize| {
         let (d, c, l) = (shape.state, shape.continuous, shape.horizon);
         let cfg = SkillEnsembleConfig::new(d, c, l).with_members(k);
-        let mut model = cfg.init(&ad);
-        let mut optim = adam();
+        let (mut fused, mut composed) = (cfg.init(&ad), cfg.init(&ad));
+        let (mut fused_adam, mut burn_adam) = (adam(), burn::optim::AdamConfig::new().with_epsilon(1e-8).init());
         let st = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
         let goal = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
         let target = normal(vec![k, batch, l, c], &ad);
         let grip = Tensor::<4>::ones([k, batch, l, 2], &ad) * 0.5;
         let mask = Tensor::<4>::ones([k, batch, l, 1], &ad);
-        let warmup = 5;
-        let mut parts = [0.0f64; 3];
+        let warmup = 3;
+        let mut parts = [[0.0f64; 3]; 2];
         for rep in 0..reps + warmup {
-            let t0 = Instant::now();
-            let plan = model.forward(st.clone(), goal.clone());
-            let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
-            let loss = mse + ce;
-            let _: f32 = loss.clone().into_scalar();
-            let t1 = Instant::now();
-            let grads = GradientsParams::from_grads(loss.backward(), &model);
-            let t2 = Instant::now();
-            model = optim.step(1e-3, model.clone(), grads);
-            let _: f32 = model.lstm_bias.val().slice(s![0..1, 0..1, 0..1]).into_scalar();
-            let t3 = Instant::now();
-            if rep >= warmup {
-                for (part, (a, b)) in parts.iter_mut().zip([(t0, t1), (t1, t2), (t2, t3)]) {
-                    *part += (b - a).as_secs_f64() / reps as f64;
+            for (which, part) in parts.iter_mut().enumerate() {
+                let model = if which == 0 { &mut fused } else { &mut composed };
+                let t0 = Instant::now();
+                let plan = if which == 0 { model.forward(st.clone(), goal.clone()) } else { model.forward_composed(st.clone(), goal.clone()) };
+                let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
+                let loss = mse + ce;
+                let _: f32 = loss.clone().into_scalar();
+                let t1 = Instant::now();
+                let grads = GradientsParams::from_grads(loss.backward(), &*model);
+                let t2 = Instant::now();
+                *model = if which == 0 { fused_adam.step(1e-3, model.clone(), grads) } else { burn_adam.step(1e-3, model.clone(), grads) };
+                let _: f32 = model.lstm_bias.val().slice(s![0..1, 0..1, 0..1]).into_scalar();
+                let t3 = Instant::now();
+                if rep >= warmup {
+                    for (p, (a, b)) in part.iter_mut().zip([(t0, t1), (t1, t2), (t2, t3)]) {
+                        *p += (b - a).as_secs_f64() / reps as f64;
+                    }
                 }
             }
         }
         parts
     };
     for shape in &SKILL_SHAPES {
-        let parts = skill_step(shape, reps);
+        let [parts, reference_parts] = skill_step(shape, reps);
         let flops = 3.0 * skill_forward_flops(k, shape.state, shape.continuous, shape.horizon) * batch as f64;
-        row(&format!("skill ensemble step, {} (K = {k}, L = {})", shape.name, shape.horizon), parts.iter().sum(), flops);
+        let (secs, reference_secs): (f64, f64) = (parts.iter().sum(), reference_parts.iter().sum());
+        row(&format!("skill ensemble step, {} (K = {k}, L = {})", shape.name, shape.horizon), secs, flops);
         let [fwd, bwd, opt] = parts.map(|s| s * 1e3);
         println!("    (forward {fwd:.1} ms, backward {bwd:.1} ms, optimizer {opt:.1} ms; goal <= {} ms)", shape.goal_ms);
+        row("  the same composed from burn ops, burn's Adam", reference_secs, flops);
+        let [fwd, bwd, opt] = reference_parts.map(|s| s * 1e3);
+        println!("    (forward {fwd:.1} ms, backward {bwd:.1} ms, optimizer {opt:.1} ms; fused is {:.2}x faster)", reference_secs / secs);
     }
     match peak_rss_mib() {
         Some(mib) => println!("  peak RSS of the bench so far (the training steps above): {mib:.0} MiB (goal <= 2048 MiB)"),

@@ -101,11 +101,24 @@ impl SkillEnsemble {
     /// - state, goal: as in `forward`
     /// - output: plans of `[K, batch, steps, ...]`
     pub fn forward_steps(&self, state: Tensor<3>, goal: Tensor<3>, steps: usize) -> SkillPlan {
+        // One fused op with its own backward pass (see `fused_lstm`).
+        self.forward_with(state, goal, steps, super::fused_lstm::unroll)
+    }
+
+    /// `forward` with the LSTM composed from burn ops: the reference the fused op is measured
+    /// against (`pato-train bench train`).
+    ///
+    /// # Shapes
+    /// As in `forward`.
+    pub fn forward_composed(&self, state: Tensor<3>, goal: Tensor<3>) -> SkillPlan {
+        self.forward_with(state, goal, self.horizon, super::fused_lstm::unroll_composed)
+    }
+
+    fn forward_with(&self, state: Tensor<3>, goal: Tensor<3>, steps: usize, unroll: fn(Tensor<3>, Tensor<3>, Tensor<3>, Tensor<3>, usize) -> Tensor<4>) -> SkillPlan {
         let embedded = Tensor::cat(vec![self.state_mlp.forward(state), self.goal_mlp.forward(goal)], 2);
         let [k, b, _] = embedded.dims();
         let h = self.hidden;
-        // One fused op with its own backward pass (see `fused_lstm`).
-        let hidden_states = super::fused_lstm::unroll(embedded, self.lstm_input.val(), self.lstm_recurrent.val(), self.lstm_bias.val(), steps);
+        let hidden_states = unroll(embedded, self.lstm_input.val(), self.lstm_recurrent.val(), self.lstm_bias.val(), steps);
         // [K, B, L, H] -> one batched output MLP over all steps.
         let hidden_states = hidden_states.reshape([k, b * steps, h]);
         let out = self.output_mlp.forward(hidden_states).reshape([k, b, steps, self.continuous_actions + GRIPPER_CLASSES]);
