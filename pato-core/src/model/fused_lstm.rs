@@ -415,7 +415,10 @@ mod tests {
 
     /// Random operands `[embedded, input, recurrent, bias]` for K = 3, batch 4, input 10, hidden 6.
     fn operands(device: &Device) -> [Tensor<3>; 4] {
-        let (k, b, e, h) = (3, 4, 10, 6);
+        operands_of(device, 3, 4, 10, 6)
+    }
+
+    fn operands_of(device: &Device, k: usize, b: usize, e: usize, h: usize) -> [Tensor<3>; 4] {
         let r = |shape: [usize; 3], scale: f64| Tensor::<3>::random(shape, Distribution::Normal(0.0, scale), device);
         [r([k, b, e], 1.0), r([k, e, 4 * h], 0.4), r([k, h, 4 * h], 0.4), r([k, 1, 4 * h], 0.4)]
     }
@@ -435,11 +438,20 @@ mod tests {
 
     #[test]
     fn the_fused_gradients_match_burns_own() {
+        gradients_match(3, 4, 10, 6, 5);
+    }
+
+    #[test]
+    fn the_fused_gradients_match_at_the_kitchen_horizon_and_batch() {
+        // Wider than the tile of the products, 15 steps and batch 16 as in kitchen training.
+        gradients_match(2, 16, 40, 36, 15);
+    }
+
+    fn gradients_match(k: usize, b: usize, e: usize, h: usize, steps: usize) {
         let device = Device::default().autodiff();
-        let plain = operands(&Device::default());
-        let steps = 5;
+        let plain = operands_of(&Device::default(), k, b, e, h);
         // A loss that weighs every output differently, so that a misplaced gradient shows.
-        let weights = Tensor::<4>::random([3, 4, steps, 6], Distribution::Normal(0.0, 1.0), &device);
+        let weights = Tensor::<4>::random([k, b, steps, h], Distribution::Normal(0.0, 1.0), &device);
         let grads_of = |fused: bool| {
             let [x, wi, wr, bias] = plain.clone().map(|t| Tensor::<3>::from_data(t.into_data(), &device).require_grad());
             assert!(autodiff_flex(&[x.clone(), wi.clone(), wr.clone(), bias.clone()]).is_some(), "the fused path runs on autodiff flex");
