@@ -12,7 +12,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::bc::{BcOutcome, train_and_evaluate};
-use super::job::{Job, StudyKind, Work, operator_config, operator_seed, plan};
+use super::job::{Job, OperatorSpread, StudyKind, Work, operator_config, operator_seed, plan};
 use crate::config::ExperimentConfig;
 use crate::fleet::{CollectOptions, Metrics, collect_with};
 use crate::train::{RunError, RunFolder, write_atomic};
@@ -42,8 +42,8 @@ impl JobResult {
 }
 
 /// Whether `job` has a current result file under `results`.
-fn done(results: &Path, job: &Job, fingerprint: &str) -> bool {
-    read_result(&result_path(results, &job.id)).is_some_and(|r| r.is_current(job, fingerprint))
+fn done(results: &Path, job: &Job, fingerprints: &Fingerprints) -> bool {
+    read_result(&result_path(results, &job.id)).is_some_and(|r| r.is_current(job, fingerprints.for_job(job)))
 }
 
 /// The result file of `job` under `results`.
@@ -59,32 +59,78 @@ pub fn read_result(path: &Path) -> Option<JobResult> {
 /// The fingerprint of the inputs every job of `config` shares: the config without its
 /// `[studies]` presentation, the trained models and the thresholds.
 pub fn inputs_fingerprint(config: &ExperimentConfig) -> String {
-    let mut value = serde_json::to_value(config).expect("config serialises");
-    if let Some(map) = value.as_object_mut() {
-        map.remove("studies");
-        map.remove("reports_dir");
-    }
-    let run = RunFolder::new(config.run_dir());
-    let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
-    let manifest = read(run.manifest_path());
-    let thresholds = read(crate::assist::Thresholds::path(&run));
-    let bc = config.studies.bc.as_ref().map(|b| (b.steps, b.rollouts));
-    crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, config.studies.operator_spread, bc]))
+    Fingerprints::of(config).models
 }
 
-/// The code that ran: `git describe` of the config's checkout, else the crate version.
+/// The fingerprints a sweep's jobs are checked against: jobs that run a policy depend on the
+/// whole config, the trained models and the thresholds; unassisted sessions only on the
+/// environment, the fleet and the operator, so retraining does not make them stale; and the
+/// operator calibration's sessions, which set the speed themselves, not even on the config's
+/// speed, so setting it from their fit does not make them stale either.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fingerprints {
+    pub models: String,
+    pub operator_only: String,
+    pub own_speed: String,
+}
+
+impl Fingerprints {
+    pub fn of(config: &ExperimentConfig) -> Self {
+        let mut value = serde_json::to_value(config).expect("config serialises");
+        if let Some(map) = value.as_object_mut() {
+            map.remove("studies");
+            map.remove("reports_dir");
+        }
+        let run = RunFolder::new(config.run_dir());
+        let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
+        let manifest = read(run.manifest_path());
+        let thresholds = read(crate::assist::Thresholds::path(&run));
+        let bc = config.studies.bc.as_ref().map(|b| (b.epochs, b.rollouts));
+        let spreads = (config.studies.operator_spread, config.studies.skill_spread);
+        let operator = serde_json::to_value(&config.operator).expect("config serialises");
+        let mut without_speed = operator.clone();
+        if let Some(map) = without_speed.as_object_mut() {
+            map.remove("teleop_speed");
+        }
+        let session = |operator: &serde_json::Value| crate::train::fingerprint(&serde_json::json!([config.env, config.fleet, operator, spreads]));
+        Self {
+            models: crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, spreads, bc])),
+            operator_only: session(&operator),
+            own_speed: session(&without_speed),
+        }
+    }
+
+    /// The fingerprint `job`'s result must carry to be current.
+    pub fn for_job(&self, job: &Job) -> &str {
+        match job.session() {
+            Some(s) if s.method == crate::config::Method::Unassisted && s.teleop_speed.is_some() => &self.own_speed,
+            Some(s) if s.method == crate::config::Method::Unassisted => &self.operator_only,
+            _ => &self.models,
+        }
+    }
+}
+
+/// The code that ran: `git describe` of the config's checkout with `-dirty` when a tracked file
+/// outside `reports/` differs from the commit, else the crate version. The reports are what
+/// the run writes, not code: calibration plots written into the tracked `reports/` folder
+/// before the studies run must not mark the studies' code as uncommitted.
 pub fn code_version(config: &ExperimentConfig) -> String {
     let dir = if config.base_dir.as_os_str().is_empty() { Path::new(".") } else { config.base_dir.as_path() };
-    std::process::Command::new("git")
-        .args(["describe", "--always", "--dirty", "--tags"])
-        .current_dir(dir)
-        .output()
-        .ok()
-        .filter(|o| o.status.success())
-        .and_then(|o| String::from_utf8(o.stdout).ok())
-        .map(|s| s.trim().to_string())
-        .filter(|s| !s.is_empty())
-        .unwrap_or_else(|| format!("pato-core {}", env!("CARGO_PKG_VERSION")))
+    let git = |args: &[&str]| {
+        std::process::Command::new("git").args(args).current_dir(dir).output().ok().filter(|o| o.status.success()).and_then(|o| String::from_utf8(o.stdout).ok())
+    };
+    let Some(described) = git(&["describe", "--always", "--tags"]).map(|s| s.trim().to_string()).filter(|s| !s.is_empty()) else {
+        return format!("pato-core {}", env!("CARGO_PKG_VERSION"));
+    };
+    // Porcelain paths are relative to the repository's root, whatever the working folder.
+    let changed = git(&["status", "--porcelain", "--untracked-files=no"]).unwrap_or_default();
+    let dirty = changed.lines().filter_map(|l| l.get(3..)).any(|path| !path.starts_with("reports/"));
+    if dirty { format!("{described}-dirty") } else { described }
+}
+
+/// Whether a code version names uncommitted code.
+pub fn is_dirty(version: &str) -> bool {
+    version.ends_with("-dirty")
 }
 
 /// The results folder, absolute, so job configs can point into it.
@@ -112,7 +158,17 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 f.stop_after_demonstrations = Some(s.tasks.len());
                 f.retry_failed = true;
             }
-            c.operator = operator_config(&config.operator, s.operator, config.studies.operator_spread, s.scale.as_ref());
+            if let Some(target) = &s.count_matched_to {
+                let matched = read_result(&result_path(results, target)).and_then(|r| r.metrics).ok_or_else(|| {
+                    Error::Environment(format!("job `{}` collects as many demonstrations as `{target}`, whose result is missing in {}; run its phase first", job.id, results.display()))
+                })?;
+                f.stop_after_demonstrations = Some(matched.demonstrations);
+            }
+            let mut median = config.operator.clone();
+            if let Some(speed) = s.teleop_speed {
+                median.teleop_speed = speed as f32;
+            }
+            c.operator = operator_config(&median, s.operator, OperatorSpread::of(config), s.scale.as_ref());
             let report = collect_with(&c, device, CollectOptions { progress: false, dataset: s.keep_dataset })?;
             result.intended_tasks = c.intended_tasks();
             result.session_dir = report.dir.strip_prefix(results).ok().map(|p| p.to_string_lossy().into_owned());
@@ -126,7 +182,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
             let out = results.join(&job.id);
             std::fs::create_dir_all(&out).map_err(|e| io(&out, e))?;
             result.intended_tasks = config.intended_tasks();
-            result.bc = Some(train_and_evaluate(config, &results.join(source).join("dataset"), b.seed, bc.steps, bc.rollouts, &out, device)?);
+            result.bc = Some(train_and_evaluate(config, &results.join(source).join("dataset"), b.seed, bc.epochs, bc.rollouts, &out, device)?);
         }
     }
     result.wall_seconds = start.elapsed().as_secs_f64();
@@ -160,7 +216,7 @@ pub struct SweepSummary {
 /// The jobs that would run now: those without a result of the current fingerprint.
 pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
     let results = results_root(config);
-    let fp = inputs_fingerprint(config);
+    let fp = Fingerprints::of(config);
     plan(config).into_iter().filter(|j| !done(&results, j, &fp)).collect()
 }
 
@@ -169,7 +225,7 @@ pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
 /// is its own. `only` restricts the run to some job ids (a cluster task runs one).
 pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only: Option<&[String]>) -> Result<SweepSummary, Error> {
     let results = results_root(config);
-    let fp = inputs_fingerprint(config);
+    let fp = Fingerprints::of(config);
     let version = code_version(config);
     let all = plan(config);
     if let Some(ids) = only
@@ -192,7 +248,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
         let start = Instant::now();
         let mut ran = 0;
         let before = failures.lock().expect("not poisoned").len();
-        for phase in [1u8, 2] {
+        for phase in [1u8, 2, 3] {
             let batch: Vec<&&Job> = todo.iter().filter(|j| j.study == study && j.phase == phase).collect();
             ran += batch.len();
             // Plain threads pulling from one queue, not a rayon pool: burn parallelises inside
@@ -204,7 +260,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
                     scope.spawn(|| {
                         while let Some(job) = batch.get(next.fetch_add(1, Ordering::Relaxed)) {
                             bar.set_message(job.id.clone());
-                            match run_job(config, job, &results, &fp, &version, device) {
+                            match run_job(config, job, &results, fp.for_job(job), &version, device) {
                                 // Without a terminal the bar is hidden; a log still shows progress.
                                 Ok(r) if bar.is_hidden() => println!("[{}/{}] {} ({:.1} s)", bar.position() + 1, bar.length().unwrap_or(0), job.id, r.wall_seconds),
                                 Ok(_) => {}
@@ -258,4 +314,25 @@ fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
 /// Reads `timing.json` of a results folder.
 pub fn read_timing(results: &Path) -> BTreeMap<StudyKind, StudyTiming> {
     std::fs::read(results.join("timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unassisted_sessions_do_not_go_stale_with_the_models_nor_calibration_jobs_with_the_speed() {
+        let base = crate::study::job::tests::config("");
+        let a = Fingerprints::of(&base);
+        let mut retrained = base.clone();
+        retrained.model.skill.steps += 1;
+        let b = Fingerprints::of(&retrained);
+        assert_ne!(a.models, b.models);
+        assert_eq!(a.operator_only, b.operator_only, "an unassisted session uses no model");
+        let mut faster = base.clone();
+        faster.operator.teleop_speed = 0.3;
+        let c = Fingerprints::of(&faster);
+        assert_ne!(a.operator_only, c.operator_only, "the config's speed drives the studies' unassisted sessions");
+        assert_eq!(a.own_speed, c.own_speed, "a calibration session sets its own speed");
+    }
 }

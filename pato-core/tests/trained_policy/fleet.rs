@@ -61,7 +61,9 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
                 assert!(driving.is_none(), "takeover of robot {:?} at {:.1} s while driving robot {driving:?}", e.robot, e.time);
                 driving = e.robot;
             }
-            EventKind::Handback | EventKind::Success | EventKind::Failure | EventKind::Timeout | EventKind::Error if driving == e.robot => driving = None,
+            // Every way an episode ends releases the operator (a wrong task no longer ends one; an
+            // undone one ends in success_after_wrong_task, a reset in reset, a long one at the step cap).
+            EventKind::Handback | EventKind::Success | EventKind::SuccessAfterWrongTask | EventKind::Failure | EventKind::StepCap | EventKind::Reset | EventKind::Timeout | EventKind::Error if driving == e.robot => driving = None,
             _ => {}
         }
     }
@@ -102,7 +104,7 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
     assert!(episodes.iter().any(|e| e.frames.iter().any(|f| !f.intervention && f.task_uncertainty.is_some())), "policy frames carry the signals");
     assert_eq!(&EventLog::read(&report.dir.join("events.parquet")).unwrap(), log);
     let written: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(report.dir.join("metrics.json")).unwrap()).unwrap();
-    let recomputed = Metrics::from_log(log, report.metrics.session_seconds, 4);
+    let recomputed = Metrics::from_log(log, report.metrics.session_seconds, 4, 10.0);
     assert_eq!(written["demonstrations"], recomputed.demonstrations);
     assert_eq!(written["side_tasks"], recomputed.side_tasks);
 }
@@ -110,15 +112,15 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
 #[test]
 fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     let pato = &pato_session().metrics;
-    assert!(pato.decision_commits >= 5, "{} episodes reached a branch", pato.decision_commits);
-    assert!(pato.correct_elicitation >= 0.8, "pato asked before committing in {} of {} episodes", pato.commits_after_request, pato.decision_commits);
+    assert!(pato.decision_commits >= 5, "{} branch choices", pato.decision_commits);
+    assert!(pato.asked_at_decision >= 0.8, "pato asked before {} of {} branch choices", pato.commits_after_request, pato.decision_commits);
     let thrifty = collect(Method::Thriftydagger, 4, 2.0).metrics;
-    assert!(thrifty.decision_commits >= 5, "{} episodes reached a branch", thrifty.decision_commits);
+    assert!(thrifty.decision_commits >= 5, "{} branch choices", thrifty.decision_commits);
     assert!(
-        thrifty.correct_elicitation <= pato.correct_elicitation - 0.3,
-        "ThriftyDAgger++ asked before committing in {:.0} % of episodes, PATO in {:.0} %",
-        100.0 * thrifty.correct_elicitation,
-        100.0 * pato.correct_elicitation
+        thrifty.asked_at_decision <= pato.asked_at_decision - 0.3,
+        "ThriftyDAgger++ asked before {:.0} % of branch choices, PATO before {:.0} %",
+        100.0 * thrifty.asked_at_decision,
+        100.0 * pato.asked_at_decision
     );
 }
 
@@ -173,7 +175,11 @@ fn the_same_seed_gives_the_same_event_log() {
 
 #[test]
 fn a_dead_worker_ends_its_episode_and_the_session_goes_on() {
-    let config = session_config(Method::PatoNoUncertainty, 2, 1.0, 5);
+    let mut config = session_config(Method::PatoNoUncertainty, 2, 1.0, 5);
+    // Robot 0's episodes must keep turning over for its events to show the session went on:
+    // with the session's own 1000-step cap a policy that stalls on course (it never asks) can
+    // hold one episode, silent, past the session's end; the environment's 120 steps did not.
+    config.fleet.max_episode_steps = 120;
     let log = run(&config, Some((1, 10.0)));
     let errors: Vec<_> = log.events.iter().filter(|e| e.kind == EventKind::Error).collect();
     assert_eq!(errors.len(), 1, "one error event");
@@ -182,5 +188,6 @@ fn a_dead_worker_ends_its_episode_and_the_session_goes_on() {
     assert!(error.time >= 10.0 && error.detail.as_deref().is_some_and(|d| d.contains("exited")), "{error:?}");
     assert!(!log.events.iter().any(|e| e.robot == Some(1) && e.time > error.time), "the dead robot is out of the session");
     let later = log.events.iter().filter(|e| e.robot == Some(0) && e.time > error.time + 5.0).count();
-    assert!(later > 0, "robot 0 went on after robot 1 died");
+    let robot0: Vec<String> = log.events.iter().filter(|e| e.robot == Some(0)).map(|e| format!("{:.1} {}", e.time, e.kind.as_str())).collect();
+    assert!(later > 0, "robot 0 went on after robot 1 died: {robot0:?}");
 }
