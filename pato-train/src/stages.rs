@@ -55,7 +55,8 @@ pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
     let mut actor = pato_core::agent::autonomous_actor(&policy);
     let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
     report.models.push(q);
-    println!("train: {} in {:.1} s -> {}\n{report}", config.name, start.elapsed().as_secs_f64(), config.run_dir().display());
+    let rss = crate::bench::peak_rss_mib().map_or(String::new(), |mib| format!(", peak RSS {mib:.0} MiB"));
+    println!("train: {} in {:.1} s{rss} -> {}\n{report}", config.name, start.elapsed().as_secs_f64(), config.run_dir().display());
     println!(
         "  ThriftyDAgger++: Q on {} D_pre and {} rollout transitions ({} rollouts, {} successful); switch-back discrepancy {:.4}; first novelty threshold {:.3e} (alpha {}) -> {}",
         prep.d_pre_transitions,

@@ -2,6 +2,7 @@
 //! Q-function on D_pre into the run folder, reusing checkpoints whose settings have not changed.
 
 mod fit;
+mod fused_adam;
 mod q_learning;
 mod run_folder;
 
@@ -16,6 +17,7 @@ use serde_json::json;
 use sha2::{Digest, Sha256};
 
 pub use fit::{Diverged, FitOptions, LossCurve, fit};
+pub use fused_adam::FusedAdam;
 pub use q_learning::{polyak, train_q};
 pub use run_folder::{Manifest, ModelEntry, RunError, RunFolder, differences, write_atomic};
 
