@@ -3,6 +3,7 @@
 
 pub mod bc;
 pub mod job;
+pub mod methods_table;
 pub mod operator_calibration;
 pub mod paper;
 pub mod report;

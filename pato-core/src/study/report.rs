@@ -400,26 +400,31 @@ fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tab
         note: format!("demonstrations in {} minutes; mean ± std over {operators} simulated operators per variant; p: Wilcoxon signed-rank test against PATO, paired by operator", f.minutes),
         rows,
     };
-    // Which verdicts hinge on which constant: each fleet-scaling claim judged again on every
-    // scaled variant.
+    // Which results hinge on which constant. A variant has fewer operators than the study (too
+    // few for the test to reach p < 0.05), so it is read by the sign of the paired mean
+    // difference: whether it still points the way it points in the study itself.
     let reference = fleet_claims(config, &base, "base");
+    let sign = |c: &Comparison| c.judgement.and_then(|j| Direction::of(j.mean_difference, 0.0));
     let mut cmp = vec![];
     for (k, claim) in reference.iter().enumerate() {
-        let mut changed = vec![];
+        let Some(base_sign) = sign(claim) else { continue };
+        let mut flipped = vec![];
         let mut judged = 0;
         for variant in &variants {
             let Some(again) = fleet_claims(config, &scaled, variant).into_iter().nth(k) else { continue };
+            let Some(s) = sign(&again) else { continue };
             judged += 1;
-            if again.verdict != claim.verdict {
-                changed.push(format!("{variant}: {}", again.verdict_text()));
+            if s != base_sign {
+                flipped.push(variant.clone());
             }
         }
-        let ours = if changed.is_empty() {
-            format!("the verdict ({}) is the same with all {judged} scaled constants", claim.verdict_text())
+        let way = if base_sign == Direction::Greater { "first ahead" } else { "first behind" };
+        let ours = if flipped.is_empty() {
+            format!("the mean difference keeps its sign ({way}) with all {judged} scaled constants")
         } else {
-            format!("the verdict ({}) holds in {} of {judged} scaled variants; it changes with {}", claim.verdict_text(), judged - changed.len(), changed.join(", "))
+            format!("the mean difference keeps its sign ({way}) in {} of {judged} scaled variants; it flips with {}", judged - flipped.len(), flipped.join(", "))
         };
-        cmp.push(Comparison { result: format!("{} — when one operator constant is halved or doubled", claim.result), paper: "(not studied in the paper)".into(), ours, verdict: None, judgement: None });
+        cmp.push(Comparison { result: format!("{} — with one operator constant halved or doubled", claim.result), paper: "(not studied in the paper)".into(), ours, verdict: None, judgement: None });
     }
     Some((table, cmp))
 }
@@ -794,6 +799,9 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         s.push_str(&format!("| omega, task uncertainty (m^2) | {:.3e} | {} | {} |\n", th.omega, from(&th.omega_source), th.calibrated_omega.describe("should-ask steps")));
         s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(crate::assist::gamma_positives(config.gate.unseen_per_segment))));
         s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));
+    }
+    if let Some(table) = super::methods_table::markdown(config) {
+        s.push_str(&format!("\n## How each method decides to ask\n\nFrom the run folder, as `pato-train train` and `pato-train calibrate` wrote it:\n\n{table}"));
     }
     let sweep = crate::assist::threshold_sweep_path(config);
     if let Some(name) = sweep.file_name().filter(|_| sweep.is_file()).map(|n| n.to_string_lossy()) {
