@@ -465,8 +465,11 @@ mod tests {
             [x, wi, wr, bias].map(|t| values(t.grad(&grads).expect("a gradient")))
         };
         let (fused, composed) = (grads_of(true), grads_of(false));
+        // f32 sums over up to 15 steps in another order: unseeded runs at the kitchen shape
+        // differed by up to 1.5e-5 (one of four full test runs), so 1e-4 keeps clear of that
+        // while a misplaced gradient still differs by order one.
         for (name, (f, c)) in ["embedded", "input weights", "recurrent weights", "bias"].iter().zip(fused.iter().zip(&composed)) {
-            assert_close(name, f, c, 1e-5);
+            assert_close(name, f, c, 1e-4);
         }
     }
 }
