@@ -190,6 +190,14 @@ fn orders(methods: &[Method]) -> Vec<Vec<Method>> {
     out
 }
 
+/// The fleet sizes the sensitivity study reruns: the smallest and the largest, the two the
+/// fleet-scaling claims compare.
+pub fn sensitivity_fleets(f: &crate::config::FleetScalingConfig) -> Vec<usize> {
+    let mut ends: Vec<usize> = f.robots.iter().min().into_iter().chain(f.robots.iter().max()).copied().collect();
+    ends.dedup();
+    ends
+}
+
 /// Every job of the config's studies, in run order.
 pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
     let s = &config.studies;
@@ -237,9 +245,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         fleet_cells(StudyKind::Ablations, a.operators, &[a.robots], &a.methods, a.minutes, None, &mut jobs);
     }
     if let (Some(v), Some(f)) = (&s.sensitivity, &s.fleet_scaling) {
-        // The fleet-scaling claims compare the smallest and the largest fleet only.
-        let mut ends: Vec<usize> = f.robots.iter().min().into_iter().chain(f.robots.iter().max()).copied().collect();
-        ends.dedup();
+        let ends = sensitivity_fleets(f);
         for constant in &v.constants {
             for &factor in &v.factors {
                 let scale = Scale { constant: constant.clone(), factor };

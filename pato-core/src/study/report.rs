@@ -384,11 +384,7 @@ fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tab
         }
     }
     let mut rows = fleet_rows(&base, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("base, {}", robots_label(r)), &|_| None);
-    let ends: Vec<usize> = {
-        let mut e: Vec<usize> = f.robots.iter().min().into_iter().chain(f.robots.iter().max()).copied().collect();
-        e.dedup();
-        e
-    };
+    let ends = super::job::sensitivity_fleets(f);
     for variant in &variants {
         rows.extend(fleet_rows(&scaled, variant, &ends, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
     }
