@@ -85,6 +85,10 @@ pub struct DatasetConfig {
     /// environment's default.
     #[serde(default)]
     pub expert_noise: Option<f32>,
+    /// The fraction of the expert's own speed it records at (its continuous actions scaled, as
+    /// the simulated operator's `teleop_speed`): D_pre at a human's pace.
+    #[serde(default = "one")]
+    pub expert_speed: f32,
     /// Base seed: episode `i`, attempt `a` resets with seed `seed + 1000 * i + a`.
     #[serde(default)]
     pub seed: u64,
@@ -95,6 +99,10 @@ pub struct DatasetConfig {
 
 fn default_max_attempts() -> u64 {
     10
+}
+
+fn one() -> f32 {
+    1.0
 }
 
 /// The hierarchical policy's horizons and every network's size and training budget.
@@ -788,6 +796,9 @@ impl ExperimentConfig {
             && !(noise.is_finite() && noise >= 0.0)
         {
             return Err(self.invalid("dataset.expert_noise", format!("must be a finite number >= 0, got {noise}")));
+        }
+        if !(self.dataset.expert_speed.is_finite() && self.dataset.expert_speed > 0.0) {
+            return Err(self.invalid("dataset.expert_speed", format!("must be a finite number > 0, got {}", self.dataset.expert_speed)));
         }
         if self.dataset.max_attempts == 0 {
             return Err(self.invalid("dataset.max_attempts", "must be at least 1"));

@@ -104,6 +104,27 @@ fn a_different_environment_is_refused() {
 }
 
 #[test]
+fn a_dataset_recorded_otherwise_is_refused_and_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let recording = |speed: f32| serde_json::json!({ "tasks": ["left"], "seed": 0, "expert_noise": 0.1, "expert_speed": speed });
+    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    w.ensure_recording(recording(1.0)).unwrap();
+    w.append(&episode("left", 3, 0.0)).unwrap();
+    let mut again = DatasetWriter::open(&root, &spec(), false).unwrap();
+    again.ensure_recording(recording(1.0)).unwrap();
+    match DatasetWriter::open(&root, &spec(), false).unwrap().ensure_recording(recording(0.1)) {
+        Err(e @ DatasetError::RecordingMismatch { .. }) => {
+            let text = e.to_string();
+            assert!(text.contains("expert_speed: 1.0 recorded, 0.10000000149011612 now"), "{text}");
+            assert!(text.contains(&root.display().to_string()), "{text}");
+        }
+        other => panic!("expected RecordingMismatch, got {other:?}"),
+    }
+    assert_eq!(Dataset::open(&root).unwrap().load_episodes().unwrap().len(), 1, "nothing recorded is lost");
+}
+
+#[test]
 fn bad_episodes_are_refused_and_nothing_written_is_lost() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");

@@ -403,7 +403,7 @@ fn expert_bench(env_name: &str, seeds: u64) -> Result<()> {
         for noise in [0.0, spec.default_expert_noise] {
             let mut ok = 0;
             for seed in 0..seeds {
-                let episode = pato_core::data::record_expert_episode(&mut env, task, 100_000 + seed, noise)?;
+                let episode = pato_core::data::record_expert_episode(&mut env, task, 100_000 + seed, pato_core::data::ExpertPace { noise, ..pato_core::data::ExpertPace::default_for(&spec) })?;
                 steps += episode.len();
                 ok += episode.success as u64;
             }

@@ -2,8 +2,8 @@
 //! them, and one plot per trajectory in the style of the paper's qualitative figure.
 //!
 //! Trajectories: held-out D_pre episodes (the validation split; their decision points are where
-//! task uncertainty must ask), expert episodes off the training distribution (the objects
-//! moved, and the tasks D_pre leaves out where there are any; their unseen steps are where
+//! task uncertainty must ask), expert episodes of D_pre's tasks, recorded as D_pre was, from
+//! scenes off the training distribution (the objects moved; their unseen steps are where
 //! policy uncertainty must ask), and autonomous rollouts
 //! of the policy itself from D_pre's start states (the states it actually visits; where it
 //! succeeds, it should not ask). Omega is calibrated on held-out and rollout steps (decision
@@ -432,10 +432,13 @@ pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec
         let frames: Vec<_> = e.frames.iter().map(|f| (f.observation.clone(), f.decision_point, f.unseen)).collect();
         out.push(LabelledFrames { name: format!("held_out_{i:03}_{}", e.task), kind: TrajectoryKind::HeldOut, success: true, frames });
     }
-    // Off D_pre: perturbed scenes, and the tasks D_pre leaves out where there are such.
-    let left_out: Vec<String> = env.spec().tasks.iter().filter(|t| !config.dataset.tasks.contains(t)).cloned().collect();
-    let tasks = if left_out.is_empty() { env.spec().tasks.clone() } else { left_out };
-    let noise = env.spec().default_expert_noise;
+    // Off D_pre: perturbed scenes of D_pre's own tasks, never the tasks D_pre leaves out (those
+    // are the study's: calibrating on them would fit the gate to the study).
+    let tasks = &config.dataset.tasks;
+    // Recorded as D_pre was: its noise and pace.
+    let noise = config.dataset.expert_noise.unwrap_or(env.spec().default_expert_noise);
+    let speed = config.dataset.expert_speed;
+    let continuous = crate::data::continuous_actions(env.spec());
     let limit = env.spec().max_episode_steps;
     let mut rng = rand::rngs::StdRng::seed_from_u64(g.seed);
     for j in 0..g.perturbed_episodes {
@@ -446,7 +449,10 @@ pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec
         let mut frames = vec![];
         while frames.len() < limit {
             frames.push((t.observation.clone(), t.decision_point, t.unseen));
-            let action = t.expert_action.take().expect("asked for the expert's action");
+            let mut action = t.expert_action.take().expect("asked for the expert's action");
+            for a in action.iter_mut().take(continuous) {
+                *a *= speed;
+            }
             t = env.step_with(&action, query)?;
             if t.done {
                 break;

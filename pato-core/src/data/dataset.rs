@@ -41,6 +41,8 @@ pub enum DatasetError {
     BadValue { path: PathBuf, episode: usize, frame: usize, column: String, problem: String },
     #[error("dataset {path} was recorded with a different environment spec than `{env}` has now ({detail}); regenerate it with --force or point the config elsewhere")]
     SpecMismatch { path: PathBuf, env: String, detail: String },
+    #[error("the dataset at {path} was recorded with other settings ({detail}); delete it (or generate with --force) to record it again with the config's")]
+    RecordingMismatch { path: PathBuf, detail: String },
     #[error("episode for task `{task}` cannot be written to {path}: {problem}")]
     BadEpisode { path: PathBuf, task: String, problem: String },
 }
@@ -83,6 +85,10 @@ pub struct DatasetInfo {
 pub struct PatoInfo {
     pub format_version: u32,
     pub env: EnvSpec,
+    /// How the episodes were recorded (the generator's settings: tasks, seed, expert noise and
+    /// speed); absent in datasets recorded before it was stored.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<serde_json::Value>,
 }
 
 /// One row of the episode table.
@@ -142,7 +148,7 @@ fn new_info(spec: &EnvSpec) -> DatasetInfo {
         data_path: "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet".into(),
         video_path: None,
         features,
-        pato: PatoInfo { format_version: PATO_FORMAT_VERSION, env: spec.clone() },
+        pato: PatoInfo { format_version: PATO_FORMAT_VERSION, env: spec.clone(), recording: None },
     }
 }
 
@@ -333,6 +339,30 @@ impl DatasetWriter {
 
     pub fn root(&self) -> &Path {
         &self.root
+    }
+
+    /// Holds the dataset to the settings it is recorded with: stored with the first episode, and
+    /// an existing dataset recorded otherwise is refused (resuming it would mix two recordings).
+    /// A dataset from before the settings were stored takes them as its own.
+    pub fn ensure_recording(&mut self, recording: serde_json::Value) -> Result<(), DatasetError> {
+        match &self.info.pato.recording {
+            Some(old) if *old != recording => {
+                let (old, new) = (old.as_object(), recording.as_object());
+                let keys: std::collections::BTreeSet<&String> = old.into_iter().chain(new).flat_map(|o| o.keys()).collect();
+                let detail = keys
+                    .into_iter()
+                    .filter(|k| old.and_then(|o| o.get(*k)) != new.and_then(|o| o.get(*k)))
+                    .map(|k| format!("{k}: {} recorded, {} now", old.and_then(|o| o.get(k)).map_or("none".into(), |v| v.to_string()), new.and_then(|o| o.get(k)).map_or("none".into(), |v| v.to_string())))
+                    .collect::<Vec<_>>()
+                    .join(", ");
+                Err(DatasetError::RecordingMismatch { path: self.root.clone(), detail })
+            }
+            Some(_) => Ok(()),
+            None => {
+                self.info.pato.recording = Some(recording);
+                write_info(&self.root, &self.info)
+            }
+        }
     }
 
     /// Episodes committed so far.

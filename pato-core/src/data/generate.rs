@@ -37,15 +37,36 @@ impl std::fmt::Display for GenerateSummary {
     }
 }
 
+/// How the scripted expert drives when it records: its action noise, the fraction of its own
+/// speed (scaling the continuous actions, as the simulated operator's `teleop_speed` does) and
+/// the episode's step cap.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ExpertPace {
+    pub noise: f32,
+    pub speed: f32,
+    pub max_steps: usize,
+}
+
+impl ExpertPace {
+    /// The environment's own noise and step cap, at the expert's full speed.
+    pub fn default_for(spec: &pato_sim_bridge::EnvSpec) -> Self {
+        Self { noise: spec.default_expert_noise, speed: 1.0, max_steps: spec.max_episode_steps }
+    }
+}
+
 /// Records one expert episode from a reset with `seed`.
-pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, noise: f32) -> Result<Episode, Error> {
-    let limit = env.spec().max_episode_steps + 1;
+pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, pace: ExpertPace) -> Result<Episode, Error> {
+    let limit = pace.max_steps + 1;
+    let continuous = super::continuous_actions(env.spec());
     // Each answer carries the expert's next action: one round trip per control step.
-    let query = Some(ExpertQuery { task, noise });
+    let query = Some(ExpertQuery { task, noise: pace.noise });
     let mut state: Transition = env.reset_with(Some(seed), Some(task), false, query)?;
     let mut frames = Vec::with_capacity(limit);
     while frames.len() < limit {
-        let action = state.expert_action.take().expect("the reset/step asked for the expert's action");
+        let mut action = state.expert_action.take().expect("the reset/step asked for the expert's action");
+        for a in action.iter_mut().take(continuous) {
+            *a *= pace.speed;
+        }
         let next = env.step_with(&action, query)?;
         frames.push(Frame::step(&mut state, action, &next));
         state = next;
@@ -64,7 +85,12 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
     let dir = config.dataset_dir();
     let mut writer = DatasetWriter::open(&dir, env.spec(), force)?;
     let ds = &config.dataset;
-    let noise = ds.expert_noise.unwrap_or(env.spec().default_expert_noise);
+    let pace = ExpertPace {
+        noise: ds.expert_noise.unwrap_or(env.spec().default_expert_noise),
+        speed: ds.expert_speed,
+        max_steps: env.spec().max_episode_steps,
+    };
+    writer.ensure_recording(serde_json::json!({ "tasks": ds.tasks, "seed": ds.seed, "expert_noise": pace.noise, "expert_speed": pace.speed }))?;
     let mut attempts = vec![0usize; ds.tasks.len()];
     let mut successes = vec![0usize; ds.tasks.len()];
     let existing = writer.episodes().len();
@@ -77,7 +103,7 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
         let mut recorded = None;
         for attempt in 0..ds.max_attempts {
             let seed = ds.seed + 1000 * i as u64 + attempt;
-            let episode = record_expert_episode(env, task, seed, noise)?;
+            let episode = record_expert_episode(env, task, seed, pace)?;
             attempts[t] += 1;
             if episode.success {
                 successes[t] += 1;

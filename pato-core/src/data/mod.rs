@@ -8,6 +8,11 @@ mod windows;
 
 pub use dataset::{Dataset, DatasetError, DatasetWriter, EpisodeMeta};
 pub use episode::{Episode, Frame};
-pub use generate::{GenerateSummary, generate_dataset, record_expert_episode};
+pub use generate::{ExpertPace, GenerateSummary, generate_dataset, record_expert_episode};
 pub use normalize::{MIN_STD, Normalizer};
 pub use windows::{Transitions, Windows, gripper_closes};
+
+/// The last action dimension is the gripper command; the others are continuous.
+pub fn continuous_actions(spec: &pato_sim_bridge::EnvSpec) -> usize {
+    spec.action_size - 1
+}

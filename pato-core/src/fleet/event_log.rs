@@ -31,6 +31,10 @@ pub enum EventKind {
     /// The episode commits to a branch (reason: `robot`, or why the operator was driving: a
     /// request reason or `override`; detail: the tasks still consistent).
     Commit,
+    /// The episode commits to a branch away from a decision point (reason and detail as
+    /// `commit`): where D_pre shows one continuation only, so a robot's own choice there goes
+    /// its one seen way, and a wrong one can be caught only by the operator's override.
+    OverrideOnlyChoice,
     /// The robot, on its own, pursues a subtask the operator does not want (detail: its task).
     WrongSubtask,
     /// The scene satisfies a task other than the intended one (detail: that task). The episode
@@ -63,7 +67,7 @@ pub enum EventKind {
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 21] = [
+    pub const ALL: [EventKind; 22] = [
         EventKind::EpisodeStart,
         EventKind::Request,
         EventKind::Arrival,
@@ -73,6 +77,7 @@ impl EventKind {
         EventKind::Override,
         EventKind::DecisionPoint,
         EventKind::Commit,
+        EventKind::OverrideOnlyChoice,
         EventKind::WrongSubtask,
         EventKind::WrongTask,
         EventKind::SideTaskAnswer,
@@ -98,6 +103,7 @@ impl EventKind {
             EventKind::Override => "override",
             EventKind::DecisionPoint => "decision_point",
             EventKind::Commit => "commit",
+            EventKind::OverrideOnlyChoice => "override_only_choice",
             EventKind::WrongSubtask => "wrong_subtask",
             EventKind::WrongTask => "wrong_task",
             EventKind::SideTaskAnswer => "side_task_answer",

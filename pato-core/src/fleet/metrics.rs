@@ -72,6 +72,18 @@ pub struct Metrics {
     /// `wrong_branch_commits / decision_commits`: the paper's erroneous skill executions.
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub wrong_branch_rate: f64,
+    /// Times control returned to the robot (`handback` events: the operator's offer accepted,
+    /// or the robot taking control back by its own rule).
+    #[serde(default)]
+    pub handbacks: usize,
+    /// Branch choices away from decision points, where D_pre shows one continuation only (the
+    /// `override_only_choice` events): counted apart, as no uncertainty can catch a robot
+    /// taking its one seen way there when the operator wants the other.
+    #[serde(default)]
+    pub override_only_choices: usize,
+    /// Of those, made by the robot on its own toward a task other than the intended one.
+    #[serde(default)]
+    pub override_only_wrong_by_robot: usize,
     /// Times a robot, on its own, pursued a subtask the operator did not want.
     pub wrong_subtask: usize,
     /// Control steps the robot moved in each demonstration, averaged over them.
@@ -128,7 +140,8 @@ impl Metrics {
         let durations: Vec<f64> = windows.iter().map(|(a, b)| b - a).collect();
         let answers: Vec<f64> = log.events.iter().filter(|e| e.kind == EventKind::SideTaskAnswer).map(|e| e.time).collect();
         let side_per_demo: Vec<f64> = windows.iter().map(|(a, b)| answers.iter().filter(|&&t| t > *a && t <= *b).count() as f64).collect();
-        let branches = branch_choices(log);
+        let branches = branch_choices(log, EventKind::Commit);
+        let single = branch_choices(log, EventKind::OverrideOnlyChoice);
         let mean = |v: &[f64]| ratio(v.iter().sum(), v.len());
         Self {
             session_seconds,
@@ -156,6 +169,9 @@ impl Metrics {
             asked_at_decision: ratio(branches.after_request as f64, branches.choices),
             wrong_branch_commits: branches.wrong_by_robot,
             wrong_branch_rate: ratio(branches.wrong_by_robot as f64, branches.choices),
+            handbacks: count(EventKind::Handback),
+            override_only_choices: single.choices,
+            override_only_wrong_by_robot: single.wrong_by_robot,
             wrong_subtask: count(EventKind::WrongSubtask),
             steps_to_completion: mean(&steps),
             steps_to_completion_with_waiting: mean(&durations) * control_hz,
@@ -192,10 +208,10 @@ struct BranchChoices {
     wrong_by_robot: usize,
 }
 
-/// Counts the `commit` events: who chose (the `reason`: `robot`, a request reason, `override`
-/// or `teleoperation`) and whether the tasks still consistent (`detail`) include the episode's
+/// Counts the `kind` events (`commit` or `override_only_choice`): who chose (the `reason`:
+/// `robot`, a request reason, `override` or `teleoperation`) and whether the tasks still consistent (`detail`) include the episode's
 /// intended task (its `episode_start` detail).
-fn branch_choices(log: &EventLog) -> BranchChoices {
+fn branch_choices(log: &EventLog, kind: EventKind) -> BranchChoices {
     let mut intended: HashMap<(Option<usize>, Option<usize>), String> = HashMap::new();
     let mut b = BranchChoices::default();
     for e in &log.events {
@@ -203,7 +219,7 @@ fn branch_choices(log: &EventLog) -> BranchChoices {
             EventKind::EpisodeStart => {
                 intended.insert((e.robot, e.episode), e.detail.clone().unwrap_or_default());
             }
-            EventKind::Commit => {
+            k if k == kind => {
                 b.choices += 1;
                 let reason = e.reason.as_deref().unwrap_or_default();
                 match RequestReason::parse(reason) {
@@ -257,6 +273,7 @@ impl std::fmt::Display for Metrics {
             self.wrong_branch_commits,
             100.0 * self.wrong_branch_rate
         )?;
+        writeln!(f, "  override-only choices    {} where D_pre shows one way only, {} wrong by the robot", self.override_only_choices, self.override_only_wrong_by_robot)?;
         writeln!(f, "  wrong-subtask executions {}", self.wrong_subtask)?;
         write!(f, "  steps to completion      {:.1} moving, {:.1} with waiting", self.steps_to_completion, self.steps_to_completion_with_waiting)
     }
@@ -321,5 +338,23 @@ mod tests {
         assert_eq!(m.wrong_branch_commits, 1, "the robot chose stack_right on its own");
         assert_eq!(m.wrong_branch_rate, 0.5);
         assert_eq!(m.resets, 1);
+        assert_eq!(m.handbacks, 1);
+    }
+
+    #[test]
+    fn override_only_choices_count_apart_from_decision_points() {
+        let mut log = log();
+        let e = &mut log.events;
+        e.push(at(41.0, EventKind::EpisodeStart, 0, 2).detail("meat_oven_veg_plate_1"));
+        e.push(at(45.0, EventKind::DecisionPoint, 0, 2));
+        e.push(at(46.0, EventKind::Commit, 0, 2).reason("uncertain_task").detail("meat_oven_veg_oven_1,meat_oven_veg_plate_1"));
+        // The vegetable's lift: D_pre shows one way only, and the robot takes it.
+        e.push(at(60.0, EventKind::OverrideOnlyChoice, 0, 2).reason("robot").detail("meat_oven_veg_oven_1"));
+        e.push(at(70.0, EventKind::EpisodeStart, 0, 3).detail("meat_oven_veg_plate_1"));
+        e.push(at(90.0, EventKind::OverrideOnlyChoice, 0, 3).reason("override").detail("meat_oven_veg_plate_1"));
+        let m = Metrics::from_log(&log, 120.0, 1, 10.0);
+        assert_eq!((m.override_only_choices, m.override_only_wrong_by_robot), (2, 1));
+        assert_eq!(m.decision_commits, 3, "choices away from decision points are not branch choices");
+        assert_eq!(m.wrong_branch_commits, 1);
     }
 }

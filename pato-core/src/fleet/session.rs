@@ -46,6 +46,8 @@ struct Robot {
     /// While teleoperated: the request's reason, or `override`.
     control_reason: Option<String>,
     decision_seen: bool,
+    /// A decision point was passed since the episode last narrowed to a branch.
+    decision_pending: bool,
     wrong_logged: bool,
     /// The scene satisfied another task than the intended one in this episode.
     wrong_task: bool,
@@ -103,6 +105,7 @@ pub fn run_session(
             seed: 0,
             control_reason: None,
             decision_seen: false,
+            decision_pending: false,
             wrong_logged: false,
             wrong_task: false,
             repeat_task: false,
@@ -150,6 +153,7 @@ pub fn run_session(
                     r.status = RobotStatus::Autonomous;
                     r.control_reason = None;
                     r.decision_seen = false;
+                    r.decision_pending = false;
                     r.wrong_logged = false;
                     r.wrong_task = false;
                     agent.restart(i);
@@ -291,14 +295,20 @@ pub fn run_session(
             let narrowed = next.consistent.len() < state.consistent.len() || (state.consistent.is_empty() && !next.consistent.is_empty() && next.consistent.len() < all_tasks);
             r.transition = Some(next);
             let t = r.transition.as_ref().expect("just set");
-            if t.decision_point && !r.decision_seen {
-                r.decision_seen = true;
-                log.push(r.event(time, EventKind::DecisionPoint, i));
+            if t.decision_point {
+                if !r.decision_seen {
+                    r.decision_seen = true;
+                    log.push(r.event(time, EventKind::DecisionPoint, i));
+                }
+                r.decision_pending = true;
             }
-            if narrowed && r.decision_seen {
-                // Who chose the branch: the robot, or the operator and why it was driving.
+            if narrowed {
+                // Who chose the branch: the robot, or the operator and why it was driving; and
+                // whether D_pre branched there (a decision point) or shows one way only.
                 let by = if intervention { r.control_reason.clone().unwrap_or_default() } else { "robot".into() };
-                log.push(r.event(time, EventKind::Commit, i).reason(by).detail(t.consistent.join(",")));
+                let kind = if r.decision_pending { EventKind::Commit } else { EventKind::OverrideOnlyChoice };
+                r.decision_pending = false;
+                log.push(r.event(time, kind, i).reason(by).detail(t.consistent.join(",")));
             }
             if !intervention && !r.wrong_logged && !t.consistent.is_empty() && !t.consistent.contains(&r.intended) {
                 r.wrong_logged = true;

@@ -223,8 +223,11 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         ("correct elicitation at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.correct_elicitation)), Some(paper::correct_elicitation)),
         ("asked at decision points, any reason [%]".into(), Box::new(|m: &Metrics| percent(m.asked_at_decision)), None),
         ("wrong-branch executions at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.wrong_branch_rate)), Some(paper::wrong_branch_rate)),
+        ("override-only choices (D_pre shows one way)".into(), Box::new(|m: &Metrics| m.override_only_choices as f64), None),
+        ("override-only choices wrong by the robot".into(), Box::new(|m: &Metrics| m.override_only_wrong_by_robot as f64), None),
         ("wrong subtasks pursued".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
         ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
+        ("hand-backs to the robot".into(), Box::new(|m: &Metrics| m.handbacks as f64), None),
     ];
     for reason in reasons {
         let key = reason.clone();

@@ -40,10 +40,7 @@ pub const MODELS: [&str; 3] = [SUBGOAL_CVAE, SKILL_ENSEMBLE, FLAT_ENSEMBLE];
 /// 2: the LSTM's candidate gate is 2 sigmoid(x) - 1.
 pub const ARCHITECTURE_VERSION: u32 = 2;
 
-/// The last action dimension is the gripper command; the others are continuous.
-pub fn continuous_actions(spec: &EnvSpec) -> usize {
-    spec.action_size - 1
-}
+pub use crate::data::continuous_actions;
 
 pub fn cvae_config(config: &ExperimentConfig, spec: &EnvSpec) -> SubgoalCvaeConfig {
     let m = &config.model.subgoal;

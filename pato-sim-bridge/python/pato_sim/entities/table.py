@@ -14,7 +14,7 @@ class Table(composer.Arena):
     """Table arena. Holds the global options (timestep, integrator) because only the root model
     of a composed MJCF tree may define them."""
 
-    def _build(self, name="table", timestep=0.005):
+    def _build(self, name="table", timestep=0.005, impratio=1.0, noslip_iterations=0):
         # Built in code rather than from composer's default arena XML: that one brings a skybox
         # texture and a large floor we do not need.
         root = mjcf.RootElement(model=name)
@@ -24,6 +24,10 @@ class Table(composer.Arena):
         root.option.timestep = timestep
         root.option.integrator = "implicitfast"
         root.option.cone = "elliptic"
+        # Harder friction than normal impedance, and a slip-removing pass: see the tasks that
+        # set them (a slowly carried object otherwise creeps out of a friction grasp).
+        root.option.impratio = impratio
+        root.option.noslip_iterations = noslip_iterations
         root.compiler.angle = "radian"
         root.visual.headlight.ambient = (0.4, 0.4, 0.4)
         root.asset.add(

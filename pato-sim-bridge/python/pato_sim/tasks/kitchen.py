@@ -54,25 +54,33 @@ fingers touch the food):
   is open (opening > 0.6).
 - failed: a food fell off the table (or left its 0.4 m half-square).
 
-The D_pre split (DPRE_TASKS; copy it to the experiment's config):
+The D_pre split (DPRE_TASKS; copy it to the experiment's config). In each layout D_pre carries the
+meat to both destinations and the vegetable always to the same one (layout 1: the oven, layout 2:
+the plate); the study collects the other four tasks:
 
-| task                   | D_pre | (1) decision point   | (2) unseen     | (3) new continuation   |
-|------------------------|-------|----------------------|----------------|------------------------|
-| meat_oven_veg_oven_1   | yes   | meat lift            | -              | -                      |
-| meat_plate_veg_plate_1 | yes   | meat lift, veg lift  | -              | -                      |
-| meat_plate_veg_oven_1  | yes   | meat lift, veg lift  | -              | -                      |
-| meat_oven_veg_plate_1  | no    | meat lift            | -              | veg after meat in oven |
-| meat_oven_veg_oven_2   | yes   | -                    | -              | -                      |
-| meat_oven_veg_plate_2  | no    | -                    | veg to plate   | -                      |
-| meat_plate_veg_oven_2  | no    | -                    | meat to plate  | -                      |
-| meat_plate_veg_plate_2 | no    | -                    | both to plate  | -                      |
+| task                   | D_pre | (1) decision point | (2) unseen        | (3) override only      |
+|------------------------|-------|--------------------|-------------------|------------------------|
+| meat_oven_veg_oven_1   | yes   | meat lift          | -                 | -                      |
+| meat_plate_veg_oven_1  | yes   | meat lift          | -                 | -                      |
+| meat_oven_veg_plate_2  | yes   | meat lift          | -                 | -                      |
+| meat_plate_veg_plate_2 | yes   | meat lift          | -                 | -                      |
+| meat_oven_veg_plate_1  | no    | meat lift          | veg carry (plate) | veg lift               |
+| meat_plate_veg_plate_1 | no    | meat lift          | veg carry (plate) | veg lift               |
+| meat_oven_veg_oven_2   | no    | meat lift          | veg carry (oven)  | veg lift               |
+| meat_plate_veg_oven_2  | no    | meat lift          | veg carry (oven)  | veg lift               |
 
-(1) In layout 1 D_pre takes the lifted meat to both the oven and the plate, and, with the meat on
-the plate, the vegetable to both: task uncertainty is high there and PATO must ask.
-(2) D_pre never carries anything to the plate in layout 2: policy uncertainty should be high.
-(3) After the meat is in the oven in layout 1, D_pre always takes the vegetable to the oven; the
-operator wanting it on the plate must override (a seen state, neither a decision point nor
-unseen).
+(1) D_pre takes the lifted meat to the oven and to the plate: task uncertainty is high there and
+PATO must ask, in every study task.
+(2) D_pre never carries the vegetable to the study's destination in that layout: once it is
+carried there, policy uncertainty should be high.
+(3) As the meat always goes first, no split can give every study task both (1) and (2) without
+this: after the meat is placed, D_pre lifts the vegetable the same way and always takes it to the
+other destination, so the robot's own continuation there is wrong and only the operator's
+override (or noticing it) can correct it. The study counts these branch choices separately.
+
+A reset with `perturb` shifts both foods 5-7 cm towards or away from the arm (beyond the
+layouts' 1 cm noise), a scene D_pre never shows: the gate's calibration calibrates gamma on such
+episodes of D_pre's own tasks, so it never sees the study's tasks. Its whole episode is unseen.
 """
 
 import dataclasses
@@ -95,8 +103,8 @@ DESTINATIONS = ("oven", "plate")
 LAYOUTS = (1, 2)
 TASKS = tuple(f"meat_{m}_veg_{v}_{layout}"
               for layout in LAYOUTS for m in DESTINATIONS for v in DESTINATIONS)
-DPRE_TASKS = ("meat_oven_veg_oven_1", "meat_plate_veg_plate_1", "meat_plate_veg_oven_1",
-              "meat_oven_veg_oven_2")
+DPRE_TASKS = ("meat_oven_veg_oven_1", "meat_plate_veg_oven_1", "meat_oven_veg_plate_2",
+              "meat_plate_veg_plate_2")
 SKILLS = ("reach", "grasp", "lift", "carry", "place", "release")
 SUBTASKS = tuple(f"{s}_{food}" for food in FOODS for s in SKILLS)
 
@@ -109,8 +117,18 @@ PLACE_OFFSET = ((0.0, -0.04), (0.0, 0.04))
 
 CONTROL_HZ = 10
 TIMESTEP = 0.005
+# MuJoCo's soft contacts let a friction grasp creep: at a human's pace with a gamepad (about a
+# tenth of the expert's speed) a carried food slides out of the hand, and one dropped on its side
+# or against the oven cannot be picked again. Friction 10x harder than the normal impedance (the
+# value MuJoCo's gripper models use) and a noslip pass hold it. Compare:
+#   python -m pato_sim.kitchen_bench --seeds 10 --speed 0.12 --noise 0.2 [--soft-grip]
+# The blocks' gripper pads hold without them.
+IMPRATIO = 10.0
+NOSLIP_ITERATIONS = 3
 N_SUBSTEPS = 20
-MAX_EPISODE_STEPS = 300
+# The step cap of D_pre's and calibration's episodes: 6 minutes, the session's cap (the expert at
+# full speed needs ~15 s, at a human's pace ~2 minutes).
+MAX_EPISODE_STEPS = 3600
 MAX_DELTA = 0.04
 DEFAULT_EXPERT_NOISE = 0.1
 ANTI_WINDUP = 0.04
@@ -120,6 +138,7 @@ WORKSPACE_SLACK = 0.005
 EEF_START = (0.0, 0.05, 0.25)
 EEF_START_NOISE = (0.04, 0.04, 0.02)
 POS_NOISE = 0.01
+PERTURB_SHIFT = (0.05, 0.07)  # both foods, along y (towards or away from the arm)
 YAW_NOISE = 0.15
 IK_ITERS = 3
 IK_DAMPING = 1e-3
@@ -226,7 +245,7 @@ class KitchenTask:
 
     def __init__(self):
         self.episode_task = None
-        self.arena = Table(timestep=TIMESTEP)
+        self.arena = Table(timestep=TIMESTEP, impratio=IMPRATIO, noslip_iterations=NOSLIP_ITERATIONS)
         self.arm, self.hand, arm_actuators = build_jaco()
         self.arena.attach(self.arm).pos = ARM_BASE
         self.arena.attach(Oven()).pos = OVEN_XY + (0.0,)
@@ -315,19 +334,17 @@ class KitchenTask:
 
     def initialize_episode(self, rng, perturb):
         """New random initial state of a random layout's scene. Returns the episode record:
-        row 0 [layout, 0, 0], rows 1-2 the food start positions, rows 3-4 their lift origins.
-        The layout is the one of `self.episode_task` (set by `KitchenEnvironment.reset`), or
-        random without a task; it is drawn either way, so the random stream does not depend on
-        the task. `perturb` is accepted and ignored: the kitchen's novelty is task-level (see
-        `unseen`)."""
-        del perturb
+        row 0 [layout, perturbed, 0], rows 1-2 the food start positions, rows 3-4 their lift
+        origins. The layout is the one of `self.episode_task` (set by `KitchenEnvironment.reset`),
+        or random without a task; it is drawn either way, and so is the perturbation, so the
+        random stream depends on neither the task nor `perturb`."""
         m, d = self.model, self.data
         mujoco.mj_resetData(m, d)
         layout = LAYOUTS[int(rng.integers(len(LAYOUTS)))]
         if self.episode_task is not None:
             layout = parse_task(self.episode_task)[2]
         episode = np.zeros((5, 3))
-        episode[0, 0] = layout
+        episode[0] = (layout, float(perturb), 0.0)
         for i, xy in enumerate(START_XY[layout]):
             p = np.array(xy) + rng.uniform(-POS_NOISE, POS_NOISE, size=2)
             yaw = rng.uniform(-YAW_NOISE, YAW_NOISE)
@@ -337,6 +354,10 @@ class KitchenTask:
             d.qpos[adr + 3:adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
         episode[3:5] = episode[1:3]
         eef = np.array(EEF_START) + rng.uniform(-1, 1, size=3) * EEF_START_NOISE
+        shift = rng.uniform(*PERTURB_SHIFT) * (1.0 if rng.uniform() < 0.5 else -1.0)
+        if perturb:
+            episode[1:5, 1] += shift
+            d.qpos[self.food_qadr + 1] = episode[1:3, 1]
         q, _ = self.ik(self.home, eef, iters=30)
         d.qpos[self.arm_qadr] = q
         d.ctrl[self.arm_act] = q
@@ -452,8 +473,8 @@ class KitchenTask:
         else:
             skill = "reach"
 
-        unseen = (commit[active] is not None
-                  and (layout, active, commit[active]) not in SEEN_SKILLS)
+        unseen = episode[0, 1] > 0.5 or (commit[active] is not None
+                                         and (layout, active, commit[active]) not in SEEN_SKILLS)
         consistent = tuple(
             t for t in TASKS
             if parse_task(t)[2] == layout

@@ -93,38 +93,45 @@ class ExpertEpisodes(unittest.TestCase):
 
     def test_decision_points_where_d_pre_branches(self):
         for (task, noise), eps in self.episodes.items():
-            m, _, layout = kitchen.parse_task(task)
             for ep in eps:
                 if not ep[-1].success:
                     continue
                 dp = [t.subtask for t in ep if t.decision_point]
                 with self.subTest(task=task, noise=noise):
-                    self.assertTrue(all(s in ("lift_meat", "lift_veg") for s in dp))
                     self.assertFalse(any(t.decision_point and t.unseen for t in ep))
-                    # Layout 1: the meat lift branches; the vegetable lift only after the meat
-                    # went to the plate. Layout 2: D_pre never branches.
-                    self.assertEqual("lift_meat" in dp, layout == 1)
-                    self.assertEqual("lift_veg" in dp, layout == 1 and m == "plate")
+                    # D_pre takes the meat to both destinations in both layouts, the vegetable
+                    # to one only: the meat lift branches, the vegetable lift never.
+                    self.assertIn("lift_meat", dp)
+                    self.assertEqual(set(dp), {"lift_meat"})
 
     def test_unseen_only_outside_d_pre(self):
+        dpre_veg = {kitchen.parse_task(t)[2]: kitchen.parse_task(t)[1] for t in kitchen.DPRE_TASKS}
         for (task, noise), eps in self.episodes.items():
-            m, v, layout = kitchen.parse_task(task)
+            _, v, layout = kitchen.parse_task(task)
             for ep in eps:
                 unseen = {t.subtask for t in ep if t.unseen}
                 with self.subTest(task=task, noise=noise):
-                    if task in kitchen.DPRE_TASKS or task == "meat_oven_veg_plate_1":
-                        # (The latter is situation 3: a new continuation from a seen state.)
+                    if task in kitchen.DPRE_TASKS:
                         self.assertEqual(unseen, set())
                     elif ep[-1].success:
-                        self.assertEqual("carry_meat" in unseen, m == "plate")
-                        self.assertEqual("carry_veg" in unseen, v == "plate")
-                        self.assertFalse(unseen & {"lift_meat"})
+                        self.assertNotEqual(v, dpre_veg[layout])
+                        self.assertIn("carry_veg", unseen)
+                        self.assertFalse(unseen & {"lift_meat", "carry_meat", "lift_veg"}, unseen)
                         # A food's unseen stretch starts with the carry that commits it; a reach
                         # is unseen only when the food fell short on the way and is fetched again.
                         for i, t in enumerate(ep):
                             if t.unseen and t.subtask.startswith("reach_"):
                                 food = t.subtask.removeprefix("reach_")
                                 self.assertTrue(any(u.unseen and u.subtask == f"carry_{food}" for u in ep[:i]), t.subtask)
+
+    def test_every_study_task_meets_a_decision_point_and_an_unseen_carry(self):
+        for task in set(kitchen.TASKS) - set(kitchen.DPRE_TASKS):
+            eps = [ep for ep in self.episodes[task, DEFAULT_NOISE] if ep[-1].success]
+            with self.subTest(task=task):
+                self.assertTrue(eps)
+                for ep in eps:
+                    self.assertTrue(any(t.decision_point for t in ep))
+                    self.assertTrue(any(t.unseen for t in ep))
 
     def test_subtask_order(self):
         order = self.env.spec["subtasks"]
@@ -225,3 +232,40 @@ class TakeoverWithFoodInHand(unittest.TestCase):
         while not t.done:
             t = env.step(env.expert_action(task, 0.0))
         self.assertTrue(t.success)
+
+
+class Perturbed(unittest.TestCase):
+    def test_shifted_scene_is_unseen_and_the_expert_still_succeeds(self):
+        env = registry.make("kitchen", 0)
+        for seed in range(3):
+            task = kitchen.DPRE_TASKS[seed]
+            plain = env.reset(seed=seed, task=task)
+            t = env.reset(seed=seed, task=task, perturb=True)
+            shift = abs(t.observation[8] - plain.observation[8])
+            with self.subTest(seed=seed):
+                self.assertGreaterEqual(shift, kitchen.PERTURB_SHIFT[0] - 1e-9)
+                self.assertLessEqual(shift, kitchen.PERTURB_SHIFT[1] + 1e-9)
+                ep = [t]
+                while not t.done:
+                    t = env.step(env.expert_action(task, DEFAULT_NOISE))
+                    ep.append(t)
+                self.assertTrue(ep[-1].success)
+                self.assertTrue(all(u.unseen for u in ep))
+
+
+class SlowCarries(unittest.TestCase):
+    def test_the_grasp_holds_at_a_humans_pace(self):
+        # At a tenth of the expert's speed and the operator's noise a friction grasp crept
+        # before IMPRATIO and NOSLIP_ITERATIONS; `python -m pato_sim.kitchen_bench --speed 0.1
+        # --noise 0.2 [--soft-grip]` counts both. Allows one failure in 6.
+        env = registry.make("kitchen", 0)
+        ok = 0
+        for seed in range(6):
+            task = kitchen.TASKS[seed]
+            t = env.reset(seed=seed, task=task)
+            while not t.done:
+                a = np.array(env.expert_action(task, 0.2))
+                a[:3] *= 0.1
+                t = env.step(a)
+            ok += t.success
+        self.assertGreaterEqual(ok, 5)

@@ -15,7 +15,9 @@ import numpy as np
 
 from pato_sim import registry
 
-OPERATOR_NOISE, OPERATOR_SPEED = 0.2, 0.7   # [operator] teleop_noise, teleop_speed
+# [operator] teleop_noise, and a faster operator than the calibrated ones (0.22 blocks, 0.12
+# kitchen), which keeps these runs short; what decides an undo is where the scene is left.
+OPERATOR_NOISE, OPERATOR_SPEED = 0.2, 0.7
 ROBOT_NOISE = 0.1                          # D_pre's expert noise
 LIMIT = 2000                               # operator steps allowed for the undo and the task
 
@@ -118,17 +120,14 @@ class BlocksUndo(unittest.TestCase):
 
 
 class KitchenUndo(unittest.TestCase):
-    def test_undoing_a_wrong_placement_fails_too_often_to_rely_on(self):
-        # Measured (30 seeds): fresh 27/30; meat in the oven 28/30, taken over mid-carry 23/30,
-        # vegetable in the oven 23/29: the food ends out of reach behind the plate or the hand
-        # stalls at the far edge of the workspace, and the operator would be stuck until the
-        # step cap. kitchen.toml resets instead. If this fails, the expert has learnt to undo:
-        # reconsider that choice.
-        r = rates("kitchen", 20)
-        fresh_rate = r["from a fresh scene"][0] / r["from a fresh scene"][1]
-        worst = min(done / total for name, (done, total, _) in r.items() if name != "from a fresh scene")
-        self.assertGreaterEqual(fresh_rate, 0.8, r)
-        self.assertLess(worst, 0.9, r)
+    def test_the_operator_undoes_a_wrong_placement_by_teleoperation(self):
+        # Measured (20 seeds), since the grasp stopped creeping (kitchen IMPRATIO and
+        # NOSLIP_ITERATIONS): fresh 19/20; meat in the oven 19/20, taken over mid-carry 20/20,
+        # vegetable in the oven 19/20 (before: 23-28 of 30). kitchen.toml still resets: see
+        # its [operator] wrong_branch_correction.
+        for name, (done, total, _) in rates("kitchen", 20).items():
+            with self.subTest(name):
+                self.assertGreaterEqual(done / total, 0.8, f"{done}/{total}")
 
 
 if __name__ == "__main__":
