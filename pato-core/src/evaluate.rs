@@ -15,7 +15,10 @@ use crate::Error;
 use crate::agent::{Agent, PatoNoUncertainty};
 use crate::assistive_policy::AssistivePolicy;
 use crate::bridge::Worker;
+use crate::stored::{FileKind, StoredFileError, read_json};
 use crate::train::{RunError, RunFolder, write_atomic};
+
+const EVALUATION_FILE: FileKind = FileKind { name: "policy evaluation", remedy: "delete it and run `pato-train evaluate <config>` to measure again" };
 
 /// Evaluation scenes start here: far from D_pre's seeds (`seed + 1000 * episode + attempt`) and
 /// from the BC study's (90,000,000 on).
@@ -53,9 +56,10 @@ impl Evaluation {
         Ok(path)
     }
 
-    /// The run folder's evaluation, if `pato-train evaluate` has written a readable one.
-    pub fn read(run: &RunFolder) -> Option<Self> {
-        std::fs::read_to_string(run.evaluation_path()).ok().and_then(|t| serde_json::from_str(&t).ok())
+    /// The run folder's evaluation; `None` before `pato-train evaluate` has run, an error when
+    /// the file is damaged.
+    pub fn read(run: &RunFolder) -> Result<Option<Self>, StoredFileError> {
+        read_json(&run.evaluation_path(), EVALUATION_FILE)
     }
 }
 

@@ -11,6 +11,7 @@ pub mod fleet;
 pub mod model;
 pub mod progress;
 pub mod report;
+pub mod stored;
 pub mod study;
 pub mod train;
 
@@ -27,6 +28,8 @@ pub enum Error {
     Bridge(#[from] pato_sim_bridge::BridgeError),
     #[error(transparent)]
     Run(#[from] train::RunError),
+    #[error(transparent)]
+    Stored(#[from] stored::StoredFileError),
     #[error(transparent)]
     Diverged(#[from] train::Diverged),
     #[error(transparent)]

@@ -190,7 +190,7 @@ pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>) -> 
         println!("  results land in {}; merge them with: pato-train report {}", pato_core::study::results_root(&config).display(), config_path.display());
         return Ok(());
     }
-    let pending = pato_core::study::pending(&config);
+    let pending = pato_core::study::pending(&config).context("reading the sweep's result files")?;
     let only = (!jobs.is_empty()).then_some(jobs);
     let todo = pending.iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).count();
     let selected = only.map_or(plan.len(), |ids| ids.len());

@@ -22,6 +22,7 @@ use crate::bridge::{Env, ExpertQuery};
 use crate::config::{ExperimentConfig, Method, ThresholdRule};
 use crate::data::Dataset;
 use crate::report::{Band, HLine, LineChart, PALETTE, Series, draw_stacked};
+use crate::stored::{FileKind, StoredFileError, read_json, read_toml};
 use crate::train::{RunFolder, RunError, write_atomic};
 use crate::{Error, progress};
 
@@ -253,12 +254,17 @@ impl Thresholds {
 
     /// Reads the calibrated thresholds of `method`.
     pub fn load_method(config: &ExperimentConfig, method: Method) -> Result<Self, Error> {
-        let run = RunFolder::new(config.run_dir());
-        let path = Self::path_for(&run, method);
-        let text = std::fs::read_to_string(&path).map_err(|_| RunError::Io { path: path.clone(), message: "no thresholds; run `pato-train calibrate <config>` first".into() })?;
-        let mut t: Thresholds = toml::from_str(&text).map_err(|e| RunError::Io { path: path.clone(), message: e.to_string() })?;
+        let path = Self::path_for(&RunFolder::new(config.run_dir()), method);
+        Self::load_method_if_calibrated(config, method)?.ok_or_else(|| RunError::Io { path, message: "no thresholds; run `pato-train calibrate <config>` first".into() }.into())
+    }
+
+    /// The calibrated thresholds of `method`; `None` before calibration, an error when the file
+    /// is damaged.
+    pub fn load_method_if_calibrated(config: &ExperimentConfig, method: Method) -> Result<Option<Self>, Error> {
+        let path = Self::path_for(&RunFolder::new(config.run_dir()), method);
+        let Some(mut t) = read_toml::<Thresholds>(&path, THRESHOLDS_FILE)? else { return Ok(None) };
         t.apply_overrides(config);
-        Ok(t)
+        Ok(Some(t))
     }
 
     fn apply_overrides(&mut self, config: &ExperimentConfig) {
@@ -333,9 +339,13 @@ fn signals_path(run: &RunFolder) -> PathBuf {
     run.root.join("calibration_signals.json")
 }
 
-/// The signals of the last calibration (`calibration_signals.json` in the run folder), if readable.
-pub fn read_calibration_signals(run: &RunFolder) -> Option<Vec<CalibrationTrajectory>> {
-    std::fs::read_to_string(signals_path(run)).ok().and_then(|t| serde_json::from_str(&t).ok())
+const THRESHOLDS_FILE: FileKind = FileKind { name: "thresholds file", remedy: "delete it and run `pato-train calibrate <config>` to calibrate again" };
+const SIGNALS_FILE: FileKind = FileKind { name: "calibration signals file", remedy: "delete it and run `pato-train calibrate <config>` to record it again" };
+
+/// The signals of the last calibration (`calibration_signals.json` in the run folder); `None`
+/// before calibration, an error when the file is damaged.
+pub fn read_calibration_signals(run: &RunFolder) -> Result<Option<Vec<CalibrationTrajectory>>, StoredFileError> {
+    read_json(&signals_path(run), SIGNALS_FILE)
 }
 
 /// Both signals at each of `observations`, with their labels.

@@ -173,6 +173,24 @@ fn read_info(root: &Path) -> Result<DatasetInfo, DatasetError> {
     serde_json::from_str(&text).map_err(|e| format_err(&path, e))
 }
 
+/// See [`Dataset::content_hash`]. The order and the bytes hashed are those of the checkpoints
+/// already trained, so their fingerprints stay valid.
+fn content_hash(root: &Path, episodes: &[EpisodeMeta], spec: &EnvSpec) -> Result<String, DatasetError> {
+    use sha2::{Digest, Sha256};
+    let mut h = Sha256::new();
+    for m in episodes {
+        h.update(format!("{}:{}:{}:{:?};", m.task, m.length, m.from_index, m.seed));
+    }
+    let mut files: Vec<(usize, usize)> = episodes.iter().map(|m| (m.chunk_index, m.file_index)).collect();
+    files.dedup();
+    for (chunk, file) in files {
+        let path = data_file(root, chunk, file);
+        h.update(fs::read(&path).map_err(|e| io_err(&path, e))?);
+    }
+    h.update(serde_json::to_string(spec).expect("the spec serialises"));
+    Ok(h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect())
+}
+
 fn list_f32(name: &str, rows: impl ExactSizeIterator<Item = impl AsRef<[f32]>>, width: usize) -> Column {
     let n = rows.len();
     let mut b = ListPrimitiveChunkedBuilder::<Float32Type>::new(name.into(), n, n * width, DataType::Float32);
@@ -422,13 +440,18 @@ pub struct Dataset {
     pub root: PathBuf,
     pub info: DatasetInfo,
     pub episodes: Vec<EpisodeMeta>,
+    /// What the dataset is, byte for byte: its episode index, its data files and its spec
+    /// (16 hex digits of a SHA-256). Read at open, so an unreadable data file is an error here
+    /// rather than a hash of nothing.
+    pub content_hash: String,
 }
 
 impl Dataset {
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
         let info = read_info(root)?;
         let episodes = read_episodes(root)?;
-        Ok(Self { root: root.to_path_buf(), info, episodes })
+        let content_hash = content_hash(root, &episodes, &info.pato.env)?;
+        Ok(Self { root: root.to_path_buf(), info, episodes, content_hash })
     }
 
     pub fn spec(&self) -> &EnvSpec {

@@ -5,6 +5,7 @@
 
 use crate::assist::Thresholds;
 use crate::assist::thrifty::ThriftyPreparation;
+use crate::Error;
 use crate::config::{ExperimentConfig, Method};
 
 /// Every method the config's studies run.
@@ -29,15 +30,16 @@ fn gated(t: &Thresholds) -> [String; 3] {
     ]
 }
 
-/// The table as Markdown, or None when the config runs no assisted method.
-pub fn markdown(config: &ExperimentConfig) -> Option<String> {
+/// The table as Markdown, or None when the config runs no assisted method; a damaged thresholds
+/// file is an error.
+pub fn markdown(config: &ExperimentConfig) -> Result<Option<String>, Error> {
     let mut rows = vec![];
     for m in methods(config) {
         let cells = match m {
             Method::Unassisted => continue,
-            Method::Pato | Method::PatoFlat => match Thresholds::load_method(config, m) {
-                Ok(t) => gated(&t),
-                Err(_) => ["– (not calibrated: run `pato-train calibrate`)".into(), String::new(), String::new()],
+            Method::Pato | Method::PatoFlat => match Thresholds::load_method_if_calibrated(config, m)? {
+                Some(t) => gated(&t),
+                None => ["– (not calibrated: run `pato-train calibrate`)".into(), String::new(), String::new()],
             },
             Method::PatoNoUncertainty => ["never asks (the operator overrides what it sees going wrong)".into(), "–".into(), "–".into()],
             Method::Thriftydagger => match ThriftyPreparation::load(config) {
@@ -58,7 +60,7 @@ pub fn markdown(config: &ExperimentConfig) -> Option<String> {
         rows.push(format!("| {m} | {} | {} | {} |", cells[0], cells[1], cells[2]));
     }
     if rows.is_empty() {
-        return None;
+        return Ok(None);
     }
-    Some(format!("| method | asks when | rule | calibration data |\n| --- | --- | --- | --- |\n{}\n", rows.join("\n")))
+    Ok(Some(format!("| method | asks when | rule | calibration data |\n| --- | --- | --- | --- |\n{}\n", rows.join("\n"))))
 }

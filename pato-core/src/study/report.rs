@@ -5,7 +5,7 @@
 //! config and the code version; `README.md` with the tables, plots, commands and times; and the
 //! experiment's block of the top-level `reports/README.md`, comparing each result with the paper.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use polars::prelude::*;
@@ -17,6 +17,7 @@ use super::sweep::{Fingerprints, JobResult, StudyTiming, read_timing, results_ro
 use crate::Error;
 use crate::config::{ExperimentConfig, Method};
 use crate::fleet::Metrics;
+use crate::stored::StoredFileError;
 use crate::report::{BarChart, Direction, Judgement, Summary, Verdict, judge, summarize, wilcoxon_signed_rank};
 use crate::train::{RunError, RunFolder, write_atomic};
 
@@ -129,8 +130,12 @@ pub struct ReportOutput {
 }
 
 /// Every result file under `dirs` (searched recursively), by job id; of several for one id the
-/// one with a current fingerprint wins.
-pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints) -> HashMap<String, JobResult> {
+/// one with a current fingerprint wins. A file named for a job of `planned` (`<id>.json`) must be
+/// a readable result: a damaged one is an error, not a missing job. Other JSON files (sessions'
+/// metrics, files of jobs no longer planned) are used when they are results and passed over
+/// otherwise; unfinished writes are temporary files without the `.json` name.
+pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Job]) -> Result<HashMap<String, JobResult>, StoredFileError> {
+    let planned: HashSet<String> = planned.iter().map(|j| format!("{}.json", j.id)).collect();
     let mut out: HashMap<String, JobResult> = HashMap::new();
     let mut stack: Vec<PathBuf> = dirs.to_vec();
     while let Some(dir) = stack.pop() {
@@ -140,7 +145,10 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints) -> HashMap<St
             if path.is_dir() {
                 stack.push(path);
             } else if path.extension().is_some_and(|e| e == "json")
-                && let Some(r) = super::sweep::read_result(&path)
+                && let Some(r) = match super::sweep::read_result(&path) {
+                    Err(e) if path.file_name().is_some_and(|n| planned.contains(n.to_string_lossy().as_ref())) => return Err(e),
+                    read => read.ok().flatten(),
+                }
             {
                 let better = out.get(&r.job.id).is_none_or(|old| old.fingerprint != fingerprints.for_job(&old.job));
                 if better {
@@ -149,7 +157,7 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints) -> HashMap<St
             }
         }
     }
-    out
+    Ok(out)
 }
 
 /// The results of one study's session jobs, keyed by (method, robots, variant label), each a
@@ -662,8 +670,18 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
         return Err(Error::Run(RunError::Io { path: missing.clone(), message: "no such results folder".into() }));
     }
     let dirs: Vec<PathBuf> = if dirs.is_empty() { vec![root.clone()] } else { dirs.to_vec() };
-    let found = load_results(&dirs, &fps);
     let planned: Vec<Job> = plan(config);
+    // Everything the report reads is read before anything is written, so a damaged file stops
+    // it with the earlier report untouched.
+    let found = load_results(&dirs, &fps, &planned)?;
+    let mut timing = BTreeMap::new();
+    // The config's own results folder first: its timing wins.
+    for d in std::iter::once(&root).chain(&dirs) {
+        for (k, v) in read_timing(d)? {
+            timing.entry(k).or_insert(v);
+        }
+    }
+    let run_files = RunFiles::read(config)?;
     let (mut used, mut stale, mut missing) = (vec![], 0, vec![]);
     for job in &planned {
         match found.get(&job.id) {
@@ -697,13 +715,6 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
         files.extend(plots(config, t, &dir)?);
     }
     files.extend(super::operator_calibration::plot(config, &used, &dir)?);
-    // The config's own results folder first: its timing wins.
-    let mut timing = BTreeMap::new();
-    for d in std::iter::once(&root).chain(&dirs) {
-        for (k, v) in read_timing(d) {
-            timing.entry(k).or_insert(v);
-        }
-    }
     let summary = ReportSummary {
         experiment: config.name.clone(),
         config_file: config.source.display().to_string(),
@@ -719,7 +730,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
     write_atomic(&json, serde_json::to_string_pretty(&summary).expect("serialises").as_bytes())?;
     files.push(json);
     let readme = dir.join("README.md");
-    write_atomic(&readme, experiment_readme(config, &summary, &files).as_bytes())?;
+    write_atomic(&readme, experiment_readme(config, &summary, &files, run_files).as_bytes())?;
     files.push(readme);
     Ok(ReportOutput { dir, files, summary })
 }
@@ -748,7 +759,26 @@ fn timing_line(summary: &ReportSummary) -> String {
     format!("{} — {:.1} min in all", parts.join(", "), total / 60.0)
 }
 
-fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: &[PathBuf]) -> String {
+/// What the README shows of the run folder: the evaluation, the thresholds with their signals,
+/// the methods table.
+struct RunFiles {
+    evaluation: Option<crate::evaluate::Evaluation>,
+    thresholds: Option<(crate::assist::Thresholds, Vec<crate::assist::CalibrationTrajectory>)>,
+    methods: Option<String>,
+}
+
+impl RunFiles {
+    fn read(config: &ExperimentConfig) -> Result<Self, Error> {
+        let run = RunFolder::new(config.run_dir());
+        Ok(Self {
+            evaluation: crate::evaluate::Evaluation::read(&run)?,
+            thresholds: crate::assist::Thresholds::load_method_if_calibrated(config, Method::Pato)?.zip(crate::assist::read_calibration_signals(&run)?),
+            methods: super::methods_table::markdown(config)?,
+        })
+    }
+}
+
+fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: &[PathBuf], run_files: RunFiles) -> String {
     let mut s = format!(
         "# Reports: {}\n\nMade by `{}` (studies: `pato-train sweep`, tables and plots: `pato-train report`) from {} of {} job results{}; code {}.\n\nStudy wall times on the machine that ran them: {}.\n\n",
         summary.experiment,
@@ -761,15 +791,14 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
     );
     s.push_str(&format!("## Compared with the paper\n\n{}\n\n{}", VERDICT_RULE, comparison_table(&summary.comparisons)));
     // Written by `pato-train evaluate`; read as found, so that an older file says what it says.
-    let run = RunFolder::new(config.run_dir());
-    if let Some(e) = crate::evaluate::Evaluation::read(&run) {
+    if let Some(e) = run_files.evaluation {
         s.push_str(&format!(
             "\n## The policy alone\n\n`pato-train evaluate` (run by the command above) rolls the hierarchical policy out with no operator and no gate, from seeds {}..: {e}.\n",
             e.first_seed
         ));
     }
     let calibration = config.reports_dir().join("calibration");
-    let thresholds = crate::assist::Thresholds::load(config).ok().zip(crate::assist::read_calibration_signals(&run));
+    let thresholds = run_files.thresholds;
     let plots: Option<Vec<String>> = std::fs::read_dir(&calibration).ok().map(|entries| {
         let mut plots: Vec<String> = entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| crate::assist::is_trajectory_plot(n)).collect();
         plots.sort();
@@ -796,7 +825,7 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
         s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(crate::assist::gamma_positives(config.gate.unseen_per_segment))));
         s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));
     }
-    if let Some(table) = super::methods_table::markdown(config) {
+    if let Some(table) = run_files.methods {
         s.push_str(&format!("\n## How each method decides to ask\n\nFrom the run folder, as `pato-train train` and `pato-train calibrate` wrote it:\n\n{table}"));
     }
     let sweep = crate::assist::threshold_sweep_path(config);

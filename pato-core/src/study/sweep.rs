@@ -15,6 +15,7 @@ use super::bc::{BcOutcome, train_and_evaluate};
 use super::job::{Job, OperatorSpread, StudyKind, Work, operator_config, operator_seed, plan};
 use crate::config::ExperimentConfig;
 use crate::fleet::{CollectOptions, Metrics, collect_with};
+use crate::stored::{FileKind, StoredFileError, read_json};
 use crate::train::{RunError, RunFolder, write_atomic};
 use crate::{Error, progress};
 
@@ -41,9 +42,10 @@ impl JobResult {
     }
 }
 
-/// Whether `job` has a current result file under `results`.
-fn done(results: &Path, job: &Job, fingerprints: &Fingerprints) -> bool {
-    read_result(&result_path(results, &job.id)).is_some_and(|r| r.is_current(job, fingerprints.for_job(job)))
+/// Whether `job` has a current result file under `results`; a damaged one is an error, since
+/// taking it for absent would rerun the job over it and taking it for stale would hide it.
+fn done(results: &Path, job: &Job, fingerprints: &Fingerprints) -> Result<bool, StoredFileError> {
+    Ok(read_result(&result_path(results, &job.id))?.is_some_and(|r| r.is_current(job, fingerprints.for_job(job))))
 }
 
 /// The result file of `job` under `results`.
@@ -51,9 +53,14 @@ pub fn result_path(results: &Path, id: &str) -> PathBuf {
     results.join(format!("{id}.json"))
 }
 
-/// Reads a result file; `None` when absent or unreadable (the job then runs again).
-pub fn read_result(path: &Path) -> Option<JobResult> {
-    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+/// What a damaged result file is and what to do about it.
+pub const RESULT_FILE: FileKind = FileKind { name: "sweep job result", remedy: "delete it and run `pato-train sweep <config>` again to rerun that job" };
+const TIMING_FILE: FileKind = FileKind { name: "sweep timing file", remedy: "delete it (the next sweep writes it again; the studies' wall times start over)" };
+
+/// Reads a result file; `None` when absent (the job then runs), an error when damaged. A
+/// result being written is a temporary file until complete, so a half result is never read.
+pub fn read_result(path: &Path) -> Result<Option<JobResult>, StoredFileError> {
+    read_json(path, RESULT_FILE)
 }
 
 /// The fingerprint of the inputs every job of `config` shares: the config without its
@@ -162,7 +169,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 f.retry_failed = true;
             }
             if let Some(target) = &s.count_matched_to {
-                let matched = read_result(&result_path(results, target)).and_then(|r| r.metrics).ok_or_else(|| {
+                let matched = read_result(&result_path(results, target))?.and_then(|r| r.metrics).ok_or_else(|| {
                     Error::Environment(format!("job `{}` collects as many demonstrations as `{target}`, whose result is missing in {}; run its phase first", job.id, results.display()))
                 })?;
                 f.stop_after_demonstrations = Some(matched.demonstrations);
@@ -178,7 +185,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
             result.metrics = Some(report.metrics);
         }
         Work::Bc(b) => {
-            let source = read_result(&result_path(results, &b.session))
+            let source = read_result(&result_path(results, &b.session))?
                 .and_then(|r| r.session_dir)
                 .ok_or_else(|| Error::Environment(format!("BC job `{}` trains on session `{}`, whose result is missing in {}; run phase 1 first", job.id, b.session, results.display())))?;
             let bc = config.studies.bc.clone().unwrap_or_default();
@@ -217,10 +224,16 @@ pub struct SweepSummary {
 }
 
 /// The jobs that would run now: those without a result of the current fingerprint.
-pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
+pub fn pending(config: &ExperimentConfig) -> Result<Vec<Job>, StoredFileError> {
     let results = results_root(config);
     let fp = Fingerprints::of(config);
-    plan(config).into_iter().filter(|j| !done(&results, j, &fp)).collect()
+    let mut out = vec![];
+    for job in plan(config) {
+        if !done(&results, &job, &fp)? {
+            out.push(job);
+        }
+    }
+    Ok(out)
 }
 
 /// Runs every pending job of `config`'s studies, `studies.parallel` at once (default: the
@@ -237,7 +250,13 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
         return Err(Error::Environment(format!("job `{unknown}` is not in the sweep of {}", config.source.display())));
     }
     let selected: Vec<Job> = all.into_iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).collect();
-    let todo: Vec<&Job> = selected.iter().filter(|j| !done(&results, j, &fp)).collect();
+    // Every result is read before any job runs: a damaged one stops the sweep untouched.
+    let mut todo: Vec<&Job> = vec![];
+    for job in &selected {
+        if !done(&results, job, &fp)? {
+            todo.push(job);
+        }
+    }
     let threads = config.studies.parallel.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1);
     let bar = progress::bar(todo.len() as u64, "jobs");
     let failures = Mutex::new(vec![]);
@@ -290,7 +309,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
 /// `timing.json` in the results folder: per study, the latest run that ran all its jobs.
 fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
     let path = results.join("timing.json");
-    let mut all: BTreeMap<StudyKind, StudyTiming> = std::fs::read(&path).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let mut all = read_timing(results)?;
     for (study, t) in &summary.studies {
         // A run that reused results says nothing about the study's full cost.
         if t.reused == 0 && t.failed == 0 || !all.contains_key(study) {
@@ -302,9 +321,9 @@ fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
     Ok(())
 }
 
-/// Reads `timing.json` of a results folder.
-pub fn read_timing(results: &Path) -> BTreeMap<StudyKind, StudyTiming> {
-    std::fs::read(results.join("timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default()
+/// Reads `timing.json` of a results folder (empty when there is none).
+pub fn read_timing(results: &Path) -> Result<BTreeMap<StudyKind, StudyTiming>, StoredFileError> {
+    Ok(read_json(&results.join("timing.json"), TIMING_FILE)?.unwrap_or_default())
 }
 
 #[cfg(test)]

@@ -90,20 +90,9 @@ pub fn model_settings(config: &ExperimentConfig, dataset: &Dataset, model: &str)
 }
 
 fn dataset_fingerprint(dataset: &Dataset) -> serde_json::Value {
-    let mut h = Sha256::new();
-    for m in &dataset.episodes {
-        h.update(format!("{}:{}:{}:{:?};", m.task, m.length, m.from_index, m.seed));
-    }
-    // The frames themselves: a dataset regenerated with other labels or values is another dataset.
-    let mut files: Vec<(usize, usize)> = dataset.episodes.iter().map(|m| (m.chunk_index, m.file_index)).collect();
-    files.dedup();
-    for (chunk, file) in files {
-        let path = dataset.root.join("data").join(format!("chunk-{chunk:03}")).join(format!("file-{file:03}.parquet"));
-        h.update(std::fs::read(&path).unwrap_or_default());
-    }
-    h.update(serde_json::to_string(dataset.spec()).unwrap_or_default());
-    let digest: String = h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect();
-    json!({ "episodes": dataset.episodes.len(), "frames": dataset.total_frames(), "hash": digest })
+    // The frames themselves (read at open): a dataset regenerated with other labels or values is
+    // another dataset.
+    json!({ "episodes": dataset.episodes.len(), "frames": dataset.total_frames(), "hash": dataset.content_hash })
 }
 
 pub(crate) fn fingerprint(settings: &serde_json::Value) -> String {
@@ -286,13 +275,15 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
     let dataset = Dataset::open(&config.dataset_dir())?;
     let data = TrainingData::new(config, &dataset)?;
     let run = RunFolder::new(config.run_dir());
-    let mut manifest = run.read_manifest().unwrap_or_default();
-    if manifest.train_episodes != data.train_episodes || run.read_normalizer().ok().as_ref() != Some(&data.norm) {
+    // Absent before the first training; damaged ones are errors (`?`), not a reason to retrain.
+    let mut manifest = run.manifest_if_trained()?.unwrap_or_default();
+    if manifest.train_episodes != data.train_episodes || run.normalizer_if_any()?.as_ref() != Some(&data.norm) {
         // A different split or statistics invalidate every checkpoint.
         manifest = Manifest { models: BTreeMap::new(), train_episodes: data.train_episodes.clone(), validation_episodes: data.validation_episodes.clone() };
     }
     run.write_normalizer(&data.norm)?;
-    let config_text = std::fs::read_to_string(&config.source).unwrap_or_default();
+    // The run folder's copy of the config says what trained it; an empty copy would say nothing.
+    let config_text = std::fs::read_to_string(&config.source).map_err(|e| RunError::Io { path: config.source.clone(), message: format!("cannot read the config to copy it into the run folder: {e}") })?;
     write_atomic(&run.config_path(), config_text.as_bytes())?;
 
     let mut report = TrainReport::default();
@@ -341,11 +332,10 @@ pub(crate) fn write_curve(run: &RunFolder, name: &str, curve: &LossCurve) -> Res
 
 pub(crate) fn save<M: Module>(model: &M, run: &RunFolder, name: &str) -> Result<(), Error> {
     let path = run.model_path(name);
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| RunError::Io { path: dir.to_path_buf(), message: e.to_string() })?;
-    }
     // valid() first: it syncs batch-norm running statistics into what is recorded.
-    model.valid().save_file(&path).map_err(|e| RunError::Record { path: path.clone(), message: e.to_string() })?;
+    let bytes = model.valid().into_record().into_bytes().map_err(|e| RunError::Record { path: path.clone(), message: e.to_string() })?;
+    // Atomically: a kill mid-write must not leave half a checkpoint under the manifest's name.
+    write_atomic(&path, &bytes)?;
     Ok(())
 }
 

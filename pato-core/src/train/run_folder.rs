@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use crate::data::Normalizer;
+use crate::stored::{FileKind, StoredFileError, read_json};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
@@ -27,7 +28,12 @@ pub enum RunError {
     MissingModel { run: PathBuf, model: String },
     #[error("cannot load {path}: {message}")]
     Record { path: PathBuf, message: String },
+    #[error(transparent)]
+    Stored(#[from] StoredFileError),
 }
+
+const MANIFEST: FileKind = FileKind { name: "training manifest", remedy: "delete the run folder's manifest.json and run `pato-train train <config>` to retrain every model" };
+const NORMALIZATION: FileKind = FileKind { name: "normalisation statistics file", remedy: "delete it and run `pato-train train <config>` to recompute it (the checkpoints are retrained too)" };
 
 fn io(path: &Path, e: impl std::fmt::Display) -> RunError {
     RunError::Io { path: path.to_path_buf(), message: e.to_string() }
@@ -90,12 +96,13 @@ impl RunFolder {
     }
 
     pub fn read_manifest(&self) -> Result<Manifest, RunError> {
-        let path = self.manifest_path();
-        if !path.exists() {
-            return Err(RunError::NotTrained(self.root.clone()));
-        }
-        let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
-        serde_json::from_str(&text).map_err(|e| io(&path, e))
+        self.manifest_if_trained()?.ok_or_else(|| RunError::NotTrained(self.root.clone()))
+    }
+
+    /// The manifest; `None` before the first training. A damaged one is an error, not absent:
+    /// taken for absent, it would retrain every model.
+    pub fn manifest_if_trained(&self) -> Result<Option<Manifest>, RunError> {
+        Ok(read_json(&self.manifest_path(), MANIFEST)?)
     }
 
     pub fn write_manifest(&self, manifest: &Manifest) -> Result<(), RunError> {
@@ -104,8 +111,12 @@ impl RunFolder {
 
     pub fn read_normalizer(&self) -> Result<Normalizer, RunError> {
         let path = self.normalizer_path();
-        let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
-        serde_json::from_str(&text).map_err(|e| io(&path, e))
+        self.normalizer_if_any()?.ok_or_else(|| io(&path, "missing; run `pato-train train <config>`"))
+    }
+
+    /// The normalisation statistics; `None` before the first training.
+    pub fn normalizer_if_any(&self) -> Result<Option<Normalizer>, RunError> {
+        Ok(read_json(&self.normalizer_path(), NORMALIZATION)?)
     }
 
     pub fn write_normalizer(&self, norm: &Normalizer) -> Result<(), RunError> {

@@ -111,7 +111,7 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     // The count-matched session stops at the PATO session's count, operator by operator.
     let results = study::results_root(&config);
     for op in 0..2 {
-        let demos = |id: &str| study::read_result(&study::result_path(&results, id)).unwrap().metrics.unwrap().demonstrations;
+        let demos = |id: &str| study::read_result(&study::result_path(&results, id)).unwrap().unwrap().metrics.unwrap().demonstrations;
         assert!(demos(&format!("bc/session1-unassisted-r1-matched2-op{op:02}")) <= demos(&format!("bc/session2-pato-r2-op{op:02}")));
     }
     for png in ["operator_calibration.png", "fleet_scaling.png", "ablations_demos.png", "ablations_steps.png", "sensitivity.png", "bc.png", "user_study_side_tasks.png", "user_study_time.png", "user_study_requests.png"] {
@@ -131,7 +131,7 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     for id in lost {
         std::fs::remove_file(study::result_path(&results, id)).unwrap();
     }
-    assert_eq!(study::pending(&config).len(), 3);
+    assert_eq!(study::pending(&config).unwrap().len(), 3);
     let second = study::run_sweep(&config, &device, None).unwrap();
     assert_eq!(second.studies.values().map(|t| t.ran).sum::<usize>(), 3, "only the missing jobs ran: {:?}", second.studies);
     assert_eq!(second.studies[&StudyKind::FleetScaling].reused, 7);
