@@ -5,7 +5,7 @@
 //! config and the code version; `README.md` with the tables, plots, commands and times; and the
 //! experiment's block of the top-level `reports/README.md`, comparing each result with the paper.
 
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use polars::prelude::*;
@@ -135,7 +135,8 @@ pub struct ReportOutput {
 /// metrics, files of jobs no longer planned) are used when they are results and passed over
 /// otherwise; unfinished writes are temporary files without the `.json` name.
 pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Job]) -> Result<HashMap<String, JobResult>, StoredFileError> {
-    let planned: HashSet<String> = planned.iter().map(|j| format!("{}.json", j.id)).collect();
+    // Ids have a study folder (`fleet_scaling/...`), so a file is a job's when its path ends so.
+    let planned: Vec<PathBuf> = planned.iter().map(|j| PathBuf::from(format!("{}.json", j.id))).collect();
     let mut out: HashMap<String, JobResult> = HashMap::new();
     let mut stack: Vec<PathBuf> = dirs.to_vec();
     while let Some(dir) = stack.pop() {
@@ -146,7 +147,7 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Jo
                 stack.push(path);
             } else if path.extension().is_some_and(|e| e == "json")
                 && let Some(r) = match super::sweep::read_result(&path) {
-                    Err(e) if path.file_name().is_some_and(|n| planned.contains(n.to_string_lossy().as_ref())) => return Err(e),
+                    Err(e) if planned.iter().any(|p| path.ends_with(p)) => return Err(e),
                     read => read.ok().flatten(),
                 }
             {

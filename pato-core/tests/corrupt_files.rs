@@ -1,0 +1,218 @@
+//! Damaged stored files are errors that name the file and what to do, never "absent"; a file
+//! still being written (a temporary file a kill left behind) is never read as a result; and a
+//! stage that refuses a damaged file has written nothing over what was there.
+
+use std::path::{Path, PathBuf};
+
+use pato_core::config::ExperimentConfig;
+use pato_core::data::{Dataset, DatasetWriter, Episode, Frame};
+use pato_core::evaluate::Evaluation;
+use pato_core::study::{self, Fingerprints, JobResult};
+use pato_core::train::RunFolder;
+use pato_sim_bridge::{EnvSpec, ObservationSlice};
+
+/// A config in `dir` with its run and results folders inside it and one small study.
+fn config(dir: &Path) -> ExperimentConfig {
+    let text = "name = \"c\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"stack_left\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\nintended_tasks = [\"stack_left\"]\n[studies]\nresults_dir = \"results\"\n\
+        [studies.fleet_scaling]\noperators = 2\nrobots = [1]\nmethods = [\"unassisted\"]\nminutes = 1.0\n";
+    let path = dir.join("c.toml");
+    std::fs::write(&path, text).unwrap();
+    ExperimentConfig::load(&path).unwrap()
+}
+
+fn write(path: &Path, text: &str) {
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    std::fs::write(path, text).unwrap();
+}
+
+/// Every file under `dir` with its bytes, to check that nothing was written or deleted.
+fn snapshot(dir: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = vec![];
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            if e.path().is_dir() {
+                stack.push(e.path());
+            } else {
+                out.push((e.path(), std::fs::read(e.path()).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn a_damaged_manifest_or_normalisation_file_is_an_error_naming_it_and_a_missing_one_is_not_trained() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = RunFolder::new(dir.path().join("run"));
+    assert!(run.manifest_if_trained().unwrap().is_none(), "absent before training");
+    let err = run.read_manifest().unwrap_err().to_string();
+    assert!(err.contains("no trained models"), "{err}");
+
+    // Truncated.
+    write(&run.manifest_path(), "{\n  \"models\": {\n    \"subgoal_cvae\": {");
+    let err = run.manifest_if_trained().unwrap_err().to_string();
+    assert!(err.contains("manifest.json") && err.contains("line 3") && err.contains("delete") && err.contains("pato-train train"), "{err}");
+    assert_eq!(err, run.read_manifest().unwrap_err().to_string());
+    // Valid JSON of another shape (older code): the missing key is named.
+    write(&run.manifest_path(), "{\"models\": {}}");
+    let err = run.manifest_if_trained().unwrap_err().to_string();
+    assert!(err.contains("manifest.json") && err.contains("train_episodes"), "{err}");
+
+    write(&run.normalizer_path(), "[1, 2");
+    let err = run.normalizer_if_any().unwrap_err().to_string();
+    assert!(err.contains("normalization.json") && err.contains("line 1") && err.contains("pato-train train"), "{err}");
+    std::fs::remove_file(run.normalizer_path()).unwrap();
+    assert!(run.normalizer_if_any().unwrap().is_none());
+}
+
+fn result_of(config: &ExperimentConfig, job: &study::Job) -> JobResult {
+    let fp = Fingerprints::of(config);
+    JobResult { job: job.clone(), fingerprint: fp.for_job(job).into(), code_version: "test".into(), wall_seconds: 1.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None }
+}
+
+#[test]
+fn a_damaged_result_stops_the_sweep_and_the_report_with_its_name_and_touches_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path());
+    let plan = study::plan(&config);
+    assert_eq!(plan.len(), 2);
+    let results = study::results_root(&config);
+    let good = study::result_path(&results, &plan[0].id);
+    write(&good, &serde_json::to_string_pretty(&result_of(&config, &plan[0])).unwrap());
+    assert_eq!(study::pending(&config).unwrap().len(), 1, "the good result counts");
+    let bad = study::result_path(&results, &plan[1].id);
+    let full = serde_json::to_string_pretty(&result_of(&config, &plan[1])).unwrap();
+    write(&bad, &full[..full.len() / 2]);
+    let before = snapshot(dir.path());
+
+    let err = study::pending(&config).unwrap_err().to_string();
+    assert!(err.contains(&format!("{}.json", plan[1].id)) && err.contains("line") && err.contains("pato-train sweep"), "{err}");
+    let err = study::run_sweep(&config, &burn::prelude::Device::flex(), None).unwrap_err().to_string();
+    assert!(err.contains(&format!("{}.json", plan[1].id)), "{err}");
+    let err = study::write_report(&config, &[], true).err().expect("refused").to_string();
+    assert!(err.contains(&format!("{}.json", plan[1].id)), "{err}");
+    assert_eq!(snapshot(dir.path()), before, "nothing written, deleted or overwritten");
+    assert!(!config.reports_dir().exists());
+
+    // A JSON file not named for a planned job is passed over as before (it may be anything).
+    std::fs::remove_file(&bad).unwrap();
+    write(&results.join("notes.json"), "{");
+    let found = study::load_results(&[results.clone()], &Fingerprints::of(&config), &plan).unwrap();
+    assert_eq!(found.len(), 1);
+}
+
+#[test]
+fn a_damaged_timing_file_stops_the_report_before_it_writes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path());
+    let results = study::results_root(&config);
+    write(&results.join("timing.json"), "{\"fleet_scaling\": {\"jobs\": 2,");
+    let err = study::write_report(&config, &[], true).err().expect("refused").to_string();
+    assert!(err.contains("timing.json") && err.contains("delete"), "{err}");
+    assert!(!config.reports_dir().exists());
+}
+
+#[test]
+fn a_result_a_kill_left_half_written_is_a_temporary_file_that_no_reader_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path());
+    let plan = study::plan(&config);
+    let results = study::results_root(&config);
+    let full = serde_json::to_string_pretty(&result_of(&config, &plan[0])).unwrap();
+    // What the atomic writer leaves when killed: a temporary file beside the target, half or
+    // all of the text in it, never the target's name.
+    let folder = study::result_path(&results, &plan[0].id).parent().unwrap().to_path_buf();
+    write(&folder.join(".tmpK1ll3d"), &full[..full.len() / 3]);
+    write(&folder.join(".tmpC0mpl3"), &full);
+    assert_eq!(study::pending(&config).unwrap().len(), 2, "neither counts as a result");
+    let found = study::load_results(&[results.clone()], &Fingerprints::of(&config), &plan).unwrap();
+    assert!(found.is_empty(), "{found:?}");
+    // Renamed into place (the last step of a write), it is the job's result.
+    std::fs::rename(folder.join(".tmpC0mpl3"), study::result_path(&results, &plan[0].id)).unwrap();
+    assert_eq!(study::pending(&config).unwrap().len(), 1);
+}
+
+#[test]
+fn a_damaged_evaluation_is_an_error_naming_it_and_stops_the_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path());
+    let run = RunFolder::new(config.run_dir());
+    assert!(Evaluation::read(&run).unwrap().is_none());
+    write(&run.evaluation_path(), "{\"episodes\": 50, \"achieved\": {\"stack_left\": 4");
+    let err = Evaluation::read(&run).unwrap_err().to_string();
+    assert!(err.contains("evaluation.json") && err.contains("line 1") && err.contains("pato-train evaluate"), "{err}");
+    let err = study::write_report(&config, &[], true).err().expect("refused").to_string();
+    assert!(err.contains("evaluation.json"), "{err}");
+    assert!(!config.reports_dir().exists());
+}
+
+#[test]
+fn damaged_thresholds_or_calibration_signals_are_errors_naming_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path());
+    let run = RunFolder::new(config.run_dir());
+    let method = pato_core::config::Method::Pato;
+    assert!(pato_core::assist::Thresholds::load_method_if_calibrated(&config, method).unwrap().is_none());
+    assert!(pato_core::assist::Thresholds::load_method(&config, method).unwrap_err().to_string().contains("pato-train calibrate"));
+    let path = pato_core::assist::Thresholds::path(&run);
+    write(&path, "method = \"pato\"\ngamma = 0.1\nomega = [\n");
+    let err = pato_core::assist::Thresholds::load_method(&config, method).unwrap_err().to_string();
+    assert!(err.contains("thresholds.toml") && err.contains("line") && err.contains("pato-train calibrate"), "{err}");
+
+    assert!(pato_core::assist::read_calibration_signals(&run).unwrap().is_none());
+    write(&run.root.join("calibration_signals.json"), "[{\"name\": \"held_out_0\"");
+    let err = pato_core::assist::read_calibration_signals(&run).unwrap_err().to_string();
+    assert!(err.contains("calibration_signals.json") && err.contains("pato-train calibrate"), "{err}");
+}
+
+fn spec() -> EnvSpec {
+    EnvSpec {
+        name: "toy".into(),
+        observation_size: 1,
+        observation_slices: vec![ObservationSlice { name: "x".into(), start: 0, size: 1 }],
+        observation_names: vec!["x".into()],
+        action_size: 2,
+        action_low: vec![-1.0; 2],
+        action_high: vec![1.0; 2],
+        action_names: vec!["dx".into(), "gripper".into()],
+        control_hz: 10.0,
+        max_episode_steps: 50,
+        tasks: vec!["left".into()],
+        subtasks: vec!["reach".into()],
+        default_expert_noise: 0.1,
+    }
+}
+
+#[test]
+fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let frame = |i: usize| Frame {
+        observation: vec![i as f32],
+        action: vec![0.1, 1.0],
+        subtask: "reach".into(),
+        decision_point: false,
+        unseen: false,
+        intervention: false,
+        task_uncertainty: None,
+        policy_uncertainty: None,
+        gate_reason: None,
+        done: i == 2,
+        success: i == 2,
+    };
+    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    w.append(&Episode { task: "left".into(), seed: Some(1), success: true, frames: (0..3).map(frame).collect() }).unwrap();
+    drop(w);
+    let hash = Dataset::open(&root).unwrap().content_hash;
+    assert_eq!(hash.len(), 16);
+    assert_eq!(Dataset::open(&root).unwrap().content_hash, hash, "the same bytes, the same hash");
+    // A data file that cannot be read (here: a folder in its place).
+    let data = root.join("data/chunk-000/file-000.parquet");
+    std::fs::remove_file(&data).unwrap();
+    std::fs::create_dir(&data).unwrap();
+    let err = Dataset::open(&root).unwrap_err().to_string();
+    assert!(err.contains("file-000.parquet"), "{err}");
+}
