@@ -221,3 +221,42 @@ fn the_operator_calibration_sweeps_the_unassisted_speed_and_reports_the_fit() {
     let readme = std::fs::read_to_string(dir.path().join("reports/README.md")).unwrap();
     assert!(readme.contains("Same direction: the paired two-sided Wilcoxon"), "{readme}");
 }
+
+#[test]
+fn damaged_stored_files_stop_train_and_sweep_with_their_name_and_nothing_is_overwritten() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("damaged.toml");
+    let text_config = "name = \"damaged\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\nintended_tasks = [\"stack_left\"]\n[studies]\nresults_dir = \"results\"\n\
+        [studies.fleet_scaling]\noperators = 1\nrobots = [1]\nmethods = [\"unassisted\"]\nminutes = 0.2\n";
+    std::fs::write(&path, text_config).unwrap();
+    let config = path.to_str().unwrap();
+    assert!(pato_train(&["generate", config]).status.success());
+
+    // A manifest cut short (a disk filled up, a copy interrupted): train refuses it instead of
+    // retraining every model over it.
+    let manifest = dir.path().join("run/manifest.json");
+    std::fs::create_dir_all(manifest.parent().unwrap()).unwrap();
+    std::fs::write(&manifest, "{\n  \"models\": {\n").unwrap();
+    let out = pato_train(&["train", config]);
+    assert!(!out.status.success());
+    let msg = text(&out);
+    assert!(msg.contains("manifest.json") && msg.contains("line 3") && msg.contains("delete"), "{msg}");
+    assert_eq!(std::fs::read_to_string(&manifest).unwrap(), "{\n  \"models\": {\n", "left as it was");
+    assert!(!dir.path().join("run/models").exists() && !dir.path().join("run/normalization.json").exists(), "nothing trained or written");
+
+    // A damaged result file: the sweep runs nothing and names it.
+    let result = dir.path().join("results/fleet_scaling");
+    std::fs::create_dir_all(&result).unwrap();
+    let ids: Vec<String> = pato_core::study::plan(&pato_core::config::ExperimentConfig::load(&path).unwrap()).into_iter().map(|j| j.id).collect();
+    assert_eq!(ids.len(), 1);
+    let file = dir.path().join("results").join(format!("{}.json", ids[0]));
+    std::fs::write(&file, "{\"job\": ").unwrap();
+    let out = pato_train(&["sweep", config]);
+    assert!(!out.status.success());
+    let msg = text(&out);
+    assert!(msg.contains(&format!("{}.json", ids[0])) && msg.contains("pato-train sweep"), "{msg}");
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "{\"job\": ");
+    assert_eq!(std::fs::read_dir(&result).unwrap().count(), 1, "no session was run");
+    println!("{msg}");
+}
