@@ -685,7 +685,8 @@ const THRESHOLD_SWEEP: &str = "thresholds.png";
 
 /// Whether a file of the calibration folder is a trajectory's plot (not the threshold sweep).
 pub fn is_trajectory_plot(file_name: &str) -> bool {
-    file_name.ends_with(".png") && file_name != THRESHOLD_SWEEP
+    // Hidden names are temporary files of a write that did not finish.
+    file_name.ends_with(".png") && file_name != THRESHOLD_SWEEP && !file_name.starts_with('.')
 }
 
 /// What every threshold would do, one panel per signal: the share of the should-ask values it

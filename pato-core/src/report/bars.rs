@@ -84,15 +84,14 @@ impl BarChart {
     /// Writes the chart to `path` as a 1000 x 560 PNG, creating the folder.
     pub fn draw(&self, path: &Path) -> Result<(), PlotError> {
         register_fonts();
-        let err = |message: String| PlotError { path: path.to_path_buf(), message };
-        if let Some(dir) = path.parent() {
-            std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
-        }
-        let root = BitMapBackend::new(path, (1000, 560)).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-        self.draw_on(&root).map_err(err)?;
-        root.present().map_err(|e| err(e.to_string()))?;
-        Ok(())
+        // Through a temporary file, so an interrupted run never leaves half a PNG under the name.
+        crate::atomic::write_via_path(path, |tmp| {
+            let root = BitMapBackend::new(tmp, (1000, 560)).into_drawing_area();
+            root.fill(&WHITE).map_err(|e| e.to_string())?;
+            self.draw_on(&root)?;
+            root.present().map_err(|e| e.to_string())
+        })
+        .map_err(|message| PlotError { path: path.to_path_buf(), message })
     }
 
     fn draw_on(&self, area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String> {
@@ -199,6 +198,7 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         assert!(bytes.starts_with(&[0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1a, b'\n']));
         assert!(bytes.len() > 5_000, "{} bytes", bytes.len());
+        assert_eq!(std::fs::read_dir(path.parent().unwrap()).unwrap().count(), 1, "written through a temporary file that is gone");
         // NaN and None draw no bar.
         assert_eq!(chart.bars().count(), 4);
     }

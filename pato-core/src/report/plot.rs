@@ -160,17 +160,16 @@ impl LineChart {
 /// Draws `charts` one above the other into one PNG, `panel_height` pixels each.
 pub fn draw_stacked(path: &Path, charts: &[LineChart], panel_height: u32) -> Result<(), PlotError> {
     register_fonts();
-    let err = |message: String| PlotError { path: path.to_path_buf(), message };
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| err(e.to_string()))?;
-    }
-    let root = BitMapBackend::new(path, (1000, panel_height * charts.len().max(1) as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    for (chart, area) in charts.iter().zip(root.split_evenly((charts.len().max(1), 1))) {
-        chart.draw_on(&area).map_err(err)?;
-    }
-    root.present().map_err(|e| err(e.to_string()))?;
-    Ok(())
+    // Through a temporary file, so an interrupted run never leaves half a PNG under the name.
+    crate::atomic::write_via_path(path, |tmp| {
+        let root = BitMapBackend::new(tmp, (1000, panel_height * charts.len().max(1) as u32)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| e.to_string())?;
+        for (chart, area) in charts.iter().zip(root.split_evenly((charts.len().max(1), 1))) {
+            chart.draw_on(&area)?;
+        }
+        root.present().map_err(|e| e.to_string())
+    })
+    .map_err(|message| PlotError { path: path.to_path_buf(), message })
 }
 
 /// A tick label: plain for ordinary magnitudes, scientific for tiny or huge ones.
