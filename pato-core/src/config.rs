@@ -16,11 +16,14 @@ pub enum ConfigError {
         #[source]
         source: std::io::Error,
     },
-    /// toml's message already carries the line, column and offending key.
-    #[error("invalid config {path}: {message}")]
-    Parse { path: PathBuf, message: String },
-    #[error("invalid config {path}: `{key}` {problem}")]
-    Invalid { path: PathBuf, key: String, problem: String },
+    /// toml's message carries the line and column; `key` is the offending key's full dotted
+    /// path (`studies.fleet_scaling.operatrs`), where the error points at one.
+    #[error("invalid config {path}: {}{message}", key.as_ref().map(|k| format!("`{k}`: ")).unwrap_or_default())]
+    Parse { path: PathBuf, key: Option<String>, message: String },
+    /// `line` is where the key (or the deepest section of it the file has) is set; none for a
+    /// default value that conflicts with another key.
+    #[error("invalid config {path}{}: `{key}` {problem}", line.map(|l| format!(", line {l}")).unwrap_or_default())]
+    Invalid { path: PathBuf, key: String, line: Option<usize>, problem: String },
 }
 
 /// A whole experiment, e.g. `experiments/blocks.toml`.
@@ -762,16 +765,20 @@ impl ExperimentConfig {
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let mut config: ExperimentConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: path.to_path_buf(),
+            key: e.span().and_then(|span| key_path_at(text, span.start)),
             message: e.to_string().trim_end().to_string(),
         })?;
         config.source = path.to_path_buf();
         config.base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        config.validate()?;
+        config.validate().map_err(|e| match e {
+            ConfigError::Invalid { path, key, problem, .. } => ConfigError::Invalid { line: line_of_key(text, &key), path, key, problem },
+            other => other,
+        })?;
         Ok(config)
     }
 
     fn invalid(&self, key: &str, problem: impl Into<String>) -> ConfigError {
-        ConfigError::Invalid { path: self.source.clone(), key: key.into(), problem: problem.into() }
+        ConfigError::Invalid { path: self.source.clone(), key: key.into(), line: None, problem: problem.into() }
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
@@ -812,6 +819,11 @@ impl ExperimentConfig {
         ] {
             if value == 0 {
                 return Err(self.invalid(key, "must be at least 1"));
+            }
+        }
+        for (key, steps) in [("model.subgoal.steps", m.subgoal.steps), ("model.skill.steps", m.skill.steps), ("model.flat.steps", m.flat.steps), ("model.q.steps", m.q.steps)] {
+            if steps == 0 {
+                return Err(self.invalid(key, "must be at least 1 (a model trained for 0 steps is its random initialisation)"));
             }
         }
         if self.model.ensemble_size < 2 {
@@ -862,6 +874,17 @@ impl ExperimentConfig {
         if !(0.0..=1.0).contains(&f.perturbed_fraction) {
             return Err(self.invalid("fleet.perturbed_fraction", "must lie in [0, 1]"));
         }
+        if let Some(v) = f.episode_seconds
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(self.invalid("fleet.episode_seconds", format!("must be a positive number of seconds, got {v}")));
+        }
+        if f.stop_after_demonstrations == Some(0) {
+            return Err(self.invalid("fleet.stop_after_demonstrations", "must be at least 1 (a session that stops at 0 collects nothing)"));
+        }
+        if self.env.name.trim().is_empty() {
+            return Err(self.invalid("env.name", "must name an environment"));
+        }
         let o = &self.operator;
         for (key, v) in [
             ("operator.reaction_seconds", o.reaction_seconds),
@@ -892,6 +915,12 @@ impl ExperimentConfig {
         if !(self.thriftydagger.target_rate > 0.0 && self.thriftydagger.target_rate < 1.0) {
             return Err(self.invalid("thriftydagger.target_rate", "must lie strictly between 0 and 1"));
         }
+        // Risk is 1 - Q with Q a probability of success.
+        for (key, v) in [("thriftydagger.initial_risk", self.thriftydagger.initial_risk), ("thriftydagger.initial_handback_risk", self.thriftydagger.initial_handback_risk)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(self.invalid(key, format!("must lie in [0, 1] (a risk is 1 - a probability of success), got {v}")));
+            }
+        }
         if !(0.0..=1.0).contains(&self.model.q.positive_fraction) || self.model.q.batch_size == 0 {
             return Err(self.invalid("model.q", "positive_fraction must lie in [0, 1] and batch_size be at least 1"));
         }
@@ -911,7 +940,19 @@ impl ExperimentConfig {
         }
         let positive = |key: &str, v: f64| if v.is_finite() && v > 0.0 { Ok(()) } else { Err(self.invalid(key, format!("must be a positive number, got {v}"))) };
         let some = |key: &str, n: usize| if n > 0 { Ok(()) } else { Err(self.invalid(key, "must be at least 1")) };
-        let methods = |key: &str, m: &[Method]| if m.is_empty() { Err(self.invalid(key, "must list at least one method")) } else { Ok(()) };
+        let methods = |key: &str, m: &[Method]| {
+            if m.is_empty() {
+                return Err(self.invalid(key, "must list at least one method"));
+            }
+            match m.iter().enumerate().find(|(i, x)| m[..*i].contains(x)) {
+                Some((_, twice)) => Err(self.invalid(key, format!("lists `{twice}` twice (each method is one cell)"))),
+                None => Ok(()),
+            }
+        };
+        // A value listed twice would plan the same cells twice under one job id.
+        fn first_repeat<T: PartialEq + Copy>(values: &[T]) -> Option<T> {
+            values.iter().enumerate().find(|(i, v)| values[..*i].contains(v)).map(|(_, v)| *v)
+        }
         if let Some(u) = &s.user_study {
             some("studies.user_study.operators", u.operators)?;
             some("studies.user_study.tasks_per_operator", u.tasks_per_operator)?;
@@ -927,6 +968,9 @@ impl ExperimentConfig {
             positive("studies.fleet_scaling.minutes", f.minutes)?;
             if f.robots.is_empty() || f.robots.contains(&0) {
                 return Err(self.invalid("studies.fleet_scaling.robots", "must list fleet sizes of at least 1"));
+            }
+            if let Some(n) = first_repeat(&f.robots) {
+                return Err(self.invalid("studies.fleet_scaling.robots", format!("lists {n} twice")));
             }
         }
         if let Some(a) = &s.ablations {
@@ -972,6 +1016,9 @@ impl ExperimentConfig {
                     return Err(self.invalid("studies.operator_calibration.speeds", format!("lists {v}; a speed is a fraction of the scripted expert's, in (0, 1]")));
                 }
             }
+            if let Some(v) = first_repeat(&c.speeds) {
+                return Err(self.invalid("studies.operator_calibration.speeds", format!("lists {v} twice")));
+            }
             if s.user_study.is_none() && s.fleet_scaling.is_none() {
                 return Err(self.invalid("studies.operator_calibration", "runs sessions as the user study or the fleet-scaling study does, so one of them must be present"));
             }
@@ -979,6 +1026,18 @@ impl ExperimentConfig {
         if let Some(v) = &s.sensitivity {
             if s.fleet_scaling.is_none() {
                 return Err(self.invalid("studies.sensitivity", "reruns the fleet-scaling study, so [studies.fleet_scaling] must be present"));
+            }
+            if v.constants.is_empty() {
+                return Err(self.invalid("studies.sensitivity.constants", format!("must name at least one constant to scale (of: {})", OperatorConfig::SCALABLE.join(", "))));
+            }
+            if v.factors.is_empty() {
+                return Err(self.invalid("studies.sensitivity.factors", "must list at least one factor"));
+            }
+            if let Some(c) = v.constants.iter().enumerate().find(|(i, c)| v.constants[..*i].contains(c)).map(|(_, c)| c) {
+                return Err(self.invalid("studies.sensitivity.constants", format!("names `{c}` twice")));
+            }
+            if let Some(f) = first_repeat(&v.factors) {
+                return Err(self.invalid("studies.sensitivity.factors", format!("lists {f} twice")));
             }
             for c in &v.constants {
                 if OperatorConfig::default().scaled(c, 1.0).is_none() {
@@ -1058,6 +1117,54 @@ impl ExperimentConfig {
     }
 }
 
+/// The full dotted path of the key whose name or value covers byte `offset` of `text`
+/// (`studies.bc.sessions[1].minutes`), for parse errors that point at one.
+fn key_path_at(text: &str, offset: usize) -> Option<String> {
+    use toml::de::{DeTable, DeValue};
+    fn in_value(value: &toml::Spanned<DeValue<'_>>, name: String, offset: usize) -> Option<String> {
+        match value.get_ref() {
+            DeValue::Table(t) => in_table(t, &name, offset),
+            DeValue::Array(items) => items.iter().enumerate().find_map(|(i, item)| in_value(item, format!("{name}[{i}]"), offset)),
+            _ => value.span().contains(&offset).then_some(name),
+        }
+    }
+    fn in_table(table: &DeTable<'_>, prefix: &str, offset: usize) -> Option<String> {
+        table.iter().find_map(|(key, value)| {
+            let name = if prefix.is_empty() { key.get_ref().to_string() } else { format!("{prefix}.{}", key.get_ref()) };
+            if key.span().contains(&offset) { Some(name) } else { in_value(value, name, offset) }
+        })
+    }
+    let doc = DeTable::parse(text).ok()?;
+    in_table(doc.get_ref(), "", offset)
+}
+
+/// The line (1-based) where dotted `key` (`studies.bc.sessions[0].minutes`) is set in `text`,
+/// or the deepest part of it that is.
+fn line_of_key(text: &str, key: &str) -> Option<usize> {
+    use toml::de::{DeTable, DeValue};
+    let doc = DeTable::parse(text).ok()?;
+    let mut table: &DeTable<'_> = doc.get_ref();
+    let mut found = None;
+    for part in key.split('.') {
+        let (name, index) = match part.split_once('[') {
+            Some((name, rest)) => (name, rest.trim_end_matches(']').parse::<usize>().ok()),
+            None => (part, None),
+        };
+        let Some((k, mut value)) = table.iter().find(|(k, _)| k.get_ref() == name) else { break };
+        found = Some(k.span().start);
+        if let (Some(i), DeValue::Array(items)) = (index, value.get_ref()) {
+            let Some(item) = items.get(i) else { break };
+            found = Some(item.span().start);
+            value = item;
+        }
+        match value.get_ref() {
+            DeValue::Table(t) => table = t,
+            _ => break,
+        }
+    }
+    found.map(|offset| text[..offset.min(text.len())].matches('\n').count() + 1)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1114,6 +1221,98 @@ tasks = ["stack_left", "stack_right"]
         let c = ExperimentConfig::parse(GOOD, Path::new("b.toml")).unwrap();
         let err = c.check_tasks(&["stack_left".into()]).unwrap_err().to_string();
         assert!(err.contains("stack_right"), "{err}");
+    }
+
+    /// The error `GOOD` plus `extra` gives.
+    fn refused(extra: &str) -> String {
+        ExperimentConfig::parse(&format!("{GOOD}{extra}"), Path::new("b.toml")).err().unwrap_or_else(|| panic!("accepted:{extra}")).to_string()
+    }
+
+    #[test]
+    fn unknown_keys_and_values_are_named_by_their_full_path_in_every_section() {
+        for (extra, path) in [
+            ("[model.subgoal]\nsteps = 10\nstpes = 10\n", "model.subgoal.stpes"),
+            ("[fleet]\nepisode_secs = 30.0\n", "fleet.episode_secs"),
+            ("[thriftydagger]\nhandback_distance = 0.1\n", "thriftydagger.handback_distance"),
+            ("[studies.fleet_scaling]\noperators = 2\noperatrs = 3\n", "studies.fleet_scaling.operatrs"),
+            ("[studies.bc]\noperators = 1\nsessions = [{ method = \"pato\", robots = 1, minutes = 1.0 }, { method = \"pato\", robot = 1, minutes = 1.0 }]\n", "studies.bc.sessions[1].robot"),
+            ("[studies.user_study]\nmethods = [\"pato\", \"pato_fast\"]\n", "studies.user_study.methods[1]"),
+            ("[fleet]\nmethod = \"patoo\"\n", "fleet.method"),
+            ("[operator]\nreaction_seconds = \"1\"\n", "operator.reaction_seconds"),
+        ] {
+            let err = refused(extra);
+            assert!(err.contains(&format!("`{path}`")) && err.contains("b.toml") && err.contains("line"), "{extra}: {err}");
+        }
+    }
+
+    #[test]
+    fn fleet_and_thriftydagger_values_out_of_range_are_refused_with_the_key() {
+        for (extra, key, why) in [
+            ("[fleet]\nepisode_seconds = 0.0\n", "fleet.episode_seconds", "positive"),
+            ("[fleet]\nepisode_seconds = inf\n", "fleet.episode_seconds", "positive"),
+            ("[fleet]\nepisode_seconds = nan\n", "fleet.episode_seconds", "positive"),
+            ("[fleet]\nstop_after_demonstrations = 0\n", "fleet.stop_after_demonstrations", "at least 1"),
+            ("[thriftydagger]\ninitial_risk = 1.5\n", "thriftydagger.initial_risk", "[0, 1]"),
+            ("[thriftydagger]\ninitial_handback_risk = -0.1\n", "thriftydagger.initial_handback_risk", "[0, 1]"),
+            ("[model.skill]\nsteps = 0\n", "model.skill.steps", "at least 1"),
+            ("[model.q]\nsteps = 0\n", "model.q.steps", "at least 1"),
+            ("[env]\n", "env", ""),
+        ] {
+            let err = if extra == "[env]\n" { ExperimentConfig::parse(&GOOD.replace("name = \"blocks\"\n[dataset]", "name = \" \"\n[dataset]"), Path::new("b.toml")).unwrap_err().to_string() } else { refused(extra) };
+            assert!(err.contains(&format!("`{key}")) && err.contains(why), "{extra}: {err}");
+        }
+        ExperimentConfig::parse(&format!("{GOOD}[fleet]\nepisode_seconds = 90.0\nstop_after_demonstrations = 3\n"), Path::new("b.toml")).unwrap();
+    }
+
+    #[test]
+    fn an_out_of_range_value_names_the_line_it_is_set_on() {
+        let err = refused("[fleet]\nrobots = 2\nepisode_seconds = -5.0\n");
+        assert!(err.contains("b.toml, line 11: `fleet.episode_seconds`"), "{err}");
+        let err = refused("[studies.fleet_scaling]\noperators = 2\n[studies.bc]\nsessions = [\n  { method = \"pato\", robots = 1, minutes = 1.0 },\n  { method = \"pato\", robots = 0, minutes = 1.0 },\n]\n");
+        assert!(err.contains("line 14: `studies.bc.sessions[1].robots`"), "{err}");
+        // A default that conflicts with another key: the line of its section.
+        let err = refused("[studies.user_study]\nmax_minutes = 5.0\n");
+        assert!(err.contains("line 9: `studies.user_study.tasks_per_operator`"), "{err}");
+    }
+
+    #[test]
+    fn every_studies_key_is_checked() {
+        let scaling = "[studies.fleet_scaling]\noperators = 2\nrobots = [1, 2]\nmethods = [\"unassisted\", \"pato\"]\nminutes = 1.0\n";
+        ExperimentConfig::parse(&format!("{GOOD}{scaling}"), Path::new("b.toml")).unwrap();
+        let with = |from: &str, to: &str| refused(&scaling.replace(from, to));
+        for (err, key, why) in [
+            (with("operators = 2", "operators = 0"), "studies.fleet_scaling.operators", "at least 1"),
+            (with("robots = [1, 2]", "robots = []"), "studies.fleet_scaling.robots", "at least 1"),
+            (with("robots = [1, 2]", "robots = [2, 2]"), "studies.fleet_scaling.robots", "twice"),
+            (with("methods = [\"unassisted\", \"pato\"]", "methods = []"), "studies.fleet_scaling.methods", "at least one method"),
+            (with("methods = [\"unassisted\", \"pato\"]", "methods = [\"pato\", \"pato\"]"), "studies.fleet_scaling.methods", "`pato` twice"),
+            (with("minutes = 1.0", "minutes = -1.0"), "studies.fleet_scaling.minutes", "positive"),
+            (with("minutes = 1.0", "minutes = inf"), "studies.fleet_scaling.minutes", "positive"),
+            (refused("[studies]\nparallel = 0\n"), "studies.parallel", "at least 1"),
+            (refused("[studies]\noperator_spread = nan\n"), "studies.operator_spread", "finite"),
+            (refused("[studies]\nskill_spread = -1.0\n"), "studies.skill_spread", "finite"),
+            (refused(&format!("{scaling}[studies.operator_calibration]\noperators = 2\nspeeds = [0.2, 0.0]\n")), "studies.operator_calibration.speeds", "(0, 1]"),
+            (refused(&format!("{scaling}[studies.operator_calibration]\noperators = 2\nspeeds = [0.2, 0.2]\n")), "studies.operator_calibration.speeds", "twice"),
+            (refused(&format!("{scaling}[studies.operator_calibration]\noperators = 0\n")), "studies.operator_calibration.operators", "at least 1"),
+            (refused("[studies.operator_calibration]\noperators = 2\n"), "studies.operator_calibration", "one of them must be present"),
+            (refused(&format!("{scaling}[studies.sensitivity]\nconstants = []\n")), "studies.sensitivity.constants", "at least one"),
+            (refused(&format!("{scaling}[studies.sensitivity]\nconstants = [\"reaction_time\"]\n")), "studies.sensitivity.constants", "reaction_time"),
+            (refused(&format!("{scaling}[studies.sensitivity]\nfactors = []\n")), "studies.sensitivity.factors", "at least one"),
+            (refused(&format!("{scaling}[studies.sensitivity]\nfactors = [2.0, 2.0]\n")), "studies.sensitivity.factors", "twice"),
+            (refused(&format!("{scaling}[studies.sensitivity]\nfactors = [0.0]\n")), "studies.sensitivity.factors", "positive"),
+            (refused(&format!("{scaling}[studies.sensitivity]\noperators = 0\n")), "studies.sensitivity.operators", "at least 1"),
+            (refused("[studies.sensitivity]\n"), "studies.sensitivity", "fleet_scaling"),
+            (refused("[studies.ablations]\nrobots = 0\n"), "studies.ablations.robots", "at least 1"),
+            (refused("[studies.ablations]\nmethods = [\"pato\", \"pato_flat\", \"pato\"]\n"), "studies.ablations.methods", "twice"),
+            (refused("[studies.user_study]\ntasks_per_operator = 9\n"), "studies.user_study.tasks_per_operator", "fleet.intended_tasks"),
+            (refused("[studies.user_study]\nmax_minutes = 0.0\n"), "studies.user_study.max_minutes", "positive"),
+            (refused(&format!("{scaling}[studies.bc]\nseeds = 0\n")), "studies.bc.seeds", "at least 1"),
+            (refused("[studies.bc]\n"), "studies.bc.operators", "must be set"),
+            (refused(&format!("{scaling}[studies.bc]\nsessions = []\n")), "studies.bc.sessions", "at least one"),
+            (refused(&format!("{scaling}[studies.bc]\nsessions = [{{ method = \"pato\", robots = 1, minutes = 1.0, count_matched = 0 }}]\n")), "studies.bc.sessions[0].count_matched", "another session"),
+        ] {
+            assert!(err.contains(&format!("`{key}`")) && err.contains(why), "{key}: {err}");
+        }
     }
 
     #[test]
