@@ -260,3 +260,72 @@ fn damaged_stored_files_stop_train_and_sweep_with_their_name_and_nothing_is_over
     assert_eq!(std::fs::read_dir(&result).unwrap().count(), 1, "no session was run");
     println!("{msg}");
 }
+
+/// A sweep of unassisted sessions (no models needed), one job at a time so a kill lands between
+/// or inside jobs.
+fn resumable_sweep(dir: &Path) -> PathBuf {
+    let path = dir.join("resume.toml");
+    let text = "name = \"resume\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\nintended_tasks = [\"stack_left\"]\n[studies]\nresults_dir = \"results\"\nparallel = 1\n\
+        [studies.fleet_scaling]\noperators = 3\nrobots = [1, 2]\nmethods = [\"unassisted\"]\nminutes = 1.0\n";
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The job result files under `results`, by path relative to it.
+fn result_files(results: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
+    std::fs::read_dir(results.join("fleet_scaling"))
+        .map(|entries| entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "json")).map(|p| (p.strip_prefix(results).unwrap().to_path_buf(), std::fs::read(&p).unwrap())).collect())
+        .unwrap_or_default()
+}
+
+/// A result without its wall time (the one thing a rerun may change) and the tables of the report.
+fn outcome(dir: &Path) -> (Vec<serde_json::Value>, serde_json::Value) {
+    let jobs = result_files(&dir.join("results"))
+        .values()
+        .map(|bytes| {
+            let mut v: serde_json::Value = serde_json::from_slice(bytes).unwrap();
+            v.as_object_mut().unwrap().remove("wall_seconds");
+            v
+        })
+        .collect();
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("reports/summary.json")).unwrap()).unwrap();
+    (jobs, summary["tables"].clone())
+}
+
+#[test]
+fn a_sweep_killed_mid_run_resumes_keeping_every_finished_result_byte_for_byte() {
+    let whole = tempfile::tempdir().unwrap();
+    let config = resumable_sweep(whole.path());
+    let out = pato_train(&["sweep", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(pato_train(&["report", config.to_str().unwrap()]).status.success());
+    let uninterrupted = outcome(whole.path());
+    assert_eq!(uninterrupted.0.len(), 6);
+
+    let killed = tempfile::tempdir().unwrap();
+    let config = resumable_sweep(killed.path());
+    let results = killed.path().join("results");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(["sweep", config.to_str().unwrap()]).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null()).spawn().unwrap();
+    let start = std::time::Instant::now();
+    while result_files(&results).is_empty() {
+        assert!(child.try_wait().unwrap().is_none(), "the sweep ended before it was killed");
+        assert!(start.elapsed().as_secs() < 300, "no result file within 5 minutes");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    child.kill().unwrap(); // SIGKILL: no cleanup runs
+    child.wait().unwrap();
+    let before = result_files(&results);
+    assert!(!before.is_empty() && before.len() < 6, "killed inside the sweep: {} of 6 results", before.len());
+
+    let out = pato_train(&["sweep", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains(&format!("{} with an up-to-date result, {} to run", before.len(), 6 - before.len())), "{}", text(&out));
+    let after = result_files(&results);
+    for (path, bytes) in &before {
+        assert_eq!(after.get(path), Some(bytes), "{} was rewritten by the rerun", path.display());
+    }
+    assert_eq!(after.len(), 6);
+    assert!(pato_train(&["report", config.to_str().unwrap()]).status.success());
+    assert_eq!(outcome(killed.path()), uninterrupted, "the resumed sweep measured what an uninterrupted one does");
+}
