@@ -69,7 +69,7 @@ fn a_damaged_manifest_or_normalisation_file_is_an_error_naming_it_and_a_missing_
 }
 
 fn result_of(config: &ExperimentConfig, job: &study::Job) -> JobResult {
-    let fp = Fingerprints::of(config);
+    let fp = Fingerprints::of(config).unwrap();
     JobResult { job: job.clone(), fingerprint: fp.for_job(job).into(), code_version: "test".into(), wall_seconds: 1.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None }
 }
 
@@ -100,7 +100,7 @@ fn a_damaged_result_stops_the_sweep_and_the_report_with_its_name_and_touches_not
     // A JSON file not named for a planned job is passed over as before (it may be anything).
     std::fs::remove_file(&bad).unwrap();
     write(&results.join("notes.json"), "{");
-    let found = study::load_results(&[results.clone()], &Fingerprints::of(&config), &plan).unwrap();
+    let found = study::load_results(&[results.clone()], &Fingerprints::of(&config).unwrap(), &plan).unwrap();
     assert_eq!(found.len(), 1);
 }
 
@@ -128,7 +128,7 @@ fn a_result_a_kill_left_half_written_is_a_temporary_file_that_no_reader_counts()
     write(&folder.join(".tmpK1ll3d"), &full[..full.len() / 3]);
     write(&folder.join(".tmpC0mpl3"), &full);
     assert_eq!(study::pending(&config).unwrap().len(), 2, "neither counts as a result");
-    let found = study::load_results(&[results.clone()], &Fingerprints::of(&config), &plan).unwrap();
+    let found = study::load_results(&[results.clone()], &Fingerprints::of(&config).unwrap(), &plan).unwrap();
     assert!(found.is_empty(), "{found:?}");
     // Renamed into place (the last step of a write), it is the job's result.
     std::fs::rename(folder.join(".tmpC0mpl3"), study::result_path(&results, &plan[0].id)).unwrap();
@@ -215,4 +215,14 @@ fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_no
     std::fs::create_dir(&data).unwrap();
     let err = Dataset::open(&root).unwrap_err().to_string();
     assert!(err.contains("file-000.parquet"), "{err}");
+}
+
+#[test]
+fn an_unreadable_input_of_the_sweep_fingerprint_is_an_error_not_a_reason_to_rerun_every_job() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path());
+    // A folder where the manifest should be: it exists, and cannot be read.
+    std::fs::create_dir_all(RunFolder::new(config.run_dir()).manifest_path()).unwrap();
+    let err = study::pending(&config).unwrap_err().to_string();
+    assert!(err.contains("manifest.json"), "{err}");
 }

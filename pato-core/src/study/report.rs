@@ -664,7 +664,7 @@ fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Result<Vec<Pat
 /// `allow_dirty`, results of uncommitted code (or a report written by it) are refused before
 /// anything is written.
 pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bool) -> Result<ReportOutput, Error> {
-    let fps = Fingerprints::of(config);
+    let fps = Fingerprints::of(config)?;
     let fp = fps.models.clone();
     let root = results_root(config);
     if let Some(missing) = dirs.iter().find(|d| !d.is_dir()) {

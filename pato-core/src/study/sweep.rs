@@ -15,7 +15,7 @@ use super::bc::{BcOutcome, train_and_evaluate};
 use super::job::{Job, OperatorSpread, StudyKind, Work, operator_config, operator_seed, plan};
 use crate::config::ExperimentConfig;
 use crate::fleet::{CollectOptions, Metrics, collect_with};
-use crate::stored::{FileKind, StoredFileError, read_json};
+use crate::stored::{FileKind, StoredFileError, read_bytes, read_json};
 use crate::train::{RunError, RunFolder, write_atomic};
 use crate::{Error, progress};
 
@@ -65,8 +65,8 @@ pub fn read_result(path: &Path) -> Result<Option<JobResult>, StoredFileError> {
 
 /// The fingerprint of the inputs every job of `config` shares: the config without its
 /// `[studies]` presentation, the trained models and the thresholds.
-pub fn inputs_fingerprint(config: &ExperimentConfig) -> String {
-    Fingerprints::of(config).models
+pub fn inputs_fingerprint(config: &ExperimentConfig) -> Result<String, StoredFileError> {
+    Ok(Fingerprints::of(config)?.models)
 }
 
 /// The fingerprints a sweep's jobs are checked against: jobs that run a policy depend on the
@@ -82,19 +82,21 @@ pub struct Fingerprints {
 }
 
 impl Fingerprints {
-    pub fn of(config: &ExperimentConfig) -> Self {
+    /// A missing input file counts as empty (not trained or calibrated yet); one that cannot be
+    /// read is an error, since hashing it as empty would make every result look stale.
+    pub fn of(config: &ExperimentConfig) -> Result<Self, StoredFileError> {
         let mut value = serde_json::to_value(config).expect("config serialises");
         if let Some(map) = value.as_object_mut() {
             map.remove("studies");
             map.remove("reports_dir");
         }
         let run = RunFolder::new(config.run_dir());
-        let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
-        let manifest = read(run.manifest_path());
+        let read = |p: PathBuf| -> Result<String, StoredFileError> { Ok(read_bytes(&p)?.map(|b| String::from_utf8_lossy(&b).into_owned()).unwrap_or_default()) };
+        let manifest = read(run.manifest_path())?;
         // Every method's prepared thresholds and ThriftyDAgger++'s preparation, as `calibrate`
         // and `train` write them beside the models.
         let root = config.run_dir();
-        let thresholds: Vec<String> = ["thresholds.toml", "thresholds_pato_flat.toml", "thriftydagger.toml"].iter().map(|f| read(root.join(f))).collect();
+        let thresholds: Vec<String> = ["thresholds.toml", "thresholds_pato_flat.toml", "thriftydagger.toml"].iter().map(|f| read(root.join(f))).collect::<Result<_, _>>()?;
         let bc = config.studies.bc.as_ref().map(|b| (b.epochs, b.rollouts));
         let spreads = (config.studies.operator_spread, config.studies.skill_spread);
         let operator = serde_json::to_value(&config.operator).expect("config serialises");
@@ -103,11 +105,11 @@ impl Fingerprints {
             map.remove("teleop_speed");
         }
         let session = |operator: &serde_json::Value| crate::train::fingerprint(&serde_json::json!([config.env, config.fleet, operator, spreads]));
-        Self {
+        Ok(Self {
             models: crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, spreads, bc])),
             operator_only: session(&operator),
             own_speed: session(&without_speed),
-        }
+        })
     }
 
     /// The fingerprint `job`'s result must carry to be current.
@@ -226,7 +228,7 @@ pub struct SweepSummary {
 /// The jobs that would run now: those without a result of the current fingerprint.
 pub fn pending(config: &ExperimentConfig) -> Result<Vec<Job>, StoredFileError> {
     let results = results_root(config);
-    let fp = Fingerprints::of(config);
+    let fp = Fingerprints::of(config)?;
     let mut out = vec![];
     for job in plan(config) {
         if !done(&results, &job, &fp)? {
@@ -241,7 +243,7 @@ pub fn pending(config: &ExperimentConfig) -> Result<Vec<Job>, StoredFileError> {
 /// is its own. `only` restricts the run to some job ids (a cluster task runs one).
 pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only: Option<&[String]>) -> Result<SweepSummary, Error> {
     let results = results_root(config);
-    let fp = Fingerprints::of(config);
+    let fp = Fingerprints::of(config)?;
     let version = code_version(config);
     let all = plan(config);
     if let Some(ids) = only
@@ -333,15 +335,15 @@ mod tests {
     #[test]
     fn unassisted_sessions_do_not_go_stale_with_the_models_nor_calibration_jobs_with_the_speed() {
         let base = crate::study::job::tests::config("");
-        let a = Fingerprints::of(&base);
+        let a = Fingerprints::of(&base).unwrap();
         let mut retrained = base.clone();
         retrained.model.skill.steps += 1;
-        let b = Fingerprints::of(&retrained);
+        let b = Fingerprints::of(&retrained).unwrap();
         assert_ne!(a.models, b.models);
         assert_eq!(a.operator_only, b.operator_only, "an unassisted session uses no model");
         let mut faster = base.clone();
         faster.operator.teleop_speed = 0.3;
-        let c = Fingerprints::of(&faster);
+        let c = Fingerprints::of(&faster).unwrap();
         assert_ne!(a.operator_only, c.operator_only, "the config's speed drives the studies' unassisted sessions");
         assert_eq!(a.own_speed, c.own_speed, "a calibration session sets its own speed");
     }
