@@ -15,6 +15,7 @@ use super::bc::{BcOutcome, train_and_evaluate};
 use super::job::{Job, OperatorSpread, StudyKind, Work, operator_config, operator_seed, plan};
 use crate::config::ExperimentConfig;
 use crate::fleet::{CollectOptions, Metrics, collect_with};
+use crate::stored::{FileKind, StoredFileError, read_bytes, read_json};
 use crate::train::{RunError, RunFolder, write_atomic};
 use crate::{Error, progress};
 
@@ -41,9 +42,10 @@ impl JobResult {
     }
 }
 
-/// Whether `job` has a current result file under `results`.
-fn done(results: &Path, job: &Job, fingerprints: &Fingerprints) -> bool {
-    read_result(&result_path(results, &job.id)).is_some_and(|r| r.is_current(job, fingerprints.for_job(job)))
+/// Whether `job` has a current result file under `results`; a damaged one is an error, since
+/// taking it for absent would rerun the job over it and taking it for stale would hide it.
+fn done(results: &Path, job: &Job, fingerprints: &Fingerprints) -> Result<bool, StoredFileError> {
+    Ok(read_result(&result_path(results, &job.id))?.is_some_and(|r| r.is_current(job, fingerprints.for_job(job))))
 }
 
 /// The result file of `job` under `results`.
@@ -51,15 +53,20 @@ pub fn result_path(results: &Path, id: &str) -> PathBuf {
     results.join(format!("{id}.json"))
 }
 
-/// Reads a result file; `None` when absent or unreadable (the job then runs again).
-pub fn read_result(path: &Path) -> Option<JobResult> {
-    serde_json::from_slice(&std::fs::read(path).ok()?).ok()
+/// What a damaged result file is and what to do about it.
+pub const RESULT_FILE: FileKind = FileKind { name: "sweep job result", remedy: "delete it and run `pato-train sweep <config>` again to rerun that job" };
+const TIMING_FILE: FileKind = FileKind { name: "sweep timing file", remedy: "delete it (the next sweep writes it again; the studies' wall times start over)" };
+
+/// Reads a result file; `None` when absent (the job then runs), an error when damaged. A
+/// result being written is a temporary file until complete, so a half result is never read.
+pub fn read_result(path: &Path) -> Result<Option<JobResult>, StoredFileError> {
+    read_json(path, RESULT_FILE)
 }
 
 /// The fingerprint of the inputs every job of `config` shares: the config without its
 /// `[studies]` presentation, the trained models and the thresholds.
-pub fn inputs_fingerprint(config: &ExperimentConfig) -> String {
-    Fingerprints::of(config).models
+pub fn inputs_fingerprint(config: &ExperimentConfig) -> Result<String, StoredFileError> {
+    Ok(Fingerprints::of(config)?.models)
 }
 
 /// The fingerprints a sweep's jobs are checked against: jobs that run a policy depend on the
@@ -75,19 +82,21 @@ pub struct Fingerprints {
 }
 
 impl Fingerprints {
-    pub fn of(config: &ExperimentConfig) -> Self {
+    /// A missing input file counts as empty (not trained or calibrated yet); one that cannot be
+    /// read is an error, since hashing it as empty would make every result look stale.
+    pub fn of(config: &ExperimentConfig) -> Result<Self, StoredFileError> {
         let mut value = serde_json::to_value(config).expect("config serialises");
         if let Some(map) = value.as_object_mut() {
             map.remove("studies");
             map.remove("reports_dir");
         }
         let run = RunFolder::new(config.run_dir());
-        let read = |p: PathBuf| std::fs::read_to_string(p).unwrap_or_default();
-        let manifest = read(run.manifest_path());
+        let read = |p: PathBuf| -> Result<String, StoredFileError> { Ok(read_bytes(&p)?.map(|b| String::from_utf8_lossy(&b).into_owned()).unwrap_or_default()) };
+        let manifest = read(run.manifest_path())?;
         // Every method's prepared thresholds and ThriftyDAgger++'s preparation, as `calibrate`
         // and `train` write them beside the models.
         let root = config.run_dir();
-        let thresholds: Vec<String> = ["thresholds.toml", "thresholds_pato_flat.toml", "thriftydagger.toml"].iter().map(|f| read(root.join(f))).collect();
+        let thresholds: Vec<String> = ["thresholds.toml", "thresholds_pato_flat.toml", "thriftydagger.toml"].iter().map(|f| read(root.join(f))).collect::<Result<_, _>>()?;
         let bc = config.studies.bc.as_ref().map(|b| (b.epochs, b.rollouts));
         let spreads = (config.studies.operator_spread, config.studies.skill_spread);
         let operator = serde_json::to_value(&config.operator).expect("config serialises");
@@ -96,11 +105,11 @@ impl Fingerprints {
             map.remove("teleop_speed");
         }
         let session = |operator: &serde_json::Value| crate::train::fingerprint(&serde_json::json!([config.env, config.fleet, operator, spreads]));
-        Self {
+        Ok(Self {
             models: crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, spreads, bc])),
             operator_only: session(&operator),
             own_speed: session(&without_speed),
-        }
+        })
     }
 
     /// The fingerprint `job`'s result must carry to be current.
@@ -162,7 +171,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 f.retry_failed = true;
             }
             if let Some(target) = &s.count_matched_to {
-                let matched = read_result(&result_path(results, target)).and_then(|r| r.metrics).ok_or_else(|| {
+                let matched = read_result(&result_path(results, target))?.and_then(|r| r.metrics).ok_or_else(|| {
                     Error::Environment(format!("job `{}` collects as many demonstrations as `{target}`, whose result is missing in {}; run its phase first", job.id, results.display()))
                 })?;
                 f.stop_after_demonstrations = Some(matched.demonstrations);
@@ -178,7 +187,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
             result.metrics = Some(report.metrics);
         }
         Work::Bc(b) => {
-            let source = read_result(&result_path(results, &b.session))
+            let source = read_result(&result_path(results, &b.session))?
                 .and_then(|r| r.session_dir)
                 .ok_or_else(|| Error::Environment(format!("BC job `{}` trains on session `{}`, whose result is missing in {}; run phase 1 first", job.id, b.session, results.display())))?;
             let bc = config.studies.bc.clone().unwrap_or_default();
@@ -217,10 +226,16 @@ pub struct SweepSummary {
 }
 
 /// The jobs that would run now: those without a result of the current fingerprint.
-pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
+pub fn pending(config: &ExperimentConfig) -> Result<Vec<Job>, StoredFileError> {
     let results = results_root(config);
-    let fp = Fingerprints::of(config);
-    plan(config).into_iter().filter(|j| !done(&results, j, &fp)).collect()
+    let fp = Fingerprints::of(config)?;
+    let mut out = vec![];
+    for job in plan(config) {
+        if !done(&results, &job, &fp)? {
+            out.push(job);
+        }
+    }
+    Ok(out)
 }
 
 /// Runs every pending job of `config`'s studies, `studies.parallel` at once (default: the
@@ -228,7 +243,7 @@ pub fn pending(config: &ExperimentConfig) -> Vec<Job> {
 /// is its own. `only` restricts the run to some job ids (a cluster task runs one).
 pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only: Option<&[String]>) -> Result<SweepSummary, Error> {
     let results = results_root(config);
-    let fp = Fingerprints::of(config);
+    let fp = Fingerprints::of(config)?;
     let version = code_version(config);
     let all = plan(config);
     if let Some(ids) = only
@@ -237,7 +252,13 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
         return Err(Error::Environment(format!("job `{unknown}` is not in the sweep of {}", config.source.display())));
     }
     let selected: Vec<Job> = all.into_iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).collect();
-    let todo: Vec<&Job> = selected.iter().filter(|j| !done(&results, j, &fp)).collect();
+    // Every result is read before any job runs: a damaged one stops the sweep untouched.
+    let mut todo: Vec<&Job> = vec![];
+    for job in &selected {
+        if !done(&results, job, &fp)? {
+            todo.push(job);
+        }
+    }
     let threads = config.studies.parallel.unwrap_or_else(|| std::thread::available_parallelism().map_or(2, |n| n.get())).max(1);
     let bar = progress::bar(todo.len() as u64, "jobs");
     let failures = Mutex::new(vec![]);
@@ -290,7 +311,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
 /// `timing.json` in the results folder: per study, the latest run that ran all its jobs.
 fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
     let path = results.join("timing.json");
-    let mut all: BTreeMap<StudyKind, StudyTiming> = std::fs::read(&path).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default();
+    let mut all = read_timing(results)?;
     for (study, t) in &summary.studies {
         // A run that reused results says nothing about the study's full cost.
         if t.reused == 0 && t.failed == 0 || !all.contains_key(study) {
@@ -302,9 +323,9 @@ fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
     Ok(())
 }
 
-/// Reads `timing.json` of a results folder.
-pub fn read_timing(results: &Path) -> BTreeMap<StudyKind, StudyTiming> {
-    std::fs::read(results.join("timing.json")).ok().and_then(|b| serde_json::from_slice(&b).ok()).unwrap_or_default()
+/// Reads `timing.json` of a results folder (empty when there is none).
+pub fn read_timing(results: &Path) -> Result<BTreeMap<StudyKind, StudyTiming>, StoredFileError> {
+    Ok(read_json(&results.join("timing.json"), TIMING_FILE)?.unwrap_or_default())
 }
 
 #[cfg(test)]
@@ -314,15 +335,15 @@ mod tests {
     #[test]
     fn unassisted_sessions_do_not_go_stale_with_the_models_nor_calibration_jobs_with_the_speed() {
         let base = crate::study::job::tests::config("");
-        let a = Fingerprints::of(&base);
+        let a = Fingerprints::of(&base).unwrap();
         let mut retrained = base.clone();
         retrained.model.skill.steps += 1;
-        let b = Fingerprints::of(&retrained);
+        let b = Fingerprints::of(&retrained).unwrap();
         assert_ne!(a.models, b.models);
         assert_eq!(a.operator_only, b.operator_only, "an unassisted session uses no model");
         let mut faster = base.clone();
         faster.operator.teleop_speed = 0.3;
-        let c = Fingerprints::of(&faster);
+        let c = Fingerprints::of(&faster).unwrap();
         assert_ne!(a.operator_only, c.operator_only, "the config's speed drives the studies' unassisted sessions");
         assert_eq!(a.own_speed, c.own_speed, "a calibration session sets its own speed");
     }
