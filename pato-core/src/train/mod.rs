@@ -18,7 +18,7 @@ use sha2::{Digest, Sha256};
 
 pub use fit::{Diverged, FitOptions, LossCurve, fit};
 pub use fused_adam::FusedAdam;
-pub use q_learning::{polyak, train_q};
+pub use q_learning::{QUpdate, polyak, train_q, update_q};
 pub use run_folder::{Manifest, ModelEntry, RunError, RunFolder, differences, write_atomic};
 
 use crate::config::ExperimentConfig;
