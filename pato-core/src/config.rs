@@ -518,11 +518,15 @@ pub struct ThriftyConfig {
     pub initial_handback_risk: f32,
     /// The thresholds are recomputed only from more states than this (ThriftyDAgger: 25).
     pub min_states: usize,
+    /// Gradient steps of each between-episode retraining of Q on D_pre, the prepared rollouts
+    /// and the session's finished episodes (ThriftyDAgger retrains Q during collection; its
+    /// code spends 12500 steps per 2000 environment steps collected).
+    pub q_update_steps: usize,
 }
 
 impl Default for ThriftyConfig {
     fn default() -> Self {
-        Self { target_rate: 0.01, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25 }
+        Self { target_rate: 0.01, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, q_update_steps: 1000 }
     }
 }
 
@@ -892,6 +896,9 @@ impl ExperimentConfig {
         if !(self.thriftydagger.target_rate > 0.0 && self.thriftydagger.target_rate < 1.0) {
             return Err(self.invalid("thriftydagger.target_rate", "must lie strictly between 0 and 1"));
         }
+        if self.thriftydagger.q_update_steps == 0 {
+            return Err(self.invalid("thriftydagger.q_update_steps", "must be at least 1: ThriftyDAgger retrains its Q-function between episodes"));
+        }
         if !(0.0..=1.0).contains(&self.model.q.positive_fraction) || self.model.q.batch_size == 0 {
             return Err(self.invalid("model.q", "positive_fraction must lie in [0, 1] and batch_size be at least 1"));
         }
@@ -1111,6 +1118,11 @@ tasks = ["stack_left", "stack_right"]
         let text = GOOD.replace("episodes = 4", "episodes = 0");
         let err = ExperimentConfig::parse(&text, Path::new("b.toml")).unwrap_err().to_string();
         assert!(err.contains("dataset.episodes"), "{err}");
+        let text = format!("{GOOD}[thriftydagger]\nq_update_steps = 0\n");
+        let err = ExperimentConfig::parse(&text, Path::new("b.toml")).unwrap_err().to_string();
+        assert!(err.contains("thriftydagger.q_update_steps") && err.contains("at least 1"), "{err}");
+        let text = format!("{GOOD}[thriftydagger]\nq_update_steps = 5\n");
+        assert_eq!(ExperimentConfig::parse(&text, Path::new("b.toml")).unwrap().thriftydagger.q_update_steps, 5, "a smaller update is allowed");
         let c = ExperimentConfig::parse(GOOD, Path::new("b.toml")).unwrap();
         let err = c.check_tasks(&["stack_left".into()]).unwrap_err().to_string();
         assert!(err.contains("stack_right"), "{err}");

@@ -150,6 +150,9 @@ pub fn collect(config_path: &Path, o: SessionOverrides) -> Result<pato_core::fle
     let i = &report.info;
     println!("collect: {} with {} robot(s), {} simulated min in {:.1} s wall ({:.0}x real time) -> {}", i.method, i.robots, i.minutes, i.wall_seconds, i.speed, report.dir.display());
     println!("  agent: {}", i.agent);
+    if let Some(l) = &i.learning {
+        println!("  Q updates: {} of {} steps, {:.1} s wall in all (longest {:.1} s), on {} prepared + {} session rows", l.q_updates, l.q_update_steps, l.q_update_seconds, l.q_update_max_seconds, l.prepared_transitions, l.session_transitions);
+    }
     println!("{}", report.metrics);
     Ok(report)
 }

@@ -13,15 +13,17 @@ mod unassisted;
 pub use pato::Pato;
 pub use pato_flat::PatoFlat;
 pub use pato_no_uncertainty::PatoNoUncertainty;
-pub use thriftydagger::{ThriftyDagger, ThriftyRules};
+pub use thriftydagger::{OnlineQ, ThriftyDagger, ThriftyRules};
 pub use unassisted::Unassisted;
 
 use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
+use crate::Error;
 use crate::assistive_policy::AssistivePolicy;
 use crate::config::Method;
+use crate::data::Episode;
 
 /// Why a robot asks the operator for help.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -75,6 +77,25 @@ impl AgentDecision {
     }
 }
 
+/// What an agent learned during a session (ThriftyDAgger++'s between-episode Q updates), for
+/// the session's summary. The simulated clock stands still while the agent learns: the wall
+/// time is the machine's, not the operator's.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct SessionLearning {
+    /// Q updates that ran, one after each finished episode, of this many gradient steps each.
+    pub q_updates: usize,
+    pub q_update_steps: usize,
+    /// Wall seconds of all updates (pi(s') for the new rows, the steps, re-scoring the risk of
+    /// the states seen), and of the longest.
+    pub q_update_seconds: f64,
+    pub q_update_max_seconds: f64,
+    /// Rows Q learned from: prepared (D_pre and rollouts) and from the session's episodes.
+    pub prepared_transitions: usize,
+    pub session_transitions: usize,
+    /// Mean TD loss over the last tenth of the last update.
+    pub last_loss: Option<f32>,
+}
+
 /// One method's control of a fleet's robots.
 pub trait Agent {
     fn method(&self) -> Method;
@@ -107,6 +128,17 @@ pub trait Agent {
     /// Whether the operator may hand control back at all (not when there is no policy).
     fn accepts_handback(&self) -> bool {
         true
+    }
+
+    /// `robot`'s episode ended (success, failure, reset, a cap; not a simulator's error), with
+    /// its frames as recorded. ThriftyDAgger++ learns from it; the others ignore it.
+    fn episode_ended(&mut self, _robot: usize, _episode: &Episode) -> Result<(), Error> {
+        Ok(())
+    }
+
+    /// What the agent learned in the session so far, if it learns at all.
+    fn session_learning(&self) -> Option<SessionLearning> {
+        None
     }
 }
 
@@ -146,9 +178,13 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &
         Method::Thriftydagger => {
             let prep = ThriftyPreparation::load(config)?;
             let q = ThriftyPreparation::q_function(config, device)?;
+            let online = OnlineQ::new(config, &q, ThriftyPreparation::q_transitions(config)?, device);
             let rules = ThriftyRules::new(&prep, &config.thriftydagger);
-            let text = format!("{rules}; Q-function on D_pre and {} rollouts ({} successful)", prep.rollouts, prep.rollout_successes);
-            (Box::new(ThriftyDagger::new(policy()?, q, rules)), text)
+            let text = format!(
+                "{rules}; Q-function on D_pre and {} rollouts ({} successful), retrained for {} steps after every episode on them and the session's episodes",
+                prep.rollouts, prep.rollout_successes, config.thriftydagger.q_update_steps
+            );
+            (Box::new(ThriftyDagger::new(policy()?, q, rules).learning(online)), text)
         }
         Method::PatoFlat => {
             let th = Thresholds::load_method(config, Method::PatoFlat)?;

@@ -4,22 +4,35 @@
 //!   threshold) or, if not novel, risky (1 - min Q above its threshold);
 //! - switch back when the operator's action and the policy's are within the mean training
 //!   discrepancy and the risk of the policy's action is below its median-based threshold;
-//! - after every episode, both switch-to thresholds become the (1 - alpha) quantiles and the
-//!   switch-back risk the median of the novelty and risk at the states the robot drove so far
-//!   in the session (all robots), once there are more than `min_states` of them.
+//! - after every episode, Q is retrained on D_pre, the prepared rollouts and the session's
+//!   finished episodes (operator-driven steps included, each episode ending in its outcome),
+//!   the risk at every state seen so far is re-scored by the new Q, and both switch-to
+//!   thresholds become the (1 - alpha) quantiles and the switch-back risk the median of the
+//!   novelty and risk at the states the robot drove so far in the session (all robots), once
+//!   there are more than `min_states` of them.
 //! The signals are taken where the hierarchical policy decides, at its skill boundaries. It
 //! has no task uncertainty, so at a decision point it picks a branch.
+//!
+//! Where Q learns: the house rule is that agents load and do not train. ThriftyDAgger's
+//! between-episode retraining of Q is part of the method itself (the original retrains Q on
+//! the data collected so far during collection), so this agent does update Q, but only by
+//! calling `train::update_q`: the training code stays in `train/`, the prepared rows come
+//! from `pato-train train`'s cache, and the agent only holds the session's own rows.
 
 use std::sync::Arc;
+use std::time::Instant;
 
+use burn::prelude::Device;
 use serde::{Deserialize, Serialize};
 
 use super::skill_runner::{Boundary, SkillRunner};
-use super::{Agent, AgentDecision, RequestReason};
-use crate::assist::thrifty::{Proposal, ThriftyPreparation, discrepancy, median, propose, risk, upper_quantile};
+use super::{Agent, AgentDecision, RequestReason, SessionLearning};
+use crate::assist::thrifty::{Proposal, ThriftyPreparation, discrepancy, median, propose, risk, session_transitions, upper_quantile};
 use crate::assistive_policy::AssistivePolicy;
-use crate::config::{Method, ThriftyConfig};
+use crate::config::{ExperimentConfig, Method, ThriftyConfig};
+use crate::data::{Episode, Transitions};
 use crate::model::TwinQ;
+use crate::{Error, train};
 
 /// ThriftyDAgger's switching rules with their thresholds as they stand in the session.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -78,6 +91,15 @@ impl ThriftyRules {
         self.seen.push((novelty, risk));
     }
 
+    /// The risks of the states seen so far, in the order observed, as a retrained Q scores them
+    /// (the thresholds then come from the Q the robot will ask with).
+    pub fn rescore_risk(&mut self, risks: &[f32]) {
+        assert_eq!(risks.len(), self.seen.len(), "one risk per state seen");
+        for (s, &r) in self.seen.iter_mut().zip(risks) {
+            s.1 = r;
+        }
+    }
+
     /// An episode ended: the thresholds from the states seen so far.
     pub fn episode_ended(&mut self) {
         if self.seen.len() <= self.min_states {
@@ -106,28 +128,76 @@ impl std::fmt::Display for ThriftyRules {
     }
 }
 
+/// ThriftyDAgger's Q as it learns in the session: its target networks, the rows it learns from
+/// and what the updates cost.
+pub struct OnlineQ {
+    config: ExperimentConfig,
+    target: TwinQ,
+    /// D_pre's training rows and the rollouts', as the preparation trained Q on them.
+    prepared: Transitions,
+    /// The session's finished episodes.
+    session: Transitions,
+    /// The session's seed (the operator's, in a study): each update draws its batches from it.
+    seed: u64,
+    device: Device,
+    learning: SessionLearning,
+}
+
+impl OnlineQ {
+    /// Learning from `prepared` onwards, `q` being the prepared Q. The preparation keeps no
+    /// target networks, so they start as a copy of Q (after its 12500 steps at tau = 0.005 the
+    /// two are close).
+    pub fn new(config: &ExperimentConfig, q: &TwinQ, prepared: Transitions, device: &Device) -> Self {
+        let learning = SessionLearning { q_update_steps: config.thriftydagger.q_update_steps, prepared_transitions: prepared.len, ..Default::default() };
+        Self { config: config.clone(), target: q.clone(), prepared, session: Transitions::default(), seed: config.fleet.seed, device: device.clone(), learning }
+    }
+
+    /// Adds an episode's rows and retrains `q` on all rows so far.
+    fn update(&mut self, q: &mut TwinQ, rows: &Transitions) -> Result<(), Error> {
+        self.session.extend(rows);
+        let seed = self.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(self.learning.q_updates as u64 + 1);
+        let steps = self.config.thriftydagger.q_update_steps;
+        let u = train::update_q(&self.config, q, &self.target, &[&self.prepared, &self.session], steps, seed, &self.device)?;
+        (*q, self.target) = (u.q, u.target);
+        self.learning.q_updates += 1;
+        self.learning.session_transitions = self.session.len;
+        self.learning.last_loss = u.final_loss.is_finite().then_some(u.final_loss);
+        Ok(())
+    }
+}
+
 pub struct ThriftyDagger {
     policy: Arc<AssistivePolicy>,
     q: TwinQ,
     pub rules: ThriftyRules,
     skills: SkillRunner,
-    /// Per robot: it took control back, so its next restart is not a new episode.
-    taking_back: Vec<bool>,
-    /// Per robot: an episode has started (the next start ends it).
-    started: Vec<bool>,
+    /// Learns Q between episodes; without it Q stays as prepared.
+    online: Option<OnlineQ>,
+    /// Each state in `rules`' seen ones: the observation and the policy's action there, to
+    /// re-score its risk after Q changes.
+    seen: Vec<(Vec<f32>, Vec<f32>)>,
 }
 
 impl ThriftyDagger {
     pub fn new(policy: Arc<AssistivePolicy>, q: TwinQ, rules: ThriftyRules) -> Self {
         let skills = SkillRunner::new(policy.skill_horizon, false);
-        Self { policy, q, rules, skills, taking_back: vec![], started: vec![] }
+        Self { policy, q, rules, skills, online: None, seen: vec![] }
     }
 
-    fn flags(&mut self, robot: usize) {
-        if self.started.len() <= robot {
-            self.started.resize(robot + 1, false);
-            self.taking_back.resize(robot + 1, false);
+    /// Retrains Q after every episode, as ThriftyDAgger does.
+    pub fn learning(mut self, online: OnlineQ) -> Self {
+        self.online = Some(online);
+        self
+    }
+
+    /// The risk of every state seen so far under the current Q.
+    fn rescore(&mut self) {
+        let mut risks = Vec::with_capacity(self.seen.len());
+        for chunk in self.seen.chunks(256) {
+            let (obs, act): (Vec<&[f32]>, Vec<&[f32]>) = chunk.iter().map(|(o, a)| (o.as_slice(), a.as_slice())).unzip();
+            risks.extend(risk(&self.policy, &self.q, &obs, &act));
         }
+        self.rules.rescore_risk(&risks);
     }
 }
 
@@ -136,19 +206,34 @@ impl Agent for ThriftyDagger {
         Method::Thriftydagger
     }
 
-    /// Called when an episode starts and when the robot has taken control back; the first
-    /// kind ends the robot's previous episode.
+    /// Called when an episode starts and when the robot has taken control back.
     fn restart(&mut self, robot: usize) {
-        self.flags(robot);
-        let took_back = std::mem::take(&mut self.taking_back[robot]);
-        if !took_back && std::mem::replace(&mut self.started[robot], true) {
-            self.rules.episode_ended();
-        }
         self.skills.clear(robot);
     }
 
+    /// Retrains Q with the episode (if learning), re-scores the risk of the states seen, and
+    /// recomputes the thresholds from them.
+    fn episode_ended(&mut self, _robot: usize, episode: &Episode) -> Result<(), Error> {
+        if let Some(online) = self.online.as_mut() {
+            let start = Instant::now();
+            let rows = session_transitions(&self.policy, episode);
+            online.update(&mut self.q, &rows)?;
+            self.rescore();
+            let seconds = start.elapsed().as_secs_f64();
+            let l = &mut self.online.as_mut().expect("learning").learning;
+            l.q_update_seconds += seconds;
+            l.q_update_max_seconds = l.q_update_max_seconds.max(seconds);
+        }
+        self.rules.episode_ended();
+        Ok(())
+    }
+
+    fn session_learning(&self) -> Option<SessionLearning> {
+        self.online.as_ref().map(|o| o.learning.clone())
+    }
+
     fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
-        let (policy, q, rules) = (&self.policy, &self.q, &mut self.rules);
+        let (policy, q, rules, seen) = (&self.policy, &self.q, &mut self.rules, &mut self.seen);
         self.skills.decide(policy, robots, |obs| {
             let (novelty, proposals) = propose(policy, obs);
             let actions: Vec<&[f32]> = proposals.iter().map(|p| p.action.as_slice()).collect();
@@ -156,8 +241,10 @@ impl Agent for ThriftyDagger {
             proposals
                 .into_iter()
                 .zip(novelty.into_iter().zip(risks))
-                .map(|(Proposal { goal, latent, action }, (n, r))| {
+                .zip(obs)
+                .map(|((Proposal { goal, latent, action }, (n, r)), o)| {
                     rules.observe(n, r);
+                    seen.push((o.to_vec(), action.clone()));
                     let ask = rules.switch_to_human(n, r);
                     Boundary { goal, latent, action, task_uncertainty: None, policy_uncertainty: Some(n), ask }
                 })
@@ -169,14 +256,11 @@ impl Agent for ThriftyDagger {
         true
     }
 
-    fn takes_back(&mut self, robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
+    fn takes_back(&mut self, _robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
         let (_, proposals) = propose(&self.policy, &[observation]);
         let action = proposals[0].action.as_slice();
         let r = risk(&self.policy, &self.q, &[observation], &[action])[0];
-        let back = self.rules.switch_back(discrepancy(&self.policy, action, operator_action), r);
-        self.flags(robot);
-        self.taking_back[robot] = back;
-        Some(back)
+        Some(self.rules.switch_back(discrepancy(&self.policy, action, operator_action), r))
     }
 }
 
@@ -197,7 +281,7 @@ mod tests {
             initial_novelty: 1.0,
             held_out_states: 0,
         };
-        ThriftyRules::new(&prep, &ThriftyConfig { target_rate: 0.1, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25 })
+        ThriftyRules::new(&prep, &ThriftyConfig { target_rate: 0.1, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, q_update_steps: 1 })
     }
 
     #[test]
@@ -242,5 +326,18 @@ mod tests {
         r.episode_ended();
         assert_eq!(r.updates, 2);
         assert!((r.novelty - 8.0).abs() < 1e-5 && (r.handback_risk - 0.0).abs() < 1e-6, "{r}");
+    }
+
+    #[test]
+    fn the_risk_thresholds_come_from_the_retrained_q() {
+        let mut r = rules();
+        for i in 0..100 {
+            r.observe(0.0, 0.01 * i as f32);
+        }
+        // A retrained Q doubles every risk the session's states had.
+        let rescored: Vec<f32> = (0..100).map(|i| 0.02 * i as f32).collect();
+        r.rescore_risk(&rescored);
+        r.episode_ended();
+        assert!((r.risk - 1.8).abs() < 1e-5 && (r.handback_risk - 1.0).abs() < 1e-5, "{r}");
     }
 }

@@ -10,7 +10,9 @@
 //! its offline data before collecting: the mean discrepancy between the policy's and the
 //! demonstrated actions on the training states (the switch-back distance) and the novelty
 //! quantile at the target rate on the held-out states (the first novelty threshold). Everything
-//! is cached in the run folder under a fingerprint of its settings; agents only load it.
+//! is cached in the run folder under a fingerprint of its settings, the Q-function's training
+//! rows too (with their pi(s')), since ThriftyDAgger retrains Q on them plus the session's own
+//! episodes between episodes; agents only load it.
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -98,6 +100,11 @@ impl ThriftyPreparation {
         run.root.join("thriftydagger.toml")
     }
 
+    /// The rows Q was trained on (D_pre's training split, then the rollouts), with pi(s').
+    pub fn transitions_path(run: &RunFolder) -> PathBuf {
+        run.root.join("q_transitions.bin")
+    }
+
     /// Reads the preparation, refusing one made with other settings than the config has now.
     pub fn load(config: &ExperimentConfig) -> Result<Self, Error> {
         let run = RunFolder::new(config.run_dir());
@@ -120,6 +127,13 @@ impl ThriftyPreparation {
         let dataset = Dataset::open(&config.dataset_dir())?;
         let run = RunFolder::new(config.run_dir());
         Ok(train::load(train::q_config(config, dataset.spec()).init(device), &run, Q_FUNCTION)?)
+    }
+
+    /// The rows the preparation trained Q on, for the session's between-episode retraining.
+    pub fn q_transitions(config: &ExperimentConfig) -> Result<Transitions, Error> {
+        let path = Self::transitions_path(&RunFolder::new(config.run_dir()));
+        let bytes = std::fs::read(&path).map_err(|e| RunError::Io { path: path.clone(), message: format!("{e}; run `pato-train train <config>` to prepare ThriftyDAgger++") })?;
+        Ok(Transitions::from_bytes(&bytes).ok_or_else(|| RunError::Io { path, message: "not a transitions file (truncated?); run `pato-train train <config> --retrain`".into() })?)
     }
 }
 
@@ -150,6 +164,7 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
         && let Some(entry) = manifest.models.get(Q_FUNCTION)
         && entry.fingerprint == fingerprint
         && run.model_path(Q_FUNCTION).exists()
+        && ThriftyPreparation::transitions_path(&run).exists()
     {
         let report = ModelReport { name: Q_FUNCTION.into(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds: entry.seconds, reused: true };
         return Ok((prep, report));
@@ -169,6 +184,9 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
     device.seed(seed);
     let (curve, seconds) = train::train_q(config, &data.spec, &[&pre, &rollouts], &validation, device, seed, &run, Q_FUNCTION)?;
     train::write_curve(&run, Q_FUNCTION, &curve)?;
+    let (d_pre_transitions, rollout_transitions) = (pre.len, rollouts.len);
+    pre.extend(&rollouts);
+    write_atomic(&ThriftyPreparation::transitions_path(&run), &pre.to_bytes())?;
     let entry = ModelEntry { fingerprint: fingerprint.clone(), settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds };
     let report = ModelReport { name: Q_FUNCTION.into(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds, reused: false };
     manifest.models.insert(Q_FUNCTION.into(), entry);
@@ -188,8 +206,8 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
         target_rate: config.thriftydagger.target_rate,
         rollouts: episodes.len(),
         rollout_successes: episodes.iter().filter(|e| e.success).count(),
-        d_pre_transitions: pre.len,
-        rollout_transitions: rollouts.len,
+        d_pre_transitions,
+        rollout_transitions,
         switch_back_discrepancy,
         discrepancy_states,
         initial_novelty: upper_quantile(&novelty, config.thriftydagger.target_rate).unwrap_or(f32::INFINITY),
@@ -213,6 +231,28 @@ pub fn upper_quantile(values: &[f32], rate: f64) -> Option<f32> {
 /// The median, as ThriftyDAgger's switch-back risk threshold takes it (index floor(n / 2)).
 pub fn median(values: &[f32]) -> Option<f32> {
     upper_quantile(values, 0.5)
+}
+
+/// A finished session episode as ThriftyDAgger stores its steps for Q, whoever drove them: no
+/// step ends but the last, which ends the episode with reward 1 if it was a demonstration
+/// (success on the intended task, never after a wrong task) and 0 otherwise (a failure, an
+/// operator's reset, a cap), as the original counts a horizon's end as a failure.
+pub fn with_outcome(episode: &Episode) -> Episode {
+    let mut e = episode.clone();
+    let last = e.frames.len().saturating_sub(1);
+    for (i, f) in e.frames.iter_mut().enumerate() {
+        f.done = i == last;
+        f.success = i == last && episode.success;
+    }
+    e
+}
+
+/// The Q-learning rows of a finished session episode ([`with_outcome`]), with the policy's own
+/// next actions pi(s') as the prepared rows have them.
+pub fn session_transitions(policy: &AssistivePolicy, episode: &Episode) -> Transitions {
+    let mut t = Transitions::from_episodes(&[&with_outcome(episode)], &policy.norm);
+    policy_next_actions(policy, &policy.norm, &mut t, &indicatif::ProgressBar::hidden());
+    t
 }
 
 /// Replaces the transitions' next actions by the policy's own at the next states (pi(s') in the
@@ -281,6 +321,31 @@ fn autonomous_rollouts(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_session_episode_ends_once_with_its_outcome_whoever_drove() {
+        let frame = |intervention: bool, done: bool, success: bool| Frame {
+            observation: vec![0.0],
+            action: vec![0.0],
+            subtask: String::new(),
+            decision_point: false,
+            unseen: false,
+            intervention,
+            task_uncertainty: None,
+            policy_uncertainty: None,
+            gate_reason: None,
+            done,
+            success,
+        };
+        // The environment's own step limit marked a step in the middle done; the operator drove the end.
+        let frames = vec![frame(false, false, false), frame(false, true, false), frame(true, false, false), frame(true, true, true)];
+        let flags = |e: &Episode| e.frames.iter().map(|f| (f.done, f.success)).collect::<Vec<_>>();
+        let demo = Episode { task: "t".into(), seed: None, success: true, frames: frames.clone() };
+        assert_eq!(flags(&with_outcome(&demo)), vec![(false, false), (false, false), (false, false), (true, true)]);
+        // Success after a wrong task (or a reset, a cap): not a demonstration, so a failure.
+        let not_demo = Episode { success: false, ..demo };
+        assert_eq!(flags(&with_outcome(&not_demo)), vec![(false, false), (false, false), (false, false), (true, false)]);
+    }
 
     #[test]
     fn quantiles_are_thriftydaggers_indices() {

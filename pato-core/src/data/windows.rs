@@ -80,7 +80,7 @@ impl Windows {
 }
 
 /// Transitions for offline Q-learning with reward 1 on the step that reaches success.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct Transitions {
     pub len: usize,
     /// `[len, state]`, normalised
@@ -122,12 +122,74 @@ impl Transitions {
         }
         t
     }
+
+    /// Appends `other`'s rows.
+    pub fn extend(&mut self, other: &Transitions) {
+        self.states.extend_from_slice(&other.states);
+        self.actions.extend_from_slice(&other.actions);
+        self.rewards.extend_from_slice(&other.rewards);
+        self.next_states.extend_from_slice(&other.next_states);
+        self.next_actions.extend_from_slice(&other.next_actions);
+        self.dones.extend_from_slice(&other.dones);
+        self.len += other.len;
+    }
+
+    /// A flat little-endian encoding (a header of counts, then every column's f32 values), for
+    /// a preparation stage to cache the rows it trained on.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let columns = [&self.states, &self.actions, &self.rewards, &self.next_states, &self.next_actions, &self.dones];
+        let mut out = Vec::with_capacity(8 * 7 + 4 * columns.iter().map(|c| c.len()).sum::<usize>());
+        out.extend_from_slice(TRANSITIONS_MAGIC);
+        out.extend_from_slice(&(self.len as u64).to_le_bytes());
+        for c in columns {
+            out.extend_from_slice(&(c.len() as u64).to_le_bytes());
+        }
+        for c in columns {
+            for v in c.iter() {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// Reads [`Transitions::to_bytes`]; `None` for anything else (a truncated or foreign file).
+    pub fn from_bytes(bytes: &[u8]) -> Option<Self> {
+        let rest = bytes.strip_prefix(TRANSITIONS_MAGIC)?;
+        let word = |i: usize| -> Option<usize> { Some(u64::from_le_bytes(rest.get(8 * i..8 * i + 8)?.try_into().ok()?) as usize) };
+        let len = word(0)?;
+        let counts: Vec<usize> = (1..=6).map(word).collect::<Option<_>>()?;
+        let mut at: usize = 8 * 7;
+        let mut columns = Vec::with_capacity(6);
+        for n in counts {
+            let raw = rest.get(at..at.checked_add(n.checked_mul(4)?)?)?;
+            columns.push(raw.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes"))).collect::<Vec<f32>>());
+            at += 4 * n;
+        }
+        let [states, actions, rewards, next_states, next_actions, dones]: [Vec<f32>; 6] = columns.try_into().ok()?;
+        let whole = at == rest.len() && rewards.len() == len && dones.len() == len && states.len() == next_states.len() && actions.len() == next_actions.len();
+        whole.then_some(Self { len, states, actions, rewards, next_states, next_actions, dones })
+    }
 }
+
+const TRANSITIONS_MAGIC: &[u8; 8] = b"PATOTR01";
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::data::Frame;
+
+    #[test]
+    fn transitions_round_trip_through_bytes_and_refuse_a_truncated_file() {
+        let t = Transitions::from_episodes(&[&episode(5), &episode(3)], &identity());
+        let bytes = t.to_bytes();
+        let back = Transitions::from_bytes(&bytes).unwrap();
+        assert_eq!((back.len, &back.states, &back.next_actions, &back.dones), (t.len, &t.states, &t.next_actions, &t.dones));
+        assert!(Transitions::from_bytes(&bytes[..bytes.len() - 1]).is_none());
+        assert!(Transitions::from_bytes(b"not transitions").is_none());
+        let mut joined = t.clone();
+        joined.extend(&back);
+        assert_eq!((joined.len, joined.rewards.len()), (2 * t.len, 2 * t.len));
+    }
 
     fn episode(n: usize) -> Episode {
         let frames = (0..n)

@@ -30,6 +30,10 @@ pub struct SessionInfo {
     /// Simulated seconds per wall-clock second.
     pub speed: f64,
     pub episodes_recorded: usize,
+    /// What the agent learned during the session (ThriftyDAgger++'s Q updates: how many, how
+    /// long); absent for agents that do not learn.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning: Option<agent::SessionLearning>,
 }
 
 pub struct CollectReport {
@@ -112,6 +116,7 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
         wall_seconds,
         speed: outcome.seconds / wall_seconds.max(1e-9),
         episodes_recorded: outcome.episodes,
+        learning: agent.session_learning(),
     };
     write_atomic(&partial.join("metrics.json"), pretty(&metrics).as_bytes())?;
     write_atomic(&partial.join("session.json"), pretty(&info).as_bytes())?;

@@ -69,7 +69,8 @@ impl Robot {
 }
 
 /// Runs one session. Every finished episode goes to `record` as soon as it ends (so an
-/// interrupted session keeps them); `on_tick` sees the simulated time (for a progress bar).
+/// interrupted session keeps them), then to the agent's `episode_ended`; `on_tick` sees the
+/// simulated time (for a progress bar).
 pub fn run_session(
     config: &ExperimentConfig,
     workers: Vec<Worker>,
@@ -136,7 +137,7 @@ pub fn run_session(
             let perturb = fleet.perturbed_fraction > 0.0 && rng.random::<f64>() < fleet.perturbed_fraction;
             match r.worker.send_reset(Some(r.seed), Some(&r.intended), perturb, None) {
                 Ok(()) => sent.push(i),
-                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
             }
         }
         for i in sent {
@@ -156,7 +157,7 @@ pub fn run_session(
                     let event = r.event(now, EventKind::EpisodeStart, i).detail(r.intended.clone());
                     log.push(event);
                 }
-                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
             }
         }
 
@@ -164,7 +165,7 @@ pub fn run_session(
         for i in 0..robots.len() {
             let r = &robots[i];
             if matches!(r.status, RobotStatus::Autonomous | RobotStatus::Waiting | RobotStatus::Teleoperated) && now - r.episode_start >= episode_seconds {
-                end_episode(&mut robots[i], i, now, EventKind::Timeout, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
+                end_episode(&mut robots[i], i, now, EventKind::Timeout, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
             }
         }
 
@@ -195,7 +196,7 @@ pub fn run_session(
                     if let Some(noise) = noise {
                         match r.worker.expert_action(&r.intended, noise) {
                             Ok(a) => r.transition.as_mut().expect("running robots have a state").expert_action = Some(a),
-                            Err(e) => kill(&mut robots[robot], robot, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+                            Err(e) => kill(&mut robots[robot], robot, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
                         }
                     }
                 }
@@ -208,7 +209,7 @@ pub fn run_session(
             Some(OperatorCommand::Reset { robot }) => {
                 if matches!(robots[robot].status, RobotStatus::Autonomous | RobotStatus::Waiting | RobotStatus::Teleoperated) {
                     robots[robot].repeat_task = true;
-                    end_episode(&mut robots[robot], robot, now, EventKind::Reset, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
+                    end_episode(&mut robots[robot], robot, now, EventKind::Reset, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
                 }
             }
             Some(OperatorCommand::HandBack { robot }) => {
@@ -270,7 +271,7 @@ pub fn run_session(
             };
             match r.worker.send_step(&action, query) {
                 Ok(()) => stepping.push((i, action, intervention, gated_back)),
-                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded)?,
+                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
             }
         }
         // From the tick count, not now + dt: the next tick's `now` must equal it exactly.
@@ -279,7 +280,7 @@ pub fn run_session(
             let next = match robots[i].worker.receive() {
                 Ok(t) => t,
                 Err(e) => {
-                    kill(&mut robots[i], i, time, e, &mut log, &mut requests, &mut record, &mut recorded)?;
+                    kill(&mut robots[i], i, time, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
                     continue;
                 }
             };
@@ -337,7 +338,7 @@ pub fn run_session(
                 None
             };
             if let Some((kind, detail)) = end {
-                end_episode(&mut robots[i], i, time, kind, detail, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded)?;
+                end_episode(&mut robots[i], i, time, kind, detail, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
             }
         }
     }
@@ -363,6 +364,7 @@ fn end_episode(
     requests: &mut Vec<OpenRequest>,
     record: &mut impl FnMut(&Episode) -> Result<(), Error>,
     recorded: &mut usize,
+    agent: &mut dyn Agent,
 ) -> Result<(), Error> {
     let mut event = r.event(now, kind, index);
     event.detail = detail;
@@ -372,8 +374,14 @@ fn end_episode(
         log.push(r.event(now, EventKind::RequestClosed, index));
     }
     if !r.frames.is_empty() {
-        record(&Episode { task: r.intended.clone(), seed: Some(r.seed), success: kind == EventKind::Success, frames: std::mem::take(&mut r.frames) })?;
+        let episode = Episode { task: r.intended.clone(), seed: Some(r.seed), success: kind == EventKind::Success, frames: std::mem::take(&mut r.frames) };
+        record(&episode)?;
         *recorded += 1;
+        // The agent may learn from it (ThriftyDAgger retrains its Q); a simulator's error is
+        // no outcome of the task.
+        if kind != EventKind::Error {
+            agent.episode_ended(index, &episode)?;
+        }
     }
     r.status = RobotStatus::Resetting;
     r.reset_until = now + reset_seconds;
@@ -393,9 +401,10 @@ fn kill(
     requests: &mut Vec<OpenRequest>,
     record: &mut impl FnMut(&Episode) -> Result<(), Error>,
     recorded: &mut usize,
+    agent: &mut dyn Agent,
 ) -> Result<(), Error> {
     let first_line = error.to_string().lines().next().unwrap_or_default().to_string();
-    end_episode(r, index, now, EventKind::Error, Some(first_line), 0.0, log, requests, record, recorded)?;
+    end_episode(r, index, now, EventKind::Error, Some(first_line), 0.0, log, requests, record, recorded, agent)?;
     r.status = RobotStatus::Dead;
     Ok(())
 }

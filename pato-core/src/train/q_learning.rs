@@ -276,10 +276,10 @@ mod tests {
         println!("min Q at the three places: before {before:?}, after {after:?}");
         assert_eq!((u.steps, u.transitions), (400, pre.len + session.len));
         // Place 1 now also ends in failures (drawn more often than its rewarded ends, which
-        // are only a tenth of every batch): Q there falls.
-        assert!(after[1] < before[1] - 0.05, "place 1 failed in the session: {before:?} -> {after:?}");
-        // Place 0 never failed: it keeps its value.
-        assert!((after[0] - before[0]).abs() < 0.05, "{before:?} -> {after:?}");
+        // are only a tenth of every batch): Q there falls (measured 0.97 -> 0.23).
+        assert!(after[1] < before[1] - 0.3, "place 1 failed in the session: {before:?} -> {after:?}");
+        // Place 0 never failed: it keeps most of its value (measured 0.96 -> 0.93).
+        assert!(after[0] > 0.8 && before[0] - after[0] < (before[1] - after[1]) / 4.0, "{before:?} -> {after:?}");
     }
 
     #[test]
