@@ -43,6 +43,21 @@ pub enum Bench {
         #[arg(long, default_value_t = 100)]
         seeds: u64,
     },
+    /// ThriftyDAgger++'s between-episode Q update at a config's sizes (`[model.q]`,
+    /// `thriftydagger.q_update_steps`) on synthetic rows, against one Q training step, the
+    /// prepared training's full schedule and the scene's reset time, measured in the same run.
+    QUpdate {
+        #[arg(long, default_value = "experiments/kitchen.toml")]
+        config: std::path::PathBuf,
+        /// The environment's observation and action sizes (kitchen: 21 and 4).
+        #[arg(long, default_value_t = 21)]
+        observation_size: usize,
+        #[arg(long, default_value_t = 4)]
+        action_size: usize,
+        /// Timed updates.
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+    },
     /// Simulated minutes per wall-clock second of collection sessions with one operator, for
     /// several fleet sizes, against real time and against the one-robot cost per robot.
     Fleet {
@@ -65,6 +80,7 @@ pub fn run(which: Bench) -> Result<()> {
         Bench::Gate { config, reps } => gate_bench(&config, reps),
         Bench::Expert { env, seeds } => expert_bench(&env, seeds),
         Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),
+        Bench::QUpdate { config, observation_size, action_size, reps } => q_update_bench(&config, observation_size, action_size, reps),
         Bench::Train { backend, reps } => {
             let backends: Vec<Backend> = match backend.as_str() {
                 "flex" => vec![Backend::Flex],
@@ -389,6 +405,51 @@ fn fleet_bench(config_path: &std::path::Path, method: pato_core::config::Method,
         );
     }
     println!("  goal: a 4-minute, 4-robot session at least 20x faster than real time; cost per robot roughly constant");
+    Ok(())
+}
+
+/// Rows of the sizes a session's Q update sees, with random values and rewards at every
+/// `episode`-th row (a success ending each episode).
+fn synthetic_transitions(rows: usize, d: usize, a: usize, episode: usize, seed: u64) -> pato_core::data::Transitions {
+    let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut next = move || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((state >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    };
+    let mut column = |n: usize| (0..n).map(|_| next()).collect::<Vec<f32>>();
+    let ends: Vec<f32> = (0..rows).map(|i| ((i + 1) % episode == 0) as u8 as f32).collect();
+    pato_core::data::Transitions { len: rows, states: column(rows * d), actions: column(rows * a), rewards: ends.clone(), next_states: column(rows * d), next_actions: column(rows * a), dones: ends }
+}
+
+fn q_update_bench(config_path: &std::path::Path, d: usize, a: usize, reps: usize) -> Result<()> {
+    let config = crate::stages::load(config_path)?;
+    let device = crate::stages::device(config.train.backend);
+    let (q, steps) = (&config.model.q, config.thriftydagger.q_update_steps);
+    // D_pre at the env's 300-step cap per demonstration and the rollouts, then three session
+    // episodes of ~1100 steps (the paper's unassisted kitchen demonstration): the rows of a
+    // user-study session's third update.
+    let prepared = synthetic_transitions(config.dataset.episodes * 300 + config.fleet.q_rollouts * 300, d, a, 300, 1);
+    let session = synthetic_transitions(3 * 1100, d, a, 1100, 2);
+    device.seed(0);
+    let twin = pato_core::model::TwinQConfig::new(d, a).with_width(q.width).with_depth(q.depth).init(&device);
+    let sets = [&prepared, &session];
+    let update = |n: usize| pato_core::train::update_q(&config, &twin, &twin, &sets, n, 7, &device).map(|u| u.seconds);
+    println!("bench q-update ({}, Q {}x{} on obs {d} + action {a}, batch {}, {} + {} rows, {steps} steps per update)", config.name, q.width, q.depth, q.batch_size, prepared.len, session.len);
+    update(50)?;
+    let reference_steps = 500;
+    let step = update(reference_steps)? / reference_steps as f64;
+    let mut times = vec![];
+    for _ in 0..reps.max(1) {
+        times.push(update(steps)?);
+    }
+    times.sort_by(f64::total_cmp);
+    let median = times[times.len() / 2];
+    println!("  reference: one Q training step {:.3} ms (mean of {reference_steps})", step * 1e3);
+    println!("  one update: {median:.2} s (median of {}), {:.0}x the reference step ({:.2}x per step: the update's own overhead)", times.len(), median / step, median / step / steps as f64);
+    println!("  against the prepared training's {} steps ({:.1} s at the reference): {:.2}x", q.steps, step * q.steps as f64, median / (step * q.steps as f64));
+    let reset = config.operator.reset_seconds + config.fleet.reset_seconds;
+    println!("  against a failed episode's reset, which a real study's update could run behind (operator.reset_seconds + fleet.reset_seconds = {reset} s): {:.2}x", median / reset);
+    println!("  not included: pi(s') for the episode's rows and re-scoring the risk of the states seen (the trained policy's cost)");
     Ok(())
 }
 

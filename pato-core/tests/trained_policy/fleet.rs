@@ -126,6 +126,15 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     assert!(thrifty.requests.keys().all(|r| r == "risk" || r == "unseen_state"), "{:?}", thrifty.requests);
     assert_eq!(count(EventKind::Handback, None), robot_handbacks, "the operator never hands back to ThriftyDAgger++: the robot takes over itself");
     assert!(robot_handbacks <= takeovers, "{robot_handbacks} hand-backs after {takeovers} takeovers");
+    // Q learned after every episode that ended with steps (not after the ones the session's end
+    // cut off), and session.json says how often and how long.
+    let ended = log.events.iter().filter(|e| matches!(e.kind, EventKind::Success | EventKind::SuccessAfterWrongTask | EventKind::Failure | EventKind::StepCap | EventKind::Reset | EventKind::Timeout) && e.step.unwrap_or(0) > 0).count();
+    let info: serde_json::Value = serde_json::from_slice(&std::fs::read(report.dir.join("session.json")).unwrap()).unwrap();
+    let learning = report.info.learning.as_ref().expect("ThriftyDAgger++ reports its Q updates");
+    println!("Q updates: {learning:?} after {ended} ended episodes");
+    assert!(ended >= 2 && learning.q_updates == ended && learning.q_update_steps == 100, "{learning:?} after {ended} ended episodes");
+    assert!(learning.session_transitions > 0 && learning.q_update_seconds > 0.0);
+    assert_eq!(info["learning"]["q_updates"].as_u64(), Some(ended as u64), "{info}");
     assert!(
         thrifty.asked_at_decision <= pato.asked_at_decision - 0.3,
         "ThriftyDAgger++ asked before {:.0} % of branch choices, PATO before {:.0} %",

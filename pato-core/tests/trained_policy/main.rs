@@ -29,6 +29,9 @@ steps = 1500
 steps = 300
 [model.q]
 steps = 300
+[thriftydagger]
+# A test budget like [model.q]'s: 100 steps of Q per finished episode.
+q_update_steps = 100
 [train]
 run_dir = "run"
 eval_every = 250
