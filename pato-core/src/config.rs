@@ -118,6 +118,9 @@ pub struct ModelConfig {
     pub skill_horizon: usize,
     /// K: ensemble members of the skill policy and of the flat policy.
     pub ensemble_size: usize,
+    /// The smallest standard deviation the continuous actions are normalised by (their own
+    /// where larger).
+    pub action_std_floor: f32,
     pub subgoal: SubgoalModelConfig,
     pub skill: SkillModelConfig,
     pub flat: FlatModelConfig,
@@ -130,6 +133,7 @@ impl Default for ModelConfig {
             goal_horizon: 7,
             skill_horizon: 7,
             ensemble_size: 5,
+            action_std_floor: crate::data::MIN_STD,
             subgoal: SubgoalModelConfig::default(),
             skill: SkillModelConfig::default(),
             flat: FlatModelConfig::default(),
@@ -815,6 +819,9 @@ impl ExperimentConfig {
             return Err(self.invalid("dataset.max_attempts", "must be at least 1"));
         }
         let m = &self.model;
+        if !(m.action_std_floor.is_finite() && m.action_std_floor > 0.0) {
+            return Err(self.invalid("model.action_std_floor", format!("must be a finite number > 0, got {}", m.action_std_floor)));
+        }
         for (key, value) in [
             ("model.goal_horizon", m.goal_horizon),
             ("model.skill_horizon", m.skill_horizon),

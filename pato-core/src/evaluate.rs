@@ -38,6 +38,10 @@ pub struct Evaluation {
     /// Control steps per episode, averaged.
     pub mean_steps: f64,
     pub first_seed: u64,
+    /// The trained models it measured (`models_fingerprint` of the run folder), so an
+    /// evaluation of the same models is reused.
+    #[serde(default)]
+    pub models: Option<String>,
 }
 
 impl Evaluation {
@@ -63,6 +67,13 @@ impl Evaluation {
     }
 }
 
+/// The fingerprint of the run folder's trained models (its training manifest, which holds every
+/// model's settings and data fingerprint); `None` before training.
+pub fn models_fingerprint(run: &RunFolder) -> Result<Option<String>, StoredFileError> {
+    let manifest = crate::stored::read_bytes(&run.manifest_path())?;
+    Ok(manifest.map(|b| crate::train::fingerprint(&serde_json::json!(String::from_utf8_lossy(&b)))))
+}
+
 impl fmt::Display for Evaluation {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let list = |m: &BTreeMap<String, usize>| if m.is_empty() { "none".to_string() } else { m.iter().map(|(t, n)| format!("{t} {n}")).collect::<Vec<_>>().join(", ") };
@@ -84,7 +95,7 @@ impl fmt::Display for Evaluation {
 /// is called once per finished episode (for a progress bar).
 pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: usize, first_seed: u64, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
     let mut agent = PatoNoUncertainty::new(policy);
-    let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), failed_seeds: vec![], mean_steps: 0.0, first_seed };
+    let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), failed_seeds: vec![], mean_steps: 0.0, first_seed, models: None };
     // Steps of the finished episodes, and of each worker's running one.
     let mut finished_steps = 0usize;
     let mut running_steps = vec![0usize; workers.len()];

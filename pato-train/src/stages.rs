@@ -25,8 +25,15 @@ pub fn run_all(config_path: &Path, allow_dirty: bool) -> Result<()> {
     generate(config_path, false)?;
     train(config_path, false)?;
     calibrate(config_path)?;
-    evaluate(config_path, 50, 2)?;
     let config = load(config_path)?;
+    let run = pato_core::train::RunFolder::new(config.run_dir());
+    let models = pato_core::evaluate::models_fingerprint(&run)?;
+    match pato_core::evaluate::Evaluation::read(&run)? {
+        Some(e) if e.models.is_some() && e.models == models && e.episodes == 50 => println!("evaluate: {e} (reused: the same models)"),
+        _ => {
+            evaluate(config_path, 50, 2)?;
+        }
+    }
     if !pato_core::study::plan(&config).is_empty() {
         sweep(config_path, &[], None)?;
         // The studies' results are kept, so a refused report costs only this command again.
@@ -117,7 +124,10 @@ pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<p
     })
     .context("evaluating the policy")?;
     bar.finish_and_clear();
-    let path = eval.write(&pato_core::train::RunFolder::new(config.run_dir()))?;
+    let run = pato_core::train::RunFolder::new(config.run_dir());
+    let mut eval = eval;
+    eval.models = pato_core::evaluate::models_fingerprint(&run)?;
+    let path = eval.write(&run)?;
     println!("evaluate: {eval} -> {}", path.display());
     Ok(eval)
 }

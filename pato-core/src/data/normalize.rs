@@ -18,7 +18,7 @@ pub struct Normalizer {
     pub action_std: Vec<f32>,
 }
 
-fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize) -> (Vec<f32>, Vec<f32>) {
+fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize, floor: f32) -> (Vec<f32>, Vec<f32>) {
     let mut sum = vec![0f64; width];
     let mut sq = vec![0f64; width];
     let mut n = 0usize;
@@ -31,18 +31,21 @@ fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize) -> (Vec<f32
     }
     let n = n.max(1) as f64;
     let mean: Vec<f64> = sum.iter().map(|s| s / n).collect();
-    let std = sq.iter().zip(&mean).map(|(q, m)| ((q / n - m * m).max(0.0).sqrt() as f32).max(MIN_STD)).collect();
+    let std = sq.iter().zip(&mean).map(|(q, m)| ((q / n - m * m).max(0.0).sqrt() as f32).max(floor)).collect();
     (mean.into_iter().map(|m| m as f32).collect(), std)
 }
 
 impl Normalizer {
     /// Statistics over every frame of `episodes`; the first `continuous_actions` action
     /// dimensions are normalised.
-    pub fn fit(episodes: &[&Episode], continuous_actions: usize) -> Self {
+    /// Fits both to `episodes`; the actions' standard deviations are floored at
+    /// `action_std_floor` (`MIN_STD` unless an experiment's actions are smaller than that: a
+    /// floor above their spread would shrink them in the loss beside the gripper's).
+    pub fn fit(episodes: &[&Episode], continuous_actions: usize, action_std_floor: f32) -> Self {
         let frames = || episodes.iter().flat_map(|e| e.frames.iter());
         let width = frames().next().map_or(0, |f| f.observation.len());
-        let (observation_mean, observation_std) = mean_std(frames().map(|f| f.observation.as_slice()), width);
-        let (action_mean, action_std) = mean_std(frames().map(|f| f.action.as_slice()), continuous_actions);
+        let (observation_mean, observation_std) = mean_std(frames().map(|f| f.observation.as_slice()), width, MIN_STD);
+        let (action_mean, action_std) = mean_std(frames().map(|f| f.action.as_slice()), continuous_actions, action_std_floor);
         Self { observation_mean, observation_std, action_mean, action_std }
     }
 

@@ -77,13 +77,19 @@ pub fn model_settings(config: &ExperimentConfig, dataset: &Dataset, model: &str)
         Q_FUNCTION => json!({ "q": m.q }),
         other => panic!("unknown model {other}"),
     };
-    json!({
+    let mut settings = json!({
         // Bumped whenever a network's code changes what its checkpoint means.
         "architecture": ARCHITECTURE_VERSION,
         "model": specific,
         "train": { "seed": t.seed, "batch_size": t.batch_size, "learning_rate": t.learning_rate, "validation_fraction": t.validation_fraction, "eval_every": t.eval_every },
         "dataset": dataset_fingerprint(dataset),
-    })
+    });
+    // Every model is trained on the normalised data. Named only when it is not the default,
+    // so that checkpoints trained before the key existed keep their fingerprints.
+    if m.action_std_floor != crate::data::MIN_STD {
+        settings["action_std_floor"] = json!(m.action_std_floor);
+    }
+    settings
 }
 
 fn dataset_fingerprint(dataset: &Dataset) -> serde_json::Value {
@@ -210,7 +216,7 @@ impl TrainingData {
         let (train_idx, val_idx) = split_episodes(&episodes, config.train.validation_fraction, config.train.seed);
         let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i]).collect::<Vec<_>>();
         let (train_eps, val_eps) = (pick(&train_idx), pick(&val_idx));
-        let norm = Normalizer::fit(&train_eps, continuous_actions(&spec));
+        let norm = Normalizer::fit(&train_eps, continuous_actions(&spec), config.model.action_std_floor);
         let (h, l) = (config.model.goal_horizon, config.model.skill_horizon);
         Self {
             train: Windows::cut(&train_eps, &norm, h, l),
