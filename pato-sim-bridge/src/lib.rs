@@ -11,7 +11,7 @@ mod worker;
 pub use env::{Env, EnvState};
 pub use error::BridgeError;
 pub use protocol::{EnvSpec, ExpertQuery, ObservationSlice, Transition};
-pub use worker::{Worker, WorkerOptions};
+pub use worker::{DEFAULT_TIMEOUT, Worker, WorkerOptions};
 
 /// Starts `count` workers of one environment in parallel (start-up is dominated by Python
 /// imports), with seeds `seed, seed + 1, ...`.

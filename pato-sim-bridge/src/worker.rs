@@ -24,8 +24,26 @@ pub struct WorkerOptions {
     pub seed: u64,
     /// Longest wait for the handshake, which imports MuJoCo and compiles the model.
     pub startup_timeout: Duration,
-    /// Longest wait for any other answer.
+    /// Longest wait for any other answer: [`DEFAULT_TIMEOUT`], or `$PATO_WORKER_TIMEOUT` seconds.
+    /// A worker that does not answer in time is killed and the error names the request.
     pub timeout: Duration,
+}
+
+/// The longest wait for an answer after the handshake. One step or reset takes milliseconds; a
+/// worker silent this long is hung (a deadlock, a stuck solver), not slow.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// `$PATO_WORKER_TIMEOUT` (seconds, e.g. `5` or `0.5`) when set, else [`DEFAULT_TIMEOUT`]; a value
+/// that is not a positive number is reported and the default used.
+fn answer_timeout() -> Duration {
+    let Ok(value) = std::env::var("PATO_WORKER_TIMEOUT") else { return DEFAULT_TIMEOUT };
+    match value.trim().parse::<f64>() {
+        Ok(seconds) if seconds.is_finite() && seconds > 0.0 => Duration::from_secs_f64(seconds),
+        _ => {
+            eprintln!("warning: PATO_WORKER_TIMEOUT={value:?} is not a positive number of seconds; using {DEFAULT_TIMEOUT:?}");
+            DEFAULT_TIMEOUT
+        }
+    }
 }
 
 impl WorkerOptions {
@@ -34,7 +52,7 @@ impl WorkerOptions {
             env: env.into(),
             seed,
             startup_timeout: Duration::from_secs(120),
-            timeout: Duration::from_secs(30),
+            timeout: answer_timeout(),
         }
     }
 }

@@ -176,3 +176,39 @@ fn a_step_can_carry_the_experts_next_action() {
         other => panic!("expected Refused, got {other:?}"),
     }
 }
+
+#[test]
+fn a_worker_that_hangs_mid_episode_times_out_is_killed_and_the_error_names_the_request() {
+    // The real worker, told (by a variable it honours only for tests) to stop answering at its
+    // third step.
+    let mut cmd = pato_sim_bridge::python_env::python_command().unwrap();
+    cmd.args(["-m", "pato_sim.worker", "--env", "blocks", "--seed", "7"]).env("PATO_SIM_HANG", "7:3");
+    let options = WorkerOptions { timeout: Duration::from_millis(1500), ..WorkerOptions::new("blocks", 7) };
+    let mut env = Worker::spawn_command(cmd, &options).unwrap();
+    let pid = env.pid();
+    env.reset(Some(1), Some("stack_left")).unwrap();
+    let action = vec![0.0; env.spec().action_size];
+    env.step(&action).unwrap();
+    env.step(&action).unwrap();
+    let start = std::time::Instant::now();
+    let err = env.step(&action).unwrap_err();
+    assert!(matches!(&err, BridgeError::Timeout { request, .. } if request == "step"), "{err:?}");
+    let msg = err.to_string();
+    assert!(msg.contains("`step`") && msg.contains("1.5s") && msg.contains("hanging at step 3"), "{msg}");
+    assert!(start.elapsed() < Duration::from_secs(20), "the wait is bounded by the timeout");
+    // Killed and reaped: no process with its pid is left running.
+    let state = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    assert!(state.is_empty() || state.rsplit(')').next().unwrap().trim_start().starts_with('Z'), "worker {pid} still runs: {state}");
+    // Every later request reports the same cause instead of waiting again.
+    let again = env.step(&action).unwrap_err().to_string();
+    assert!(again.contains("no answer within"), "{again}");
+}
+
+#[test]
+fn the_answer_timeout_defaults_to_thirty_seconds() {
+    // Documented in WorkerOptions; PATO_WORKER_TIMEOUT overrides it.
+    if std::env::var_os("PATO_WORKER_TIMEOUT").is_none() {
+        assert_eq!(WorkerOptions::new("blocks", 0).timeout, pato_sim_bridge::DEFAULT_TIMEOUT);
+    }
+    assert_eq!(pato_sim_bridge::DEFAULT_TIMEOUT, Duration::from_secs(30));
+}

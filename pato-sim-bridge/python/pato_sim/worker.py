@@ -10,7 +10,9 @@ first line; a `reset` with a null seed continues the generator seeded by --seed.
 """
 
 import argparse
+import os
 import sys
+import time
 import traceback
 
 from pato_sim import protocol, registry
@@ -21,10 +23,22 @@ def log(*args):
     print("pato_sim.worker:", *args, file=sys.stderr, flush=True)
 
 
+def hang_at_step(seed):
+    """For tests of hung workers: `PATO_SIM_HANG=SEED:STEP` makes the worker started with --seed
+    SEED stop answering at its STEP-th `step` request (counted from 1); None otherwise."""
+    value = os.environ.get("PATO_SIM_HANG")
+    if not value:
+        return None
+    hang_seed, step = value.split(":")
+    return int(step) if int(hang_seed) == seed else None
+
+
 class Worker:
-    def __init__(self, env):
+    def __init__(self, env, hang_at=None):
         self.env = env
         self.closed = False
+        self.hang_at = hang_at
+        self.steps = 0
 
     def handle(self, line):
         """Answers one request line; never raises."""
@@ -47,6 +61,11 @@ class Worker:
                 protocol.validate_task(req.expert.task, env.tasks, "reset: expert", allow_none=False)
             return self._with_expert(env.reset(req.seed, req.task, req.perturb), req.expert)
         if isinstance(req, protocol.Step):
+            self.steps += 1
+            if self.steps == self.hang_at:
+                log(f"hanging at step {self.steps} (PATO_SIM_HANG)")
+                while True:
+                    time.sleep(3600)
             action = protocol.validate_action(req.action, env.action_size)
             if req.expert is not None:
                 protocol.validate_task(req.expert.task, env.tasks, "step: expert", allow_none=False)
@@ -75,8 +94,8 @@ class Worker:
         return message
 
 
-def serve(env, stdin, stdout):
-    worker = Worker(env)
+def serve(env, stdin, stdout, hang_at=None):
+    worker = Worker(env, hang_at)
     for raw in stdin:
         if not raw.strip():
             continue  # blank lines are not requests; answering them would desync the client
@@ -108,7 +127,7 @@ def main(argv=None):
     stdin = open(sys.stdin.fileno(), "r", encoding="utf-8", errors="replace", closefd=False)
     log(f"serving '{args.env}' (seed {args.seed}, protocol {protocol.PROTOCOL_VERSION})")
     try:
-        serve(env, stdin, sys.stdout)
+        serve(env, stdin, sys.stdout, hang_at_step(args.seed))
     except BrokenPipeError:
         pass  # the owner went away while we were answering
     except KeyboardInterrupt:
