@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod interrupt;
 mod stages;
 
 #[derive(Parser)]
@@ -119,6 +120,9 @@ fn keep_freed_buffers() {
 fn main() -> Result<()> {
     keep_freed_buffers();
     let cli = Cli::parse();
+    // Resuming is the same command without the flags that start over.
+    let command: Vec<String> = std::iter::once("pato-train".to_string()).chain(std::env::args().skip(1).filter(|a| a != "--force" && a != "--retrain")).collect();
+    interrupt::install(&command.join(" "));
     match (cli.command, cli.config) {
         (Some(Command::Generate { config, force }), _) => stages::generate(&config, force).map(|_| ()),
         (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
