@@ -342,6 +342,53 @@ pub fn load<M: Module>(fresh: M, run: &RunFolder, name: &str) -> Result<M, RunEr
     fresh.try_load_file(&path).map_err(|e| RunError::Record { path, message: e.to_string() })
 }
 
+/// Every float parameter of a module, flattened, by its module path: what a checkpoint holds
+/// beside burn's parameter ids, which are random per process (so two checkpoints of the same
+/// weights differ as files). For comparing trained weights.
+pub fn parameters<M: Module>(model: &M) -> BTreeMap<String, Vec<f32>> {
+    use burn::module::{ModuleVisitor, Param};
+    struct Collect {
+        path: Vec<String>,
+        out: BTreeMap<String, Vec<f32>>,
+    }
+    impl ModuleVisitor for Collect {
+        fn enter_module(&mut self, name: &str, _: &str) {
+            self.path.push(name.to_string());
+        }
+        fn exit_module(&mut self, _: &str, _: &str) {
+            self.path.pop();
+        }
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let values = param.val().into_data().try_to_vec::<f32>().expect("float parameters are f32");
+            self.out.insert(self.path.join("."), values);
+        }
+    }
+    let mut visitor = Collect { path: vec![], out: BTreeMap::new() };
+    model.visit(&mut visitor);
+    visitor.out
+}
+
+/// The weights of every checkpoint in the config's run folder that exists ([`MODELS`] and
+/// [`Q_FUNCTION`]), by model name, then parameter path.
+pub fn checkpoint_parameters(config: &ExperimentConfig, device: &Device) -> Result<BTreeMap<String, BTreeMap<String, Vec<f32>>>, Error> {
+    let spec = Dataset::open(&config.dataset_dir())?.spec().clone();
+    let run = RunFolder::new(config.run_dir());
+    let mut out = BTreeMap::new();
+    for name in MODELS.into_iter().chain([Q_FUNCTION]) {
+        if !run.model_path(name).exists() {
+            continue;
+        }
+        let weights = match name {
+            SUBGOAL_CVAE => parameters(&load(cvae_config(config, &spec).init(device), &run, name)?),
+            SKILL_ENSEMBLE => parameters(&load(skill_config(config, &spec).init(device), &run, name)?),
+            FLAT_ENSEMBLE => parameters(&load(flat_config(config, &spec).init(device), &run, name)?),
+            _ => parameters(&load(q_config(config, &spec).init(device), &run, name)?),
+        };
+        out.insert(name.to_string(), weights);
+    }
+    Ok(out)
+}
+
 fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
     let model: SubgoalCvae = cvae_config(config, &data.spec).init(&ad);

@@ -1,0 +1,404 @@
+//! Crash-and-resume tests of the real `pato-train` binary (real MuJoCo) on tiny configs: each long
+//! stage is SIGKILLed (no cleanup runs) or interrupted with Ctrl-C after it has written at least
+//! one unit, then run again. Each checks that the rerun completes, that what was written before
+//! the kill is kept, that nothing partial is read as complete, that the final outputs are an
+//! uninterrupted run's (wall-clock fields aside), and that no simulator worker outlives the binary.
+//! The sweep's own test is in `cli.rs`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::os::unix::process::CommandExt;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use pato_core::data::Dataset;
+
+fn pato_train(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).output().expect("pato-train runs")
+}
+
+fn text(out: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+}
+
+/// Every file under `root` by path relative to it, leaving out the temporary files an atomic
+/// write uses (hidden `.tmp*`), which a kill may leave and no reader looks at.
+fn files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if entry.file_name().to_string_lossy().starts_with(".tmp") {
+                continue;
+            }
+            if path.is_dir() {
+                walk(root, &path, out);
+            } else {
+                out.insert(path.strip_prefix(root).unwrap().to_path_buf(), std::fs::read(&path).unwrap());
+            }
+        }
+    }
+    let mut out = BTreeMap::new();
+    walk(root, root, &mut out);
+    out
+}
+
+/// The files that differ between two snapshots, for failure messages.
+fn differing(a: &BTreeMap<PathBuf, Vec<u8>>, b: &BTreeMap<PathBuf, Vec<u8>>) -> Vec<PathBuf> {
+    a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect::<std::collections::BTreeSet<_>>().into_iter().collect()
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(entry.file_name());
+        if entry.path().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+/// The simulator workers `parent` started (their pids), read from /proc.
+fn workers_of(parent: u32) -> Vec<u32> {
+    let mut pids = vec![];
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else { continue };
+        // "pid (comm) state ppid ...": comm may hold spaces, so fields are counted after ')'.
+        let ppid = stat.rsplit_once(')').and_then(|(_, rest)| rest.split_whitespace().nth(1)).and_then(|p| p.parse::<u32>().ok());
+        let cmdline = std::fs::read(entry.path().join("cmdline")).unwrap_or_default();
+        if ppid == Some(parent) && String::from_utf8_lossy(&cmdline).contains("pato_sim.worker") {
+            pids.push(pid);
+        }
+    }
+    pids
+}
+
+/// Whether a process with `pid` is running (a zombie is not).
+fn running(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| !stat.rsplit_once(')').is_some_and(|(_, rest)| rest.trim_start().starts_with('Z')))
+}
+
+/// Orphans: every worker of a binary that is gone must end on its own (its stdin closed).
+fn assert_workers_end(pids: &[u32], stage: &str) {
+    let start = Instant::now();
+    while pids.iter().any(|&p| running(p)) {
+        assert!(start.elapsed() < Duration::from_secs(30), "{stage}: workers {:?} outlived the binary by 30 s", pids.iter().filter(|&&p| running(p)).collect::<Vec<_>>());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Runs `args`, waits until `ready()`, SIGKILLs the binary and returns its workers' pids (taken
+/// just before the kill). Fails if the stage ends before it is killed.
+fn kill_when(args: &[&str], stage: &str, ready: impl Fn() -> bool) -> Vec<u32> {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let start = Instant::now();
+    while !ready() {
+        assert!(child.try_wait().unwrap().is_none(), "{stage} ended before it was killed");
+        assert!(start.elapsed() < Duration::from_secs(300), "{stage}: not ready to be killed within 5 minutes");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let workers = workers_of(child.id());
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    workers
+}
+
+/// A blocks config with `episodes` demonstrations.
+fn generate_config(dir: &Path, episodes: usize) -> PathBuf {
+    let path = dir.join("generate.toml");
+    let text = format!("name = \"gen\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = {episodes}\ntasks = [\"stack_left\", \"stack_right\"]\nexpert_noise = 0.1\n");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn episode_table(dataset: &Path) -> PathBuf {
+    dataset.join("meta/episodes/chunk-000/file-000.parquet")
+}
+
+#[test]
+fn generate_killed_after_an_episode_resumes_and_ends_with_the_uninterrupted_dataset() {
+    let whole = tempfile::tempdir().unwrap();
+    let config = generate_config(whole.path(), 6);
+    let out = pato_train(&["generate", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let expected = files(&whole.path().join("data"));
+
+    let killed = tempfile::tempdir().unwrap();
+    let config = generate_config(killed.path(), 6);
+    let c = config.to_str().unwrap();
+    let root = killed.path().join("data");
+    let workers = kill_when(&["generate", c], "generate", || episode_table(&root).exists());
+    assert_eq!(workers.len(), 1, "generate runs one worker");
+    assert_workers_end(&workers, "generate");
+    // What a reader sees after the kill: whole episodes only.
+    let before = Dataset::open(&root).unwrap().load_episodes().unwrap();
+    assert!((1..6).contains(&before.len()), "killed inside the run: {} of 6 episodes", before.len());
+
+    let out = pato_train(&["generate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains(&format!("6 episodes ({} new)", 6 - before.len())), "{}", text(&out));
+    let after = Dataset::open(&root).unwrap().load_episodes().unwrap();
+    assert_eq!(&after[..before.len()], &before[..], "the episodes written before the kill are kept");
+    // Episodes share a data file, which each commit rewrites; the resumed dataset is still the
+    // uninterrupted one byte for byte, every file.
+    let got = files(&root);
+    assert_eq!(got.keys().collect::<Vec<_>>(), expected.keys().collect::<Vec<_>>());
+    assert!(differing(&got, &expected).is_empty(), "differ from an uninterrupted run: {:?}", differing(&got, &expected));
+}
+
+/// Tiny training budgets (as the CLI test's): this checks resuming, not model quality.
+fn tiny_config(dir: &Path) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    let text = "name = \"tiny\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
+        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
+        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
+        [fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\n";
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// A folder with the tiny config and its generated dataset, made once for the tests here.
+fn generated() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let out = pato_train(&["generate", tiny_config(dir.path()).to_str().unwrap()]);
+        assert!(out.status.success(), "{}", text(&out));
+        dir
+    })
+    .path()
+}
+
+/// The same, trained without interruption.
+fn trained() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        copy_dir(generated(), dir.path());
+        let out = pato_train(&["train", dir.path().join("tiny.toml").to_str().unwrap()]);
+        assert!(out.status.success(), "{}", text(&out));
+        dir
+    })
+    .path()
+}
+
+/// The manifest without the models' training wall times, which a rerun measures anew.
+fn manifest_without_wall_time(run: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("manifest.json")).unwrap()).unwrap();
+    for entry in v["models"].as_object_mut().unwrap().values_mut() {
+        entry.as_object_mut().unwrap().remove("seconds");
+    }
+    v
+}
+
+#[test]
+fn train_killed_after_a_checkpoint_resumes_reusing_it_and_ends_with_the_uninterrupted_models() {
+    let killed = tempfile::tempdir().unwrap();
+    copy_dir(generated(), killed.path());
+    let c = killed.path().join("tiny.toml");
+    let c = c.to_str().unwrap();
+    let run = killed.path().join("run");
+    // The manifest is written after each checkpoint: once it exists, a model is committed.
+    let workers = kill_when(&["train", c], "train", || run.join("manifest.json").exists());
+    assert_workers_end(&workers, "train");
+    let models = files(&run.join("models"));
+    assert!(!models.is_empty() && !run.join("thriftydagger.toml").exists(), "killed inside training: {:?}", models.keys().collect::<Vec<_>>());
+
+    let out = pato_train(&["train", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).matches("reused").count() >= models.len(), "the checkpoints written before the kill are reused: {}", text(&out));
+    let after = files(&run.join("models"));
+    for (path, bytes) in &models {
+        assert_eq!(after.get(path), Some(bytes), "{} was rewritten", path.display());
+    }
+    // Training is deterministic (README), so the resumed run's weights, loss curves and
+    // ThriftyDAgger++ preparation are the uninterrupted run's exactly. The checkpoint files
+    // themselves differ: burn stores random parameter ids in them. The manifest differs only in
+    // the wall time of the models trained after the kill.
+    let reference = trained();
+    let (got, expected) = (weights(killed.path()), weights(reference));
+    assert_eq!(got.keys().collect::<Vec<_>>(), ["flat_ensemble", "q_function", "skill_ensemble", "subgoal_cvae"]);
+    for (model, params) in &expected {
+        assert!(got[model] == *params, "{model}: the resumed run's weights differ from an uninterrupted run's");
+    }
+    let reference = reference.join("run");
+    let (got, expected) = (files(&run.join("losses")), files(&reference.join("losses")));
+    assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "losses: differ from an uninterrupted run: {:?}", differing(&got, &expected));
+    assert_eq!(std::fs::read(run.join("thriftydagger.toml")).unwrap(), std::fs::read(reference.join("thriftydagger.toml")).unwrap());
+    assert_eq!(manifest_without_wall_time(&run), manifest_without_wall_time(&reference));
+}
+
+/// The trained weights in `dir`'s run folder, by model and parameter.
+fn weights(dir: &Path) -> BTreeMap<String, BTreeMap<String, Vec<f32>>> {
+    let config = pato_core::config::ExperimentConfig::load(&dir.join("tiny.toml")).unwrap();
+    pato_core::train::checkpoint_parameters(&config, &burn::prelude::Device::flex()).unwrap()
+}
+
+#[test]
+fn training_twice_from_the_same_dataset_gives_identical_weights() {
+    // The determinism the README claims, in a second process from scratch (not resumed).
+    let again = tempfile::tempdir().unwrap();
+    copy_dir(generated(), again.path());
+    let out = pato_train(&["train", again.path().join("tiny.toml").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let (first, second) = (weights(trained()), weights(again.path()));
+    assert_eq!(first.len(), 4);
+    for (model, params) in &first {
+        assert_eq!(second[model].keys().collect::<Vec<_>>(), params.keys().collect::<Vec<_>>());
+        for (name, values) in params {
+            assert!(second[model][name] == *values, "{model}.{name} differs between two trainings");
+        }
+    }
+    assert_eq!(files(&again.path().join("run/losses")), files(&trained().join("run/losses")), "the loss curves too");
+}
+
+#[test]
+fn calibrate_killed_after_its_thresholds_reruns_to_the_uninterrupted_outputs() {
+    let whole = tempfile::tempdir().unwrap();
+    copy_dir(trained(), whole.path());
+    let out = pato_train(&["calibrate", whole.path().join("tiny.toml").to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+
+    let killed = tempfile::tempdir().unwrap();
+    copy_dir(trained(), killed.path());
+    let c = killed.path().join("tiny.toml");
+    let c = c.to_str().unwrap();
+    let run = killed.path().join("run");
+    // PATO's thresholds are the first file calibrate writes; the flat ablation and the plots follow.
+    let workers = kill_when(&["calibrate", c], "calibrate", || run.join("thresholds.toml").exists());
+    assert_eq!(workers.len(), 1, "calibrate runs one worker");
+    assert_workers_end(&workers, "calibrate");
+    let thresholds = std::fs::read(run.join("thresholds.toml")).unwrap();
+
+    // Calibration keeps no partial progress (it is one unit of a few minutes at full size): the
+    // rerun records every trajectory again, and being deterministic writes the same bytes.
+    let out = pato_train(&["calibrate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(std::fs::read(run.join("thresholds.toml")).unwrap(), thresholds, "the thresholds written before the kill are the rerun's");
+    for folder in ["run", "reports"] {
+        let (got, expected) = (files(&killed.path().join(folder)), files(&whole.path().join(folder)));
+        assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "{folder}: differ from an uninterrupted run: {:?}", differing(&got, &expected));
+    }
+}
+
+/// Unassisted sessions need no models.
+fn session_config(dir: &Path) -> PathBuf {
+    let path = dir.join("session.toml");
+    let text = "name = \"session\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"stack_left\"]\n";
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// `session.json` without the wall time and the speed it implies.
+fn session_without_wall_time(dir: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("session.json")).unwrap()).unwrap();
+    for key in ["wall_seconds", "speed"] {
+        v.as_object_mut().unwrap().remove(key).unwrap_or_else(|| panic!("session.json has {key}"));
+    }
+    v
+}
+
+#[test]
+fn collect_killed_mid_session_keeps_the_earlier_session_whole_and_reruns_to_the_same_session() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = session_config(dir.path());
+    let args = ["collect", config.to_str().unwrap(), "--method", "unassisted", "--robots", "2", "--minutes", "3"];
+    let out = pato_train(&args);
+    assert!(out.status.success(), "{}", text(&out));
+    let session = dir.path().join("collected/unassisted-r2-m3-s0");
+    let partial = session.with_extension("partial");
+    let uninterrupted = files(&session);
+    let uninterrupted_info = session_without_wall_time(&session);
+
+    // The same session again, killed once its partial folder holds an episode.
+    let workers = kill_when(&args, "collect", || episode_table(&partial.join("dataset")).exists());
+    assert_eq!(workers.len(), 2, "one worker per robot");
+    assert_workers_end(&workers, "collect");
+    assert!(partial.exists(), "killed inside the session");
+    let kept = files(&session);
+    assert!(differing(&kept, &uninterrupted).is_empty(), "the finished session is kept whole until a new one is complete: {:?}", differing(&kept, &uninterrupted));
+
+    // A session is one unit (its simulated clock cannot resume): the rerun discards the partial
+    // folder and runs it again, which records the same session, wall time aside.
+    let out = pato_train(&args);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(!partial.exists(), "the partial session is discarded");
+    let mut got = files(&session);
+    let mut expected = uninterrupted.clone();
+    got.remove(Path::new("session.json"));
+    expected.remove(Path::new("session.json"));
+    assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "differ from an uninterrupted session: {:?}", differing(&got, &expected));
+    assert_eq!(session_without_wall_time(&session), uninterrupted_info);
+}
+
+#[test]
+fn ctrl_c_stops_generate_with_how_to_resume_and_its_workers_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = generate_config(dir.path(), 6);
+    let c = config.to_str().unwrap();
+    let root = dir.path().join("data");
+    // Its own process group, as a shell runs a command: Ctrl-C reaches the binary and its workers.
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pato-train"))
+        .args(["generate", c, "--force"])
+        .process_group(0)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while !episode_table(&root).exists() {
+        assert!(child.try_wait().unwrap().is_none(), "generate ended before Ctrl-C");
+        assert!(start.elapsed() < Duration::from_secs(300));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let workers = workers_of(child.id());
+    assert_eq!(workers.len(), 1);
+    // SAFETY: a signal to the process group this test started.
+    assert_eq!(unsafe { libc::kill(-(child.id() as i32), libc::SIGINT) }, 0);
+    let out = child.wait_with_output().unwrap();
+    let msg = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(130), "{msg}");
+    // The resume command leaves out --force, which would start over.
+    assert!(msg.contains("interrupted") && msg.contains(&format!("Resume with: pato-train generate {c}\n")), "{msg}");
+    assert_workers_end(&workers, "generate after Ctrl-C");
+    let before = Dataset::open(&root).unwrap().load_episodes().unwrap();
+    assert!((1..6).contains(&before.len()), "{} episodes", before.len());
+
+    let out = pato_train(&["generate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    let after = Dataset::open(&root).unwrap().load_episodes().unwrap();
+    assert_eq!(after.len(), 6);
+    assert_eq!(&after[..before.len()], &before[..], "the episodes before Ctrl-C are kept");
+}
+
+#[test]
+fn a_robot_whose_worker_hangs_mid_episode_is_marked_failed_and_the_session_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = session_config(dir.path());
+    // Robot 1 (worker seed 1) stops answering at its 40th step; an answer is awaited 2 s.
+    let out = Command::new(env!("CARGO_BIN_EXE_pato-train"))
+        .args(["collect", config.to_str().unwrap(), "--method", "unassisted", "--robots", "2", "--minutes", "2"])
+        .env("PATO_SIM_HANG", "1:40")
+        .env("PATO_WORKER_TIMEOUT", "2")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let session = dir.path().join("collected/unassisted-r2-m2-s0");
+    let log = pato_core::fleet::EventLog::read(&session.join("events.parquet")).unwrap();
+    let errors: Vec<_> = log.events.iter().filter(|e| e.kind.as_str() == "error").collect();
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    let error = errors[0];
+    assert_eq!(error.robot, Some(1));
+    let detail = error.detail.as_deref().or(error.reason.as_deref()).unwrap_or_default();
+    assert!(detail.contains("`step`") && detail.contains("2s"), "the error names the request and the wait: {error:?}");
+    // Robot 1 does nothing more; robot 0 goes on to the session's end.
+    assert!(log.events.iter().all(|e| e.robot != Some(1) || e.time <= error.time), "robot 1 is out of the session");
+    let last_of_robot_0 = log.events.iter().filter(|e| e.robot == Some(0)).map(|e| e.time).fold(0.0, f64::max);
+    assert!(last_of_robot_0 > error.time + 30.0, "robot 0 goes on after robot 1 failed at {} s (last event {last_of_robot_0} s)", error.time);
+}
