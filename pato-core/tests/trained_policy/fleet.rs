@@ -112,7 +112,9 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
 #[test]
 fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     let pato = &pato_session().metrics;
+    println!("MEASURED pato asked before {} of {} branch choices", pato.commits_after_request, pato.decision_commits);
     assert!(pato.decision_commits >= 5, "{} branch choices", pato.decision_commits);
+    // Measured over fixture seeds 0, 1, 2: 19/19, 25/25, 20/20.
     assert!(pato.asked_at_decision >= 0.8, "pato asked before {} of {} branch choices", pato.commits_after_request, pato.decision_commits);
     let report = collect(Method::Thriftydagger, 4, 2.0);
     let thrifty = report.metrics;
@@ -135,6 +137,9 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     assert!(ended >= 2 && learning.q_updates == ended && learning.q_update_steps == 100, "{learning:?} after {ended} ended episodes");
     assert!(learning.session_transitions > 0 && learning.q_update_seconds > 0.0);
     assert_eq!(info["learning"]["q_updates"].as_u64(), Some(ended as u64), "{info}");
+    println!("MEASURED thriftydagger asked before {} of {} branch choices", thrifty.commits_after_request, thrifty.decision_commits);
+    // Measured over fixture seeds 0, 1, 2: ThriftyDAgger++ before 5/21, 1/14, 9/26 (mean 21.8 %,
+    // SD 13.9), PATO before all: the bound (at most PATO's less 30 points) is 2 SD clear.
     assert!(
         thrifty.asked_at_decision <= pato.asked_at_decision - 0.3,
         "ThriftyDAgger++ asked before {:.0} % of branch choices, PATO before {:.0} %",
@@ -147,15 +152,20 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
 fn without_uncertainty_the_policy_never_asks() {
     let m = collect(Method::PatoNoUncertainty, 2, 1.0).metrics;
     assert!(m.requests.is_empty(), "{:?}", m.requests);
-    assert!(m.episodes_ended >= 4 && m.demonstrations >= 1, "{m}");
+    println!("MEASURED no-uncertainty: {} episodes ended, {} demonstrations", m.episodes_ended, m.demonstrations);
+    // That the session ran: measured over fixture seeds 0, 1, 2, 4, 4, 8 episodes ended (2, 3, 6
+    // demonstrations, too few in one minute for a bound 2 SD clear, so not bounded).
+    assert!(m.episodes_ended >= 1, "{m}");
 }
 
 #[test]
 fn unassisted_collects_about_as_much_with_two_robots_as_with_one() {
     let one = collect(Method::Unassisted, 1, 2.0).metrics;
     let two = collect(Method::Unassisted, 2, 2.0).metrics;
+    // Unassisted sessions do not depend on the fixture: 13 and 13 on every fixture seed.
     assert!(one.demonstrations >= 4, "{one}");
     let (a, b) = (one.demonstrations as f64, two.demonstrations as f64);
+    println!("MEASURED unassisted demonstrations: 1 robot {a}, 2 robots {b}");
     // The second robot idles while the operator drives the first; only its reset overlaps.
     assert!(b <= 1.3 * a && b >= 0.7 * a, "1 robot: {a} demonstrations, 2 robots: {b}");
     assert_eq!(one.requests.keys().collect::<Vec<_>>(), vec!["teleoperation"]);
