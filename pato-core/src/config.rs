@@ -1248,6 +1248,11 @@ tasks = ["stack_left", "stack_right"]
         assert!(err.contains("thriftydagger.q_update_steps") && err.contains("at least 1"), "{err}");
         let text = format!("{GOOD}[thriftydagger]\nq_update_steps = 5\n");
         assert_eq!(ExperimentConfig::parse(&text, Path::new("b.toml")).unwrap().thriftydagger.q_update_steps, 5, "a smaller update is allowed");
+        let text = GOOD.replace("episodes = 4", "episodes = 4\nexpert_speed = 0");
+        let err = ExperimentConfig::parse(&text, Path::new("b.toml")).unwrap_err().to_string();
+        assert!(err.contains("dataset.expert_speed"), "{err}");
+        let err = ExperimentConfig::parse(&format!("{GOOD}[model]\naction_std_floor = -1\n"), Path::new("b.toml")).unwrap_err().to_string();
+        assert!(err.contains("model.action_std_floor"), "{err}");
         let c = ExperimentConfig::parse(GOOD, Path::new("b.toml")).unwrap();
         let err = c.check_tasks(&["stack_left".into()]).unwrap_err().to_string();
         assert!(err.contains("stack_right"), "{err}");

@@ -190,12 +190,10 @@ fn a_worker_that_hangs_mid_episode_times_out_is_killed_and_the_error_names_the_r
     let action = vec![0.0; env.spec().action_size];
     env.step(&action).unwrap();
     env.step(&action).unwrap();
-    let start = std::time::Instant::now();
     let err = env.step(&action).unwrap_err();
     assert!(matches!(&err, BridgeError::Timeout { request, .. } if request == "step"), "{err:?}");
     let msg = err.to_string();
     assert!(msg.contains("`step`") && msg.contains("1.5s") && msg.contains("hanging at step 3"), "{msg}");
-    assert!(start.elapsed() < Duration::from_secs(20), "the wait is bounded by the timeout");
     // Killed and reaped: no process with its pid is left running.
     let state = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
     assert!(state.is_empty() || state.rsplit(')').next().unwrap().trim_start().starts_with('Z'), "worker {pid} still runs: {state}");

@@ -76,3 +76,28 @@ impl Normalizer {
         self.action_mean.len()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::Frame;
+
+    fn episode(actions: &[f32]) -> Episode {
+        let frames = actions
+            .iter()
+            .map(|&a| Frame { observation: vec![0.0], action: vec![a, 1.0], subtask: "reach".into(), decision_point: false, unseen: false, intervention: false, task_uncertainty: None, policy_uncertainty: None, gate_reason: None, done: false, success: false })
+            .collect();
+        Episode { task: "t".into(), seed: None, success: false, frames }
+    }
+
+    #[test]
+    fn actions_below_the_floor_are_normalised_by_the_floor_and_above_it_by_their_own_spread() {
+        // Actions of std 0.002: the default floor hides their spread, a lower one does not.
+        let e = episode(&[-0.002, 0.002]);
+        assert_eq!(Normalizer::fit(&[&e], 1, MIN_STD).action_std, vec![MIN_STD]);
+        let own = Normalizer::fit(&[&e], 1, 4e-4).action_std[0];
+        assert!((own - 0.002).abs() < 1e-6, "{own}");
+        // The observations keep their own floor whatever the actions'.
+        assert_eq!(Normalizer::fit(&[&e], 1, 4e-4).observation_std, vec![MIN_STD]);
+    }
+}
