@@ -466,6 +466,10 @@ pub struct OperatorConfig {
     pub reset_seconds: f64,
     /// Undo a wrong branch by teleoperation, or reset the scene.
     pub wrong_branch_correction: WrongBranchCorrection,
+    /// With `wrong_branch_correction = "reset"`: the subtasks in which a robot seen going wrong
+    /// is not reset but taken over and driven to the intended branch from where it is (the
+    /// object still in its hand: carrying it elsewhere undoes nothing). Empty: always reset.
+    pub redirect_subtasks: Vec<String>,
     pub attend: AttendRule,
 }
 
@@ -487,6 +491,7 @@ impl Default for OperatorConfig {
             view_switch_seconds: 0.5,
             reset_seconds: 3.0,
             wrong_branch_correction: WrongBranchCorrection::Undo,
+            redirect_subtasks: vec![],
             attend: AttendRule::OldestRequest,
         }
     }
@@ -748,6 +753,10 @@ pub struct TrainConfig {
     pub run_dir: PathBuf,
     pub backend: Backend,
     pub seed: u64,
+    /// Training seeds: the models are trained this many times, with seeds `seed`, `seed + 1`,
+    /// ..., each into its own run folder (`ExperimentConfig::for_training_seed`); the studies
+    /// nest their operators in them.
+    pub seeds: usize,
     pub batch_size: usize,
     pub learning_rate: f64,
     /// Fraction of episodes (whole episodes, per task) held out for validation.
@@ -762,6 +771,7 @@ impl Default for TrainConfig {
             run_dir: PathBuf::from("../runs/default"),
             backend: Backend::Flex,
             seed: 0,
+            seeds: 1,
             batch_size: 16,
             learning_rate: 1e-3,
             validation_fraction: 0.1,
@@ -837,6 +847,7 @@ impl ExperimentConfig {
             ("model.q.width", m.q.width),
             ("model.q.depth", m.q.depth),
             ("train.batch_size", self.train.batch_size),
+            ("train.seeds", self.train.seeds),
             ("train.eval_every", self.train.eval_every),
         ] {
             if value == 0 {
@@ -923,6 +934,9 @@ impl ExperimentConfig {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
             }
+        }
+        if !o.redirect_subtasks.is_empty() && o.wrong_branch_correction != WrongBranchCorrection::Reset {
+            return Err(self.invalid("operator.redirect_subtasks", "applies only with wrong_branch_correction = \"reset\" (undo always drives)"));
         }
         if o.side_task_items_per_look == 0 {
             return Err(self.invalid("operator.side_task_items_per_look", "must be at least 1"));
@@ -1100,6 +1114,29 @@ impl ExperimentConfig {
         self.resolve(&self.train.run_dir)
     }
 
+    /// The training seeds the studies run over: `train.seed` and the next `train.seeds - 1`.
+    pub fn training_seeds(&self) -> Vec<u64> {
+        (0..self.train.seeds as u64).map(|k| self.train.seed + k).collect()
+    }
+
+    /// This experiment with the models of one training seed: `train.seed = seed` and one seed.
+    /// The first seed keeps `train.run_dir`; another trains into a folder beside it named
+    /// `<run_dir>-seed<seed>`, so adding seeds leaves the first seed's models where they were,
+    /// and its calibration plots stay in that folder (`reports/`): the committed reports show
+    /// the first seed's.
+    pub fn for_training_seed(&self, seed: u64) -> ExperimentConfig {
+        let mut c = self.clone();
+        if seed != self.train.seed {
+            let mut name = self.train.run_dir.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+            name.push(format!("-seed{seed}"));
+            c.train.run_dir = self.train.run_dir.with_file_name(name);
+            c.reports_dir = Some(c.train.run_dir.join("reports"));
+        }
+        c.train.seed = seed;
+        c.train.seeds = 1;
+        c
+    }
+
     pub fn reports_dir(&self) -> PathBuf {
         match &self.reports_dir {
             Some(p) => self.resolve(p),
@@ -1121,6 +1158,18 @@ impl ExperimentConfig {
     }
 
     /// Checks the config's task names against what the environment offers.
+    /// Checks the config's subtask names (`operator.redirect_subtasks`) against the
+    /// environment's labels.
+    pub fn check_subtasks(&self, available: &[String]) -> Result<(), ConfigError> {
+        match self.operator.redirect_subtasks.iter().find(|s| !available.contains(s)) {
+            Some(s) => Err(self.invalid(
+                "operator.redirect_subtasks",
+                format!("names `{s}`, which environment `{}` does not label (its subtasks: {})", self.env.name, available.join(", ")),
+            )),
+            None => Ok(()),
+        }
+    }
+
     pub fn check_tasks(&self, available: &[String]) -> Result<(), ConfigError> {
         for task in &self.fleet.intended_tasks {
             if !available.contains(task) {
@@ -1256,6 +1305,29 @@ tasks = ["stack_left", "stack_right"]
         let c = ExperimentConfig::parse(GOOD, Path::new("b.toml")).unwrap();
         let err = c.check_tasks(&["stack_left".into()]).unwrap_err().to_string();
         assert!(err.contains("stack_right"), "{err}");
+        let err = refused("[operator]\nredirect_subtasks = [\"carry\"]\n");
+        assert!(err.contains("operator.redirect_subtasks") && err.contains("reset"), "{err}");
+        let text = format!("{GOOD}[operator]\nwrong_branch_correction = \"reset\"\nredirect_subtasks = [\"carry_vegetable\"]\n");
+        let c = ExperimentConfig::parse(&text, Path::new("b.toml")).unwrap();
+        let err = c.check_subtasks(&["carry_veg".into()]).unwrap_err().to_string();
+        assert!(err.contains("operator.redirect_subtasks") && err.contains("carry_vegetable") && err.contains("carry_veg"), "{err}");
+        let err = refused("[train]\nseeds = 0\n");
+        assert!(err.contains("train.seeds"), "{err}");
+    }
+
+    #[test]
+    fn a_training_seed_other_than_the_first_trains_beside_it() {
+        let mut c = ExperimentConfig::parse(GOOD, Path::new("e/b.toml")).unwrap();
+        c.train.seeds = 3;
+        assert_eq!(c.training_seeds(), vec![c.train.seed, c.train.seed + 1, c.train.seed + 2]);
+        let first = c.for_training_seed(c.train.seed);
+        assert_eq!((first.run_dir(), first.reports_dir(), first.train.seeds), (c.run_dir(), c.reports_dir(), 1));
+        let second = c.for_training_seed(c.train.seed + 1);
+        let name = second.run_dir().file_name().unwrap().to_string_lossy().into_owned();
+        assert_eq!(name, format!("{}-seed{}", c.run_dir().file_name().unwrap().to_string_lossy(), c.train.seed + 1));
+        assert_eq!(second.run_dir().parent(), c.run_dir().parent());
+        assert!(second.reports_dir().starts_with(second.run_dir()), "its calibration plots stay in its run folder");
+        assert_eq!(second.train.seed, c.train.seed + 1);
     }
 
     /// The error `GOOD` plus `extra` gives.

@@ -21,19 +21,33 @@ pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
     Ok(summary)
 }
 
+/// The config of each training seed (`train.seeds`), the first seed's being the config's own.
+fn seeds(config: &ExperimentConfig) -> Vec<ExperimentConfig> {
+    config.training_seeds().into_iter().map(|s| config.for_training_seed(s)).collect()
+}
+
+/// Names the seed in a stage's output when there are several.
+fn seed_label(config: &ExperimentConfig, all: &ExperimentConfig) -> String {
+    if all.train.seeds > 1 { format!(" (training seed {})", config.train.seed) } else { String::new() }
+}
+
 pub fn run_all(config_path: &Path, allow_dirty: bool) -> Result<()> {
     generate(config_path, false)?;
-    train(config_path, false)?;
-    calibrate(config_path)?;
-    let config = load(config_path)?;
-    let run = pato_core::train::RunFolder::new(config.run_dir());
-    let models = pato_core::evaluate::models_fingerprint(&run)?;
-    match pato_core::evaluate::Evaluation::read(&run)? {
-        Some(e) if e.models.is_some() && e.models == models && e.episodes == 50 => println!("evaluate: {e} (reused: the same models)"),
-        _ => {
-            evaluate(config_path, 50, 2)?;
+    let all = load(config_path)?;
+    // Seed by seed, so that the first seed's models are complete before the next one trains.
+    for config in seeds(&all) {
+        train_seed(&config, &all, false)?;
+        calibrate_seed(&config, &all)?;
+        let run = pato_core::train::RunFolder::new(config.run_dir());
+        let models = pato_core::evaluate::models_fingerprint(&run)?;
+        match pato_core::evaluate::Evaluation::read(&run)? {
+            Some(e) if e.models.is_some() && e.models == models && e.episodes == 50 => println!("evaluate{}: {e} (reused: the same models)", seed_label(&config, &all)),
+            _ => {
+                evaluate_seed(&config, &all, 50, 2)?;
+            }
         }
     }
+    let config = all;
     if !pato_core::study::plan(&config).is_empty() {
         sweep(config_path, &[], None)?;
         // The studies' results are kept, so a refused report costs only this command again.
@@ -51,8 +65,14 @@ pub fn device(backend: pato_core::config::Backend) -> burn::prelude::Device {
     }
 }
 
+/// Trains every training seed's models (each seed is its own cached stage).
 pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
-    let config = load(config_path)?;
+    let all = load(config_path)?;
+    seeds(&all).iter().try_for_each(|config| train_seed(config, &all, retrain))
+}
+
+fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) -> Result<()> {
+    let config = config.clone();
     let device = device(config.train.backend);
     let start = std::time::Instant::now();
     let mut report = pato_core::train::train_all(&config, &device, retrain).with_context(|| format!("training into {}", config.run_dir().display()))?;
@@ -63,7 +83,7 @@ pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
     let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
     report.models.push(q);
     let rss = crate::bench::peak_rss_mib().map_or(String::new(), |mib| format!(", peak RSS {mib:.0} MiB"));
-    println!("train: {} in {:.1} s{rss} -> {}\n{report}", config.name, start.elapsed().as_secs_f64(), config.run_dir().display());
+    println!("train: {}{} in {:.1} s{rss} -> {}\n{report}", config.name, seed_label(&config, all), start.elapsed().as_secs_f64(), config.run_dir().display());
     println!(
         "  ThriftyDAgger++: Q on {} D_pre and {} rollout transitions ({} rollouts, {} successful); switch-back discrepancy {:.4}; first novelty threshold {:.3e} (alpha {}) -> {}",
         prep.d_pre_transitions,
@@ -78,15 +98,21 @@ pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
     Ok(())
 }
 
+/// Calibrates every training seed's gate.
 pub fn calibrate(config_path: &Path) -> Result<()> {
-    let config = load(config_path)?;
+    let all = load(config_path)?;
+    seeds(&all).iter().try_for_each(|config| calibrate_seed(config, &all))
+}
+
+fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig) -> Result<()> {
+    let config = config.clone();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let mut actor = pato_core::agent::autonomous_actor(&policy);
     let cal = pato_core::assist::calibrate(&config, &policy, &mut env, &mut actor, &device).context("calibrating the gate")?;
     let (th, trajectories, plots) = (&cal.pato, &cal.trajectories, &cal.plots);
-    println!("calibrate: {} trajectories ({} rule)", trajectories.len(), th.rule);
+    println!("calibrate{}: {} trajectories ({} rule)", seed_label(&config, all), trajectories.len(), th.rule);
     println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
     println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
     let held_out = pato_core::assist::GateRates::measure(&th.gate(), trajectories, pato_core::assist::TrajectoryKind::HeldOut);
@@ -109,11 +135,17 @@ fn load_policy(config: &pato_core::config::ExperimentConfig, device: &burn::prel
     Ok(std::sync::Arc::new(policy))
 }
 
-pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<pato_core::evaluate::Evaluation> {
-    let config = load(config_path)?;
+/// Evaluates every training seed's policy alone.
+pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<Vec<pato_core::evaluate::Evaluation>> {
+    let all = load(config_path)?;
     if episodes == 0 || workers == 0 {
         anyhow::bail!("--episodes and --workers must be at least 1");
     }
+    seeds(&all).iter().map(|config| evaluate_seed(config, &all, episodes, workers)).collect()
+}
+
+fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: usize, workers: usize) -> Result<pato_core::evaluate::Evaluation> {
+    let config = config.clone();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let mut fleet = pato_sim_bridge::spawn_fleet(&config.env.name, pato_core::evaluate::EVALUATION_SEED, workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
@@ -128,7 +160,7 @@ pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<p
     let mut eval = eval;
     eval.models = pato_core::evaluate::models_fingerprint(&run)?;
     let path = eval.write(&run)?;
-    println!("evaluate: {eval} -> {}", path.display());
+    println!("evaluate{}: {eval} -> {}", seed_label(&config, all), path.display());
     Ok(eval)
 }
 

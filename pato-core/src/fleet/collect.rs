@@ -75,6 +75,7 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
     let workers = spawn_fleet(&config.env.name, f.seed, f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
+    config.check_subtasks(&spec.subtasks)?;
     let (mut agent, description) = agent::build(f.method, config, device)?;
     let mut operator = SimulatedOperator::new(config.operator.clone(), continuous_actions(&spec), f.seed);
 

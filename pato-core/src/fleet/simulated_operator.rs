@@ -12,8 +12,9 @@
 //! on its own after each look away from the side task. A robot it sees pursuing the wrong task
 //! it corrects (`wrong_branch_correction`): it takes over and undoes the branch by
 //! teleoperation, or it resets the scene (`reset_seconds` of its own time) and demonstrates the
-//! intended branch in the new episode. It never hands back a robot headed for the wrong
-//! branch, and once it has seen a robot go wrong on a task (an override, or an episode failing
+//! intended branch in the new episode, except while the robot still holds what it is taking the
+//! wrong way (`redirect_subtasks`): then it drives it the intended way from there. It never
+//! hands back a robot headed for the wrong branch, and once it has seen a robot go wrong on a task (an override, or an episode failing
 //! off course) it keeps an eye on robots doing that task until they have committed to a branch:
 //! the distrust a person learns.
 
@@ -136,10 +137,14 @@ impl SimulatedOperator {
     /// The robot is on the wrong branch: the operator has taken it over; now it undoes the
     /// branch by driving, or resets the scene. `wrong_branch`: tasks consistent with the
     /// robot's state (the wrong branch's).
-    fn correct(&mut self, robot: usize, now: f64, wrong_branch: usize) {
+    /// `subtask`: the robot's, as the operator sees it; in one of `redirect_subtasks` the
+    /// wrong branch is still in the robot's hand, so even a resetting operator drives it on to
+    /// the intended branch instead.
+    fn correct(&mut self, robot: usize, now: f64, wrong_branch: usize, subtask: &str) {
+        let redirect = self.config.redirect_subtasks.iter().any(|s| s == subtask);
         self.mode = match self.config.wrong_branch_correction {
-            WrongBranchCorrection::Undo => Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) },
-            WrongBranchCorrection::Reset => Mode::Resetting { robot, until: now + self.config.reset_seconds },
+            WrongBranchCorrection::Reset if !redirect => Mode::Resetting { robot, until: now + self.config.reset_seconds },
+            WrongBranchCorrection::Undo | WrongBranchCorrection::Reset => Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) },
         };
     }
 }
@@ -189,7 +194,7 @@ impl Operator for SimulatedOperator {
                         // The robot went wrong before it asked: corrected like a wrong branch seen
                         // while watching (its own driving afterwards the operator trusts).
                         self.distrust(r.intended_task);
-                        self.correct(robot, now, t.consistent.len());
+                        self.correct(robot, now, t.consistent.len(), &t.subtask);
                     }
                     return Some(OperatorCommand::TakeOver { robot, overriding: false });
                 }
@@ -267,7 +272,8 @@ impl Operator for SimulatedOperator {
                 {
                     log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
                     self.distrust(r.intended_task);
-                    self.correct(robot, now, r.transition.map_or(0, |t| t.consistent.len()));
+                    let (wrong_branch, subtask) = r.transition.map_or((0, ""), |t| (t.consistent.len(), t.subtask.as_str()));
+                    self.correct(robot, now, wrong_branch, subtask);
                     self.last_robot = Some(robot);
                     return Some(OperatorCommand::TakeOver { robot, overriding: true });
                 }
@@ -482,6 +488,32 @@ mod tests {
         assert!(demonstrated - reset >= 1.0 - 1e-9 && demonstrated - reset < 1.15);
         assert!(!log.events.iter().any(|e| e.kind == EventKind::SideTaskAnswer), "busy throughout");
         assert_eq!(log.count(EventKind::Override), 1);
+    }
+
+    #[test]
+    fn a_wrong_branch_still_in_hand_is_driven_the_intended_way_not_reset() {
+        // `state` is carrying the vegetable; once it lies in the wrong place the operator resets.
+        for (subtask, redirects) in [("carry_veg", true), ("release_veg", false)] {
+            let config = OperatorConfig { wrong_branch_correction: WrongBranchCorrection::Reset, redirect_subtasks: vec!["carry_veg".into()], ..exact() };
+            let mut op = SimulatedOperator::new(config, 3, 0);
+            op.mode = Mode::Watching { robot: 0, until: 100.0, wrong_since: None };
+            let wrong = Transition { subtask: subtask.into(), ..state(&["veg_oven"]) };
+            let mut log = EventLog::default();
+            let mut status = RobotStatus::Autonomous;
+            let mut commands = vec![];
+            for k in 0..100 {
+                let robots = [RobotView { status, episode: 0, transition: Some(&wrong), intended_task: "veg_plate", accepts_handback: true, takes_back_itself: false }];
+                match op.tick(&FleetView { time: k as f64 * 0.1, dt: 0.1, requests: &[], robots: &robots }, &mut log) {
+                    Some(OperatorCommand::TakeOver { .. }) => status = RobotStatus::Teleoperated,
+                    Some(OperatorCommand::Drive { .. }) => commands.push("drive"),
+                    Some(OperatorCommand::Reset { .. }) => commands.push("reset"),
+                    _ => {}
+                }
+            }
+            assert_eq!(log.count(EventKind::Override), 1, "{subtask}");
+            assert_eq!(commands.first().copied(), Some(if redirects { "drive" } else { "reset" }), "{subtask}");
+            assert!(!redirects || !commands.contains(&"reset"), "{subtask}: redirected, then reset");
+        }
     }
 
     #[test]

@@ -80,6 +80,9 @@ pub struct SessionJob {
     /// `minutes` caps it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub count_matched_to: Option<String>,
+    /// The training seed whose models the session runs (`train.seeds` > 1); none: the first.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training_seed: Option<u64>,
 }
 
 /// A behavioural-cloning policy trained on one session's demonstrations, then evaluated.
@@ -117,6 +120,11 @@ impl Job {
             Work::Session(s) => Some(s),
             Work::Bc(_) => None,
         }
+    }
+
+    /// The training seed whose models the job runs.
+    pub fn training_seed(&self, config: &ExperimentConfig) -> u64 {
+        self.session().and_then(|s| s.training_seed).unwrap_or(config.train.seed)
     }
 }
 
@@ -209,47 +217,62 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for &speed in &c.speeds {
             for op in 0..c.operators {
                 let job = match (&s.user_study, &s.fleet_scaling) {
-                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None },
-                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None },
+                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None },
+                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None },
                     (None, None) => continue,
                 };
                 jobs.push(session(StudyKind::OperatorCalibration, format!("speed{speed}-op{op:02}"), job));
             }
         }
     }
+    // Operators nested in training seeds: with several seeds, each seed's models meet their own
+    // `operators` people (operator k of seed i is operator i * operators + k, its own person),
+    // so that a pair of methods is always the same person on the same models.
+    let seeds = config.training_seeds();
+    let nested = |operators: usize| -> Vec<(Option<u64>, usize)> {
+        if seeds.len() <= 1 {
+            (0..operators).map(|op| (None, op)).collect()
+        } else {
+            seeds.iter().enumerate().flat_map(|(i, &seed)| (0..operators).map(move |op| (Some(seed), i * operators + op))).collect()
+        }
+    };
+    let seed_prefix = |seed: Option<u64>| seed.map_or(String::new(), |s| format!("seed{s}/"));
     if let Some(u) = &s.user_study {
         let orders = orders(&u.methods);
-        for op in 0..u.operators {
+        for (training_seed, op) in nested(u.operators) {
             let tasks = user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op);
             for (order, &method) in orders[op % orders.len()].iter().enumerate() {
-                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None };
-                jobs.push(session(StudyKind::UserStudy, format!("op{op:02}-{method}"), job));
+                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed };
+                jobs.push(session(StudyKind::UserStudy, format!("{}op{op:02}-{method}", seed_prefix(training_seed)), job));
             }
         }
     }
-    let fleet_cells = |study: StudyKind, operators: usize, robots: &[usize], methods: &[Method], minutes: f64, scale: Option<Scale>, jobs: &mut Vec<Job>| {
+    let fleet_cells = |study: StudyKind, operators: &[(Option<u64>, usize)], robots: &[usize], methods: &[Method], minutes: f64, scale: Option<Scale>, jobs: &mut Vec<Job>| {
         let prefix = scale.as_ref().map_or(String::new(), |s| format!("{}/", s.label()));
         for &r in robots {
             for &method in methods {
-                for op in 0..operators {
-                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None, count_matched_to: None };
-                    jobs.push(session(study, format!("{prefix}r{r}-{method}-op{op:02}"), job));
+                for &(training_seed, op) in operators {
+                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed };
+                    jobs.push(session(study, format!("{prefix}{}r{r}-{method}-op{op:02}", seed_prefix(training_seed)), job));
                 }
             }
         }
     };
     if let Some(f) = &s.fleet_scaling {
-        fleet_cells(StudyKind::FleetScaling, f.operators, &f.robots, &f.methods, f.minutes, None, &mut jobs);
+        fleet_cells(StudyKind::FleetScaling, &nested(f.operators), &f.robots, &f.methods, f.minutes, None, &mut jobs);
     }
     if let Some(a) = &s.ablations {
-        fleet_cells(StudyKind::Ablations, a.operators, &[a.robots], &a.methods, a.minutes, None, &mut jobs);
+        fleet_cells(StudyKind::Ablations, &nested(a.operators), &[a.robots], &a.methods, a.minutes, None, &mut jobs);
     }
+    // The sensitivity study and BC stay on the first seed: they ask how results move with one
+    // constant or one dataset, which the first seed's models answer at a third of the cost.
     if let (Some(v), Some(f)) = (&s.sensitivity, &s.fleet_scaling) {
         let ends = sensitivity_fleets(f);
+        let operators: Vec<(Option<u64>, usize)> = (0..v.operators.unwrap_or(f.operators)).map(|op| (None, op)).collect();
         for constant in &v.constants {
             for &factor in &v.factors {
                 let scale = Scale { constant: constant.clone(), factor };
-                fleet_cells(StudyKind::Sensitivity, v.operators.unwrap_or(f.operators), &ends, &f.methods, f.minutes, Some(scale), &mut jobs);
+                fleet_cells(StudyKind::Sensitivity, &operators, &ends, &f.methods, f.minutes, Some(scale), &mut jobs);
             }
         }
     }
@@ -264,7 +287,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
             for op in 0..operators {
                 let count_matched_to = c.count_matched.map(|k| source(k, op));
                 let phase = if count_matched_to.is_some() { 2 } else { 1 };
-                let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None, count_matched_to };
+                let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None, count_matched_to, training_seed: None };
                 let id = source(row, op);
                 jobs.push(Job { id: id.clone(), study: StudyKind::Bc, phase, work: Work::Session(job) });
                 for seed in 0..b.seeds as u64 {
@@ -346,6 +369,30 @@ intended_tasks = ["a", "b", "c", "d"]
             firsts.insert(mine.iter().find(|s| s.order == 0).unwrap().method);
         }
         assert_eq!(firsts.len(), 3, "each method comes first for some operators");
+    }
+
+    #[test]
+    fn with_several_training_seeds_operators_nest_in_seeds_and_single_seed_ids_stay() {
+        let one = plan(&config("[studies.user_study]\noperators = 2\n[studies.fleet_scaling]\noperators = 2\n[studies.sensitivity]\n"));
+        assert!(one.iter().filter_map(Job::session).all(|s| s.training_seed.is_none()));
+        assert!(one.iter().any(|j| j.id == "user_study/op01-pato"), "one seed: the ids of before");
+        let mut c = config("[studies.user_study]\noperators = 2\n[studies.fleet_scaling]\noperators = 2\n[studies.sensitivity]\n");
+        c.train.seeds = 3;
+        let jobs = plan(&c);
+        let user: Vec<&SessionJob> = jobs.iter().filter(|j| j.study == StudyKind::UserStudy).filter_map(Job::session).collect();
+        assert_eq!(user.len(), 3 * 2 * 3, "3 seeds x 2 operators x 3 methods");
+        // Each operator belongs to one seed, and meets every method on it.
+        let mut seed_of = std::collections::HashMap::new();
+        for s in &user {
+            assert_eq!(*seed_of.entry(s.operator).or_insert(s.training_seed), s.training_seed, "operator {}", s.operator);
+        }
+        assert_eq!(seed_of.len(), 6);
+        assert_eq!((0..3).map(|k| seed_of.values().filter(|&&s| s == Some(k)).count()).collect::<Vec<_>>(), vec![2, 2, 2]);
+        assert!(jobs.iter().any(|j| j.id == "user_study/seed2/op05-pato"));
+        let sens: Vec<&Job> = jobs.iter().filter(|j| j.study == StudyKind::Sensitivity).collect();
+        assert!(!sens.is_empty() && sens.iter().all(|j| j.training_seed(&c) == 0), "the sensitivity study runs the first seed's models");
+        let ids: HashSet<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
+        assert_eq!(ids.len(), jobs.len());
     }
 
     #[test]

@@ -260,7 +260,7 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         name: "user_study".into(),
         title: format!("User study ({}): {} tasks per operator, one robot", config.env.name, u.tasks_per_operator),
         group_header: "measure".into(),
-        note: format!("mean ± std over {operators} simulated operators (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others); p: Wilcoxon signed-rank test against PATO, paired by operator", u.max_minutes),
+        note: format!("mean ± std over {operators} simulated operators{} (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others); p: Wilcoxon signed-rank test against PATO, paired by operator", seeds_note(config), u.max_minutes),
         rows,
     };
     let env = &config.env.name;
@@ -345,7 +345,7 @@ fn fleet_scaling(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(T
         name: "fleet_scaling".into(),
         title: format!("Demonstrations in {} minutes by fleet size", f.minutes),
         group_header: "fleet".into(),
-        note: format!("mean ± std over {operators} simulated operators; p: Wilcoxon signed-rank test against PATO, paired by operator. The paper gives this result as a figure: PATO grows with the fleet, unassisted cannot use more than one robot"),
+        note: format!("mean ± std over {operators} simulated operators{}; p: Wilcoxon signed-rank test against PATO, paired by operator. The paper gives this result as a figure: PATO grows with the fleet, unassisted cannot use more than one robot", seeds_note(config)),
         rows,
     };
     let cmp = fleet_claims(config, &cells, "base");
@@ -367,7 +367,7 @@ fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
         name: "ablations".into(),
         title: format!("Ablations with {} robots, {} minutes", a.robots, a.minutes),
         group_header: "measure".into(),
-        note: format!("mean ± std over {operators} simulated operators; p: Wilcoxon signed-rank test against PATO, paired by operator"),
+        note: format!("mean ± std over {operators} simulated operators{}; p: Wilcoxon signed-rank test against PATO, paired by operator", seeds_note(config)),
         rows,
     };
     let get = |m: Method, f: MetricFn| cells.get(&(m.to_string(), a.robots, "base".to_string())).map(|c| values(c, &f)).unwrap_or_default();
@@ -757,6 +757,14 @@ fn command(config: &ExperimentConfig) -> String {
     format!("cargo run -p pato-train -- {name}")
 }
 
+/// How the operators nest in the models' training seeds, for a table's note.
+fn seeds_note(config: &ExperimentConfig) -> String {
+    match config.train.seeds {
+        1 => String::new(),
+        n => format!(", nested in {n} training seeds of the models (each operator meets one seed's models with every method, so a pair is the same person on the same models)"),
+    }
+}
+
 fn timing_line(summary: &ReportSummary) -> String {
     let parts: Vec<String> = summary.timing.iter().map(|(k, t)| format!("{k} {:.1} min ({} jobs)", t.wall_seconds / 60.0, t.jobs)).collect();
     let total: f64 = summary.timing.values().map(|t| t.wall_seconds).sum();
@@ -767,6 +775,8 @@ fn timing_line(summary: &ReportSummary) -> String {
 /// the methods table.
 struct RunFiles {
     evaluation: Option<crate::evaluate::Evaluation>,
+    /// Of the other training seeds, by seed.
+    seed_evaluations: Vec<(u64, crate::evaluate::Evaluation)>,
     thresholds: Option<(crate::assist::Thresholds, Vec<crate::assist::CalibrationTrajectory>)>,
     methods: Option<String>,
 }
@@ -774,8 +784,15 @@ struct RunFiles {
 impl RunFiles {
     fn read(config: &ExperimentConfig) -> Result<Self, Error> {
         let run = RunFolder::new(config.run_dir());
+        let mut seed_evaluations = vec![];
+        for seed in config.training_seeds().into_iter().skip(1) {
+            if let Some(e) = crate::evaluate::Evaluation::read(&RunFolder::new(config.for_training_seed(seed).run_dir()))? {
+                seed_evaluations.push((seed, e));
+            }
+        }
         Ok(Self {
             evaluation: crate::evaluate::Evaluation::read(&run)?,
+            seed_evaluations,
             thresholds: crate::assist::Thresholds::load_method_if_calibrated(config, Method::Pato)?.zip(crate::assist::read_calibration_signals(&run)?),
             methods: super::methods_table::markdown(config)?,
         })
@@ -800,6 +817,12 @@ fn experiment_readme(config: &ExperimentConfig, summary: &ReportSummary, files: 
             "\n## The policy alone\n\n`pato-train evaluate` (run by the command above) rolls the hierarchical policy out with no operator and no gate, from seeds {}..: {e}.\n",
             e.first_seed
         ));
+        if !run_files.seed_evaluations.is_empty() {
+            s.push_str(&format!("\nThat is training seed {}'s policy; the studies' other training seeds (their run folders beside it):\n\n", config.train.seed));
+            for (seed, e) in &run_files.seed_evaluations {
+                s.push_str(&format!("- training seed {seed}: {e}\n"));
+            }
+        }
     }
     let calibration = config.reports_dir().join("calibration");
     let thresholds = run_files.thresholds;

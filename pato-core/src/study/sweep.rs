@@ -76,7 +76,10 @@ pub fn inputs_fingerprint(config: &ExperimentConfig) -> Result<String, StoredFil
 /// speed, so setting it from their fit does not make them stale either.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fingerprints {
+    /// The first training seed's models (BC and sensitivity jobs, and every job with one seed).
     pub models: String,
+    /// Each training seed's models, the first included.
+    pub seed_models: BTreeMap<u64, String>,
     pub operator_only: String,
     pub own_speed: String,
 }
@@ -85,6 +88,15 @@ impl Fingerprints {
     /// A missing input file counts as empty (not trained or calibrated yet); one that cannot be
     /// read is an error, since hashing it as empty would make every result look stale.
     pub fn of(config: &ExperimentConfig) -> Result<Self, StoredFileError> {
+        let mut seed_models = BTreeMap::new();
+        for seed in config.training_seeds() {
+            seed_models.insert(seed, Self::of_seed(&config.for_training_seed(seed))?.models);
+        }
+        Ok(Self { seed_models, ..Self::of_seed(&config.for_training_seed(config.train.seed))? })
+    }
+
+    /// The fingerprints of one training seed's config (`ExperimentConfig::for_training_seed`).
+    fn of_seed(config: &ExperimentConfig) -> Result<Self, StoredFileError> {
         let mut value = serde_json::to_value(config).expect("config serialises");
         if let Some(map) = value.as_object_mut() {
             map.remove("studies");
@@ -105,8 +117,10 @@ impl Fingerprints {
             map.remove("teleop_speed");
         }
         let session = |operator: &serde_json::Value| crate::train::fingerprint(&serde_json::json!([config.env, config.fleet, operator, spreads]));
+        let models = crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, spreads, bc]));
         Ok(Self {
-            models: crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, spreads, bc])),
+            seed_models: BTreeMap::from([(config.train.seed, models.clone())]),
+            models,
             operator_only: session(&operator),
             own_speed: session(&without_speed),
         })
@@ -117,7 +131,8 @@ impl Fingerprints {
         match job.session() {
             Some(s) if s.method == crate::config::Method::Unassisted && s.teleop_speed.is_some() => &self.own_speed,
             Some(s) if s.method == crate::config::Method::Unassisted => &self.operator_only,
-            _ => &self.models,
+            Some(s) => s.training_seed.and_then(|seed| self.seed_models.get(&seed)).unwrap_or(&self.models),
+            None => &self.models,
         }
     }
 }
@@ -155,6 +170,9 @@ pub fn results_root(config: &ExperimentConfig) -> PathBuf {
 pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint: &str, version: &str, device: &burn::prelude::Device) -> Result<JobResult, Error> {
     let start = Instant::now();
     let io = |path: &Path, e: std::io::Error| Error::from(RunError::Io { path: path.to_path_buf(), message: e.to_string() });
+    // The models of the job's training seed (and their run folder); the first seed's config is
+    // the experiment's own.
+    let config = &config.for_training_seed(job.training_seed(config));
     let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None };
     match &job.work {
         Work::Session(s) => {
@@ -346,5 +364,28 @@ mod tests {
         let c = Fingerprints::of(&faster).unwrap();
         assert_ne!(a.operator_only, c.operator_only, "the config's speed drives the studies' unassisted sessions");
         assert_eq!(a.own_speed, c.own_speed, "a calibration session sets its own speed");
+    }
+
+    #[test]
+    fn each_training_seed_has_its_own_models_fingerprint_and_adding_seeds_keeps_the_first() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut one = crate::study::job::tests::config("[studies.user_study]\noperators = 1\n");
+        one.base_dir = dir.path().to_path_buf();
+        one.train.run_dir = "runs/t".into();
+        let mut three = one.clone();
+        three.train.seeds = 3;
+        let (a, b) = (Fingerprints::of(&one).unwrap(), Fingerprints::of(&three).unwrap());
+        assert_eq!(a.models, b.models, "the first seed's results stay current when seeds are added");
+        assert_eq!(b.seed_models.len(), 3);
+        assert_ne!(b.seed_models[&0], b.seed_models[&1]);
+        // Calibrating seed 1 again changes its sessions' fingerprint only.
+        let seed1 = three.for_training_seed(1).run_dir();
+        std::fs::create_dir_all(&seed1).unwrap();
+        std::fs::write(seed1.join("thresholds.toml"), "omega = 1.0\n").unwrap();
+        let c = Fingerprints::of(&three).unwrap();
+        assert_ne!(c.seed_models[&1], b.seed_models[&1]);
+        assert_eq!((&c.seed_models[&0], &c.seed_models[&2]), (&b.seed_models[&0], &b.seed_models[&2]));
+        let job = plan(&three).into_iter().find(|j| j.session().is_some_and(|s| s.training_seed == Some(1) && s.method != crate::config::Method::Unassisted)).unwrap();
+        assert_eq!(c.for_job(&job), c.seed_models[&1]);
     }
 }

@@ -95,6 +95,8 @@ def scenarios(env_name):
             env, s, "meat_plate_veg_plate_1", "meat_oven_veg_plate_1", lambda env, t: env.expert.food == 1)),
         ("taken over 1 s into the meat's carry to the oven", lambda env, s: undo(
             env, s, "meat_plate_veg_plate_1", "meat_oven_veg_plate_1", _Committed(2, 10))),
+        ("taken over 1 s into the vegetable's carry to the oven", lambda env, s: undo(
+            env, s, "meat_oven_veg_plate_1", "meat_oven_veg_oven_1", _Committed(1, 10))),
         ("after the vegetable went to the oven (wanted: plate)", lambda env, s: undo(
             env, s, "meat_oven_veg_plate_1", "meat_oven_veg_oven_1", lambda env, t: t.achieved == "meat_oven_veg_oven_1")),
     ]
@@ -123,8 +125,9 @@ class KitchenUndo(unittest.TestCase):
     def test_the_operator_undoes_a_wrong_placement_by_teleoperation(self):
         # Measured (20 seeds), since the grasp stopped creeping (kitchen IMPRATIO and
         # NOSLIP_ITERATIONS): fresh 19/20; meat in the oven 19/20, taken over mid-carry 20/20,
-        # vegetable in the oven 19/20 (before: 23-28 of 30). kitchen.toml still resets: see
-        # its [operator] wrong_branch_correction.
+        # vegetable taken over mid-carry 20/20 (median 51 steps), vegetable in the oven 19/20
+        # (before: 23-28 of 30). kitchen.toml resets once a food lies in the wrong place and
+        # redirects a food still in hand: see its [operator] wrong_branch_correction.
         for name, (done, total, _) in rates("kitchen", 20).items():
             with self.subTest(name):
                 self.assertGreaterEqual(done / total, 0.8, f"{done}/{total}")
