@@ -329,3 +329,38 @@ fn a_sweep_killed_mid_run_resumes_keeping_every_finished_result_byte_for_byte() 
     assert!(pato_train(&["report", config.to_str().unwrap()]).status.success());
     assert_eq!(outcome(killed.path()), uninterrupted, "the resumed sweep measured what an uninterrupted one does");
 }
+
+#[test]
+fn several_training_seeds_train_calibrate_and_run_the_studies_each_on_their_own_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("seeds.toml");
+    let tiny = "name = \"seeds\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
+        [train]\nrun_dir = \"run\"\nseeds = 2\neval_every = 5\nvalidation_fraction = 0.25\n\
+        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
+        [fleet]\nintended_tasks = [\"stack_left\"]\nq_rollouts = 2\nmax_episode_steps = 100\n\
+        [studies]\nresults_dir = \"results\"\n[studies.user_study]\noperators = 1\nmethods = [\"pato\"]\ntasks_per_operator = 1\nmax_minutes = 0.2\n";
+    std::fs::write(&config, tiny).unwrap();
+    let c = config.to_str().unwrap();
+    assert!(pato_train(&["generate", c]).status.success());
+    let out = pato_train(&["train", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("(training seed 1)"), "{}", text(&out));
+    let model = |run: &str| std::fs::read(dir.path().join(run).join("models/skill_ensemble.bpk")).unwrap();
+    assert_ne!(model("run"), model("run-seed1"), "each seed trains its own models");
+    let out = pato_train(&["calibrate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(dir.path().join("run-seed1/thresholds.toml").exists());
+    // The committed reports show the first seed's calibration; the others' stay in their run folder.
+    assert!(dir.path().join("run-seed1/reports/calibration/thresholds.png").exists());
+    let out = pato_train(&["sweep", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    let result = |id: &str| -> serde_json::Value { serde_json::from_str(&std::fs::read_to_string(dir.path().join(format!("results/{id}.json"))).unwrap()).unwrap() };
+    let (first, second) = (result("user_study/seed0/op00-pato"), result("user_study/seed1/op01-pato"));
+    assert_eq!(second["job"]["work"]["training_seed"], 1, "{second}");
+    assert_ne!(first["fingerprint"], second["fingerprint"], "the seeds' models differ, so do their sessions' inputs");
+    let out = pato_train(&["report", c, "--allow-dirty"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let table = std::fs::read_to_string(dir.path().join("reports/user_study.md")).unwrap();
+    assert!(table.contains("nested in 2 training seeds"), "{table}");
+}
