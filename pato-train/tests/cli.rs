@@ -364,3 +364,25 @@ fn several_training_seeds_train_calibrate_and_run_the_studies_each_on_their_own_
     let table = std::fs::read_to_string(dir.path().join("reports/user_study.md")).unwrap();
     assert!(table.contains("nested in 2 training seeds"), "{table}");
 }
+
+#[test]
+fn the_all_stages_command_reuses_an_evaluation_of_the_same_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("again.toml");
+    let tiny = "name = \"again\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
+        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
+        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
+        [fleet]\nq_rollouts = 2\n";
+    std::fs::write(&config, tiny).unwrap();
+    let c = config.to_str().unwrap();
+    let out = pato_train(&[c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(!text(&out).contains("reused: the same models"), "{}", text(&out));
+    let evaluation = dir.path().join("run/evaluation.json");
+    let first = std::fs::read(&evaluation).unwrap();
+    let out = pato_train(&[c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("reused: the same models"), "{}", text(&out));
+    assert_eq!(std::fs::read(&evaluation).unwrap(), first, "the evaluation file is kept as it was");
+}
