@@ -363,6 +363,8 @@ fn several_training_seeds_train_calibrate_and_run_the_studies_each_on_their_own_
     assert!(out.status.success(), "{}", text(&out));
     let table = std::fs::read_to_string(dir.path().join("reports/user_study.md")).unwrap();
     assert!(table.contains("nested in 2 training seeds"), "{table}");
+    let by_seed = std::fs::read_to_string(dir.path().join("reports/user_study_by_seed.md")).unwrap();
+    assert!(by_seed.contains("demonstrations, training seed 0") && by_seed.contains("demonstrations, training seed 1"), "{by_seed}");
 }
 
 #[test]

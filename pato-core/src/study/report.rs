@@ -212,6 +212,40 @@ type MetricFn = fn(&Metrics) -> f64;
 type Measure = Box<dyn Fn(&Metrics) -> f64>;
 type PaperFn = fn(Method) -> Option<PaperValue>;
 
+/// The user study's main measures for each training seed's operators apart (`train.seeds` > 1),
+/// so that a result carried by one seed's models shows.
+fn user_study_by_seed(config: &ExperimentConfig, results: &[&JobResult]) -> Option<Table> {
+    let u = config.studies.user_study.as_ref()?;
+    if config.train.seeds < 2 {
+        return None;
+    }
+    let seed_of: BTreeMap<usize, u64> = results.iter().filter(|r| r.job.study == StudyKind::UserStudy).filter_map(|r| r.job.session().map(|s| (s.operator, r.job.training_seed(config)))).collect();
+    let cells = cells(results, StudyKind::UserStudy);
+    let measures: [(&str, MetricFn); 4] = [
+        ("time per demonstration [s]", |m| m.seconds_per_demonstration),
+        ("demonstrations", |m| m.demonstrations as f64),
+        ("side tasks per demonstration", |m| m.side_tasks_per_demonstration),
+        ("wrong-branch executions at decision points [%]", |m| percent(m.wrong_branch_rate)),
+    ];
+    let mut rows = vec![];
+    for (name, f) in measures {
+        for seed in config.training_seeds() {
+            for &m in &u.methods {
+                let cell = cells.get(&(m.to_string(), 1, "base".to_string())).cloned().unwrap_or_default();
+                let ours: BTreeMap<usize, f64> = values(&cell, &f).into_iter().filter(|(op, _)| seed_of.get(op) == Some(&seed)).collect();
+                rows.push(cell_row(&format!("{name}, training seed {seed}"), m.as_str(), &ours, None));
+            }
+        }
+    }
+    Some(Table {
+        name: "user_study_by_seed".into(),
+        title: format!("User study ({}) by training seed", config.env.name),
+        group_header: "measure, seed".into(),
+        note: format!("mean ± std over the {} simulated operators of each training seed (the user study's own rows pool them)", u.operators),
+        rows,
+    })
+}
+
 fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
     let u = config.studies.user_study.as_ref()?;
     let cells = cells(results, StudyKind::UserStudy);
@@ -708,7 +742,8 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
     std::fs::create_dir_all(&dir).map_err(|e| RunError::Io { path: dir.clone(), message: e.to_string() })?;
     let mut tables = vec![];
     let mut comparisons = vec![];
-    let studies = [super::operator_calibration::table(config, &used), user_study(config, &used), fleet_scaling(config, &used), ablations(config, &used), sensitivity(config, &used), bc(config, &used)];
+    let by_seed = user_study_by_seed(config, &used).map(|t| (t, vec![]));
+    let studies = [super::operator_calibration::table(config, &used), user_study(config, &used), by_seed, fleet_scaling(config, &used), ablations(config, &used), sensitivity(config, &used), bc(config, &used)];
     for (table, cmp) in studies.into_iter().flatten() {
         tables.push(table);
         comparisons.extend(cmp);
