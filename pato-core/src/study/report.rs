@@ -153,12 +153,24 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Jo
             {
                 let better = out.get(&r.job.id).is_none_or(|old| old.fingerprint != fingerprints.for_job(&old.job));
                 if better {
+                    let mut r = r;
+                    if r.learning.is_none() {
+                        r.learning = session_learning(&path, &r);
+                    }
                     out.insert(r.job.id.clone(), r);
                 }
             }
         }
     }
     Ok(out)
+}
+
+/// What the agent of `result`'s session learned, from the `session.json` in its session folder
+/// (beside the result file `path`, under the same results folder); none when absent.
+fn session_learning(path: &Path, result: &JobResult) -> Option<crate::agent::SessionLearning> {
+    let root = path.to_str()?.strip_suffix(&format!("{}.json", result.job.id))?;
+    let text = std::fs::read_to_string(Path::new(root).join(result.session_dir.as_ref()?).join("session.json")).ok()?;
+    serde_json::from_str::<crate::fleet::SessionInfo>(&text).ok()?.learning
 }
 
 /// The results of one study's session jobs, keyed by (method, robots, variant label), each a
@@ -287,6 +299,21 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
                 _ => None,
             };
             rows.push(row(name, m.as_str(), &ours, paper.and_then(|p| p(m)), versus));
+        }
+    }
+    // What the learning methods (ThriftyDAgger++) did between episodes; the simulated clock
+    // stands still meanwhile, so the wall time is the machine's, not the operator's.
+    let learned: [(&str, fn(&crate::agent::SessionLearning) -> f64); 2] = [("Q updates per session", |l| l.q_updates as f64), ("Q-update wall time per session [s]", |l| l.q_update_seconds)];
+    for (name, f) in learned {
+        for &m in &methods {
+            let ours: BTreeMap<usize, f64> = results
+                .iter()
+                .filter(|r| r.job.study == StudyKind::UserStudy)
+                .filter_map(|r| Some((r.job.session().filter(|s| s.method == m)?.operator, f(r.learning.as_ref()?))))
+                .collect();
+            if !ours.is_empty() {
+                rows.push(cell_row(name, m.as_str(), &ours, None));
+            }
         }
     }
     let operators = cells.values().map(Vec::len).max().unwrap_or(0);

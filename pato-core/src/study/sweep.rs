@@ -33,6 +33,10 @@ pub struct JobResult {
     /// The session folder, relative to the results folder.
     pub session_dir: Option<String>,
     pub bc: Option<BcOutcome>,
+    /// What the agent learned in the session (ThriftyDAgger++'s Q updates), as its
+    /// `session.json` says; read from there for results written before this field.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learning: Option<crate::agent::SessionLearning>,
 }
 
 impl JobResult {
@@ -173,7 +177,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
     // The models of the job's training seed (and their run folder); the first seed's config is
     // the experiment's own.
     let config = &config.for_training_seed(job.training_seed(config));
-    let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None };
+    let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None };
     match &job.work {
         Work::Session(s) => {
             let mut c = config.clone();
@@ -203,6 +207,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
             result.intended_tasks = c.intended_tasks();
             result.session_dir = report.dir.strip_prefix(results).ok().map(|p| p.to_string_lossy().into_owned());
             result.metrics = Some(report.metrics);
+            result.learning = report.info.learning;
         }
         Work::Bc(b) => {
             let source = read_result(&result_path(results, &b.session))?
