@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod console;
 mod interrupt;
 mod stages;
 
@@ -69,6 +70,29 @@ enum Command {
         #[arg(long)]
         seed: Option<u64>,
     },
+    /// Operate the session's robots yourself from a browser: starts the robots and a web
+    /// console on 127.0.0.1 and prints its address; records what `collect` records.
+    Console {
+        config: PathBuf,
+        /// unassisted, pato, thriftydagger, pato_flat or pato_no_uncertainty (default: the config's).
+        #[arg(long)]
+        method: Option<pato_core::config::Method>,
+        /// Robots (default: the config's).
+        #[arg(long)]
+        robots: Option<usize>,
+        /// The session's cap in minutes (default: the config's); the page's End button ends it before.
+        #[arg(long)]
+        minutes: Option<f64>,
+        /// Port to serve on (0: any free port).
+        #[arg(long, default_value_t = 8080)]
+        port: u16,
+        /// Address to serve on; anything but loopback lets other machines drive the robots.
+        #[arg(long, default_value = "127.0.0.1")]
+        bind: std::net::IpAddr,
+        /// The share of the action bound a full stick or a held key moves per step.
+        #[arg(long, default_value_t = 0.5)]
+        teleop_scale: f32,
+    },
     /// Run the config's studies: every job without an up-to-date result file, in parallel;
     /// an interrupted sweep resumes where it stopped.
     Sweep {
@@ -129,6 +153,7 @@ fn main() -> Result<()> {
         (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
         (Some(Command::Evaluate { config, episodes, workers }), _) => stages::evaluate(&config, episodes, workers).map(|_| ()),
         (Some(Command::Collect { config, method, robots, minutes, seed }), _) => stages::collect(&config, stages::SessionOverrides { method, robots, minutes, seed }).map(|_| ()),
+        (Some(Command::Console { config, method, robots, minutes, port, bind, teleop_scale }), _) => console::run(&console::ConsoleArgs { config, method, robots, minutes, port, bind, teleop_scale }).map(|_| ()),
         (Some(Command::Sweep { config, jobs, emit_slurm }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),

@@ -8,8 +8,8 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::{EventLog, Metrics, SimulatedOperator, run_session};
-use crate::bridge::{Env, spawn_fleet};
+use super::{EventLog, Metrics, Operator, SimulatedOperator, run_session};
+use crate::bridge::{Env, EnvSpec, spawn_fleet};
 use crate::config::{ExperimentConfig, Method};
 use crate::data::DatasetWriter;
 use crate::train::{RunError, continuous_actions, write_atomic};
@@ -72,15 +72,35 @@ pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Res
 /// [`collect`] with options.
 pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, options: CollectOptions) -> Result<CollectReport, Error> {
     let f = &config.fleet;
+    let seconds = f.minutes * 60.0;
+    let bar = if options.progress { progress::bar((seconds / 6.0).round() as u64, "simulated min/10") } else { indicatif::ProgressBar::hidden() };
+    bar.set_prefix(f.method.to_string());
+    let operator = |spec: &EnvSpec| -> Result<Box<dyn Operator>, Error> { Ok(Box::new(SimulatedOperator::new(config.operator.clone(), continuous_actions(spec), f.seed))) };
+    let report = collect_by(config, device, options, session_dir(config), operator, |t| bar.set_position((t / 6.0) as u64));
+    bar.finish_and_clear();
+    report
+}
+
+/// One session with any operator (the simulated one, or a person at the console) into `dir`:
+/// `operator` is made once the simulators are up and the agent is loaded (it sees their spec);
+/// `on_tick` sees the simulated time at every tick. The session loop, the recording and the
+/// metrics are the same whoever operates.
+pub fn collect_by<'a>(
+    config: &ExperimentConfig,
+    device: &burn::prelude::Device,
+    options: CollectOptions,
+    dir: PathBuf,
+    operator: impl FnOnce(&EnvSpec) -> Result<Box<dyn Operator + 'a>, Error>,
+    on_tick: impl FnMut(f64),
+) -> Result<CollectReport, Error> {
+    let f = &config.fleet;
     let workers = spawn_fleet(&config.env.name, f.seed, f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
     let (mut agent, description) = agent::build(f.method, config, device)?;
-    let mut operator = SimulatedOperator::new(config.operator.clone(), continuous_actions(&spec), f.seed);
 
     // Written beside the final folder and moved in place at the end, so an earlier session's
     // results stay whole until this one is complete.
-    let dir = session_dir(config);
     let partial = dir.with_extension("partial");
     let io = |path: &PathBuf, e: std::io::Error| RunError::Io { path: path.clone(), message: e.to_string() };
     if partial.exists() {
@@ -88,20 +108,10 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
     }
     std::fs::create_dir_all(&partial).map_err(|e| io(&partial, e))?;
     let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, true)?) } else { None };
+    let mut operator = operator(&spec)?;
 
-    let seconds = f.minutes * 60.0;
-    let bar = if options.progress { progress::bar((seconds / 6.0).round() as u64, "simulated min/10") } else { indicatif::ProgressBar::hidden() };
-    bar.set_prefix(f.method.to_string());
     let start = Instant::now();
-    let outcome = run_session(
-        config,
-        workers,
-        agent.as_mut(),
-        &mut operator,
-        |episode| writer.as_mut().map_or(Ok(()), |w| w.append(episode).map_err(Error::from)),
-        |t| bar.set_position((t / 6.0) as u64),
-    )?;
-    bar.finish_and_clear();
+    let outcome = run_session(config, workers, agent.as_mut(), operator.as_mut(), |episode| writer.as_mut().map_or(Ok(()), |w| w.append(episode).map_err(Error::from)), on_tick)?;
     let wall_seconds = start.elapsed().as_secs_f64();
     let metrics = Metrics::from_log(&outcome.log, outcome.seconds, outcome.robots, spec.control_hz);
     outcome.log.write(&partial.join("events.parquet"))?;

@@ -1,14 +1,17 @@
-//! Assisted teleoperation: the fleet runtime, the operator (simulated for now), the event log
-//! and the metrics computed from it.
+//! Assisted teleoperation: the fleet runtime, its operators (simulated, or a person at the web
+//! console), the event log and the metrics computed from it.
 
 mod collect;
+mod console_operator;
+pub mod console_protocol;
 mod event_log;
 mod metrics;
 mod operator;
 mod session;
 mod simulated_operator;
 
-pub use collect::{CollectOptions, CollectReport, SessionInfo, collect, collect_with, session_dir};
+pub use collect::{CollectOptions, CollectReport, SessionInfo, collect, collect_by, collect_with, session_dir};
+pub use console_operator::{ConsoleInput, ConsoleOperator, ConsoleSettings};
 pub use event_log::{Event, EventKind, EventLog};
 pub use metrics::Metrics;
 pub use operator::{FleetView, OpenRequest, Operator, OperatorCommand, RobotStatus, RobotView};

@@ -1,5 +1,5 @@
 //! The operator's side of a session: what a person at the console sees, and what they can do.
-//! The simulated operator is the first implementation; a real console can be another.
+//! Two implementations: the simulated operator and a person at the web console.
 
 use super::event_log::EventLog;
 use crate::agent::RequestReason;
@@ -89,4 +89,13 @@ pub trait Operator {
     /// An episode of `robot` ended (the scene resets in view of the operator): its intended
     /// task, whether it succeeded, and the last state.
     fn episode_ended(&mut self, _robot: usize, _intended: &str, _success: bool, _last: Option<&Transition>) {}
+
+    /// The agent decided for `robot` on this tick, on these signals (a console draws them
+    /// beside the gate's thresholds).
+    fn signals(&mut self, _robot: usize, _task_uncertainty: Option<f32>, _policy_uncertainty: Option<f32>) {}
+
+    /// The operator ends the session before its minutes are up (a person pressing "end").
+    fn ends_session(&self) -> bool {
+        false
+    }
 }

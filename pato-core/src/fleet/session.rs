@@ -119,7 +119,7 @@ pub fn run_session(
     let mut demonstrations = 0usize;
     let mut elapsed_ticks = ticks;
     for tick in 0..ticks {
-        if fleet.stop_after_demonstrations.is_some_and(|n| demonstrations >= n) {
+        if fleet.stop_after_demonstrations.is_some_and(|n| demonstrations >= n) || operator.ends_session() {
             elapsed_ticks = tick;
             break;
         }
@@ -240,6 +240,7 @@ pub fn run_session(
         if !autonomous.is_empty() {
             let inputs: Vec<(usize, &[f32])> = autonomous.iter().map(|&i| (i, robots[i].transition.as_ref().expect("running").observation.as_slice())).collect();
             for (&i, d) in autonomous.iter().zip(agent.decide(&inputs)) {
+                operator.signals(i, d.task_uncertainty, d.policy_uncertainty);
                 if let Some(reason) = d.ask {
                     let r = &mut robots[i];
                     r.status = RobotStatus::Waiting;

@@ -1,0 +1,586 @@
+//! A person at the web console as the session's operator: the other implementation of
+//! [`Operator`] beside the simulated one. It knows nothing of the web: the page's messages
+//! arrive, already parsed, through a channel ([`ConsoleInput`]), and what the page should show
+//! leaves through a callback ([`ServerMessage`]), so the session loop, the recording and the
+//! metrics are the ones `pato-train collect` uses.
+//!
+//! The person's commands are checked here (a take-over of a robot that is resetting, a
+//! hand-back under a method without a policy) and refused with an error message rather than
+//! passed on. The robot selected and under control steps with the person's current input at
+//! every tick while a page is connected and shows the robot view; with no page (a closed
+//! tab) or on the side task it holds still, and reconnecting resumes. The clock is paced to
+//! real time here, the one operator that lives in it; the session starts when the first page
+//! connects.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, TryRecvError};
+use std::time::{Duration, Instant};
+
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+use super::console_protocol::{ClientMessage, ConsoleState, ConsoleView, Hello, RobotState, ServerMessage, SideTaskItem};
+use super::event_log::{Event, EventKind, EventLog};
+use super::operator::{FleetView, Operator, OperatorCommand, RobotStatus, RobotView};
+use crate::bridge::EnvSpec;
+
+/// What reaches the operator from the pages.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ConsoleInput {
+    /// A page opened its socket.
+    Connected,
+    /// A page's socket closed.
+    Disconnected,
+    Message(ClientMessage),
+}
+
+/// Pairs of look-alike characters for the odd-character game: the item is a string of the
+/// first with one of the second.
+const LOOK_ALIKES: [(char, char); 8] = [('O', 'Q'), ('E', 'F'), ('b', 'd'), ('l', '1'), ('M', 'N'), ('p', 'q'), ('8', 'B'), ('C', 'G')];
+/// Characters per side-task item.
+const ITEM_LENGTH: usize = 14;
+
+/// How the console operator runs; the CLI fills it from its flags.
+#[derive(Debug, Clone)]
+pub struct ConsoleSettings {
+    /// The share of the action bound a full stick or a held key moves per step.
+    pub teleop_scale: f32,
+    /// Pace the clock to real time (a person); off only in unit tests.
+    pub real_time: bool,
+    /// Wait for the first page before the clock starts.
+    pub wait_for_page: bool,
+    pub seed: u64,
+    /// Set from outside (Ctrl-C) to end the session as the page's End button does.
+    pub stop: Option<&'static AtomicBool>,
+}
+
+struct SideTask {
+    id: u64,
+    text: String,
+    odd: usize,
+}
+
+pub struct ConsoleOperator<'a> {
+    inputs: Receiver<ConsoleInput>,
+    publish: Box<dyn FnMut(ServerMessage) + 'a>,
+    hello: Hello,
+    settings: ConsoleSettings,
+    /// Observation offsets: end effector, finger opening, and each object's position.
+    eef: Option<usize>,
+    opening: Option<usize>,
+    objects: Vec<usize>,
+    action_low: Vec<f32>,
+    action_high: Vec<f32>,
+    pages: usize,
+    view: ConsoleView,
+    selected: usize,
+    axes: [f32; 3],
+    gripper_closed: Vec<bool>,
+    signals: Vec<(Option<f32>, Option<f32>)>,
+    side_task: SideTask,
+    answered: usize,
+    misses: usize,
+    demonstrations: usize,
+    commands: VecDeque<OperatorCommand>,
+    /// Events of the log already turned into notices.
+    seen_events: usize,
+    ended: bool,
+    /// Wall time of simulated time 0, once the clock runs.
+    clock: Option<Instant>,
+    lag: f64,
+    rng: StdRng,
+}
+
+impl<'a> ConsoleOperator<'a> {
+    /// `hello` is completed from `spec` (objects, subtasks, the step at full deflection).
+    pub fn new(spec: &EnvSpec, mut hello: Hello, settings: ConsoleSettings, inputs: Receiver<ConsoleInput>, publish: impl FnMut(ServerMessage) + 'a) -> Self {
+        let offset = |name: &str| spec.slice(name).map(|s| s.start);
+        let movable: Vec<_> = spec.observation_slices.iter().filter(|s| s.name != "eef_pos" && s.name.ends_with("_pos") && s.size == 3).collect();
+        hello.objects = movable.iter().map(|s| s.name.trim_end_matches("_pos").trim_start_matches("block_").to_string()).collect();
+        hello.subtasks = spec.subtasks.clone();
+        let robots = hello.robots;
+        for k in 0..3 {
+            hello.max_step[k] = spec.action_high.get(k).copied().unwrap_or(0.0) * settings.teleop_scale;
+        }
+        let mut rng = StdRng::seed_from_u64(settings.seed ^ 0x0dd_c4a2);
+        let side_task = new_item(&mut rng, 0);
+        Self {
+            inputs,
+            publish: Box::new(publish),
+            settings,
+            eef: offset("eef_pos"),
+            opening: offset("gripper"),
+            objects: movable.iter().map(|s| s.start).collect(),
+            action_low: spec.action_low.clone(),
+            action_high: spec.action_high.clone(),
+            hello,
+            pages: 0,
+            view: ConsoleView::Robots,
+            selected: 0,
+            axes: [0.0; 3],
+            gripper_closed: vec![false; robots],
+            signals: vec![(None, None); robots],
+            side_task,
+            answered: 0,
+            misses: 0,
+            demonstrations: 0,
+            commands: VecDeque::new(),
+            seen_events: 0,
+            ended: false,
+            clock: None,
+            lag: 0.0,
+            rng,
+        }
+    }
+
+    /// What a page is sent first.
+    pub fn hello(&self) -> &Hello {
+        &self.hello
+    }
+
+    fn error(&mut self, message: impl Into<String>) {
+        (self.publish)(ServerMessage::Error { message: message.into() });
+    }
+
+    /// Waits for real time to reach the simulated `time`; a clock that fell behind (a slow
+    /// tick) is moved on rather than made up in a burst.
+    fn pace(&mut self, time: f64, dt: f64) {
+        if !self.settings.real_time {
+            return;
+        }
+        let Some(start) = self.clock else {
+            self.clock = Some(Instant::now() - Duration::from_secs_f64(time));
+            return;
+        };
+        let due = start + Duration::from_secs_f64(time + self.lag);
+        let now = Instant::now();
+        if due > now {
+            std::thread::sleep(due - now);
+        } else if (now - due).as_secs_f64() > dt {
+            self.lag += (now - due).as_secs_f64();
+        }
+    }
+
+    /// Handles one message; commands for the session are queued, one goes out per tick.
+    fn handle(&mut self, message: ClientMessage, view: &FleetView<'_>, log: &mut EventLog) {
+        let n = view.robots.len();
+        let robot_of = |m: &ClientMessage| match m {
+            ClientMessage::Select { robot } | ClientMessage::TakeOver { robot } | ClientMessage::HandBack { robot } | ClientMessage::Reset { robot } => Some(*robot),
+            _ => None,
+        };
+        if let Some(robot) = robot_of(&message)
+            && robot >= n
+        {
+            return self.error(format!("no robot {robot}: the session has robots 0 to {}", n - 1));
+        }
+        let needs_robot_view = matches!(message, ClientMessage::TakeOver { .. } | ClientMessage::HandBack { .. } | ClientMessage::Reset { .. });
+        if needs_robot_view && self.view != ConsoleView::Robots {
+            return self.error("the side task is on screen: switch to the robot view first");
+        }
+        match message {
+            ClientMessage::Select { robot } => self.selected = robot,
+            ClientMessage::TakeOver { robot } => {
+                let r = &view.robots[robot];
+                self.selected = robot;
+                match r.status {
+                    RobotStatus::Waiting if view.requests.iter().any(|q| q.robot == robot) => self.commands.push_back(OperatorCommand::TakeOver { robot, overriding: false }),
+                    RobotStatus::Autonomous => {
+                        log.push(Event::new(view.time, EventKind::Override).robot(robot, r.episode, step(r)));
+                        self.commands.push_back(OperatorCommand::TakeOver { robot, overriding: true });
+                    }
+                    // Already under control: selecting it is all it takes to drive it again.
+                    RobotStatus::Teleoperated => {}
+                    status => self.error(format!("robot {robot} is {}: nothing to take over", status_name(status))),
+                }
+            }
+            ClientMessage::HandBack { robot } => {
+                let r = &view.robots[robot];
+                if !r.accepts_handback {
+                    self.error(format!("the {} method has no policy to hand robot {robot} back to", self.hello.method));
+                } else if r.takes_back_itself {
+                    self.error(format!("under {} the robot takes control back itself", self.hello.method));
+                } else if r.status != RobotStatus::Teleoperated {
+                    self.error(format!("robot {robot} is {}, not under your control", status_name(r.status)));
+                } else {
+                    self.commands.push_back(OperatorCommand::HandBack { robot });
+                }
+            }
+            ClientMessage::Reset { robot } => match view.robots[robot].status {
+                RobotStatus::Autonomous | RobotStatus::Waiting | RobotStatus::Teleoperated => self.commands.push_back(OperatorCommand::Reset { robot }),
+                status => self.error(format!("robot {robot} is {}: nothing to reset", status_name(status))),
+            },
+            ClientMessage::Input { axes, gripper_closed } => {
+                if axes.iter().any(|a| !a.is_finite()) {
+                    return self.error("input axes must be finite numbers");
+                }
+                self.axes = axes.map(|a| a.clamp(-1.0, 1.0));
+                self.gripper_closed[self.selected] = gripper_closed;
+            }
+            ClientMessage::View { view: to } => {
+                if to != self.view {
+                    self.view = to;
+                    // The hand on the stick leaves it.
+                    self.axes = [0.0; 3];
+                    log.push(Event::new(view.time, EventKind::ViewSwitch).detail(to.as_str()));
+                }
+            }
+            ClientMessage::Answer { item, position } => {
+                if self.view != ConsoleView::SideTask {
+                    self.error("the robot view is on screen: switch to the side task to answer");
+                } else if item != self.side_task.id {
+                    self.error(format!("item {item} is no longer on screen (item {} is)", self.side_task.id));
+                } else if position == self.side_task.odd {
+                    log.push(Event::new(view.time, EventKind::SideTaskAnswer));
+                    self.answered += 1;
+                    self.side_task = new_item(&mut self.rng, item + 1);
+                } else {
+                    self.misses += 1;
+                    (self.publish)(ServerMessage::Notice { robot: None, text: format!("not the odd one (character {})", position + 1) });
+                }
+            }
+            ClientMessage::EndSession => self.ended = true,
+            ClientMessage::Ping { id } => (self.publish)(ServerMessage::Pong { id, time: view.time }),
+        }
+    }
+
+    /// Notices for what the person should know from the events since the last tick.
+    fn notices(&mut self, log: &EventLog) {
+        let new: Vec<Event> = log.events[self.seen_events.min(log.events.len())..].to_vec();
+        self.seen_events = log.events.len();
+        for e in new {
+            let text = match e.kind {
+                EventKind::HandbackRefused => "the hand-back was refused: the robot would ask again at once; keep driving".to_string(),
+                EventKind::Success => {
+                    self.demonstrations += 1;
+                    "success: a demonstration".to_string()
+                }
+                EventKind::WrongTask => format!("the scene satisfies {}, not the intended task: undo it or reset", e.detail.clone().unwrap_or_default()),
+                EventKind::Failure => "the episode failed".to_string(),
+                EventKind::StepCap => "the episode reached the step cap".to_string(),
+                EventKind::Error => format!("its simulator failed: {}", e.detail.clone().unwrap_or_default()),
+                _ => continue,
+            };
+            (self.publish)(ServerMessage::Notice { robot: e.robot, text });
+        }
+    }
+
+    fn robot_state(&self, i: usize, r: &RobotView<'_>, view: &FleetView<'_>) -> RobotState {
+        let obs = r.transition.map(|t| t.observation.as_slice()).unwrap_or(&[]);
+        let xyz = |at: Option<usize>| at.and_then(|k| obs.get(k..k + 3)).map_or([0.0; 3], |v| [v[0], v[1], v[2]]);
+        RobotState {
+            status: status_name(r.status).to_string(),
+            episode: r.episode,
+            step: step(r),
+            intended: r.intended_task.to_string(),
+            subtask: r.transition.map(|t| t.subtask.clone()).unwrap_or_default(),
+            asking: view.requests.iter().find(|q| q.robot == i).map(|q| q.reason.as_str().to_string()),
+            driven: r.status == RobotStatus::Teleoperated && i == self.selected && self.pages > 0 && self.view == ConsoleView::Robots,
+            task_uncertainty: self.signals[i].0,
+            policy_uncertainty: self.signals[i].1,
+            eef: xyz(self.eef),
+            opening: self.opening.and_then(|k| obs.get(k).copied()).unwrap_or(0.0),
+            gripper_closed: self.gripper_closed[i],
+            objects: self.objects.iter().map(|&k| xyz(Some(k))).collect(),
+            consistent: r.transition.map(|t| t.consistent.clone()).unwrap_or_default(),
+        }
+    }
+
+    /// The action for the driven robot from the person's input.
+    fn action(&self, robot: usize) -> Vec<f32> {
+        let n = self.action_high.len();
+        let mut action: Vec<f32> = (0..n.saturating_sub(1)).map(|k| self.axes.get(k).copied().unwrap_or(0.0) * self.action_high[k] * self.settings.teleop_scale).collect();
+        action.push(if self.gripper_closed[robot] { self.action_high[n - 1] } else { self.action_low[n - 1] });
+        action
+    }
+}
+
+fn step(r: &RobotView<'_>) -> usize {
+    r.transition.map_or(0, |t| t.step)
+}
+
+fn status_name(s: RobotStatus) -> &'static str {
+    match s {
+        RobotStatus::Resetting => "resetting",
+        RobotStatus::Autonomous => "autonomous",
+        RobotStatus::Waiting => "waiting",
+        RobotStatus::Teleoperated => "teleoperated",
+        RobotStatus::Dead => "dead",
+    }
+}
+
+fn new_item(rng: &mut StdRng, id: u64) -> SideTask {
+    let (common, odd_char) = LOOK_ALIKES[rng.random_range(0..LOOK_ALIKES.len())];
+    let odd = rng.random_range(0..ITEM_LENGTH);
+    let text = (0..ITEM_LENGTH).map(|k| if k == odd { odd_char } else { common }).collect();
+    SideTask { id, text, odd }
+}
+
+impl Operator for ConsoleOperator<'_> {
+    fn tick(&mut self, view: &FleetView<'_>, log: &mut EventLog) -> Option<OperatorCommand> {
+        if self.clock.is_none() && self.settings.wait_for_page {
+            // The session starts when the person is there.
+            while self.pages == 0 && !self.ends_session() {
+                match self.inputs.recv_timeout(Duration::from_millis(200)) {
+                    Ok(ConsoleInput::Connected) => self.pages += 1,
+                    Ok(ConsoleInput::Disconnected) => self.pages = self.pages.saturating_sub(1),
+                    Ok(ConsoleInput::Message(m)) => self.handle(m, view, log),
+                    Err(RecvTimeoutError::Timeout) => {}
+                    Err(RecvTimeoutError::Disconnected) => self.ended = true,
+                }
+            }
+        }
+        self.pace(view.time, view.dt);
+        loop {
+            match self.inputs.try_recv() {
+                Ok(ConsoleInput::Connected) => self.pages += 1,
+                Ok(ConsoleInput::Disconnected) => {
+                    self.pages = self.pages.saturating_sub(1);
+                    if self.pages == 0 {
+                        // Nobody at the console: the robot under control waits, it does not drift.
+                        self.axes = [0.0; 3];
+                    }
+                }
+                Ok(ConsoleInput::Message(m)) => self.handle(m, view, log),
+                Err(TryRecvError::Empty) => break,
+                // The server is gone: nobody can operate any more.
+                Err(TryRecvError::Disconnected) => {
+                    self.ended = true;
+                    break;
+                }
+            }
+        }
+        self.notices(log);
+        let state = ConsoleState {
+            time: view.time,
+            view: self.view,
+            selected: self.selected,
+            robots: view.robots.iter().enumerate().map(|(i, r)| self.robot_state(i, r, view)).collect(),
+            side_task: SideTaskItem { id: self.side_task.id, text: self.side_task.text.clone() },
+            side_tasks_answered: self.answered,
+            side_task_misses: self.misses,
+            demonstrations: self.demonstrations,
+            lag_seconds: self.lag,
+        };
+        (self.publish)(ServerMessage::State(state));
+        if let Some(command) = self.commands.pop_front() {
+            return Some(command);
+        }
+        let robot = self.selected;
+        let driving = self.pages > 0 && self.view == ConsoleView::Robots && view.robots.get(robot).is_some_and(|r| r.status == RobotStatus::Teleoperated);
+        driving.then(|| OperatorCommand::Drive { robot, action: self.action(robot) })
+    }
+
+    fn attending(&self) -> Option<usize> {
+        (self.pages > 0 && self.view == ConsoleView::Robots).then_some(self.selected)
+    }
+
+    fn signals(&mut self, robot: usize, task_uncertainty: Option<f32>, policy_uncertainty: Option<f32>) {
+        if let Some(s) = self.signals.get_mut(robot) {
+            *s = (task_uncertainty, policy_uncertainty);
+        }
+    }
+
+    fn ends_session(&self) -> bool {
+        self.ended || self.settings.stop.is_some_and(|s| s.load(Ordering::Relaxed))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The operator against hand-made fleet views (the session loop with the real simulator is
+    //! tested end to end through the browser).
+
+    use std::sync::mpsc::{Sender, channel};
+
+    use super::*;
+    use crate::agent::RequestReason;
+    use crate::bridge::{ObservationSlice, Transition};
+    use crate::fleet::OpenRequest;
+
+    fn spec() -> EnvSpec {
+        let slice = |name: &str, start, size| ObservationSlice { name: name.into(), start, size };
+        EnvSpec {
+            name: "blocks".into(),
+            observation_size: 14,
+            observation_slices: vec![slice("eef_pos", 0, 3), slice("eef_vel", 3, 3), slice("gripper", 6, 1), slice("block_middle_pos", 7, 3), slice("block_middle_quat", 10, 4)],
+            observation_names: (0..14).map(|k| format!("o{k}")).collect(),
+            action_size: 4,
+            action_low: vec![-0.03, -0.03, -0.03, -1.0],
+            action_high: vec![0.03, 0.03, 0.03, 1.0],
+            action_names: vec!["dx".into(), "dy".into(), "dz".into(), "gripper".into()],
+            control_hz: 10.0,
+            max_episode_steps: 120,
+            tasks: vec!["stack_left".into(), "stack_right".into()],
+            subtasks: vec!["reach".into(), "grasp".into()],
+            default_expert_noise: 0.1,
+        }
+    }
+
+    fn hello(robots: usize) -> Hello {
+        Hello {
+            experiment: "t".into(),
+            environment: "blocks".into(),
+            method: "pato".into(),
+            robots,
+            control_hz: 10.0,
+            accepts_handback: true,
+            thresholds: None,
+            objects: vec![],
+            subtasks: vec![],
+            max_step: [0.0; 3],
+            session_seconds: 60.0,
+        }
+    }
+
+    fn transition() -> Transition {
+        let mut observation = vec![0.0; 14];
+        observation[..3].copy_from_slice(&[0.01, 0.02, 0.18]);
+        observation[6] = 0.9;
+        observation[7..10].copy_from_slice(&[0.0, 0.0, 0.025]);
+        Transition {
+            observation,
+            subtask: "reach".into(),
+            decision_point: false,
+            unseen: false,
+            achieved: None,
+            success: false,
+            done: false,
+            step: 3,
+            consistent: vec!["stack_left".into(), "stack_right".into()],
+            failed: false,
+            expert_action: None,
+        }
+    }
+
+    struct Rig {
+        op: ConsoleOperator<'static>,
+        tx: Sender<ConsoleInput>,
+        out: std::rc::Rc<std::cell::RefCell<Vec<ServerMessage>>>,
+        log: EventLog,
+    }
+
+    fn rig(robots: usize) -> Rig {
+        let (tx, rx) = channel();
+        let out = std::rc::Rc::new(std::cell::RefCell::new(vec![]));
+        let sink = out.clone();
+        let settings = ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None };
+        let op = ConsoleOperator::new(&spec(), hello(robots), settings, rx, move |m| sink.borrow_mut().push(m));
+        Rig { op, tx, out, log: EventLog::default() }
+    }
+
+    impl Rig {
+        fn send(&self, m: ClientMessage) {
+            self.tx.send(ConsoleInput::Message(m)).unwrap();
+        }
+
+        /// One tick over robots in these states (robot `k` asks when `Waiting`).
+        fn tick(&mut self, statuses: &[RobotStatus]) -> Option<OperatorCommand> {
+            let t = transition();
+            let requests: Vec<OpenRequest> = statuses.iter().enumerate().filter(|(_, s)| **s == RobotStatus::Waiting).map(|(robot, _)| OpenRequest { robot, since: 0.0, reason: RequestReason::UncertainTask }).collect();
+            let robots: Vec<RobotView<'_>> = statuses.iter().map(|&status| RobotView { status, episode: 0, transition: Some(&t), intended_task: "stack_left", accepts_handback: true, takes_back_itself: false }).collect();
+            self.op.tick(&FleetView { time: 1.0, dt: 0.1, requests: &requests, robots: &robots }, &mut self.log)
+        }
+
+        fn errors(&self) -> Vec<String> {
+            self.out.borrow().iter().filter_map(|m| if let ServerMessage::Error { message } = m { Some(message.clone()) } else { None }).collect()
+        }
+
+        fn last_state(&self) -> ConsoleState {
+            self.out.borrow().iter().rev().find_map(|m| if let ServerMessage::State(s) = m { Some(s.clone()) } else { None }).expect("a state was published")
+        }
+    }
+
+    use RobotStatus::{Autonomous, Resetting, Teleoperated, Waiting};
+
+    #[test]
+    fn takeover_answers_a_request_or_overrides_and_the_input_drives_the_selected_robot() {
+        let mut r = rig(2);
+        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.send(ClientMessage::TakeOver { robot: 1 });
+        assert_eq!(r.tick(&[Autonomous, Waiting]), Some(OperatorCommand::TakeOver { robot: 1, overriding: false }));
+        assert_eq!(r.log.count(EventKind::Override), 0);
+        r.send(ClientMessage::Input { axes: [1.0, -0.5, 3.0], gripper_closed: true });
+        let drive = r.tick(&[Autonomous, Teleoperated]);
+        assert_eq!(drive, Some(OperatorCommand::Drive { robot: 1, action: vec![0.015, -0.0075, 0.015, 1.0] }), "clamped to the bound, scaled by 0.5");
+        let state = r.last_state();
+        assert!(state.robots[1].driven && !state.robots[0].driven);
+        assert_eq!(state.robots[1].eef, [0.01, 0.02, 0.18]);
+        assert_eq!(state.robots[1].objects, vec![[0.0, 0.0, 0.025]]);
+        // Robot 0 does not ask: taking it over is the override, logged as such.
+        r.send(ClientMessage::TakeOver { robot: 0 });
+        assert_eq!(r.tick(&[Autonomous, Teleoperated]), Some(OperatorCommand::TakeOver { robot: 0, overriding: true }));
+        assert_eq!(r.log.count(EventKind::Override), 1);
+        r.send(ClientMessage::HandBack { robot: 0 });
+        assert_eq!(r.tick(&[Teleoperated, Teleoperated]), Some(OperatorCommand::HandBack { robot: 0 }));
+        r.send(ClientMessage::Reset { robot: 1 });
+        assert_eq!(r.tick(&[Autonomous, Teleoperated]), Some(OperatorCommand::Reset { robot: 1 }));
+        assert!(r.errors().is_empty(), "{:?}", r.errors());
+    }
+
+    #[test]
+    fn a_closed_tab_pauses_the_robot_under_control_and_reconnecting_resumes() {
+        let mut r = rig(1);
+        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.send(ClientMessage::Input { axes: [1.0, 0.0, 0.0], gripper_closed: false });
+        assert!(matches!(r.tick(&[Teleoperated]), Some(OperatorCommand::Drive { .. })));
+        r.tx.send(ConsoleInput::Disconnected).unwrap();
+        assert_eq!(r.tick(&[Teleoperated]), None, "no page: the robot holds still");
+        assert_eq!(r.op.attending(), None);
+        r.tx.send(ConsoleInput::Connected).unwrap();
+        let Some(OperatorCommand::Drive { action, .. }) = r.tick(&[Teleoperated]) else { panic!("resumes driving") };
+        assert_eq!(&action[..3], &[0.0; 3], "the old input does not survive the closed tab");
+    }
+
+    #[test]
+    fn impossible_commands_are_refused_with_an_error_and_nothing_is_sent() {
+        let mut r = rig(2);
+        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.send(ClientMessage::TakeOver { robot: 5 });
+        r.send(ClientMessage::TakeOver { robot: 0 });
+        r.send(ClientMessage::HandBack { robot: 1 });
+        r.send(ClientMessage::Reset { robot: 0 });
+        r.send(ClientMessage::Answer { item: 0, position: 0 });
+        assert_eq!(r.tick(&[Resetting, Autonomous]), None);
+        let errors = r.errors();
+        assert_eq!(errors.len(), 5, "{errors:?}");
+        assert!(errors[0].contains("no robot 5") && errors[1].contains("resetting") && errors[2].contains("not under your control"), "{errors:?}");
+        assert!(errors[4].contains("switch to the side task"), "{errors:?}");
+    }
+
+    #[test]
+    fn the_side_task_is_exclusive_and_counts_right_answers_only() {
+        let mut r = rig(1);
+        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.send(ClientMessage::View { view: ConsoleView::SideTask });
+        assert_eq!(r.tick(&[Teleoperated]), None, "on the side task nobody drives");
+        let item = r.last_state().side_task;
+        let odd = item.text.chars().position(|c| item.text.chars().filter(|&d| d == c).count() == 1).unwrap();
+        r.send(ClientMessage::Answer { item: item.id, position: (odd + 1) % ITEM_LENGTH });
+        r.send(ClientMessage::Answer { item: item.id, position: odd });
+        r.send(ClientMessage::Answer { item: item.id, position: odd });
+        r.send(ClientMessage::TakeOver { robot: 0 });
+        r.tick(&[Waiting]);
+        let state = r.last_state();
+        assert_eq!((state.side_tasks_answered, state.side_task_misses), (1, 1));
+        assert_eq!(state.side_task.id, item.id + 1);
+        assert_eq!(r.log.count(EventKind::SideTaskAnswer), 1);
+        assert_eq!(r.log.count(EventKind::ViewSwitch), 1);
+        let errors = r.errors();
+        assert!(errors.iter().any(|e| e.contains("no longer on screen")) && errors.iter().any(|e| e.contains("switch to the robot view")), "{errors:?}");
+    }
+
+    #[test]
+    fn end_session_and_a_gone_server_end_the_session() {
+        let mut r = rig(1);
+        r.send(ClientMessage::EndSession);
+        r.tick(&[Autonomous]);
+        assert!(r.op.ends_session());
+        let Rig { mut op, tx, .. } = rig(1);
+        drop(tx);
+        let t = transition();
+        let robots = [RobotView { status: Autonomous, episode: 0, transition: Some(&t), intended_task: "stack_left", accepts_handback: true, takes_back_itself: false }];
+        op.tick(&FleetView { time: 0.0, dt: 0.1, requests: &[], robots: &robots }, &mut EventLog::default());
+        assert!(op.ends_session());
+    }
+}

@@ -1,0 +1,117 @@
+//! `pato-train console`: a person operates the fleet from a browser. The session is the one
+//! `pato-train collect` runs (the same runtime, recording, event log and metrics), with the
+//! simulated operator replaced by [`ConsoleOperator`], which the page drives over a WebSocket.
+
+mod server;
+
+use std::net::{IpAddr, SocketAddr};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result};
+use pato_core::config::{ExperimentConfig, Method};
+use pato_core::fleet::console_protocol::{Hello, ServerMessage, ThresholdLines};
+use pato_core::fleet::{CollectOptions, CollectReport, ConsoleOperator, ConsoleSettings, Operator, collect_by};
+
+use crate::stages;
+
+/// The console's command-line settings.
+#[derive(Debug, Clone)]
+pub struct ConsoleArgs {
+    pub config: PathBuf,
+    pub method: Option<Method>,
+    pub robots: Option<usize>,
+    pub minutes: Option<f64>,
+    pub port: u16,
+    pub bind: IpAddr,
+    pub teleop_scale: f32,
+}
+
+/// Set by Ctrl-C during a console session: the session ends and is written.
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// The first free `console-<method>-r<R>-<n>` folder: a person's sessions are never overwritten.
+pub fn console_dir(config: &ExperimentConfig) -> PathBuf {
+    let f = &config.fleet;
+    let root = config.collected_dir();
+    (0..).map(|n| root.join(format!("console-{}-r{}-{n}", f.method, f.robots))).find(|d| !d.exists() && !d.with_extension("partial").exists()).expect("a free folder name")
+}
+
+/// The thresholds the method's gate runs with, if it has the two of PATO.
+fn thresholds(config: &ExperimentConfig, method: Method) -> Option<ThresholdLines> {
+    let th = match method {
+        Method::Pato => pato_core::assist::Thresholds::load(config).ok()?,
+        Method::PatoFlat => pato_core::assist::Thresholds::load_method(config, Method::PatoFlat).ok()?,
+        _ => return None,
+    };
+    Some(ThresholdLines { omega: th.omega, gamma: th.gamma })
+}
+
+pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
+    let mut config = stages::load(&args.config)?;
+    let f = &mut config.fleet;
+    f.method = args.method.unwrap_or(f.method);
+    f.robots = args.robots.unwrap_or(f.robots);
+    f.minutes = args.minutes.unwrap_or(f.minutes);
+    if f.robots == 0 {
+        anyhow::bail!("--robots must be at least 1");
+    }
+    if !(f.minutes.is_finite() && f.minutes > 0.0) {
+        anyhow::bail!("--minutes must be a positive number, got {}", f.minutes);
+    }
+    if !(args.teleop_scale.is_finite() && args.teleop_scale > 0.0 && args.teleop_scale <= 1.0) {
+        anyhow::bail!("--teleop-scale must be in (0, 1], got {}", args.teleop_scale);
+    }
+    let device = stages::device(config.train.backend);
+    let dir = console_dir(&config);
+
+    let (inputs, received) = std::sync::mpsc::channel();
+    let server = server::Server::start(SocketAddr::new(args.bind, args.port), inputs)?;
+    let host = if args.bind.is_unspecified() { "127.0.0.1".to_string() } else { args.bind.to_string() };
+    println!("console: http://{host}:{}/ (the session starts when the page connects; Ctrl-C or the page's End button ends it)", server.address.port());
+    if !args.bind.is_loopback() {
+        println!("console: served on {} to every machine that can reach it, without a password", server.address);
+    }
+    crate::interrupt::stop_instead(&STOP);
+
+    let f = &config.fleet;
+    let (method, robots, minutes) = (f.method, f.robots, f.minutes);
+    let hello = Hello {
+        experiment: config.name.clone(),
+        environment: config.env.name.clone(),
+        method: method.to_string(),
+        robots,
+        control_hz: 0.0,
+        accepts_handback: method != Method::Unassisted,
+        thresholds: thresholds(&config, method),
+        objects: vec![],
+        subtasks: vec![],
+        max_step: [0.0; 3],
+        session_seconds: minutes * 60.0,
+    };
+    let settings = ConsoleSettings { teleop_scale: args.teleop_scale, real_time: true, wait_for_page: true, seed: f.seed, stop: Some(&STOP) };
+    let hub = server.hub.clone();
+    let operator = move |spec: &pato_core::bridge::EnvSpec| -> Result<Box<dyn Operator>, pato_core::Error> {
+        let hello = Hello { control_hz: spec.control_hz, ..hello };
+        let pages = hub.clone();
+        let op = ConsoleOperator::new(spec, hello, settings, received, move |m: ServerMessage| pages.publish(Arc::from(m.to_json())));
+        hub.set_hello(Arc::from(ServerMessage::Hello(op.hello().clone()).to_json()));
+        println!("console: {robots} robot(s) ready under {method}; waiting for the page");
+        Ok(Box::new(op))
+    };
+    let options = CollectOptions { progress: false, dataset: true };
+    let report = collect_by(&config, &device, options, dir, operator, |_| {}).with_context(|| format!("the console session with `{method}`, {robots} robot(s)"));
+    let summary = match &report {
+        Ok(r) => format!("{} demonstrations, {} side-task items; written to {}", r.metrics.demonstrations, r.metrics.side_tasks, r.dir.display()),
+        Err(e) => format!("the session failed: {e:#}"),
+    };
+    server.hub.publish(Arc::from(ServerMessage::Ended { summary }.to_json()));
+    // The pages get the last word before the process ends.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    let report = report?;
+    let i = &report.info;
+    println!("console: {} with {} robot(s), {:.1} min -> {}", i.method, i.robots, i.minutes, report.dir.display());
+    println!("{}", report.metrics);
+    Ok(report)
+}

@@ -1,0 +1,365 @@
+//! The web console end to end: the real binary serves the real blocks simulator to headless
+//! Chromium, driven through WebDriver (`chromedriver`, Debian's `chromium-driver`; `.ci/run`
+//! installs it). The browser does what a person does (waits for a red indicator, takes over,
+//! holds keys, hands back, plays the side task, ends the session) and the test then reads the
+//! session folder the binary wrote.
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+use pato_core::data::Dataset;
+use pato_core::fleet::{EventKind, EventLog};
+use serde_json::{Value, json};
+
+/// Long enough for a loaded CI machine; a wait that runs out fails the test with what the page
+/// showed, it is no measurement.
+const PATIENCE: Duration = Duration::from_secs(120);
+
+fn pato_train(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).output().expect("pato-train runs")
+}
+
+/// A process ended when the test ends, however it ends.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// A WebDriver session in headless Chromium.
+struct Browser {
+    port: u16,
+    session: String,
+    _driver: Reaped,
+}
+
+impl Browser {
+    fn start() -> Self {
+        let driver = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "chromedriver".into());
+        let port = free_port();
+        let child = Command::new(&driver)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start `{driver}` ({e}): install Debian's chromium and chromium-driver (`.ci/run` does), or set CHROMEDRIVER"));
+        let driver = Reaped(child);
+        let start = Instant::now();
+        while http(port, "GET", "/status", None).is_err() {
+            assert!(start.elapsed() < PATIENCE, "chromedriver did not come up on port {port}");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let args = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1500,1050"];
+        let mut options = json!({ "args": args });
+        if let Ok(binary) = std::env::var("CHROMIUM") {
+            options["binary"] = json!(binary);
+        }
+        let caps = json!({ "capabilities": { "alwaysMatch": { "browserName": "chrome", "goog:chromeOptions": options } } });
+        let value = http(port, "POST", "/session", Some(caps)).expect("a WebDriver session");
+        let session = value["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no session id: {value}")).to_string();
+        Self { port, session, _driver: driver }
+    }
+
+    fn call(&self, method: &str, path: &str, body: Value) -> Value {
+        let body = (method != "GET").then_some(body);
+        let value = http(self.port, method, &format!("/session/{}{path}", self.session), body).unwrap_or_else(|e| panic!("WebDriver {method} {path}: {e}"));
+        if value["value"].get("error").is_some() {
+            panic!("WebDriver {method} {path}: {value}");
+        }
+        value["value"].clone()
+    }
+
+    fn open(&self, url: &str) {
+        self.call("POST", "/url", json!({ "url": url }));
+    }
+
+    fn script(&self, script: &str) -> Value {
+        self.call("POST", "/execute/sync", json!({ "script": script, "args": [] }))
+    }
+
+    /// Waits until `condition` (a JavaScript expression) is true on the page.
+    fn wait_for(&self, what: &str, condition: &str) {
+        let start = Instant::now();
+        loop {
+            if self.script(&format!("return !!({condition});")) == json!(true) {
+                return;
+            }
+            if start.elapsed() > PATIENCE {
+                let notices = self.script("return document.getElementById('notices').innerText;");
+                panic!("waited in vain for {what} ({condition}); the page's messages: {notices}");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    /// Presses `keys` (WebDriver key values) together, holds them for `hold`, releases them.
+    fn hold(&self, keys: &[&str], hold: Duration) {
+        let mut actions: Vec<Value> = keys.iter().map(|k| json!({ "type": "keyDown", "value": k })).collect();
+        actions.push(json!({ "type": "pause", "duration": hold.as_millis() as u64 }));
+        actions.extend(keys.iter().map(|k| json!({ "type": "keyUp", "value": k })));
+        self.call("POST", "/actions", json!({ "actions": [{ "type": "key", "id": "keyboard", "actions": actions }] }));
+    }
+
+    fn press(&self, key: &str) {
+        self.hold(&[key], Duration::from_millis(50));
+    }
+
+    fn click(&self, css: &str) {
+        let found = self.call("POST", "/element", json!({ "using": "css selector", "value": css }));
+        let id = found.as_object().and_then(|o| o.values().next()).and_then(|v| v.as_str()).unwrap_or_else(|| panic!("no element {css}: {found}")).to_string();
+        self.call("POST", &format!("/element/{id}/click"), json!({}));
+    }
+
+    fn screenshot(&self, path: &Path) {
+        let png = self.call("GET", "/screenshot", json!({}));
+        let bytes = decode_base64(png.as_str().expect("base64"));
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(path, bytes).unwrap();
+    }
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = http(self.port, "DELETE", &format!("/session/{}", self.session), None);
+    }
+}
+
+/// One HTTP/1.1 exchange with chromedriver on 127.0.0.1 (JSON in, JSON out): the WebDriver
+/// wire protocol needs no more.
+fn http(port: u16, method: &str, path: &str, body: Option<Value>) -> Result<Value, String> {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(("127.0.0.1", port)).map_err(|e| e.to_string())?;
+    stream.set_read_timeout(Some(PATIENCE)).map_err(|e| e.to_string())?;
+    let body = body.map(|b| b.to_string()).unwrap_or_default();
+    let request = format!("{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len());
+    stream.write_all(request.as_bytes()).map_err(|e| e.to_string())?;
+    let mut raw = vec![];
+    stream.read_to_end(&mut raw).map_err(|e| e.to_string())?;
+    let text = String::from_utf8_lossy(&raw);
+    let (head, rest) = text.split_once("\r\n\r\n").ok_or_else(|| format!("no HTTP response: {text}"))?;
+    let content = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(rest) } else { rest.to_string() };
+    serde_json::from_str(&content).map_err(|e| format!("{e}: {head} {content}"))
+}
+
+fn dechunk(mut rest: &str) -> String {
+    let mut out = String::new();
+    while let Some((size, tail)) = rest.split_once("\r\n") {
+        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
+        if n == 0 {
+            break;
+        }
+        out.push_str(&tail[..n]);
+        rest = tail[n..].trim_start_matches("\r\n");
+    }
+    out
+}
+
+fn decode_base64(text: &str) -> Vec<u8> {
+    let value = |c: u8| match c {
+        b'A'..=b'Z' => c - b'A',
+        b'a'..=b'z' => c - b'a' + 26,
+        b'0'..=b'9' => c - b'0' + 52,
+        b'+' => 62,
+        b'/' => 63,
+        _ => panic!("not base64: {c}"),
+    };
+    let digits: Vec<u8> = text.bytes().filter(|c| !c.is_ascii_whitespace() && *c != b'=').map(value).collect();
+    let mut out = Vec::with_capacity(digits.len() * 3 / 4);
+    for chunk in digits.chunks(4) {
+        let n = chunk.iter().enumerate().fold(0u32, |acc, (k, &d)| acc | (u32::from(d) << (18 - 6 * k)));
+        out.extend(n.to_be_bytes()[1..chunk.len()].iter());
+    }
+    out
+}
+
+/// `pato-train console` running, and the lines it prints.
+struct Console {
+    process: Reaped,
+    lines: Receiver<String>,
+    printed: Vec<String>,
+}
+
+impl Console {
+    fn start(config: &Path, method: &str, robots: usize) -> (Self, String) {
+        let child = Command::new(env!("CARGO_BIN_EXE_pato-train"))
+            .args(["console", config.to_str().unwrap(), "--method", method, "--robots", &robots.to_string(), "--port", "0", "--minutes", "5"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("pato-train console starts");
+        let mut process = Reaped(child);
+        let (tx, lines) = channel();
+        let stdout = process.0.stdout.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                println!("[console] {line}");
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut console = Self { process, lines, printed: vec![] };
+        let line = console.line_with("http://");
+        let url = line.split_whitespace().find(|w| w.starts_with("http://")).unwrap().to_string();
+        (console, url)
+    }
+
+    fn line_with(&mut self, needle: &str) -> String {
+        let start = Instant::now();
+        loop {
+            if let Some(l) = self.printed.iter().find(|l| l.contains(needle)) {
+                return l.clone();
+            }
+            match self.lines.recv_timeout(Duration::from_millis(200)) {
+                Ok(l) => self.printed.push(l),
+                Err(_) if start.elapsed() > PATIENCE => panic!("the console never printed {needle:?}: {:?}", self.printed),
+                Err(_) => {}
+            }
+            if let Ok(Some(status)) = self.process.0.try_wait()
+                && !status.success()
+            {
+                while let Ok(l) = self.lines.try_recv() {
+                    self.printed.push(l);
+                }
+                panic!("the console ended with {status}: {:?}", self.printed);
+            }
+        }
+    }
+
+    /// Waits for the process to end on its own; returns the session folder it printed.
+    fn finish(mut self) -> PathBuf {
+        let line = self.line_with(" -> ");
+        let start = Instant::now();
+        loop {
+            match self.process.0.try_wait().unwrap() {
+                Some(status) => {
+                    assert!(status.success(), "{status}: {:?}", self.printed);
+                    break;
+                }
+                None if start.elapsed() > PATIENCE => panic!("the console did not end: {:?}", self.printed),
+                None => std::thread::sleep(Duration::from_millis(100)),
+            }
+        }
+        PathBuf::from(line.rsplit(" -> ").next().unwrap().trim())
+    }
+}
+
+const LAMP: &str = "document.querySelector('#robot-0 .lamp').dataset.state";
+
+fn end_session(browser: &Browser) {
+    browser.click("#end-session");
+    browser.call("POST", "/alert/accept", json!({}));
+    browser.wait_for("the session's end", "!document.getElementById('ended').hidden");
+}
+
+fn events(dir: &Path) -> EventLog {
+    EventLog::read(&dir.join("events.parquet")).unwrap()
+}
+
+#[test]
+fn a_person_at_the_browser_console_collects_and_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("console.toml");
+    // Tiny budgets: the console's plumbing is under test, not the policy.
+    let text = "name = \"console\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
+        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
+        [fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\nintended_tasks = [\"stack_left\"]\n";
+    std::fs::write(&config, text).unwrap();
+    let browser = Browser::start();
+
+    // Unassisted, two robots: both ask from the start (red), the person drives one.
+    let (console, url) = Console::start(&config, "unassisted", 2);
+    browser.open(&url);
+    browser.wait_for("a red indicator", &format!("{LAMP} === 'asking'"));
+    let reason = browser.script("return document.querySelector('#robot-0 .lamp').dataset.reason;");
+    assert_eq!(reason, json!("teleoperation"));
+    browser.press("t");
+    browser.wait_for("the green indicator on robot 1", &format!("{LAMP} === 'driven'"));
+    // Away from the person (+y) and up, then close the gripper.
+    browser.hold(&["w", "r"], Duration::from_millis(1500));
+    browser.press("\u{E00D}");
+    // No policy to hand back to: refused with a message, the session goes on.
+    browser.press("h");
+    browser.wait_for("the refusal", "document.getElementById('notices').innerText.includes('no policy')");
+    browser.wait_for("robot 2 still asking", "document.querySelector('#robot-1 .lamp').dataset.state === 'asking'");
+    let shot = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("console/console.png");
+    browser.screenshot(&shot);
+    // The side task replaces the robot view; three right answers and one wrong.
+    browser.press("v");
+    browser.wait_for("the side task", "!document.getElementById('side-view').hidden && document.getElementById('robots-view').hidden");
+    let odd = "const t = [...document.querySelectorAll('#item span')].map(s => s.textContent); return t.findIndex(c => t.filter(d => d === c).length === 1);";
+    for k in 1..=3 {
+        let at = browser.script(odd).as_i64().expect("an odd character");
+        if k == 2 {
+            browser.click(&format!("#item span[data-pos=\"{}\"]", (at + 1) % 14));
+            browser.wait_for("the miss", "document.getElementById('side-misses').textContent === '1'");
+        }
+        browser.click(&format!("#item span[data-pos=\"{at}\"]"));
+        browser.wait_for("the answer to count", &format!("document.getElementById('side-count').textContent === '{k}'"));
+    }
+    browser.press("v");
+    browser.wait_for("the robot view", "!document.getElementById('robots-view').hidden");
+    end_session(&browser);
+    let session = console.finish();
+    assert!(session.starts_with(dir.path().join("collected")) && session.file_name().unwrap().to_str().unwrap().starts_with("console-unassisted-r2"), "{}", session.display());
+
+    let log = events(&session);
+    let takeover = log.events.iter().find(|e| e.kind == EventKind::Takeover).expect("a takeover");
+    assert_eq!((takeover.robot, takeover.reason.as_deref()), (Some(0), Some("teleoperation")));
+    assert_eq!(log.count(EventKind::SideTaskAnswer), 3);
+    assert_eq!(log.events.iter().filter(|e| e.kind == EventKind::ViewSwitch).map(|e| e.detail.clone().unwrap()).collect::<Vec<_>>(), ["side_task", "robots"]);
+    let metrics: Value = serde_json::from_str(&std::fs::read_to_string(session.join("metrics.json")).unwrap()).unwrap();
+    assert_eq!(metrics["side_tasks"], 3, "{metrics}");
+    assert_eq!(metrics["robots"], 2);
+    let episodes = Dataset::open(&session.join("dataset")).unwrap().load_episodes().unwrap();
+    let driven: Vec<_> = episodes.iter().flat_map(|e| &e.frames).filter(|f| f.intervention).collect();
+    assert!(!driven.is_empty(), "frames with intervention = true");
+    assert!(driven.iter().any(|f| f.action[1] > 0.0 && f.action[2] > 0.0), "the held keys moved the gripper +y and up");
+    assert!(driven.iter().any(|f| f.action[3] > 0.0), "the space bar closed the gripper");
+    // Nobody drove robot 2: it held still, nothing recorded.
+    assert!(episodes.iter().all(|e| e.frames.iter().all(|f| f.intervention)), "under unassisted every recorded frame is the person's");
+
+    // A policy that never asks: taking over is the override; the hand-back returns control.
+    let out = pato_train(&["generate", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = pato_train(&["train", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (console, url) = Console::start(&config, "pato_no_uncertainty", 1);
+    browser.open(&url);
+    browser.wait_for("the robot working on its own", "document.getElementById('robot-0').dataset.status === 'autonomous'");
+    browser.press("t");
+    browser.wait_for("the override", &format!("{LAMP} === 'driven'"));
+    browser.hold(&["a"], Duration::from_millis(1000));
+    // A closed tab pauses the robot under control; reopening resumes it.
+    browser.open("about:blank");
+    std::thread::sleep(Duration::from_millis(500));
+    browser.open(&url);
+    browser.wait_for("the robot still under control", &format!("{LAMP} === 'driven'"));
+    browser.press("h");
+    browser.wait_for("the hand-back", "document.getElementById('robot-0').dataset.status === 'autonomous'");
+    end_session(&browser);
+    let session = console.finish();
+    let log = events(&session);
+    assert_eq!(log.count(EventKind::Override), 1);
+    let takeover = log.events.iter().find(|e| e.kind == EventKind::Takeover).expect("a takeover");
+    assert_eq!(takeover.reason.as_deref(), Some("override"));
+    let handback = log.events.iter().find(|e| e.kind == EventKind::Handback).expect("a hand-back");
+    assert!(handback.time > takeover.time && handback.detail.as_deref() == Some("operator"), "{handback:?}");
+    let episodes = Dataset::open(&session.join("dataset")).unwrap().load_episodes().unwrap();
+    let frames: Vec<_> = episodes.iter().flat_map(|e| &e.frames).collect();
+    assert!(frames.iter().any(|f| f.intervention && f.action[0] < 0.0), "the held key moved the gripper -x");
+    assert!(frames.iter().any(|f| !f.intervention), "the policy drove before and after");
+    assert!(shot.exists());
+    println!("screenshot: {}", shot.display());
+}
