@@ -91,7 +91,8 @@ impl Browser {
     fn wait_for(&self, what: &str, condition: &str) {
         let start = Instant::now();
         loop {
-            if self.script(&format!("return !!({condition});")) == json!(true) {
+            // The page may not have drawn the element yet.
+            if self.script(&format!("try {{ return !!({condition}); }} catch (e) {{ return false; }}")) == json!(true) {
                 return;
             }
             if start.elapsed() > PATIENCE {
@@ -135,7 +136,8 @@ impl Drop for Browser {
 }
 
 /// One HTTP/1.1 exchange with chromedriver on 127.0.0.1 (JSON in, JSON out): the WebDriver
-/// wire protocol needs no more.
+/// wire protocol needs no more. The body is read by its length: chromedriver keeps the
+/// connection open.
 fn http(port: u16, method: &str, path: &str, body: Option<Value>) -> Result<Value, String> {
     use std::io::{Read, Write};
     let mut stream = std::net::TcpStream::connect(("127.0.0.1", port)).map_err(|e| e.to_string())?;
@@ -143,25 +145,37 @@ fn http(port: u16, method: &str, path: &str, body: Option<Value>) -> Result<Valu
     let body = body.map(|b| b.to_string()).unwrap_or_default();
     let request = format!("{method} {path} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}", body.len());
     stream.write_all(request.as_bytes()).map_err(|e| e.to_string())?;
-    let mut raw = vec![];
-    stream.read_to_end(&mut raw).map_err(|e| e.to_string())?;
-    let text = String::from_utf8_lossy(&raw);
-    let (head, rest) = text.split_once("\r\n\r\n").ok_or_else(|| format!("no HTTP response: {text}"))?;
-    let content = if head.to_ascii_lowercase().contains("transfer-encoding: chunked") { dechunk(rest) } else { rest.to_string() };
-    serde_json::from_str(&content).map_err(|e| format!("{e}: {head} {content}"))
-}
-
-fn dechunk(mut rest: &str) -> String {
-    let mut out = String::new();
-    while let Some((size, tail)) = rest.split_once("\r\n") {
-        let n = usize::from_str_radix(size.trim(), 16).unwrap_or(0);
-        if n == 0 {
+    let mut reader = BufReader::new(stream);
+    let mut head = String::new();
+    loop {
+        let mut line = String::new();
+        if reader.read_line(&mut line).map_err(|e| e.to_string())? == 0 || line == "\r\n" {
             break;
         }
-        out.push_str(&tail[..n]);
-        rest = tail[n..].trim_start_matches("\r\n");
+        head.push_str(&line);
     }
-    out
+    let header = |name: &str| head.lines().find_map(|l| l.split_once(':').filter(|(k, _)| k.trim().eq_ignore_ascii_case(name)).map(|(_, v)| v.trim().to_string()));
+    let mut content = vec![];
+    if let Some(n) = header("content-length") {
+        content.resize(n.parse::<usize>().map_err(|e| e.to_string())?, 0);
+        reader.read_exact(&mut content).map_err(|e| e.to_string())?;
+    } else if header("transfer-encoding").is_some_and(|v| v.eq_ignore_ascii_case("chunked")) {
+        loop {
+            let mut size = String::new();
+            reader.read_line(&mut size).map_err(|e| e.to_string())?;
+            let n = usize::from_str_radix(size.trim(), 16).map_err(|e| format!("{e}: {size:?}"))?;
+            let mut chunk = vec![0u8; n + 2];
+            reader.read_exact(&mut chunk).map_err(|e| e.to_string())?;
+            if n == 0 {
+                break;
+            }
+            content.extend_from_slice(&chunk[..n]);
+        }
+    } else {
+        reader.read_to_end(&mut content).map_err(|e| e.to_string())?;
+    }
+    let content = String::from_utf8_lossy(&content);
+    serde_json::from_str(&content).map_err(|e| format!("{e}: {head} {content}"))
 }
 
 fn decode_base64(text: &str) -> Vec<u8> {

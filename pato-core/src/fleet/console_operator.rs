@@ -172,7 +172,7 @@ impl<'a> ConsoleOperator<'a> {
         if let Some(robot) = robot_of(&message)
             && robot >= n
         {
-            return self.error(format!("no robot {robot}: the session has robots 0 to {}", n - 1));
+            return self.error(format!("no robot index {robot}: the session has robot indices 0 to {}", n - 1));
         }
         let needs_robot_view = matches!(message, ClientMessage::TakeOver { .. } | ClientMessage::HandBack { .. } | ClientMessage::Reset { .. });
         if needs_robot_view && self.view != ConsoleView::Robots {
@@ -191,24 +191,24 @@ impl<'a> ConsoleOperator<'a> {
                     }
                     // Already under control: selecting it is all it takes to drive it again.
                     RobotStatus::Teleoperated => {}
-                    status => self.error(format!("robot {robot} is {}: nothing to take over", status_name(status))),
+                    status => self.error(format!("robot {} is {}: nothing to take over", robot + 1, status_name(status))),
                 }
             }
             ClientMessage::HandBack { robot } => {
                 let r = &view.robots[robot];
                 if !r.accepts_handback {
-                    self.error(format!("the {} method has no policy to hand robot {robot} back to", self.hello.method));
+                    self.error(format!("the {} method has no policy to hand robot {} back to", self.hello.method, robot + 1));
                 } else if r.takes_back_itself {
                     self.error(format!("under {} the robot takes control back itself", self.hello.method));
                 } else if r.status != RobotStatus::Teleoperated {
-                    self.error(format!("robot {robot} is {}, not under your control", status_name(r.status)));
+                    self.error(format!("robot {} is {}, not under your control", robot + 1, status_name(r.status)));
                 } else {
                     self.commands.push_back(OperatorCommand::HandBack { robot });
                 }
             }
             ClientMessage::Reset { robot } => match view.robots[robot].status {
                 RobotStatus::Autonomous | RobotStatus::Waiting | RobotStatus::Teleoperated => self.commands.push_back(OperatorCommand::Reset { robot }),
-                status => self.error(format!("robot {robot} is {}: nothing to reset", status_name(status))),
+                status => self.error(format!("robot {} is {}: nothing to reset", robot + 1, status_name(status))),
             },
             ClientMessage::Input { axes, gripper_closed } => {
                 if axes.iter().any(|a| !a.is_finite()) {
@@ -544,7 +544,7 @@ mod tests {
         assert_eq!(r.tick(&[Resetting, Autonomous]), None);
         let errors = r.errors();
         assert_eq!(errors.len(), 5, "{errors:?}");
-        assert!(errors[0].contains("no robot 5") && errors[1].contains("resetting") && errors[2].contains("not under your control"), "{errors:?}");
+        assert!(errors[0].contains("no robot index 5") && errors[1].contains("resetting") && errors[2].contains("not under your control"), "{errors:?}");
         assert!(errors[4].contains("switch to the side task"), "{errors:?}");
     }
 

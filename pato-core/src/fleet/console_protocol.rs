@@ -160,6 +160,7 @@ pub enum ServerMessage {
     /// A message was refused (malformed, unknown, or not possible now).
     Error { message: String },
     /// Something the person should know (a hand-back refused, a success, a wrong task).
+    /// `robot` is an index; texts for the person name robots from 1, as the page does.
     Notice { robot: Option<usize>, text: String },
     Pong { id: u64, time: f64 },
     /// The session is over and written.

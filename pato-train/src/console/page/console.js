@@ -53,7 +53,7 @@ function connect() {
     if (m.type === "hello") onHello(m);
     else if (m.type === "state") onState(m);
     else if (m.type === "error") notice(`refused: ${m.message}`, "bad");
-    else if (m.type === "notice") notice((m.robot === null || m.robot === undefined ? "" : `robot ${m.robot}: `) + m.text);
+    else if (m.type === "notice") notice((m.robot === null || m.robot === undefined ? "" : `robot ${m.robot + 1}: `) + m.text);
     else if (m.type === "pong") window.lastPong = m;
     else if (m.type === "ended") onEnded(m);
   };
@@ -180,9 +180,9 @@ function drawScene(c, r) {
   const tx = (x) => left + ((x - bounds.x0) / (bounds.x1 - bounds.x0)) * W;
   const ty = (y) => top + W - ((y - bounds.y0) / (bounds.y1 - bounds.y0)) * W;
   const fx = (x) => frontLeft + ((x - bounds.x0) / (bounds.x1 - bounds.x0)) * frontW;
-  const fz = (z) => top + W - ((z - bounds.z0) / (bounds.z1 - bounds.z0)) * W;
   const m = W / (bounds.x1 - bounds.x0); // pixels per metre (top view)
-  const mf = frontW / (bounds.x1 - bounds.x0);
+  const mf = frontW / (bounds.x1 - bounds.x0); // the front view keeps its aspect: x and z alike
+  const fz = (z) => top + W - (z - bounds.z0) * mf;
   g.strokeStyle = "#c9c5b8"; g.lineWidth = 1;
   g.strokeRect(left, top, W, W); g.strokeRect(frontLeft, top, frontW, W);
   g.fillStyle = "#8a877c"; g.font = "20px sans-serif";
@@ -192,7 +192,7 @@ function drawScene(c, r) {
   r.objects.forEach((p, k) => {
     g.fillStyle = COLORS[k % COLORS.length];
     g.fillRect(tx(p[0]) - half * m, ty(p[1]) - half * m, 2 * half * m, 2 * half * m);
-    g.fillRect(fx(p[0]) - half * mf, fz(p[2] + half), 2 * half * mf, 2 * half * (W / (bounds.z1 - bounds.z0)));
+    g.fillRect(fx(p[0]) - half * mf, fz(p[2] + half), 2 * half * mf, 2 * half * mf);
   });
   // The gripper: its jaws as far apart as the fingers are open.
   const jaw = 0.012 + 0.03 * Math.max(0, Math.min(1, r.opening));
