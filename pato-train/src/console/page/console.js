@@ -208,7 +208,7 @@ function drawScene(c, r) {
   g.beginPath(); g.arc(tx(r.eef[0]), ty(r.eef[1]), 4, 0, 2 * Math.PI); g.fill();
   if (hello.objects.length) {
     g.font = "16px sans-serif";
-    hello.objects.forEach((name, k) => { g.fillStyle = COLORS[k % COLORS.length]; g.fillText(name, frontLeft + 6 + 70 * k, top + W - 8); });
+    hello.objects.forEach((name, k) => { g.fillStyle = COLORS[k % COLORS.length]; g.fillText(name, frontLeft + 6, top + 46 + 20 * k); });
   }
 }
 
