@@ -137,7 +137,7 @@ impl EnvSpec {
             if s.start != next {
                 return Err(format!("observation slice `{}` starts at {} instead of {next}", s.name, s.start));
             }
-            next += s.size;
+            next = next.checked_add(s.size).ok_or_else(|| format!("observation slice `{}` has size {}, beyond any observation", s.name, s.size))?;
         }
         if next != self.observation_size {
             return Err(format!("observation slices cover {next} of {} dimensions", self.observation_size));

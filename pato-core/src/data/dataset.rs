@@ -176,7 +176,11 @@ fn read_info(root: &Path) -> Result<DatasetInfo, DatasetError> {
         return Err(DatasetError::Missing(root.to_path_buf()));
     }
     let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
-    serde_json::from_str(&text).map_err(|e| format_err(&path, e))
+    let info: DatasetInfo = serde_json::from_str(&text).map_err(|e| format_err(&path, e))?;
+    // Every reader indexes by the spec's sizes and names, so a spec that contradicts itself is
+    // refused here rather than panicking there.
+    info.pato.env.validate().map_err(|e| format_err(&path, format!("`pato.env` is inconsistent: {e}")))?;
+    Ok(info)
 }
 
 /// See [`Dataset::content_hash`]. The order and the bytes hashed are those of the checkpoints
@@ -265,7 +269,10 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeMeta>, DatasetError> {
         let c = df.column(name).map_err(ferr)?.i64().map_err(ferr)?;
         (0..c.len())
             .map(|i| c.get(i))
-            .map(|v| v.map(|v| v as usize).ok_or_else(|| format_err(&path, format!("`{name}` has a missing value"))))
+            .map(|v| match v {
+                Some(v) => usize::try_from(v).map_err(|_| format_err(&path, format!("`{name}` has a negative value ({v})"))),
+                None => Err(format_err(&path, format!("`{name}` has a missing value"))),
+            })
             .collect()
     };
     let (index, length, chunk, file, from, to) = (
@@ -296,8 +303,10 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeMeta>, DatasetError> {
             from_index: from[i],
             to_index: to[i],
         });
-        if index[i] != i || to[i] < from[i] || to[i] - from[i] != length[i] {
-            return Err(format_err(&path, format!("episode row {i} is inconsistent (index {}, frames {}..{}, length {})", index[i], from[i], to[i], length[i])));
+        // Episodes follow one another without gaps, in file order: readers index by these.
+        let (previous_end, previous_file) = if i == 0 { (0, (0, 0)) } else { (to[i - 1], (chunk[i - 1], file[i - 1])) };
+        if index[i] != i || to[i] < from[i] || to[i] - from[i] != length[i] || length[i] == 0 || from[i] != previous_end || (chunk[i], file[i]) < previous_file {
+            return Err(format_err(&path, format!("episode row {i} is inconsistent (index {}, frames {}..{}, length {}, file {}/{})", index[i], from[i], to[i], length[i], chunk[i], file[i])));
         }
     }
     Ok(metas)
