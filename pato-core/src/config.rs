@@ -781,7 +781,7 @@ impl ExperimentConfig {
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let mut config: ExperimentConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
             path: path.to_path_buf(),
-            key: e.span().and_then(|span| key_path_at(text, span.start)),
+            key: e.span().and_then(|span| key_path_at(text, span.start).or_else(|| header_at(text, span.start))),
             message: e.to_string().trim_end().to_string(),
         })?;
         config.source = path.to_path_buf();
@@ -863,6 +863,13 @@ impl ExperimentConfig {
         if self.gate.disagreement_steps == 0 || self.gate.disagreement_steps > self.model.skill_horizon {
             return Err(self.invalid("gate.disagreement_steps", format!("must lie in 1..={} (the skill horizon)", self.model.skill_horizon)));
         }
+        // Calibration's should-ask values: omega's from the held-out decision points, gamma's
+        // from the perturbed (unseen) scenes; without them a threshold has nothing to separate.
+        for (key, n) in [("gate.held_out_episodes", self.gate.held_out_episodes), ("gate.perturbed_episodes", self.gate.perturbed_episodes)] {
+            if n == 0 {
+                return Err(self.invalid(key, "must be at least 1 (calibration takes its should-ask values from these episodes)"));
+            }
+        }
         if self.gate.subgoal_samples < 2 {
             return Err(self.invalid("gate.subgoal_samples", "must be at least 2 (a variance needs two samples)"));
         }
@@ -888,10 +895,12 @@ impl ExperimentConfig {
         if f.max_episode_steps == 0 {
             return Err(self.invalid("fleet.max_episode_steps", "must be at least 1"));
         }
-        for (key, v) in [("fleet.minutes", f.minutes), ("fleet.reset_seconds", f.reset_seconds)] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
-            }
+        // The command line refuses `--minutes 0` as well: a session of no time collects nothing.
+        if !(f.minutes.is_finite() && f.minutes > 0.0) {
+            return Err(self.invalid("fleet.minutes", format!("must be a positive number of minutes, got {}", f.minutes)));
+        }
+        if !(f.reset_seconds.is_finite() && f.reset_seconds >= 0.0) {
+            return Err(self.invalid("fleet.reset_seconds", format!("must be a finite number >= 0, got {}", f.reset_seconds)));
         }
         if !(0.0..=1.0).contains(&f.perturbed_fraction) {
             return Err(self.invalid("fleet.perturbed_fraction", "must lie in [0, 1]"));
@@ -946,11 +955,14 @@ impl ExperimentConfig {
         if self.thriftydagger.q_update_steps == 0 {
             return Err(self.invalid("thriftydagger.q_update_steps", "must be at least 1: ThriftyDAgger retrains its Q-function between episodes"));
         }
-        if !(0.0..=1.0).contains(&self.model.q.positive_fraction) || self.model.q.batch_size == 0 {
-            return Err(self.invalid("model.q", "positive_fraction must lie in [0, 1] and batch_size be at least 1"));
+        let q = &self.model.q;
+        if q.batch_size == 0 {
+            return Err(self.invalid("model.q.batch_size", "must be at least 1"));
         }
-        if !(0.0..=1.0).contains(&self.model.q.discount) || !(0.0..=1.0).contains(&self.model.q.polyak) {
-            return Err(self.invalid("model.q", "discount and polyak must lie in [0, 1]"));
+        for (key, v) in [("model.q.positive_fraction", q.positive_fraction), ("model.q.discount", q.discount), ("model.q.polyak", q.polyak)] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(self.invalid(key, format!("must lie in [0, 1], got {v}")));
+            }
         }
         Ok(())
     }
@@ -1161,6 +1173,15 @@ fn key_path_at(text: &str, offset: usize) -> Option<String> {
     }
     let doc = DeTable::parse(text).ok()?;
     in_table(doc.get_ref(), "", offset)
+}
+
+/// The table a `[section]` header at byte `offset` opens (`gate.rule`), for errors about a whole
+/// section (an enum table with two keys, say), which toml points at its header.
+fn header_at(text: &str, offset: usize) -> Option<String> {
+    let rest = text.get(offset..)?.lines().next()?.trim();
+    let inner = rest.strip_prefix("[[").and_then(|r| r.split("]]").next()).or_else(|| rest.strip_prefix('[').and_then(|r| r.split(']').next()))?;
+    let key: String = inner.split('.').map(|part| part.trim().trim_matches('"')).collect::<Vec<_>>().join(".");
+    (!key.is_empty()).then_some(key)
 }
 
 /// The line (1-based) where dotted `key` (`studies.bc.sessions[0].minutes`) is set in `text`,
