@@ -226,3 +226,22 @@ fn an_unreadable_input_of_the_sweep_fingerprint_is_an_error_not_a_reason_to_reru
     let err = study::pending(&config).unwrap_err().to_string();
     assert!(err.contains("manifest.json"), "{err}");
 }
+
+#[test]
+fn a_damaged_thriftydagger_preparation_is_an_error_naming_it_not_unprepared() {
+    use pato_core::assist::thrifty::ThriftyPreparation;
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path());
+    let run = RunFolder::new(config.run_dir());
+    let err = ThriftyPreparation::load(&config).unwrap_err().to_string();
+    assert!(err.contains("not prepared") && err.contains("pato-train train"), "absent: {err}");
+    // Cut short mid-value, as a disk-full write outside the atomic writer would leave it.
+    write(&ThriftyPreparation::path(&run), "# Written by `pato-train train`\nfingerprint = \"ab12\"\ntarget_rate = 0.0\nrollouts = ");
+    let err = ThriftyPreparation::load(&config).unwrap_err().to_string();
+    assert!(err.contains("thriftydagger.toml") && err.contains("line 4") && err.contains("delete it") && err.contains("pato-train train"), "{err}");
+    assert!(!err.contains("not prepared"), "{err}");
+    // Valid TOML of another shape (older code): the missing key is named.
+    write(&ThriftyPreparation::path(&run), "fingerprint = \"ab12\"\n");
+    let err = ThriftyPreparation::load(&config).unwrap_err().to_string();
+    assert!(err.contains("thriftydagger.toml") && err.contains("target_rate"), "{err}");
+}

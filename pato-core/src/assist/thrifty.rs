@@ -105,21 +105,30 @@ impl ThriftyPreparation {
         run.root.join("q_transitions.bin")
     }
 
-    /// Reads the preparation, refusing one made with other settings than the config has now.
+    /// Reads the preparation, refusing one made with other settings than the config has now. A
+    /// missing one says how to make it; a damaged one is an error naming it, never "not prepared".
     pub fn load(config: &ExperimentConfig) -> Result<Self, Error> {
         let run = RunFolder::new(config.run_dir());
         let path = Self::path(&run);
-        let missing = || RunError::Io { path: path.clone(), message: "ThriftyDAgger++ is not prepared; run `pato-train train <config>`".into() };
-        let text = std::fs::read_to_string(&path).map_err(|_| missing())?;
-        let prep: Self = toml::from_str(&text).map_err(|e| RunError::Io { path: path.clone(), message: e.to_string() })?;
-        let dataset = Dataset::open(&config.dataset_dir())?;
-        let now = settings(config, &dataset);
-        if prep.fingerprint != train::fingerprint(&now) {
-            let manifest = run.read_manifest()?;
-            run.checked_entry(&manifest, Q_FUNCTION, &now)?;
-            return Err(missing().into());
+        let dataset = || Dataset::open(&config.dataset_dir());
+        match Self::read_current(config, &run, dataset)? {
+            Current::Prepared(prep) => Ok(prep),
+            Current::Missing => Err(RunError::Io { path, message: "ThriftyDAgger++ is not prepared; run `pato-train train <config>`".into() }.into()),
+            Current::Stale(now) => {
+                // The manifest names the settings that changed, when it has them.
+                let manifest = run.read_manifest()?;
+                run.checked_entry(&manifest, Q_FUNCTION, &now)?;
+                Err(RunError::Io { path, message: "was prepared for other models or settings (rollouts, gate, alpha); run `pato-train train <config>` to prepare it again".into() }.into())
+            }
         }
-        Ok(prep)
+    }
+
+    /// The stored preparation if it is there and matches the config's settings. The file is read
+    /// before the dataset is opened, so a damaged file is named first.
+    fn read_current(config: &ExperimentConfig, run: &RunFolder, dataset: impl FnOnce() -> Result<Dataset, crate::data::DatasetError>) -> Result<Current, Error> {
+        let Some(prep) = crate::stored::read_toml::<Self>(&Self::path(run), PREPARATION_FILE)? else { return Ok(Current::Missing) };
+        let now = settings(config, &dataset()?);
+        Ok(if prep.fingerprint == train::fingerprint(&now) { Current::Prepared(prep) } else { Current::Stale(now) })
     }
 
     /// The Q-function the preparation trained.
@@ -135,6 +144,19 @@ impl ThriftyPreparation {
         let bytes = std::fs::read(&path).map_err(|e| RunError::Io { path: path.clone(), message: format!("{e}; run `pato-train train <config>` to prepare ThriftyDAgger++") })?;
         Ok(Transitions::from_bytes(&bytes).ok_or_else(|| RunError::Io { path, message: "not a transitions file (truncated?); run `pato-train train <config> --retrain`".into() })?)
     }
+}
+
+const PREPARATION_FILE: crate::stored::FileKind = crate::stored::FileKind {
+    name: "ThriftyDAgger++ preparation",
+    remedy: "delete it and run `pato-train train <config>` to prepare ThriftyDAgger++ again (the other models are reused)",
+};
+
+/// What the run folder holds of the preparation.
+enum Current {
+    Prepared(ThriftyPreparation),
+    Missing,
+    /// Made with other settings; the config's are given.
+    Stale(serde_json::Value),
 }
 
 /// Everything the preparation depends on.
@@ -159,8 +181,10 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
     let settings = settings(config, &dataset);
     let fingerprint = train::fingerprint(&settings);
     let mut manifest = run.read_manifest()?;
+    // A damaged preparation stops here with its name (as a damaged manifest does); `--retrain`
+    // writes a new one without reading it.
     if !retrain
-        && let Ok(prep) = ThriftyPreparation::load(config)
+        && let Current::Prepared(prep) = ThriftyPreparation::read_current(config, &run, || Ok(dataset.clone()))?
         && let Some(entry) = manifest.models.get(Q_FUNCTION)
         && entry.fingerprint == fingerprint
         && run.model_path(Q_FUNCTION).exists()
