@@ -34,6 +34,18 @@ pub enum Error {
     Diverged(#[from] train::Diverged),
     #[error(transparent)]
     Plot(#[from] report::PlotError),
+    /// A failure inside one episode of a stage (a simulator error, a non-finite value), with the
+    /// episode it happened in; the source names the step.
+    #[error("{episode}: {source}")]
+    InEpisode {
+        episode: String,
+        #[source]
+        source: Box<Error>,
+    },
+    /// Training data a network cannot learn from, named by the episode and frame it came from
+    /// (and the file, where the episodes were read from one).
+    #[error("{}episode {episode}, frame {frame}: {what} is {value}; training stops here rather than learn from it", origin.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default())]
+    NonFiniteData { origin: Option<std::path::PathBuf>, episode: usize, frame: usize, what: String, value: f32 },
     #[error("generating the dataset failed: {0}")]
     Generate(String),
     #[error("the environment does not fit PATO: {0}")]

@@ -33,6 +33,11 @@ pub enum BridgeError {
     #[error("simulator worker `{env}` refused `{request}`: {message}")]
     Refused { env: String, request: String, message: String },
 
+    /// A number the worker sent that is not finite where it arrives (a value beyond f32's range
+    /// becomes infinite here): the simulation blew up, and nothing downstream may see it.
+    #[error("simulator worker `{env}` answered `{request}`{} with a non-finite value: {detail}", step.map(|s| format!(" at step {s} of its episode")).unwrap_or_default())]
+    NonFinite { env: String, request: String, step: Option<usize>, detail: String },
+
     #[error("invalid action for `{env}`: {reason}")]
     InvalidAction { env: String, reason: String },
 

@@ -288,6 +288,14 @@ impl Worker {
                     let detail = format!("observation has {} values, the spec says {}", t.observation.len(), self.spec.observation_size);
                     return Err(self.protocol_error(kind, detail, String::new()));
                 }
+                if let Some((i, v)) = t.observation.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                    let detail = format!("observation[{i}] (`{}`) is {v}", self.spec.observation_names[i]);
+                    return Err(BridgeError::NonFinite { env: self.env.clone(), request: kind.into(), step: Some(t.step), detail });
+                }
+                if let Some((i, v)) = t.expert_action.iter().flatten().enumerate().find(|(_, v)| !v.is_finite()) {
+                    let detail = format!("the expert's action[{i}] (`{}`) is {v}", self.spec.action_names[i]);
+                    return Err(BridgeError::NonFinite { env: self.env.clone(), request: kind.into(), step: Some(t.step), detail });
+                }
                 if self.spec.subtask_index(&t.subtask).is_none() {
                     let detail = format!("unknown subtask `{}`", t.subtask);
                     return Err(self.protocol_error(kind, detail, String::new()));
@@ -328,7 +336,11 @@ impl Env for Worker {
 
     fn expert_action(&mut self, task: &str, noise: f32) -> Result<Vec<f32>, BridgeError> {
         match self.request(&Request::ExpertAction { task, noise })? {
-            Response::Action { action } if action.len() == self.spec.action_size => Ok(action),
+            Response::Action { action } if action.len() == self.spec.action_size => match action.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                // `action` answers carry no step.
+                Some((i, v)) => Err(BridgeError::NonFinite { env: self.env.clone(), request: "expert_action".into(), step: None, detail: format!("action[{i}] (`{}`) is {v}", self.spec.action_names[i]) }),
+                None => Ok(action),
+            },
             Response::Action { action } => {
                 let detail = format!("expert action has {} values, the spec says {}", action.len(), self.spec.action_size);
                 Err(self.protocol_error("expert_action", detail, String::new()))

@@ -103,7 +103,8 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
         let mut recorded = None;
         for attempt in 0..ds.max_attempts {
             let seed = ds.seed + 1000 * i as u64 + attempt;
-            let episode = record_expert_episode(env, task, seed, pace)?;
+            let episode = record_expert_episode(env, task, seed, pace)
+                .map_err(|e| Error::InEpisode { episode: format!("dataset episode {i} (task `{task}`, attempt {attempt}, reset seed {seed})"), source: Box::new(e) })?;
             attempts[t] += 1;
             if episode.success {
                 successes[t] += 1;

@@ -39,7 +39,10 @@ pub struct BcOutcome {
 pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u64, epochs: usize, rollouts: usize, out_dir: &Path, device: &Device) -> Result<BcOutcome, Error> {
     let dataset = Dataset::open(dataset_dir)?;
     let spec = dataset.spec().clone();
-    let demos: Vec<_> = dataset.load_episodes()?.into_iter().filter(|e| e.success).collect();
+    let all = dataset.load_episodes()?;
+    // Each demonstration's index in the dataset, for errors that name one.
+    let index: Vec<usize> = (0..all.len()).filter(|&i| all[i].success).collect();
+    let demos: Vec<_> = all.into_iter().filter(|e| e.success).collect();
     let frames: usize = demos.iter().map(|e| e.frames.len()).sum();
     if demos.is_empty() {
         // Nothing to clone: a policy that never succeeds, stated as such.
@@ -51,7 +54,10 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     c.train.seed = seed;
     // Every demonstration trains: with a dozen episodes a held-out one is too costly.
     c.train.validation_fraction = 0.0;
-    let data = TrainingData::from_episodes(&c, spec.clone(), &demos);
+    let data = TrainingData::from_episodes(&c, spec.clone(), &demos, Some(dataset_dir)).map_err(|e| match e {
+        Error::NonFiniteData { origin, episode, frame, what, value } => Error::NonFiniteData { origin, episode: index[episode], frame, what, value },
+        e => e,
+    })?;
     let run = RunFolder::new(out_dir);
     device.seed(seed);
     let (curve, train_seconds) = train::train_flat(&c, &data, device, seed, &run)?;

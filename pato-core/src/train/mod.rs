@@ -208,17 +208,20 @@ pub struct TrainingData {
 
 impl TrainingData {
     pub fn new(config: &ExperimentConfig, dataset: &Dataset) -> Result<Self, Error> {
-        Ok(Self::from_episodes(config, dataset.spec().clone(), &dataset.load_episodes()?))
+        Self::from_episodes(config, dataset.spec().clone(), &dataset.load_episodes()?, Some(&dataset.root))
     }
 
-    /// The same from episodes already in memory (e.g. only a session's demonstrations).
-    pub fn from_episodes(config: &ExperimentConfig, spec: EnvSpec, episodes: &[Episode]) -> Self {
-        let (train_idx, val_idx) = split_episodes(&episodes, config.train.validation_fraction, config.train.seed);
+    /// The same from episodes already in memory (e.g. only a session's demonstrations), read
+    /// from the dataset at `origin` if they were. Every value the networks would see, raw and
+    /// normalised, is finite, or the error names the episode (its index in `episodes`) and frame.
+    pub fn from_episodes(config: &ExperimentConfig, spec: EnvSpec, episodes: &[Episode], origin: Option<&std::path::Path>) -> Result<Self, Error> {
+        let (train_idx, val_idx) = split_episodes(episodes, config.train.validation_fraction, config.train.seed);
         let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i]).collect::<Vec<_>>();
         let (train_eps, val_eps) = (pick(&train_idx), pick(&val_idx));
         let norm = Normalizer::fit(&train_eps, continuous_actions(&spec), config.model.action_std_floor);
+        check_finite(episodes, &norm, &spec, origin)?;
         let (h, l) = (config.model.goal_horizon, config.model.skill_horizon);
-        Self {
+        Ok(Self {
             train: Windows::cut(&train_eps, &norm, h, l),
             validation: Windows::cut(&val_eps, &norm, h, l),
             train_transitions: Transitions::from_episodes(&train_eps, &norm),
@@ -227,8 +230,41 @@ impl TrainingData {
             norm,
             train_episodes: train_idx,
             validation_episodes: val_idx,
+        })
+    }
+}
+
+/// The first value of `episodes` that is not finite as given or once normalised (a finite value
+/// far out of the statistics' range can still overflow), as an error naming where it is. Every
+/// raw value is checked before any normalised one: a NaN in the statistics' episodes makes every
+/// normalised value NaN, and the error must name where it came from.
+fn check_finite(episodes: &[Episode], norm: &Normalizer, spec: &EnvSpec, origin: Option<&std::path::Path>) -> Result<(), Error> {
+    let name = |names: &[String], j: usize| names.get(j).map_or(format!("[{j}]"), |n| format!("`{n}`"));
+    let error = |episode, frame, what: String, value| Error::NonFiniteData { origin: origin.map(std::path::Path::to_path_buf), episode, frame, what, value };
+    let frames = || episodes.iter().enumerate().flat_map(|(i, e)| e.frames.iter().enumerate().map(move |(t, f)| (i, t, f)));
+    for (i, t, f) in frames() {
+        if let Some(j) = f.observation.iter().position(|v| !v.is_finite()) {
+            return Err(error(i, t, format!("observation {}", name(&spec.observation_names, j)), f.observation[j]));
+        }
+        if let Some(j) = f.action.iter().position(|v| !v.is_finite()) {
+            return Err(error(i, t, format!("action {}", name(&spec.action_names, j)), f.action[j]));
         }
     }
+    let c = norm.continuous_actions();
+    let mut out = Vec::new();
+    for (i, t, f) in frames() {
+        out.clear();
+        norm.observation(&f.observation, &mut out);
+        if let Some(j) = out.iter().position(|v| !v.is_finite()) {
+            return Err(error(i, t, format!("normalised observation {}", name(&spec.observation_names, j)), out[j]));
+        }
+        out.clear();
+        norm.continuous_action(&f.action[..c.min(f.action.len())], &mut out);
+        if let Some(j) = out.iter().position(|v| !v.is_finite()) {
+            return Err(error(i, t, format!("normalised action {}", name(&spec.action_names, j)), out[j]));
+        }
+    }
+    Ok(())
 }
 
 pub(crate) fn tensor<const D: usize>(data: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {

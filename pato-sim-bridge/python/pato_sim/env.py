@@ -55,8 +55,15 @@ def _set_rng_state(rng, s):
     }
 
 
+class NonFiniteState(FloatingPointError):
+    """The simulation blew up: a state value is NaN or infinite. Its message names the step and
+    the observation dimension; the worker answers it as an `error`."""
+
+
 class Environment:
     def __init__(self, task, expert, seed):
+        # Tests only: a value put into the next observation (see the worker's PATO_SIM_NONFINITE).
+        self.inject_nonfinite = None
         self.task = task
         self.expert = expert
         self.model, self.data = task.model, task.data
@@ -119,8 +126,15 @@ class Environment:
         else:
             success = achieved == self.episode_task
         obs = self.task.observation(f)
-        if not np.all(np.isfinite(obs)):
-            raise FloatingPointError("simulation produced non-finite values")
+        if self.inject_nonfinite is not None:
+            obs = np.array(obs, dtype=np.float64)
+            obs[0], self.inject_nonfinite = self.inject_nonfinite, None
+        bad = np.flatnonzero(~np.isfinite(obs))
+        if bad.size:
+            j = int(bad[0])
+            raise NonFiniteState(
+                f"step {self.steps}: the simulation produced a non-finite observation: "
+                f"`{self.spec['observation_names'][j]}` (dimension {j}) is {obs[j]}")
         return Transition(
             observation=obs.tolist(), subtask=lab.subtask, decision_point=bool(lab.decision_point),
             unseen=bool(self.perturb if lab.unseen is None else lab.unseen), achieved=achieved,

@@ -16,6 +16,7 @@ import time
 import traceback
 
 from pato_sim import protocol, registry
+from pato_sim.env import NonFiniteState
 from pato_sim.protocol import ProtocolError
 
 
@@ -33,11 +34,26 @@ def hang_at_step(seed):
     return int(step) if int(hang_seed) == seed else None
 
 
+def nonfinite_at_step(seed):
+    """For tests of blown-up simulations: `PATO_SIM_NONFINITE=SEED:STEP[:VALUE]` makes the worker
+    started with --seed SEED put VALUE (default nan; e.g. 1e39, finite here but beyond a client's
+    float32) into the observation its STEP-th `step` request (counted from 1) returns. (step,
+    value) or None."""
+    value = os.environ.get("PATO_SIM_NONFINITE")
+    if not value:
+        return None
+    parts = value.split(":")
+    if int(parts[0]) != seed:
+        return None
+    return int(parts[1]), float(parts[2]) if len(parts) > 2 else float("nan")
+
+
 class Worker:
-    def __init__(self, env, hang_at=None):
+    def __init__(self, env, hang_at=None, nonfinite_at=None):
         self.env = env
         self.closed = False
         self.hang_at = hang_at
+        self.nonfinite_at = nonfinite_at
         self.steps = 0
 
     def handle(self, line):
@@ -45,7 +61,7 @@ class Worker:
         try:
             req = protocol.parse_request(line)
             return self._dispatch(req)
-        except ProtocolError as e:
+        except (ProtocolError, NonFiniteState) as e:
             return protocol.error_message(str(e))
         except Exception as e:  # keep serving: a bug in one request must not kill the bridge
             log("internal error:\n" + traceback.format_exc())
@@ -66,6 +82,9 @@ class Worker:
                 log(f"hanging at step {self.steps} (PATO_SIM_HANG)")
                 while True:
                     time.sleep(3600)
+            if self.nonfinite_at is not None and self.steps == self.nonfinite_at[0]:
+                log(f"a non-finite observation at step request {self.steps} (PATO_SIM_NONFINITE)")
+                env.inject_nonfinite = self.nonfinite_at[1]
             action = protocol.validate_action(req.action, env.action_size)
             if req.expert is not None:
                 protocol.validate_task(req.expert.task, env.tasks, "step: expert", allow_none=False)
@@ -94,8 +113,8 @@ class Worker:
         return message
 
 
-def serve(env, stdin, stdout, hang_at=None):
-    worker = Worker(env, hang_at)
+def serve(env, stdin, stdout, hang_at=None, nonfinite_at=None):
+    worker = Worker(env, hang_at, nonfinite_at)
     for raw in stdin:
         if not raw.strip():
             continue  # blank lines are not requests; answering them would desync the client
@@ -127,7 +146,7 @@ def main(argv=None):
     stdin = open(sys.stdin.fileno(), "r", encoding="utf-8", errors="replace", closefd=False)
     log(f"serving '{args.env}' (seed {args.seed}, protocol {protocol.PROTOCOL_VERSION})")
     try:
-        serve(env, stdin, sys.stdout, hang_at_step(args.seed))
+        serve(env, stdin, sys.stdout, hang_at_step(args.seed), nonfinite_at_step(args.seed))
     except BrokenPipeError:
         pass  # the owner went away while we were answering
     except KeyboardInterrupt:
