@@ -402,3 +402,135 @@ fn a_robot_whose_worker_hangs_mid_episode_is_marked_failed_and_the_session_goes_
     let last_of_robot_0 = log.events.iter().filter(|e| e.robot == Some(0)).map(|e| e.time).fold(0.0, f64::max);
     assert!(last_of_robot_0 > error.time + 30.0, "robot 0 goes on after robot 1 failed at {} s (last event {last_of_robot_0} s)", error.time);
 }
+
+/// Runs `args` in its own process group (as a shell runs a command), waits until `ready()`, sends
+/// Ctrl-C (SIGINT to the group, so the workers get it too, as from a terminal) and returns the
+/// binary's output and its workers' pids (taken just before). Fails if the stage ends first.
+fn ctrl_c_when(args: &[&str], stage: &str, ready: impl Fn() -> bool) -> (Output, Vec<u32>) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).process_group(0).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let start = Instant::now();
+    while !ready() {
+        assert!(child.try_wait().unwrap().is_none(), "{stage} ended before Ctrl-C");
+        assert!(start.elapsed() < Duration::from_secs(300), "{stage}: not ready for Ctrl-C within 5 minutes");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let workers = workers_of(child.id());
+    // SAFETY: a signal to the process group this test started.
+    assert_eq!(unsafe { libc::kill(-(child.id() as i32), libc::SIGINT) }, 0);
+    (child.wait_with_output().unwrap(), workers)
+}
+
+/// Ctrl-C ended the stage with the shell's code for it and the command that resumes.
+fn assert_interrupted(out: &Output, resume: &str, stage: &str) {
+    let msg = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(130), "{stage}: {msg}");
+    assert!(msg.contains("interrupted") && msg.contains("the one in progress was discarded") && msg.contains(&format!("Resume with: {resume}\n")), "{stage}: {msg}");
+}
+
+#[test]
+fn ctrl_c_stops_train_after_a_checkpoint_and_the_rerun_reuses_it() {
+    let dir = tempfile::tempdir().unwrap();
+    copy_dir(generated(), dir.path());
+    let c = dir.path().join("tiny.toml");
+    let c = c.to_str().unwrap();
+    let run = dir.path().join("run");
+    // --retrain is left out of the resume command: it would start over.
+    let (out, workers) = ctrl_c_when(&["train", c, "--retrain"], "train", || run.join("manifest.json").exists());
+    assert_interrupted(&out, &format!("pato-train train {c}"), "train");
+    assert_workers_end(&workers, "train after Ctrl-C");
+    let models = files(&run.join("models"));
+    assert!(!run.join("thriftydagger.toml").exists(), "interrupted inside training");
+    // Only committed checkpoints carry a model's name; the one in training is in memory.
+    let manifest: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("manifest.json")).unwrap()).unwrap();
+    for path in models.keys() {
+        let name = path.file_stem().unwrap().to_string_lossy();
+        assert!(manifest["models"].get(name.as_ref()).is_some(), "{} is not in the manifest", path.display());
+    }
+
+    let out = pato_train(&["train", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).matches("reused").count() >= models.len(), "the checkpoints from before Ctrl-C are reused: {}", text(&out));
+    for (path, bytes) in &models {
+        assert_eq!(files(&run.join("models")).get(path), Some(bytes), "{} was rewritten", path.display());
+    }
+}
+
+#[test]
+fn ctrl_c_stops_calibrate_its_worker_ends_and_the_rerun_calibrates() {
+    let dir = tempfile::tempdir().unwrap();
+    copy_dir(trained(), dir.path());
+    let c = dir.path().join("tiny.toml");
+    let c = c.to_str().unwrap();
+    let run = dir.path().join("run");
+    // PATO's thresholds are calibrate's first file; the flat ablation's and the plots follow.
+    let (out, workers) = ctrl_c_when(&["calibrate", c], "calibrate", || run.join("thresholds.toml").exists());
+    assert_interrupted(&out, &format!("pato-train calibrate {c}"), "calibrate");
+    assert_eq!(workers.len(), 1, "calibrate runs one worker");
+    assert_workers_end(&workers, "calibrate after Ctrl-C");
+    let thresholds = std::fs::read(run.join("thresholds.toml")).unwrap();
+
+    let out = pato_train(&["calibrate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(std::fs::read(run.join("thresholds.toml")).unwrap(), thresholds, "calibration is deterministic");
+}
+
+#[test]
+fn ctrl_c_stops_collect_keeps_the_earlier_session_and_the_rerun_discards_the_partial_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = session_config(dir.path());
+    let c = config.to_str().unwrap();
+    let args = ["collect", c, "--method", "unassisted", "--robots", "2", "--minutes", "2"];
+    let out = pato_train(&args);
+    assert!(out.status.success(), "{}", text(&out));
+    let session = dir.path().join("collected/unassisted-r2-m2-s0");
+    let partial = session.with_extension("partial");
+    let finished = files(&session);
+    let finished_info = session_without_wall_time(&session);
+
+    let (out, workers) = ctrl_c_when(&args, "collect", || episode_table(&partial.join("dataset")).exists());
+    assert_interrupted(&out, &args.iter().fold("pato-train".to_string(), |s, a| format!("{s} {a}")), "collect");
+    assert_eq!(workers.len(), 2, "one worker per robot");
+    assert_workers_end(&workers, "collect after Ctrl-C");
+    assert!(differing(&files(&session), &finished).is_empty(), "the finished session is kept whole");
+    // The session in progress never took the session's name; the rerun discards it.
+    let out = pato_train(&args);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(!partial.exists(), "the partial session is discarded");
+    assert_eq!(session_without_wall_time(&session), finished_info, "the rerun records the same session");
+}
+
+/// A sweep of unassisted sessions (no models needed), one job at a time (as `cli.rs`'s).
+fn sweep_config(dir: &Path) -> PathBuf {
+    let path = dir.join("sweep.toml");
+    let text = "name = \"sweep\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\nintended_tasks = [\"stack_left\"]\n[studies]\nresults_dir = \"results\"\nparallel = 1\n\
+        [studies.fleet_scaling]\noperators = 2\nrobots = [1, 2]\nmethods = [\"unassisted\"]\nminutes = 1.0\n";
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn ctrl_c_stops_a_sweep_between_results_and_the_rerun_runs_only_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = sweep_config(dir.path());
+    let c = config.to_str().unwrap();
+    let results = dir.path().join("results/fleet_scaling");
+    // The job result files (not the session folders beside them).
+    let json = |dir: &Path| -> BTreeMap<PathBuf, Vec<u8>> {
+        std::fs::read_dir(dir).map(|entries| entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "json")).map(|p| (p.clone(), std::fs::read(&p).unwrap())).collect()).unwrap_or_default()
+    };
+    let (out, workers) = ctrl_c_when(&["sweep", c], "sweep", || !json(&results).is_empty());
+    assert_interrupted(&out, &format!("pato-train sweep {c}"), "sweep");
+    assert_workers_end(&workers, "sweep after Ctrl-C");
+    let before = json(&results);
+    assert!((1..4).contains(&before.len()), "interrupted inside the sweep: {} of 4 results", before.len());
+
+    let out = pato_train(&["sweep", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains(&format!("{} with an up-to-date result, {} to run", before.len(), 4 - before.len())), "{}", text(&out));
+    let after = json(&results);
+    assert_eq!(after.len(), 4);
+    for (path, bytes) in &before {
+        assert_eq!(after.get(path), Some(bytes), "{} was rewritten", path.display());
+    }
+}
