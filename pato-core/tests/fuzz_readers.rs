@@ -339,6 +339,10 @@ fn read_everything(root: &Path, what: &str) -> bool {
     let named = |e: &dyn std::fmt::Display| {
         let text = e.to_string();
         assert!(text.contains(&root.display().to_string()), "{what}: the error does not name the dataset's file: {text}");
+        if text.contains("the Parquet decoder failed") || text.contains("columns differ in length") {
+            // A case that would panic without the reader's guard: worth keeping in DECODER_PANICS.
+            eprintln!("{what}: {text}");
+        }
     };
     let mut all_ok = true;
     match no_panic(&format!("{what}: Dataset::open"), || Dataset::open(root)) {
@@ -368,6 +372,11 @@ fn read_everything(root: &Path, what: &str) -> bool {
     all_ok
 }
 
+/// (seed, case) pairs whose damaged Parquet file made the decoder itself panic (a thrift field
+/// of the wrong type, a bitmap longer than its buffer, columns of different lengths), before the
+/// reader caught it: run every time, whatever the seed.
+const DECODER_PANICS: &[(u64, usize)] = &[(16, 513), (16, 807), (16, 2051), (16, 2067)];
+
 #[test]
 fn the_dataset_readers_never_panic_and_name_the_file_on_damaged_or_edited_files() {
     let tmp = tempfile::tempdir().unwrap();
@@ -392,10 +401,12 @@ fn the_dataset_readers_never_panic_and_name_the_file_on_damaged_or_edited_files(
     restore();
     assert!(read_everything(&root, "the valid dataset"));
 
-    let mut rng = StdRng::seed_from_u64(seed());
     let (mut refused, mut read) = (0, 0);
-    for case in 0..cases(300) {
+    let cases = (0..cases(300)).map(|case| (seed(), case)).chain(DECODER_PANICS.iter().copied());
+    for (seed, case) in cases {
         restore();
+        // Each case from its own stream, so that one can be replayed alone.
+        let mut rng = StdRng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ case as u64);
         let (file, edited, how) = match case % 6 {
             0 => {
                 let mut v: serde_json::Value = serde_json::from_slice(&bytes_of(&info)).unwrap();
@@ -411,7 +422,7 @@ fn the_dataset_readers_never_panic_and_name_the_file_on_damaged_or_edited_files(
             _ => (&data, edit_bytes(&bytes_of(&data), &mut rng), "the bytes of the data file"),
         };
         std::fs::write(root.join(file), &edited).unwrap();
-        let what = format!("dataset case {case} (PATO_FUZZ_SEED={}): {how}", seed());
+        let what = format!("dataset case {case} (PATO_FUZZ_SEED={seed}): {how}");
         if read_everything(&root, &what) {
             read += 1;
         } else {

@@ -162,7 +162,17 @@ fn write_parquet(path: &Path, df: &mut DataFrame) -> Result<(), DatasetError> {
 
 fn read_parquet(path: &Path) -> Result<DataFrame, DatasetError> {
     let file = File::open(path).map_err(|e| io_err(path, e))?;
-    ParquetReader::new(file).finish().map_err(|e| format_err(path, e))
+    // The Parquet decoder trusts a damaged file's counts and offsets in places and panics on
+    // them (found by `tests/fuzz_readers.rs`); that is the same damage as any other.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ParquetReader::new(file).finish())) {
+        // Readers index every column by row up to the frame's height.
+        Ok(Ok(df)) if df.columns().iter().any(|c| c.len() != df.height()) => Err(format_err(path, "is damaged: its columns differ in length")),
+        Ok(read) => read.map_err(|e| format_err(path, e)),
+        Err(panic) => {
+            let why = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+            Err(format_err(path, format!("is damaged: the Parquet decoder failed ({why})")))
+        }
+    }
 }
 
 fn write_info(root: &Path, info: &DatasetInfo) -> Result<(), DatasetError> {
