@@ -162,7 +162,17 @@ fn write_parquet(path: &Path, df: &mut DataFrame) -> Result<(), DatasetError> {
 
 fn read_parquet(path: &Path) -> Result<DataFrame, DatasetError> {
     let file = File::open(path).map_err(|e| io_err(path, e))?;
-    ParquetReader::new(file).finish().map_err(|e| format_err(path, e))
+    // The Parquet decoder trusts a damaged file's counts and offsets in places and panics on
+    // them (found by `tests/fuzz_readers.rs`); that is the same damage as any other.
+    match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ParquetReader::new(file).finish())) {
+        // Readers index every column by row up to the frame's height.
+        Ok(Ok(df)) if df.columns().iter().any(|c| c.len() != df.height()) => Err(format_err(path, "is damaged: its columns differ in length")),
+        Ok(read) => read.map_err(|e| format_err(path, e)),
+        Err(panic) => {
+            let why = panic.downcast_ref::<String>().cloned().or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
+            Err(format_err(path, format!("is damaged: the Parquet decoder failed ({why})")))
+        }
+    }
 }
 
 fn write_info(root: &Path, info: &DatasetInfo) -> Result<(), DatasetError> {
@@ -176,7 +186,11 @@ fn read_info(root: &Path) -> Result<DatasetInfo, DatasetError> {
         return Err(DatasetError::Missing(root.to_path_buf()));
     }
     let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
-    serde_json::from_str(&text).map_err(|e| format_err(&path, e))
+    let info: DatasetInfo = serde_json::from_str(&text).map_err(|e| format_err(&path, e))?;
+    // Every reader indexes by the spec's sizes and names, so a spec that contradicts itself is
+    // refused here rather than panicking there.
+    info.pato.env.validate().map_err(|e| format_err(&path, format!("`pato.env` is inconsistent: {e}")))?;
+    Ok(info)
 }
 
 /// See [`Dataset::content_hash`]. The order and the bytes hashed are those of the checkpoints
@@ -265,7 +279,10 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeMeta>, DatasetError> {
         let c = df.column(name).map_err(ferr)?.i64().map_err(ferr)?;
         (0..c.len())
             .map(|i| c.get(i))
-            .map(|v| v.map(|v| v as usize).ok_or_else(|| format_err(&path, format!("`{name}` has a missing value"))))
+            .map(|v| match v {
+                Some(v) => usize::try_from(v).map_err(|_| format_err(&path, format!("`{name}` has a negative value ({v})"))),
+                None => Err(format_err(&path, format!("`{name}` has a missing value"))),
+            })
             .collect()
     };
     let (index, length, chunk, file, from, to) = (
@@ -296,8 +313,10 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeMeta>, DatasetError> {
             from_index: from[i],
             to_index: to[i],
         });
-        if index[i] != i || to[i] < from[i] || to[i] - from[i] != length[i] {
-            return Err(format_err(&path, format!("episode row {i} is inconsistent (index {}, frames {}..{}, length {})", index[i], from[i], to[i], length[i])));
+        // Episodes follow one another without gaps, in file order: readers index by these.
+        let (previous_end, previous_file) = if i == 0 { (0, (0, 0)) } else { (to[i - 1], (chunk[i - 1], file[i - 1])) };
+        if index[i] != i || to[i] < from[i] || to[i] - from[i] != length[i] || length[i] == 0 || from[i] != previous_end || (chunk[i], file[i]) < previous_file {
+            return Err(format_err(&path, format!("episode row {i} is inconsistent (index {}, frames {}..{}, length {}, file {}/{})", index[i], from[i], to[i], length[i], chunk[i], file[i])));
         }
     }
     Ok(metas)
