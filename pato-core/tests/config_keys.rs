@@ -116,6 +116,8 @@ const AT_MOST_ONE: &[&str] = &[
 /// String keys that take any text; the task names are checked against the environment's.
 const FREE_TEXT: &[&str] = &["name", "env.name", "dataset.path", "train.run_dir", "reports_dir", "fleet.output_dir", "studies.results_dir"];
 const TASK_LISTS: &[&str] = &["dataset.tasks", "fleet.intended_tasks"];
+/// Subtask names, checked against the environment's labels.
+const SUBTASK_LISTS: &[&str] = &["operator.redirect_subtasks"];
 
 /// The key an error about `path` must name: arrays of values are named as a whole (or by element).
 fn named_key(path: &[Seg]) -> String {
@@ -160,9 +162,9 @@ fn check_every_key(file: &'static str) -> (usize, Vec<String>) {
     w.parse(&w.base).unwrap_or_else(|e| panic!("{file} with its defaults written out: {e}"));
     let mut all = vec![];
     walk(&w.base, &mut vec![], &mut all);
-    let known_tasks: Vec<String> = {
+    let (known_tasks, known_subtasks): (Vec<String>, Vec<String>) = {
         let c = w.parse(&w.base).unwrap();
-        c.dataset.tasks.iter().chain(&c.fleet.intended_tasks).cloned().collect()
+        (c.dataset.tasks.iter().chain(&c.fleet.intended_tasks).cloned().collect(), c.operator.redirect_subtasks.clone())
     };
     for (path, value) in &all {
         let key = named_key(path);
@@ -200,6 +202,15 @@ fn check_every_key(file: &'static str) -> (usize, Vec<String>) {
                 match w.parse(&v).map(|c| c.check_tasks(&known_tasks).map_err(|e| e.to_string())) {
                     Ok(Err(e)) if e.contains(&format!("`{key}`")) => {}
                     other => w.failures.push(format!("{file}: `{plain}` = \"no_such_task\": {other:?}")),
+                }
+            }
+            Value::String(_) if SUBTASK_LISTS.contains(&key.as_str()) => {
+                let mut v = w.base.clone();
+                *get_mut(&mut v, path) = Value::String("no_such_subtask".into());
+                w.checked += 1;
+                match w.parse(&v).map(|c| c.check_subtasks(&known_subtasks).map_err(|e| e.to_string())) {
+                    Ok(Err(e)) if e.contains(&format!("`{key}`")) => {}
+                    other => w.failures.push(format!("{file}: `{plain}` = \"no_such_subtask\": {other:?}")),
                 }
             }
             Value::String(_) if !FREE_TEXT.contains(&key.as_str()) => w.refused(path, Value::String("no_such_value".into()), &key, "not one of the names it takes"),
