@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 
 use pato_core::config::ExperimentConfig;
-use pato_core::data::{Dataset, DatasetWriter, Episode, Frame};
+use pato_core::data::{Dataset, DatasetKind, DatasetWriter, Episode, Frame};
 use pato_core::evaluate::Evaluation;
 use pato_core::study::{self, Fingerprints, JobResult};
 use pato_core::train::RunFolder;
@@ -203,7 +203,7 @@ fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_no
         done: i == 2,
         success: i == 2,
     };
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Demonstrations, false).unwrap();
     w.append(&Episode { task: "left".into(), seed: Some(1), success: true, frames: (0..3).map(frame).collect() }).unwrap();
     drop(w);
     let hash = Dataset::open(&root).unwrap().content_hash;

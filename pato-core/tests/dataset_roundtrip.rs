@@ -1,7 +1,7 @@
 //! The dataset format: what is written is exactly what is read, commits are per episode, and bad
 //! values are named.
 
-use pato_core::data::{Dataset, DatasetError, DatasetWriter, Episode, Frame};
+use pato_core::data::{Dataset, DatasetError, DatasetKind, DatasetWriter, Episode, Frame};
 use pato_sim_bridge::{EnvSpec, ObservationSlice};
 
 fn spec() -> EnvSpec {
@@ -46,7 +46,7 @@ fn reading_back_yields_exactly_what_was_written() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
     let written = vec![episode("left", 5, 0.0), episode("right", 8, 10.0), episode("left", 1, -3.0)];
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     for e in &written {
         w.append(e).unwrap();
     }
@@ -59,22 +59,114 @@ fn reading_back_yields_exactly_what_was_written() {
     for f in ["meta/info.json", "meta/tasks.parquet", "meta/episodes/chunk-000/file-000.parquet", "data/chunk-000/file-000.parquet"] {
         assert!(root.join(f).exists(), "{f} missing");
     }
-    let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(root.join("meta/info.json")).unwrap()).unwrap();
+    let info = json(&root.join("meta/info.json"));
     assert_eq!(info["codebase_version"], "v3.0");
-    assert_eq!(info["fps"], 10.0);
+    assert_eq!(info["fps"], 10, "LeRobot's fps is an integer");
     assert_eq!(info["total_episodes"], 3);
     assert_eq!(info["features"]["observation.state"]["names"][1], "pos.y");
     assert_eq!(info["features"]["action"]["shape"][0], 2);
+    let keys: Vec<&str> = info.as_object().unwrap().keys().map(String::as_str).collect();
+    let lerobot = ["chunks_size", "codebase_version", "data_files_size_in_mb", "data_path", "features", "fps", "robot_type", "splits", "total_episodes", "total_frames", "total_tasks", "video_files_size_in_mb", "video_path"];
+    assert_eq!(keys, lerobot, "LeRobot's keys only");
+    let pato = json(&root.join("meta/pato.json"));
+    assert_eq!((pato["kind"].as_str(), pato["env"]["name"].as_str()), (Some("session"), Some("toy")));
+
+    // Statistics: per numeric feature, per dataset and per episode; strings have none.
+    let stats = json(&root.join("meta/stats.json"));
+    assert_eq!(stats["action"]["count"], serde_json::json!([14]));
+    assert_eq!(stats["observation.state"]["min"].as_array().unwrap().len(), 3);
+    for stat in ["min", "max", "mean", "std", "q01", "q10", "q50", "q90", "q99"] {
+        assert!(stats["timestamp"][stat].is_array(), "{stat}");
+    }
+    // As stored, the sentinel of the steps without one included.
+    assert_eq!(stats["task_uncertainty"]["count"], serde_json::json!([14]));
+    assert_eq!(stats["task_uncertainty"]["min"], serde_json::json!([-1.0]));
+    assert!(stats.get("subtask").is_none() && stats.get("gate_reason").is_none());
+    let episodes = parquet(&root.join("meta/episodes/chunk-000/file-000.parquet"));
+    assert!(episodes.column("stats/action/q99").is_ok() && episodes.column("meta/episodes/file_index").is_ok());
+
+    // No nulls: a step without an uncertainty holds -1, one without a gate reason "".
+    let data = parquet(&root.join("data/chunk-000/file-000.parquet"));
+    for c in data.columns() {
+        assert_eq!(c.null_count(), 0, "{} has nulls", c.name());
+    }
+    assert_eq!(data.column("task_uncertainty").unwrap().f32().unwrap().get(1), Some(-1.0));
+    assert_eq!(data.column("gate_reason").unwrap().str().unwrap().get(1), Some(""));
+}
+
+fn json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+fn parquet(path: &std::path::Path) -> polars::prelude::DataFrame {
+    use polars::prelude::*;
+    ParquetReader::new(std::fs::File::open(path).unwrap()).finish().unwrap()
+}
+
+#[test]
+fn demonstrations_have_no_operator_or_gate_columns_and_refuse_values_for_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let plain = |task: &str, n: usize| {
+        let mut e = episode(task, n, 0.0);
+        for f in &mut e.frames {
+            (f.intervention, f.task_uncertainty, f.policy_uncertainty, f.gate_reason) = (false, None, None, None);
+        }
+        e
+    };
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Demonstrations, false).unwrap();
+    w.append(&plain("left", 4)).unwrap();
+    let err = w.append(&episode("right", 4, 0.0)).unwrap_err().to_string();
+    assert!(err.contains("frame 0") && err.contains("demonstrations") && err.contains("session"), "{err}");
+    let ds = Dataset::open(&root).unwrap();
+    assert_eq!(ds.kind(), DatasetKind::Demonstrations);
+    assert_eq!(ds.load_episodes().unwrap(), vec![plain("left", 4)]);
+    let features = &ds.info.features;
+    for column in ["intervention", "task_uncertainty", "policy_uncertainty", "gate_reason"] {
+        assert!(!features.contains_key(column), "{column}");
+        assert!(parquet(&root.join("data/chunk-000/file-000.parquet")).column(column).is_err(), "{column}");
+    }
+    // The other kind is not appended to it.
+    let err = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).err().unwrap().to_string();
+    assert!(err.contains("demonstrations dataset"), "{err}");
+}
+
+#[test]
+fn a_dataset_of_an_older_pato_is_refused_with_how_to_regenerate_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    std::fs::create_dir_all(root.join("meta")).unwrap();
+    std::fs::write(root.join("meta/info.json"), r#"{"codebase_version": "v3.0", "fps": 10.0, "features": {}, "pato": {"format_version": 1}}"#).unwrap();
+    for err in [Dataset::open(&root).unwrap_err().to_string(), DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).err().unwrap().to_string()] {
+        assert!(err.contains("older PATO") && err.contains("--force") && err.contains(&root.display().to_string()), "{err}");
+    }
+}
+
+#[test]
+fn files_derived_from_the_episode_table_are_repaired_after_a_crash() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
+    w.append(&episode("left", 4, 0.0)).unwrap();
+    let (info, stats) = (std::fs::read(root.join("meta/info.json")).unwrap(), std::fs::read(root.join("meta/stats.json")).unwrap());
+    w.append(&episode("right", 6, 1.0)).unwrap();
+    drop(w);
+    // Killed after the commit of the second episode, before its info and statistics.
+    std::fs::write(root.join("meta/info.json"), &info).unwrap();
+    std::fs::write(root.join("meta/stats.json"), &stats).unwrap();
+    DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
+    assert_eq!(json(&root.join("meta/info.json"))["total_frames"], 10);
+    assert_eq!(json(&root.join("meta/stats.json"))["index"]["count"], serde_json::json!([10]));
 }
 
 #[test]
 fn appending_after_reopening_continues_the_dataset() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     w.append(&episode("left", 4, 0.0)).unwrap();
     drop(w);
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     assert_eq!(w.episodes().len(), 1);
     w.append(&episode("right", 6, 1.0)).unwrap();
     let ds = Dataset::open(&root).unwrap();
@@ -83,7 +175,7 @@ fn appending_after_reopening_continues_the_dataset() {
     assert_eq!(ds.episodes[1].from_index, 4);
 
     // force starts over
-    let w = DatasetWriter::open(&root, &spec(), true).unwrap();
+    let w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, true).unwrap();
     assert!(w.episodes().is_empty());
 }
 
@@ -91,13 +183,13 @@ fn appending_after_reopening_continues_the_dataset() {
 fn a_different_environment_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
-    DatasetWriter::open(&root, &spec(), false).unwrap().append(&episode("left", 3, 0.0)).unwrap();
+    DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap().append(&episode("left", 3, 0.0)).unwrap();
     let mut other = spec();
     other.action_size = 3;
     other.action_low.push(-1.0);
     other.action_high.push(1.0);
     other.action_names.push("dz".into());
-    match DatasetWriter::open(&root, &other, false) {
+    match DatasetWriter::open(&root, &other, DatasetKind::Session, false) {
         Err(DatasetError::SpecMismatch { .. }) => {}
         other => panic!("expected SpecMismatch, got {:?}", other.err()),
     }
@@ -108,12 +200,12 @@ fn a_dataset_recorded_otherwise_is_refused_and_kept() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
     let recording = |speed: f32| serde_json::json!({ "tasks": ["left"], "seed": 0, "expert_noise": 0.1, "expert_speed": speed });
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     w.ensure_recording(recording(1.0)).unwrap();
     w.append(&episode("left", 3, 0.0)).unwrap();
-    let mut again = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut again = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     again.ensure_recording(recording(1.0)).unwrap();
-    match DatasetWriter::open(&root, &spec(), false).unwrap().ensure_recording(recording(0.1)) {
+    match DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap().ensure_recording(recording(0.1)) {
         Err(e @ DatasetError::RecordingMismatch { .. }) => {
             let text = e.to_string();
             assert!(text.contains("expert_speed: 1.0 recorded, 0.10000000149011612 now"), "{text}");
@@ -128,12 +220,16 @@ fn a_dataset_recorded_otherwise_is_refused_and_kept() {
 fn bad_episodes_are_refused_and_nothing_written_is_lost() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     w.append(&episode("left", 3, 0.0)).unwrap();
     let mut nan = episode("right", 3, 0.0);
     nan.frames[2].observation[1] = f32::NAN;
     let err = w.append(&nan).unwrap_err().to_string();
     assert!(err.contains("frame 2") && err.contains("NaN"), "{err}");
+    let mut negative = episode("right", 3, 0.0);
+    negative.frames[1].policy_uncertainty = Some(-0.5);
+    let err = w.append(&negative).unwrap_err().to_string();
+    assert!(err.contains("frame 1") && err.contains("policy_uncertainty") && err.contains("not a variance"), "{err}");
     let mut unknown = episode("up", 3, 0.0);
     unknown.task = "up".into();
     assert!(w.append(&unknown).unwrap_err().to_string().contains("`up`"));
@@ -152,7 +248,7 @@ fn nan_in_a_data_file_is_named_on_read() {
     use polars::prelude::*;
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     w.append(&episode("left", 4, 0.0)).unwrap();
     // Corrupt one value the way a broken external tool might.
     let path = root.join("data/chunk-000/file-000.parquet");

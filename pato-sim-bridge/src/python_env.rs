@@ -145,7 +145,7 @@ fn ensure_venv(dir: &Path) -> Result<PathBuf, BridgeError> {
         .map_err(|out| setup_err("creating the venv (on Debian: apt-get install python3-venv)", out))?;
     let requirements = dir.join("requirements.txt");
     fs::write(&requirements, REQUIREMENTS).map_err(|e| setup_err("writing requirements.txt", e.to_string()))?;
-    spinner.set_message(format!("installing mujoco, dm-control and numpy into {}", dir.display()));
+    spinner.set_message(format!("installing mujoco, dm-control, numpy, pyarrow and pandas into {}", dir.display()));
     run_logged(
         Command::new(&python)
             .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-input", "-r"])

@@ -149,6 +149,10 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     assert!((metrics["session_seconds"].as_f64().unwrap() - 30.0).abs() < 1e-6, "{metrics}");
     let log = text(&pato_train(&["events", session.to_str().unwrap()]));
     assert!(log.matches("episode_start").count() >= 2, "{log}");
+    // Both datasets, D_pre and the session's, read as LeRobot reads them.
+    let reader = Path::new(env!("CARGO_MANIFEST_DIR")).join("../pato-core/tests/lerobot_reader.py");
+    let out = pato_sim_bridge::python_env::python_command().unwrap().arg(reader).arg(dir.path().join("data")).arg(session.join("dataset")).output().unwrap();
+    assert!(out.status.success() && text(&out).contains("2 of 2 datasets"), "{}", text(&out));
 
     // The baselines only load what train and calibrate prepared.
     for method in ["thriftydagger", "pato_flat"] {

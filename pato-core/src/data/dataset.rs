@@ -1,38 +1,55 @@
-//! Datasets on disk in the LeRobot v3 layout, so LeRobot users can read what PATO records:
+//! Datasets on disk in the LeRobot v3 layout, written so that LeRobot loads them as they are:
 //!
 //! ```text
-//! meta/info.json                          fps, feature schema with per-dimension names, totals
-//! meta/tasks.parquet                      task_index -> task
-//! meta/episodes/chunk-000/file-000.parquet one row per episode (length, task, frame range, file)
+//! meta/info.json                          LeRobot's keys: fps, feature schema with per-dimension names, totals
+//! meta/tasks.parquet                      task text (the index) -> task_index
+//! meta/stats.json                         per feature: min, max, mean, std, count, q01 q10 q50 q90 q99
+//! meta/episodes/chunk-000/file-000.parquet one row per episode (length, task, frame range, file, statistics)
+//! meta/pato.json                          PATO's own: kind, environment spec, recording settings
 //! data/chunk-000/file-000.parquet         one row per frame
 //! ```
 //!
-//! PATO adds per-frame columns `intervention`, `subtask`, `decision_point`, `unseen`,
-//! `task_uncertainty`, `policy_uncertainty` and `gate_reason`. Writes are atomic per episode: each file is
-//! written beside its final name and renamed, and the episode table is the commit record, so a
-//! crash loses at most the episode in flight.
+//! PATO adds per-frame columns `subtask`, `decision_point` and `unseen`, and in session datasets
+//! `intervention`, `task_uncertainty`, `policy_uncertainty` and `gate_reason` (see
+//! [`DatasetKind`]). No value is null: a step without one holds its column's sentinel (-1 for
+//! the uncertainties, which are variances and never negative; "" for `gate_reason`), which reads
+//! back as `None`. Not NaN: LeRobot's loader would take it, but dataset checkers (lerobot-doctor)
+//! fail a column with NaN. The episode table's `pato/success` and `pato/seed` (-1: no seed) are
+//! PATO's too.
+//!
+//! Writes are atomic per episode: each file is written beside its final name and renamed, and
+//! the episode table is the commit record, so a crash loses at most the episode in flight.
 
 use std::collections::BTreeMap;
-use std::fs::{self, File};
+use std::fs;
 use std::path::{Path, PathBuf};
 
 use pato_sim_bridge::EnvSpec;
 use polars::prelude::*;
-use serde::{Deserialize, Serialize};
 
+pub use super::metadata::{DatasetInfo, DatasetKind, Feature, PatoInfo};
+use super::metadata::{
+    CHUNKS_SIZE, data_file, episodes_path, format_err, info_path, io_err, new_info, new_pato_info, read_metadata, read_parquet, write_info, write_parquet,
+    write_pato_info, write_stats, write_tasks,
+};
+use super::stats::FeatureStats;
 use super::{Episode, Frame};
 
 /// Episodes per data file before a new file is started (each append rewrites the open file).
 const EPISODES_PER_FILE: usize = 200;
-/// Files per chunk folder, as in LeRobot.
-const CHUNKS_SIZE: usize = 1000;
-const CODEBASE_VERSION: &str = "v3.0";
-const PATO_FORMAT_VERSION: u32 = 1;
+/// The episode table's seed for an episode without one (no nulls).
+const NO_SEED: i64 = -1;
+/// `gate_reason` of a step the gate handed nothing over.
+const NO_GATE_REASON: &str = "";
+/// `task_uncertainty` and `policy_uncertainty` of a step no gate ran at.
+const NO_UNCERTAINTY: f32 = -1.0;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     #[error("no dataset at {0} (meta/info.json is missing); generate it with `pato-train generate <config>`")]
     Missing(PathBuf),
+    #[error("the dataset at {0} was written by an older PATO (its metadata is inside meta/info.json, which LeRobot does not read); regenerate it with `pato-train generate <config> --force` (or delete it)")]
+    Outdated(PathBuf),
     #[error("{path}: {message}")]
     Io { path: PathBuf, message: String },
     #[error("{path}: {message}")]
@@ -45,50 +62,6 @@ pub enum DatasetError {
     RecordingMismatch { path: PathBuf, detail: String },
     #[error("episode for task `{task}` cannot be written to {path}: {problem}")]
     BadEpisode { path: PathBuf, task: String, problem: String },
-}
-
-fn io_err(path: &Path, e: impl std::fmt::Display) -> DatasetError {
-    DatasetError::Io { path: path.to_path_buf(), message: e.to_string() }
-}
-
-fn format_err(path: &Path, e: impl std::fmt::Display) -> DatasetError {
-    DatasetError::Format { path: path.to_path_buf(), message: e.to_string() }
-}
-
-/// One entry of `info.json`'s feature schema.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Feature {
-    pub dtype: String,
-    pub shape: Vec<usize>,
-    pub names: Option<Vec<String>>,
-}
-
-/// `meta/info.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DatasetInfo {
-    pub codebase_version: String,
-    pub robot_type: String,
-    pub total_episodes: usize,
-    pub total_frames: usize,
-    pub total_tasks: usize,
-    pub chunks_size: usize,
-    pub fps: f64,
-    pub splits: BTreeMap<String, String>,
-    pub data_path: String,
-    pub video_path: Option<String>,
-    pub features: BTreeMap<String, Feature>,
-    /// PATO's own metadata: the environment spec the data was recorded with.
-    pub pato: PatoInfo,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PatoInfo {
-    pub format_version: u32,
-    pub env: EnvSpec,
-    /// How the episodes were recorded (the generator's settings: tasks, seed, expert noise and
-    /// speed); absent in datasets recorded before it was stored.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub recording: Option<serde_json::Value>,
 }
 
 /// One row of the episode table.
@@ -106,78 +79,8 @@ pub struct EpisodeMeta {
     pub to_index: usize,
 }
 
-fn info_path(root: &Path) -> PathBuf {
-    root.join("meta").join("info.json")
-}
-fn tasks_path(root: &Path) -> PathBuf {
-    root.join("meta").join("tasks.parquet")
-}
-fn episodes_path(root: &Path) -> PathBuf {
-    root.join("meta").join("episodes").join("chunk-000").join("file-000.parquet")
-}
-fn data_file(root: &Path, chunk: usize, file: usize) -> PathBuf {
-    root.join("data").join(format!("chunk-{chunk:03}")).join(format!("file-{file:03}.parquet"))
-}
-
-fn new_info(spec: &EnvSpec) -> DatasetInfo {
-    let f = |dtype: &str, shape: usize, names: Option<Vec<String>>| Feature { dtype: dtype.into(), shape: vec![shape], names };
-    let mut features = BTreeMap::new();
-    features.insert("observation.state".into(), f("float32", spec.observation_size, Some(spec.observation_names.clone())));
-    features.insert("action".into(), f("float32", spec.action_size, Some(spec.action_names.clone())));
-    for name in ["index", "episode_index", "frame_index", "task_index"] {
-        features.insert(name.into(), f("int64", 1, None));
-    }
-    features.insert("timestamp".into(), f("float32", 1, None));
-    for name in ["next.done", "next.success", "intervention", "decision_point", "unseen"] {
-        features.insert(name.into(), f("bool", 1, None));
-    }
-    features.insert("subtask".into(), f("string", 1, Some(spec.subtasks.clone())));
-    features.insert("gate_reason".into(), f("string", 1, None));
-    for name in ["task_uncertainty", "policy_uncertainty"] {
-        features.insert(name.into(), f("float32", 1, None));
-    }
-    DatasetInfo {
-        codebase_version: CODEBASE_VERSION.into(),
-        robot_type: spec.name.clone(),
-        total_episodes: 0,
-        total_frames: 0,
-        total_tasks: spec.tasks.len(),
-        chunks_size: CHUNKS_SIZE,
-        fps: spec.control_hz,
-        splits: BTreeMap::new(),
-        data_path: "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet".into(),
-        video_path: None,
-        features,
-        pato: PatoInfo { format_version: PATO_FORMAT_VERSION, env: spec.clone(), recording: None },
-    }
-}
-
-fn write_atomic(path: &Path, write: impl FnOnce(&mut File) -> Result<(), String>) -> Result<(), DatasetError> {
-    crate::atomic::write_with(path, write).map_err(|e| io_err(path, e))
-}
-
-fn write_parquet(path: &Path, df: &mut DataFrame) -> Result<(), DatasetError> {
-    write_atomic(path, |file| ParquetWriter::new(file).finish(df).map(|_| ()).map_err(|e| e.to_string()))
-}
-
-fn read_parquet(path: &Path) -> Result<DataFrame, DatasetError> {
-    let file = File::open(path).map_err(|e| io_err(path, e))?;
-    ParquetReader::new(file).finish().map_err(|e| format_err(path, e))
-}
-
-fn write_info(root: &Path, info: &DatasetInfo) -> Result<(), DatasetError> {
-    let text = serde_json::to_string_pretty(info).expect("info serialises");
-    write_atomic(&info_path(root), |f| std::io::Write::write_all(f, text.as_bytes()).map_err(|e| e.to_string()))
-}
-
-fn read_info(root: &Path) -> Result<DatasetInfo, DatasetError> {
-    let path = info_path(root);
-    if !path.exists() {
-        return Err(DatasetError::Missing(root.to_path_buf()));
-    }
-    let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
-    serde_json::from_str(&text).map_err(|e| format_err(&path, e))
-}
+/// Per feature (numeric ones only, as LeRobot), the statistics of one episode.
+type EpisodeStats = BTreeMap<String, FeatureStats>;
 
 /// See [`Dataset::content_hash`]. The order and the bytes hashed are those of the checkpoints
 /// already trained, so their fingerprints stay valid.
@@ -206,13 +109,15 @@ fn list_f32(name: &str, rows: impl ExactSizeIterator<Item = impl AsRef<[f32]>>, 
     b.finish().into_series().into_column()
 }
 
-/// The data rows of one episode.
-fn episode_frame(spec: &EnvSpec, ep: &Episode, episode_index: usize, from_index: usize) -> Result<DataFrame, PolarsError> {
+/// The data rows of one episode, with the columns of `info`'s schema.
+fn episode_frame(spec: &EnvSpec, info: &DatasetInfo, ep: &Episode, episode_index: usize, from_index: usize) -> Result<DataFrame, PolarsError> {
     let n = ep.frames.len();
     let task_index = spec.task_index(&ep.task).expect("checked by the writer") as i64;
     let fr = &ep.frames;
     let idx = |off: usize| (0..n).map(|i| (i + off) as i64).collect::<Vec<_>>();
-    let cols = vec![
+    let boolean = |name: &str, f: fn(&Frame) -> bool| Column::new(name.into(), fr.iter().map(f).collect::<Vec<_>>());
+    let sentinel = |name: &str, f: fn(&Frame) -> Option<f32>| Column::new(name.into(), fr.iter().map(|x| f(x).unwrap_or(NO_UNCERTAINTY)).collect::<Vec<_>>());
+    let mut cols = vec![
         Column::new("index".into(), idx(from_index)),
         Column::new("episode_index".into(), vec![episode_index as i64; n]),
         Column::new("frame_index".into(), idx(0)),
@@ -220,27 +125,61 @@ fn episode_frame(spec: &EnvSpec, ep: &Episode, episode_index: usize, from_index:
         Column::new("task_index".into(), vec![task_index; n]),
         list_f32("observation.state", fr.iter().map(|f| f.observation.as_slice()), spec.observation_size),
         list_f32("action", fr.iter().map(|f| f.action.as_slice()), spec.action_size),
-        Column::new("next.done".into(), fr.iter().map(|f| f.done).collect::<Vec<_>>()),
-        Column::new("next.success".into(), fr.iter().map(|f| f.success).collect::<Vec<_>>()),
-        Column::new("intervention".into(), fr.iter().map(|f| f.intervention).collect::<Vec<_>>()),
+        boolean("next.done", |f| f.done),
+        boolean("next.success", |f| f.success),
         Column::new("subtask".into(), fr.iter().map(|f| f.subtask.as_str()).collect::<Vec<_>>()),
-        Column::new("decision_point".into(), fr.iter().map(|f| f.decision_point).collect::<Vec<_>>()),
-        Column::new("unseen".into(), fr.iter().map(|f| f.unseen).collect::<Vec<_>>()),
-        Column::new("task_uncertainty".into(), fr.iter().map(|f| f.task_uncertainty).collect::<Vec<_>>()),
-        Column::new("policy_uncertainty".into(), fr.iter().map(|f| f.policy_uncertainty).collect::<Vec<_>>()),
-        Column::new("gate_reason".into(), fr.iter().map(|f| f.gate_reason.as_deref()).collect::<Vec<_>>()),
+        boolean("decision_point", |f| f.decision_point),
+        boolean("unseen", |f| f.unseen),
+        boolean("intervention", |f| f.intervention),
+        sentinel("task_uncertainty", |f| f.task_uncertainty),
+        sentinel("policy_uncertainty", |f| f.policy_uncertainty),
+        Column::new("gate_reason".into(), fr.iter().map(|f| f.gate_reason.as_deref().unwrap_or(NO_GATE_REASON)).collect::<Vec<_>>()),
     ];
+    cols.retain(|c| info.features.contains_key(c.name().as_str()));
     DataFrame::new(n, cols)
 }
 
-fn episodes_frame(metas: &[EpisodeMeta]) -> Result<DataFrame, PolarsError> {
+/// The values of feature `name` in `df`, row-major as f64 (booleans as 0 and 1, a missing value
+/// as NaN).
+fn feature_values(df: &DataFrame, name: &str, width: usize) -> Result<Vec<f64>, PolarsError> {
+    let column = df.column(name)?;
+    let floats = |s: &Series| -> Result<Vec<f64>, PolarsError> {
+        let s = s.cast(&DataType::Float64)?;
+        let ca = s.f64()?;
+        Ok((0..ca.len()).map(|i| ca.get(i).unwrap_or(f64::NAN)).collect())
+    };
+    if let DataType::List(_) = column.dtype() {
+        let list = column.list()?;
+        let mut out = Vec::with_capacity(df.height() * width);
+        for i in 0..df.height() {
+            match list.get_as_series(i) {
+                Some(s) if s.len() == width => out.extend(floats(&s)?),
+                _ => out.extend(std::iter::repeat_n(f64::NAN, width)),
+            }
+        }
+        Ok(out)
+    } else {
+        floats(column.as_materialized_series())
+    }
+}
+
+/// The statistics of every numeric feature of `info` over the rows of `df`.
+fn frame_stats(info: &DatasetInfo, df: &DataFrame) -> Result<EpisodeStats, PolarsError> {
+    let mut out = BTreeMap::new();
+    for (name, feature) in info.features.iter().filter(|(_, f)| f.dtype != "string") {
+        out.insert(name.clone(), FeatureStats::compute(feature.width(), &feature_values(df, name, feature.width())?));
+    }
+    Ok(out)
+}
+
+fn episodes_frame(metas: &[EpisodeMeta], stats: &[EpisodeStats]) -> Result<DataFrame, PolarsError> {
     let n = metas.len();
     let mut tasks = ListStringChunkedBuilder::new("tasks".into(), n, n);
     for m in metas {
         tasks.append_values_iter(std::iter::once(m.task.as_str()));
     }
     let col = |name: &str, f: &dyn Fn(&EpisodeMeta) -> i64| Column::new(name.into(), metas.iter().map(f).collect::<Vec<_>>());
-    let cols = vec![
+    let mut cols = vec![
         col("episode_index", &|m| m.episode_index as i64),
         tasks.finish().into_series().into_column(),
         col("length", &|m| m.length as i64),
@@ -248,37 +187,46 @@ fn episodes_frame(metas: &[EpisodeMeta]) -> Result<DataFrame, PolarsError> {
         col("data/file_index", &|m| m.file_index as i64),
         col("dataset_from_index", &|m| m.from_index as i64),
         col("dataset_to_index", &|m| m.to_index as i64),
+        // The episode table itself is one file.
+        col("meta/episodes/chunk_index", &|_| 0),
+        col("meta/episodes/file_index", &|_| 0),
         Column::new("pato/success".into(), metas.iter().map(|m| m.success).collect::<Vec<_>>()),
-        Column::new("pato/seed".into(), metas.iter().map(|m| m.seed.map(|s| s as i64)).collect::<Vec<_>>()),
+        col("pato/seed", &|m| m.seed.map_or(NO_SEED, |s| s as i64)),
     ];
+    if let Some(first) = stats.first() {
+        for feature in first.keys() {
+            let rows: Vec<&FeatureStats> = stats.iter().map(|s| &s[feature]).collect();
+            cols.extend(FeatureStats::columns(feature, &rows));
+        }
+    }
     DataFrame::new(n, cols)
 }
 
-fn read_episodes(root: &Path) -> Result<Vec<EpisodeMeta>, DatasetError> {
+/// The episode table, if any episode was committed.
+fn read_episode_table(root: &Path) -> Result<Option<DataFrame>, DatasetError> {
     let path = episodes_path(root);
     if !path.exists() {
-        return Ok(vec![]);
+        return Ok(None);
     }
-    let df = read_parquet(&path)?;
+    read_parquet(&path).map(Some)
+}
+
+fn episode_metas(root: &Path, df: Option<&DataFrame>) -> Result<Vec<EpisodeMeta>, DatasetError> {
+    let Some(df) = df else { return Ok(vec![]) };
+    let path = episodes_path(root);
     let ferr = |e: PolarsError| format_err(&path, e);
-    let int = |name: &str| -> Result<Vec<usize>, DatasetError> {
+    let int = |name: &str| -> Result<Vec<i64>, DatasetError> {
         let c = df.column(name).map_err(ferr)?.i64().map_err(ferr)?;
-        (0..c.len())
-            .map(|i| c.get(i))
-            .map(|v| v.map(|v| v as usize).ok_or_else(|| format_err(&path, format!("`{name}` has a missing value"))))
-            .collect()
+        (0..c.len()).map(|i| c.get(i).ok_or_else(|| format_err(&path, format!("`{name}` has a missing value")))).collect()
     };
-    let (index, length, chunk, file, from, to) = (
-        int("episode_index")?,
-        int("length")?,
-        int("data/chunk_index")?,
-        int("data/file_index")?,
-        int("dataset_from_index")?,
-        int("dataset_to_index")?,
-    );
+    let uint = |name: &str| -> Result<Vec<usize>, DatasetError> {
+        int(name)?.into_iter().map(|v| usize::try_from(v).map_err(|_| format_err(&path, format!("`{name}` has a negative value")))).collect()
+    };
+    let (index, length, chunk, file, from, to) =
+        (uint("episode_index")?, uint("length")?, uint("data/chunk_index")?, uint("data/file_index")?, uint("dataset_from_index")?, uint("dataset_to_index")?);
     let tasks = df.column("tasks").map_err(ferr)?.list().map_err(ferr)?;
     let success = df.column("pato/success").map_err(ferr)?.bool().map_err(ferr)?;
-    let seed = df.column("pato/seed").map_err(ferr)?.i64().map_err(ferr)?;
+    let seed = int("pato/seed")?;
     let mut metas = Vec::with_capacity(df.height());
     for i in 0..df.height() {
         let task = tasks
@@ -290,7 +238,7 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeMeta>, DatasetError> {
             task,
             length: length[i],
             success: success.get(i).unwrap_or(false),
-            seed: seed.get(i).map(|s| s as u64),
+            seed: u64::try_from(seed[i]).ok(),
             chunk_index: chunk[i],
             file_index: file[i],
             from_index: from[i],
@@ -303,42 +251,63 @@ fn read_episodes(root: &Path) -> Result<Vec<EpisodeMeta>, DatasetError> {
     Ok(metas)
 }
 
+fn episode_stats(root: &Path, info: &DatasetInfo, df: Option<&DataFrame>) -> Result<Vec<EpisodeStats>, DatasetError> {
+    let Some(df) = df else { return Ok(vec![]) };
+    let path = episodes_path(root);
+    (0..df.height())
+        .map(|row| {
+            info.features
+                .iter()
+                .filter(|(_, f)| f.dtype != "string")
+                .map(|(name, _)| FeatureStats::from_columns(df, name, row).map(|s| (name.clone(), s)).map_err(|e| format_err(&path, e)))
+                .collect()
+        })
+        .collect()
+}
+
+/// The dataset's statistics from its episodes'.
+fn dataset_stats(stats: &[EpisodeStats]) -> BTreeMap<String, FeatureStats> {
+    let Some(first) = stats.first() else { return BTreeMap::new() };
+    first.keys().filter_map(|k| FeatureStats::aggregate(stats.iter().map(|s| &s[k])).map(|agg| (k.clone(), agg))).collect()
+}
+
 /// Appends episodes to a dataset, one atomic commit per episode.
 pub struct DatasetWriter {
     root: PathBuf,
     info: DatasetInfo,
+    pato: PatoInfo,
     episodes: Vec<EpisodeMeta>,
+    stats: Vec<EpisodeStats>,
     /// Rows of the data file currently being filled (committed episodes only).
     open_file: Option<(usize, usize, DataFrame, usize)>,
 }
 
 impl DatasetWriter {
-    /// Opens the dataset at `root` for appending, creating it if absent. An existing dataset must
-    /// have been recorded with the same environment spec; `force` deletes it first.
-    pub fn open(root: &Path, spec: &EnvSpec, force: bool) -> Result<Self, DatasetError> {
+    /// Opens the dataset of `kind` at `root` for appending, creating it if absent. An existing
+    /// dataset must have been recorded with the same environment spec and be of the same kind;
+    /// `force` deletes it first.
+    pub fn open(root: &Path, spec: &EnvSpec, kind: DatasetKind, force: bool) -> Result<Self, DatasetError> {
         if force && root.exists() {
             fs::remove_dir_all(root).map_err(|e| io_err(root, e))?;
         }
         if !info_path(root).exists() {
-            let info = new_info(spec);
-            let mut tasks = DataFrame::new(
-                spec.tasks.len(),
-                vec![
-                    Column::new("task_index".into(), (0..spec.tasks.len() as i64).collect::<Vec<_>>()),
-                    Column::new("task".into(), spec.tasks.iter().map(String::as_str).collect::<Vec<_>>()),
-                ],
-            )
-            .map_err(|e| format_err(root, e))?;
-            write_parquet(&tasks_path(root), &mut tasks)?;
+            let (info, pato) = (new_info(spec, kind), new_pato_info(spec, kind));
+            write_tasks(root, &spec.tasks)?;
+            write_pato_info(root, &pato)?;
             write_info(root, &info)?;
-            return Ok(Self { root: root.to_path_buf(), info, episodes: vec![], open_file: None });
+            return Ok(Self { root: root.to_path_buf(), info, pato, episodes: vec![], stats: vec![], open_file: None });
         }
-        let mut info = read_info(root)?;
-        if info.pato.env != *spec {
-            let detail = spec_difference(&info.pato.env, spec);
+        let (mut info, pato) = read_metadata(root)?;
+        if pato.env != *spec {
+            let detail = spec_difference(&pato.env, spec);
             return Err(DatasetError::SpecMismatch { path: root.to_path_buf(), env: spec.name.clone(), detail });
         }
-        let episodes = read_episodes(root)?;
+        if pato.kind != kind {
+            return Err(format_err(root, format!("is a {} dataset; {kind} episodes cannot be added to it", pato.kind)));
+        }
+        let table = read_episode_table(root)?;
+        let episodes = episode_metas(root, table.as_ref())?;
+        let stats = episode_stats(root, &info, table.as_ref())?;
         // Rows of an episode whose commit did not finish are dropped here.
         let open_file = match episodes.last() {
             Some(last) => {
@@ -350,9 +319,15 @@ impl DatasetWriter {
             }
             None => None,
         };
-        info.total_episodes = episodes.len();
-        info.total_frames = episodes.last().map_or(0, |m| m.to_index);
-        Ok(Self { root: root.to_path_buf(), info, episodes, open_file })
+        if info.total_episodes != episodes.len() {
+            // A crash between an episode's commit and the files derived from the table.
+            info.total_episodes = episodes.len();
+            info.total_frames = episodes.last().map_or(0, |m| m.to_index);
+            info.splits = BTreeMap::from([("train".to_string(), format!("0:{}", episodes.len()))]);
+            write_stats(root, &dataset_stats(&stats))?;
+            write_info(root, &info)?;
+        }
+        Ok(Self { root: root.to_path_buf(), info, pato, episodes, stats, open_file })
     }
 
     pub fn root(&self) -> &Path {
@@ -361,9 +336,8 @@ impl DatasetWriter {
 
     /// Holds the dataset to the settings it is recorded with: stored with the first episode, and
     /// an existing dataset recorded otherwise is refused (resuming it would mix two recordings).
-    /// A dataset from before the settings were stored takes them as its own.
     pub fn ensure_recording(&mut self, recording: serde_json::Value) -> Result<(), DatasetError> {
-        match &self.info.pato.recording {
+        match &self.pato.recording {
             Some(old) if *old != recording => {
                 let (old, new) = (old.as_object(), recording.as_object());
                 let keys: std::collections::BTreeSet<&String> = old.into_iter().chain(new).flat_map(|o| o.keys()).collect();
@@ -377,8 +351,8 @@ impl DatasetWriter {
             }
             Some(_) => Ok(()),
             None => {
-                self.info.pato.recording = Some(recording);
-                write_info(&self.root, &self.info)
+                self.pato.recording = Some(recording);
+                write_pato_info(&self.root, &self.pato)
             }
         }
     }
@@ -388,30 +362,51 @@ impl DatasetWriter {
         &self.episodes
     }
 
-    /// Validates and commits one episode.
-    pub fn append(&mut self, episode: &Episode) -> Result<(), DatasetError> {
-        let spec = &self.info.pato.env;
-        let bad = |problem: String| DatasetError::BadEpisode { path: self.root.clone(), task: episode.task.clone(), problem };
+    /// Why `episode` cannot be stored as it is, if it cannot: sizes, non-finite values, labels,
+    /// and values the dataset's kind has no column (or only a sentinel) for.
+    fn check(&self, episode: &Episode) -> Result<(), String> {
+        let spec = &self.pato.env;
         if spec.task_index(&episode.task).is_none() {
-            return Err(bad(format!("the environment has no task `{}`", episode.task)));
+            return Err(format!("the environment has no task `{}`", episode.task));
         }
         if episode.frames.is_empty() {
-            return Err(bad("it has no frames".into()));
+            return Err("it has no frames".into());
         }
+        let session = self.pato.kind == DatasetKind::Session;
         for (i, f) in episode.frames.iter().enumerate() {
             if f.observation.len() != spec.observation_size || f.action.len() != spec.action_size {
-                return Err(bad(format!("frame {i} has {} observation and {} action values (spec: {} and {})", f.observation.len(), f.action.len(), spec.observation_size, spec.action_size)));
+                return Err(format!("frame {i} has {} observation and {} action values (spec: {} and {})", f.observation.len(), f.action.len(), spec.observation_size, spec.action_size));
             }
             if f.observation.iter().chain(&f.action).any(|v| !v.is_finite()) {
-                return Err(bad(format!("frame {i} has a NaN or infinite value")));
+                return Err(format!("frame {i} has a NaN or infinite value"));
             }
             if spec.subtask_index(&f.subtask).is_none() {
-                return Err(bad(format!("frame {i} has unknown subtask `{}`", f.subtask)));
+                return Err(format!("frame {i} has unknown subtask `{}`", f.subtask));
+            }
+            let signals = [("task_uncertainty", f.task_uncertainty), ("policy_uncertainty", f.policy_uncertainty)];
+            if !session {
+                let held = signals.iter().find(|(_, v)| v.is_some()).map(|(name, _)| *name).or(f.intervention.then_some("intervention")).or(f.gate_reason.as_ref().map(|_| "gate_reason"));
+                if let Some(column) = held {
+                    return Err(format!("frame {i} has a `{column}`, which a demonstrations dataset has no column for (record it as a session)"));
+                }
+            }
+            if let Some((column, v)) = signals.iter().find_map(|(name, v)| v.filter(|v| !(v.is_finite() && *v >= 0.0)).map(|v| (name, v))) {
+                return Err(format!("frame {i} has `{column}` {v}, not a variance (a step without one has None)"));
+            }
+            if f.gate_reason.as_deref() == Some(NO_GATE_REASON) {
+                return Err(format!("frame {i} has an empty `gate_reason` (a step without one has None)"));
             }
         }
+        Ok(())
+    }
+
+    /// Validates and commits one episode.
+    pub fn append(&mut self, episode: &Episode) -> Result<(), DatasetError> {
+        self.check(episode).map_err(|problem| DatasetError::BadEpisode { path: self.root.clone(), task: episode.task.clone(), problem })?;
         let episode_index = self.episodes.len();
         let from_index = self.info.total_frames;
-        let rows = episode_frame(spec, episode, episode_index, from_index).map_err(|e| format_err(&self.root, e))?;
+        let rows = episode_frame(&self.pato.env, &self.info, episode, episode_index, from_index).map_err(|e| format_err(&self.root, e))?;
+        let stats = frame_stats(&self.info, &rows).map_err(|e| format_err(&self.root, e))?;
 
         let (chunk, file, mut df, count) = match self.open_file.take() {
             Some((chunk, file, mut df, count)) if count < EPISODES_PER_FILE => {
@@ -436,12 +431,16 @@ impl DatasetWriter {
             from_index,
             to_index: from_index + episode.frames.len(),
         });
-        let mut metas = episodes_frame(&self.episodes).map_err(|e| format_err(&self.root, e))?;
-        // This rename is the commit: an episode exists once the episode table lists it.
+        self.stats.push(stats);
+        let mut metas = episodes_frame(&self.episodes, &self.stats).map_err(|e| format_err(&self.root, e))?;
+        // This rename is the commit: an episode exists once the episode table lists it. The
+        // files after it are derived from the table (a crash before them is repaired by the
+        // next append).
         write_parquet(&episodes_path(&self.root), &mut metas)?;
         self.info.total_episodes = self.episodes.len();
         self.info.total_frames += episode.frames.len();
         self.info.splits = BTreeMap::from([("train".to_string(), format!("0:{}", self.episodes.len()))]);
+        write_stats(&self.root, &dataset_stats(&self.stats))?;
         write_info(&self.root, &self.info)?;
         self.open_file = Some((chunk, file, df, count));
         Ok(())
@@ -469,6 +468,7 @@ fn spec_difference(old: &EnvSpec, new: &EnvSpec) -> String {
 pub struct Dataset {
     pub root: PathBuf,
     pub info: DatasetInfo,
+    pub pato: PatoInfo,
     pub episodes: Vec<EpisodeMeta>,
     /// What the dataset is, byte for byte: its episode index, its data files and its spec
     /// (16 hex digits of a SHA-256). Read at open, so an unreadable data file is an error here
@@ -478,14 +478,18 @@ pub struct Dataset {
 
 impl Dataset {
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
-        let info = read_info(root)?;
-        let episodes = read_episodes(root)?;
-        let content_hash = content_hash(root, &episodes, &info.pato.env)?;
-        Ok(Self { root: root.to_path_buf(), info, episodes, content_hash })
+        let (info, pato) = read_metadata(root)?;
+        let episodes = episode_metas(root, read_episode_table(root)?.as_ref())?;
+        let content_hash = content_hash(root, &episodes, &pato.env)?;
+        Ok(Self { root: root.to_path_buf(), info, pato, episodes, content_hash })
     }
 
     pub fn spec(&self) -> &EnvSpec {
-        &self.info.pato.env
+        &self.pato.env
+    }
+
+    pub fn kind(&self) -> DatasetKind {
+        self.pato.kind
     }
 
     pub fn total_frames(&self) -> usize {
@@ -501,7 +505,7 @@ impl Dataset {
             let path = data_file(&self.root, chunk, file);
             let df = read_parquet(&path)?;
             let metas: Vec<&EpisodeMeta> = self.episodes.iter().filter(|m| (m.chunk_index, m.file_index) == (chunk, file)).collect();
-            let frames = decode_frames(&path, &df, self.spec())?;
+            let frames = decode_frames(&path, &df, &self.info, self.spec())?;
             let base = metas[0].from_index;
             for m in metas {
                 let range = (m.from_index - base)..(m.to_index - base);
@@ -519,24 +523,23 @@ impl Dataset {
     }
 }
 
-/// Decodes every row of a data file into `(episode_index, frame)`.
-fn decode_frames(path: &Path, df: &DataFrame, spec: &EnvSpec) -> Result<Vec<(usize, Frame)>, DatasetError> {
+/// Decodes every row of a data file into `(episode_index, frame)`. A column the schema does not
+/// declare takes its "none" value (no intervention, no uncertainty, no gate reason).
+fn decode_frames(path: &Path, df: &DataFrame, info: &DatasetInfo, spec: &EnvSpec) -> Result<Vec<(usize, Frame)>, DatasetError> {
     let ferr = |e: PolarsError| format_err(path, e);
+    let declared = |name: &str| info.features.contains_key(name);
     let episode = df.column("episode_index").map_err(ferr)?.i64().map_err(ferr)?;
     let frame_index = df.column("frame_index").map_err(ferr)?.i64().map_err(ferr)?;
     let obs = df.column("observation.state").map_err(ferr)?.list().map_err(ferr)?;
     let act = df.column("action").map_err(ferr)?.list().map_err(ferr)?;
     let boolean = |name: &str| df.column(name).map_err(ferr)?.bool().map_err(ferr).cloned();
-    let (done, success, intervention, decision, unseen) =
-        (boolean("next.done")?, boolean("next.success")?, boolean("intervention")?, boolean("decision_point")?, boolean("unseen")?);
+    let optional_bool = |name: &str| if declared(name) { boolean(name).map(Some) } else { Ok(None) };
+    let (done, success, decision, unseen) = (boolean("next.done")?, boolean("next.success")?, boolean("decision_point")?, boolean("unseen")?);
+    let intervention = optional_bool("intervention")?;
     let subtask = df.column("subtask").map_err(ferr)?.str().map_err(ferr)?;
-    let task_u = df.column("task_uncertainty").map_err(ferr)?.f32().map_err(ferr)?;
-    let policy_u = df.column("policy_uncertainty").map_err(ferr)?.f32().map_err(ferr)?;
-    // Optional: files written before the column existed have no gate decisions.
-    let gate_reason = match df.column("gate_reason") {
-        Ok(c) => Some(c.str().map_err(ferr)?.clone()),
-        Err(_) => None,
-    };
+    let optional_f32 = |name: &str| if declared(name) { df.column(name).map_err(ferr)?.f32().map_err(ferr).cloned().map(Some) } else { Ok(None) };
+    let (task_u, policy_u) = (optional_f32("task_uncertainty")?, optional_f32("policy_uncertainty")?);
+    let gate_reason = if declared("gate_reason") { Some(df.column("gate_reason").map_err(ferr)?.str().map_err(ferr)?.clone()) } else { None };
 
     let mut out = Vec::with_capacity(df.height());
     for i in 0..df.height() {
@@ -561,10 +564,14 @@ fn decode_frames(path: &Path, df: &DataFrame, spec: &EnvSpec) -> Result<Vec<(usi
         if spec.subtask_index(st).is_none() {
             return Err(bad("subtask", format!("is `{st}`, not one of {}", spec.subtasks.join(", "))));
         }
-        let uncertainty = |ca: &Float32Chunked, column: &str| -> Result<Option<f32>, DatasetError> {
-            match ca.get(i) {
-                Some(v) if !v.is_finite() => Err(bad(column, format!("is {v}"))),
-                v => Ok(v),
+        // The sentinel is "no value"; any other negative or non-finite value is damage.
+        let uncertainty = |ca: &Option<Float32Chunked>, column: &str| -> Result<Option<f32>, DatasetError> {
+            match ca.as_ref().map(|c| c.get(i)) {
+                None => Ok(None),
+                Some(None) => Err(bad(column, format!("is null (a step without a value holds {NO_UNCERTAINTY})"))),
+                Some(Some(v)) if v == NO_UNCERTAINTY => Ok(None),
+                Some(Some(v)) if !(v.is_finite() && v >= 0.0) => Err(bad(column, format!("is {v}, not a variance"))),
+                Some(Some(v)) => Ok(Some(v)),
             }
         };
         out.push((
@@ -575,10 +582,10 @@ fn decode_frames(path: &Path, df: &DataFrame, spec: &EnvSpec) -> Result<Vec<(usi
                 subtask: st.to_string(),
                 decision_point: decision.get(i).unwrap_or(false),
                 unseen: unseen.get(i).unwrap_or(false),
-                intervention: intervention.get(i).unwrap_or(false),
-                task_uncertainty: uncertainty(task_u, "task_uncertainty")?,
-                policy_uncertainty: uncertainty(policy_u, "policy_uncertainty")?,
-                gate_reason: gate_reason.as_ref().and_then(|c| c.get(i)).map(str::to_string),
+                intervention: intervention.as_ref().and_then(|c| c.get(i)).unwrap_or(false),
+                task_uncertainty: uncertainty(&task_u, "task_uncertainty")?,
+                policy_uncertainty: uncertainty(&policy_u, "policy_uncertainty")?,
+                gate_reason: gate_reason.as_ref().and_then(|c| c.get(i)).filter(|r| *r != NO_GATE_REASON).map(str::to_string),
                 done: done.get(i).unwrap_or(false),
                 success: success.get(i).unwrap_or(false),
             },

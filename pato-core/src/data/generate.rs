@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use pato_sim_bridge::{Env, ExpertQuery, Transition};
 
-use super::{DatasetWriter, Episode, Frame};
+use super::{DatasetKind, DatasetWriter, Episode, Frame};
 use crate::config::ExperimentConfig;
 use crate::{Error, progress};
 
@@ -83,7 +83,7 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
     let start = Instant::now();
     config.check_tasks(&env.spec().tasks)?;
     let dir = config.dataset_dir();
-    let mut writer = DatasetWriter::open(&dir, env.spec(), force)?;
+    let mut writer = DatasetWriter::open(&dir, env.spec(), DatasetKind::Demonstrations, force)?;
     let ds = &config.dataset;
     let pace = ExpertPace {
         noise: ds.expert_noise.unwrap_or(env.spec().default_expert_noise),

@@ -3,13 +3,16 @@
 mod dataset;
 mod episode;
 mod generate;
+mod metadata;
 mod normalize;
+mod stats;
 mod windows;
 
-pub use dataset::{Dataset, DatasetError, DatasetWriter, EpisodeMeta};
+pub use dataset::{Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetWriter, EpisodeMeta, Feature, PatoInfo};
 pub use episode::{Episode, Frame};
 pub use generate::{ExpertPace, GenerateSummary, generate_dataset, record_expert_episode};
 pub use normalize::{MIN_STD, Normalizer};
+pub use stats::{FeatureStats, QUANTILES};
 pub use windows::{Transitions, Windows, gripper_closes};
 
 /// The last action dimension is the gripper command; the others are continuous.

@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::{EventLog, Metrics, SimulatedOperator, run_session};
 use crate::bridge::{Env, spawn_fleet};
 use crate::config::{ExperimentConfig, Method};
-use crate::data::DatasetWriter;
+use crate::data::{DatasetKind, DatasetWriter};
 use crate::train::{RunError, continuous_actions, write_atomic};
 use crate::{Error, agent, progress};
 
@@ -87,7 +87,7 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
         std::fs::remove_dir_all(&partial).map_err(|e| io(&partial, e))?;
     }
     std::fs::create_dir_all(&partial).map_err(|e| io(&partial, e))?;
-    let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, true)?) } else { None };
+    let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, DatasetKind::Session, true)?) } else { None };
 
     let seconds = f.minutes * 60.0;
     let bar = if options.progress { progress::bar((seconds / 6.0).round() as u64, "simulated min/10") } else { indicatif::ProgressBar::hidden() };

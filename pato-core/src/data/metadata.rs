@@ -1,0 +1,271 @@
+//! A dataset's metadata files: LeRobot v3's own (`meta/info.json`, `meta/tasks.parquet`,
+//! `meta/stats.json`), holding LeRobot's keys only so that LeRobot reads them without warnings,
+//! and PATO's (`meta/pato.json`: the environment spec, the kind of dataset and how it was
+//! recorded).
+
+use std::collections::BTreeMap;
+use std::fs::{self, File};
+use std::path::{Path, PathBuf};
+
+use pato_sim_bridge::EnvSpec;
+use polars::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::dataset::DatasetError;
+use super::stats::FeatureStats;
+
+/// Files per chunk folder, as in LeRobot.
+pub(super) const CHUNKS_SIZE: usize = 1000;
+/// LeRobot's size limits for the files it writes; recorded because LeRobot's info has them
+/// (PATO starts a new data file by episode count, see `EPISODES_PER_FILE`).
+const DATA_FILES_SIZE_IN_MB: usize = 100;
+const VIDEO_FILES_SIZE_IN_MB: usize = 200;
+const CODEBASE_VERSION: &str = "v3.0";
+/// The version of `meta/pato.json` and of the columns PATO adds. 2: PATO's metadata moved out
+/// of `info.json`, statistics, no nulls.
+const PATO_FORMAT_VERSION: u32 = 2;
+
+pub(super) fn io_err(path: &Path, e: impl std::fmt::Display) -> DatasetError {
+    DatasetError::Io { path: path.to_path_buf(), message: e.to_string() }
+}
+
+pub(super) fn format_err(path: &Path, e: impl std::fmt::Display) -> DatasetError {
+    DatasetError::Format { path: path.to_path_buf(), message: e.to_string() }
+}
+
+/// What a dataset holds, which decides its per-frame columns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DatasetKind {
+    /// Demonstrations only (D_pre): every action is the demonstrator's, so there is no
+    /// `intervention` column (as in LeRobot's own teleoperated recordings) and no gate ran
+    /// (no `task_uncertainty`, `policy_uncertainty` or `gate_reason`).
+    Demonstrations,
+    /// An assisted session: policy and operator alternate. `intervention` is true where the
+    /// operator acted (LeRobot's convention for human corrections in its rollout recordings); a
+    /// step where no gate ran has the uncertainties' sentinel -1 (they are variances), and a step
+    /// the gate handed nothing over has the `gate_reason` sentinel "".
+    Session,
+}
+
+impl std::fmt::Display for DatasetKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Demonstrations => "demonstrations",
+            Self::Session => "session",
+        })
+    }
+}
+
+/// One entry of `info.json`'s feature schema.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Feature {
+    pub dtype: String,
+    pub shape: Vec<usize>,
+    pub names: Option<Vec<String>>,
+}
+
+impl Feature {
+    /// Values per frame.
+    pub fn width(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
+/// `meta/info.json`: LeRobot v3's keys, nothing else.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetInfo {
+    pub codebase_version: String,
+    pub robot_type: Option<String>,
+    pub total_episodes: usize,
+    pub total_frames: usize,
+    pub total_tasks: usize,
+    pub chunks_size: usize,
+    pub data_files_size_in_mb: usize,
+    pub video_files_size_in_mb: usize,
+    /// LeRobot declares an integer rate; a whole rate is written as one.
+    #[serde(serialize_with = "whole_as_integer")]
+    pub fps: f64,
+    pub splits: BTreeMap<String, String>,
+    pub data_path: String,
+    pub video_path: Option<String>,
+    pub features: BTreeMap<String, Feature>,
+}
+
+fn whole_as_integer<S: serde::Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    if v.fract() == 0.0 && v.abs() < 1e15 { s.serialize_i64(*v as i64) } else { s.serialize_f64(*v) }
+}
+
+/// `meta/pato.json`: what PATO needs beyond LeRobot's metadata.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PatoInfo {
+    pub format_version: u32,
+    pub kind: DatasetKind,
+    /// The environment spec the data was recorded with.
+    pub env: EnvSpec,
+    /// How the episodes were recorded (the generator's settings: tasks, seed, expert noise and
+    /// speed), stored with the first episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recording: Option<serde_json::Value>,
+}
+
+pub(super) fn info_path(root: &Path) -> PathBuf {
+    root.join("meta").join("info.json")
+}
+pub(super) fn pato_path(root: &Path) -> PathBuf {
+    root.join("meta").join("pato.json")
+}
+fn tasks_path(root: &Path) -> PathBuf {
+    root.join("meta").join("tasks.parquet")
+}
+fn stats_path(root: &Path) -> PathBuf {
+    root.join("meta").join("stats.json")
+}
+pub(super) fn episodes_path(root: &Path) -> PathBuf {
+    root.join("meta").join("episodes").join("chunk-000").join("file-000.parquet")
+}
+pub(super) fn data_file(root: &Path, chunk: usize, file: usize) -> PathBuf {
+    root.join("data").join(format!("chunk-{chunk:03}")).join(format!("file-{file:03}.parquet"))
+}
+
+/// The columns a dataset of `kind` has, with their schema.
+pub(super) fn new_info(spec: &EnvSpec, kind: DatasetKind) -> DatasetInfo {
+    let f = |dtype: &str, shape: usize, names: Option<Vec<String>>| Feature { dtype: dtype.into(), shape: vec![shape], names };
+    let mut features = BTreeMap::new();
+    features.insert("observation.state".into(), f("float32", spec.observation_size, Some(spec.observation_names.clone())));
+    features.insert("action".into(), f("float32", spec.action_size, Some(spec.action_names.clone())));
+    for name in ["index", "episode_index", "frame_index", "task_index"] {
+        features.insert(name.into(), f("int64", 1, None));
+    }
+    features.insert("timestamp".into(), f("float32", 1, None));
+    for name in ["next.done", "next.success", "decision_point", "unseen"] {
+        features.insert(name.into(), f("bool", 1, None));
+    }
+    features.insert("subtask".into(), f("string", 1, Some(spec.subtasks.clone())));
+    if kind == DatasetKind::Session {
+        features.insert("intervention".into(), f("bool", 1, None));
+        features.insert("gate_reason".into(), f("string", 1, None));
+        for name in ["task_uncertainty", "policy_uncertainty"] {
+            features.insert(name.into(), f("float32", 1, None));
+        }
+    }
+    DatasetInfo {
+        codebase_version: CODEBASE_VERSION.into(),
+        robot_type: Some(spec.name.clone()),
+        total_episodes: 0,
+        total_frames: 0,
+        total_tasks: spec.tasks.len(),
+        chunks_size: CHUNKS_SIZE,
+        data_files_size_in_mb: DATA_FILES_SIZE_IN_MB,
+        video_files_size_in_mb: VIDEO_FILES_SIZE_IN_MB,
+        fps: spec.control_hz,
+        splits: BTreeMap::new(),
+        data_path: "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet".into(),
+        video_path: None,
+        features,
+    }
+}
+
+pub(super) fn new_pato_info(spec: &EnvSpec, kind: DatasetKind) -> PatoInfo {
+    PatoInfo { format_version: PATO_FORMAT_VERSION, kind, env: spec.clone(), recording: None }
+}
+
+fn write_atomic(path: &Path, write: impl FnOnce(&mut File) -> Result<(), String>) -> Result<(), DatasetError> {
+    crate::atomic::write_with(path, write).map_err(|e| io_err(path, e))
+}
+
+pub(super) fn write_parquet(path: &Path, df: &mut DataFrame) -> Result<(), DatasetError> {
+    write_parquet_with(path, df, vec![])
+}
+
+/// Writes `df` with `metadata` added to its schema. The Arrow schema stored in the file (which
+/// readers take the column types and the schema's metadata from) is that of Arrow's long-standing
+/// types: the data is the same, but with the newest ones (string views) pandas cannot convert a
+/// list of strings, and LeRobot's tools read the episode table with pandas.
+fn write_parquet_with(path: &Path, df: &mut DataFrame, metadata: Vec<(String, String)>) -> Result<(), DatasetError> {
+    let mut arrow = df.schema().to_arrow(CompatLevel::oldest());
+    for (k, v) in &metadata {
+        arrow.metadata_mut().insert(k.as_str().into(), v.as_str().into());
+    }
+    let stored = polars_parquet::write::schema_to_metadata_key(&arrow);
+    let pairs = std::iter::once((stored.key, stored.value.unwrap_or_default())).chain(metadata).collect();
+    let metadata = KeyValueMetadata::from_static(pairs);
+    write_atomic(path, |file| ParquetWriter::new(file).with_key_value_metadata(Some(metadata)).finish(df).map(|_| ()).map_err(|e| e.to_string()))
+}
+
+pub(super) fn read_parquet(path: &Path) -> Result<DataFrame, DatasetError> {
+    let file = File::open(path).map_err(|e| io_err(path, e))?;
+    ParquetReader::new(file).finish().map_err(|e| format_err(path, e))
+}
+
+fn write_json(path: &Path, value: &impl Serialize) -> Result<(), DatasetError> {
+    let text = serde_json::to_string_pretty(value).expect("metadata serialises");
+    write_atomic(path, |f| std::io::Write::write_all(f, text.as_bytes()).map_err(|e| e.to_string()))
+}
+
+pub(super) fn write_info(root: &Path, info: &DatasetInfo) -> Result<(), DatasetError> {
+    write_json(&info_path(root), info)
+}
+
+pub(super) fn write_pato_info(root: &Path, pato: &PatoInfo) -> Result<(), DatasetError> {
+    write_json(&pato_path(root), pato)
+}
+
+/// Reads `info.json` and `pato.json`. A dataset of an older PATO (its metadata inside
+/// `info.json`) is refused with what to do: reading it would give LeRobot users the nulls and
+/// the task index this layout exists to avoid.
+pub(super) fn read_metadata(root: &Path) -> Result<(DatasetInfo, PatoInfo), DatasetError> {
+    let path = info_path(root);
+    if !path.exists() {
+        return Err(DatasetError::Missing(root.to_path_buf()));
+    }
+    let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+    let raw: serde_json::Value = serde_json::from_str(&text).map_err(|e| format_err(&path, e))?;
+    if raw.get("pato").is_some() {
+        return Err(DatasetError::Outdated(root.to_path_buf()));
+    }
+    let info: DatasetInfo = serde_json::from_value(raw).map_err(|e| format_err(&path, e))?;
+    let pato_file = pato_path(root);
+    if !pato_file.exists() {
+        return Err(format_err(&pato_file, "is missing: PATO did not write this dataset (it has no environment spec)"));
+    }
+    let text = fs::read_to_string(&pato_file).map_err(|e| io_err(&pato_file, e))?;
+    let pato: PatoInfo = serde_json::from_str(&text).map_err(|e| format_err(&pato_file, e))?;
+    if pato.format_version != PATO_FORMAT_VERSION {
+        return Err(format_err(&pato_file, format!("has format version {}, this PATO reads {PATO_FORMAT_VERSION}; regenerate the dataset", pato.format_version)));
+    }
+    Ok((info, pato))
+}
+
+/// `meta/tasks.parquet` as LeRobot writes it with pandas: one row per task in task-index order,
+/// the task text as the frame's index (a `task` column named as the index in the file's
+/// pandas metadata) and a `task_index` column. LeRobot finds a frame's task text as the index
+/// label of row `task_index`.
+pub(super) fn write_tasks(root: &Path, tasks: &[String]) -> Result<(), DatasetError> {
+    let path = tasks_path(root);
+    let mut df = DataFrame::new(
+        tasks.len(),
+        vec![
+            Column::new("task_index".into(), (0..tasks.len() as i64).collect::<Vec<_>>()),
+            Column::new("task".into(), tasks.iter().map(String::as_str).collect::<Vec<_>>()),
+        ],
+    )
+    .map_err(|e| format_err(&path, e))?;
+    let column = |name: &str, pandas_type: &str, numpy_type: &str| {
+        serde_json::json!({ "name": name, "field_name": name, "pandas_type": pandas_type, "numpy_type": numpy_type, "metadata": null })
+    };
+    let pandas = serde_json::json!({
+        "index_columns": ["task"],
+        "column_indexes": [{ "name": null, "field_name": null, "pandas_type": "unicode", "numpy_type": "object", "metadata": { "encoding": "UTF-8" } }],
+        "columns": [column("task_index", "int64", "int64"), column("task", "unicode", "object")],
+        "creator": { "library": "pato", "version": env!("CARGO_PKG_VERSION") },
+    });
+    write_parquet_with(&path, &mut df, vec![("pandas".into(), pandas.to_string())])
+}
+
+/// `meta/stats.json`: per feature the statistics over every frame with a value. A feature no
+/// frame has a value for is left out.
+pub(super) fn write_stats(root: &Path, stats: &BTreeMap<String, FeatureStats>) -> Result<(), DatasetError> {
+    let map: serde_json::Map<String, serde_json::Value> = stats.iter().map(|(k, s)| (k.clone(), s.to_json())).collect();
+    write_json(&stats_path(root), &map)
+}
