@@ -28,7 +28,7 @@ pub struct SessionOutcome {
     /// Simulated seconds the session lasted.
     pub seconds: f64,
     pub robots: usize,
-    /// Episodes recorded (finished or cut off by the session's end).
+    /// Episodes recorded (finished, or cut off by the session's end after more than one frame).
     pub episodes: usize,
 }
 
@@ -352,9 +352,10 @@ pub fn run_session(
             }
         }
     }
-    // Episodes cut off by the end of the session are kept, flagged as unsuccessful.
+    // Episodes cut off by the end of the session are kept, flagged as unsuccessful; one cut to a
+    // single frame holds no transition (and LeRobot's tools cannot compute its statistics).
     for r in &mut robots {
-        if !r.frames.is_empty() {
+        if r.frames.len() > 1 {
             record(&Episode { task: r.intended.clone(), seed: Some(r.seed), success: false, frames: std::mem::take(&mut r.frames) })?;
             recorded += 1;
         }
