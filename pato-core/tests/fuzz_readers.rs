@@ -11,7 +11,7 @@ use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::{Path, PathBuf};
 
 use pato_core::config::{ConfigError, ExperimentConfig};
-use pato_core::data::{Dataset, DatasetWriter, Episode, Frame};
+use pato_core::data::{Dataset, DatasetKind, DatasetWriter, Episode, Frame};
 use pato_sim_bridge::{EnvSpec, ObservationSlice};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -365,7 +365,7 @@ fn read_everything(root: &Path, what: &str) -> bool {
             all_ok = false;
         }
     }
-    if let Err(e) = no_panic(&format!("{what}: DatasetWriter::open"), || DatasetWriter::open(root, &spec(), false)) {
+    if let Err(e) = no_panic(&format!("{what}: DatasetWriter::open"), || DatasetWriter::open(root, &spec(), DatasetKind::Session, false)) {
         named(&e);
         all_ok = false;
     }
@@ -381,13 +381,13 @@ const DECODER_PANICS: &[(u64, usize)] = &[(16, 513), (16, 807), (16, 2051), (16,
 fn the_dataset_readers_never_panic_and_name_the_file_on_damaged_or_edited_files() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("ds");
-    let mut w = DatasetWriter::open(&root, &spec(), false).unwrap();
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap();
     for (task, n) in [("left", 5), ("right", 8), ("left", 1), ("right", 3)] {
         w.append(&episode(task, n)).unwrap();
     }
     drop(w);
     let original = dataset_files(&root);
-    let info = PathBuf::from("meta/info.json");
+    let (info_json, pato_json) = (PathBuf::from("meta/info.json"), PathBuf::from("meta/pato.json"));
     let table = PathBuf::from("meta/episodes/chunk-000/file-000.parquet");
     let data = PathBuf::from("data/chunk-000/file-000.parquet");
     let bytes_of = |p: &Path| original.iter().find(|(q, _)| q == p).unwrap().1.clone();
@@ -408,14 +408,19 @@ fn the_dataset_readers_never_panic_and_name_the_file_on_damaged_or_edited_files(
         // Each case from its own stream, so that one can be replayed alone.
         let mut rng = StdRng::seed_from_u64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ case as u64);
         let (file, edited, how) = match case % 6 {
+            // LeRobot's metadata or PATO's own (the environment spec, the recording settings).
             0 => {
-                let mut v: serde_json::Value = serde_json::from_slice(&bytes_of(&info)).unwrap();
+                let info = if rng.random::<bool>() { &info_json } else { &pato_json };
+                let mut v: serde_json::Value = serde_json::from_slice(&bytes_of(info)).unwrap();
                 for _ in 0..rng.random_range(1..=2) {
                     edit_json(&mut v, &mut rng);
                 }
-                (&info, serde_json::to_vec_pretty(&v).unwrap(), "a value of info.json")
+                (info, serde_json::to_vec_pretty(&v).unwrap(), "a value of info.json or pato.json")
             }
-            1 => (&info, edit_bytes(&bytes_of(&info), &mut rng), "the bytes of info.json"),
+            1 => {
+                let info = if rng.random::<bool>() { &info_json } else { &pato_json };
+                (info, edit_bytes(&bytes_of(info), &mut rng), "the bytes of info.json or pato.json")
+            }
             2 => (&table, edit_table(&bytes_of(&table), &mut rng), "a value of the episode table"),
             3 => (&table, edit_bytes(&bytes_of(&table), &mut rng), "the bytes of the episode table"),
             4 => (&data, edit_table(&bytes_of(&data), &mut rng), "a value of the data file"),

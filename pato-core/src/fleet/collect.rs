@@ -11,7 +11,7 @@ use serde::{Deserialize, Serialize};
 use super::{EventLog, Metrics, Operator, SimulatedOperator, run_session};
 use crate::bridge::{Env, EnvSpec, spawn_fleet};
 use crate::config::{ExperimentConfig, Method};
-use crate::data::DatasetWriter;
+use crate::data::{DatasetKind, DatasetWriter};
 use crate::train::{RunError, continuous_actions, write_atomic};
 use crate::{Error, agent, progress};
 
@@ -108,7 +108,7 @@ pub fn collect_by<'a>(
         std::fs::remove_dir_all(&partial).map_err(|e| io(&partial, e))?;
     }
     std::fs::create_dir_all(&partial).map_err(|e| io(&partial, e))?;
-    let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, true)?) } else { None };
+    let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, DatasetKind::Session, true)?) } else { None };
     let mut operator = operator(&spec)?;
 
     let start = Instant::now();
