@@ -173,19 +173,28 @@ pub struct SessionOverrides {
     pub seed: Option<u64>,
 }
 
+impl SessionOverrides {
+    /// Sets `config`'s `[fleet]` from the flags given, refusing values no session runs with.
+    pub fn apply(self, config: &mut ExperimentConfig) -> Result<()> {
+        let f = &mut config.fleet;
+        f.method = self.method.unwrap_or(f.method);
+        f.robots = self.robots.unwrap_or(f.robots);
+        f.minutes = self.minutes.unwrap_or(f.minutes);
+        f.seed = self.seed.unwrap_or(f.seed);
+        if f.robots == 0 {
+            anyhow::bail!("--robots must be at least 1");
+        }
+        if !(f.minutes.is_finite() && f.minutes > 0.0) {
+            anyhow::bail!("--minutes must be a positive number, got {}", f.minutes);
+        }
+        Ok(())
+    }
+}
+
 pub fn collect(config_path: &Path, o: SessionOverrides) -> Result<pato_core::fleet::CollectReport> {
     let mut config = load(config_path)?;
-    let f = &mut config.fleet;
-    f.method = o.method.unwrap_or(f.method);
-    f.robots = o.robots.unwrap_or(f.robots);
-    f.minutes = o.minutes.unwrap_or(f.minutes);
-    f.seed = o.seed.unwrap_or(f.seed);
-    if f.robots == 0 {
-        anyhow::bail!("--robots must be at least 1");
-    }
-    if !(f.minutes.is_finite() && f.minutes > 0.0) {
-        anyhow::bail!("--minutes must be a positive number, got {}", f.minutes);
-    }
+    o.apply(&mut config)?;
+    let f = &config.fleet;
     let device = device(config.train.backend);
     let (method, robots, minutes) = (f.method, f.robots, f.minutes);
     let report = pato_core::fleet::collect(&config, &device).with_context(|| format!("collecting with `{method}`, {robots} robot(s), {minutes} min"))?;

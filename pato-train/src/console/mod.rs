@@ -50,16 +50,7 @@ fn thresholds(config: &ExperimentConfig, method: Method) -> Option<ThresholdLine
 
 pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let mut config = stages::load(&args.config)?;
-    let f = &mut config.fleet;
-    f.method = args.method.unwrap_or(f.method);
-    f.robots = args.robots.unwrap_or(f.robots);
-    f.minutes = args.minutes.unwrap_or(f.minutes);
-    if f.robots == 0 {
-        anyhow::bail!("--robots must be at least 1");
-    }
-    if !(f.minutes.is_finite() && f.minutes > 0.0) {
-        anyhow::bail!("--minutes must be a positive number, got {}", f.minutes);
-    }
+    stages::SessionOverrides { method: args.method, robots: args.robots, minutes: args.minutes, seed: None }.apply(&mut config)?;
     if !(args.teleop_scale.is_finite() && args.teleop_scale > 0.0 && args.teleop_scale <= 1.0) {
         anyhow::bail!("--teleop-scale must be in (0, 1], got {}", args.teleop_scale);
     }
