@@ -152,10 +152,14 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
 fn without_uncertainty_the_policy_never_asks() {
     let m = collect(Method::PatoNoUncertainty, 2, 1.0).metrics;
     assert!(m.requests.is_empty(), "{:?}", m.requests);
-    println!("MEASURED no-uncertainty: {} episodes ended, {} demonstrations", m.episodes_ended, m.demonstrations);
-    // That the session ran: measured over fixture seeds 0, 1, 2, 4, 4, 8 episodes ended (2, 3, 6
-    // demonstrations, too few in one minute for a bound 2 SD clear, so not bounded).
-    assert!(m.episodes_ended >= 1, "{m}");
+    println!("MEASURED no-uncertainty: {} branch choices, {} episodes ended, {} demonstrations", m.decision_commits, m.episodes_ended, m.demonstrations);
+    // That the robots drove to a decision point and chose a branch without asking. Episodes
+    // ending is no proof: a wrong branch no longer ends one, and undoing it at the operator's
+    // pace can fill the minute (0 ended, 4 choices on one machine where another had 4, 4, 8
+    // ended over fixture seeds 0, 1, 2). Branch choices over fixture seeds 0, 1, 2 on the
+    // machine with 0 ended: 4, 13, 19 (mean 12, SD 7.5); at least one is the only bound below
+    // them all, and it still fails a session whose robots never reach a decision point.
+    assert!(m.decision_commits >= 1, "{m}");
 }
 
 #[test]
