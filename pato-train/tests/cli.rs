@@ -344,7 +344,8 @@ fn several_training_seeds_train_calibrate_and_run_the_studies_each_on_their_own_
         [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
         [fleet]\nintended_tasks = [\"stack_left\"]\nq_rollouts = 2\nmax_episode_steps = 100\n\
         [studies]\nresults_dir = \"results\"\n[thriftydagger]\nq_update_steps = 20\n\
-        [studies.user_study]\noperators = 1\nmethods = [\"pato\", \"thriftydagger\"]\ntasks_per_operator = 1\nmax_minutes = 0.2\n";
+        [studies.user_study]\noperators = 1\nmethods = [\"pato\", \"thriftydagger\"]\ntasks_per_operator = 1\nmax_minutes = 0.2\n\
+        [studies.fleet_scaling]\noperators = 1\nrobots = [1, 2]\nmethods = [\"pato\"]\nminutes = 0.1\n";
     std::fs::write(&config, tiny).unwrap();
     let c = config.to_str().unwrap();
     assert!(pato_train(&["generate", c]).status.success());
@@ -370,6 +371,8 @@ fn several_training_seeds_train_calibrate_and_run_the_studies_each_on_their_own_
     assert!(table.contains("nested in 2 training seeds"), "{table}");
     let by_seed = std::fs::read_to_string(dir.path().join("reports/user_study_by_seed.md")).unwrap();
     assert!(by_seed.contains("demonstrations, training seed 0") && by_seed.contains("demonstrations, training seed 1"), "{by_seed}");
+    let fleet = std::fs::read_to_string(dir.path().join("reports/fleet_scaling_by_seed.md")).unwrap();
+    assert!(fleet.contains("demonstrations, 2 robots, training seed 1"), "{fleet}");
     // ThriftyDAgger++'s between-episode Q updates, from the results or, for results written
     // before they carried them, from the session folder's session.json.
     let q_rows = |table: &str| table.lines().filter(|l| l.contains("Q updates per session") && l.contains("thriftydagger")).count();
