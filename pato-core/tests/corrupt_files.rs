@@ -218,6 +218,50 @@ fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_no
 }
 
 #[test]
+fn totals_in_info_json_beyond_the_episode_table_are_an_error_naming_it_and_totals_behind_it_are_the_crash_window() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let frame = |i: usize| Frame {
+        observation: vec![i as f32],
+        action: vec![0.1, 1.0],
+        subtask: "reach".into(),
+        decision_point: false,
+        unseen: false,
+        intervention: false,
+        task_uncertainty: None,
+        policy_uncertainty: None,
+        gate_reason: None,
+        done: i == 2,
+        success: i == 2,
+    };
+    let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Demonstrations, false).unwrap();
+    for seed in 0..2 {
+        w.append(&Episode { task: "left".into(), seed: Some(seed), success: true, frames: (0..3).map(frame).collect() }).unwrap();
+    }
+    drop(w);
+    let info_path = root.join("meta/info.json");
+    let original = std::fs::read_to_string(&info_path).unwrap();
+    let edit = |key: &str, value: u64| {
+        let mut info: serde_json::Value = serde_json::from_str(&original).unwrap();
+        info[key] = value.into();
+        std::fs::write(&info_path, info.to_string()).unwrap();
+    };
+    for (key, value, says) in [("total_episodes", 3, "says 3 episodes and 6 frames"), ("total_frames", 9, "says 2 episodes and 9 frames")] {
+        edit(key, value);
+        for err in [Dataset::open(&root).unwrap_err().to_string(), DatasetWriter::open(&root, &spec(), DatasetKind::Demonstrations, false).err().unwrap().to_string()] {
+            assert!(err.contains("info.json") && err.contains(says) && err.contains("holds 2 episodes and 6 frames"), "{err}");
+        }
+    }
+    // Behind the table: a crash between an episode's commit and info.json. The table is read,
+    // and the writer brings info.json up to date.
+    edit("total_episodes", 1);
+    assert_eq!(Dataset::open(&root).unwrap().load_episodes().unwrap().len(), 2);
+    drop(DatasetWriter::open(&root, &spec(), DatasetKind::Demonstrations, false).unwrap());
+    let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info_path).unwrap()).unwrap();
+    assert_eq!(info["total_episodes"], 2, "{info}");
+}
+
+#[test]
 fn an_unreadable_input_of_the_sweep_fingerprint_is_an_error_not_a_reason_to_rerun_every_job() {
     let dir = tempfile::tempdir().unwrap();
     let config = config(dir.path());

@@ -321,6 +321,7 @@ impl DatasetWriter {
             }
             None => None,
         };
+        check_totals(root, &info, &episodes)?;
         if info.total_episodes != episodes.len() {
             // A crash between an episode's commit and the files derived from the table.
             info.total_episodes = episodes.len();
@@ -478,10 +479,32 @@ pub struct Dataset {
     pub content_hash: String,
 }
 
+/// The episode table is the commit record and `info.json`'s totals are derived from it after
+/// each commit, so they may lag behind it (a crash between the two; the table is read and the
+/// writer rewrites `info.json` when it next opens the dataset) but never run ahead of it. Totals
+/// beyond the table mean files were lost or replaced.
+fn check_totals(root: &Path, info: &DatasetInfo, episodes: &[EpisodeMeta]) -> Result<(), DatasetError> {
+    let frames = episodes.last().map_or(0, |m| m.to_index);
+    if info.total_episodes > episodes.len() || info.total_frames > frames {
+        return Err(format_err(
+            &info_path(root),
+            format!(
+                "says {} episodes and {} frames, but the episode table ({}) holds {} episodes and {frames} frames: files of the dataset are missing or were replaced (generate it again with --force)",
+                info.total_episodes,
+                info.total_frames,
+                episodes_path(root).display(),
+                episodes.len()
+            ),
+        ));
+    }
+    Ok(())
+}
+
 impl Dataset {
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
         let (info, pato) = read_metadata(root)?;
         let episodes = episode_metas(root, read_episode_table(root)?.as_ref())?;
+        check_totals(root, &info, &episodes)?;
         let content_hash = content_hash(root, &episodes, &pato.env)?;
         Ok(Self { root: root.to_path_buf(), info, pato, episodes, content_hash })
     }
