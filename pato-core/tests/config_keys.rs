@@ -66,8 +66,11 @@ fn walk(v: &Value, path: &mut Vec<Seg>, out: &mut Vec<(Vec<Seg>, Value)>) {
 fn full(path: &Path) -> Value {
     let config = ExperimentConfig::load(path).unwrap();
     let mut v: Value = toml::from_str(&toml::to_string(&config).unwrap()).unwrap();
-    let optional: [(&str, &str, Value); 10] = [
+    // `env.options` is left out: its keys are the factory's own keyword arguments, which the
+    // factory checks when the worker starts (tested in the bridge's conformance tests).
+    let optional: [(&str, &str, Value); 11] = [
         ("", "reports_dir", Value::String("reports".into())),
+        ("env", "factory", Value::String("pato_sim.registry:blocks".into())),
         ("dataset", "expert_noise", Value::Float(0.1)),
         ("gate", "gamma", Value::Float(1e-3)),
         ("gate", "omega", Value::Float(1e-3)),

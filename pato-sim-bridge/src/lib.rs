@@ -16,11 +16,19 @@ pub use worker::{DEFAULT_TIMEOUT, Worker, WorkerOptions};
 /// Starts `count` workers of one environment in parallel (start-up is dominated by Python
 /// imports), with seeds `seed, seed + 1, ...`.
 pub fn spawn_fleet(env: &str, seed: u64, count: usize) -> Result<Vec<Worker>, BridgeError> {
+    spawn_fleet_like(&WorkerOptions::new(env, seed), count)
+}
+
+/// Starts `count` workers as `first` says, with seeds `first.seed, first.seed + 1, ...`.
+pub fn spawn_fleet_like(first: &WorkerOptions, count: usize) -> Result<Vec<Worker>, BridgeError> {
     // Resolve the interpreter once before the threads race to create the venv.
     python_env::python()?;
     std::thread::scope(|scope| {
         let handles: Vec<_> = (0..count)
-            .map(|i| scope.spawn(move || Worker::spawn(&WorkerOptions::new(env, seed + i as u64))))
+            .map(|i| {
+                let options = WorkerOptions { seed: first.seed + i as u64, ..first.clone() };
+                scope.spawn(move || Worker::spawn(&options))
+            })
             .collect();
         handles.into_iter().map(|h| h.join().expect("worker start-up thread panicked")).collect()
     })

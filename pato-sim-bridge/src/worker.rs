@@ -18,8 +18,11 @@ const STDERR_TAIL_LINES: usize = 40;
 /// How to start a worker.
 #[derive(Debug, Clone)]
 pub struct WorkerOptions {
-    /// Registered environment name, e.g. `blocks`.
+    /// Registered environment name, e.g. `blocks`; with a `factory`, only the name logs give it.
     pub env: String,
+    /// `package.module:callable` that builds the environment (see `pato_sim.registry` for the
+    /// interface), with its keyword arguments as a JSON object; `None` for a registered one.
+    pub factory: Option<(String, String)>,
     /// Seed of the worker's own random stream (used when `reset` gets no seed).
     pub seed: u64,
     /// Longest wait for the handshake, which imports MuJoCo and compiles the model.
@@ -50,10 +53,18 @@ impl WorkerOptions {
     pub fn new(env: impl Into<String>, seed: u64) -> Self {
         Self {
             env: env.into(),
+            factory: None,
             seed,
             startup_timeout: Duration::from_secs(120),
             timeout: answer_timeout(),
         }
+    }
+
+    /// The environment built by `factory` (`package.module:callable`), called with these keyword
+    /// arguments (`options_json`, a JSON object) and the seed.
+    pub fn with_factory(mut self, factory: impl Into<String>, options_json: impl Into<String>) -> Self {
+        self.factory = Some((factory.into(), options_json.into()));
+        self
     }
 }
 
@@ -80,6 +91,9 @@ impl Worker {
     pub fn spawn(options: &WorkerOptions) -> Result<Self, BridgeError> {
         let mut cmd = python_env::python_command()?;
         cmd.args(["-m", "pato_sim.worker", "--env", &options.env, "--seed", &options.seed.to_string()]);
+        if let Some((factory, json)) = &options.factory {
+            cmd.args(["--factory", factory, "--options", json]);
+        }
         Self::spawn_command(cmd, options)
     }
 

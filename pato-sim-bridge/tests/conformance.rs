@@ -210,3 +210,39 @@ fn the_answer_timeout_defaults_to_thirty_seconds() {
     }
     assert_eq!(pato_sim_bridge::DEFAULT_TIMEOUT, Duration::from_secs(30));
 }
+
+/// Gymnasium's own MuJoCo Reacher through the adapter, as `[env] factory` loads it.
+fn reacher(seed: u64) -> Result<Worker, BridgeError> {
+    Worker::spawn(&WorkerOptions::new("reacher", seed).with_factory("pato_sim.adapters.gymnasium:make", r#"{"id": "Reacher-v5"}"#))
+}
+
+#[test]
+fn a_gymnasium_environment_steps_resets_with_a_seed_and_restores_its_state() {
+    let mut env = reacher(0).expect("the Gymnasium adapter starts");
+    let spec = env.spec().clone();
+    assert_eq!((spec.name.as_str(), spec.observation_size, spec.action_size), ("Reacher-v5", 10, 2));
+    assert_eq!(spec.control_hz, 50.0);
+    let first = env.reset(Some(4), None).unwrap();
+    assert_eq!(first.observation, env.reset(Some(4), None).unwrap().observation, "a seeded reset repeats");
+    assert_ne!(first.observation, env.reset(Some(5), None).unwrap().observation, "another seed differs");
+    let actions: Vec<[f32; 2]> = (0..12).map(|i| [(i as f32 * 0.7).sin(), (i as f32 * 0.3).cos()]).collect();
+    for a in &actions[..6] {
+        env.step(a).unwrap();
+    }
+    let saved = env.get_state().unwrap();
+    let run = |env: &mut Worker| actions[6..].iter().map(|a| env.step(a).unwrap().observation).collect::<Vec<_>>();
+    let a = run(&mut env);
+    assert_eq!(env.set_state(&saved).unwrap().step, 6);
+    assert_eq!(a, run(&mut env), "set_state reproduces the same continuation");
+    let err = env.expert_action("Reacher-v5", 0.0).unwrap_err().to_string();
+    assert!(err.contains("no scripted expert"), "{err}");
+}
+
+#[test]
+fn a_factory_that_cannot_be_loaded_is_an_error_naming_it() {
+    match Worker::spawn(&WorkerOptions::new("mine", 0).with_factory("no_such_package_xyz.envs:make", "{}")) {
+        Err(BridgeError::WorkerExited { stderr, .. }) => assert!(stderr.contains("no_such_package_xyz.envs:make") && stderr.contains("cannot import"), "stderr: {stderr}"),
+        Err(other) => panic!("expected WorkerExited, got {other}"),
+        Ok(_) => panic!("a missing package started"),
+    }
+}

@@ -387,7 +387,7 @@ fn fleet_bench(config_path: &std::path::Path, method: pato_core::config::Method,
     let mut single = None;
     for &robots in fleet_sizes {
         config.fleet.robots = robots;
-        let workers = pato_sim_bridge::spawn_fleet(&config.env.name, config.fleet.seed, robots)?;
+        let workers = pato_sim_bridge::spawn_fleet_like(&config.env.worker_options(config.fleet.seed), robots)?;
         let (mut agent, _) = pato_core::agent::build(method, &config, &device).context("the fleet bench needs a trained and calibrated run")?;
         let spec = workers[0].spec().clone();
         let mut operator = pato_core::fleet::SimulatedOperator::new(config.operator.clone(), pato_core::train::continuous_actions(&spec), config.fleet.seed);

@@ -5,7 +5,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use pato_core::config::ExperimentConfig;
 use pato_core::data::{GenerateSummary, generate_dataset};
-use pato_sim_bridge::{Worker, WorkerOptions};
+use pato_sim_bridge::Worker;
 
 pub fn load(path: &Path) -> Result<ExperimentConfig> {
     Ok(ExperimentConfig::load(path)?)
@@ -13,7 +13,7 @@ pub fn load(path: &Path) -> Result<ExperimentConfig> {
 
 pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
     let config = load(config_path)?;
-    let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.dataset.seed))
+    let mut env = Worker::spawn(&config.env.worker_options(config.dataset.seed))
         .with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let summary = generate_dataset(&config, &mut env, force)
         .with_context(|| format!("generating {}", config.dataset_dir().display()))?;
@@ -78,7 +78,7 @@ fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) 
     let mut report = pato_core::train::train_all(&config, &device, retrain).with_context(|| format!("training into {}", config.run_dir().display()))?;
     // ThriftyDAgger++'s Q-function needs the trained policy's own rollouts, so it comes last.
     let policy = load_policy(&config, &device)?;
-    let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.train.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let mut env = Worker::spawn(&config.env.worker_options(config.train.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let mut actor = pato_core::agent::autonomous_actor(&policy);
     let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
     report.models.push(q);
@@ -108,7 +108,7 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig) -> Result<(
     let config = config.clone();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
-    let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let mut env = Worker::spawn(&config.env.worker_options(config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let mut actor = pato_core::agent::autonomous_actor(&policy);
     let cal = pato_core::assist::calibrate(&config, &policy, &mut env, &mut actor, &device).context("calibrating the gate")?;
     let (th, trajectories, plots) = (&cal.pato, &cal.trajectories, &cal.plots);
@@ -148,7 +148,7 @@ fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: us
     let config = config.clone();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
-    let mut fleet = pato_sim_bridge::spawn_fleet(&config.env.name, pato_core::evaluate::EVALUATION_SEED, workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let mut fleet = pato_sim_bridge::spawn_fleet_like(&config.env.worker_options(pato_core::evaluate::EVALUATION_SEED), workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let bar = pato_core::progress::bar(episodes as u64, "episodes");
     let eval = pato_core::evaluate::evaluate(policy, &mut fleet, episodes, pato_core::evaluate::EVALUATION_SEED, |e| {
         bar.set_position(e.episodes as u64);

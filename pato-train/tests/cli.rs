@@ -404,3 +404,23 @@ fn the_all_stages_command_reuses_an_evaluation_of_the_same_models() {
     assert!(text(&out).contains("reused: the same models"), "{}", text(&out));
     assert_eq!(std::fs::read(&evaluation).unwrap(), first, "the evaluation file is kept as it was");
 }
+
+#[test]
+fn an_environment_from_a_factory_loads_and_says_what_it_cannot_do() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, env: &str| {
+        let path = dir.path().join(name);
+        std::fs::write(&path, format!("name = \"mine\"\n{env}[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"Reacher-v5\"]\n[train]\nrun_dir = \"run\"\n")).unwrap();
+        path
+    };
+    // Gymnasium's Reacher loads and steps, but has no scripted expert to generate D_pre with.
+    let reacher = write("reacher.toml", "[env]\nname = \"reacher\"\nfactory = \"pato_sim.adapters.gymnasium:make\"\noptions = { id = \"Reacher-v5\" }\n");
+    let out = pato_train(&["generate", reacher.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("Reacher-v5 has no scripted expert"), "{}", text(&out));
+    // A package the bridge's Python cannot import: the error names the factory.
+    let missing = write("missing.toml", "[env]\nname = \"mine\"\nfactory = \"no_such_lab_package.envs:make\"\n");
+    let out = pato_train(&["generate", missing.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("no_such_lab_package.envs:make") && text(&out).contains("cannot import"), "{}", text(&out));
+}

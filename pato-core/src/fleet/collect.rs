@@ -9,7 +9,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::{EventLog, Metrics, Operator, SimulatedOperator, run_session};
-use crate::bridge::{Env, EnvSpec, spawn_fleet};
+use crate::bridge::{Env, EnvSpec, spawn_fleet_like};
 use crate::config::{ExperimentConfig, Method};
 use crate::data::{DatasetKind, DatasetWriter};
 use crate::train::{RunError, continuous_actions, write_atomic};
@@ -94,7 +94,7 @@ pub fn collect_by<'a>(
     on_tick: impl FnMut(f64),
 ) -> Result<CollectReport, Error> {
     let f = &config.fleet;
-    let workers = spawn_fleet(&config.env.name, f.seed, f.robots)?;
+    let workers = spawn_fleet_like(&config.env.worker_options(f.seed), f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
     config.check_subtasks(&spec.subtasks)?;

@@ -11,7 +11,7 @@ use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::bridge::{Env, Worker, WorkerOptions};
+use crate::bridge::{Env, Worker};
 use crate::config::ExperimentConfig;
 use crate::data::{Dataset, Normalizer};
 use crate::model::FlatEnsemble;
@@ -64,7 +64,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     train::write_curve(&run, FLAT_ENSEMBLE, &curve)?;
     let policy: FlatEnsemble = train::load(train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;
 
-    let mut env = Worker::spawn(&WorkerOptions::new(&config.env.name, 9_000 + seed))?;
+    let mut env = Worker::spawn(&config.env.worker_options(9_000 + seed))?;
     let tasks = config.intended_tasks();
     let mut successes = 0;
     let mut rng = StdRng::seed_from_u64(seed ^ 0xbc);

@@ -1,8 +1,10 @@
-"""The protocol loop: `python -m pato_sim.worker --env NAME --seed S`.
+"""The protocol loop: `python -m pato_sim.worker --env NAME --seed S`, or with
+`--factory package.module:callable [--options JSON]` an environment from any importable package
+(NAME then only names it in logs; see `pato_sim.registry` for the interface it must have).
 
 Reads one JSON request per line on stdin, writes exactly one JSON answer per line on stdout
 (flushed), logs to stderr. Exits 0 on end of stdin or after answering `close`; exits 2 for an
-unknown --env. A request it cannot serve gets an `error` answer and the loop goes on.
+unknown --env or a factory that cannot build an environment. A request it cannot serve gets an `error` answer and the loop goes on.
 
 The environment is reset once at start-up (with --seed), so every request is valid from the
 first line; a `reset` with a null seed continues the generator seeded by --seed. Stepping after
@@ -10,6 +12,7 @@ first line; a `reset` with a null seed continues the generator seeded by --seed.
 """
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -91,7 +94,7 @@ class Worker:
             return self._with_expert(env.step(action), req.expert)
         if isinstance(req, protocol.ExpertAction):
             protocol.validate_task(req.task, env.tasks, "expert_action", allow_none=False)
-            return protocol.action_message(env.expert_action(req.task, req.noise))
+            return protocol.action_message(self._expert_action(req.task, req.noise))
         if isinstance(req, protocol.GetState):
             return protocol.state_message(env.get_state())
         if isinstance(req, protocol.SetState):
@@ -109,8 +112,15 @@ class Worker:
         """The transition, plus the expert's action in its state when one was asked for."""
         message = protocol.transition_message(transition)
         if expert is not None:
-            message["expert_action"] = self.env.expert_action(expert.task, expert.noise)
+            message["expert_action"] = self._expert_action(expert.task, expert.noise)
         return message
+
+    def _expert_action(self, task, noise):
+        """The expert's action; an environment without one (a factory's) says so as a refusal."""
+        try:
+            return self.env.expert_action(task, noise)
+        except ValueError as e:
+            raise ProtocolError(f"expert_action: {e}") from None
 
 
 def serve(env, stdin, stdout, hang_at=None, nonfinite_at=None):
@@ -131,16 +141,30 @@ def serve(env, stdin, stdout, hang_at=None, nonfinite_at=None):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(prog="python -m pato_sim.worker", description=__doc__.split("\n")[0])
-    parser.add_argument("--env", required=True, help=f"one of {registry.names()}")
+    parser.add_argument("--env", required=True, help=f"one of {registry.names()}, or the name of a --factory environment")
+    parser.add_argument("--factory", help="package.module:callable building the environment (called with seed= and the options)")
+    parser.add_argument("--options", default="{}", help="the factory's keyword arguments as a JSON object")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    if args.env not in registry.names():
+    if args.factory is None and args.env not in registry.names():
         log(f"unknown environment {args.env!r}; available: {', '.join(registry.names())}")
         return 2
     if args.seed < 0:
         log("--seed must be non-negative")
         return 2
-    env = registry.make(args.env, args.seed)
+    try:
+        options = json.loads(args.options)
+    except json.JSONDecodeError as e:
+        log(f"--options is not JSON: {e}")
+        return 2
+    try:
+        if args.factory is None:
+            env = registry.make(args.env, args.seed)
+        else:
+            env = registry.load(args.factory, args.seed, options)
+    except registry.FactoryError as e:
+        log(f"environment {args.env!r}: {e}")
+        return 2
     # Lines in, lines out; errors="replace" turns invalid UTF-8 into a malformed-JSON error
     # answer instead of an exception in the loop.
     stdin = open(sys.stdin.fileno(), "r", encoding="utf-8", errors="replace", closefd=False)
