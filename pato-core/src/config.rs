@@ -260,6 +260,9 @@ pub enum ThresholdRule {
     /// should-ask values, so as few false asks as that catch allows (max-margin where the
     /// values separate).
     CatchRate(f64),
+    /// Set by a person on the console's tune page (`pato-train console --tune`); recorded in
+    /// `thresholds.toml`, never a config's rule.
+    ByHand,
 }
 
 impl std::fmt::Display for ThresholdRule {
@@ -268,6 +271,7 @@ impl std::fmt::Display for ThresholdRule {
             Self::MaxMargin => write!(f, "max-margin"),
             Self::TargetRate => write!(f, "target-rate"),
             Self::CatchRate(rate) => write!(f, "catch-rate {:.0} %", 100.0 * rate),
+            Self::ByHand => write!(f, "by hand"),
         }
     }
 }
@@ -907,6 +911,9 @@ impl ExperimentConfig {
         if self.gate.subgoal_samples < 2 {
             return Err(self.invalid("gate.subgoal_samples", "must be at least 2 (a variance needs two samples)"));
         }
+        if self.gate.rule == ThresholdRule::ByHand {
+            return Err(self.invalid("gate.rule", "\"by_hand\" is what the console's tune page records in thresholds.toml; to fix thresholds in the config, set gate.gamma and gate.omega"));
+        }
         if let ThresholdRule::CatchRate(rate) = self.gate.rule
             && !(rate > 0.0 && rate <= 1.0)
         {
@@ -1385,6 +1392,12 @@ tasks = ["stack_left", "stack_right"]
     /// The error `GOOD` plus `extra` gives.
     fn refused(extra: &str) -> String {
         ExperimentConfig::parse(&format!("{GOOD}{extra}"), Path::new("b.toml")).err().unwrap_or_else(|| panic!("accepted:{extra}")).to_string()
+    }
+
+    #[test]
+    fn by_hand_is_a_rule_only_the_tune_page_records() {
+        let err = refused("[gate]\nrule = \"by_hand\"\n");
+        assert!(err.contains("gate.rule") && err.contains("gate.gamma and gate.omega"), "{err}");
     }
 
     #[test]

@@ -92,6 +92,10 @@ enum Command {
         /// The share of the action bound a full stick or a held key moves per step.
         #[arg(long, default_value_t = 0.5)]
         teleop_scale: f32,
+        /// Instead of a session, the calibration page: drag the two thresholds over the stored
+        /// calibration signals and save them (`--method pato_flat` for the ablation's).
+        #[arg(long)]
+        tune: bool,
     },
     /// Run the config's studies: every job without an up-to-date result file, in parallel;
     /// an interrupted sweep resumes where it stopped.
@@ -153,7 +157,8 @@ fn main() -> Result<()> {
         (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
         (Some(Command::Evaluate { config, episodes, workers }), _) => stages::evaluate(&config, episodes, workers).map(|_| ()),
         (Some(Command::Collect { config, method, robots, minutes, seed }), _) => stages::collect(&config, stages::SessionOverrides { method, robots, minutes, seed }).map(|_| ()),
-        (Some(Command::Console { config, method, robots, minutes, port, bind, teleop_scale }), _) => console::run(&console::ConsoleArgs { config, method, robots, minutes, port, bind, teleop_scale }).map(|_| ()),
+        (Some(Command::Console { config, method, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method, port, bind }),
+        (Some(Command::Console { config, method, robots, minutes, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, method, robots, minutes, port, bind, teleop_scale }).map(|_| ()),
         (Some(Command::Sweep { config, jobs, emit_slurm }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),

@@ -377,3 +377,75 @@ fn a_person_at_the_browser_console_collects_and_is_recorded() {
     assert!(shot.exists());
     println!("screenshot: {}", shot.display());
 }
+
+#[test]
+fn the_tune_page_moves_a_threshold_and_saves_what_it_shows() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("tune.toml");
+    let text = "name = \"tune\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
+        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
+        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
+        [fleet]\nq_rollouts = 2\n";
+    std::fs::write(&config, text).unwrap();
+    let c = config.to_str().unwrap();
+    for stage in ["generate", "train", "calibrate"] {
+        let out = pato_train(&[stage, c]);
+        assert!(out.status.success(), "{stage}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let thresholds = dir.path().join("run/thresholds.toml");
+    let original = std::fs::read(&thresholds).unwrap();
+
+    let child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(["console", c, "--tune", "--port", "0"]).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().unwrap();
+    let mut process = Reaped(child);
+    let mut first = String::new();
+    let mut stdout = BufReader::new(process.0.stdout.take().unwrap());
+    stdout.read_line(&mut first).unwrap();
+    // Keep reading what it prints, as a terminal would.
+    std::thread::spawn(move || stdout.lines().map_while(Result::ok).for_each(|l| println!("[tune] {l}")));
+    let url = first.split_whitespace().find(|w| w.starts_with("http://")).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    let browser = Browser::start();
+    browser.open(&url);
+    browser.wait_for("the signals", "document.body.dataset.ready === 'true'");
+    let shown = |key: &str| browser.script(&format!("return Object.assign({{}}, document.getElementById('{key}-shares').dataset);"));
+    let before = shown("omega");
+
+    // Drag omega's slider a quarter of its width to the left: a lower threshold asks more.
+    let slider = browser.call("POST", "/element", json!({ "using": "css selector", "value": "#omega-slider" }));
+    let width = browser.script("return document.getElementById('omega-slider').getBoundingClientRect().width;").as_f64().unwrap();
+    let pointer = json!([
+        { "type": "pointerMove", "origin": slider, "x": 0, "y": 0 },
+        { "type": "pointerDown", "button": 0 },
+        { "type": "pointerMove", "origin": "pointer", "x": -(width / 4.0) as i64, "y": 0, "duration": 300 },
+        { "type": "pointerUp", "button": 0 },
+    ]);
+    browser.call("POST", "/actions", json!({ "actions": [{ "type": "pointer", "id": "mouse", "parameters": { "pointerType": "mouse" }, "actions": pointer }] }));
+    let after = shown("omega");
+    let value = |v: &Value| v["value"].as_str().unwrap().parse::<f32>().unwrap();
+    let count = |v: &Value, k: &str| v[k].as_str().unwrap().parse::<usize>().unwrap();
+    assert!(value(&after) < value(&before), "dragged left: {before} -> {after}");
+    assert!(count(&after, "falseAsks") >= count(&before, "falseAsks"), "{before} -> {after}");
+
+    // The page's shares are pato-core's for the same value.
+    let run = pato_core::train::RunFolder::new(dir.path().join("run"));
+    let trajectories = pato_core::assist::read_calibration_signals(&run).unwrap().unwrap();
+    let ((tp, tn), _) = pato_core::assist::labelled_values(&trajectories, true);
+    let rust = pato_core::assist::ThresholdChoice::at(value(&after), &tp, &tn);
+    assert_eq!((count(&after, "caught"), count(&after, "shouldAsk"), count(&after, "falseAsks"), count(&after, "shouldNotAsk")), (rust.caught, rust.should_ask, rust.false_asks, rust.should_not_ask));
+
+    browser.click("#save");
+    browser.wait_for("the save", "document.getElementById('saved').dataset.answer");
+    let answer: Value = serde_json::from_str(browser.script("return document.getElementById('saved').dataset.answer;").as_str().unwrap()).unwrap();
+    assert_eq!(answer["omega"]["caught"], json!(rust.caught), "{answer}");
+    assert_eq!(answer["omega"]["false_asks"], json!(rust.false_asks), "{answer}");
+    let written: toml::Value = toml::from_str(&std::fs::read_to_string(&thresholds).unwrap()).unwrap();
+    assert_eq!(written["omega"].as_float().unwrap() as f32, value(&after), "{written}");
+    assert_eq!(written["rule"].as_str(), Some("by_hand"), "{written}");
+    assert_eq!(std::fs::read(dir.path().join("run/thresholds.previous.toml")).unwrap(), original, "the file before is kept");
+    // The gate loads what was saved.
+    let loaded = pato_core::assist::Thresholds::load(&pato_core::config::ExperimentConfig::load(&config).unwrap()).unwrap();
+    assert_eq!((loaded.omega, loaded.omega_source.as_str()), (value(&after), "by hand"));
+    let shot = Path::new(env!("CARGO_TARGET_TMPDIR")).join("tune.png");
+    browser.screenshot(&shot);
+    println!("screenshot: {}", shot.display());
+}

@@ -74,6 +74,11 @@ impl ThresholdChoice {
         Self { value, caught: above(positives), should_ask: positives.len(), false_asks: above(negatives), should_not_ask: negatives.len(), separable }
     }
 
+    /// How `value`, chosen by hand, does on the labelled values.
+    pub fn at(value: f32, positives: &[f32], negatives: &[f32]) -> Self {
+        Self::evaluate(value, positives, negatives, max_margin(positives, negatives).separable)
+    }
+
     pub fn catch_rate(&self) -> f64 {
         self.caught as f64 / self.should_ask.max(1) as f64
     }
@@ -273,13 +278,14 @@ impl Thresholds {
             (self.gamma, self.gamma_source, self.omega, self.omega_source) = (self.calibrated_gamma.value, "calibrated".into(), self.calibrated_omega.value, "calibrated".into());
             return;
         }
+        let own = if self.rule == ThresholdRule::ByHand { "by hand" } else { "calibrated" };
         (self.gamma, self.gamma_source) = match config.gate.gamma {
             Some(g) => (g, "config".into()),
-            None => (self.calibrated_gamma.value, "calibrated".into()),
+            None => (self.calibrated_gamma.value, own.into()),
         };
         (self.omega, self.omega_source) = match config.gate.omega {
             Some(o) => (o, "config".into()),
-            None => (self.calibrated_omega.value, "calibrated".into()),
+            None => (self.calibrated_omega.value, own.into()),
         };
     }
 }
@@ -336,7 +342,40 @@ pub fn gamma_positives(per_segment: bool) -> &'static str {
 }
 
 fn signals_path(run: &RunFolder) -> PathBuf {
-    run.root.join("calibration_signals.json")
+    signals_path_for(run, Method::Pato)
+}
+
+/// The calibration signals `method`'s thresholds were chosen on.
+pub fn signals_path_for(run: &RunFolder, method: Method) -> PathBuf {
+    match method {
+        Method::Pato => run.root.join("calibration_signals.json"),
+        other => run.root.join(format!("calibration_signals_{}.json", other.as_str())),
+    }
+}
+
+/// `method`'s calibration signals; `None` before calibration, an error when the file is damaged.
+pub fn read_calibration_signals_for(run: &RunFolder, method: Method) -> Result<Option<Vec<CalibrationTrajectory>>, StoredFileError> {
+    read_json(&signals_path_for(run, method), SIGNALS_FILE)
+}
+
+/// Thresholds a person set (the console's tune page) on the trajectories `previous` was
+/// calibrated on: each value with how it does there, and the rule recorded as by hand.
+pub fn by_hand(previous: &Thresholds, trajectories: &[CalibrationTrajectory], per_segment: bool, omega: f32, gamma: f32) -> Thresholds {
+    let ((tp, tn), (pp, pn)) = labelled_values(trajectories, per_segment);
+    let (calibrated_omega, calibrated_gamma) = (ThresholdChoice::at(omega, &tp, &tn), ThresholdChoice::at(gamma, &pp, &pn));
+    Thresholds { omega, gamma, calibrated_omega, calibrated_gamma, omega_source: "by hand".into(), gamma_source: "by hand".into(), rule: ThresholdRule::ByHand, ..previous.clone() }
+}
+
+/// Writes thresholds set by hand over `method`'s file, the file before kept beside it as
+/// `<name>.previous.toml` (a second save replaces that backup). Returns the backup's path.
+pub fn write_by_hand(run: &RunFolder, th: &Thresholds) -> Result<PathBuf, Error> {
+    let path = Thresholds::path_for(run, th.method);
+    let backup = path.with_extension("previous.toml");
+    let before = std::fs::read(&path).map_err(|e| RunError::Io { path: path.clone(), message: e.to_string() })?;
+    write_atomic(&backup, &before)?;
+    let note = "Set by hand on the console's tune page; the file before is beside it as .previous.toml. A new `pato-train calibrate` replaces these; to keep them, set gate.gamma and gate.omega in the config.";
+    write_thresholds(run, th, note)?;
+    Ok(backup)
 }
 
 const THRESHOLDS_FILE: FileKind = FileKind { name: "thresholds file", remedy: "delete it and run `pato-train calibrate <config>` to calibrate again" };
@@ -559,6 +598,7 @@ pub fn choose_for(config: &ExperimentConfig, method: Method, trajectories: &[Cal
         ThresholdRule::MaxMargin => max_margin(p, n),
         ThresholdRule::TargetRate => target_rate(p, n, config.gate.target_rate),
         ThresholdRule::CatchRate(rate) => catch_rate(p, n, rate),
+        ThresholdRule::ByHand => unreachable!("config validation refuses a `by_hand` rule"),
     };
     let (calibrated_omega, calibrated_gamma) = (pick(&tp, &tn), pick(&pp, &pn));
     let data = CalibrationData::of(trajectories, rollout_policy, config.gate.seed);
@@ -600,7 +640,7 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     let flat_trajectories = collect_flat(config, &flat, env, &expert)?;
     let flat_thresholds = choose_for(config, Method::PatoFlat, &flat_trajectories).expect("the flat ablation has thresholds");
     write_thresholds(&run, &flat_thresholds, "Chosen by PATO's rule ([gate] rule) on its own signals; [gate] gamma and omega do not apply.")?;
-    write_atomic(&run.root.join("calibration_signals_pato_flat.json"), serde_json::to_string(&flat_trajectories).expect("signals serialise").as_bytes())?;
+    write_atomic(&signals_path_for(&run, Method::PatoFlat), serde_json::to_string(&flat_trajectories).expect("signals serialise").as_bytes())?;
     let dir = config.reports_dir().join("calibration");
     // Plots of an earlier calibration (other trajectory names) would mix with these.
     if let Ok(entries) = std::fs::read_dir(&dir) {

@@ -3,6 +3,7 @@
 //! simulated operator replaced by [`ConsoleOperator`], which the page drives over a WebSocket.
 
 mod server;
+pub mod tune;
 
 use std::net::{IpAddr, SocketAddr};
 use std::path::PathBuf;

@@ -21,7 +21,7 @@ use pato_core::fleet::console_protocol::{ClientMessage, ProtocolError, ServerMes
 
 const PAGE: &str = include_str!("page/index.html");
 const SCRIPT: &str = include_str!("page/console.js");
-const STYLE: &str = include_str!("page/console.css");
+pub(super) const STYLE: &str = include_str!("page/console.css");
 
 /// Request heads beyond this are refused.
 const MAX_HEAD: usize = 16 * 1024;
@@ -91,13 +91,13 @@ impl Server {
 
 /// One request's line and headers (names in lower case).
 #[derive(Debug)]
-struct Head {
-    method: String,
-    path: String,
-    headers: HashMap<String, String>,
+pub(super) struct Head {
+    pub method: String,
+    pub path: String,
+    pub headers: HashMap<String, String>,
 }
 
-fn read_head(stream: &mut impl Read) -> Result<Head> {
+pub(super) fn read_head(stream: &mut impl Read) -> Result<Head> {
     let mut raw = vec![];
     let mut byte = [0u8; 1];
     while !raw.ends_with(b"\r\n\r\n") {
@@ -120,14 +120,14 @@ fn parse_head(text: &str) -> Result<Head> {
     Ok(Head { method: method.to_string(), path: path.to_string(), headers })
 }
 
-fn respond(stream: &mut TcpStream, status: &str, kind: &str, body: &str) -> Result<()> {
+pub(super) fn respond(stream: &mut TcpStream, status: &str, kind: &str, body: &str) -> Result<()> {
     write!(stream, "HTTP/1.1 {status}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\nCache-Control: no-store\r\nConnection: close\r\n\r\n{body}", body.len())?;
     Ok(())
 }
 
 /// Only pages served from this console may open a socket: a page from another site in the
 /// same browser must not drive the robots.
-fn same_origin(head: &Head) -> bool {
+pub(super) fn same_origin(head: &Head) -> bool {
     let Some(origin) = head.headers.get("origin") else { return true };
     let host = head.headers.get("host").map(String::as_str).unwrap_or_default();
     origin.split_once("://").is_some_and(|(_, rest)| rest.trim_end_matches('/') == host)

@@ -1,0 +1,151 @@
+//! `pato-train console <config> --tune`: the calibration page. It shows every calibration
+//! trajectory's two uncertainties over time, with the decision-point and unseen stretches
+//! shaded, and the two thresholds as sliders; as they move, the page marks where the gate would
+//! ask and shows the catch and false-ask shares. Nothing but those comparisons is recomputed:
+//! it reads the signals `calibrate` stored. Save sends the two values here, which computes the
+//! shares again in Rust (the page shows both) and writes the thresholds file by hand, the file
+//! before kept as a backup.
+
+use std::io::{Read, Write};
+use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use pato_core::assist::{CalibrationTrajectory, Thresholds};
+use pato_core::config::{ExperimentConfig, Method};
+use pato_core::train::RunFolder;
+use serde_json::{Value, json};
+
+use super::server::{Head, STYLE, read_head, respond, same_origin};
+use crate::stages;
+
+const PAGE: &str = include_str!("page/tune.html");
+const SCRIPT: &str = include_str!("page/tune.js");
+/// A save request is two numbers.
+const MAX_BODY: usize = 4096;
+
+/// The tune page's command-line settings.
+#[derive(Debug, Clone)]
+pub struct TuneArgs {
+    pub config: PathBuf,
+    pub method: Option<Method>,
+    pub port: u16,
+    pub bind: IpAddr,
+}
+
+struct Tune {
+    config: ExperimentConfig,
+    method: Method,
+    trajectories: Vec<CalibrationTrajectory>,
+    thresholds: Thresholds,
+}
+
+pub fn run(args: &TuneArgs) -> Result<()> {
+    let config = stages::load(&args.config)?;
+    let method = args.method.unwrap_or(Method::Pato);
+    if !matches!(method, Method::Pato | Method::PatoFlat) {
+        anyhow::bail!("--tune sets the two thresholds of `pato` or `pato_flat`; `{method}` has none");
+    }
+    let run = RunFolder::new(config.run_dir());
+    let path = pato_core::assist::signals_path_for(&run, method);
+    let trajectories = pato_core::assist::read_calibration_signals_for(&run, method)?
+        .with_context(|| format!("no calibration signals at {}: run `pato-train calibrate {}` first", path.display(), args.config.display()))?;
+    let thresholds = Thresholds::load_method(&config, method)?;
+    let mut tune = Tune { config, method, trajectories, thresholds };
+    let address = SocketAddr::new(args.bind, args.port);
+    let listener = TcpListener::bind(address).with_context(|| format!("binding the tune page to {address} (is the port in use? choose another with --port)"))?;
+    let address = listener.local_addr()?;
+    let host = if args.bind.is_unspecified() { "127.0.0.1".to_string() } else { args.bind.to_string() };
+    println!("tune: http://{host}:{}/ ({} trajectories of `{method}`; Ctrl-C ends)", address.port(), tune.trajectories.len());
+    if !args.bind.is_loopback() {
+        println!("tune: served on {address} to every machine that can reach it, without a password");
+    }
+    // One page at a time is all this serves; requests are handled in turn.
+    for stream in listener.incoming().flatten() {
+        if let Err(e) = serve(stream, &mut tune) {
+            eprintln!("tune: {e:#}");
+        }
+    }
+    Ok(())
+}
+
+fn serve(mut stream: TcpStream, tune: &mut Tune) -> Result<()> {
+    let head = read_head(&mut stream)?;
+    let path = head.path.split('?').next().unwrap_or_default().to_string();
+    match (head.method.as_str(), path.as_str()) {
+        ("GET", "/" | "/index.html") => respond(&mut stream, "200 OK", "text/html; charset=utf-8", PAGE),
+        ("GET", "/tune.js") => respond(&mut stream, "200 OK", "text/javascript; charset=utf-8", SCRIPT),
+        ("GET", "/console.css") => respond(&mut stream, "200 OK", "text/css; charset=utf-8", STYLE),
+        ("GET", "/tune.json") => respond(&mut stream, "200 OK", "application/json", &tune.state().to_string()),
+        ("POST", "/thresholds") => {
+            if !same_origin(&head) {
+                return respond(&mut stream, "403 Forbidden", "text/plain", "thresholds are saved from the tune page only");
+            }
+            let (status, body) = match body(&mut stream, &head).and_then(|b| tune.save(&b)) {
+                Ok(v) => ("200 OK", v),
+                Err(e) => ("400 Bad Request", json!({ "error": format!("{e:#}") })),
+            };
+            respond(&mut stream, status, "application/json", &body.to_string())
+        }
+        _ => respond(&mut stream, "404 Not Found", "text/plain", "not part of the tune page"),
+    }
+}
+
+fn body(stream: &mut TcpStream, head: &Head) -> Result<Vec<u8>> {
+    let length: usize = head.headers.get("content-length").context("a save needs a Content-Length")?.parse().context("Content-Length is not a number")?;
+    if length > MAX_BODY {
+        anyhow::bail!("a save is two numbers, not {length} bytes");
+    }
+    let mut buf = vec![0; length];
+    stream.read_exact(&mut buf)?;
+    Ok(buf)
+}
+
+impl Tune {
+    fn state(&self) -> Value {
+        let th = &self.thresholds;
+        let run = RunFolder::new(self.config.run_dir());
+        json!({
+            "experiment": self.config.name,
+            "method": self.method.as_str(),
+            "file": Thresholds::path_for(&run, self.method).display().to_string(),
+            "per_segment": self.config.gate.unseen_per_segment,
+            "omega": th.omega,
+            "gamma": th.gamma,
+            "omega_source": th.omega_source,
+            "gamma_source": th.gamma_source,
+            "rule": th.rule.to_string(),
+            "trajectories": self.trajectories,
+        })
+    }
+
+    /// Writes `{ "omega": .., "gamma": .. }` from the page by hand; answers how each does.
+    fn save(&mut self, body: &[u8]) -> Result<Value> {
+        let v: Value = serde_json::from_slice(body).context("a save is a JSON object with omega and gamma")?;
+        let number = |key: &str| -> Result<f32> {
+            let x = v.get(key).and_then(Value::as_f64).with_context(|| format!("`{key}` is missing or not a number"))? as f32;
+            if !(x.is_finite() && x > 0.0) {
+                anyhow::bail!("`{key}` must be a positive number, got {x}");
+            }
+            Ok(x)
+        };
+        let (omega, gamma) = (number("omega")?, number("gamma")?);
+        let th = pato_core::assist::by_hand(&self.thresholds, &self.trajectories, self.config.gate.unseen_per_segment, omega, gamma);
+        let run = RunFolder::new(self.config.run_dir());
+        let backup = pato_core::assist::write_by_hand(&run, &th)?;
+        let written = Thresholds::path_for(&run, self.method);
+        // Whoever started this may have stopped reading its output; the save stands regardless.
+        let _ = writeln!(std::io::stdout(), "tune: omega {omega:.3e}, gamma {gamma:.3e} by hand -> {} (the file before -> {})", written.display(), backup.display());
+        let overridden: Vec<&str> = [("gate.omega", self.config.gate.omega), ("gate.gamma", self.config.gate.gamma)].into_iter().filter(|(_, v)| v.is_some() && self.method == Method::Pato).map(|(k, _)| k).collect();
+        let answer = json!({
+            "omega": th.calibrated_omega,
+            "gamma": th.calibrated_gamma,
+            "written": written.display().to_string(),
+            "backup": backup.display().to_string(),
+            "overridden_by_config": overridden,
+        });
+        self.thresholds = th;
+        let _ = std::io::stdout().flush();
+        Ok(answer)
+    }
+}
