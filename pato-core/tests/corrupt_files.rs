@@ -186,11 +186,9 @@ fn spec() -> EnvSpec {
     }
 }
 
-#[test]
-fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_nothing() {
-    let dir = tempfile::tempdir().unwrap();
-    let root = dir.path().join("ds");
-    let frame = |i: usize| Frame {
+/// Frame `i` of a 3-frame demonstration episode that succeeds at its last frame.
+fn frame(i: usize) -> Frame {
+    Frame {
         observation: vec![i as f32],
         action: vec![0.1, 1.0],
         subtask: "reach".into(),
@@ -202,7 +200,13 @@ fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_no
         gate_reason: None,
         done: i == 2,
         success: i == 2,
-    };
+    }
+}
+
+#[test]
+fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
     let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Demonstrations, false).unwrap();
     w.append(&Episode { task: "left".into(), seed: Some(1), success: true, frames: (0..3).map(frame).collect() }).unwrap();
     drop(w);
@@ -221,19 +225,6 @@ fn the_dataset_hash_is_an_error_when_a_data_file_cannot_be_read_not_a_hash_of_no
 fn totals_in_info_json_beyond_the_episode_table_are_an_error_naming_it_and_totals_behind_it_are_the_crash_window() {
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().join("ds");
-    let frame = |i: usize| Frame {
-        observation: vec![i as f32],
-        action: vec![0.1, 1.0],
-        subtask: "reach".into(),
-        decision_point: false,
-        unseen: false,
-        intervention: false,
-        task_uncertainty: None,
-        policy_uncertainty: None,
-        gate_reason: None,
-        done: i == 2,
-        success: i == 2,
-    };
     let mut w = DatasetWriter::open(&root, &spec(), DatasetKind::Demonstrations, false).unwrap();
     for seed in 0..2 {
         w.append(&Episode { task: "left".into(), seed: Some(seed), success: true, frames: (0..3).map(frame).collect() }).unwrap();
