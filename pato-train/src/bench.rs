@@ -72,6 +72,17 @@ pub enum Bench {
         #[arg(long, default_value_t = 4.0)]
         minutes: f64,
     },
+    /// The web console's latency: state messages' interval and a command's round trip to the
+    /// robots' next step, as a page sees them, in a real-time unassisted session.
+    Console {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value_t = 4)]
+        robots: usize,
+        /// Seconds measured after the first state arrives.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+    },
 }
 
 pub fn run(which: Bench) -> Result<()> {
@@ -80,6 +91,7 @@ pub fn run(which: Bench) -> Result<()> {
         Bench::Gate { config, reps } => gate_bench(&config, reps),
         Bench::Expert { env, seeds } => expert_bench(&env, seeds),
         Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),
+        Bench::Console { config, robots, seconds } => crate::console::latency::bench(&config, robots, seconds),
         Bench::QUpdate { config, observation_size, action_size, reps } => q_update_bench(&config, observation_size, action_size, reps),
         Bench::Train { backend, reps } => {
             let backends: Vec<Backend> = match backend.as_str() {

@@ -2,6 +2,7 @@
 //! `pato-train collect` runs (the same runtime, recording, event log and metrics), with the
 //! simulated operator replaced by [`ConsoleOperator`], which the page drives over a WebSocket.
 
+pub mod latency;
 mod server;
 pub mod tune;
 

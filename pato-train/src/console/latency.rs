@@ -1,0 +1,190 @@
+//! `pato-train bench console`: how fast the console answers a page. It starts `pato-train
+//! console` (unassisted, so no trained model is needed) with the session written to a temporary
+//! folder, connects as a page over a WebSocket, and measures for a while: the interval between
+//! state messages (the page's view of the robots), and the round trip of a ping, which the
+//! session answers at the robots' next step, the path every command takes.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::net::TcpStream;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use serde_json::Value;
+
+/// A process that ends with the bench, however the bench ends.
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+pub fn bench(config: &Path, robots: usize, seconds: f64) -> Result<()> {
+    // The config as it is, but writing the bench's session to a folder that is removed after.
+    let text = std::fs::read_to_string(config).with_context(|| format!("reading {}", config.display()))?;
+    let mut value: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", config.display()))?;
+    let out = tempfile::tempdir()?;
+    let fleet = value.entry("fleet").or_insert_with(|| toml::Value::Table(Default::default()));
+    fleet.as_table_mut().context("[fleet] is not a table")?.insert("output_dir".into(), toml::Value::String(out.path().display().to_string()));
+    // Beside the original, so its relative paths mean the same.
+    let copy = config.with_file_name(format!(".bench-console-{}.toml", std::process::id()));
+    std::fs::write(&copy, toml::to_string(&value)?)?;
+    let result = measure(&copy, robots, seconds);
+    let _ = std::fs::remove_file(&copy);
+    result
+}
+
+fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
+    let exe = std::env::current_exe()?;
+    let child = Command::new(exe)
+        .args(["console", &config.display().to_string(), "--method", "unassisted", "--robots", &robots.to_string(), "--port", "0", "--minutes", "60"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .context("starting `pato-train console`")?;
+    let mut console = Reaped(child);
+    let mut lines = BufReader::new(console.0.stdout.take().expect("piped"));
+    let mut line = String::new();
+    lines.read_line(&mut line)?;
+    let address = line.split_whitespace().find_map(|w| w.strip_prefix("http://")).map(|a| a.trim_end_matches('/').to_string()).with_context(|| format!("the console printed no address: {line:?}"))?;
+    std::thread::spawn(move || lines.lines().map_while(Result::ok).for_each(drop));
+
+    let mut socket = TcpStream::connect(&address)?;
+    write!(socket, "GET /ws HTTP/1.1\r\nHost: {address}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")?;
+    let mut head = vec![];
+    let mut byte = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        socket.read_exact(&mut byte)?;
+        head.push(byte[0]);
+    }
+    if !head.starts_with(b"HTTP/1.1 101") {
+        bail!("the console refused the socket: {}", String::from_utf8_lossy(&head));
+    }
+    socket.set_read_timeout(Some(Duration::from_millis(50)))?;
+
+    let (mut states, mut state_bytes, mut pongs) = (vec![], 0usize, vec![]);
+    let mut sent: Vec<Instant> = vec![];
+    let mut started: Option<Instant> = None;
+    let mut next_ping = Instant::now();
+    let mut buffer = vec![];
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let now = Instant::now();
+        if started.is_some_and(|s| now.duration_since(s).as_secs_f64() > seconds) {
+            break;
+        }
+        if now > deadline {
+            bail!("the session never started sending states");
+        }
+        if started.is_some() && now >= next_ping {
+            send_text(&mut socket, &format!(r#"{{"type":"ping","id":{}}}"#, sent.len()))?;
+            sent.push(now);
+            // Spread over the step's phase: a command arrives at any moment of a step.
+            next_ping = now + Duration::from_millis(200 + (sent.len() as u64 * 37) % 100);
+        }
+        let mut chunk = [0u8; 65536];
+        match socket.read(&mut chunk) {
+            Ok(0) => bail!("the console closed the socket"),
+            Ok(n) => buffer.extend_from_slice(&chunk[..n]),
+            Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+            Err(e) => return Err(e.into()),
+        }
+        while let Some((text, used)) = server_frame(&buffer)? {
+            buffer.drain(..used);
+            let Some(text) = text else { continue };
+            let arrived = Instant::now();
+            let message: Value = serde_json::from_str(&text)?;
+            match message["type"].as_str() {
+                Some("state") => {
+                    started.get_or_insert(arrived);
+                    states.push(arrived);
+                    state_bytes += text.len();
+                }
+                Some("pong") => {
+                    let id = message["id"].as_u64().unwrap_or(u64::MAX) as usize;
+                    if let Some(at) = sent.get(id) {
+                        pongs.push(arrived.duration_since(*at).as_secs_f64() * 1e3);
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    let _ = send_text(&mut socket, r#"{"type":"end_session"}"#);
+    let mut intervals: Vec<f64> = states.windows(2).map(|w| w[1].duration_since(w[0]).as_secs_f64() * 1e3).collect();
+    println!("console bench: {robots} robot(s), unassisted, {seconds} s of a real-time session (10 Hz)");
+    println!("  state messages: {} ({:.1} kB each on average); interval between them [ms]: {}", states.len(), state_bytes as f64 / states.len().max(1) as f64 / 1e3, summary(&mut intervals));
+    println!("  a command to the robots' next step and back (ping -> pong) [ms]: {}", summary(&mut pongs));
+    println!("  (goals: a state on the page every 100 ms step; a command applied at the robots' next step, so its round trip within one step plus the transport)");
+    Ok(())
+}
+
+fn summary(values: &mut [f64]) -> String {
+    if values.is_empty() {
+        return "none measured".into();
+    }
+    values.sort_by(f64::total_cmp);
+    let q = |p: f64| values[((values.len() - 1) as f64 * p).round() as usize];
+    format!("median {:.1}, p95 {:.1}, max {:.1} (n = {})", q(0.5), q(0.95), q(1.0), values.len())
+}
+
+/// A masked client text frame (RFC 6455: a client masks every frame).
+fn send_text(socket: &mut TcpStream, text: &str) -> Result<()> {
+    let payload = text.as_bytes();
+    let mask = [0x37u8, 0xfa, 0x21, 0x3d];
+    let mut frame = vec![0x81];
+    match payload.len() {
+        n if n < 126 => frame.push(0x80 | n as u8),
+        n if n < 65536 => {
+            frame.push(0x80 | 126);
+            frame.extend_from_slice(&(n as u16).to_be_bytes());
+        }
+        n => {
+            frame.push(0x80 | 127);
+            frame.extend_from_slice(&(n as u64).to_be_bytes());
+        }
+    }
+    frame.extend_from_slice(&mask);
+    frame.extend(payload.iter().enumerate().map(|(i, b)| b ^ mask[i % 4]));
+    socket.write_all(&frame)?;
+    Ok(())
+}
+
+/// The first whole server frame in `buffer`: its text (None for other frames) and its length.
+fn server_frame(buffer: &[u8]) -> Result<Option<(Option<String>, usize)>> {
+    if buffer.len() < 2 {
+        return Ok(None);
+    }
+    let opcode = buffer[0] & 0x0f;
+    let (len, start) = match buffer[1] & 0x7f {
+        126 if buffer.len() >= 4 => (u16::from_be_bytes([buffer[2], buffer[3]]) as usize, 4),
+        127 if buffer.len() >= 10 => (u64::from_be_bytes(buffer[2..10].try_into().unwrap()) as usize, 10),
+        126 | 127 => return Ok(None),
+        n => (n as usize, 2),
+    };
+    if buffer.len() < start + len {
+        return Ok(None);
+    }
+    let text = (opcode == 1).then(|| String::from_utf8_lossy(&buffer[start..start + len]).into_owned());
+    Ok(Some((text, start + len)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::server_frame;
+
+    #[test]
+    fn server_frames_are_read_whole_or_not_at_all() {
+        let frame = [0x81, 2, b'h', b'i', 0x8a, 0];
+        assert_eq!(server_frame(&frame).unwrap(), Some((Some("hi".to_string()), 4)));
+        assert_eq!(server_frame(&frame[..3]).unwrap(), None, "a frame cut short waits for its rest");
+        assert_eq!(server_frame(&frame[4..]).unwrap(), Some((None, 2)), "a pong is no text");
+        let mut long = vec![0x81, 126, 0x01, 0x00];
+        long.extend(std::iter::repeat_n(b'x', 256));
+        assert_eq!(server_frame(&long).unwrap().map(|(t, n)| (t.map(|t| t.len()), n)), Some((Some(256), 260)));
+    }
+}
