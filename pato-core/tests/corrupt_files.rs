@@ -9,7 +9,9 @@ use pato_core::data::{Dataset, DatasetKind, DatasetWriter, Episode, Frame};
 use pato_core::evaluate::Evaluation;
 use pato_core::study::{self, Fingerprints, JobResult};
 use pato_core::train::RunFolder;
-use pato_sim_bridge::{EnvSpec, ObservationSlice};
+use pato_sim_bridge::EnvSpec;
+
+mod common;
 
 /// A config in `dir` with its run and results folders inside it and one small study.
 fn config(dir: &Path) -> ExperimentConfig {
@@ -169,38 +171,12 @@ fn damaged_thresholds_or_calibration_signals_are_errors_naming_them() {
 }
 
 fn spec() -> EnvSpec {
-    EnvSpec {
-        name: "toy".into(),
-        observation_size: 1,
-        observation_slices: vec![ObservationSlice { name: "x".into(), start: 0, size: 1 }],
-        observation_names: vec!["x".into()],
-        action_size: 2,
-        action_low: vec![-1.0; 2],
-        action_high: vec![1.0; 2],
-        action_names: vec!["dx".into(), "gripper".into()],
-        control_hz: 10.0,
-        max_episode_steps: 50,
-        tasks: vec!["left".into()],
-        subtasks: vec!["reach".into()],
-        default_expert_noise: 0.1,
-    }
+    common::toy_spec(1, &["left"], &["reach"])
 }
 
 /// Frame `i` of a 3-frame demonstration episode that succeeds at its last frame.
 fn frame(i: usize) -> Frame {
-    Frame {
-        observation: vec![i as f32],
-        action: vec![0.1, 1.0],
-        subtask: "reach".into(),
-        decision_point: false,
-        unseen: false,
-        intervention: false,
-        task_uncertainty: None,
-        policy_uncertainty: None,
-        gate_reason: None,
-        done: i == 2,
-        success: i == 2,
-    }
+    common::demo_frame(vec![i as f32], vec![0.1, 1.0], "reach", i == 2)
 }
 
 #[test]

@@ -2,24 +2,12 @@
 //! values are named.
 
 use pato_core::data::{Dataset, DatasetError, DatasetKind, DatasetWriter, Episode, Frame};
-use pato_sim_bridge::{EnvSpec, ObservationSlice};
+use pato_sim_bridge::EnvSpec;
+
+mod common;
 
 fn spec() -> EnvSpec {
-    EnvSpec {
-        name: "toy".into(),
-        observation_size: 3,
-        observation_slices: vec![ObservationSlice { name: "pos".into(), start: 0, size: 3 }],
-        observation_names: vec!["pos.x".into(), "pos.y".into(), "pos.z".into()],
-        action_size: 2,
-        action_low: vec![-1.0; 2],
-        action_high: vec![1.0; 2],
-        action_names: vec!["dx".into(), "gripper".into()],
-        control_hz: 10.0,
-        max_episode_steps: 50,
-        tasks: vec!["left".into(), "right".into()],
-        subtasks: vec!["reach".into(), "lift".into()],
-        default_expert_noise: 0.1,
-    }
+    common::toy_spec(3, &["left", "right"], &["reach", "lift"])
 }
 
 fn episode(task: &str, n: usize, offset: f32) -> Episode {

@@ -12,9 +12,11 @@ use std::path::{Path, PathBuf};
 
 use pato_core::config::{ConfigError, ExperimentConfig};
 use pato_core::data::{Dataset, DatasetKind, DatasetWriter, Episode, Frame};
-use pato_sim_bridge::{EnvSpec, ObservationSlice};
+use pato_sim_bridge::EnvSpec;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
+
+mod common;
 
 fn cases(default: usize) -> usize {
     std::env::var("PATO_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(default)
@@ -170,21 +172,7 @@ fn the_config_reader_never_panics_and_names_the_file_on_random_bytes_and_random_
 }
 
 fn spec() -> EnvSpec {
-    EnvSpec {
-        name: "toy".into(),
-        observation_size: 3,
-        observation_slices: vec![ObservationSlice { name: "pos".into(), start: 0, size: 3 }],
-        observation_names: vec!["pos.x".into(), "pos.y".into(), "pos.z".into()],
-        action_size: 2,
-        action_low: vec![-1.0; 2],
-        action_high: vec![1.0; 2],
-        action_names: vec!["dx".into(), "gripper".into()],
-        control_hz: 10.0,
-        max_episode_steps: 50,
-        tasks: vec!["left".into(), "right".into()],
-        subtasks: vec!["reach".into(), "lift".into()],
-        default_expert_noise: 0.1,
-    }
+    common::toy_spec(3, &["left", "right"], &["reach", "lift"])
 }
 
 fn episode(task: &str, n: usize) -> Episode {

@@ -6,43 +6,19 @@ use std::path::Path;
 
 use pato_core::Error;
 use pato_core::config::ExperimentConfig;
-use pato_core::data::{Episode, Frame};
+use pato_core::data::Episode;
 use pato_core::train::{TrainingData, split_episodes};
-use pato_sim_bridge::{EnvSpec, ObservationSlice};
+use pato_sim_bridge::EnvSpec;
+
+mod common;
 
 fn spec() -> EnvSpec {
-    EnvSpec {
-        name: "toy".into(),
-        observation_size: 2,
-        observation_slices: vec![ObservationSlice { name: "pos".into(), start: 0, size: 2 }],
-        observation_names: vec!["pos.x".into(), "pos.y".into()],
-        action_size: 2,
-        action_low: vec![-1.0; 2],
-        action_high: vec![1.0; 2],
-        action_names: vec!["dx".into(), "gripper".into()],
-        control_hz: 10.0,
-        max_episode_steps: 50,
-        tasks: vec!["left".into()],
-        subtasks: vec!["reach".into()],
-        default_expert_noise: 0.1,
-    }
+    common::toy_spec(2, &["left"], &["reach"])
 }
 
 fn episode(n: usize) -> Episode {
     let frames = (0..n)
-        .map(|i| Frame {
-            observation: vec![0.1 * i as f32, 0.0],
-            action: vec![0.01, 1.0],
-            subtask: "reach".into(),
-            decision_point: false,
-            unseen: false,
-            intervention: false,
-            task_uncertainty: None,
-            policy_uncertainty: None,
-            gate_reason: None,
-            done: i + 1 == n,
-            success: i + 1 == n,
-        })
+        .map(|i| common::demo_frame(vec![0.1 * i as f32, 0.0], vec![0.01, 1.0], "reach", i + 1 == n))
         .collect();
     Episode { task: "left".into(), seed: None, success: true, frames }
 }

@@ -58,31 +58,18 @@ enum Command {
     /// event log and metrics.
     Collect {
         config: PathBuf,
-        /// unassisted, pato, thriftydagger, pato_flat or pato_no_uncertainty (default: the config's).
-        #[arg(long)]
-        method: Option<pato_core::config::Method>,
-        /// Robots served by the one operator (default: the config's).
-        #[arg(long)]
-        robots: Option<usize>,
-        /// Session length in simulated minutes (default: the config's).
-        #[arg(long)]
-        minutes: Option<f64>,
+        #[command(flatten)]
+        session: stages::SessionFlags,
         #[arg(long)]
         seed: Option<u64>,
     },
     /// Operate the session's robots yourself from a browser: starts the robots and a web
     /// console on 127.0.0.1 and prints its address; records what `collect` records.
+    /// The page's End button ends a session before its minutes.
     Console {
         config: PathBuf,
-        /// unassisted, pato, thriftydagger, pato_flat or pato_no_uncertainty (default: the config's).
-        #[arg(long)]
-        method: Option<pato_core::config::Method>,
-        /// Robots (default: the config's).
-        #[arg(long)]
-        robots: Option<usize>,
-        /// The session's cap in minutes (default: the config's); the page's End button ends it before.
-        #[arg(long)]
-        minutes: Option<f64>,
+        #[command(flatten)]
+        session: stages::SessionFlags,
         /// Port to serve on (0: any free port).
         #[arg(long, default_value_t = 8080)]
         port: u16,
@@ -156,9 +143,9 @@ fn main() -> Result<()> {
         (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
         (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
         (Some(Command::Evaluate { config, episodes, workers }), _) => stages::evaluate(&config, episodes, workers).map(|_| ()),
-        (Some(Command::Collect { config, method, robots, minutes, seed }), _) => stages::collect(&config, stages::SessionOverrides { method, robots, minutes, seed }).map(|_| ()),
-        (Some(Command::Console { config, method, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method, port, bind }),
-        (Some(Command::Console { config, method, robots, minutes, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, method, robots, minutes, port, bind, teleop_scale }).map(|_| ()),
+        (Some(Command::Collect { config, session, seed }), _) => stages::collect(&config, stages::SessionOverrides { session, seed }).map(|_| ()),
+        (Some(Command::Console { config, session, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method: session.method, port, bind }),
+        (Some(Command::Console { config, session, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, session, port, bind, teleop_scale }).map(|_| ()),
         (Some(Command::Sweep { config, jobs, emit_slurm }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),

@@ -164,22 +164,34 @@ fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: us
     Ok(eval)
 }
 
+/// The session flags of `collect` and `console`, which win over the config's `[fleet]` section.
+#[derive(Debug, Clone, Copy, Default, clap::Args)]
+pub struct SessionFlags {
+    /// unassisted, pato, thriftydagger, pato_flat or pato_no_uncertainty (default: the config's).
+    #[arg(long)]
+    pub method: Option<pato_core::config::Method>,
+    /// Robots served by the one operator (default: the config's).
+    #[arg(long)]
+    pub robots: Option<usize>,
+    /// Session length in simulated minutes (default: the config's).
+    #[arg(long)]
+    pub minutes: Option<f64>,
+}
+
 /// Command-line values that win over the config's `[fleet]` section.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct SessionOverrides {
-    pub method: Option<pato_core::config::Method>,
-    pub robots: Option<usize>,
-    pub minutes: Option<f64>,
+    pub session: SessionFlags,
     pub seed: Option<u64>,
 }
 
 impl SessionOverrides {
     /// Sets `config`'s `[fleet]` from the flags given, refusing values no session runs with.
     pub fn apply(self, config: &mut ExperimentConfig) -> Result<()> {
-        let f = &mut config.fleet;
-        f.method = self.method.unwrap_or(f.method);
-        f.robots = self.robots.unwrap_or(f.robots);
-        f.minutes = self.minutes.unwrap_or(f.minutes);
+        let (f, s) = (&mut config.fleet, self.session);
+        f.method = s.method.unwrap_or(f.method);
+        f.robots = s.robots.unwrap_or(f.robots);
+        f.minutes = s.minutes.unwrap_or(f.minutes);
         f.seed = self.seed.unwrap_or(f.seed);
         if f.robots == 0 {
             anyhow::bail!("--robots must be at least 1");

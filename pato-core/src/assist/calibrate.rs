@@ -341,10 +341,6 @@ pub fn gamma_positives(per_segment: bool) -> &'static str {
     if per_segment { "unseen stretches" } else { "unseen steps" }
 }
 
-fn signals_path(run: &RunFolder) -> PathBuf {
-    signals_path_for(run, Method::Pato)
-}
-
 /// The calibration signals `method`'s thresholds were chosen on.
 pub fn signals_path_for(run: &RunFolder, method: Method) -> PathBuf {
     match method {
@@ -384,7 +380,7 @@ const SIGNALS_FILE: FileKind = FileKind { name: "calibration signals file", reme
 /// The signals of the last calibration (`calibration_signals.json` in the run folder); `None`
 /// before calibration, an error when the file is damaged.
 pub fn read_calibration_signals(run: &RunFolder) -> Result<Option<Vec<CalibrationTrajectory>>, StoredFileError> {
-    read_json(&signals_path(run), SIGNALS_FILE)
+    read_calibration_signals_for(run, Method::Pato)
 }
 
 /// Both signals at each of `observations`, with their labels.
@@ -635,7 +631,7 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     let thresholds = choose(config, &trajectories);
     let run = RunFolder::new(config.run_dir());
     write_thresholds(&run, &thresholds, "Thresholds set in the config's [gate] section win over these.")?;
-    write_atomic(&signals_path(&run), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
+    write_atomic(&signals_path_for(&run, Method::Pato), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
     let flat = FlatPolicy::load(config, device)?;
     let flat_trajectories = collect_flat(config, &flat, env, &expert)?;
     let flat_thresholds = choose_for(config, Method::PatoFlat, &flat_trajectories).expect("the flat ablation has thresholds");

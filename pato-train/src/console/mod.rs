@@ -22,9 +22,7 @@ use crate::stages;
 #[derive(Debug, Clone)]
 pub struct ConsoleArgs {
     pub config: PathBuf,
-    pub method: Option<Method>,
-    pub robots: Option<usize>,
-    pub minutes: Option<f64>,
+    pub session: stages::SessionFlags,
     pub port: u16,
     pub bind: IpAddr,
     pub teleop_scale: f32,
@@ -52,7 +50,7 @@ fn thresholds(config: &ExperimentConfig, method: Method) -> Option<ThresholdLine
 
 pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let mut config = stages::load(&args.config)?;
-    stages::SessionOverrides { method: args.method, robots: args.robots, minutes: args.minutes, seed: None }.apply(&mut config)?;
+    stages::SessionOverrides { session: args.session, seed: None }.apply(&mut config)?;
     if !(args.teleop_scale.is_finite() && args.teleop_scale > 0.0 && args.teleop_scale <= 1.0) {
         anyhow::bail!("--teleop-scale must be in (0, 1], got {}", args.teleop_scale);
     }
