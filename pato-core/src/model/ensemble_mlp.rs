@@ -6,6 +6,8 @@ use burn::module::Param;
 use burn::prelude::*;
 use burn::tensor::activation::leaky_relu;
 
+use super::fused_layer;
+
 /// Slope of the LeakyReLU used throughout PATO's networks (paper, Table "PATO hyperparameters").
 pub const LEAKY_SLOPE: f64 = 0.2;
 
@@ -69,6 +71,23 @@ impl EnsembleBatchNorm {
         let flat = x.swap_dims(0, 1).reshape([b, k * f]);
         self.norm.forward(flat).reshape([b, k, f]).swap_dims(0, 1)
     }
+
+    /// Whether the next forward pass uses the batch's statistics (training), as burn's `BatchNorm` decides.
+    fn uses_batch_statistics(&self) -> bool {
+        self.norm.training.is_enabled()
+    }
+
+    /// Folds a batch's statistics (`[K * F]` each, biased variance) into the running ones, as
+    /// burn's `BatchNorm` does in training.
+    fn update_running(&self, mean: Vec<f32>, var: Vec<f32>, device: &Device) {
+        let momentum = self.norm.momentum;
+        let fold = |running: Tensor<1>, batch: Vec<f32>| {
+            let batch = Tensor::<1>::from_data(TensorData::new(batch, [self.members * self.features]), device);
+            running.to_device(device).mul_scalar(1.0 - momentum).add(batch.mul_scalar(momentum)).detach()
+        };
+        self.norm.running_mean.update(fold(self.norm.running_mean.value_sync(), mean));
+        self.norm.running_var.update(fold(self.norm.running_var.value_sync(), var));
+    }
 }
 
 /// `depth` linear layers of `width` units (the last one outputs `d_output`), with batch norm
@@ -114,7 +133,36 @@ impl EnsembleMlp {
     /// # Shapes
     /// - input: `[K, batch, d_input]` (or `[1, batch, d_input]`, shared by all members)
     /// - output: `[K, batch, d_output]`
-    pub fn forward(&self, mut x: Tensor<3>) -> Tensor<3> {
+    pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        if fused_layer::applies(&x) && self.norms.iter().all(EnsembleBatchNorm::uses_batch_statistics) {
+            return self.forward_fused(x);
+        }
+        self.forward_composed(x)
+    }
+
+    /// Training on flex: each layer one fused op (`fused_layer`).
+    fn forward_fused(&self, mut x: Tensor<3>) -> Tensor<3> {
+        let last = self.layers.len() - 1;
+        for (i, layer) in self.layers.iter().enumerate() {
+            let norm = if i < last { self.norms.get(i) } else { None };
+            let affine = norm.map(|n| fused_layer::Norm { gamma: n.norm.gamma.val(), beta: n.norm.beta.val(), epsilon: n.norm.epsilon });
+            let slope = (i < last).then_some(LEAKY_SLOPE as f32);
+            let device = x.device();
+            let out = fused_layer::forward(x, layer.weight.val(), layer.bias.val(), affine, slope);
+            if let (Some(n), Some((mean, var))) = (norm, out.batch_stats) {
+                n.update_running(mean, var, &device);
+            }
+            x = out.output;
+        }
+        x
+    }
+
+    /// The same MLP composed from burn ops: every backend, inference, and the reference the
+    /// fused layers are tested against.
+    ///
+    /// # Shapes
+    /// As in `forward`.
+    pub fn forward_composed(&self, mut x: Tensor<3>) -> Tensor<3> {
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
             x = layer.forward(x);

@@ -24,11 +24,9 @@ use burn::prelude::*;
 use burn::tensor::activation::sigmoid;
 use rayon::prelude::*;
 
-/// The logistic function, as the frozen inference path computes it.
-#[inline]
-pub(crate) fn logistic(x: f32) -> f32 {
-    1.0 / (1.0 + (-x).exp())
-}
+use super::host_ops::{contiguous, flex, slice};
+use super::small_matmul::{Packed, matmul, matmul_packed};
+use super::vector_math::{logistic_in_place, tanh_into};
 
 /// Hidden states of an LSTM started from zero state and fed the same input at every step.
 ///
@@ -104,18 +102,6 @@ fn autodiff_flex(operands: &[Tensor<3>; 4]) -> Option<[TrackedFlex; 4]> {
     out.try_into().ok()
 }
 
-fn contiguous(t: FlexTensor) -> FlexTensor {
-    if t.as_slice::<f32>().is_some() { t } else { t.to_contiguous() }
-}
-
-fn slice(t: &FlexTensor) -> &[f32] {
-    t.as_slice::<f32>().expect("a contiguous f32 tensor")
-}
-
-fn flex(data: Vec<f32>, shape: impl Into<burn::tensor::Shape>) -> FlexTensor {
-    FlexTensor::from_data(TensorData::new(data, shape.into()))
-}
-
 /// Sizes of one unroll.
 #[derive(Debug, Clone, Copy)]
 struct Dims {
@@ -153,49 +139,6 @@ struct Saved {
     hidden_in: Vec<f32>,
 }
 
-/// `c[m, n] (+)= a[m, k] b[k, n]` with arbitrary strides, on the calling thread.
-#[allow(clippy::too_many_arguments)]
-fn matmul(m: usize, k: usize, n: usize, a: &[f32], a_strides: (usize, usize), b: &[f32], b_strides: (usize, usize), c: &mut [f32], c_row: usize, accumulate: bool) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    let reach = |rows: usize, cols: usize, (rs, cs): (usize, usize)| (rows - 1) * rs + (cols - 1) * cs + 1;
-    assert!(a.len() >= reach(m, k.max(1), a_strides) && b.len() >= reach(k.max(1), n, b_strides) && c.len() >= reach(m, n, (c_row, 1)), "operand sizes");
-    if k == 0 {
-        if !accumulate {
-            for r in 0..m {
-                c[r * c_row..r * c_row + n].fill(0.0);
-            }
-        }
-        return;
-    }
-    // SAFETY: the asserts above bound every element addressed with these strides. One thread:
-    // the members are already spread over the cores.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            c_row as isize,
-            accumulate,
-            a.as_ptr(),
-            a_strides.1 as isize,
-            a_strides.0 as isize,
-            b.as_ptr(),
-            b_strides.1 as isize,
-            b_strides.0 as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        )
-    }
-}
-
 /// One member's slices of the saved state (see `Saved`).
 struct SavedChunks<'a> {
     gates: &'a mut [f32],
@@ -218,12 +161,15 @@ fn member_forward(d: &Dims, member: usize, operands: &[FlexTensor; 4], out: &mut
     let mut projected = bias.repeat(b);
     matmul(b, e, g4, x, (e, 1), w_in, (g4, 1), &mut projected, g4, true);
     let (mut hidden, mut cell) = (vec![0f32; b * h], vec![0f32; b * h]);
+    let w_rec = Packed::new(h, g4, w_rec, (g4, 1));
     let mut pre = vec![0f32; b * g4];
+    let mut cell_tanh = vec![0f32; h];
     for step in 0..l {
         pre.copy_from_slice(&projected);
         if step > 0 {
-            matmul(b, h, g4, &hidden, (h, 1), w_rec, (g4, 1), &mut pre, g4, true);
+            matmul_packed(b, &hidden, (h, 1), &w_rec, &mut pre, g4, true);
         }
+        logistic_in_place(&mut pre);
         for row in 0..b {
             let at = row * l + step;
             let (cell_row, hidden_row) = (&mut cell[row * h..(row + 1) * h], &mut hidden[row * h..(row + 1) * h]);
@@ -231,24 +177,21 @@ fn member_forward(d: &Dims, member: usize, operands: &[FlexTensor; 4], out: &mut
                 s.cell_in[at * h..(at + 1) * h].copy_from_slice(cell_row);
                 s.hidden_in[at * h..(at + 1) * h].copy_from_slice(hidden_row);
             }
-            let p = &mut pre[row * g4..(row + 1) * g4];
-            for v in p.iter_mut() {
-                *v = logistic(*v);
+            let p = &pre[row * g4..(row + 1) * g4];
+            let (input, rest) = p.split_at(h);
+            let (forget, rest) = rest.split_at(h);
+            let (candidate, output) = rest.split_at(h);
+            for (((c, i), f), s) in cell_row.iter_mut().zip(input).zip(forget).zip(candidate) {
+                *c = f * *c + i * (2.0 * s - 1.0);
             }
+            tanh_into(cell_row, &mut cell_tanh);
             let out_row = &mut out[at * h..(at + 1) * h];
-            let mut tanh_row = save.as_mut().map(|s| &mut s.cell_tanh[at * h..(at + 1) * h]);
-            for j in 0..h {
-                let (i, fg, cand, o) = (p[j], p[h + j], 2.0 * p[2 * h + j] - 1.0, p[3 * h + j]);
-                let c = fg * cell_row[j] + i * cand;
-                let t = c.tanh();
-                cell_row[j] = c;
-                hidden_row[j] = o * t;
-                out_row[j] = o * t;
-                if let Some(r) = tanh_row.as_mut() {
-                    r[j] = t;
-                }
+            for (((hid, y), o), t) in hidden_row.iter_mut().zip(out_row.iter_mut()).zip(output).zip(&cell_tanh) {
+                *hid = o * t;
+                *y = o * t;
             }
             if let Some(s) = save.as_mut() {
+                s.cell_tanh[at * h..(at + 1) * h].copy_from_slice(&cell_tanh);
                 s.gates[at * g4..(at + 1) * g4].copy_from_slice(p);
             }
         }
@@ -324,6 +267,8 @@ fn member_backward(s: &Saved, member: usize, grad_out: &[f32], g: MemberGrads<'_
     let mut grad_pre = vec![0f32; rows * g4];
     let mut grad_projected = vec![0f32; b * g4];
     let (mut grad_hidden, mut grad_cell) = (vec![0f32; b * h], vec![0f32; b * h]);
+    // W_rec^T laid out once for the product of every step.
+    let w_rec_t = Packed::new(g4, h, w_rec, (1, g4));
     for step in (0..l).rev() {
         for row in 0..b {
             let at = row * l + step;
@@ -349,7 +294,7 @@ fn member_backward(s: &Saved, member: usize, grad_out: &[f32], g: MemberGrads<'_
         if step > 0 {
             // dh_{step} = dG_step W_rec^T, the batch's rows of this step at stride L.
             let dp_step = &grad_pre[step * g4..];
-            matmul(b, g4, h, dp_step, (l * g4, 1), w_rec, (1, g4), &mut grad_hidden, h, false);
+            matmul_packed(b, dp_step, (l * g4, 1), &w_rec_t, &mut grad_hidden, h, false);
         }
     }
     // dX = dP W_in^T, dW_in = X^T dP, dW_rec = sum over (batch, step) of h_in^T dG (h_in = 0 at step 0).
@@ -402,16 +347,7 @@ mod tests {
     use burn::tensor::Distribution;
 
     use super::*;
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-        t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32")
-    }
-
-    fn assert_close(what: &str, a: &[f32], b: &[f32], tolerance: f32) {
-        assert_eq!(a.len(), b.len(), "{what}: lengths");
-        let worst = a.iter().zip(b).map(|(x, y)| (x - y).abs() / (1.0 + y.abs())).fold(0f32, f32::max);
-        assert!(worst < tolerance, "{what}: fused and composed differ by up to {worst:e}");
-    }
+    use crate::model::host_ops::tests::{assert_close, assert_close_to_largest, values};
 
     /// Random operands `[embedded, input, recurrent, bias]` for K = 3, batch 4, input 10, hidden 6.
     fn operands(device: &Device) -> [Tensor<3>; 4] {
@@ -465,11 +401,12 @@ mod tests {
             [x, wi, wr, bias].map(|t| values(t.grad(&grads).expect("a gradient")))
         };
         let (fused, composed) = (grads_of(true), grads_of(false));
-        // f32 sums over up to 15 steps in another order: unseeded runs at the kitchen shape
-        // differed by up to 1.5e-5 (one of four full test runs), so 1e-4 keeps clear of that
-        // while a misplaced gradient still differs by order one.
+        // f32 sums in another order, through up to 15 steps of a saturated recurrence: an
+        // element's error scales with the largest terms of its sums, not with its own value, so
+        // it is measured against the gradient's largest element. Over 60 unseeded runs at the
+        // kitchen shape the worst was 8.4e-6; a misplaced gradient differs by order one.
         for (name, (f, c)) in ["embedded", "input weights", "recurrent weights", "bias"].iter().zip(fused.iter().zip(&composed)) {
-            assert_close(name, f, c, 1e-4);
+            assert_close_to_largest(name, f, c, 1e-4);
         }
     }
 }

@@ -5,7 +5,11 @@
 mod ensemble_mlp;
 mod flat_policy;
 mod frozen;
+mod fused_layer;
 mod fused_lstm;
+mod host_ops;
+mod small_matmul;
+mod vector_math;
 mod q_function;
 mod skill_policy;
 mod subgoal_cvae;

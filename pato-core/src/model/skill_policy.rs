@@ -101,27 +101,29 @@ impl SkillEnsemble {
     /// - state, goal: as in `forward`
     /// - output: plans of `[K, batch, steps, ...]`
     pub fn forward_steps(&self, state: Tensor<3>, goal: Tensor<3>, steps: usize) -> SkillPlan {
-        // One fused op with its own backward pass (see `fused_lstm`).
-        self.forward_with(state, goal, steps, super::fused_lstm::unroll)
+        // Fused ops with their own backward passes (see `fused_lstm` and `fused_layer`).
+        self.forward_with(state, goal, steps, false)
     }
 
-    /// `forward` with the LSTM composed from burn ops: the reference the fused op is measured
-    /// against (`pato-train bench train`).
+    /// `forward` with the MLPs and the LSTM composed from burn ops: the reference the fused ops
+    /// are measured against (`pato-train bench train`).
     ///
     /// # Shapes
     /// As in `forward`.
     pub fn forward_composed(&self, state: Tensor<3>, goal: Tensor<3>) -> SkillPlan {
-        self.forward_with(state, goal, self.horizon, super::fused_lstm::unroll_composed)
+        self.forward_with(state, goal, self.horizon, true)
     }
 
-    fn forward_with(&self, state: Tensor<3>, goal: Tensor<3>, steps: usize, unroll: fn(Tensor<3>, Tensor<3>, Tensor<3>, Tensor<3>, usize) -> Tensor<4>) -> SkillPlan {
-        let embedded = Tensor::cat(vec![self.state_mlp.forward(state), self.goal_mlp.forward(goal)], 2);
+    fn forward_with(&self, state: Tensor<3>, goal: Tensor<3>, steps: usize, composed: bool) -> SkillPlan {
+        let mlp = |m: &EnsembleMlp, x: Tensor<3>| if composed { m.forward_composed(x) } else { m.forward(x) };
+        let unroll = if composed { super::fused_lstm::unroll_composed } else { super::fused_lstm::unroll };
+        let embedded = Tensor::cat(vec![mlp(&self.state_mlp, state), mlp(&self.goal_mlp, goal)], 2);
         let [k, b, _] = embedded.dims();
         let h = self.hidden;
         let hidden_states = unroll(embedded, self.lstm_input.val(), self.lstm_recurrent.val(), self.lstm_bias.val(), steps);
         // [K, B, L, H] -> one batched output MLP over all steps.
         let hidden_states = hidden_states.reshape([k, b * steps, h]);
-        let out = self.output_mlp.forward(hidden_states).reshape([k, b, steps, self.continuous_actions + GRIPPER_CLASSES]);
+        let out = mlp(&self.output_mlp, hidden_states).reshape([k, b, steps, self.continuous_actions + GRIPPER_CLASSES]);
         SkillPlan {
             continuous: out.clone().narrow(3, 0, self.continuous_actions),
             gripper_logits: out.narrow(3, self.continuous_actions, GRIPPER_CLASSES),
