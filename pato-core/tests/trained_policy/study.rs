@@ -83,9 +83,16 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
             column(&rows, c);
         }
         let (mean, n) = (column(&rows, "mean"), column(&rows, "n"));
+        // A figure per demonstration or per decision point has no sample where the method
+        // collected no demonstration in any session (a 1-minute smoke session can end inside
+        // one long episode, before any decision point); its "demonstrations" row still counts
+        // every session.
+        let no_demonstrations = |row: &[String]| {
+            row[0] != "demonstrations" && rows[1..].iter().any(|r| r[0] == "demonstrations" && r[1] == row[1] && r[mean].parse::<f64>() == Ok(0.0))
+        };
         for row in &rows[1..] {
             let count: usize = row[n].parse().unwrap();
-            assert!(count >= 1, "{name}: every cell has results: {row:?}");
+            assert!(count >= 1 || no_demonstrations(row), "{name}: every cell has results: {row:?}");
             // Ratios without demonstrations are empty (NaN); everything else is a finite number.
             if !row[mean].is_empty() {
                 assert!(row[mean].parse::<f64>().unwrap().is_finite(), "{name}: {row:?}");
