@@ -217,7 +217,7 @@ fn skill_forward_flops(members: usize, state: usize, continuous: usize, horizon:
         * (2.0 * mlp_flops(state, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + (horizon - 1) as f64 * 2.0 * (256 * 1024) as f64 + horizon as f64 * mlp_flops(256, 256, 3, continuous + 2))
 }
 
-/// Training steps as `pato-train train` runs them (fused LSTM, fused Adam) and inference
+/// Training steps as `pato-train train` runs them (fused MLP layers, fused LSTM, fused Adam) and inference
 /// times, with achieved GFLOP/s next to a large matrix product measured in the same run. A
 /// training step counts 3x its forward FLOPs (forward, input and weight gradients).
 fn train_bench(backend: Backend, reps: usize) {
@@ -243,28 +243,32 @@ fn train_bench(backend: Backend, reps: usize) {
     // CVAE training step at batch 16: encoder + decoder forward, about 3x that with backward.
     let cvae_cfg = SubgoalCvaeConfig::new(d);
     let cvae_fwd = mlp_flops(2 * d, 128, 5, 256) + mlp_flops(d + 128, 128, 5, d);
-    let mut cvae = cvae_cfg.init(&ad);
+    let mut cvae = Some(cvae_cfg.init(&ad));
     let mut optim = adam();
     let s = Tensor::<2>::random([batch, d], Distribution::Normal(0.0, 1.0), &ad);
     let g = Tensor::<2>::random([batch, d], Distribution::Normal(0.0, 1.0), &ad);
     let secs = time_it(5, reps, || {
-        let l = cvae.loss(s.clone(), g.clone());
+        // Owned, as in training (see the skill ensemble's step below).
+        let model = cvae.take().expect("put back after every step");
+        let l = model.loss(s.clone(), g.clone());
         let loss = l.reconstruction + l.kl;
         let _: f32 = loss.clone().into_scalar();
-        let grads = GradientsParams::from_grads(loss.backward(), &cvae);
-        cvae = optim.step(1e-3, cvae.clone(), grads);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        cvae = Some(optim.step(1e-3, model, grads));
     });
     row("CVAE training step (batch 16)", secs, 3.0 * cvae_fwd * batch as f64);
 
     // Mean seconds of a skill-ensemble step's forward (with the loss), backward and optimizer
     // parts; each part ends on a value read back, so that no work spills into the next. Each
-    // repetition runs the training step (fused LSTM, fused Adam) and then the same step composed
+    // repetition runs the training step (fused layers and LSTM, fused Adam) and then the same step composed
     // from burn ops with burn's Adam (the code before the fused ops), so that both see the same
     // load on a shared machine.
     let skill_step = |shape: &SkillShapes, reps: usize| {
         let (d, c, l) = (shape.state, shape.continuous, shape.horizon);
         let cfg = SkillEnsembleConfig::new(d, c, l).with_members(k);
-        let (mut fused, mut composed) = (cfg.init(&ad), cfg.init(&ad));
+        // Owned between steps, as the trainer holds them: a model still borrowed while the
+        // optimizer runs makes it copy every parameter instead of updating it in place.
+        let mut models = [Some(cfg.init(&ad)), Some(cfg.init(&ad))];
         let (mut fused_adam, mut burn_adam) = (adam(), burn::optim::AdamConfig::new().with_epsilon(1e-8).init());
         let st = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
         let goal = Tensor::<3>::random([k, batch, d], Distribution::Normal(0.0, 1.0), &ad);
@@ -275,18 +279,19 @@ fn train_bench(backend: Backend, reps: usize) {
         let mut parts = [[0.0f64; 3]; 2];
         for rep in 0..reps + warmup {
             for (which, part) in parts.iter_mut().enumerate() {
-                let model = if which == 0 { &mut fused } else { &mut composed };
+                let model = models[which].take().expect("the model is put back after every step");
                 let t0 = Instant::now();
                 let plan = if which == 0 { model.forward(st.clone(), goal.clone()) } else { model.forward_composed(st.clone(), goal.clone()) };
                 let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
                 let loss = mse + ce;
                 let _: f32 = loss.clone().into_scalar();
                 let t1 = Instant::now();
-                let grads = GradientsParams::from_grads(loss.backward(), &*model);
+                let grads = GradientsParams::from_grads(loss.backward(), &model);
                 let t2 = Instant::now();
-                *model = if which == 0 { fused_adam.step(1e-3, model.clone(), grads) } else { burn_adam.step(1e-3, model.clone(), grads) };
+                let model = if which == 0 { fused_adam.step(1e-3, model, grads) } else { burn_adam.step(1e-3, model, grads) };
                 let _: f32 = model.lstm_bias.val().slice(s![0..1, 0..1, 0..1]).into_scalar();
                 let t3 = Instant::now();
+                models[which] = Some(model);
                 if rep >= warmup {
                     for (p, (a, b)) in part.iter_mut().zip([(t0, t1), (t1, t2), (t2, t3)]) {
                         *p += (b - a).as_secs_f64() / reps as f64;
