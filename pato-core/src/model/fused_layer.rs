@@ -24,8 +24,6 @@ use rayon::prelude::*;
 use super::host_ops::{contiguous, flex, slice};
 use super::small_matmul::matmul;
 
-type TrackedFlex = burn::backend::tensor::FloatTensor<Autodiff<Flex>>;
-
 /// Batch norm's affine parameters (`[K * F]`, member-major as `EnsembleBatchNorm` lays them
 /// out) and epsilon.
 pub struct Norm {
@@ -58,11 +56,9 @@ pub fn applies(x: &Tensor<3>) -> bool {
 /// # Panics
 /// If `applies(&x)` is false, or on mismatched shapes.
 pub fn forward(x: Tensor<3>, weight: Tensor<3>, bias: Tensor<3>, norm: Option<Norm>, slope: Option<f32>) -> LayerOutput {
-    let untrack = |t: TrackedFlex| t.into_parts();
-    let tracked = |t: Tensor<3>| t.try_into_primitive::<Autodiff<Flex>>().expect("the fused layer runs on autodiff flex");
-    let (x, gx) = untrack(tracked(x));
-    let (w, gw) = untrack(tracked(weight));
-    let (b, gb) = untrack(tracked(bias));
+    // Each operand's primitive and its node in the autodiff graph.
+    let parts = |t: Tensor<3>| t.try_into_primitive::<Autodiff<Flex>>().expect("the fused layer runs on autodiff flex").into_parts();
+    let ((x, gx), (w, gw), (b, gb)) = (parts(x), parts(weight), parts(bias));
     let [x, w, b] = [x, w, b].map(contiguous);
     let dims = Dims::of(&x, &w, &b);
     let epsilon = norm.as_ref().map(|n| n.epsilon);

@@ -75,9 +75,9 @@ pub(crate) fn matmul(m: usize, k: usize, n: usize, a: &[f32], a_strides: (usize,
     }
 }
 
-/// A right operand reused over many products (the LSTM's recurrent weights over the steps of
-/// an unroll), laid out once so that each block of 32 columns is read as one contiguous run:
-/// strided rows 4 KiB apart cost the products a cache miss per row.
+/// A right operand reused over many products (the LSTM's recurrent weights, or their
+/// transpose in the backward pass, over the steps of an unroll), laid out once: each block of 32
+/// columns is one contiguous run, and a transpose is made once instead of at every step.
 pub(crate) struct Packed {
     k: usize,
     n: usize,
