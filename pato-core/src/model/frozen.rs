@@ -387,15 +387,25 @@ mod tests {
 
     #[test]
     fn the_frozen_skills_match_the_burn_ensemble() {
+        frozen_skills_match(SkillEnsembleConfig::new(9, 3, 4).with_members(3).with_mlp_width(24).with_lstm_hidden(20), 2);
+    }
+
+    #[test]
+    fn the_frozen_skills_match_the_burn_ensemble_at_the_paper_sizes() {
+        // K = 5, 256 units, 16 rows: the sizes at which the fused LSTM's products take their
+        // blocked paths (several 8-row and 32-column blocks, the packed recurrent weights).
+        frozen_skills_match(SkillEnsembleConfig::new(9, 3, 7).with_members(5), 16);
+    }
+
+    fn frozen_skills_match(config: SkillEnsembleConfig, r: usize) {
         let device = Device::default();
-        let mut skills = SkillEnsembleConfig::new(9, 3, 4).with_members(3).with_mlp_width(24).with_lstm_hidden(20).init(&device);
+        let mut skills = config.init(&device);
         for mlp in [&mut skills.state_mlp, &mut skills.goal_mlp, &mut skills.output_mlp] {
             perturb(mlp, &device);
         }
-        let r = 2;
         let states = Tensor::<2>::random([r, 9], Distribution::Normal(0.0, 1.0), &device);
         let goals = Tensor::<2>::random([r, 9], Distribution::Normal(0.0, 1.0), &device);
-        for steps in [1, 4] {
+        for steps in [1, skills.horizon] {
             let plan = skills.forward_steps(states.clone().unsqueeze_dim(0), goals.clone().unsqueeze_dim(0), steps);
             let close = burn::tensor::activation::softmax(plan.gripper_logits, 3).narrow(3, 1, 1);
             let frozen = FrozenSkills::new(&skills).forward_steps(&values(states.clone()), &values(goals.clone()), steps);
