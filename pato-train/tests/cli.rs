@@ -1,17 +1,12 @@
 //! End-to-end tests of the real `pato-train` binary on small configs (real MuJoCo).
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 
 use pato_core::data::Dataset;
 
-fn pato_train(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).output().expect("pato-train runs")
-}
-
-fn text(out: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
-}
+mod common;
+use common::{TINY_GATE, pato_train, text, tiny_config};
 
 /// A blocks config with `episodes` demonstrations in a fresh folder.
 fn small_config(dir: &Path, episodes: usize) -> PathBuf {
@@ -100,11 +95,7 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     let dir = tempfile::tempdir().unwrap();
     // Tiny budgets: this checks the stages' plumbing; model quality is tested in pato-core.
     let config = dir.path().join("tiny.toml");
-    let tiny = "name = \"tiny\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
-        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
-        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
-        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
-        [fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\n";
+    let tiny = tiny_config("tiny", "", &format!("{TINY_GATE}[fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\n"));
     std::fs::write(&config, tiny).unwrap();
     let c = config.to_str().unwrap();
     assert!(pato_train(&["generate", c]).status.success());
@@ -338,11 +329,8 @@ fn a_sweep_killed_mid_run_resumes_keeping_every_finished_result_byte_for_byte() 
 fn several_training_seeds_train_calibrate_and_run_the_studies_each_on_their_own_models() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("seeds.toml");
-    let tiny = "name = \"seeds\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
-        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
-        [train]\nrun_dir = \"run\"\nseeds = 2\neval_every = 5\nvalidation_fraction = 0.25\n\
-        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
-        [fleet]\nintended_tasks = [\"stack_left\"]\nq_rollouts = 2\nmax_episode_steps = 100\n\
+    let tiny = tiny_config("seeds", "seeds = 2\n", TINY_GATE)
+        + "[fleet]\nintended_tasks = [\"stack_left\"]\nq_rollouts = 2\nmax_episode_steps = 100\n\
         [studies]\nresults_dir = \"results\"\n[thriftydagger]\nq_update_steps = 20\n\
         [studies.user_study]\noperators = 1\nmethods = [\"pato\", \"thriftydagger\"]\ntasks_per_operator = 1\nmax_minutes = 0.2\n\
         [studies.fleet_scaling]\noperators = 1\nrobots = [1, 2]\nmethods = [\"pato\"]\nminutes = 0.1\n";
@@ -390,11 +378,7 @@ fn several_training_seeds_train_calibrate_and_run_the_studies_each_on_their_own_
 fn the_all_stages_command_reuses_an_evaluation_of_the_same_models() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("again.toml");
-    let tiny = "name = \"again\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
-        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
-        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
-        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
-        [fleet]\nq_rollouts = 2\n";
+    let tiny = tiny_config("again", "", &format!("{TINY_GATE}[fleet]\nq_rollouts = 2\n"));
     std::fs::write(&config, tiny).unwrap();
     let c = config.to_str().unwrap();
     let out = pato_train(&[c]);

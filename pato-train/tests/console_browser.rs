@@ -18,9 +18,8 @@ use serde_json::{Value, json};
 /// showed, it is no measurement.
 const PATIENCE: Duration = Duration::from_secs(120);
 
-fn pato_train(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).output().expect("pato-train runs")
-}
+mod common;
+use common::{TINY_GATE, pato_train, tiny_config};
 
 /// A process ended when the test ends, however it ends.
 struct Reaped(Child);
@@ -285,10 +284,7 @@ fn a_person_at_the_browser_console_collects_and_is_recorded() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("console.toml");
     // Tiny budgets: the console's plumbing is under test, not the policy.
-    let text = "name = \"console\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
-        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
-        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
-        [fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\nintended_tasks = [\"stack_left\"]\n";
+    let text = tiny_config("console", "", "[fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\nintended_tasks = [\"stack_left\"]\n");
     std::fs::write(&config, text).unwrap();
     let browser = Browser::start();
 
@@ -382,11 +378,8 @@ fn a_person_at_the_browser_console_collects_and_is_recorded() {
 fn the_tune_page_moves_a_threshold_and_saves_what_it_shows() {
     let dir = tempfile::tempdir().unwrap();
     let config = dir.path().join("tune.toml");
-    let text = "name = \"tune\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
-        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
-        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
-        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
-        [fleet]\nq_rollouts = 2\n";
+    // Its own reports folder: calibration writes plots, which must stay in the test's folder.
+    let text = tiny_config("tune", "", &format!("{TINY_GATE}[fleet]\nq_rollouts = 2\n"));
     std::fs::write(&config, text).unwrap();
     let c = config.to_str().unwrap();
     for stage in ["generate", "train", "calibrate"] {

@@ -14,13 +14,8 @@ use std::time::{Duration, Instant};
 
 use pato_core::data::Dataset;
 
-fn pato_train(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).output().expect("pato-train runs")
-}
-
-fn text(out: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
-}
+mod common;
+use common::{TINY_GATE, pato_train, text};
 
 /// Every file under `root` by path relative to it, leaving out the temporary files an atomic
 /// write uses (hidden `.tmp*`), which a kill may leave and no reader looks at.
@@ -153,11 +148,7 @@ fn generate_killed_after_an_episode_resumes_and_ends_with_the_uninterrupted_data
 /// Tiny training budgets (as the CLI test's): this checks resuming, not model quality.
 fn tiny_config(dir: &Path) -> PathBuf {
     let path = dir.join("tiny.toml");
-    let text = "name = \"tiny\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n\
-        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n\
-        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n\
-        [gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\nperturbed_episodes = 1\nrollout_episodes = 1\n\
-        [fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\n";
+    let text = common::tiny_config("tiny", "", &format!("{TINY_GATE}[fleet]\noutput_dir = \"collected\"\nq_rollouts = 2\n"));
     std::fs::write(&path, text).unwrap();
     path
 }
