@@ -61,20 +61,19 @@ pub fn forward(x: Tensor<3>, weight: Tensor<3>, bias: Tensor<3>, norm: Option<No
     let ((x, gx), (w, gw), (b, gb)) = (parts(x), parts(weight), parts(bias));
     let [x, w, b] = [x, w, b].map(contiguous);
     let dims = Dims::of(&x, &w, &b);
-    let epsilon = norm.as_ref().map(|n| n.epsilon);
     let (affine, affine_nodes) = match norm {
         Some(n) => {
             let one = |t: Tensor<1>| t.try_into_primitive::<Autodiff<Flex>>().expect("batch norm on autodiff flex").into_parts();
             let ((gamma, gg), (beta, gbeta)) = (one(n.gamma), one(n.beta));
-            (Some((contiguous(gamma), contiguous(beta))), Some((gg, gbeta)))
+            (Some((contiguous(gamma), contiguous(beta), n.epsilon as f32)), Some((gg, gbeta)))
         }
         None => (None, None),
     };
-    assert!(affine.as_ref().is_none_or(|(g, _)| slice(g).len() == dims.members * dims.d_out), "batch norm over [K * d_out] features");
-    let gamma = affine.as_ref().map(|(g, _)| g.clone());
+    assert!(affine.as_ref().is_none_or(|(g, _, _)| slice(g).len() == dims.members * dims.d_out), "batch norm over [K * d_out] features");
+    let gamma = affine.as_ref().map(|(g, _, _)| g.clone());
     let members: Vec<MemberForward> = (0..dims.members)
         .into_par_iter()
-        .map(|m| member_forward(&dims, m, slice(&x), slice(&w), slice(&b), affine.as_ref().map(|(g, beta)| (slice(g), slice(beta), epsilon.unwrap_or(0.0) as f32)), slope))
+        .map(|m| member_forward(&dims, m, slice(&x), slice(&w), slice(&b), affine.as_ref().map(|(g, beta, epsilon)| (slice(g), slice(beta), *epsilon)), slope))
         .collect();
     let joined = |part: fn(&MemberForward) -> &[f32]| concat(members.iter().map(part));
     let out = joined(|f| &f.out);

@@ -6,7 +6,7 @@
 //! 12 GFLOP/s on the LSTM's 16 x 256 x 1024 recurrent product and `matrixmultiply` 42, while
 //! streaming the right operand's rows straight from cache into an 8-row by 32-column block of
 //! AVX-512 accumulators reaches about 100 (`pato-train bench train` prints the step's share of
-//! the machine's peak). The other CPUs and strides go to `gemm`.
+//! the machine's peak). CPUs without AVX-512 go to `gemm`.
 
 /// Below this depth a dot product's final horizontal sum costs more than copying b's
 /// transpose (k n floats) for the row kernel: at the output layers' k = 5 the dot-product
