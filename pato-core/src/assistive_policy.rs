@@ -74,7 +74,7 @@ impl AssistivePolicy {
     /// Loads the CVAE and skill ensemble of `config`'s run folder, refusing checkpoints trained
     /// with other settings than the config has now.
     pub fn load(config: &ExperimentConfig, device: &Device) -> Result<Self, Error> {
-        let dataset = Dataset::open(&config.dataset_dir())?;
+        let dataset = Dataset::open_for(config)?;
         let run = RunFolder::new(config.run_dir());
         let manifest = run.read_manifest()?;
         for model in [SUBGOAL_CVAE, SKILL_ENSEMBLE] {

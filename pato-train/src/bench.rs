@@ -366,7 +366,7 @@ fn gate_bench(config_path: &std::path::Path, reps: usize) -> Result<()> {
     let policy = pato_core::AssistivePolicy::load(&config, &device).context("the gate bench needs a trained run: run `pato-train train <config>` first")?;
     let reference = matmul_reference(&device);
     let n = config.gate.subgoal_samples;
-    let obs = pato_core::data::Dataset::open(&config.dataset_dir())?.load_episodes()?[0].frames[10].observation.clone();
+    let obs = pato_core::data::Dataset::open_for(&config)?.load_episodes()?[0].frames[10].observation.clone();
     println!("bench gate ({}, N = {n}, K = {}): reference 1024^3 matrix product {reference:.1} GFLOP/s", config.name, policy.members);
     let mut single = 0.0;
     for robots in [1usize, 4, 16, 64] {
@@ -404,7 +404,7 @@ fn fleet_bench(config_path: &std::path::Path, method: pato_core::config::Method,
     let mut single = None;
     for &robots in fleet_sizes {
         config.fleet.robots = robots;
-        let workers = pato_sim_bridge::spawn_fleet_like(&config.env.worker_options(config.fleet.seed), robots)?;
+        let workers = pato_sim_bridge::spawn_fleet_like(&config.simulator("the fleet bench")?.worker_options(config.fleet.seed), robots)?;
         let (mut agent, _) = pato_core::agent::build(method, &config, &device).context("the fleet bench needs a trained and calibrated run")?;
         let spec = workers[0].spec().clone();
         let mut operator = pato_core::fleet::SimulatedOperator::new(config.operator.clone(), pato_core::train::continuous_actions(&spec), config.fleet.seed);

@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use pato_core::config::ExperimentConfig;
-use pato_core::data::{GenerateSummary, generate_dataset};
+use pato_core::data::{Dataset, GenerateSummary, generate_dataset};
 use pato_sim_bridge::Worker;
 
 pub fn load(path: &Path) -> Result<ExperimentConfig> {
@@ -13,11 +13,40 @@ pub fn load(path: &Path) -> Result<ExperimentConfig> {
 
 pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
     let config = load(config_path)?;
-    let mut env = Worker::spawn(&config.env.worker_options(config.dataset.seed))
-        .with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    if config.is_lab_dataset() {
+        return check_lab_dataset(&config, force);
+    }
+    let env_config = config.simulator("generating D_pre")?;
+    let mut env = Worker::spawn(&env_config.worker_options(config.dataset.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
     let summary = generate_dataset(&config, &mut env, force)
         .with_context(|| format!("generating {}", config.dataset_dir().display()))?;
     println!("generate: {summary} -> {}", config.dataset_dir().display());
+    Ok(summary)
+}
+
+/// A lab's LeRobot dataset is D_pre as it is: instead of generating, read it through the
+/// config's mapping (every mapped value checked) and say what it holds.
+fn check_lab_dataset(config: &ExperimentConfig, force: bool) -> Result<GenerateSummary> {
+    let dir = config.dataset_dir();
+    if force {
+        anyhow::bail!("--force would delete {}, a LeRobot dataset PATO did not write (dataset.source = \"lerobot\"): PATO reads it and never writes it", dir.display());
+    }
+    let dataset = Dataset::open_for(config).with_context(|| format!("reading the LeRobot dataset {}", dir.display()))?;
+    let spec = dataset.spec();
+    let per_task = spec.tasks.iter().map(|t| (t.clone(), dataset.episodes.iter().filter(|m| &m.task == t).count(), 0, 0)).collect();
+    let summary = GenerateSummary { episodes: dataset.episodes.len(), new_episodes: 0, frames: dataset.total_frames(), per_task, seconds: 0.0 };
+    println!(
+        "generate: nothing to generate: {} is a LeRobot dataset (dataset.source = \"lerobot\"), read as it is: {} episodes, {} frames at {} Hz; state {} values ({}), action {} values; {} tasks; subtasks: {}",
+        dir.display(),
+        summary.episodes,
+        summary.frames,
+        spec.control_hz,
+        spec.observation_size,
+        spec.observation_slices.iter().map(|s| format!("{} {}", s.name, s.size)).collect::<Vec<_>>().join(", "),
+        spec.action_size,
+        spec.tasks.len(),
+        spec.subtasks.join(", ")
+    );
     Ok(summary)
 }
 
@@ -38,6 +67,10 @@ pub fn run_all(config_path: &Path, allow_dirty: bool) -> Result<()> {
     for config in seeds(&all) {
         train_seed(&config, &all, false)?;
         calibrate_seed(&config, &all)?;
+        if config.env.is_none() {
+            println!("evaluate{}: skipped: the policy alone runs in a simulator, and this experiment has none ([env] is not set)", seed_label(&config, &all));
+            continue;
+        }
         let run = pato_core::train::RunFolder::new(config.run_dir());
         let models = pato_core::evaluate::models_fingerprint(&run)?;
         match pato_core::evaluate::Evaluation::read(&run)? {
@@ -76,14 +109,19 @@ fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) 
     let device = device(config.train.backend);
     let start = std::time::Instant::now();
     let mut report = pato_core::train::train_all(&config, &device, retrain).with_context(|| format!("training into {}", config.run_dir().display()))?;
+    let rss = || crate::bench::peak_rss_mib().map_or(String::new(), |mib| format!(", peak RSS {mib:.0} MiB"));
+    let Some(env_config) = &config.env else {
+        println!("train: {}{} in {:.1} s{} -> {}\n{report}", config.name, seed_label(&config, all), start.elapsed().as_secs_f64(), rss(), config.run_dir().display());
+        println!("  ThriftyDAgger++: not prepared: its Q-function learns from the policy's own rollouts in a simulator, and this experiment has none ([env] is not set)");
+        return Ok(());
+    };
     // ThriftyDAgger++'s Q-function needs the trained policy's own rollouts, so it comes last.
     let policy = load_policy(&config, &device)?;
-    let mut env = Worker::spawn(&config.env.worker_options(config.train.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let mut env = Worker::spawn(&env_config.worker_options(config.train.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
     let mut actor = pato_core::agent::autonomous_actor(&policy);
     let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
     report.models.push(q);
-    let rss = crate::bench::peak_rss_mib().map_or(String::new(), |mib| format!(", peak RSS {mib:.0} MiB"));
-    println!("train: {}{} in {:.1} s{rss} -> {}\n{report}", config.name, seed_label(&config, all), start.elapsed().as_secs_f64(), config.run_dir().display());
+    println!("train: {}{} in {:.1} s{} -> {}\n{report}", config.name, seed_label(&config, all), start.elapsed().as_secs_f64(), rss(), config.run_dir().display());
     println!(
         "  ThriftyDAgger++: Q on {} D_pre and {} rollout transitions ({} rollouts, {} successful); switch-back discrepancy {:.4}; first novelty threshold {:.3e} (alpha {}) -> {}",
         prep.d_pre_transitions,
@@ -108,7 +146,8 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig) -> Result<(
     let config = config.clone();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
-    let mut env = Worker::spawn(&config.env.worker_options(config.gate.seed)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let env_config = config.simulator("calibrating the gate")?;
+    let mut env = Worker::spawn(&env_config.worker_options(config.gate.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
     let mut actor = pato_core::agent::autonomous_actor(&policy);
     let cal = pato_core::assist::calibrate(&config, &policy, &mut env, &mut actor, &device).context("calibrating the gate")?;
     let (th, trajectories, plots) = (&cal.pato, &cal.trajectories, &cal.plots);
@@ -148,7 +187,8 @@ fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: us
     let config = config.clone();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
-    let mut fleet = pato_sim_bridge::spawn_fleet_like(&config.env.worker_options(pato_core::evaluate::EVALUATION_SEED), workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
+    let env_config = config.simulator("evaluating the policy alone")?;
+    let mut fleet = pato_sim_bridge::spawn_fleet_like(&env_config.worker_options(pato_core::evaluate::EVALUATION_SEED), workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
     let bar = pato_core::progress::bar(episodes as u64, "episodes");
     let eval = pato_core::evaluate::evaluate(policy, &mut fleet, episodes, pato_core::evaluate::EVALUATION_SEED, |e| {
         bar.set_position(e.episodes as u64);

@@ -468,7 +468,7 @@ pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec
     let g = &config.gate;
     let run = RunFolder::new(config.run_dir());
     let manifest = run.read_manifest()?;
-    let dataset = Dataset::open(&config.dataset_dir())?;
+    let dataset = Dataset::open_for(config)?;
     let episodes = dataset.load_episodes()?;
     let held_out: Vec<usize> = manifest.validation_episodes.iter().copied().take(g.held_out_episodes).collect();
     let mut out = Vec::with_capacity(held_out.len() + g.perturbed_episodes);

@@ -31,7 +31,7 @@ pub struct FlatSignals {
 impl FlatPolicy {
     /// Loads the flat ensemble of the run folder, refusing one trained with other settings.
     pub fn load(config: &ExperimentConfig, device: &Device) -> Result<Self, Error> {
-        let dataset = Dataset::open(&config.dataset_dir())?;
+        let dataset = Dataset::open_for(config)?;
         let run = RunFolder::new(config.run_dir());
         let manifest = run.read_manifest()?;
         run.checked_entry(&manifest, FLAT_ENSEMBLE, &train::model_settings(config, &dataset, FLAT_ENSEMBLE))?;

@@ -110,7 +110,7 @@ impl ThriftyPreparation {
     pub fn load(config: &ExperimentConfig) -> Result<Self, Error> {
         let run = RunFolder::new(config.run_dir());
         let path = Self::path(&run);
-        let dataset = || Dataset::open(&config.dataset_dir());
+        let dataset = || Dataset::open_for(config);
         match Self::read_current(config, &run, dataset)? {
             Current::Prepared(prep) => Ok(prep),
             Current::Missing => Err(RunError::Io { path, message: "ThriftyDAgger++ is not prepared; run `pato-train train <config>`".into() }.into()),
@@ -133,7 +133,7 @@ impl ThriftyPreparation {
 
     /// The Q-function the preparation trained.
     pub fn q_function(config: &ExperimentConfig, device: &Device) -> Result<TwinQ, Error> {
-        let dataset = Dataset::open(&config.dataset_dir())?;
+        let dataset = Dataset::open_for(config)?;
         let run = RunFolder::new(config.run_dir());
         Ok(train::load(train::q_config(config, dataset.spec()).init(device), &run, Q_FUNCTION)?)
     }
@@ -176,7 +176,7 @@ pub fn settings(config: &ExperimentConfig, dataset: &Dataset) -> serde_json::Val
 /// Prepares ThriftyDAgger++ into the run folder, or reuses the preparation whose settings
 /// match. `actor` drives the autonomous rollouts (the hierarchical policy alone).
 pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, actor: &mut Actor<'_>, device: &Device, retrain: bool) -> Result<(ThriftyPreparation, ModelReport), Error> {
-    let dataset = Dataset::open(&config.dataset_dir())?;
+    let dataset = Dataset::open_for(config)?;
     let run = RunFolder::new(config.run_dir());
     let settings = settings(config, &dataset);
     let fingerprint = train::fingerprint(&settings);

@@ -23,17 +23,19 @@
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use pato_sim_bridge::EnvSpec;
 use polars::prelude::*;
 
 pub use super::metadata::{DatasetInfo, DatasetKind, Feature, PatoInfo};
 use super::metadata::{
-    CHUNKS_SIZE, data_file, episodes_path, format_err, info_path, io_err, new_info, new_pato_info, read_metadata, read_parquet, write_info, write_parquet,
+    CHUNKS_SIZE, data_file, episodes_path, format_err, info_path, io_err, new_info, new_pato_info, pato_path, read_metadata, read_parquet, write_info, write_parquet,
     write_pato_info, write_stats, write_tasks,
 };
 use super::stats::FeatureStats;
 use super::{Episode, Frame};
+use crate::config::{DatasetSource, ExperimentConfig};
 
 /// Episodes per data file before a new file is started (each append rewrites the open file).
 const EPISODES_PER_FILE: usize = 200;
@@ -62,6 +64,15 @@ pub enum DatasetError {
     RecordingMismatch { path: PathBuf, detail: String },
     #[error("episode for task `{task}` cannot be written to {path}: {problem}")]
     BadEpisode { path: PathBuf, task: String, problem: String },
+    #[error("no LeRobot dataset at {0} (meta/info.json is missing); dataset.path must name the folder that holds the dataset's meta/ and data/")]
+    MissingLeRobot(PathBuf),
+    #[error("{path}: codebase_version is `{found}`; PATO reads LeRobot v3 datasets{advice}")]
+    LeRobotVersion { path: PathBuf, found: String, advice: String },
+    /// A feature of a LeRobot dataset that the experiment's `[dataset.features]` cannot use.
+    #[error("{path}: feature `{feature}` {problem}")]
+    Feature { path: PathBuf, feature: String, problem: String },
+    #[error("refusing to delete {0}: it holds a dataset PATO did not write (meta/pato.json is missing); to train on it, set dataset.source = \"lerobot\" and map its features")]
+    NotOurs(PathBuf),
 }
 
 /// One row of the episode table.
@@ -211,9 +222,12 @@ fn read_episode_table(root: &Path) -> Result<Option<DataFrame>, DatasetError> {
     read_parquet(&path).map(Some)
 }
 
-fn episode_metas(root: &Path, df: Option<&DataFrame>) -> Result<Vec<EpisodeMeta>, DatasetError> {
+/// The rows of the episode table `path` holds. `pato_columns`: PATO's own `pato/success` and
+/// `pato/seed` are required (a LeRobot dataset of a lab has neither: its episodes are
+/// successful demonstrations without a seed).
+pub(super) fn episode_metas(path: &Path, df: Option<&DataFrame>, pato_columns: bool) -> Result<Vec<EpisodeMeta>, DatasetError> {
     let Some(df) = df else { return Ok(vec![]) };
-    let path = episodes_path(root);
+    let path = path.to_path_buf();
     let ferr = |e: PolarsError| format_err(&path, e);
     let int = |name: &str| -> Result<Vec<i64>, DatasetError> {
         let c = df.column(name).map_err(ferr)?.i64().map_err(ferr)?;
@@ -225,8 +239,8 @@ fn episode_metas(root: &Path, df: Option<&DataFrame>) -> Result<Vec<EpisodeMeta>
     let (index, length, chunk, file, from, to) =
         (uint("episode_index")?, uint("length")?, uint("data/chunk_index")?, uint("data/file_index")?, uint("dataset_from_index")?, uint("dataset_to_index")?);
     let tasks = df.column("tasks").map_err(ferr)?.list().map_err(ferr)?;
-    let success = df.column("pato/success").map_err(ferr)?.bool().map_err(ferr)?;
-    let seed = int("pato/seed")?;
+    let success = if pato_columns { Some(df.column("pato/success").map_err(ferr)?.bool().map_err(ferr)?) } else { None };
+    let seed = if pato_columns { int("pato/seed")? } else { vec![NO_SEED; df.height()] };
     let mut metas = Vec::with_capacity(df.height());
     for i in 0..df.height() {
         let task = tasks
@@ -237,7 +251,7 @@ fn episode_metas(root: &Path, df: Option<&DataFrame>) -> Result<Vec<EpisodeMeta>
             episode_index: index[i],
             task,
             length: length[i],
-            success: success.get(i).unwrap_or(false),
+            success: success.is_none_or(|s| s.get(i).unwrap_or(false)),
             seed: u64::try_from(seed[i]).ok(),
             chunk_index: chunk[i],
             file_index: file[i],
@@ -290,6 +304,9 @@ impl DatasetWriter {
     /// `force` deletes it first.
     pub fn open(root: &Path, spec: &EnvSpec, kind: DatasetKind, force: bool) -> Result<Self, DatasetError> {
         if force && root.exists() {
+            if !written_by_pato(root) {
+                return Err(DatasetError::NotOurs(root.to_path_buf()));
+            }
             fs::remove_dir_all(root).map_err(|e| io_err(root, e))?;
         }
         if !info_path(root).exists() {
@@ -308,7 +325,7 @@ impl DatasetWriter {
             return Err(format_err(root, format!("is a {} dataset; {kind} episodes cannot be added to it", pato.kind)));
         }
         let table = read_episode_table(root)?;
-        let episodes = episode_metas(root, table.as_ref())?;
+        let episodes = episode_metas(&episodes_path(root), table.as_ref(), true)?;
         let stats = episode_stats(root, &info, table.as_ref())?;
         // Rows of an episode whose commit did not finish are dropped here.
         let open_file = match episodes.last() {
@@ -450,6 +467,13 @@ impl DatasetWriter {
     }
 }
 
+/// Whether the dataset folder `root` is PATO's to delete: no dataset in it yet, one PATO wrote
+/// (`meta/pato.json`), or one an older PATO wrote (its metadata inside `info.json`).
+fn written_by_pato(root: &Path) -> bool {
+    let info = info_path(root);
+    !info.exists() || pato_path(root).exists() || fs::read_to_string(&info).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok()).is_some_and(|v| v.get("pato").is_some())
+}
+
 fn spec_difference(old: &EnvSpec, new: &EnvSpec) -> String {
     if old.name != new.name {
         return format!("recorded in `{}`", old.name);
@@ -477,6 +501,8 @@ pub struct Dataset {
     /// (16 hex digits of a SHA-256). Read at open, so an unreadable data file is an error here
     /// rather than a hash of nothing.
     pub content_hash: String,
+    /// A lab's LeRobot dataset, decoded and checked at open through the experiment's mapping.
+    lab_episodes: Option<Arc<Vec<Episode>>>,
 }
 
 /// The episode table is the commit record and `info.json`'s totals are derived from it after
@@ -503,10 +529,29 @@ fn check_totals(root: &Path, info: &DatasetInfo, episodes: &[EpisodeMeta]) -> Re
 impl Dataset {
     pub fn open(root: &Path) -> Result<Self, DatasetError> {
         let (info, pato) = read_metadata(root)?;
-        let episodes = episode_metas(root, read_episode_table(root)?.as_ref())?;
+        let episodes = episode_metas(&episodes_path(root), read_episode_table(root)?.as_ref(), true)?;
         check_totals(root, &info, &episodes)?;
         let content_hash = content_hash(root, &episodes, &pato.env)?;
-        Ok(Self { root: root.to_path_buf(), info, pato, episodes, content_hash })
+        Ok(Self { root: root.to_path_buf(), info, pato, episodes, content_hash, lab_episodes: None })
+    }
+
+    /// The experiment's D_pre: PATO's own dataset at `dataset.path`, or with `dataset.source =
+    /// "lerobot"` a lab's LeRobot dataset read through `[dataset.features]`.
+    pub fn open_for(config: &ExperimentConfig) -> Result<Self, DatasetError> {
+        let root = config.dataset_dir();
+        match (config.dataset.source, &config.dataset.features) {
+            (DatasetSource::Lerobot, Some(features)) => super::lab_dataset::open(&root, features),
+            _ => Self::open(&root),
+        }
+    }
+
+    pub(super) fn from_lab(root: &Path, info: DatasetInfo, pato: PatoInfo, episodes: Vec<EpisodeMeta>, content_hash: String, decoded: Arc<Vec<Episode>>) -> Self {
+        Self { root: root.to_path_buf(), info, pato, episodes, content_hash, lab_episodes: Some(decoded) }
+    }
+
+    /// Whether this is a lab's LeRobot dataset (PATO reads it, never writes it).
+    pub fn is_lab(&self) -> bool {
+        self.lab_episodes.is_some()
     }
 
     pub fn spec(&self) -> &EnvSpec {
@@ -523,6 +568,9 @@ impl Dataset {
 
     /// Loads every episode, checking each value (sizes, NaN, labels) and naming the first bad one.
     pub fn load_episodes(&self) -> Result<Vec<Episode>, DatasetError> {
+        if let Some(decoded) = &self.lab_episodes {
+            return Ok(decoded.as_ref().clone());
+        }
         let mut out = Vec::with_capacity(self.episodes.len());
         let mut files: Vec<(usize, usize)> = self.episodes.iter().map(|m| (m.chunk_index, m.file_index)).collect();
         files.dedup();

@@ -80,6 +80,9 @@ pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, pace: Exp
 /// Writes the config's D_pre, resuming an incomplete dataset and reusing a complete one
 /// (`force` starts over). Failed expert episodes are discarded and retried with the next seed.
 pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: bool) -> Result<GenerateSummary, Error> {
+    if config.is_lab_dataset() {
+        return Err(Error::Generate(format!("{} is a LeRobot dataset (dataset.source = \"lerobot\"): it is D_pre as it is, never generated or written", config.dataset_dir().display())));
+    }
     let start = Instant::now();
     config.check_tasks(&env.spec().tasks)?;
     let dir = config.dataset_dir();

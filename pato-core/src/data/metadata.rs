@@ -237,7 +237,7 @@ pub(super) fn read_metadata(root: &Path) -> Result<(DatasetInfo, PatoInfo), Data
     let info: DatasetInfo = serde_json::from_value(raw).map_err(|e| format_err(&path, e))?;
     let pato_file = pato_path(root);
     if !pato_file.exists() {
-        return Err(format_err(&pato_file, "is missing: PATO did not write this dataset (it has no environment spec)"));
+        return Err(format_err(&pato_file, "is missing: PATO did not write this dataset (it has no environment spec); to train on a LeRobot dataset of your own, set dataset.source = \"lerobot\" and map its features in [dataset.features]"));
     }
     let text = fs::read_to_string(&pato_file).map_err(|e| io_err(&pato_file, e))?;
     let pato: PatoInfo = serde_json::from_str(&text).map_err(|e| format_err(&pato_file, e))?;

@@ -3,6 +3,7 @@
 mod dataset;
 mod episode;
 mod generate;
+mod lab_dataset;
 mod metadata;
 mod normalize;
 mod stats;

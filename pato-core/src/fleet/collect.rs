@@ -94,7 +94,7 @@ pub fn collect_by<'a>(
     on_tick: impl FnMut(f64),
 ) -> Result<CollectReport, Error> {
     let f = &config.fleet;
-    let workers = spawn_fleet_like(&config.env.worker_options(f.seed), f.robots)?;
+    let workers = spawn_fleet_like(&config.simulator("a collection session")?.worker_options(f.seed), f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
     config.check_subtasks(&spec.subtasks)?;

@@ -64,7 +64,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     train::write_curve(&run, FLAT_ENSEMBLE, &curve)?;
     let policy: FlatEnsemble = train::load(train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;
 
-    let mut env = Worker::spawn(&config.env.worker_options(9_000 + seed))?;
+    let mut env = Worker::spawn(&config.simulator("the BC study's rollouts")?.worker_options(9_000 + seed))?;
     let tasks = config.intended_tasks();
     let mut successes = 0;
     let mut rng = StdRng::seed_from_u64(seed ^ 0xbc);

@@ -106,7 +106,7 @@ pub fn table(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
         None => String::new(),
     };
     let cmp = vec![Comparison {
-        result: format!("{}: the unassisted baseline the operator is calibrated on ({what}){}", config.env.name, if verdict_word.is_empty() { String::new() } else { format!(", {verdict_word}") }),
+        result: format!("{}: the unassisted baseline the operator is calibrated on ({what}){}", config.env_name(), if verdict_word.is_empty() { String::new() } else { format!(", {verdict_word}") }),
         paper: format!("unassisted {}", paper_value.text()),
         ours,
         verdict: None,

@@ -275,7 +275,7 @@ fn user_study_by_seed(config: &ExperimentConfig, results: &[&JobResult]) -> Opti
         ("side tasks per demonstration", |m| m.side_tasks_per_demonstration),
         ("wrong-branch executions at decision points [%]", |m| percent(m.wrong_branch_rate)),
     ];
-    let title = format!("User study ({}) by training seed", config.env.name);
+    let title = format!("User study ({}) by training seed", config.env_name());
     by_seed(config, results, BySeed { study: StudyKind::UserStudy, label: "user study", name: "user_study_by_seed", title, fleets: &[1], methods: &u.methods, measures: &measures, operators: u.operators })
 }
 
@@ -354,12 +354,12 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
     let operators = cells.values().map(Vec::len).max().unwrap_or(0);
     let table = Table {
         name: "user_study".into(),
-        title: format!("User study ({}): {} tasks per operator, one robot", config.env.name, u.tasks_per_operator),
+        title: format!("User study ({}): {} tasks per operator, one robot", config.env_name(), u.tasks_per_operator),
         group_header: "measure".into(),
         note: format!("mean ± std over {operators} simulated operators{} (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others); p: Wilcoxon signed-rank test against PATO, paired by operator", seeds_note(config), u.max_minutes),
         rows,
     };
-    let env = &config.env.name;
+    let env = config.env_name();
     let has = |m: Method| methods.contains(&m);
     let by = |m: Method, f: &dyn Fn(&Metrics) -> f64| values(&get(m), f);
     let side = |m: Method| by(m, &|x| x.side_tasks_per_demonstration);
@@ -419,7 +419,7 @@ fn fleet_claims(config: &ExperimentConfig, cells: &Cells<'_>, variant: &str) -> 
     let (Some(&small), Some(&large)) = (f.robots.iter().min(), f.robots.iter().max()) else { return vec![] };
     let get = |m: Method, r: usize| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| values(c, &|x: &Metrics| x.demonstrations as f64)).unwrap_or_default();
     let (p, u) = (Method::Pato, Method::Unassisted);
-    let env = &config.env.name;
+    let env = config.env_name();
     let mut out = vec![];
     if f.methods.contains(&p) && small != large {
         let (a, b) = (format!("{p}, {}", robots_label(large)), format!("{p}, {}", robots_label(small)));
@@ -467,7 +467,7 @@ fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
         rows,
     };
     let get = |m: Method, f: MetricFn| cells.get(&(m.to_string(), a.robots, "base".to_string())).map(|c| values(c, &f)).unwrap_or_default();
-    let env = &config.env.name;
+    let env = config.env_name();
     let p = Method::Pato;
     let mut cmp = vec![];
     if a.methods.contains(&p) {
@@ -589,7 +589,7 @@ fn bc(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<C
         let (cs, cf) = (&b.sessions[small], &b.sessions[fleet]);
         let (ls, lf) = (bc_label(cs, &b.sessions), bc_label(cf, &b.sessions));
         let (ps, pf) = (paper::bc_row(cs.method, cs.robots, cs.minutes, false).map(|p| p.1), paper::bc_row(cf.method, cf.robots, cf.minutes, false).map(|p| p.1));
-        cmp.extend(numeric_claim(format!("{}: BC success on collected data [%]", config.env.name), (&lf, &success[fleet], pf), (&ls, &success[small], ps)));
+        cmp.extend(numeric_claim(format!("{}: BC success on collected data [%]", config.env_name()), (&lf, &success[fleet], pf), (&ls, &success[small], ps)));
     }
     Some((table, cmp))
 }

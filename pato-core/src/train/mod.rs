@@ -311,7 +311,7 @@ pub(crate) fn eval_indices(len: usize, cap: usize) -> Vec<usize> {
 
 /// Trains (or reuses) every model of the config into its run folder.
 pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> Result<TrainReport, Error> {
-    let dataset = Dataset::open(&config.dataset_dir())?;
+    let dataset = Dataset::open_for(config)?;
     let data = TrainingData::new(config, &dataset)?;
     let run = RunFolder::new(config.run_dir());
     // Absent before the first training; damaged ones are errors (`?`), not a reason to retrain.
@@ -413,7 +413,7 @@ pub fn parameters<M: Module>(model: &M) -> BTreeMap<String, Vec<f32>> {
 /// The weights of every checkpoint in the config's run folder that exists ([`MODELS`] and
 /// [`Q_FUNCTION`]), by model name, then parameter path.
 pub fn checkpoint_parameters(config: &ExperimentConfig, device: &Device) -> Result<BTreeMap<String, BTreeMap<String, Vec<f32>>>, Error> {
-    let spec = Dataset::open(&config.dataset_dir())?.spec().clone();
+    let spec = Dataset::open_for(config)?.spec().clone();
     let run = RunFolder::new(config.run_dir());
     let mut out = BTreeMap::new();
     for name in MODELS.into_iter().chain([Q_FUNCTION]) {

@@ -177,7 +177,7 @@ fn unassisted_collects_about_as_much_with_two_robots_as_with_one() {
 
 /// A session straight through `run_session`, without files.
 fn run(config: &ExperimentConfig, kill_robot_at: Option<(usize, f64)>) -> EventLog {
-    let workers = spawn_fleet(&config.env.name, config.fleet.seed, config.fleet.robots).unwrap();
+    let workers = spawn_fleet(config.env_name(), config.fleet.seed, config.fleet.robots).unwrap();
     let (mut agent, _) = agent::build(config.fleet.method, config, &Device::flex()).unwrap();
     let pids: Vec<u32> = workers.iter().map(|w| w.pid()).collect();
     let spec = workers[0].spec().clone();

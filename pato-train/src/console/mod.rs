@@ -70,7 +70,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let (method, robots, minutes) = (f.method, f.robots, f.minutes);
     let hello = Hello {
         experiment: config.name.clone(),
-        environment: config.env.name.clone(),
+        environment: config.env_name().to_string(),
         method: method.to_string(),
         robots,
         control_hz: 0.0,
