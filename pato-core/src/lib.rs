@@ -50,6 +50,8 @@ pub enum Error {
     Generate(String),
     #[error("the environment does not fit PATO: {0}")]
     Environment(String),
+    #[error("calibrating the gate: {0}")]
+    Calibration(String),
     #[error("{report} would be written from uncommitted code ({versions}); commit first, or pass --allow-dirty for a report that will not be committed")]
     DirtyCode { report: std::path::PathBuf, versions: String },
 }

@@ -146,20 +146,37 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig) -> Result<(
     let config = config.clone();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
-    let env_config = config.simulator("calibrating the gate")?;
-    let mut env = Worker::spawn(&env_config.worker_options(config.gate.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
-    let mut actor = pato_core::agent::autonomous_actor(&policy);
-    let cal = pato_core::assist::calibrate(&config, &policy, &mut env, &mut actor, &device).context("calibrating the gate")?;
+    let cal = match &config.env {
+        Some(env_config) => {
+            let mut env = Worker::spawn(&env_config.worker_options(config.gate.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
+            let mut actor = pato_core::agent::autonomous_actor(&policy);
+            pato_core::assist::calibrate(&config, &policy, &mut env, &mut actor, &device)
+        }
+        None => pato_core::assist::calibrate_on_dataset(&config, &policy, &device),
+    }
+    .context("calibrating the gate")?;
     let (th, trajectories, plots) = (&cal.pato, &cal.trajectories, &cal.plots);
     println!("calibrate{}: {} trajectories ({} rule)", seed_label(&config, all), trajectories.len(), th.rule);
-    println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
-    println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
     let held_out = pato_core::assist::GateRates::measure(&th.gate(), trajectories, pato_core::assist::TrajectoryKind::HeldOut);
-    println!("  the whole gate on the held-out episodes {held_out}");
-    let run = pato_core::train::RunFolder::new(config.run_dir());
-    println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&run).display());
     let flat = &cal.flat;
-    println!("  pato_flat ({} rule, {} trajectories): omega {}; gamma {}", flat.rule, cal.flat_trajectories.len(), flat.calibrated_omega, flat.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
+    let run = pato_core::train::RunFolder::new(config.run_dir());
+    if let Some(f) = &cal.fallback {
+        // No should-ask steps: what each threshold does is how often it asks.
+        println!("  falling back from the {} rule to the quantile rule ({}, gate.target_rate = {}: each threshold asks at that share of the held-out steps): {}", f.configured, f.used, config.gate.target_rate, f.reason);
+        let asks = |c: &pato_core::assist::ThresholdChoice| format!("asks at {}/{} held-out steps ({:.1} %)", c.false_asks, c.should_not_ask, 100.0 * c.false_ask_rate());
+        println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, asks(&th.calibrated_omega));
+        println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, asks(&th.calibrated_gamma));
+        let pct = 100.0 * held_out.asked_elsewhere as f64 / held_out.elsewhere.max(1) as f64;
+        println!("  the whole gate asks at {}/{} held-out steps ({pct:.1} %)", held_out.asked_elsewhere, held_out.elsewhere);
+        println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&run).display());
+        println!("  pato_flat ({} rule, {} trajectories): omega {:.3e} {}; gamma {:.3e} {}", flat.rule, cal.flat_trajectories.len(), flat.calibrated_omega.value, asks(&flat.calibrated_omega), flat.calibrated_gamma.value, asks(&flat.calibrated_gamma));
+    } else {
+        println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
+        println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
+        println!("  the whole gate on the held-out episodes {held_out}");
+        println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&run).display());
+        println!("  pato_flat ({} rule, {} trajectories): omega {}; gamma {}", flat.rule, cal.flat_trajectories.len(), flat.calibrated_omega, flat.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
+    }
     println!("  pato_flat thresholds -> {}", pato_core::assist::Thresholds::path_for(&run, pato_core::config::Method::PatoFlat).display());
     if let Some(dir) = plots.first().and_then(|p| p.parent()) {
         println!("  {} plots -> {}", plots.len(), dir.display());

@@ -34,6 +34,10 @@ pub struct StepSignals {
     pub policy_uncertainty: f32,
     pub decision_point: bool,
     pub unseen: bool,
+    /// The dataset's subtask label of the step, where calibration shows one (a lab dataset's
+    /// mapped `subtask`); the simulator's trajectories shade decision points instead.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub subtask: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -390,7 +394,7 @@ pub fn signals_along(policy: &AssistivePolicy, frames: &[(Vec<f32>, bool, bool)]
         .enumerate()
         .map(|(step, (obs, decision_point, unseen))| {
             let s = policy.signals(obs, samples);
-            StepSignals { step, task_uncertainty: s.task_uncertainty, policy_uncertainty: s.policy_uncertainty, decision_point: *decision_point, unseen: *unseen }
+            StepSignals { step, task_uncertainty: s.task_uncertainty, policy_uncertainty: s.policy_uncertainty, decision_point: *decision_point, unseen: *unseen, subtask: None }
         })
         .collect()
 }
@@ -437,21 +441,18 @@ fn collect_with(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &
 pub fn collect_flat(config: &ExperimentConfig, flat: &FlatPolicy, env: &mut dyn Env, expert: &[LabelledFrames]) -> Result<Vec<CalibrationTrajectory>, Error> {
     let mut actor = |obs: &[f32], _restart: bool| flat.signals(&[obs]).swap_remove(0).action;
     let rollouts = rollout_frames(config, env, &mut actor)?;
-    Ok(expert
-        .iter()
-        .chain(&rollouts)
-        .map(|t| {
-            let obs: Vec<&[f32]> = t.frames.iter().map(|f| f.0.as_slice()).collect();
-            let steps = obs
-                .chunks(256)
-                .flat_map(|c| flat.signals(c))
-                .zip(&t.frames)
-                .enumerate()
-                .map(|(step, (s, f))| StepSignals { step, task_uncertainty: s.task_uncertainty, policy_uncertainty: s.policy_uncertainty, decision_point: f.1, unseen: f.2 })
-                .collect();
-            CalibrationTrajectory { name: t.name.clone(), kind: t.kind, success: t.success, steps }
-        })
-        .collect())
+    Ok(expert.iter().chain(&rollouts).map(|t| CalibrationTrajectory { name: t.name.clone(), kind: t.kind, success: t.success, steps: flat_signals_along(flat, &t.frames) }).collect())
+}
+
+/// The flat ablation's signals at each of `frames`, with their labels.
+fn flat_signals_along(flat: &FlatPolicy, frames: &[(Vec<f32>, bool, bool)]) -> Vec<StepSignals> {
+    let obs: Vec<&[f32]> = frames.iter().map(|f| f.0.as_slice()).collect();
+    obs.chunks(256)
+        .flat_map(|c| flat.signals(c))
+        .zip(frames)
+        .enumerate()
+        .map(|(step, (s, f))| StepSignals { step, task_uncertainty: s.task_uncertainty, policy_uncertainty: s.policy_uncertainty, decision_point: f.1, unseen: f.2, subtask: None })
+        .collect()
 }
 
 /// The held-out D_pre episodes, perturbed expert episodes and `actor`'s rollouts calibration
@@ -584,13 +585,18 @@ pub fn choose(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory])
 /// Chooses `method`'s thresholds by the config's rule (`gate.rule`, the same for every method
 /// with a gate); `None` for a method that never asks or has no uncertainty gate.
 pub fn choose_for(config: &ExperimentConfig, method: Method, trajectories: &[CalibrationTrajectory]) -> Option<Thresholds> {
+    choose_by(config, config.gate.rule, method, trajectories)
+}
+
+/// `method`'s thresholds by `rule`.
+fn choose_by(config: &ExperimentConfig, rule: ThresholdRule, method: Method, trajectories: &[CalibrationTrajectory]) -> Option<Thresholds> {
     let rollout_policy = match method {
         Method::Pato => "hierarchical",
         Method::PatoFlat => "flat",
         Method::Unassisted | Method::PatoNoUncertainty | Method::Thriftydagger => return None,
     };
     let ((tp, tn), (pp, pn)) = labelled_values(trajectories, config.gate.unseen_per_segment);
-    let pick = |p: &[f32], n: &[f32]| match config.gate.rule {
+    let pick = |p: &[f32], n: &[f32]| match rule {
         ThresholdRule::MaxMargin => max_margin(p, n),
         ThresholdRule::TargetRate => target_rate(p, n, config.gate.target_rate),
         ThresholdRule::CatchRate(rate) => catch_rate(p, n, rate),
@@ -598,7 +604,7 @@ pub fn choose_for(config: &ExperimentConfig, method: Method, trajectories: &[Cal
     };
     let (calibrated_omega, calibrated_gamma) = (pick(&tp, &tn), pick(&pp, &pn));
     let data = CalibrationData::of(trajectories, rollout_policy, config.gate.seed);
-    let mut t = Thresholds { method, gamma: 0.0, omega: 0.0, calibrated_gamma, calibrated_omega, gamma_source: String::new(), omega_source: String::new(), rule: config.gate.rule, data };
+    let mut t = Thresholds { method, gamma: 0.0, omega: 0.0, calibrated_gamma, calibrated_omega, gamma_source: String::new(), omega_source: String::new(), rule, data };
     t.apply_overrides(config);
     Some(t)
 }
@@ -618,6 +624,16 @@ pub struct Calibration {
     /// The flat ablation's, by the same rule on the same held-out and expert episodes.
     pub flat: Thresholds,
     pub flat_trajectories: Vec<CalibrationTrajectory>,
+    /// Set when the thresholds were chosen by another rule than the config's, saying why.
+    pub fallback: Option<RuleFallback>,
+}
+
+/// Calibration chose by `used` instead of the config's `configured` rule.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RuleFallback {
+    pub configured: ThresholdRule,
+    pub used: ThresholdRule,
+    pub reason: String,
 }
 
 /// Runs calibration end to end: PATO's trajectories and thresholds (written to the run folder,
@@ -629,14 +645,76 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     let expert = expert_frames(config, env)?;
     let trajectories = collect_with(config, policy, env, actor, &expert)?;
     let thresholds = choose(config, &trajectories);
-    let run = RunFolder::new(config.run_dir());
-    write_thresholds(&run, &thresholds, "Thresholds set in the config's [gate] section win over these.")?;
-    write_atomic(&signals_path_for(&run, Method::Pato), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
     let flat = FlatPolicy::load(config, device)?;
     let flat_trajectories = collect_flat(config, &flat, env, &expert)?;
     let flat_thresholds = choose_for(config, Method::PatoFlat, &flat_trajectories).expect("the flat ablation has thresholds");
-    write_thresholds(&run, &flat_thresholds, "Chosen by PATO's rule ([gate] rule) on its own signals; [gate] gamma and omega do not apply.")?;
-    write_atomic(&signals_path_for(&run, Method::PatoFlat), serde_json::to_string(&flat_trajectories).expect("signals serialise").as_bytes())?;
+    write_calibration(config, Calibration { pato: thresholds, trajectories, plots: vec![], flat: flat_thresholds, flat_trajectories, fallback: None })
+}
+
+/// Calibration without a simulator, for an experiment on a lab's LeRobot dataset: the dataset's
+/// held-out episodes (the validation split, at most `gate.held_out_episodes`) are the only
+/// trajectories, since perturbed scenes and the policy's own rollouts need a simulator. Nor do
+/// they label decision points or unseen states, so no step is known to need an ask and a rule
+/// that separates such steps from the others has nothing to work with: both thresholds are then
+/// the quantile rule's (`target_rate`), each asking at `gate.target_rate` of the held-out steps,
+/// and `fallback` says so.
+pub fn calibrate_on_dataset(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, device: &burn::prelude::Device) -> Result<Calibration, Error> {
+    let run = RunFolder::new(config.run_dir());
+    let manifest = run.read_manifest()?;
+    let dataset = Dataset::open_for(config)?;
+    let episodes = dataset.load_episodes()?;
+    let held_out: Vec<usize> = manifest.validation_episodes.iter().copied().take(config.gate.held_out_episodes).collect();
+    if held_out.is_empty() {
+        return Err(Error::Calibration(format!(
+            "no held-out episode of {} to calibrate on: train.validation_fraction = {} of its {} episodes leaves none out of training; raise it (each task keeps at least one training episode) and train again",
+            dataset.root.display(),
+            config.train.validation_fraction,
+            episodes.len()
+        )));
+    }
+    policy.reseed(config.gate.seed);
+    let flat = FlatPolicy::load(config, device)?;
+    let bar = progress::bar(held_out.len() as u64, "trajectories");
+    let (mut trajectories, mut flat_trajectories) = (vec![], vec![]);
+    for &i in &held_out {
+        let e = &episodes[i];
+        let frames: Vec<_> = e.frames.iter().map(|f| (f.observation.clone(), f.decision_point, f.unseen)).collect();
+        let labelled = |mut steps: Vec<StepSignals>| {
+            for (s, f) in steps.iter_mut().zip(&e.frames) {
+                s.subtask = Some(f.subtask.clone());
+            }
+            CalibrationTrajectory { name: format!("held_out_{i:03}"), kind: TrajectoryKind::HeldOut, success: e.success, steps }
+        };
+        trajectories.push(labelled(signals_along(policy, &frames, config.gate.subgoal_samples)));
+        flat_trajectories.push(labelled(flat_signals_along(&flat, &frames)));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let labels = trajectories.iter().flat_map(|t| &t.steps).any(|s| s.decision_point || s.unseen);
+    let (rule, fallback) = if labels || config.gate.rule == ThresholdRule::TargetRate {
+        (config.gate.rule, None)
+    } else {
+        let reason = format!(
+            "the {} held-out episodes of {} label no decision point and no unseen state (a LeRobot dataset has no such labels, and without a simulator there are no perturbed scenes or rollouts), so the {} rule has no should-ask steps to separate",
+            held_out.len(),
+            dataset.root.display(),
+            config.gate.rule
+        );
+        (ThresholdRule::TargetRate, Some(RuleFallback { configured: config.gate.rule, used: ThresholdRule::TargetRate, reason }))
+    };
+    let pato = choose_by(config, rule, Method::Pato, &trajectories).expect("PATO has thresholds");
+    let flat = choose_by(config, rule, Method::PatoFlat, &flat_trajectories).expect("the flat ablation has thresholds");
+    write_calibration(config, Calibration { pato, trajectories, plots: vec![], flat, flat_trajectories, fallback })
+}
+
+/// Writes a calibration's thresholds and signals (PATO's and the flat ablation's) into the run
+/// folder and its plots into the reports, returning it with the plots' paths.
+fn write_calibration(config: &ExperimentConfig, mut cal: Calibration) -> Result<Calibration, Error> {
+    let run = RunFolder::new(config.run_dir());
+    write_thresholds(&run, &cal.pato, "Thresholds set in the config's [gate] section win over these.")?;
+    write_atomic(&signals_path_for(&run, Method::Pato), serde_json::to_string(&cal.trajectories).expect("signals serialise").as_bytes())?;
+    write_thresholds(&run, &cal.flat, "Chosen by PATO's rule ([gate] rule) on its own signals; [gate] gamma and omega do not apply.")?;
+    write_atomic(&signals_path_for(&run, Method::PatoFlat), serde_json::to_string(&cal.flat_trajectories).expect("signals serialise").as_bytes())?;
     let dir = config.reports_dir().join("calibration");
     // Plots of an earlier calibration (other trajectory names) would mix with these.
     if let Ok(entries) = std::fs::read_dir(&dir) {
@@ -646,14 +724,13 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
             }
         }
     }
-    let mut plots = vec![];
-    for t in &trajectories {
+    for t in &cal.trajectories {
         let path = dir.join(format!("{}.png", t.name));
-        plot_trajectory(&path, t, &thresholds, config.model.skill_horizon)?;
-        plots.push(path);
+        plot_trajectory(&path, t, &cal.pato, config.model.skill_horizon)?;
+        cal.plots.push(path);
     }
-    plot_threshold_sweep(&threshold_sweep_path(config), &trajectories, &thresholds, config.gate.unseen_per_segment)?;
-    Ok(Calibration { pato: thresholds, trajectories, plots, flat: flat_thresholds, flat_trajectories })
+    plot_threshold_sweep(&threshold_sweep_path(config), &cal.trajectories, &cal.pato, config.gate.unseen_per_segment)?;
+    Ok(cal)
 }
 
 /// Runs of consecutive steps where `pred` holds, as x-intervals [start - 0.5, end + 0.5].
@@ -695,6 +772,16 @@ pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, 
         }
         c.bands.push(Band { name: "decision point".into(), ranges: bands(&t.steps, |s| s.decision_point), color: PALETTE[2] });
         c.bands.push(Band { name: "unseen state".into(), ranges: bands(&t.steps, |s| s.unseen), color: PALETTE[5] });
+        // A dataset's own subtask labels, where it has them, one shade each.
+        let mut subtasks: Vec<&str> = vec![];
+        for label in t.steps.iter().filter_map(|s| s.subtask.as_deref()) {
+            if !subtasks.contains(&label) {
+                subtasks.push(label);
+            }
+        }
+        for (k, label) in subtasks.into_iter().enumerate() {
+            c.bands.push(Band { name: format!("subtask {label}"), ranges: bands(&t.steps, |s| s.subtask.as_deref() == Some(label)), color: PALETTE[[2, 4, 5, 0][k % 4]] });
+        }
         c
     };
     let kind = match t.kind {
@@ -773,7 +860,7 @@ mod tests {
 
     #[test]
     fn gate_rates_count_decision_steps_and_false_asks_of_one_kind() {
-        let step = |task_uncertainty: f32, policy_uncertainty: f32, decision_point: bool, unseen: bool| StepSignals { step: 0, task_uncertainty, policy_uncertainty, decision_point, unseen };
+        let step = |task_uncertainty: f32, policy_uncertainty: f32, decision_point: bool, unseen: bool| StepSignals { step: 0, task_uncertainty, policy_uncertainty, decision_point, unseen, subtask: None };
         let held_out = CalibrationTrajectory {
             name: "h".into(),
             kind: TrajectoryKind::HeldOut,
@@ -791,7 +878,7 @@ mod tests {
 
     #[test]
     fn each_unseen_stretch_is_one_should_ask_value_its_highest() {
-        let step = |i: usize, policy_uncertainty: f32, unseen: bool| StepSignals { step: i, task_uncertainty: 0.0, policy_uncertainty, decision_point: false, unseen };
+        let step = |i: usize, policy_uncertainty: f32, unseen: bool| StepSignals { step: i, task_uncertainty: 0.0, policy_uncertainty, decision_point: false, unseen, subtask: None };
         let perturbed = CalibrationTrajectory {
             name: "p".into(),
             kind: TrajectoryKind::Perturbed,
@@ -843,7 +930,7 @@ mod tests {
 
     #[test]
     fn the_ablations_are_calibrated_by_patos_rule() {
-        let step = |i: usize, tu: f32, pu: f32, decision_point: bool, unseen: bool| StepSignals { step: i, task_uncertainty: tu, policy_uncertainty: pu, decision_point, unseen };
+        let step = |i: usize, tu: f32, pu: f32, decision_point: bool, unseen: bool| StepSignals { step: i, task_uncertainty: tu, policy_uncertainty: pu, decision_point, unseen, subtask: None };
         // Hand-made trajectories; the flat policy's signals are on another scale.
         let trajectories = |scale: f32| {
             vec![

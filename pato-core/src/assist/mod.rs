@@ -10,4 +10,4 @@ mod uncertainty;
 pub use gate::{AskReason, Decision, Gate, SignalSchedule, SubgoalTracking};
 pub use flat_signals::{FlatPolicy, FlatSignals};
 pub use uncertainty::{Signals, plan_disagreement, position_spread};
-pub use calibrate::{Actor, Calibration, CalibrationData, CalibrationTrajectory, GateRates, LabelledFrames, by_hand, gamma_positives, is_trajectory_plot, read_calibration_signals, read_calibration_signals_for, signals_path_for, threshold_sweep_path, write_by_hand, StepSignals, ThresholdChoice, Thresholds, TrajectoryKind, calibrate, labelled_frames, labelled_values, max_margin, target_rate};
+pub use calibrate::{Actor, Calibration, CalibrationData, RuleFallback, calibrate_on_dataset, CalibrationTrajectory, GateRates, LabelledFrames, by_hand, gamma_positives, is_trajectory_plot, read_calibration_signals, read_calibration_signals_for, signals_path_for, threshold_sweep_path, write_by_hand, StepSignals, ThresholdChoice, Thresholds, TrajectoryKind, calibrate, labelled_frames, labelled_values, max_margin, target_rate};
