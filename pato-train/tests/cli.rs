@@ -411,3 +411,99 @@ fn an_environment_from_a_factory_loads_and_says_what_it_cannot_do() {
     assert!(!out.status.success());
     assert!(text(&out).contains("no_such_lab_package.envs:make") && text(&out).contains("cannot import"), "{}", text(&out));
 }
+
+/// A copy of the LeRobot fixture (`pato-core/tests/fixtures/lerobot_lab`, written by LeRobot's
+/// own writer) at `to`, with every file's bytes for comparing later.
+fn lab_dataset_copy(to: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    fn copy(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).unwrap();
+        for entry in std::fs::read_dir(from).unwrap().map(Result::unwrap) {
+            if entry.file_type().unwrap().is_dir() { copy(&entry.path(), &to.join(entry.file_name())) } else { std::fs::copy(entry.path(), to.join(entry.file_name())).map(|_| ()).unwrap() }
+        }
+    }
+    copy(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../pato-core/tests/fixtures/lerobot_lab/dataset"), to);
+    files_under(to)
+}
+
+fn files_under(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
+    let mut out = vec![];
+    for path in std::fs::read_dir(root).unwrap().map(|e| e.unwrap().path()) {
+        if path.is_dir() { out.extend(files_under(&path)) } else { out.push((path.clone(), std::fs::read(&path).unwrap())) }
+    }
+    out.sort();
+    out
+}
+
+/// An experiment on the lab dataset in `data/`, with the tiny budgets of `tiny_config` and a
+/// quarter of the episodes held out for calibration.
+fn tiny_lab_config(name: &str) -> String {
+    format!(
+        "name = \"{name}\"\nreports_dir = \"reports\"\n[dataset]\npath = \"data\"\nsource = \"lerobot\"\n\
+        [dataset.features]\nstate = [\"observation.state\", \"observation.environment_state\"]\naction = \"action\"\neef_pos = \"observation.state\"\nsubtask = \"subtask\"\n\
+        [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n\
+        [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n[gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\n"
+    )
+}
+
+#[test]
+fn a_lab_lerobot_dataset_trains_and_calibrates_end_to_end_by_the_quantile_rule_and_is_never_written() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let before = lab_dataset_copy(&data);
+    let config = dir.path().join("lab.toml");
+    std::fs::write(&config, tiny_lab_config("lab")).unwrap();
+    let c = config.to_str().unwrap();
+    // Every stage that exists: the dataset is read, not generated; no simulator stage runs.
+    let out = pato_train(&[c]);
+    let all = text(&out);
+    assert!(out.status.success(), "{all}");
+    assert!(all.contains("nothing to generate") && all.contains("8 episodes, 262 frames"), "{all}");
+    for model in ["subgoal_cvae", "skill_ensemble", "flat_ensemble"] {
+        assert!(all.contains(model), "{all}");
+        assert!(dir.path().join(format!("run/models/{model}.bpk")).exists(), "{model}: {all}");
+    }
+    assert!(all.contains("ThriftyDAgger++: not prepared") && !dir.path().join("run/models/q_function.bpk").exists(), "{all}");
+    assert!(all.contains("falling back from the max-margin rule to the quantile rule") && all.contains("label no decision point"), "{all}");
+    assert!(all.contains("evaluate: skipped"), "{all}");
+    let thresholds = std::fs::read_to_string(dir.path().join("run/thresholds.toml")).unwrap();
+    assert!(thresholds.contains("rule = \"target_rate\"") && thresholds.contains("held_out = 2") && thresholds.contains("rollouts = 0"), "{thresholds}");
+    let flat = std::fs::read_to_string(dir.path().join("run/thresholds_pato_flat.toml")).unwrap();
+    assert!(flat.contains("rule = \"target_rate\""), "{flat}");
+    let plots: Vec<String> = std::fs::read_dir(dir.path().join("reports/calibration")).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert_eq!(plots.len(), 3, "one plot per held-out episode and the threshold sweep: {plots:?}");
+    let signals = std::fs::read_to_string(dir.path().join("run/calibration_signals.json")).unwrap();
+    assert!(signals.contains("\"subtask\":\"reach\""), "the dataset's subtask labels go with the signals");
+    assert_eq!(files_under(&data), before, "nothing is written into the lab's dataset");
+
+    // Checkpoints of the same data and settings are reused.
+    let again = text(&pato_train(&["train", c]));
+    assert_eq!(again.matches("reused").count(), 3, "{again}");
+    // The stages that need a simulator say so, and --force never deletes the lab's dataset.
+    let out = pato_train(&["evaluate", c]);
+    assert!(!out.status.success() && text(&out).contains("`env`") && text(&out).contains("needs a simulator"), "{}", text(&out));
+    let out = pato_train(&["collect", c]);
+    assert!(!out.status.success() && text(&out).contains("needs a simulator"), "{}", text(&out));
+    let out = pato_train(&["generate", c, "--force"]);
+    assert!(!out.status.success() && text(&out).contains("never writes it"), "{}", text(&out));
+    assert_eq!(files_under(&data), before);
+}
+
+#[test]
+fn a_lab_dataset_of_an_older_lerobot_or_with_a_missing_feature_stops_train_naming_the_file_and_feature() {
+    let dir = tempfile::tempdir().unwrap();
+    lab_dataset_copy(&dir.path().join("data"));
+    let info = dir.path().join("data/meta/info.json");
+    let original = std::fs::read_to_string(&info).unwrap();
+    std::fs::write(&info, original.replace("\"v3.0\"", "\"v2.1\"")).unwrap();
+    let config = dir.path().join("lab.toml");
+    std::fs::write(&config, tiny_lab_config("lab")).unwrap();
+    let out = pato_train(&["train", config.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("info.json") && text(&out).contains("`v2.1`") && text(&out).contains("convert"), "{}", text(&out));
+    std::fs::write(&info, &original).unwrap();
+    std::fs::write(&config, tiny_lab_config("lab").replace("\"observation.environment_state\"]", "\"observation.joints\"]")).unwrap();
+    let out = pato_train(&["train", config.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(text(&out).contains("info.json") && text(&out).contains("`observation.joints`"), "{}", text(&out));
+    assert!(!dir.path().join("run/models").exists(), "nothing is trained on a dataset that does not read");
+}
