@@ -59,6 +59,9 @@ pub struct AssistivePolicy {
     pub frozen_skills: FrozenSkills,
     pub members: usize,
     pub skill_horizon: usize,
+    /// Control steps per decision (`model.action_repeat`): each action it proposes is that
+    /// many steps' motion.
+    pub action_repeat: usize,
     /// Plan steps the policy uncertainty averages over.
     pub disagreement_steps: usize,
     /// How a running skill's subgoal follows the robot between boundaries.
@@ -92,6 +95,7 @@ impl AssistivePolicy {
             device: device.clone(),
             members: config.model.ensemble_size,
             skill_horizon: config.model.skill_horizon,
+            action_repeat: config.model.action_repeat,
             disagreement_steps: config.gate.disagreement_steps,
             subgoal_tracking: config.gate.subgoal_tracking,
             spec,

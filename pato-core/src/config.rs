@@ -131,6 +131,10 @@ fn one() -> f32 {
     1.0
 }
 
+fn is_one(n: &usize) -> bool {
+    *n == 1
+}
+
 /// The hierarchical policy's horizons and every network's size and training budget.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -139,6 +143,13 @@ pub struct ModelConfig {
     pub goal_horizon: usize,
     /// L: actions per skill; a new subgoal is sampled every L steps.
     pub skill_horizon: usize,
+    /// Control steps per decision of every learned policy (skills, flat ensemble, Q-function,
+    /// BC): a decision's motion is spread evenly over its steps and its gripper command held,
+    /// and the policies learn from D_pre at that rate (`Episode::at_decision_rate`), so H and L
+    /// count decisions. With D_pre at a person's pace (`dataset.expert_speed`), about
+    /// 1 / expert_speed keeps a decision's motion near one step of the script's.
+    #[serde(skip_serializing_if = "is_one")]
+    pub action_repeat: usize,
     /// K: ensemble members of the skill policy and of the flat policy.
     pub ensemble_size: usize,
     /// The smallest standard deviation the continuous actions are normalised by (their own
@@ -155,6 +166,7 @@ impl Default for ModelConfig {
         Self {
             goal_horizon: 7,
             skill_horizon: 7,
+            action_repeat: 1,
             ensemble_size: 5,
             action_std_floor: crate::data::MIN_STD,
             subgoal: SubgoalModelConfig::default(),
@@ -862,6 +874,7 @@ impl ExperimentConfig {
         for (key, value) in [
             ("model.goal_horizon", m.goal_horizon),
             ("model.skill_horizon", m.skill_horizon),
+            ("model.action_repeat", m.action_repeat),
             ("model.ensemble_size", m.ensemble_size),
             ("model.subgoal.latent", m.subgoal.latent),
             ("model.subgoal.width", m.subgoal.width),

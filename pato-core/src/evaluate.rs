@@ -12,9 +12,10 @@ use std::sync::Arc;
 use serde::{Deserialize, Serialize};
 
 use crate::Error;
-use crate::agent::{Agent, PatoNoUncertainty};
+use crate::agent::PatoNoUncertainty;
 use crate::assistive_policy::AssistivePolicy;
 use crate::bridge::Worker;
+use crate::data::ExpertPace;
 use crate::stored::{FileKind, StoredFileError, read_json};
 use crate::train::{RunError, RunFolder, write_atomic};
 
@@ -91,10 +92,12 @@ impl fmt::Display for Evaluation {
     }
 }
 
-/// `episodes` autonomous rollouts from seeds `first_seed..`, spread over `workers`. `on_episode`
-/// is called once per finished episode (for a progress bar).
-pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: usize, first_seed: u64, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
-    let mut agent = PatoNoUncertainty::new(policy);
+/// `episodes` autonomous rollouts from seeds `first_seed..`, spread over `workers`, each until
+/// success, failure or the step cap of D_pre's `pace` (the policy moves as D_pre did).
+/// `on_episode` is called once per finished episode (for a progress bar).
+pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: usize, first_seed: u64, pace: ExpertPace, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
+    let (steps, continuous) = (policy.action_repeat, crate::data::continuous_actions(&policy.spec));
+    let mut agent = crate::agent::ActionRepeat::wrap(Box::new(PatoNoUncertainty::new(policy)), steps, continuous);
     let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), failed_seeds: vec![], mean_steps: 0.0, first_seed, models: None };
     // Steps of the finished episodes, and of each worker's running one.
     let mut finished_steps = 0usize;
@@ -126,7 +129,7 @@ pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: 
         for &i in &active {
             let t = workers[i].receive()?;
             running_steps[i] += 1;
-            if t.done || t.achieved.is_some() {
+            if pace.ends_episode(&t) || t.achieved.is_some() {
                 eval.episodes += 1;
                 match t.achieved {
                     Some(task) => *eval.achieved.entry(task).or_default() += 1,

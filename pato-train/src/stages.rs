@@ -150,7 +150,8 @@ fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: us
     let policy = load_policy(&config, &device)?;
     let mut fleet = pato_sim_bridge::spawn_fleet_like(&config.env.worker_options(pato_core::evaluate::EVALUATION_SEED), workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", config.env.name))?;
     let bar = pato_core::progress::bar(episodes as u64, "episodes");
-    let eval = pato_core::evaluate::evaluate(policy, &mut fleet, episodes, pato_core::evaluate::EVALUATION_SEED, |e| {
+    let pace = pato_core::data::ExpertPace::of_dataset(&config, &policy.spec);
+    let eval = pato_core::evaluate::evaluate(policy, &mut fleet, episodes, pato_core::evaluate::EVALUATION_SEED, pace, |e| {
         bar.set_position(e.episodes as u64);
         bar.set_message(format!("{} achieved", e.successes()));
     })

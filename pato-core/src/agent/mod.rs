@@ -3,6 +3,7 @@
 //! An agent serves every robot of a fleet: the networks are shared, so the robots that need a
 //! decision on the same tick are evaluated in one batch, while each robot keeps its own plan.
 
+mod action_repeat;
 mod pato;
 mod pato_flat;
 mod pato_no_uncertainty;
@@ -10,6 +11,7 @@ mod skill_runner;
 mod thriftydagger;
 mod unassisted;
 
+pub use action_repeat::ActionRepeat;
 pub use pato::Pato;
 pub use pato_flat::PatoFlat;
 pub use pato_no_uncertainty::PatoNoUncertainty;
@@ -145,7 +147,7 @@ pub trait Agent {
 /// The hierarchical policy alone as a calibration or rollout actor (it never asks): the next
 /// action for a state, its plan restarting on the episode's first call.
 pub fn autonomous_actor(policy: &Arc<AssistivePolicy>) -> impl FnMut(&[f32], bool) -> Vec<f32> + use<> {
-    let mut agent = PatoNoUncertainty::new(Arc::clone(policy));
+    let mut agent = ActionRepeat::wrap(Box::new(PatoNoUncertainty::new(Arc::clone(policy))), policy.action_repeat, crate::data::continuous_actions(&policy.spec));
     move |observation: &[f32], restart: bool| {
         if restart {
             agent.restart(0);
@@ -166,7 +168,7 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &
         p.reseed(config.fleet.seed);
         Ok(Arc::new(p))
     };
-    Ok(match method {
+    let (agent, text): (Box<dyn Agent>, String) = match method {
         Method::Unassisted => (Box::new(Unassisted), "no policy: the operator drives every episode".into()),
         Method::Pato => {
             let th = Thresholds::load(config)?;
@@ -191,5 +193,11 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &
             let text = format!("flat gamma {:.3e} [{}], flat omega {:.3e} [{}] ({} rule)", th.gamma, th.gamma_source, th.omega, th.omega_source, th.rule);
             (Box::new(PatoFlat::load(config, th.gate(), device)?), text)
         }
-    })
+    };
+    let steps = config.model.action_repeat;
+    if method == Method::Unassisted || steps == 1 {
+        return Ok((agent, text));
+    }
+    let continuous = crate::train::RunFolder::new(config.run_dir()).read_normalizer()?.continuous_actions();
+    Ok((ActionRepeat::wrap(agent, steps, continuous), format!("{text}; one decision per {steps} control steps")))
 }

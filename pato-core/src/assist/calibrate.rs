@@ -481,10 +481,10 @@ pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec
     // are the study's: calibrating on them would fit the gate to the study).
     let tasks = &config.dataset.tasks;
     // Recorded as D_pre was: its noise and pace.
-    let noise = config.dataset.expert_noise.unwrap_or(env.spec().default_expert_noise);
-    let speed = config.dataset.expert_speed;
+    let pace = crate::data::ExpertPace::of_dataset(config, env.spec());
+    let (noise, speed) = (pace.noise, pace.speed);
     let continuous = crate::data::continuous_actions(env.spec());
-    let limit = env.spec().max_episode_steps;
+    let limit = pace.step_cap();
     let mut rng = rand::rngs::StdRng::seed_from_u64(g.seed);
     for j in 0..g.perturbed_episodes {
         let task = &tasks[j % tasks.len()];
@@ -499,7 +499,7 @@ pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec
                 *a *= speed;
             }
             t = env.step_with(&action, query)?;
-            if t.done {
+            if pace.ends_episode(&t) {
                 break;
             }
         }
@@ -511,7 +511,9 @@ pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec
 /// `actor`'s rollouts from D_pre-like resets, seeded by `gate.seed`.
 pub fn rollout_frames(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<LabelledFrames>, Error> {
     let g = &config.gate;
-    let limit = env.spec().max_episode_steps;
+    // The policy moves at D_pre's pace.
+    let pace = crate::data::ExpertPace::of_dataset(config, env.spec());
+    let limit = pace.step_cap();
     let mut out = Vec::with_capacity(g.rollout_episodes);
     for j in 0..g.rollout_episodes {
         let seed = 600_000 + g.seed * 1000 + j as u64;
@@ -521,7 +523,7 @@ pub fn rollout_frames(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut 
             frames.push((t.observation.clone(), t.decision_point, t.unseen));
             let action = actor(&t.observation, frames.len() == 1);
             t = env.step(&action)?;
-            if t.done || t.achieved.is_some() {
+            if pace.ends_episode(&t) || t.achieved.is_some() {
                 break;
             }
         }

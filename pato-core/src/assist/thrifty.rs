@@ -196,7 +196,9 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
     policy.reseed(config.train.seed);
     let episodes = autonomous_rollouts(config, env, actor)?;
     let data = TrainingData::new(config, &dataset)?;
-    let refs: Vec<&Episode> = episodes.iter().collect();
+    // Q learns at the policies' decision rate, as D_pre's rows have it.
+    let decided = train::at_decision_rate(config, &data.spec, &episodes);
+    let refs: Vec<&Episode> = decided.iter().collect();
     let mut rollouts = Transitions::from_episodes(&refs, &data.norm);
     let (mut pre, mut validation) = (data.train_transitions.clone(), data.validation_transitions.clone());
     let bar = progress::bar((pre.len + rollouts.len + validation.len) as u64, "pi(s') for the Q targets");
@@ -216,7 +218,8 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
     manifest.models.insert(Q_FUNCTION.into(), entry);
     run.write_manifest(&manifest)?;
 
-    let all = dataset.load_episodes()?;
+    let loaded = dataset.load_episodes()?;
+    let all = train::at_decision_rate(config, &data.spec, &loaded);
     let observations = |idx: &[usize]| idx.iter().flat_map(|&i| all[i].frames.iter()).collect::<Vec<&Frame>>();
     let (train_frames, held_out) = (observations(&data.train_episodes), observations(&data.validation_episodes));
     let (switch_back_discrepancy, discrepancy_states) = mean_discrepancy(policy, &train_frames);
@@ -314,7 +317,9 @@ fn mean_discrepancy(policy: &AssistivePolicy, frames: &[&Frame]) -> (f32, usize)
 fn autonomous_rollouts(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<Episode>, Error> {
     let n = config.fleet.q_rollouts;
     let bar = progress::bar(n as u64, "Q-function rollouts");
-    let limit = env.spec().max_episode_steps;
+    // The policy moves at D_pre's pace.
+    let pace = crate::data::ExpertPace::of_dataset(config, env.spec());
+    let limit = pace.step_cap();
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
         let task = config.dataset.tasks[i % config.dataset.tasks.len()].clone();
@@ -325,7 +330,7 @@ fn autonomous_rollouts(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut
             let next = env.step(&action)?;
             frames.push(Frame::step(&mut t, action, &next));
             t = next;
-            if t.done {
+            if pace.ends_episode(&t) {
                 break;
             }
         }

@@ -64,7 +64,68 @@ impl Episode {
         self.frames.len()
     }
 
+    /// The episode as a policy deciding every `k` control steps sees it (`[model]
+    /// action_repeat`): every `k`-th frame, with the first `continuous` action dimensions (motion
+    /// deltas) summed over its `k` steps and the rest (the gripper) as commanded on the last of
+    /// them. The labels are those of the state decided in; `done` and `success` those of the
+    /// last step. A short last group covers what remains. `k = 1` is the episode itself.
+    pub fn at_decision_rate(&self, k: usize, continuous: usize) -> Episode {
+        assert!(k >= 1, "a decision spans at least one step");
+        let frames = self
+            .frames
+            .chunks(k)
+            .map(|group| {
+                let (first, last) = (&group[0], &group[group.len() - 1]);
+                let mut frame = first.clone();
+                for (j, a) in frame.action.iter_mut().enumerate() {
+                    *a = if j < continuous { group.iter().map(|f| f.action[j]).sum() } else { last.action[j] };
+                }
+                (frame.done, frame.success) = (last.done, last.success);
+                frame
+            })
+            .collect();
+        Episode { task: self.task.clone(), seed: self.seed, success: self.success, frames }
+    }
+
     pub fn is_empty(&self) -> bool {
         self.frames.is_empty()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(t: usize, action: [f32; 2], done: bool) -> Frame {
+        Frame {
+            observation: vec![t as f32],
+            action: action.to_vec(),
+            subtask: format!("s{t}"),
+            decision_point: t == 3,
+            unseen: false,
+            intervention: false,
+            task_uncertainty: None,
+            policy_uncertainty: None,
+            gate_reason: None,
+            done,
+            success: done,
+        }
+    }
+
+    #[test]
+    fn a_decision_sums_the_motion_of_its_steps_and_keeps_the_last_gripper_command() {
+        let grips = [-1.0, -1.0, 1.0, 1.0, 1.0];
+        let frames = (0..5).map(|t| frame(t, [0.5 * t as f32, grips[t]], t == 4)).collect();
+        let e = Episode { task: "stack_left".into(), seed: Some(7), success: true, frames };
+        let d = e.at_decision_rate(2, 1);
+        assert_eq!(d.frames.len(), 3, "5 steps in decisions of 2: the last covers one");
+        assert_eq!(d.frames.iter().map(|f| f.observation[0]).collect::<Vec<_>>(), [0.0, 2.0, 4.0], "the states decided in");
+        assert_eq!(d.frames.iter().map(|f| f.action[0]).collect::<Vec<_>>(), [0.5, 2.5, 2.0], "0+0.5, 1+1.5, 2");
+        assert_eq!(d.frames.iter().map(|f| f.action[1]).collect::<Vec<_>>(), [-1.0, 1.0, 1.0], "the gripper as on each group's last step");
+        assert_eq!(d.frames.iter().map(|f| f.subtask.as_str()).collect::<Vec<_>>(), ["s0", "s2", "s4"]);
+        assert_eq!(d.frames.iter().map(|f| f.done).collect::<Vec<_>>(), [false, false, true]);
+        assert!(!d.frames[1].decision_point, "the state decided in is step 2's, not step 3's");
+        assert_eq!((d.task.as_str(), d.seed, d.success), ("stack_left", Some(7), true));
+        assert_eq!(e.at_decision_rate(1, 1), e, "one step per decision is the episode itself");
     }
 }

@@ -52,11 +52,31 @@ impl ExpertPace {
     pub fn default_for(spec: &pato_sim_bridge::EnvSpec) -> Self {
         Self { noise: spec.default_expert_noise, speed: 1.0, max_steps: spec.max_episode_steps }
     }
+
+    /// The pace D_pre is recorded at (`[dataset] expert_noise` and `expert_speed`).
+    pub fn of_dataset(config: &ExperimentConfig, spec: &pato_sim_bridge::EnvSpec) -> Self {
+        let ds = &config.dataset;
+        Self { noise: ds.expert_noise.unwrap_or(spec.default_expert_noise), speed: ds.expert_speed, max_steps: spec.max_episode_steps }
+    }
+
+    /// An episode's step cap at this pace: the environment's divided by the speed, so that a
+    /// slowed expert (and a policy trained on its data) gets as much more time and the cap
+    /// means the same distance of motion at every pace.
+    pub fn step_cap(&self) -> usize {
+        (self.max_steps as f64 / f64::from(self.speed.min(1.0))).ceil() as usize
+    }
+
+    /// Whether `t` ends an episode at this pace: success, failure or [`Self::step_cap`]. The
+    /// worker's own `done` includes the environment's cap, which a slowed episode outlives; at
+    /// full speed the two agree.
+    pub fn ends_episode(&self, t: &Transition) -> bool {
+        t.success || t.failed || t.step >= self.step_cap()
+    }
 }
 
-/// Records one expert episode from a reset with `seed`.
+/// Records one expert episode from a reset with `seed`, until [`ExpertPace::ends_episode`].
 pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, pace: ExpertPace) -> Result<Episode, Error> {
-    let limit = pace.max_steps + 1;
+    let limit = pace.step_cap() + 1;
     let continuous = super::continuous_actions(env.spec());
     // Each answer carries the expert's next action: one round trip per control step.
     let query = Some(ExpertQuery { task, noise: pace.noise });
@@ -70,7 +90,7 @@ pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, pace: Exp
         let next = env.step_with(&action, query)?;
         frames.push(Frame::step(&mut state, action, &next));
         state = next;
-        if state.done {
+        if pace.ends_episode(&state) {
             break;
         }
     }
@@ -85,11 +105,7 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
     let dir = config.dataset_dir();
     let mut writer = DatasetWriter::open(&dir, env.spec(), DatasetKind::Demonstrations, force)?;
     let ds = &config.dataset;
-    let pace = ExpertPace {
-        noise: ds.expert_noise.unwrap_or(env.spec().default_expert_noise),
-        speed: ds.expert_speed,
-        max_steps: env.spec().max_episode_steps,
-    };
+    let pace = ExpertPace::of_dataset(config, env.spec());
     writer.ensure_recording(serde_json::json!({ "tasks": ds.tasks, "seed": ds.seed, "expert_noise": pace.noise, "expert_speed": pace.speed }))?;
     let mut attempts = vec![0usize; ds.tasks.len()];
     let mut successes = vec![0usize; ds.tasks.len()];
@@ -138,4 +154,24 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
         per_task,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bridge::spawn_fleet;
+
+    #[test]
+    fn a_slowed_expert_gets_as_much_more_time_and_still_succeeds() {
+        let mut env = spawn_fleet("blocks", 0, 1).unwrap().remove(0);
+        let full = ExpertPace::default_for(env.spec());
+        assert_eq!(full.step_cap(), full.max_steps, "at the script's speed the environment's cap");
+        let slow = ExpertPace { speed: 0.25, ..full };
+        assert_eq!(slow.step_cap(), 4 * full.max_steps);
+        let (fast, paced) = (record_expert_episode(&mut env, "stack_left", 3, full).unwrap(), record_expert_episode(&mut env, "stack_left", 3, slow).unwrap());
+        assert!(fast.success && paced.success, "both stack: {} and {} steps", fast.len(), paced.len());
+        // Measured: 34 and 131 steps (reset seed 3): a quarter of the speed takes about four times as
+        // long, past the environment's cap of 120.
+        assert!(paced.len() > full.max_steps && paced.len() > 3 * fast.len(), "{} steps at a quarter of the speed, {} at full speed", paced.len(), fast.len());
+    }
 }

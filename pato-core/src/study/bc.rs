@@ -68,13 +68,26 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     let tasks = config.intended_tasks();
     let mut successes = 0;
     let mut rng = StdRng::seed_from_u64(seed ^ 0xbc);
+    // The policy moves as the sessions' operators did, so it gets the sessions' step cap (the
+    // environment's is D_pre's at the script's speed), and decides as often as the others.
+    let (cap, steps) = (config.fleet.max_episode_steps, c.model.action_repeat);
+    let continuous = data.norm.continuous_actions();
     for r in 0..rollouts {
         let task = &tasks[r % tasks.len()];
         // The same evaluation scenes for every policy, none of them a session's.
         let mut t = env.reset(Some(90_000_000 + r as u64), Some(task))?;
-        while !t.done && !t.success {
-            let action = act(&policy, &data.norm, &t.observation, device, &mut rng);
-            t = env.step(&action)?;
+        let ended = |t: &crate::bridge::Transition| t.success || t.failed || t.step >= cap;
+        while !ended(&t) {
+            let mut action = act(&policy, &data.norm, &t.observation, device, &mut rng);
+            for a in action.iter_mut().take(continuous) {
+                *a /= steps as f32;
+            }
+            for _ in 0..steps {
+                t = env.step(&action)?;
+                if ended(&t) {
+                    break;
+                }
+            }
         }
         successes += t.success as usize;
     }

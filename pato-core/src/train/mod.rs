@@ -89,6 +89,9 @@ pub fn model_settings(config: &ExperimentConfig, dataset: &Dataset, model: &str)
     if m.action_std_floor != crate::data::MIN_STD {
         settings["action_std_floor"] = json!(m.action_std_floor);
     }
+    if m.action_repeat != 1 {
+        settings["action_repeat"] = json!(m.action_repeat);
+    }
     settings
 }
 
@@ -215,6 +218,7 @@ impl TrainingData {
     /// from the dataset at `origin` if they were. Every value the networks would see, raw and
     /// normalised, is finite, or the error names the episode (its index in `episodes`) and frame.
     pub fn from_episodes(config: &ExperimentConfig, spec: EnvSpec, episodes: &[Episode], origin: Option<&std::path::Path>) -> Result<Self, Error> {
+        let episodes = &*at_decision_rate(config, &spec, episodes);
         let (train_idx, val_idx) = split_episodes(episodes, config.train.validation_fraction, config.train.seed);
         let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i]).collect::<Vec<_>>();
         let (train_eps, val_eps) = (pick(&train_idx), pick(&val_idx));
@@ -231,6 +235,15 @@ impl TrainingData {
             train_episodes: train_idx,
             validation_episodes: val_idx,
         })
+    }
+}
+
+/// `episodes` as the config's policies learn from them: at one decision per
+/// `model.action_repeat` steps (borrowed as they are at one step per decision).
+pub fn at_decision_rate<'a>(config: &ExperimentConfig, spec: &EnvSpec, episodes: &'a [Episode]) -> std::borrow::Cow<'a, [Episode]> {
+    match config.model.action_repeat {
+        1 => std::borrow::Cow::Borrowed(episodes),
+        k => std::borrow::Cow::Owned(episodes.iter().map(|e| e.at_decision_rate(k, continuous_actions(spec))).collect()),
     }
 }
 

@@ -149,7 +149,8 @@ fn subgoals_are_multimodal_at_the_decision_point_and_not_while_reaching() {
 fn the_hierarchical_policy_stacks_the_block_in_the_real_simulator() {
     use pato_core::evaluate::{EVALUATION_SEED, evaluate};
     let mut workers = pato_sim_bridge::spawn_fleet("blocks", 1, 2).unwrap();
-    let eval = evaluate(std::sync::Arc::new(policy()), &mut workers, 50, EVALUATION_SEED, |_| {}).unwrap();
+    let pace = pato_core::data::ExpertPace::of_dataset(trained(), pato_sim_bridge::Env::spec(&workers[0]));
+    let eval = evaluate(std::sync::Arc::new(policy()), &mut workers, 50, EVALUATION_SEED, pace, |_| {}).unwrap();
     println!("{eval}");
     println!("MEASURED stacking: {} of {} rollouts", eval.successes(), eval.episodes);
     let left = eval.achieved.get("stack_left").copied().unwrap_or(0);
