@@ -28,6 +28,24 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// A demonstration's step with no PATO labels (no decision point, seen, no operator or gate):
+    /// what a dataset without the simulator's labels holds. `last` ends the episode in success.
+    pub fn demonstration(observation: Vec<f32>, action: Vec<f32>, subtask: String, last: bool) -> Self {
+        Self {
+            observation,
+            action,
+            subtask,
+            decision_point: false,
+            unseen: false,
+            intervention: false,
+            task_uncertainty: None,
+            policy_uncertainty: None,
+            gate_reason: None,
+            done: last,
+            success: last,
+        }
+    }
+
     /// The step from `state` by `action` to `next`, with `state`'s observation and labels (taken
     /// out of it) and no operator or gate involved.
     pub fn step(state: &mut crate::bridge::Transition, action: Vec<f32>, next: &crate::bridge::Transition) -> Self {
@@ -97,19 +115,7 @@ mod tests {
     use super::*;
 
     fn frame(t: usize, action: [f32; 2], done: bool) -> Frame {
-        Frame {
-            observation: vec![t as f32],
-            action: action.to_vec(),
-            subtask: format!("s{t}"),
-            decision_point: t == 3,
-            unseen: false,
-            intervention: false,
-            task_uncertainty: None,
-            policy_uncertainty: None,
-            gate_reason: None,
-            done,
-            success: done,
-        }
+        Frame { decision_point: t == 3, ..Frame::demonstration(vec![t as f32], action.to_vec(), format!("s{t}"), done) }
     }
 
     #[test]

@@ -300,19 +300,7 @@ fn decode_file(path: &Path, info_file: &Path, df: &DataFrame, metas: &[&EpisodeM
                 _ => ONE_SUBTASK.to_string(),
             };
             let last = k + 1 == m.length;
-            frames.push(Frame {
-                observation,
-                action: act,
-                subtask: label,
-                decision_point: false,
-                unseen: false,
-                intervention: false,
-                task_uncertainty: None,
-                policy_uncertainty: None,
-                gate_reason: None,
-                done: last,
-                success: last,
-            });
+            frames.push(Frame::demonstration(observation, act, label, last));
         }
         out.push(Episode { task: m.task.clone(), seed: None, success: true, frames });
     }

@@ -192,21 +192,7 @@ mod tests {
     }
 
     fn episode(n: usize) -> Episode {
-        let frames = (0..n)
-            .map(|i| Frame {
-                observation: vec![i as f32, 10.0 * i as f32],
-                action: vec![0.1 * i as f32, if i % 2 == 0 { 1.0 } else { -1.0 }],
-                subtask: "reach".into(),
-                decision_point: false,
-                unseen: false,
-                intervention: false,
-                task_uncertainty: None,
-                policy_uncertainty: None,
-            gate_reason: None,
-                done: i + 1 == n,
-                success: i + 1 == n,
-            })
-            .collect();
+        let frames = (0..n).map(|i| Frame::demonstration(vec![i as f32, 10.0 * i as f32], vec![0.1 * i as f32, if i % 2 == 0 { 1.0 } else { -1.0 }], "reach".into(), i + 1 == n)).collect();
         Episode { task: "t".into(), seed: None, success: true, frames }
     }
 

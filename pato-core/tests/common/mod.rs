@@ -26,17 +26,5 @@ pub fn toy_spec(observation: usize, tasks: &[&str], subtasks: &[&str]) -> EnvSpe
 
 /// A demonstration frame (no operator, no gate): `last` ends the episode with success.
 pub fn demo_frame(observation: Vec<f32>, action: Vec<f32>, subtask: &str, last: bool) -> Frame {
-    Frame {
-        observation,
-        action,
-        subtask: subtask.into(),
-        decision_point: false,
-        unseen: false,
-        intervention: false,
-        task_uncertainty: None,
-        policy_uncertainty: None,
-        gate_reason: None,
-        done: last,
-        success: last,
-    }
+    Frame::demonstration(observation, action, subtask.into(), last)
 }
