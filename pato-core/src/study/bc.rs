@@ -33,6 +33,9 @@ pub struct BcOutcome {
     pub train_seconds: f64,
 }
 
+/// A BC rollout's step cap in mean lengths of the demonstrations the policy learned from.
+pub const ROLLOUT_CAP_LENGTHS: usize = 3;
+
 /// Trains a BC policy on the demonstrations in `dataset_dir` with `seed` for `epochs` passes
 /// over their frames into `out_dir`, then rolls it out `rollouts` times on the config's
 /// intended tasks.
@@ -68,9 +71,12 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     let tasks = config.intended_tasks();
     let mut successes = 0;
     let mut rng = StdRng::seed_from_u64(seed ^ 0xbc);
-    // The policy moves as the sessions' operators did, so it gets the sessions' step cap (the
-    // environment's is D_pre's at the script's speed), and decides as often as the others.
-    let (cap, steps) = (config.fleet.max_episode_steps, c.model.action_repeat);
+    // The policy moves as the demonstrations it learned from did, at the operator's pace, so its
+    // cap comes from them (the environment's is D_pre's at the script's speed): 3x their mean
+    // length, the sessions' own rule for caps, and never past the sessions' cap. It decides as
+    // often as the other policies.
+    let cap = (ROLLOUT_CAP_LENGTHS * frames).div_ceil(demos.len()).min(config.fleet.max_episode_steps);
+    let steps = c.model.action_repeat;
     let continuous = data.norm.continuous_actions();
     for r in 0..rollouts {
         let task = &tasks[r % tasks.len()];

@@ -575,8 +575,11 @@ fn bc(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<C
         title: "Behavioural cloning on collected data".into(),
         group_header: "data".into(),
         note: format!(
-            "a Gaussian MLP policy (the flat policy's network, one member; the paper does not name its BC model) trained {} epochs over the session's successful episodes only, {} training seeds per session; success over {} rollouts from scenes no session used; mean ± std over {operators} simulated operators, one session per operator and row, each operator's success the mean over its seeds; p: Wilcoxon signed-rank test against the first row, paired by operator",
-            b.epochs, b.seeds, b.rollouts
+            "a Gaussian MLP policy (the flat policy's network, one member; the paper does not name its BC model) trained {} epochs over the session's successful episodes only, {} training seeds per session; success over {} rollouts from scenes no session used, each capped at {}x the mean length of the policy's demonstrations; mean ± std over {operators} simulated operators, one session per operator and row, each operator's success the mean over its seeds; p: Wilcoxon signed-rank test against the first row, paired by operator",
+            b.epochs,
+            b.seeds,
+            b.rollouts,
+            crate::study::bc::ROLLOUT_CAP_LENGTHS
         ),
         rows,
     };
