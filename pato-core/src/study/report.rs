@@ -117,7 +117,11 @@ pub struct ReportSummary {
     pub code_versions: Vec<String>,
     pub inputs_fingerprint: String,
     pub jobs: JobsFound,
+    /// Of the sweeps' `timing.json`, only the runs that ran a whole study.
     pub timing: BTreeMap<StudyKind, StudyTiming>,
+    /// Per study, the results used and the sum of their jobs' own wall times: what the report
+    /// can say of a study whose results come from several sweeps.
+    pub job_seconds: BTreeMap<StudyKind, (usize, f64)>,
     pub tables: Vec<Table>,
     pub comparisons: Vec<Comparison>,
     pub config: serde_json::Value,
@@ -458,6 +462,10 @@ fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| percent(m.wrong_branch_rate), &|_| "wrong-branch executions at decision points [%]".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.resets as f64, &|_| "scene resets".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.step_caps as f64, &|_| "episodes at the step cap".into(), &|_| None));
+    // Where a demonstration's steps and time go: who drove, and how often the robots asked.
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.human_input_seconds_per_demonstration, &|_| "human input per demonstration [s]".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| if m.demonstrations == 0 { f64::NAN } else { m.requests.values().sum::<usize>() as f64 / m.demonstrations as f64 }, &|_| "requests per demonstration".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.overrides as f64, &|_| "overrides".into(), &|_| None));
     let operators = cells.values().map(Vec::len).max().unwrap_or(0);
     let table = Table {
         name: "ablations".into(),
@@ -781,7 +789,9 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
     // The config's own results folder first: its timing wins.
     for d in std::iter::once(&root).chain(&dirs) {
         for (k, v) in read_timing(d)? {
-            timing.entry(k).or_insert(v);
+            if v.is_full_run() {
+                timing.entry(k).or_insert(v);
+            }
         }
     }
     let run_files = RunFiles::read(config)?;
@@ -836,6 +846,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
         inputs_fingerprint: fp,
         jobs: JobsFound { planned: planned.len(), found: used.len(), stale, missing },
         timing,
+        job_seconds: job_seconds(&used),
         tables,
         comparisons,
         config: serde_json::to_value(config).expect("config serialises"),
@@ -875,10 +886,42 @@ fn seeds_note(config: &ExperimentConfig) -> String {
     }
 }
 
+fn job_seconds(used: &[&JobResult]) -> BTreeMap<StudyKind, (usize, f64)> {
+    let mut out: BTreeMap<StudyKind, (usize, f64)> = BTreeMap::new();
+    for r in used {
+        let e = out.entry(r.job.study).or_default();
+        e.0 += 1;
+        e.1 += r.wall_seconds;
+    }
+    out
+}
+
+/// Each study's wall time from the sweep that ran all of it; a study whose results were reused
+/// from earlier sweeps has none on record, and shows its jobs' own run times summed instead
+/// (jobs ran side by side, so that sum exceeds the wall time they took).
 fn timing_line(summary: &ReportSummary) -> String {
-    let parts: Vec<String> = summary.timing.iter().map(|(k, t)| format!("{k} {:.1} min ({} jobs)", t.wall_seconds / 60.0, t.jobs)).collect();
-    let total: f64 = summary.timing.values().map(|t| t.wall_seconds).sum();
-    format!("{} — {:.1} min in all", parts.join(", "), total / 60.0)
+    study_times(&summary.timing, &summary.job_seconds)
+}
+
+fn study_times(timing: &BTreeMap<StudyKind, StudyTiming>, job_seconds: &BTreeMap<StudyKind, (usize, f64)>) -> String {
+    let mut parts = vec![];
+    let (mut total, mut all_timed) = (0.0, true);
+    for (k, &(jobs, seconds)) in job_seconds {
+        match timing.get(k) {
+            Some(t) if t.jobs == jobs => {
+                parts.push(format!("{k} {:.1} min ({jobs} jobs)", t.wall_seconds / 60.0));
+                total += t.wall_seconds;
+            }
+            _ => {
+                parts.push(format!("{k}: no sweep ran all {jobs} jobs, whose own run times sum to {:.1} min", seconds / 60.0));
+                all_timed = false;
+            }
+        }
+    }
+    match all_timed {
+        true => format!("{} — {:.1} min in all", parts.join(", "), total / 60.0),
+        false => format!("{}; {:.1} min in all for the studies timed whole", parts.join(", "), total / 60.0),
+    }
 }
 
 /// What the README shows of the run folder: the evaluation, the thresholds with their signals,
@@ -996,4 +1039,24 @@ pub fn update_index(config: &ExperimentConfig, summary: &ReportSummary) -> Resul
     };
     write_atomic(&index, new.as_bytes())?;
     Ok(index)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_study_reused_from_earlier_sweeps_shows_its_jobs_run_times_not_a_wall_time_of_zero() {
+        let full = StudyTiming { jobs: 4, reused: 0, ran: 4, failed: 0, wall_seconds: 120.0 };
+        let timing = BTreeMap::from([(StudyKind::FleetScaling, full.clone()), (StudyKind::Bc, StudyTiming { jobs: 6, ..full.clone() })]);
+        let jobs = BTreeMap::from([(StudyKind::FleetScaling, (4, 200.0)), (StudyKind::Bc, (3, 90.0))]);
+        let line = study_times(&timing, &jobs);
+        assert!(line.contains("fleet_scaling 2.0 min (4 jobs)"), "{line}");
+        // BC's timed run had another job count (the config changed since): not this study's.
+        assert!(line.contains("bc: no sweep ran all 3 jobs, whose own run times sum to 1.5 min"), "{line}");
+        assert!(line.ends_with("2.0 min in all for the studies timed whole"), "{line}");
+        let whole = study_times(&timing, &BTreeMap::from([(StudyKind::FleetScaling, (4, 200.0))]));
+        assert!(whole.ends_with("— 2.0 min in all"), "{whole}");
+        assert!(!StudyTiming { reused: 1, ran: 3, ..full.clone() }.is_full_run() && !StudyTiming { failed: 1, ran: 3, ..full.clone() }.is_full_run() && full.is_full_run());
+    }
 }

@@ -240,6 +240,13 @@ pub struct StudyTiming {
     pub wall_seconds: f64,
 }
 
+impl StudyTiming {
+    /// Whether this run ran every job of the study, so its wall time is the study's.
+    pub fn is_full_run(&self) -> bool {
+        self.reused == 0 && self.failed == 0 && self.ran == self.jobs
+    }
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct SweepSummary {
     pub studies: BTreeMap<StudyKind, StudyTiming>,
@@ -336,8 +343,8 @@ fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
     let path = results.join("timing.json");
     let mut all = read_timing(results)?;
     for (study, t) in &summary.studies {
-        // A run that reused results says nothing about the study's full cost.
-        if t.reused == 0 && t.failed == 0 || !all.contains_key(study) {
+        // A run that reused or lost results says nothing about the study's full cost.
+        if t.is_full_run() {
             all.insert(*study, t.clone());
         }
     }
