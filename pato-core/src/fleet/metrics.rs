@@ -93,6 +93,10 @@ pub struct Metrics {
     /// control rate.
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub steps_to_completion_with_waiting: f64,
+    /// Of `steps_to_completion`, the steps the operator drove (takeover to hand-back within the
+    /// demonstration's episode), averaged over the demonstrations; the rest the robot drove.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub operator_steps_to_completion: f64,
 }
 
 fn nan() -> f64 {
@@ -175,7 +179,39 @@ impl Metrics {
             wrong_subtask: count(EventKind::WrongSubtask),
             steps_to_completion: mean(&steps),
             steps_to_completion_with_waiting: mean(&durations) * control_hz,
+            operator_steps_to_completion: Self::operator_steps_to_completion_of(log),
         }
+    }
+
+    /// `operator_steps_to_completion` from a session's log; also fills it in for results
+    /// written before the field.
+    pub fn operator_steps_to_completion_of(log: &EventLog) -> f64 {
+        let mut driving_since: HashMap<(Option<usize>, Option<usize>), usize> = HashMap::new();
+        let mut driven: HashMap<(Option<usize>, Option<usize>), usize> = HashMap::new();
+        let mut per_demonstration = vec![];
+        for e in &log.events {
+            let key = (e.robot, e.episode);
+            let step = e.step.unwrap_or(0);
+            match e.kind {
+                EventKind::Takeover => {
+                    driving_since.entry(key).or_insert(step);
+                }
+                EventKind::Handback | EventKind::Success => {
+                    if let Some(start) = driving_since.remove(&key) {
+                        *driven.entry(key).or_default() += step.saturating_sub(start);
+                    }
+                    if e.kind == EventKind::Success {
+                        per_demonstration.push(driven.remove(&key).unwrap_or(0) as f64);
+                    }
+                }
+                EventKind::EpisodeStart => {
+                    driving_since.remove(&key);
+                    driven.remove(&key);
+                }
+                _ => {}
+            }
+        }
+        ratio(per_demonstration.iter().sum(), per_demonstration.len())
     }
 }
 
@@ -320,6 +356,22 @@ mod tests {
         assert_eq!(m.session_seconds_per_demonstration, 60.0, "the session's time includes the reset episode");
         // 30 s at 10 Hz, whether the robot moved or waited.
         assert_eq!(m.steps_to_completion_with_waiting, 300.0);
+    }
+
+    #[test]
+    fn the_operator_s_steps_of_a_demonstration_run_from_each_takeover_to_its_hand_back() {
+        let m = Metrics::from_log(&log(), 60.0, 1, 10.0);
+        // Takeover at step 70, hand-back at 90; the reset episode is no demonstration.
+        assert_eq!(m.operator_steps_to_completion, 20.0);
+        let mut log = log();
+        let e = &mut log.events;
+        e.push(at(41.0, EventKind::EpisodeStart, 0, 2).detail("stack_left"));
+        e.push(at(42.0, EventKind::Takeover, 0, 2).reason("unseen_state"));
+        e.push(at(45.0, EventKind::Handback, 0, 2).detail("operator"));
+        e.push(at(50.0, EventKind::Takeover, 0, 2).reason("unseen_state"));
+        // Still driving at the success: counted to it.
+        e.push(at(56.0, EventKind::Success, 0, 2));
+        assert_eq!(Metrics::from_log(&log, 60.0, 1, 10.0).operator_steps_to_completion, (20.0 + 30.0 + 60.0) / 2.0);
     }
 
     #[test]

@@ -161,6 +161,10 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Jo
                     if r.learning.is_none() {
                         r.learning = session_learning(&path, &r);
                     }
+                    if r.metrics.as_ref().is_some_and(|m| m.operator_steps_to_completion.is_nan() && m.demonstrations > 0) {
+                        let steps = session_log(&path, &r).map_or(f64::NAN, |log| Metrics::operator_steps_to_completion_of(&log));
+                        r.metrics.as_mut().expect("checked above").operator_steps_to_completion = steps;
+                    }
                     out.insert(r.job.id.clone(), r);
                 }
             }
@@ -175,6 +179,12 @@ fn session_learning(path: &Path, result: &JobResult) -> Option<crate::agent::Ses
     let root = path.to_str()?.strip_suffix(&format!("{}.json", result.job.id))?;
     let text = std::fs::read_to_string(Path::new(root).join(result.session_dir.as_ref()?).join("session.json")).ok()?;
     serde_json::from_str::<crate::fleet::SessionInfo>(&text).ok()?.learning
+}
+
+/// The event log of `result`'s session, for the metrics added after it was written.
+fn session_log(path: &Path, result: &JobResult) -> Option<crate::fleet::EventLog> {
+    let root = path.to_str()?.strip_suffix(&format!("{}.json", result.job.id))?;
+    crate::fleet::EventLog::read(&Path::new(root).join(result.session_dir.as_ref()?).join("events.parquet")).ok()
 }
 
 /// The results of one study's session jobs, keyed by (method, robots, variant label), each a
@@ -463,6 +473,7 @@ fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.resets as f64, &|_| "scene resets".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.step_caps as f64, &|_| "episodes at the step cap".into(), &|_| None));
     // Where a demonstration's steps and time go: who drove, and how often the robots asked.
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.operator_steps_to_completion, &|_| "steps to completion the operator drove".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.human_input_seconds_per_demonstration, &|_| "human input per demonstration [s]".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| if m.demonstrations == 0 { f64::NAN } else { m.requests.values().sum::<usize>() as f64 / m.demonstrations as f64 }, &|_| "requests per demonstration".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.overrides as f64, &|_| "overrides".into(), &|_| None));
@@ -920,7 +931,8 @@ fn study_times(timing: &BTreeMap<StudyKind, StudyTiming>, job_seconds: &BTreeMap
     }
     match all_timed {
         true => format!("{} — {:.1} min in all", parts.join(", "), total / 60.0),
-        false => format!("{}; {:.1} min in all for the studies timed whole", parts.join(", "), total / 60.0),
+        false if total > 0.0 => format!("{}; {:.1} min in all for the studies timed whole", parts.join("; "), total / 60.0),
+        false => format!("{} (none timed whole)", parts.join("; ")),
     }
 }
 
@@ -1055,6 +1067,8 @@ mod tests {
         // BC's timed run had another job count (the config changed since): not this study's.
         assert!(line.contains("bc: no sweep ran all 3 jobs, whose own run times sum to 1.5 min"), "{line}");
         assert!(line.ends_with("2.0 min in all for the studies timed whole"), "{line}");
+        let none = study_times(&BTreeMap::new(), &BTreeMap::from([(StudyKind::Bc, (3, 90.0))]));
+        assert!(none.ends_with("sum to 1.5 min (none timed whole)"), "{none}");
         let whole = study_times(&timing, &BTreeMap::from([(StudyKind::FleetScaling, (4, 200.0))]));
         assert!(whole.ends_with("— 2.0 min in all"), "{whole}");
         assert!(!StudyTiming { reused: 1, ran: 3, ..full.clone() }.is_full_run() && !StudyTiming { failed: 1, ran: 3, ..full.clone() }.is_full_run() && full.is_full_run());
