@@ -120,6 +120,7 @@ mod tests {
 
     use super::*;
     use crate::agent::RequestReason;
+    use crate::data::Frame;
 
     /// Counts its decisions: moves +1.0 in x with the gripper closed, or asks.
     struct Counting {
@@ -173,5 +174,49 @@ mod tests {
             assert_eq!(agent.decide(&[(0, &[0.0])])[0].action.as_deref(), Some(&[1.0, 1.0][..]));
         }
         assert_eq!(decisions.get(), 3);
+    }
+
+    /// Records what the session hands it: the operator actions it compares, the episodes it learns from.
+    #[derive(Default)]
+    struct Recording {
+        compared: Rc<std::cell::RefCell<Vec<Vec<f32>>>>,
+        learned: Rc<std::cell::RefCell<Vec<Episode>>>,
+    }
+
+    impl Agent for Recording {
+        fn method(&self) -> Method {
+            Method::Thriftydagger
+        }
+        fn restart(&mut self, _robot: usize) {}
+        fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
+            robots.iter().map(|_| AgentDecision::act(vec![1.0, 1.0], None, None)).collect()
+        }
+        fn takes_back(&mut self, _robot: usize, _observation: &[f32], operator_action: &[f32]) -> Option<bool> {
+            self.compared.borrow_mut().push(operator_action.to_vec());
+            Some(true)
+        }
+        fn episode_ended(&mut self, _robot: usize, episode: &Episode) -> Result<(), Error> {
+            self.learned.borrow_mut().push(episode.clone());
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn the_take_back_compares_a_whole_decision_and_the_agent_learns_the_episode_at_its_decision_rate() {
+        let inner = Recording::default();
+        let (compared, learned) = (Rc::clone(&inner.compared), Rc::clone(&inner.learned));
+        let mut agent = ActionRepeat::wrap(Box::new(inner), 4, 1);
+        assert_eq!(agent.takes_back(0, &[0.0], &[0.1, 0.7]), Some(true));
+        // One operator step's motion times the 4 steps of a decision; the gripper as it is.
+        assert_eq!(compared.borrow()[0], vec![0.4, 0.7]);
+        let frames = (0..10).map(|t| Frame::demonstration(vec![t as f32], vec![1.0, t as f32], "reach".into(), t == 9)).collect();
+        agent.decide(&[(0, &[0.0])]);
+        agent.episode_ended(0, &Episode { task: "stack_left".into(), seed: None, success: true, frames }).unwrap();
+        let episode = &learned.borrow()[0];
+        assert_eq!(episode.frames.len(), 3, "10 steps in decisions of 4: 4 + 4 + 2");
+        assert_eq!((episode.frames[0].action.clone(), episode.frames[2].action.clone()), (vec![4.0, 3.0], vec![2.0, 9.0]), "motion summed, gripper as last commanded");
+        assert!(episode.frames[2].done);
+        // The episode's end drops the decision under way: the next step decides afresh.
+        assert_eq!(agent.decide(&[(0, &[0.0])])[0].action.as_deref(), Some(&[0.25, 1.0][..]));
     }
 }
