@@ -36,6 +36,12 @@ pub struct BcOutcome {
 /// A BC rollout's step cap in mean lengths of the demonstrations the policy learned from.
 pub const ROLLOUT_CAP_LENGTHS: usize = 3;
 
+/// The step cap of a BC rollout: `ROLLOUT_CAP_LENGTHS` times the mean length of the policy's
+/// `demonstrations` (`frames` in all), rounded up, and never past the sessions' `session_cap`.
+fn rollout_cap(frames: usize, demonstrations: usize, session_cap: usize) -> usize {
+    (ROLLOUT_CAP_LENGTHS * frames).div_ceil(demonstrations.max(1)).min(session_cap)
+}
+
 /// Trains a BC policy on the demonstrations in `dataset_dir` with `seed` for `epochs` passes
 /// over their frames into `out_dir`, then rolls it out `rollouts` times on the config's
 /// intended tasks.
@@ -75,7 +81,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     // cap comes from them (the environment's is D_pre's at the script's speed): 3x their mean
     // length, the sessions' own rule for caps, and never past the sessions' cap. It decides as
     // often as the other policies.
-    let cap = (ROLLOUT_CAP_LENGTHS * frames).div_ceil(demos.len()).min(config.fleet.max_episode_steps);
+    let cap = rollout_cap(frames, demos.len(), config.fleet.max_episode_steps);
     let steps = c.model.action_repeat;
     let continuous = data.norm.continuous_actions();
     for r in 0..rollouts {
@@ -132,4 +138,17 @@ pub fn act(policy: &FlatEnsemble, norm: &Normalizer, observation: &[f32], device
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_rollout_gets_three_mean_demonstration_lengths_within_the_sessions_cap() {
+        // 10 demonstrations of 210 steps on average (operator-paced blocks).
+        assert_eq!(rollout_cap(2100, 10, 1000), 630);
+        assert_eq!(rollout_cap(2101, 10, 1000), 631, "rounded up");
+        assert_eq!(rollout_cap(5000, 10, 1000), 1000, "never past the sessions' cap");
+    }
 }
