@@ -206,7 +206,7 @@ fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: us
     let policy = load_policy(&config, &device)?;
     let env_config = config.simulator("evaluating the policy alone")?;
     let mut fleet = pato_sim_bridge::spawn_fleet_like(&env_config.worker_options(pato_core::evaluate::EVALUATION_SEED), workers.min(episodes)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
-    let bar = pato_core::progress::bar(episodes as u64, "episodes");
+    let bar = pato_core::progress::stage_bar(episodes as u64, "episodes", "evaluate");
     let pace = pato_core::data::ExpertPace::of_dataset(&config, &policy.spec);
     let eval = pato_core::evaluate::evaluate(policy, &mut fleet, episodes, pato_core::evaluate::EVALUATION_SEED, pace, |e| {
         bar.set_position(e.episodes as u64);

@@ -422,7 +422,7 @@ fn collect_with(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &
     // Seeded, so that calibration is deterministic for a fixed seed.
     policy.reseed(config.gate.seed);
     let rollouts = rollout_frames(config, env, actor)?;
-    let bar = progress::bar((expert.len() + rollouts.len()) as u64, "trajectories");
+    let bar = progress::stage_bar((expert.len() + rollouts.len()) as u64, "trajectories", "calibrate");
     let out = expert
         .iter()
         .chain(&rollouts)
@@ -676,7 +676,7 @@ pub fn calibrate_on_dataset(config: &ExperimentConfig, policy: &Arc<AssistivePol
     }
     policy.reseed(config.gate.seed);
     let flat = FlatPolicy::load(config, device)?;
-    let bar = progress::bar(held_out.len() as u64, "trajectories");
+    let bar = progress::stage_bar(held_out.len() as u64, "trajectories", "calibrate");
     let (mut trajectories, mut flat_trajectories) = (vec![], vec![]);
     for &i in &held_out {
         let e = &episodes[i];

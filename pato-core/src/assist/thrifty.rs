@@ -201,7 +201,7 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
     let refs: Vec<&Episode> = decided.iter().collect();
     let mut rollouts = Transitions::from_episodes(&refs, &data.norm);
     let (mut pre, mut validation) = (data.train_transitions.clone(), data.validation_transitions.clone());
-    let bar = progress::bar((pre.len + rollouts.len + validation.len) as u64, "pi(s') for the Q targets");
+    let bar = progress::stage_bar((pre.len + rollouts.len + validation.len) as u64, "pi(s') for the Q targets", "Q targets");
     for t in [&mut pre, &mut rollouts, &mut validation] {
         policy_next_actions(policy, &data.norm, t, &bar);
     }
@@ -316,7 +316,7 @@ fn mean_discrepancy(policy: &AssistivePolicy, frames: &[&Frame]) -> (f32, usize)
 /// last step has no outcome, as in ThriftyDAgger).
 fn autonomous_rollouts(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<Episode>, Error> {
     let n = config.fleet.q_rollouts;
-    let bar = progress::bar(n as u64, "Q-function rollouts");
+    let bar = progress::stage_bar(n as u64, "rollouts", "Q-function rollouts");
     // The policy moves at D_pre's pace.
     let pace = crate::data::ExpertPace::of_dataset(config, env.spec());
     let limit = pace.step_cap();

@@ -114,7 +114,7 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
     let mut successes = vec![0usize; ds.tasks.len()];
     let existing = writer.episodes().len();
 
-    let bar = progress::bar(ds.episodes as u64, "episodes");
+    let bar = progress::stage_bar(ds.episodes as u64, "episodes", "generate");
     bar.set_position(existing.min(ds.episodes) as u64);
     for i in existing..ds.episodes {
         let t = i % ds.tasks.len();
