@@ -18,6 +18,10 @@ pub struct LineReader {
     stdout: ChildStdout,
     buf: Vec<u8>,
     start: usize,
+    /// What one read fills; kept, since zeroing a fresh one on every try of the spin took 17-28 %
+    /// of the samples of a process waiting on its worker (perf, the kitchen's generation and
+    /// calibration).
+    chunk: Box<[u8]>,
 }
 
 /// How long to spin on a non-blocking read before sleeping in `poll`: an answer usually comes
@@ -32,7 +36,7 @@ impl LineReader {
             let flags = libc::fcntl(fd, libc::F_GETFL);
             libc::fcntl(fd, libc::F_SETFL, flags | libc::O_NONBLOCK);
         }
-        Self { stdout, buf: Vec::with_capacity(1 << 16), start: 0 }
+        Self { stdout, buf: Vec::with_capacity(1 << 16), start: 0, chunk: vec![0; 1 << 14].into_boxed_slice() }
     }
 
     /// The next line (without its newline), waiting at most `timeout` for it.
@@ -53,8 +57,7 @@ impl LineReader {
                 return Ok(ReadOutcome::Line(line));
             }
             scanned = self.buf.len();
-            let mut chunk = [0u8; 1 << 14];
-            let n = match self.stdout.read(&mut chunk) {
+            let n = match self.stdout.read(&mut self.chunk) {
                 Ok(n) => n,
                 Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                 Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
@@ -87,7 +90,7 @@ impl LineReader {
                 self.start = 0;
                 scanned = 0;
             }
-            self.buf.extend_from_slice(&chunk[..n]);
+            self.buf.extend_from_slice(&self.chunk[..n]);
         }
     }
 }
