@@ -15,6 +15,7 @@ use super::job::{Job, StudyKind, Work, plan};
 use super::paper::{self, PaperValue};
 use super::sweep::{Fingerprints, JobResult, StudyTiming, read_timing, results_root};
 use crate::Error;
+use crate::agent::RequestReason;
 use crate::config::{ExperimentConfig, Method};
 use crate::fleet::Metrics;
 use crate::stored::StoredFileError;
@@ -295,16 +296,28 @@ fn user_study_by_seed(config: &ExperimentConfig, results: &[&JobResult]) -> Opti
 
 fn fleet_scaling_by_seed(config: &ExperimentConfig, results: &[&JobResult]) -> Option<Table> {
     let f = config.studies.fleet_scaling.as_ref()?;
-    let measures: [(&str, MetricFn); 1] = [("demonstrations", |m| m.demonstrations as f64)];
+    // Beside the count, what a seed's sessions spent it on: each training seed's own gate, and
+    // operators whose own teleoperation reaches the step cap.
+    let measures: [(&str, MetricFn); 4] = [
+        ("demonstrations", |m| m.demonstrations as f64),
+        ("task-uncertainty requests", |m| requests(m, RequestReason::UncertainTask)),
+        ("policy-uncertainty requests", |m| requests(m, RequestReason::UnseenState)),
+        ("episodes at the step cap", |m| m.step_caps as f64),
+    ];
     let title = format!("Demonstrations in {} minutes by fleet size and training seed", f.minutes);
     by_seed(config, results, BySeed { study: StudyKind::FleetScaling, label: "fleet-scaling study", name: "fleet_scaling_by_seed", title, fleets: &f.robots, methods: &f.methods, measures: &measures, operators: f.operators })
 }
 
 fn ablations_by_seed(config: &ExperimentConfig, results: &[&JobResult]) -> Option<Table> {
     let a = config.studies.ablations.as_ref()?;
-    let measures: [(&str, MetricFn); 2] = [("demonstrations", |m| m.demonstrations as f64), ("steps to completion", |m| m.steps_to_completion)];
+    let measures: [(&str, MetricFn); 3] = [("demonstrations", |m| m.demonstrations as f64), ("steps to completion", |m| m.steps_to_completion), ("steps to completion the operator drove", |m| m.operator_steps_to_completion)];
     let title = format!("Ablations with {} robots by training seed", a.robots);
     by_seed(config, results, BySeed { study: StudyKind::Ablations, label: "ablation study", name: "ablations_by_seed", title, fleets: &[a.robots], methods: &a.methods, measures: &measures, operators: a.operators })
+}
+
+/// A session's requests for `reason`.
+fn requests(m: &Metrics, reason: RequestReason) -> f64 {
+    m.requests.get(reason.as_str()).copied().unwrap_or(0) as f64
 }
 
 fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
