@@ -98,7 +98,7 @@ pub fn run(which: Bench) -> Result<()> {
                 "flex" => vec![Backend::Flex],
                 "ndarray" => vec![Backend::Ndarray],
                 "both" => vec![Backend::Flex, Backend::Ndarray],
-                other => bail!("unknown backend `{other}` (flex, ndarray or both)"),
+                other => return Err(crate::exit_code::bad_input(format!("unknown backend `{other}` (flex, ndarray or both)"))),
             };
             for b in backends {
                 train_bench(b, reps);

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod console;
+mod exit_code;
 mod interrupt;
 mod stages;
 
@@ -132,8 +133,19 @@ fn keep_freed_buffers() {
     }
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     keep_freed_buffers();
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            // As a `Result` returned from main prints it, with the exit status of its kind.
+            eprintln!("Error: {e:?}");
+            std::process::ExitCode::from(exit_code::Failure::of(&e).code())
+        }
+    }
+}
+
+fn run() -> Result<()> {
     let cli = Cli::parse();
     // Resuming is the same command without the flags that start over.
     let command: Vec<String> = std::iter::once("pato-train".to_string()).chain(std::env::args().skip(1).filter(|a| a != "--force" && a != "--retrain")).collect();

@@ -29,7 +29,7 @@ pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
 fn check_lab_dataset(config: &ExperimentConfig, force: bool) -> Result<GenerateSummary> {
     let dir = config.dataset_dir();
     if force {
-        anyhow::bail!("--force would delete {}, a LeRobot dataset PATO did not write (dataset.source = \"lerobot\"): PATO reads it and never writes it", dir.display());
+        return Err(crate::exit_code::bad_input(format!("--force would delete {}, a LeRobot dataset PATO did not write (dataset.source = \"lerobot\"): PATO reads it and never writes it", dir.display())));
     }
     let dataset = Dataset::open_for(config).with_context(|| format!("reading the LeRobot dataset {}", dir.display()))?;
     let spec = dataset.spec();
@@ -195,7 +195,7 @@ fn load_policy(config: &pato_core::config::ExperimentConfig, device: &burn::prel
 pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<Vec<pato_core::evaluate::Evaluation>> {
     let all = load(config_path)?;
     if episodes == 0 || workers == 0 {
-        anyhow::bail!("--episodes and --workers must be at least 1");
+        return Err(crate::exit_code::bad_input("--episodes and --workers must be at least 1"));
     }
     seeds(&all).iter().map(|config| evaluate_seed(config, &all, episodes, workers)).collect()
 }
@@ -252,10 +252,10 @@ impl SessionOverrides {
         f.minutes = s.minutes.unwrap_or(f.minutes);
         f.seed = self.seed.unwrap_or(f.seed);
         if f.robots == 0 {
-            anyhow::bail!("--robots must be at least 1");
+            return Err(crate::exit_code::bad_input("--robots must be at least 1"));
         }
         if !(f.minutes.is_finite() && f.minutes > 0.0) {
-            anyhow::bail!("--minutes must be a positive number, got {}", f.minutes);
+            return Err(crate::exit_code::bad_input(format!("--minutes must be a positive number, got {}", f.minutes)));
         }
         Ok(())
     }
@@ -302,7 +302,7 @@ pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>) -> 
     let config = load(config_path)?;
     let plan = pato_core::study::plan(&config);
     if plan.is_empty() {
-        anyhow::bail!("{} has no [studies] section, so there is nothing to sweep", config_path.display());
+        return Err(crate::exit_code::bad_input(format!("{} has no [studies] section, so there is nothing to sweep", config_path.display())));
     }
     if let Some(dir) = emit_slurm {
         let export = pato_core::study::emit_slurm(&plan, config_path, dir).with_context(|| format!("writing the Slurm export to {}", dir.display()))?;

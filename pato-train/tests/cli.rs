@@ -70,13 +70,13 @@ fn a_malformed_config_is_rejected_with_key_and_line() {
     let path = dir.path().join("bad.toml");
     std::fs::write(&path, "name = \"x\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"d\"\nepisodes = 2\ntasks = [\"stack_left\"]\nexpert_nosie = 0.1\n").unwrap();
     let out = pato_train(&["generate", path.to_str().unwrap()]);
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2), "bad input");
     let msg = text(&out);
     assert!(msg.contains("bad.toml") && msg.contains("expert_nosie") && msg.contains("line 8"), "{msg}");
     assert!(!dir.path().join("d").exists(), "nothing is written for a bad config");
 
     let out = pato_train(&["generate", dir.path().join("missing.toml").to_str().unwrap()]);
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(3), "a missing file");
     assert!(text(&out).contains("missing.toml"), "{}", text(&out));
 }
 
@@ -163,11 +163,11 @@ fn sweep_and_report_name_what_is_missing() {
     let path = small_config(dir.path(), 2);
     let config = path.to_str().unwrap();
     let out = pato_train(&["sweep", config]);
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2), "bad input");
     assert!(text(&out).contains("no [studies] section"), "{}", text(&out));
     let missing = dir.path().join("elsewhere");
     let out = pato_train(&["report", config, "--results", missing.to_str().unwrap()]);
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(3), "a missing folder");
     assert!(text(&out).contains("elsewhere") && text(&out).contains("no such results folder"), "{}", text(&out));
 }
 
@@ -177,10 +177,10 @@ fn evaluate_names_a_bad_flag_and_what_is_missing() {
     let path = small_config(dir.path(), 2);
     let config = path.to_str().unwrap();
     let out = pato_train(&["evaluate", config, "--episodes", "0"]);
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(2), "bad input");
     assert!(text(&out).contains("--episodes"), "{}", text(&out));
     let out = pato_train(&["evaluate", config]);
-    assert!(!out.status.success());
+    assert_eq!(out.status.code(), Some(3), "a stage not yet run");
     assert!(text(&out).contains("no dataset") && text(&out).contains("pato-train generate"), "{}", text(&out));
 }
 

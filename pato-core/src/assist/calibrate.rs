@@ -264,7 +264,7 @@ impl Thresholds {
     /// Reads the calibrated thresholds of `method`.
     pub fn load_method(config: &ExperimentConfig, method: Method) -> Result<Self, Error> {
         let path = Self::path_for(&RunFolder::new(config.run_dir()), method);
-        Self::load_method_if_calibrated(config, method)?.ok_or_else(|| RunError::Io { path, message: "no thresholds; run `pato-train calibrate <config>` first".into() }.into())
+        Self::load_method_if_calibrated(config, method)?.ok_or_else(|| RunError::NotCalibrated(path).into())
     }
 
     /// The calibrated thresholds of `method`; `None` before calibration, an error when the file

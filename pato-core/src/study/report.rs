@@ -802,7 +802,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
     let fp = fps.models.clone();
     let root = results_root(config);
     if let Some(missing) = dirs.iter().find(|d| !d.is_dir()) {
-        return Err(Error::Run(RunError::Io { path: missing.clone(), message: "no such results folder".into() }));
+        return Err(Error::Run(RunError::NoResultsFolder(missing.clone())));
     }
     let dirs: Vec<PathBuf> = if dirs.is_empty() { vec![root.clone()] } else { dirs.to_vec() };
     let planned: Vec<Job> = plan(config);

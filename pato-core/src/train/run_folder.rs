@@ -26,6 +26,10 @@ pub enum RunError {
     Mismatch { run: PathBuf, model: String, differences: String },
     #[error("model `{model}` is missing from {run}; run `pato-train train <config>`")]
     MissingModel { run: PathBuf, model: String },
+    #[error("{0}: no thresholds; run `pato-train calibrate <config>` first")]
+    NotCalibrated(PathBuf),
+    #[error("{0}: no such results folder")]
+    NoResultsFolder(PathBuf),
     #[error("cannot load {path}: {message}")]
     Record { path: PathBuf, message: String },
     #[error(transparent)]

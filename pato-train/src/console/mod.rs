@@ -52,7 +52,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let mut config = stages::load(&args.config)?;
     stages::SessionOverrides { session: args.session, seed: None }.apply(&mut config)?;
     if !(args.teleop_scale.is_finite() && args.teleop_scale > 0.0 && args.teleop_scale <= 1.0) {
-        anyhow::bail!("--teleop-scale must be in (0, 1], got {}", args.teleop_scale);
+        return Err(crate::exit_code::bad_input(format!("--teleop-scale must be in (0, 1], got {}", args.teleop_scale)));
     }
     let device = stages::device(config.train.backend);
     let dir = console_dir(&config);

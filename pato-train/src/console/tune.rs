@@ -44,7 +44,7 @@ pub fn run(args: &TuneArgs) -> Result<()> {
     let config = stages::load(&args.config)?;
     let method = args.method.unwrap_or(Method::Pato);
     if !matches!(method, Method::Pato | Method::PatoFlat) {
-        anyhow::bail!("--tune sets the two thresholds of `pato` or `pato_flat`; `{method}` has none");
+        return Err(crate::exit_code::bad_input(format!("--tune sets the two thresholds of `pato` or `pato_flat`; `{method}` has none")));
     }
     let run = RunFolder::new(config.run_dir());
     let path = pato_core::assist::signals_path_for(&run, method);
