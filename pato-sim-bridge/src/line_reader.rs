@@ -1,5 +1,5 @@
 //! Reading the worker's answers in the calling thread, with a deadline: non-blocking reads,
-//! a short spin, then `poll(2)`. A reader thread plus a channel would cost two extra thread hand-offs per
+//! a very short spin, then `poll(2)`. A reader thread plus a channel would cost two extra thread hand-offs per
 //! message, which on two cores is most of a control step's budget.
 
 use std::io::Read;
@@ -24,9 +24,12 @@ pub struct LineReader {
     chunk: Box<[u8]>,
 }
 
-/// How long to spin on a non-blocking read before sleeping in `poll`: an answer usually comes
-/// within a control step's simulation time, and waking from `poll` costs more than that spin.
-const SPIN: Duration = Duration::from_millis(2);
+/// How long to spin on a non-blocking read before sleeping in `poll`. Short: a sweep runs jobs on
+/// every core and an evaluation runs a worker per core, so a spinning reader takes the CPU its
+/// workers need. `pato-train bench fleet` (blocks, PATO) with both cores busy measured 2.98-3.08
+/// ms per robot-step with one robot and 1.58-1.61 ms with four at a 2 ms spin, against 1.40-1.75
+/// and 0.97-1.06 ms at this one, and 1.44-1.54 and 1.12-1.22 ms without any.
+const SPIN: Duration = Duration::from_micros(100);
 
 impl LineReader {
     pub fn new(stdout: ChildStdout) -> Self {
