@@ -13,26 +13,29 @@ pub fn bar(len: u64, unit: &str) -> ProgressBar {
     bar
 }
 
-/// How often a stage without a terminal says where it is.
+/// How often a stage without a terminal says where it is, and when first: a stage done sooner
+/// (one that reuses what it would make) prints only its own summary.
 pub const PLAIN_EVERY: Duration = Duration::from_secs(30);
+pub const PLAIN_FIRST: Duration = Duration::from_secs(5);
 
 /// `bar` for a long stage (generation, calibration, rollouts, evaluation): drawn on a terminal;
 /// without one (a log file, nohup, a batch job), where indicatif draws nothing, a plain line to
-/// stdout when it starts and then at most every `PLAIN_EVERY`.
+/// stdout after `PLAIN_FIRST` and then at most every `PLAIN_EVERY`.
 pub fn stage_bar(len: u64, unit: &str, stage: &str) -> ProgressBar {
     let bar = bar(len, unit);
     if bar.is_hidden() {
         let template = format!("{stage}: [{{elapsed_precise}}] {{pos}}/{{len}} {unit} ({{per_sec}}, ETA {{eta}}) {{msg}}");
         bar.set_style(ProgressStyle::with_template(&template).expect("valid template"));
-        bar.set_draw_target(ProgressDrawTarget::term_like_with_hz(Box::new(PlainLines::default()), 1));
+        bar.set_draw_target(ProgressDrawTarget::term_like_with_hz(Box::new(PlainLines::new()), 1));
     }
     bar
 }
 
 /// A `TermLike` that prints the bar's line as a plain line, rate-limited, with no cursor moves.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct PlainLines {
-    state: Mutex<(String, Option<Instant>)>,
+    /// The line being drawn, and when the next one is due.
+    state: Mutex<(String, Instant)>,
 }
 
 impl TermLike for PlainLines {
@@ -71,14 +74,18 @@ impl TermLike for PlainLines {
 }
 
 impl PlainLines {
-    /// The line drawn since the last flush, if one is due: the first, then one per `PLAIN_EVERY`.
+    fn new() -> Self {
+        Self { state: Mutex::new((String::new(), Instant::now() + PLAIN_FIRST)) }
+    }
+
+    /// The line drawn since the last flush, if one is due.
     fn due_line(&self) -> Option<String> {
         let mut state = self.state.lock().expect("not poisoned");
         let line = state.0.trim().to_string();
         state.0.clear();
-        let due = !line.is_empty() && state.1.is_none_or(|t| t.elapsed() >= PLAIN_EVERY);
+        let due = !line.is_empty() && Instant::now() >= state.1;
         due.then(|| {
-            state.1 = Some(Instant::now());
+            state.1 = Instant::now() + PLAIN_EVERY;
             line
         })
     }
@@ -89,15 +96,18 @@ mod tests {
     use super::*;
 
     #[test]
-    fn without_a_terminal_the_first_line_shows_and_the_next_waits_its_turn() {
-        let lines = PlainLines::default();
+    fn without_a_terminal_a_line_shows_once_due_and_the_next_waits_its_turn() {
+        let lines = PlainLines::new();
+        lines.write_str("generate: 0/120 episodes").unwrap();
+        assert_eq!(lines.due_line(), None, "a stage done within {PLAIN_FIRST:?} prints only its summary");
+        lines.state.lock().unwrap().1 = Instant::now();
         lines.write_str("\r").unwrap();
         lines.clear_line().unwrap();
         lines.write_str("generate: 1/120 episodes").unwrap();
         assert_eq!(lines.due_line().as_deref(), Some("generate: 1/120 episodes"));
         lines.write_str("generate: 2/120 episodes").unwrap();
         assert_eq!(lines.due_line(), None, "not {PLAIN_EVERY:?} yet");
-        lines.state.lock().unwrap().1 = Some(Instant::now() - PLAIN_EVERY);
+        lines.state.lock().unwrap().1 = Instant::now();
         lines.write_str("generate: 3/120 episodes").unwrap();
         assert_eq!(lines.due_line().as_deref(), Some("generate: 3/120 episodes"), "only the latest line, not the skipped one");
     }
