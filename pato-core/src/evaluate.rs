@@ -25,6 +25,11 @@ const EVALUATION_FILE: FileKind = FileKind { name: "policy evaluation", remedy: 
 /// from the BC study's (90,000,000 on).
 pub const EVALUATION_SEED: u64 = 80_000_000;
 
+/// Rollouts of `pato-train evaluate` and of the all-stages command, and the simulator workers
+/// stepping them (one per core of a 2-core machine).
+pub const EPISODES: usize = 50;
+pub const WORKERS: usize = 2;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
     pub episodes: usize,

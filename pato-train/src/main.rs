@@ -49,10 +49,10 @@ enum Command {
     Evaluate {
         config: PathBuf,
         /// Episodes, from evaluation seeds no dataset or study uses.
-        #[arg(long, default_value_t = 50)]
+        #[arg(long, default_value_t = pato_core::evaluate::EPISODES)]
         episodes: usize,
         /// Simulator workers stepping in parallel.
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = pato_core::evaluate::WORKERS)]
         workers: usize,
     },
     /// Run one assisted-collection session with the simulated operator and write its dataset,

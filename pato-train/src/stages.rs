@@ -74,9 +74,9 @@ pub fn run_all(config_path: &Path, allow_dirty: bool) -> Result<()> {
         let run = pato_core::train::RunFolder::new(config.run_dir());
         let models = pato_core::evaluate::models_fingerprint(&run)?;
         match pato_core::evaluate::Evaluation::read(&run)? {
-            Some(e) if e.models.is_some() && e.models == models && e.episodes == 50 => println!("evaluate{}: {e} (reused: the same models)", seed_label(&config, &all)),
+            Some(e) if e.models.is_some() && e.models == models && e.episodes == pato_core::evaluate::EPISODES => println!("evaluate{}: {e} (reused: the same models)", seed_label(&config, &all)),
             _ => {
-                evaluate_seed(&config, &all, 50, 2)?;
+                evaluate_seed(&config, &all, pato_core::evaluate::EPISODES, pato_core::evaluate::WORKERS)?;
             }
         }
     }
