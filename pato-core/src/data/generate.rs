@@ -45,25 +45,30 @@ pub struct ExpertPace {
     pub noise: f32,
     pub speed: f32,
     pub max_steps: usize,
+    /// No episode runs longer than a session's may (`[fleet] max_episode_steps`).
+    pub session_cap: usize,
 }
 
 impl ExpertPace {
     /// The environment's own noise and step cap, at the expert's full speed.
     pub fn default_for(spec: &pato_sim_bridge::EnvSpec) -> Self {
-        Self { noise: spec.default_expert_noise, speed: 1.0, max_steps: spec.max_episode_steps }
+        Self { noise: spec.default_expert_noise, speed: 1.0, max_steps: spec.max_episode_steps, session_cap: usize::MAX }
     }
 
     /// The pace D_pre is recorded at (`[dataset] expert_noise` and `expert_speed`).
     pub fn of_dataset(config: &ExperimentConfig, spec: &pato_sim_bridge::EnvSpec) -> Self {
         let ds = &config.dataset;
-        Self { noise: ds.expert_noise.unwrap_or(spec.default_expert_noise), speed: ds.expert_speed, max_steps: spec.max_episode_steps }
+        Self { noise: ds.expert_noise.unwrap_or(spec.default_expert_noise), speed: ds.expert_speed, max_steps: spec.max_episode_steps, session_cap: config.fleet.max_episode_steps }
     }
 
     /// An episode's step cap at this pace: the environment's divided by the speed, so that a
     /// slowed expert (and a policy trained on its data) gets as much more time and the cap
-    /// means the same distance of motion at every pace.
+    /// means the same distance of motion at every pace; never past the sessions' cap. The
+    /// blocks' environment caps at the script's speed (120 steps, 546 at the operator's pace),
+    /// the kitchen's at a human's (3600): divided by the pace alone, a kitchen rollout that
+    /// stalled ran 25714 steps.
     pub fn step_cap(&self) -> usize {
-        (self.max_steps as f64 / f64::from(self.speed.min(1.0))).ceil() as usize
+        ((self.max_steps as f64 / f64::from(self.speed.min(1.0))).ceil() as usize).min(self.session_cap)
     }
 
     /// Whether `t` ends an episode at this pace: success, failure or [`Self::step_cap`]. The
@@ -171,6 +176,7 @@ mod tests {
         assert_eq!(full.step_cap(), full.max_steps, "at the script's speed the environment's cap");
         let slow = ExpertPace { speed: 0.25, ..full };
         assert_eq!(slow.step_cap(), 4 * full.max_steps);
+        assert_eq!(ExpertPace { session_cap: 300, ..slow }.step_cap(), 300, "never past the sessions' cap");
         let (fast, paced) = (record_expert_episode(&mut env, "stack_left", 3, full).unwrap(), record_expert_episode(&mut env, "stack_left", 3, slow).unwrap());
         assert!(fast.success && paced.success, "both stack: {} and {} steps", fast.len(), paced.len());
         // Measured: 34 and 131 steps (reset seed 3): a quarter of the speed takes about four times as
