@@ -333,6 +333,11 @@ fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Tabl
         ("time per demonstration [s]".into(), Box::new(|m: &Metrics| m.seconds_per_demonstration), Some(paper::time_per_demonstration)),
         ("session time per demonstration [s]".into(), Box::new(|m: &Metrics| m.session_seconds_per_demonstration), None),
         ("human input per demonstration [s]".into(), Box::new(|m: &Metrics| m.human_input_seconds_per_demonstration), None),
+        // Where a demonstration's time goes: the steps the robot moved, those the operator drove,
+        // and the whole window at the control rate (the rest is waiting for the operator).
+        ("steps to completion".into(), Box::new(|m: &Metrics| m.steps_to_completion), None),
+        ("steps to completion the operator drove".into(), Box::new(|m: &Metrics| m.operator_steps_to_completion), None),
+        ("steps to completion, waiting included".into(), Box::new(|m: &Metrics| m.steps_to_completion_with_waiting), None),
         ("demonstrations".into(), Box::new(|m: &Metrics| m.demonstrations as f64), None),
         ("failed episodes".into(), Box::new(|m: &Metrics| m.failures as f64), None),
         ("episodes at the step cap".into(), Box::new(|m: &Metrics| m.step_caps as f64), None),
