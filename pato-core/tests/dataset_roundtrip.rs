@@ -202,6 +202,18 @@ fn a_dataset_recorded_otherwise_is_refused_and_kept() {
         other => panic!("expected RecordingMismatch, got {other:?}"),
     }
     assert_eq!(Dataset::open(&root).unwrap().load_episodes().unwrap().len(), 1, "nothing recorded is lost");
+    // The expert's step cap joined the settings later: an older dataset without it is resumed,
+    // one recorded with another cap is refused.
+    let capped = |cap: usize| serde_json::json!({ "tasks": ["left"], "seed": 0, "expert_noise": 0.1, "expert_speed": 1.0, "step_cap": cap });
+    DatasetWriter::open(&root, &spec(), DatasetKind::Session, false).unwrap().ensure_recording(capped(120)).unwrap();
+    let root2 = dir.path().join("ds2");
+    let mut w = DatasetWriter::open(&root2, &spec(), DatasetKind::Session, false).unwrap();
+    w.ensure_recording(capped(3600)).unwrap();
+    w.append(&episode("left", 3, 0.0)).unwrap();
+    match DatasetWriter::open(&root2, &spec(), DatasetKind::Session, false).unwrap().ensure_recording(capped(25714)) {
+        Err(e @ DatasetError::RecordingMismatch { .. }) => assert!(e.to_string().contains("step_cap: 3600 recorded, 25714 now"), "{e}"),
+        other => panic!("expected RecordingMismatch, got {other:?}"),
+    }
 }
 
 #[test]

@@ -298,6 +298,10 @@ pub struct DatasetWriter {
     open_file: Option<(usize, usize, DataFrame, usize)>,
 }
 
+/// Recording settings added after datasets were first written: `step_cap` (the expert's
+/// episode cap at its pace, since code 9ca694e bounded it by the sessions' cap).
+const RECORDED_SINCE: [&str; 1] = ["step_cap"];
+
 impl DatasetWriter {
     /// Opens the dataset of `kind` at `root` for appending, creating it if absent. An existing
     /// dataset must have been recorded with the same environment spec and be of the same kind;
@@ -356,7 +360,12 @@ impl DatasetWriter {
 
     /// Holds the dataset to the settings it is recorded with: stored with the first episode, and
     /// an existing dataset recorded otherwise is refused (resuming it would mix two recordings).
+    /// A key of `RECORDED_SINCE` that an older dataset lacks is not held against it.
     pub fn ensure_recording(&mut self, recording: serde_json::Value) -> Result<(), DatasetError> {
+        let mut recording = recording;
+        if let (Some(old), Some(new)) = (self.pato.recording.as_ref().and_then(|o| o.as_object()), recording.as_object_mut()) {
+            new.retain(|k, _| old.contains_key(k) || !RECORDED_SINCE.contains(&k.as_str()));
+        }
         match &self.pato.recording {
             Some(old) if *old != recording => {
                 let (old, new) = (old.as_object(), recording.as_object());

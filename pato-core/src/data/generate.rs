@@ -114,7 +114,7 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
     let mut writer = DatasetWriter::open(&dir, env.spec(), DatasetKind::Demonstrations, force)?;
     let ds = &config.dataset;
     let pace = ExpertPace::of_dataset(config, env.spec());
-    writer.ensure_recording(serde_json::json!({ "tasks": ds.tasks, "seed": ds.seed, "expert_noise": pace.noise, "expert_speed": pace.speed }))?;
+    writer.ensure_recording(serde_json::json!({ "tasks": ds.tasks, "seed": ds.seed, "expert_noise": pace.noise, "expert_speed": pace.speed, "step_cap": pace.step_cap() }))?;
     let mut attempts = vec![0usize; ds.tasks.len()];
     let mut successes = vec![0usize; ds.tasks.len()];
     let existing = writer.episodes().len();
