@@ -361,8 +361,7 @@ impl DatasetWriter {
     /// Holds the dataset to the settings it is recorded with: stored with the first episode, and
     /// an existing dataset recorded otherwise is refused (resuming it would mix two recordings).
     /// A key of `RECORDED_SINCE` that an older dataset lacks is not held against it.
-    pub fn ensure_recording(&mut self, recording: serde_json::Value) -> Result<(), DatasetError> {
-        let mut recording = recording;
+    pub fn ensure_recording(&mut self, mut recording: serde_json::Value) -> Result<(), DatasetError> {
         if let (Some(old), Some(new)) = (self.pato.recording.as_ref().and_then(|o| o.as_object()), recording.as_object_mut()) {
             new.retain(|k, _| old.contains_key(k) || !RECORDED_SINCE.contains(&k.as_str()));
         }

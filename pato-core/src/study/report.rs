@@ -174,18 +174,22 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Jo
     Ok(out)
 }
 
-/// What the agent of `result`'s session learned, from the `session.json` in its session folder
-/// (beside the result file `path`, under the same results folder); none when absent.
-fn session_learning(path: &Path, result: &JobResult) -> Option<crate::agent::SessionLearning> {
+/// The session folder of `result`, whose result file is `path` (under the same results folder).
+fn session_folder(path: &Path, result: &JobResult) -> Option<PathBuf> {
     let root = path.to_str()?.strip_suffix(&format!("{}.json", result.job.id))?;
-    let text = std::fs::read_to_string(Path::new(root).join(result.session_dir.as_ref()?).join("session.json")).ok()?;
+    Some(Path::new(root).join(result.session_dir.as_ref()?))
+}
+
+/// What the agent of `result`'s session learned, from the `session.json` in its session folder;
+/// none when absent.
+fn session_learning(path: &Path, result: &JobResult) -> Option<crate::agent::SessionLearning> {
+    let text = std::fs::read_to_string(session_folder(path, result)?.join("session.json")).ok()?;
     serde_json::from_str::<crate::fleet::SessionInfo>(&text).ok()?.learning
 }
 
 /// The event log of `result`'s session, for the metrics added after it was written.
 fn session_log(path: &Path, result: &JobResult) -> Option<crate::fleet::EventLog> {
-    let root = path.to_str()?.strip_suffix(&format!("{}.json", result.job.id))?;
-    crate::fleet::EventLog::read(&Path::new(root).join(result.session_dir.as_ref()?).join("events.parquet")).ok()
+    crate::fleet::EventLog::read(&session_folder(path, result)?.join("events.parquet")).ok()
 }
 
 /// The results of one study's session jobs, keyed by (method, robots, variant label), each a

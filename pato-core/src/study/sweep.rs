@@ -241,9 +241,10 @@ pub struct StudyTiming {
 }
 
 impl StudyTiming {
-    /// Whether this run ran every job of the study, so its wall time is the study's.
+    /// Whether this run ran every job of the study, so its wall time is the study's (`ran`
+    /// counts only the jobs that succeeded, so none reused or failed).
     pub fn is_full_run(&self) -> bool {
-        self.reused == 0 && self.failed == 0 && self.ran == self.jobs
+        self.ran == self.jobs
     }
 }
 
