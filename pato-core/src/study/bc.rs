@@ -26,7 +26,10 @@ pub struct BcOutcome {
     pub rollouts: usize,
     pub successes: usize,
     pub success_rate: f64,
-    pub final_train_loss: f64,
+    /// None when the session collected nothing to train on. (A NaN here was written as JSON's
+    /// null, which the report then could not read back.)
+    #[serde(default)]
+    pub final_train_loss: Option<f64>,
     /// Training steps: the config's epochs over the frames at the batch size.
     #[serde(default)]
     pub steps: usize,
@@ -55,7 +58,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     let frames: usize = demos.iter().map(|e| e.frames.len()).sum();
     if demos.is_empty() {
         // Nothing to clone: a policy that never succeeds, stated as such.
-        return Ok(BcOutcome { demonstrations: 0, frames: 0, rollouts, successes: 0, success_rate: 0.0, final_train_loss: f64::NAN, steps: 0, train_seconds: 0.0 });
+        return Ok(BcOutcome { demonstrations: 0, frames: 0, rollouts, successes: 0, success_rate: 0.0, final_train_loss: None, steps: 0, train_seconds: 0.0 });
     }
     let mut c = config.clone();
     c.model.ensemble_size = 1;
@@ -109,7 +112,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
         rollouts,
         successes,
         success_rate: successes as f64 / rollouts.max(1) as f64,
-        final_train_loss: curve.final_train() as f64,
+        final_train_loss: Some(curve.final_train() as f64),
         steps: c.model.flat.steps,
         train_seconds,
     })
@@ -150,5 +153,18 @@ mod tests {
         assert_eq!(rollout_cap(2100, 10, 1000), 630);
         assert_eq!(rollout_cap(2101, 10, 1000), 631, "rounded up");
         assert_eq!(rollout_cap(5000, 10, 1000), 1000, "never past the sessions' cap");
+    }
+
+    #[test]
+    fn the_outcome_of_a_session_with_nothing_to_train_on_reads_back() {
+        // A slow operator can collect no demonstration in a count-matched session: the BC job
+        // has no loss to report, and its result file must still be a readable result.
+        let empty = BcOutcome { demonstrations: 0, frames: 0, rollouts: 100, successes: 0, success_rate: 0.0, final_train_loss: None, steps: 0, train_seconds: 0.0 };
+        assert_eq!(serde_json::from_str::<BcOutcome>(&serde_json::to_string(&empty).unwrap()).unwrap(), empty);
+        // As the first full blocks run wrote it: its NaN loss became JSON's null.
+        let written = r#"{"demonstrations":0,"frames":0,"rollouts":100,"successes":0,"success_rate":0.0,"final_train_loss":null,"steps":0,"train_seconds":0.0}"#;
+        assert_eq!(serde_json::from_str::<BcOutcome>(written).unwrap(), empty);
+        let trained = BcOutcome { final_train_loss: Some(-0.5), demonstrations: 3, ..empty };
+        assert_eq!(serde_json::from_str::<BcOutcome>(&serde_json::to_string(&trained).unwrap()).unwrap(), trained);
     }
 }
