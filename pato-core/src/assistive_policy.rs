@@ -80,8 +80,8 @@ impl AssistivePolicy {
         let dataset = Dataset::open_for(config)?;
         let run = RunFolder::new(config.run_dir());
         let manifest = run.read_manifest()?;
-        for model in [SUBGOAL_CVAE, SKILL_ENSEMBLE] {
-            run.checked_entry(&manifest, model, &train::model_settings(config, &dataset, model))?;
+        for model in [train::ModelKind::SubgoalCvae, train::ModelKind::SkillEnsemble] {
+            run.checked_entry(&manifest, model.name(), &train::model_settings(config, &dataset, model))?;
         }
         let spec = dataset.spec().clone();
         let norm = run.read_normalizer()?;

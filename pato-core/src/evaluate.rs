@@ -21,9 +21,8 @@ use crate::train::{RunError, RunFolder, write_atomic};
 
 const EVALUATION_FILE: FileKind = FileKind { name: "policy evaluation", remedy: "delete it and run `pato-train evaluate <config>` to measure again" };
 
-/// Evaluation scenes start here: far from D_pre's seeds (`seed + 1000 * episode + attempt`) and
-/// from the BC study's (90,000,000 on).
-pub const EVALUATION_SEED: u64 = 80_000_000;
+/// Evaluation scenes start here ([`crate::seeds::EVALUATION_SCENES`]).
+pub const EVALUATION_SEED: u64 = crate::seeds::EVALUATION_SCENES;
 
 /// Rollouts of `pato-train evaluate` and of the all-stages command, and the simulator workers
 /// stepping them (one per core of a 2-core machine).

@@ -11,6 +11,7 @@ pub mod fleet;
 pub mod model;
 pub mod progress;
 pub mod report;
+pub mod seeds;
 pub mod stored;
 pub mod study;
 pub mod train;

@@ -65,30 +65,7 @@ impl Gate {
     }
 }
 
-/// When the signals are computed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum SignalSchedule {
-    /// At every skill boundary, when a new subgoal is sampled (every L steps), as in the paper.
-    #[default]
-    EverySkill,
-    /// At every control step (re-planning each step).
-    EveryStep,
-}
-
-/// How the subgoal of a running skill follows the robot between boundaries.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum SubgoalTracking {
-    /// The skill keeps its latent z and decodes the subgoal again from the current state every
-    /// step: the subgoal stays H steps ahead, as in every window the skill policy was trained
-    /// on, and z keeps the intention (the branch) the boundary chose.
-    #[default]
-    Latent,
-    /// The skill keeps the subgoal state decoded at the boundary, which comes nearer every step
-    /// (a goal fewer than H steps ahead, which training never shows the skill policy).
-    State,
-}
+pub use crate::config::{SignalSchedule, SubgoalTracking};
 
 #[cfg(test)]
 mod tests {

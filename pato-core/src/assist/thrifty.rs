@@ -28,6 +28,7 @@ use crate::data::{Dataset, Episode, Frame, Transitions};
 use crate::model::TwinQ;
 use crate::train::{self, ModelEntry, ModelReport, Q_FUNCTION, RunError, RunFolder, TrainingData, write_atomic};
 use crate::{Error, progress};
+use crate::seeds::{self, Stream};
 
 /// What the policy proposes at one state: a subgoal, the latent it came from, the first action.
 pub struct Proposal {
@@ -162,10 +163,10 @@ enum Current {
 /// Everything the preparation depends on.
 pub fn settings(config: &ExperimentConfig, dataset: &Dataset) -> serde_json::Value {
     serde_json::json!({
-        "q": train::model_settings(config, dataset, Q_FUNCTION),
+        "q": train::model_settings(config, dataset, train::ModelKind::QFunction),
         // The rollouts and pi(s') are the policy's own behaviour.
-        "skill_ensemble": train::model_settings(config, dataset, train::SKILL_ENSEMBLE),
-        "subgoal_cvae": train::model_settings(config, dataset, train::SUBGOAL_CVAE),
+        "skill_ensemble": train::model_settings(config, dataset, train::ModelKind::SkillEnsemble),
+        "subgoal_cvae": train::model_settings(config, dataset, train::ModelKind::SubgoalCvae),
         "subgoal_tracking": config.gate.subgoal_tracking,
         "disagreement_steps": config.gate.disagreement_steps,
         "rollouts": config.fleet.q_rollouts,
@@ -323,7 +324,7 @@ fn autonomous_rollouts(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut
     let mut out = Vec::with_capacity(n);
     for i in 0..n {
         let task = config.dataset.tasks[i % config.dataset.tasks.len()].clone();
-        let mut t = env.reset_with(Some(900_000 + config.train.seed * 1000 + i as u64), None, false, None)?;
+        let mut t = env.reset_with(Some(seeds::derive(Stream::QRollout { train_seed: config.train.seed, episode: i })), None, false, None)?;
         let mut frames: Vec<Frame> = vec![];
         while frames.len() < limit {
             let action = actor(&t.observation, frames.is_empty());

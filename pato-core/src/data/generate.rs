@@ -7,6 +7,7 @@ use pato_sim_bridge::{Env, ExpertQuery, Transition};
 use super::{DatasetKind, DatasetWriter, Episode, Frame};
 use crate::config::ExperimentConfig;
 use crate::{Error, progress};
+use crate::seeds::{self, Stream};
 
 /// What a `generate` run did, for the closing summary line.
 #[derive(Debug, Clone, PartialEq)]
@@ -126,7 +127,7 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
         let task = &ds.tasks[t];
         let mut recorded = None;
         for attempt in 0..ds.max_attempts {
-            let seed = ds.seed + 1000 * i as u64 + attempt;
+            let seed = seeds::derive(Stream::DatasetScene { dataset_seed: ds.seed, episode: i, attempt });
             let episode = record_expert_episode(env, task, seed, pace)
                 .map_err(|e| Error::InEpisode { episode: format!("dataset episode {i} (task `{task}`, attempt {attempt}, reset seed {seed})"), source: Box::new(e) })?;
             attempts[t] += 1;

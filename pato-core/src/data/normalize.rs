@@ -4,9 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Episode;
 
-/// Smallest standard deviation used: a dimension that barely varies in the data (a quaternion
-/// component, say) must not blow up under normalisation.
-pub const MIN_STD: f32 = 1e-2;
+pub use crate::config::MIN_STD;
 
 /// Per-dimension mean and standard deviation of observations and of the continuous actions.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -14,6 +14,7 @@ use crate::config::{ExperimentConfig, Method};
 use crate::data::{DatasetKind, DatasetWriter};
 use crate::train::{RunError, continuous_actions, write_atomic};
 use crate::{Error, agent, progress};
+use crate::seeds::{self, Stream};
 
 /// What `session.json` records beside the metrics.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -75,7 +76,7 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
     let seconds = f.minutes * 60.0;
     let bar = if options.progress { progress::bar((seconds / 6.0).round() as u64, "simulated min/10") } else { indicatif::ProgressBar::hidden() };
     bar.set_prefix(f.method.to_string());
-    let operator = |spec: &EnvSpec| -> Result<Box<dyn Operator>, Error> { Ok(Box::new(SimulatedOperator::new(config.operator.clone(), continuous_actions(spec), f.seed))) };
+    let operator = |spec: &EnvSpec| -> Result<Box<dyn Operator>, Error> { Ok(Box::new(SimulatedOperator::new(config.operator.clone(), continuous_actions(spec), seeds::derive(Stream::SessionOperatorDraws { fleet_seed: f.seed })))) };
     let report = collect_by(config, device, options, session_dir(config), operator, |t| bar.set_position((t / 6.0) as u64));
     bar.finish_and_clear();
     report
@@ -94,7 +95,7 @@ pub fn collect_by<'a>(
     on_tick: impl FnMut(f64),
 ) -> Result<CollectReport, Error> {
     let f = &config.fleet;
-    let workers = spawn_fleet_like(&config.simulator("a collection session")?.worker_options(f.seed), f.robots)?;
+    let workers = spawn_fleet_like(&config.simulator("a collection session")?.worker_options(seeds::derive(Stream::SessionWorkers { fleet_seed: f.seed })), f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
     config.check_subtasks(&spec.subtasks)?;

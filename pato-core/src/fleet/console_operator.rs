@@ -24,6 +24,7 @@ use super::console_protocol::{ClientMessage, ConsoleState, ConsoleView, Hello, R
 use super::event_log::{Event, EventKind, EventLog};
 use super::operator::{FleetView, Operator, OperatorCommand, RobotStatus, RobotView};
 use crate::bridge::EnvSpec;
+use crate::seeds::{self, Stream};
 
 /// What reaches the operator from the pages.
 #[derive(Debug, Clone, PartialEq)]
@@ -103,7 +104,7 @@ impl<'a> ConsoleOperator<'a> {
         for k in 0..3 {
             hello.max_step[k] = spec.action_high.get(k).copied().unwrap_or(0.0) * settings.teleop_scale;
         }
-        let mut rng = StdRng::seed_from_u64(settings.seed ^ 0x0dd_c4a2);
+        let mut rng = StdRng::seed_from_u64(seeds::derive(Stream::ConsoleSideTask { seed: settings.seed }));
         let side_task = new_item(&mut rng, 0);
         Self {
             inputs,

@@ -20,6 +20,7 @@ use crate::agent::{Agent, AgentDecision};
 use crate::bridge::{BridgeError, Env, ExpertQuery, Transition, Worker};
 use crate::config::ExperimentConfig;
 use crate::data::{Episode, Frame};
+use crate::seeds::{self, Stream};
 
 /// How the session went; the metrics come from `log` alone.
 #[derive(Debug, Clone, PartialEq)]
@@ -78,7 +79,7 @@ pub fn run_session(
     workers: Vec<Worker>,
     agent: &mut dyn Agent,
     operator: &mut dyn Operator,
-    mut record: impl FnMut(&Episode) -> Result<(), Error>,
+    record: impl FnMut(&Episode) -> Result<(), Error>,
     mut on_tick: impl FnMut(f64),
 ) -> Result<SessionOutcome, Error> {
     let spec = workers.first().map(|w| w.spec().clone()).ok_or_else(|| Error::Environment("a session needs at least one robot".into()))?;
@@ -88,10 +89,8 @@ pub fn run_session(
     let episode_seconds = fleet.episode_seconds.unwrap_or(f64::INFINITY);
     let intended = config.intended_tasks();
     let all_tasks = spec.tasks.len();
-    let mut rng = StdRng::seed_from_u64(fleet.seed ^ 0x5eed_f1ee7);
-    let mut log = EventLog::default();
-    let mut requests: Vec<OpenRequest> = vec![];
-    let mut recorded = 0usize;
+    let mut rng = StdRng::seed_from_u64(seeds::derive(Stream::SessionDraws { fleet_seed: fleet.seed }));
+    let mut books = Books { log: EventLog::default(), requests: vec![], record, recorded: 0 };
     let mut robots: Vec<Robot> = workers
         .into_iter()
         .map(|worker| Robot {
@@ -136,11 +135,11 @@ pub fn run_session(
             if !std::mem::take(&mut r.repeat_task) {
                 r.intended = intended[(i + next) % intended.len()].clone();
             }
-            r.seed = 7_000_000 + fleet.seed * 100_000 + (i as u64) * 1000 + k as u64;
+            r.seed = seeds::derive(Stream::SessionScene { fleet_seed: fleet.seed, robot: i, episode: k });
             let perturb = fleet.perturbed_fraction > 0.0 && rng.random::<f64>() < fleet.perturbed_fraction;
             match r.worker.send_reset(Some(r.seed), Some(&r.intended), perturb, None) {
                 Ok(()) => sent.push(i),
-                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
+                Err(e) => books.kill(&mut robots[i], i, now, e, agent)?,
             }
         }
         for i in sent {
@@ -159,9 +158,9 @@ pub fn run_session(
                     r.wrong_task = false;
                     agent.restart(i);
                     let event = r.event(now, EventKind::EpisodeStart, i).detail(r.intended.clone());
-                    log.push(event);
+                    books.log.push(event);
                 }
-                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
+                Err(e) => books.kill(&mut robots[i], i, now, e, agent)?,
             }
         }
 
@@ -169,7 +168,7 @@ pub fn run_session(
         for i in 0..robots.len() {
             let r = &robots[i];
             if matches!(r.status, RobotStatus::Autonomous | RobotStatus::Waiting | RobotStatus::Teleoperated) && now - r.episode_start >= episode_seconds {
-                end_episode(&mut robots[i], i, now, EventKind::Timeout, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
+                books.end_episode(&mut robots[i], i, now, (EventKind::Timeout, None), fleet.reset_seconds, agent)?;
             }
         }
 
@@ -180,7 +179,7 @@ pub fn run_session(
                 .iter()
                 .map(|r| RobotView { status: r.status, episode: r.episode(), transition: r.transition.as_ref(), intended_task: &r.intended, accepts_handback: accepts, takes_back_itself: robot_gated })
                 .collect();
-            operator.tick(&FleetView { time: now, dt, requests: &requests, robots: &views }, &mut log)
+            operator.tick(&FleetView { time: now, dt, requests: &books.requests, robots: &views }, &mut books.log)
         };
         let mut drive: Vec<Option<Vec<f32>>> = vec![None; robots.len()];
         match command {
@@ -191,16 +190,16 @@ pub fn run_session(
                     let reason = if overriding {
                         "override".to_string()
                     } else {
-                        let at = requests.iter().position(|q| q.robot == robot).expect("a waiting robot has an open request");
-                        requests.remove(at).reason.as_str().to_string()
+                        let at = books.requests.iter().position(|q| q.robot == robot).expect("a waiting robot has an open request");
+                        books.requests.remove(at).reason.as_str().to_string()
                     };
                     r.status = RobotStatus::Teleoperated;
-                    log.push(r.event(now, EventKind::Takeover, robot).reason(reason.clone()));
+                    books.log.push(r.event(now, EventKind::Takeover, robot).reason(reason.clone()));
                     r.control_reason = Some(reason);
                     if let Some(noise) = noise {
                         match r.worker.expert_action(&r.intended, noise) {
                             Ok(a) => r.transition.as_mut().expect("running robots have a state").expert_action = Some(a),
-                            Err(e) => kill(&mut robots[robot], robot, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
+                            Err(e) => books.kill(&mut robots[robot], robot, now, e, agent)?,
                         }
                     }
                 }
@@ -213,7 +212,7 @@ pub fn run_session(
             Some(OperatorCommand::Reset { robot }) => {
                 if matches!(robots[robot].status, RobotStatus::Autonomous | RobotStatus::Waiting | RobotStatus::Teleoperated) {
                     robots[robot].repeat_task = true;
-                    end_episode(&mut robots[robot], robot, now, EventKind::Reset, None, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
+                    books.end_episode(&mut robots[robot], robot, now, (EventKind::Reset, None), fleet.reset_seconds, agent)?;
                 }
             }
             Some(OperatorCommand::HandBack { robot }) => {
@@ -225,9 +224,9 @@ pub fn run_session(
                     if agent.resume(robot, obs) {
                         r.status = RobotStatus::Autonomous;
                         r.control_reason = None;
-                        log.push(r.event(now, EventKind::Handback, robot).detail("operator"));
+                        books.log.push(r.event(now, EventKind::Handback, robot).detail("operator"));
                     } else {
-                        log.push(r.event(now, EventKind::HandbackRefused, robot));
+                        books.log.push(r.event(now, EventKind::HandbackRefused, robot));
                     }
                 }
             }
@@ -244,9 +243,9 @@ pub fn run_session(
                 if let Some(reason) = d.ask {
                     let r = &mut robots[i];
                     r.status = RobotStatus::Waiting;
-                    requests.push(OpenRequest { robot: i, since: now, reason });
+                    books.requests.push(OpenRequest { robot: i, since: now, reason });
                     let subtask = r.transition.as_ref().map(|t| t.subtask.clone()).unwrap_or_default();
-                    log.push(r.event(now, EventKind::Request, i).reason(reason.as_str()).detail(subtask));
+                    books.log.push(r.event(now, EventKind::Request, i).reason(reason.as_str()).detail(subtask));
                 }
                 decisions[i] = Some(d);
             }
@@ -276,7 +275,7 @@ pub fn run_session(
             };
             match r.worker.send_step(&action, query) {
                 Ok(()) => stepping.push((i, action, intervention, gated_back)),
-                Err(e) => kill(&mut robots[i], i, now, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?,
+                Err(e) => books.kill(&mut robots[i], i, now, e, agent)?,
             }
         }
         // From the tick count, not now + dt: the next tick's `now` must equal it exactly.
@@ -285,7 +284,7 @@ pub fn run_session(
             let next = match robots[i].worker.receive() {
                 Ok(t) => t,
                 Err(e) => {
-                    kill(&mut robots[i], i, time, e, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
+                    books.kill(&mut robots[i], i, time, e, agent)?;
                     continue;
                 }
             };
@@ -300,7 +299,7 @@ pub fn run_session(
             if t.decision_point {
                 if !r.decision_seen {
                     r.decision_seen = true;
-                    log.push(r.event(time, EventKind::DecisionPoint, i));
+                    books.log.push(r.event(time, EventKind::DecisionPoint, i));
                 }
                 r.decision_pending = true;
             }
@@ -310,17 +309,17 @@ pub fn run_session(
                 let by = if intervention { r.control_reason.clone().unwrap_or_default() } else { "robot".into() };
                 let kind = if r.decision_pending { EventKind::Commit } else { EventKind::OverrideOnlyChoice };
                 r.decision_pending = false;
-                log.push(r.event(time, kind, i).reason(by).detail(t.consistent.join(",")));
+                books.log.push(r.event(time, kind, i).reason(by).detail(t.consistent.join(",")));
             }
             if !intervention && !r.wrong_logged && !t.consistent.is_empty() && !t.consistent.contains(&r.intended) {
                 r.wrong_logged = true;
-                log.push(r.event(time, EventKind::WrongSubtask, i).detail(t.consistent.join(",")));
+                books.log.push(r.event(time, EventKind::WrongSubtask, i).detail(t.consistent.join(",")));
             }
             if gated_back {
                 r.status = RobotStatus::Autonomous;
                 r.control_reason = None;
                 agent.restart(i);
-                log.push(r.event(time, EventKind::Handback, i).detail("robot"));
+                books.log.push(r.event(time, EventKind::Handback, i).detail("robot"));
             }
             if let Some(other) = t.achieved.as_ref().filter(|a| **a != r.intended)
                 && !r.wrong_task
@@ -328,7 +327,7 @@ pub fn run_session(
                 // Not an end: the scene stays as the robot left it, for the operator to undo or reset.
                 r.wrong_task = true;
                 let event = r.event(time, EventKind::WrongTask, i).detail(other.clone());
-                log.push(event);
+                books.log.push(event);
             }
             // The environment's own step limit (D_pre's) does not apply here: only the session's cap.
             let (success, failed, capped) = (t.success, t.failed, t.step >= fleet.max_episode_steps);
@@ -349,7 +348,7 @@ pub fn run_session(
                 None
             };
             if let Some((kind, detail)) = end {
-                end_episode(&mut robots[i], i, time, kind, detail, fleet.reset_seconds, &mut log, &mut requests, &mut record, &mut recorded, agent)?;
+                books.end_episode(&mut robots[i], i, time, (kind, detail), fleet.reset_seconds, agent)?;
             }
         }
     }
@@ -357,68 +356,58 @@ pub fn run_session(
     // single frame holds no transition (and LeRobot's tools cannot compute its statistics).
     for r in &mut robots {
         if r.frames.len() > 1 {
-            record(&Episode { task: r.intended.clone(), seed: Some(r.seed), success: false, frames: std::mem::take(&mut r.frames) })?;
-            recorded += 1;
+            (books.record)(&Episode { task: r.intended.clone(), seed: Some(r.seed), success: false, frames: std::mem::take(&mut r.frames) })?;
+            books.recorded += 1;
         }
     }
-    Ok(SessionOutcome { log, seconds: elapsed_ticks as f64 * dt, robots: robots.len(), episodes: recorded })
+    Ok(SessionOutcome { log: books.log, seconds: elapsed_ticks as f64 * dt, robots: robots.len(), episodes: books.recorded })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn end_episode(
-    r: &mut Robot,
-    index: usize,
-    now: f64,
-    kind: EventKind,
-    detail: Option<String>,
-    reset_seconds: f64,
-    log: &mut EventLog,
-    requests: &mut Vec<OpenRequest>,
-    record: &mut impl FnMut(&Episode) -> Result<(), Error>,
-    recorded: &mut usize,
-    agent: &mut dyn Agent,
-) -> Result<(), Error> {
-    let mut event = r.event(now, kind, index);
-    event.detail = detail;
-    log.push(event);
-    if let Some(at) = requests.iter().position(|q| q.robot == index) {
-        requests.remove(at);
-        log.push(r.event(now, EventKind::RequestClosed, index));
-    }
-    if !r.frames.is_empty() {
-        let episode = Episode { task: r.intended.clone(), seed: Some(r.seed), success: kind == EventKind::Success, frames: std::mem::take(&mut r.frames) };
-        record(&episode)?;
-        *recorded += 1;
-        // The agent may learn from it (ThriftyDAgger retrains its Q); a simulator's error is
-        // no outcome of the task.
-        if kind != EventKind::Error {
-            agent.episode_ended(index, &episode)?;
+/// What a session keeps beside its robots: the event log, the open requests, and where each
+/// finished episode goes.
+struct Books<R> {
+    log: EventLog,
+    requests: Vec<OpenRequest>,
+    record: R,
+    recorded: usize,
+}
+
+impl<R: FnMut(&Episode) -> Result<(), Error>> Books<R> {
+    /// Ends robot `index`'s episode at `now` with `end` (its event and detail): the episode is
+    /// recorded, the agent sees it, and the scene resets for `reset_seconds`.
+    fn end_episode(&mut self, r: &mut Robot, index: usize, now: f64, end: (EventKind, Option<String>), reset_seconds: f64, agent: &mut dyn Agent) -> Result<(), Error> {
+        let (kind, detail) = end;
+        let mut event = r.event(now, kind, index);
+        event.detail = detail;
+        self.log.push(event);
+        if let Some(at) = self.requests.iter().position(|q| q.robot == index) {
+            self.requests.remove(at);
+            self.log.push(r.event(now, EventKind::RequestClosed, index));
         }
+        if !r.frames.is_empty() {
+            let episode = Episode { task: r.intended.clone(), seed: Some(r.seed), success: kind == EventKind::Success, frames: std::mem::take(&mut r.frames) };
+            (self.record)(&episode)?;
+            self.recorded += 1;
+            // The agent may learn from it (ThriftyDAgger retrains its Q); a simulator's error is
+            // no outcome of the task.
+            if kind != EventKind::Error {
+                agent.episode_ended(index, &episode)?;
+            }
+        }
+        r.status = RobotStatus::Resetting;
+        r.reset_until = now + reset_seconds;
+        r.control_reason = None;
+        Ok(())
     }
-    r.status = RobotStatus::Resetting;
-    r.reset_until = now + reset_seconds;
-    r.control_reason = None;
-    Ok(())
-}
 
-/// A robot whose simulator failed: its episode ends with an error event and it leaves the
-/// session; the rest go on.
-#[allow(clippy::too_many_arguments)]
-fn kill(
-    r: &mut Robot,
-    index: usize,
-    now: f64,
-    error: BridgeError,
-    log: &mut EventLog,
-    requests: &mut Vec<OpenRequest>,
-    record: &mut impl FnMut(&Episode) -> Result<(), Error>,
-    recorded: &mut usize,
-    agent: &mut dyn Agent,
-) -> Result<(), Error> {
-    let first_line = error.to_string().lines().next().unwrap_or_default().to_string();
-    end_episode(r, index, now, EventKind::Error, Some(first_line), 0.0, log, requests, record, recorded, agent)?;
-    r.status = RobotStatus::Dead;
-    Ok(())
+    /// A robot whose simulator failed: its episode ends with an error event and it leaves the
+    /// session; the rest go on.
+    fn kill(&mut self, r: &mut Robot, index: usize, now: f64, error: BridgeError, agent: &mut dyn Agent) -> Result<(), Error> {
+        let first_line = error.to_string().lines().next().unwrap_or_default().to_string();
+        self.end_episode(r, index, now, (EventKind::Error, Some(first_line)), 0.0, agent)?;
+        r.status = RobotStatus::Dead;
+        Ok(())
+    }
 }
 
 #[cfg(test)]

@@ -9,13 +9,13 @@ use super::ensemble_mlp::{EnsembleMlp, EnsembleMlpConfig};
 
 #[derive(Config, Debug)]
 pub struct FlatEnsembleConfig {
-    #[config(default = 5)]
+    #[config(default = "crate::config::ModelConfig::default().ensemble_size")]
     pub members: usize,
     pub state_size: usize,
     pub action_size: usize,
-    #[config(default = 256)]
+    #[config(default = "crate::config::FlatModelConfig::default().width")]
     pub width: usize,
-    #[config(default = 3)]
+    #[config(default = "crate::config::FlatModelConfig::default().depth")]
     pub depth: usize,
     #[config(default = true)]
     pub batch_norm: bool,

@@ -11,9 +11,9 @@ use super::ensemble_mlp::{EnsembleMlp, EnsembleMlpConfig};
 pub struct TwinQConfig {
     pub state_size: usize,
     pub action_size: usize,
-    #[config(default = 128)]
+    #[config(default = "crate::config::QModelConfig::default().width")]
     pub width: usize,
-    #[config(default = 3)]
+    #[config(default = "crate::config::QModelConfig::default().depth")]
     pub depth: usize,
 }
 

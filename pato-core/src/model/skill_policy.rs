@@ -20,18 +20,18 @@ pub const GRIPPER_CLASSES: usize = 2;
 #[derive(Config, Debug)]
 pub struct SkillEnsembleConfig {
     /// K, the number of ensemble members.
-    #[config(default = 5)]
+    #[config(default = "crate::config::ModelConfig::default().ensemble_size")]
     pub members: usize,
     pub state_size: usize,
     /// Continuous action dimensions (delta end-effector position).
     pub continuous_actions: usize,
     /// L, the skill horizon: actions predicted per subgoal.
     pub horizon: usize,
-    #[config(default = 256)]
+    #[config(default = "crate::config::SkillModelConfig::default().mlp_width")]
     pub mlp_width: usize,
-    #[config(default = 3)]
+    #[config(default = "crate::config::SkillModelConfig::default().mlp_depth")]
     pub mlp_depth: usize,
-    #[config(default = 256)]
+    #[config(default = "crate::config::SkillModelConfig::default().lstm_hidden")]
     pub lstm_hidden: usize,
     #[config(default = true)]
     pub batch_norm: bool,

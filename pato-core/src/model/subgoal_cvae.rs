@@ -10,11 +10,11 @@ use super::ensemble_mlp::{EnsembleMlp, EnsembleMlpConfig};
 #[derive(Config, Debug)]
 pub struct SubgoalCvaeConfig {
     pub state_size: usize,
-    #[config(default = 128)]
+    #[config(default = "crate::config::SubgoalModelConfig::default().latent")]
     pub latent: usize,
-    #[config(default = 128)]
+    #[config(default = "crate::config::SubgoalModelConfig::default().width")]
     pub width: usize,
-    #[config(default = 5)]
+    #[config(default = "crate::config::SubgoalModelConfig::default().depth")]
     pub depth: usize,
     #[config(default = true)]
     pub batch_norm: bool,

@@ -17,6 +17,7 @@ use crate::data::{Dataset, Normalizer};
 use crate::model::FlatEnsemble;
 use crate::train::{self, FLAT_ENSEMBLE, RunFolder, TrainingData};
 use crate::Error;
+use crate::seeds::{self, Stream};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BcOutcome {
@@ -76,10 +77,10 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     train::write_curve(&run, FLAT_ENSEMBLE, &curve)?;
     let policy: FlatEnsemble = train::load(train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;
 
-    let mut env = Worker::spawn(&config.simulator("the BC study's rollouts")?.worker_options(9_000 + seed))?;
+    let mut env = Worker::spawn(&config.simulator("the BC study's rollouts")?.worker_options(seeds::derive(Stream::BcWorker { seed })))?;
     let tasks = config.intended_tasks();
     let mut successes = 0;
-    let mut rng = StdRng::seed_from_u64(seed ^ 0xbc);
+    let mut rng = StdRng::seed_from_u64(seeds::derive(Stream::BcDraws { seed }));
     // The policy moves as the demonstrations it learned from did, at the operator's pace, so its
     // cap comes from them (the environment's is D_pre's at the script's speed): 3x their mean
     // length, the sessions' own rule for caps, and never past the sessions' cap. It decides as
@@ -90,7 +91,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     for r in 0..rollouts {
         let task = &tasks[r % tasks.len()];
         // The same evaluation scenes for every policy, none of them a session's.
-        let mut t = env.reset(Some(90_000_000 + r as u64), Some(task))?;
+        let mut t = env.reset(Some(seeds::derive(Stream::BcEvaluationScene { rollout: r })), Some(task))?;
         let ended = |t: &crate::bridge::Transition| t.success || t.failed || t.step >= cap;
         while !ended(&t) {
             let mut action = act(&policy, &data.norm, &t.observation, device, &mut rng);

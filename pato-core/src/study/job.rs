@@ -8,6 +8,7 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::config::{ExperimentConfig, Method, OperatorConfig};
+use crate::seeds::{self, Stream};
 
 /// The paper's studies, in the order a sweep runs them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -131,7 +132,7 @@ impl Job {
 /// The seed of operator `k`'s sessions: the same across methods and fleet sizes, so their
 /// results pair up for a paired test.
 pub fn operator_seed(operator: usize) -> u64 {
-    100 + operator as u64
+    seeds::derive(Stream::OperatorSessions { operator })
 }
 
 /// How much simulated operators differ from one another, in log space around the `[operator]`
@@ -154,7 +155,7 @@ impl OperatorSpread {
 /// and side-task times, teleoperation speed and noise (log-normal around them), then `scale`.
 /// A speed drawn above the scripted expert's is capped at it: the operator drives through it.
 pub fn operator_config(base: &OperatorConfig, operator: usize, spread: OperatorSpread, scale: Option<&Scale>) -> OperatorConfig {
-    let mut rng = StdRng::seed_from_u64(0x0be7_a70e ^ operator as u64);
+    let mut rng = StdRng::seed_from_u64(seeds::derive(Stream::OperatorTraits { operator }));
     let mut draw = |spread: f64| {
         let z: f64 = StandardNormal.sample(&mut rng);
         (spread * z).exp()
@@ -174,7 +175,7 @@ pub fn operator_config(base: &OperatorConfig, operator: usize, spread: OperatorS
 
 /// The user study's tasks for operator `k`: `n` distinct ones drawn from `tasks`.
 fn user_tasks(tasks: &[String], n: usize, operator: usize) -> Vec<String> {
-    let mut rng = StdRng::seed_from_u64(0x7a5c ^ operator as u64);
+    let mut rng = StdRng::seed_from_u64(seeds::derive(Stream::UserStudyTasks { operator }));
     let mut pool = tasks.to_vec();
     pool.shuffle(&mut rng);
     pool.truncate(n);

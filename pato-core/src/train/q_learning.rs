@@ -17,6 +17,7 @@ use crate::bridge::EnvSpec;
 use crate::config::{ExperimentConfig, QModelConfig};
 use crate::data::Transitions;
 use crate::model::TwinQ;
+use crate::seeds::{self, Stream};
 
 /// The rows of several transition sets, drawn so that every batch holds ThriftyDAgger's share of
 /// rewarded transitions (when there are any), each kind from its own shuffled stream.
@@ -36,7 +37,7 @@ impl<'a> QBatches<'a> {
         let (positive, other): (Vec<(usize, usize)>, Vec<(usize, usize)>) = rows.partition(|&(k, i)| sets[k].rewards[i] > 0.0);
         let batch = q.batch_size;
         let positives_per_batch = if positive.is_empty() { 0 } else { ((batch as f64 * q.positive_fraction).floor() as usize).min(batch) };
-        let (positive_sampler, other_sampler) = (Sampler::new(positive.len(), seed ^ 0x9051), Sampler::new(other.len(), seed));
+        let (positive_sampler, other_sampler) = (Sampler::new(positive.len(), seeds::derive(Stream::QPositiveBatches { train_seed: seed })), Sampler::new(other.len(), seed));
         Self { sets, positive, other, batch, positives_per_batch, positive_sampler, other_sampler }
     }
 

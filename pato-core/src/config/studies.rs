@@ -1,0 +1,171 @@
+//! `[studies]`: the paper's studies, each a sweep of sessions.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+use super::Method;
+
+/// The paper's studies (`pato-train sweep`, `pato-train report`). A study runs when its section
+/// is present; every (study, variant, method, fleet size, operator, seed) cell is one job.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StudiesConfig {
+    /// Where each job writes its result file; default `../results/<name>`.
+    pub results_dir: Option<PathBuf>,
+    /// Jobs run at once; default: the machine's cores.
+    pub parallel: Option<usize>,
+    /// Log-space spread of each simulated operator's own reaction, switch and side-task times
+    /// around the `[operator]` medians: operators differ from one another, as people do.
+    pub operator_spread: f64,
+    pub user_study: Option<UserStudyConfig>,
+    pub fleet_scaling: Option<FleetScalingConfig>,
+    pub ablations: Option<AblationsConfig>,
+    pub bc: Option<BcConfig>,
+    pub sensitivity: Option<SensitivityConfig>,
+    /// Log-space spread of each simulated operator's own teleoperation speed and noise around
+    /// `[operator] teleop_speed` and `teleop_noise`.
+    pub skill_spread: f64,
+    pub operator_calibration: Option<OperatorCalibrationConfig>,
+}
+
+impl Default for StudiesConfig {
+    fn default() -> Self {
+        Self { results_dir: None, parallel: None, operator_spread: 0.2, user_study: None, fleet_scaling: None, ablations: None, bc: None, sensitivity: None, skill_spread: 0.25, operator_calibration: None }
+    }
+}
+
+/// The operator's teleoperation speed against the paper's unassisted baseline: unassisted
+/// sessions at each speed, designed as the experiment's main study runs them (the user study's
+/// tasks, or one robot for the fleet-scaling study's minutes), and where they meet the paper's
+/// figure. Only unassisted sessions: every assisted result stays a prediction.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OperatorCalibrationConfig {
+    pub operators: usize,
+    /// Median `[operator] teleop_speed` values to run, fractions of the scripted expert's speed.
+    pub speeds: Vec<f64>,
+}
+
+impl Default for OperatorCalibrationConfig {
+    fn default() -> Self {
+        Self { operators: 10, speeds: vec![0.2, 0.3, 0.4, 0.5, 0.7] }
+    }
+}
+
+/// The kitchen user study: each operator collects `tasks_per_operator` tasks drawn from
+/// `fleet.intended_tasks` with every method, one robot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct UserStudyConfig {
+    pub operators: usize,
+    pub methods: Vec<Method>,
+    pub tasks_per_operator: usize,
+    /// A session that has not collected its tasks by then ends anyway (simulated minutes).
+    pub max_minutes: f64,
+}
+
+impl Default for UserStudyConfig {
+    fn default() -> Self {
+        Self { operators: 16, methods: vec![Method::Unassisted, Method::Thriftydagger, Method::Pato], tasks_per_operator: 3, max_minutes: 15.0 }
+    }
+}
+
+/// Demonstrations collected in `minutes` with each fleet size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FleetScalingConfig {
+    pub operators: usize,
+    pub robots: Vec<usize>,
+    pub methods: Vec<Method>,
+    pub minutes: f64,
+}
+
+impl Default for FleetScalingConfig {
+    fn default() -> Self {
+        Self { operators: 10, robots: vec![1, 2, 4], methods: vec![Method::Unassisted, Method::Pato], minutes: 4.0 }
+    }
+}
+
+/// PATO against its ablations at one fleet size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AblationsConfig {
+    pub operators: usize,
+    pub robots: usize,
+    pub methods: Vec<Method>,
+    pub minutes: f64,
+}
+
+impl Default for AblationsConfig {
+    fn default() -> Self {
+        Self { operators: 10, robots: 4, methods: vec![Method::Pato, Method::PatoFlat, Method::PatoNoUncertainty], minutes: 4.0 }
+    }
+}
+
+/// One collection session whose demonstrations a BC policy is trained on.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BcSession {
+    /// The method that collects the data.
+    pub method: Method,
+    pub robots: usize,
+    /// The session's length; with `count_matched`, the longest it may run.
+    pub minutes: f64,
+    /// Collect until this operator has as many demonstrations as in session `count_matched`
+    /// (an index into `sessions`): the paper's "same number of trajectories" row.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub count_matched: Option<usize>,
+}
+
+/// Behavioural cloning on collected data: a Gaussian MLP policy (the flat policy's network,
+/// one member) trained on a session's demonstrations only, then rolled out alone; one session
+/// per operator and row, `seeds` policies per session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    /// The paper's: unassisted with one robot for 4 minutes; unassisted with one robot until
+    /// it has as many demonstrations as PATO with 4 robots; PATO with 4 robots for 4 minutes.
+    pub sessions: Vec<BcSession>,
+    /// Operators, each collecting every session; default: the fleet-scaling study's.
+    pub operators: Option<usize>,
+    /// Training seeds per session.
+    pub seeds: usize,
+    /// Passes over the session's frames (at `train.batch_size`): the budget scales with the data.
+    pub epochs: usize,
+    /// Evaluation rollouts per trained policy.
+    pub rollouts: usize,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        Self {
+            sessions: vec![
+                BcSession { method: Method::Unassisted, robots: 1, minutes: 4.0, count_matched: None },
+                BcSession { method: Method::Unassisted, robots: 1, minutes: 20.0, count_matched: Some(2) },
+                BcSession { method: Method::Pato, robots: 4, minutes: 4.0, count_matched: None },
+            ],
+            operators: None,
+            seeds: 3,
+            epochs: 12,
+            rollouts: 100,
+        }
+    }
+}
+
+/// The fleet-scaling study again with one operator constant scaled at a time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensitivityConfig {
+    /// `[operator]` keys to scale: `reaction_seconds`, `switch_seconds`.
+    pub constants: Vec<String>,
+    pub factors: Vec<f64>,
+    /// Operators per variant; default: the fleet-scaling study's.
+    pub operators: Option<usize>,
+}
+
+impl Default for SensitivityConfig {
+    fn default() -> Self {
+        Self { constants: vec!["reaction_seconds".into(), "switch_seconds".into()], factors: vec![0.5, 2.0], operators: None }
+    }
+}

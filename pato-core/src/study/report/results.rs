@@ -1,0 +1,87 @@
+//! The sweep's result files a report reads, and the sessions' own files beside them.
+
+use super::*;
+
+#[derive(Debug, Clone, Serialize)]
+pub struct JobsFound {
+    pub planned: usize,
+    pub found: usize,
+    pub stale: usize,
+    pub missing: Vec<String>,
+}
+
+/// Every result file under `dirs` (searched recursively), by job id; of several for one id the
+/// one with a current fingerprint wins. A file named for a job of `planned` (`<id>.json`) must be
+/// a readable result: a damaged one is an error, not a missing job. Other JSON files (sessions'
+/// metrics, files of jobs no longer planned) are used when they are results and passed over
+/// otherwise; unfinished writes are temporary files without the `.json` name.
+pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Job]) -> Result<HashMap<String, JobResult>, StoredFileError> {
+    // Ids have a study folder (`fleet_scaling/...`), so a file is a job's when its path ends so.
+    let planned: Vec<PathBuf> = planned.iter().map(|j| PathBuf::from(format!("{}.json", j.id))).collect();
+    let mut out: HashMap<String, JobResult> = HashMap::new();
+    let mut stack: Vec<PathBuf> = dirs.to_vec();
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        for entry in entries.flatten() {
+            let path = entry.path();
+            if path.is_dir() {
+                stack.push(path);
+            } else if path.extension().is_some_and(|e| e == "json")
+                && let Some(r) = match crate::study::sweep::read_result(&path) {
+                    Err(e) if planned.iter().any(|p| path.ends_with(p)) => return Err(e),
+                    read => read.ok().flatten(),
+                }
+            {
+                let better = out.get(&r.job.id).is_none_or(|old| old.fingerprint != fingerprints.for_job(&old.job));
+                if better {
+                    let mut r = r;
+                    if r.learning.is_none() {
+                        r.learning = session_learning(&path, &r);
+                    }
+                    if r.metrics.as_ref().is_some_and(|m| m.operator_steps_to_completion.is_nan() && m.demonstrations > 0) {
+                        let steps = session_log(&path, &r).map_or(f64::NAN, |log| Metrics::operator_steps_to_completion_of(&log));
+                        r.metrics.as_mut().expect("checked above").operator_steps_to_completion = steps;
+                    }
+                    out.insert(r.job.id.clone(), r);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// The session folder of `result`, whose result file is `path` (under the same results folder).
+pub(super) fn session_folder(path: &Path, result: &JobResult) -> Option<PathBuf> {
+    let root = path.to_str()?.strip_suffix(&format!("{}.json", result.job.id))?;
+    Some(Path::new(root).join(result.session_dir.as_ref()?))
+}
+
+/// What the agent of `result`'s session learned, from the `session.json` in its session folder;
+/// none when absent.
+pub(super) fn session_learning(path: &Path, result: &JobResult) -> Option<crate::agent::SessionLearning> {
+    let text = std::fs::read_to_string(session_folder(path, result)?.join("session.json")).ok()?;
+    serde_json::from_str::<crate::fleet::SessionInfo>(&text).ok()?.learning
+}
+
+/// The event log of `result`'s session, for the metrics added after it was written.
+pub(super) fn session_log(path: &Path, result: &JobResult) -> Option<crate::fleet::EventLog> {
+    crate::fleet::EventLog::read(&session_folder(path, result)?.join("events.parquet")).ok()
+}
+
+/// The results of one study's session jobs, keyed by (method, robots, variant label), each a
+/// list of (operator, metrics).
+pub(super) type Cells<'a> = BTreeMap<(String, usize, String), Vec<(usize, &'a Metrics)>>;
+
+pub(super) fn cells<'a>(results: &[&'a JobResult], study: StudyKind) -> Cells<'a> {
+    let mut out: Cells<'a> = BTreeMap::new();
+    for r in results.iter().filter(|r| r.job.study == study) {
+        if let (Work::Session(s), Some(m)) = (&r.job.work, &r.metrics) {
+            let variant = s.scale.as_ref().map_or("base".to_string(), |s| s.label());
+            out.entry((s.method.to_string(), s.robots, variant)).or_default().push((s.operator, m));
+        }
+    }
+    for v in out.values_mut() {
+        v.sort_by_key(|(op, _)| *op);
+    }
+    out
+}

@@ -1,0 +1,318 @@
+//! One table per study (user study, fleet scaling, ablations, sensitivity, BC), with the
+//! comparisons each makes with the paper.
+
+use super::*;
+
+pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let u = config.studies.user_study.as_ref()?;
+    let cells = cells(results, StudyKind::UserStudy);
+    let methods: Vec<Method> = u.methods.clone();
+    let get = |m: Method| cells.get(&(m.to_string(), 1, "base".to_string())).cloned().unwrap_or_default();
+    let mut reasons: Vec<String> = cells.values().flatten().flat_map(|(_, m)| m.requests.keys().cloned()).collect();
+    reasons.sort();
+    reasons.dedup();
+    let mut metrics: Vec<(String, Measure, Option<PaperFn>)> = vec![
+        ("side tasks per demonstration".into(), Box::new(|m: &Metrics| m.side_tasks_per_demonstration), Some(paper::side_tasks)),
+        ("time per demonstration [s]".into(), Box::new(|m: &Metrics| m.seconds_per_demonstration), Some(paper::time_per_demonstration)),
+        ("session time per demonstration [s]".into(), Box::new(|m: &Metrics| m.session_seconds_per_demonstration), None),
+        ("human input per demonstration [s]".into(), Box::new(|m: &Metrics| m.human_input_seconds_per_demonstration), None),
+        // Where a demonstration's time goes: the steps the robot moved, those the operator drove,
+        // and the whole window at the control rate (the rest is waiting for the operator).
+        ("steps to completion".into(), Box::new(|m: &Metrics| m.steps_to_completion), None),
+        ("steps to completion the operator drove".into(), Box::new(|m: &Metrics| m.operator_steps_to_completion), None),
+        ("steps to completion, waiting included".into(), Box::new(|m: &Metrics| m.steps_to_completion_with_waiting), None),
+        ("demonstrations".into(), Box::new(|m: &Metrics| m.demonstrations as f64), None),
+        ("failed episodes".into(), Box::new(|m: &Metrics| m.failures as f64), None),
+        ("episodes at the step cap".into(), Box::new(|m: &Metrics| m.step_caps as f64), None),
+        ("scene resets".into(), Box::new(|m: &Metrics| m.resets as f64), None),
+        ("correct elicitation at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.correct_elicitation)), Some(paper::correct_elicitation)),
+        ("asked at decision points, any reason [%]".into(), Box::new(|m: &Metrics| percent(m.asked_at_decision)), None),
+        ("wrong-branch executions at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.wrong_branch_rate)), Some(paper::wrong_branch_rate)),
+        ("override-only choices (D_pre shows one way)".into(), Box::new(|m: &Metrics| m.override_only_choices as f64), None),
+        ("override-only choices wrong by the robot".into(), Box::new(|m: &Metrics| m.override_only_wrong_by_robot as f64), None),
+        ("wrong subtasks pursued".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
+        ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
+        ("hand-backs to the robot".into(), Box::new(|m: &Metrics| m.handbacks as f64), None),
+    ];
+    for reason in reasons {
+        let key = reason.clone();
+        metrics.push((format!("requests: {reason}"), Box::new(move |m: &Metrics| *m.requests.get(&key).unwrap_or(&0) as f64), None));
+    }
+    let mut rows = vec![];
+    let reference = methods.iter().copied().find(|&m| m == Method::Pato);
+    for (name, f, paper) in &metrics {
+        let pato = reference.map(|m| values(&get(m), f.as_ref()));
+        for &m in &methods {
+            let ours = values(&get(m), f.as_ref());
+            let versus = match (&pato, Some(m) == reference) {
+                (Some(p), false) => Some(("pato", p)),
+                _ => None,
+            };
+            rows.push(row(name, m.as_str(), &ours, paper.and_then(|p| p(m)), versus));
+        }
+    }
+    // What the learning methods (ThriftyDAgger++) did between episodes; the simulated clock
+    // stands still meanwhile, so the wall time is the machine's, not the operator's.
+    let learned: [(&str, fn(&crate::agent::SessionLearning) -> f64); 2] = [("Q updates per session", |l| l.q_updates as f64), ("Q-update wall time per session [s]", |l| l.q_update_seconds)];
+    for (name, f) in learned {
+        for &m in &methods {
+            let ours: BTreeMap<usize, f64> = results
+                .iter()
+                .filter(|r| r.job.study == StudyKind::UserStudy)
+                .filter_map(|r| Some((r.job.session().filter(|s| s.method == m)?.operator, f(r.learning.as_ref()?))))
+                .collect();
+            if !ours.is_empty() {
+                rows.push(cell_row(name, m.as_str(), &ours, None));
+            }
+        }
+    }
+    let operators = cells.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "user_study".into(),
+        title: format!("User study ({}): {} tasks per operator, one robot", config.env_name(), u.tasks_per_operator),
+        group_header: "measure".into(),
+        note: format!("mean ± std over {operators} simulated operators{} (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others); p: Wilcoxon signed-rank test against PATO, paired by operator", seeds_note(config), u.max_minutes),
+        rows,
+    };
+    let env = config.env_name();
+    let has = |m: Method| methods.contains(&m);
+    let by = |m: Method, f: &dyn Fn(&Metrics) -> f64| values(&get(m), f);
+    let side = |m: Method| by(m, &|x| x.side_tasks_per_demonstration);
+    let time = |m: Method| by(m, &|x| x.seconds_per_demonstration);
+    let (u, t, p) = (Method::Unassisted, Method::Thriftydagger, Method::Pato);
+    let mut cmp = vec![];
+    for (assisted, side_of) in [(p, side(p)), (t, side(t))] {
+        if has(assisted) && has(u) {
+            cmp.extend(numeric_claim(format!("{env}: side tasks per demonstration"), (assisted.as_str(), &side_of, paper::side_tasks(assisted)), (u.as_str(), &side(u), paper::side_tasks(u))));
+        }
+    }
+    for other in [u, t] {
+        if has(p) && has(other) {
+            cmp.extend(numeric_claim(format!("{env}: time per demonstration [s]"), (p.as_str(), &time(p), paper::time_per_demonstration(p)), (other.as_str(), &time(other), paper::time_per_demonstration(other))));
+        }
+    }
+    if has(p) && has(t) {
+        // ThriftyDAgger++ has no task uncertainty to ask with: its asks at decision points are
+        // counted whatever their reason.
+        let asked = |m: Method| by(m, &|x| percent(x.asked_at_decision));
+        cmp.push(stated_claim(format!("{env}: asks before a branch choice at decision points [%] (paper: PATO's correct elicitation {})", paper::correct_elicitation(p).map_or_else(String::new, |v| format!("{} %", v.text()))), paper::THRIFTYDAGGER_RARELY_ASKS, (p.as_str(), &asked(p)), (t.as_str(), &asked(t))));
+        let wrong = |m: Method| by(m, &|x| percent(x.wrong_branch_rate));
+        let paper_wrong = paper::wrong_branch_rate(t).map_or_else(String::new, |v| format!("{} %", v.text()));
+        cmp.push(claim(
+            format!("{env}: wrong-branch executions at decision points [%]"),
+            format!("{} > {}: ThriftyDAgger++ erroneous in {paper_wrong} of the cases; PATO asks instead", t.as_str(), p.as_str()),
+            (t.as_str(), &wrong(t)),
+            (p.as_str(), &wrong(p)),
+            Direction::Greater,
+        ));
+    }
+    Some((table, cmp))
+}
+
+pub(super) fn fleet_rows(cells: &Cells<'_>, variant: &str, robots: &[usize], methods: &[Method], metric: MetricFn, group: &dyn Fn(usize) -> String, paper: &dyn Fn(Method) -> Option<PaperValue>) -> Vec<Row> {
+    let mut rows = vec![];
+    for &r in robots {
+        let get = |m: Method| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| values(c, &metric)).unwrap_or_default();
+        let pato = methods.contains(&Method::Pato).then(|| get(Method::Pato));
+        for &m in methods {
+            let ours = get(m);
+            let versus = pato.as_ref().filter(|_| m != Method::Pato).map(|p| ("pato", p));
+            rows.push(row(&group(r), m.as_str(), &ours, paper(m), versus));
+        }
+    }
+    rows
+}
+
+pub(super) fn robots_label(r: usize) -> String {
+    if r == 1 { "1 robot".into() } else { format!("{r} robots") }
+}
+
+/// The paper's fleet-scaling claims on one variant's cells: PATO with the largest fleet against
+/// PATO with the smallest, and against unassisted teleoperation with the largest.
+pub(super) fn fleet_claims(config: &ExperimentConfig, cells: &Cells<'_>, variant: &str) -> Vec<Comparison> {
+    let Some(f) = config.studies.fleet_scaling.as_ref() else { return vec![] };
+    let (Some(&small), Some(&large)) = (f.robots.iter().min(), f.robots.iter().max()) else { return vec![] };
+    let get = |m: Method, r: usize| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| values(c, &|x: &Metrics| x.demonstrations as f64)).unwrap_or_default();
+    let (p, u) = (Method::Pato, Method::Unassisted);
+    let env = config.env_name();
+    let mut out = vec![];
+    if f.methods.contains(&p) && small != large {
+        let (a, b) = (format!("{p}, {}", robots_label(large)), format!("{p}, {}", robots_label(small)));
+        out.push(stated_claim(format!("{env}: demonstrations in {} min, PATO by fleet size", f.minutes), paper::PATO_GROWS_WITH_THE_FLEET, (&a, &get(p, large)), (&b, &get(p, small))));
+    }
+    if f.methods.contains(&p) && f.methods.contains(&u) && large > 1 {
+        let (a, b) = (format!("{p}, {}", robots_label(large)), format!("{u}, {}", robots_label(large)));
+        out.push(stated_claim(format!("{env}: demonstrations in {} min with {}", f.minutes, robots_label(large)), paper::PATO_BEATS_UNASSISTED_WITH_A_FLEET, (&a, &get(p, large)), (&b, &get(u, large))));
+    }
+    out
+}
+
+pub(super) fn fleet_scaling(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let f = config.studies.fleet_scaling.as_ref()?;
+    let cells = cells(results, StudyKind::FleetScaling);
+    let rows = fleet_rows(&cells, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &robots_label, &|_| None);
+    let operators = cells.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "fleet_scaling".into(),
+        title: format!("Demonstrations in {} minutes by fleet size", f.minutes),
+        group_header: "fleet".into(),
+        note: format!("mean ± std over {operators} simulated operators{}; p: Wilcoxon signed-rank test against PATO, paired by operator. The paper gives this result as a figure: PATO grows with the fleet, unassisted cannot use more than one robot", seeds_note(config)),
+        rows,
+    };
+    let cmp = fleet_claims(config, &cells, "base");
+    Some((table, cmp))
+}
+
+pub(super) fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let a = config.studies.ablations.as_ref()?;
+    let cells = cells(results, StudyKind::Ablations);
+    let mut rows = fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.demonstrations as f64, &|_| "demonstrations".into(), &|_| None);
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.steps_to_completion, &|_| "steps to completion".into(), &paper::steps_to_completion));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.steps_to_completion_with_waiting, &|_| "steps to completion, waiting included".into(), &paper::steps_to_completion));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.failures as f64, &|_| "failed episodes".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| percent(m.wrong_branch_rate), &|_| "wrong-branch executions at decision points [%]".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.resets as f64, &|_| "scene resets".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.step_caps as f64, &|_| "episodes at the step cap".into(), &|_| None));
+    // Where a demonstration's steps and time go: who drove, and how often the robots asked.
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.operator_steps_to_completion, &|_| "steps to completion the operator drove".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.human_input_seconds_per_demonstration, &|_| "human input per demonstration [s]".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| if m.demonstrations == 0 { f64::NAN } else { m.requests.values().sum::<usize>() as f64 / m.demonstrations as f64 }, &|_| "requests per demonstration".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.overrides as f64, &|_| "overrides".into(), &|_| None));
+    let operators = cells.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "ablations".into(),
+        title: format!("Ablations with {} robots, {} minutes", a.robots, a.minutes),
+        group_header: "measure".into(),
+        note: format!("mean ± std over {operators} simulated operators{}; p: Wilcoxon signed-rank test against PATO, paired by operator", seeds_note(config)),
+        rows,
+    };
+    let get = |m: Method, f: MetricFn| cells.get(&(m.to_string(), a.robots, "base".to_string())).map(|c| values(c, &f)).unwrap_or_default();
+    let env = config.env_name();
+    let p = Method::Pato;
+    let mut cmp = vec![];
+    if a.methods.contains(&p) {
+        for &m in a.methods.iter().filter(|&&m| m != p) {
+            cmp.push(stated_claim(format!("{env} ablations: demonstrations in {} min, {} robots", a.minutes, a.robots), paper::ABLATIONS_COLLECT_LESS, (p.as_str(), &get(p, |x| x.demonstrations as f64)), (m.as_str(), &get(m, |x| x.demonstrations as f64))));
+            let steps = |m: Method| get(m, |x| x.steps_to_completion);
+            cmp.extend(numeric_claim(format!("{env} ablations: steps to completion"), (p.as_str(), &steps(p), paper::steps_to_completion(p)), (m.as_str(), &steps(m), paper::steps_to_completion(m))));
+        }
+    }
+    Some((table, cmp))
+}
+
+pub(super) fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let v = config.studies.sensitivity.as_ref()?;
+    let f = config.studies.fleet_scaling.as_ref()?;
+    let base = cells(results, StudyKind::FleetScaling);
+    let scaled = cells(results, StudyKind::Sensitivity);
+    let mut variants = vec![];
+    for c in &v.constants {
+        for x in &v.factors {
+            variants.push(crate::study::job::Scale { constant: c.clone(), factor: *x }.label());
+        }
+    }
+    let mut rows = fleet_rows(&base, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("base, {}", robots_label(r)), &|_| None);
+    let ends = crate::study::job::sensitivity_fleets(f);
+    for variant in &variants {
+        rows.extend(fleet_rows(&scaled, variant, &ends, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
+    }
+    let operators = scaled.values().map(Vec::len).max().unwrap_or(0);
+    let table = Table {
+        name: "sensitivity".into(),
+        title: "Operator-model sensitivity: fleet scaling with one constant scaled".into(),
+        group_header: "variant, fleet".into(),
+        note: format!("demonstrations in {} minutes; mean ± std over {operators} simulated operators per variant; p: Wilcoxon signed-rank test against PATO, paired by operator", f.minutes),
+        rows,
+    };
+    // Which results hinge on which constant. A variant has fewer operators than the study (too
+    // few for the test to reach p < 0.05), so it is read by the sign of the paired mean
+    // difference: whether it still points the way it points in the study itself.
+    let reference = fleet_claims(config, &base, "base");
+    let sign = |c: &Comparison| c.judgement.and_then(|j| Direction::of(j.mean_difference, 0.0));
+    let mut cmp = vec![];
+    for (k, claim) in reference.iter().enumerate() {
+        let Some(base_sign) = sign(claim) else { continue };
+        let mut flipped = vec![];
+        let mut judged = 0;
+        for variant in &variants {
+            let Some(again) = fleet_claims(config, &scaled, variant).into_iter().nth(k) else { continue };
+            let Some(s) = sign(&again) else { continue };
+            judged += 1;
+            if s != base_sign {
+                flipped.push(variant.clone());
+            }
+        }
+        let way = if base_sign == Direction::Greater { "first ahead" } else { "first behind" };
+        let ours = if flipped.is_empty() {
+            format!("the mean difference keeps its sign ({way}) with all {judged} scaled constants")
+        } else {
+            format!("the mean difference keeps its sign ({way}) in {} of {judged} scaled variants; it flips with {}", judged - flipped.len(), flipped.join(", "))
+        };
+        cmp.push(Comparison { result: format!("{} — with one operator constant halved or doubled", claim.result), paper: "(not studied in the paper)".into(), ours, verdict: None, judgement: None });
+    }
+    Some((table, cmp))
+}
+
+/// A BC row's label: the session that collected its data.
+pub(super) fn bc_label(c: &crate::config::BcSession, sessions: &[crate::config::BcSession]) -> String {
+    match c.count_matched.and_then(|k| sessions.get(k)) {
+        Some(t) => format!("{}, {}, count-matched to {} x{}", c.method, robots_label(c.robots), t.method, t.robots),
+        None => format!("{}, {}, {} min", c.method, robots_label(c.robots), c.minutes),
+    }
+}
+
+pub(super) fn bc(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table, Vec<Comparison>)> {
+    let b = config.studies.bc.as_ref()?;
+    let mut rows = vec![];
+    // Per row: each operator's success rate (the mean over training seeds) and demonstrations.
+    let mut success: Vec<BTreeMap<usize, f64>> = vec![];
+    for (i, c) in b.sessions.iter().enumerate() {
+        let label = bc_label(c, &b.sessions);
+        let mut by_operator: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+        let mut demos: BTreeMap<usize, f64> = BTreeMap::new();
+        let mut minutes: BTreeMap<usize, f64> = BTreeMap::new();
+        for r in results {
+            match (&r.job.work, &r.bc, &r.metrics) {
+                (Work::Bc(j), Some(o), _) if j.row == i => by_operator.entry(j.operator).or_default().push(100.0 * o.success_rate),
+                (Work::Session(s), _, Some(m)) if r.job.study == StudyKind::Bc && r.job.id.starts_with(&format!("bc/session{i}-")) => {
+                    demos.insert(s.operator, m.demonstrations as f64);
+                    minutes.insert(s.operator, m.session_seconds / 60.0);
+                }
+                _ => {}
+            }
+        }
+        let per_operator: BTreeMap<usize, f64> = by_operator.iter().map(|(op, v)| (*op, summarize(v).mean)).collect();
+        let paper = paper::bc_row(c.method, c.robots, c.minutes, c.count_matched.is_some());
+        let versus = (i > 0).then(|| (bc_label(&b.sessions[0], &b.sessions), success[0].clone()));
+        rows.push(row(&label, "success rate [%]", &per_operator, paper.map(|p| p.1), versus.as_ref().map(|(l, v)| (l.as_str(), v))));
+        rows.push(row(&label, "trajectories collected", &demos, paper.map(|p| PaperValue { mean: p.0 as f64, std: None }), None));
+        rows.push(row(&label, "collection time [min]", &minutes, None, None));
+        success.push(per_operator);
+    }
+    let operators = success.iter().map(BTreeMap::len).max().unwrap_or(0);
+    let table = Table {
+        name: "bc".into(),
+        title: "Behavioural cloning on collected data".into(),
+        group_header: "data".into(),
+        note: format!(
+            "a Gaussian MLP policy (the flat policy's network, one member; the paper does not name its BC model) trained {} epochs over the session's successful episodes only, {} training seeds per session; success over {} rollouts from scenes no session used, each capped at {}x the mean length of the policy's demonstrations; mean ± std over {operators} simulated operators, one session per operator and row, each operator's success the mean over its seeds; p: Wilcoxon signed-rank test against the first row, paired by operator",
+            b.epochs,
+            b.seeds,
+            b.rollouts,
+            crate::study::bc::ROLLOUT_CAP_LENGTHS
+        ),
+        rows,
+    };
+    let mut cmp = vec![];
+    // The paper's point: 4 robots with PATO in 4 minutes train a better policy than 1 robot in
+    // the same time.
+    let small = b.sessions.iter().position(|s| s.method == Method::Unassisted && s.robots == 1 && s.count_matched.is_none());
+    let fleet = b.sessions.iter().position(|s| s.method == Method::Pato && s.robots > 1);
+    if let (Some(small), Some(fleet)) = (small, fleet) {
+        let (cs, cf) = (&b.sessions[small], &b.sessions[fleet]);
+        let (ls, lf) = (bc_label(cs, &b.sessions), bc_label(cf, &b.sessions));
+        let (ps, pf) = (paper::bc_row(cs.method, cs.robots, cs.minutes, false).map(|p| p.1), paper::bc_row(cf.method, cf.robots, cf.minutes, false).map(|p| p.1));
+        cmp.extend(numeric_claim(format!("{}: BC success on collected data [%]", config.env_name()), (&lf, &success[fleet], pf), (&ls, &success[small], ps)));
+    }
+    Some((table, cmp))
+}
