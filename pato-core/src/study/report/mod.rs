@@ -30,12 +30,12 @@ mod results;
 mod study_tables;
 mod table;
 
-pub use by_seed::*;
+use by_seed::*;
 pub use comparisons::*;
-pub use plots::*;
-pub use readme::*;
+use plots::*;
+use readme::*;
 pub use results::*;
-pub use study_tables::*;
+use study_tables::*;
 pub use table::*;
 
 #[derive(Debug, Clone, Serialize)]
