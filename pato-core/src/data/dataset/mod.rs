@@ -42,7 +42,7 @@ mod tables;
 mod writer;
 
 pub use reader::*;
-use tables::*;
+pub(in crate::data) use tables::*;
 pub use writer::*;
 
 /// Episodes per data file before a new file is started (each append rewrites the open file).
