@@ -90,7 +90,7 @@ impl AssistivePolicy {
         let eef_start = spec
             .slice("eef_pos")
             .map(|s| s.start)
-            .ok_or_else(|| Error::Environment(format!("`{}` has no `eef_pos` observation slice", spec.name)))?;
+            .ok_or_else(|| Error::MissingObservation { env: spec.name.clone(), slice: "eef_pos" })?;
         Ok(Self {
             device: device.clone(),
             members: config.model.ensemble_size,

@@ -14,10 +14,10 @@ use serde::{Deserialize, Serialize};
 use crate::Error;
 use crate::agent::PatoNoUncertainty;
 use crate::assistive_policy::AssistivePolicy;
-use crate::bridge::Worker;
+use crate::bridge::PipelinedEnv;
 use crate::data::ExpertPace;
 use crate::stored::{FileKind, StoredFileError, read_json};
-use crate::train::{RunError, RunFolder, write_atomic};
+use crate::train::{RunError, RunFolder};
 
 const EVALUATION_FILE: FileKind = FileKind { name: "policy evaluation", remedy: "delete it and run `pato-train evaluate <config>` to measure again" };
 
@@ -61,7 +61,7 @@ impl Evaluation {
     /// Writes `evaluation.json` into the run folder (atomically).
     pub fn write(&self, run: &RunFolder) -> Result<PathBuf, RunError> {
         let path = run.evaluation_path();
-        write_atomic(&path, serde_json::to_string_pretty(self).expect("evaluation serialises").as_bytes())?;
+        crate::files::write_bytes(&path, serde_json::to_string_pretty(self).expect("evaluation serialises").as_bytes())?;
         Ok(path)
     }
 
@@ -99,7 +99,7 @@ impl fmt::Display for Evaluation {
 /// `episodes` autonomous rollouts from seeds `first_seed..`, spread over `workers`, each until
 /// success, failure or the step cap of D_pre's `pace` (the policy moves as D_pre did).
 /// `on_episode` is called once per finished episode (for a progress bar).
-pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: usize, first_seed: u64, pace: ExpertPace, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
+pub fn evaluate<W: PipelinedEnv>(policy: Arc<AssistivePolicy>, workers: &mut [W], episodes: usize, first_seed: u64, pace: ExpertPace, mut on_episode: impl FnMut(&Evaluation)) -> Result<Evaluation, Error> {
     let (steps, continuous) = (policy.action_repeat, crate::data::continuous_actions(&policy.spec));
     let mut agent = crate::agent::ActionRepeat::wrap(Box::new(PatoNoUncertainty::new(policy)), steps, continuous);
     let mut eval = Evaluation { episodes: 0, achieved: BTreeMap::new(), failed: 0, failed_in: BTreeMap::new(), failed_seeds: vec![], mean_steps: 0.0, first_seed, models: None };
@@ -110,7 +110,7 @@ pub fn evaluate(policy: Arc<AssistivePolicy>, workers: &mut [Worker], episodes: 
     // The observation each worker's running episode is at, or None when it has nothing to do.
     let mut current: Vec<Option<Vec<f32>>> = vec![None; workers.len()];
     let mut seeds = vec![0u64; workers.len()];
-    let start = |w: &mut Worker, next: &mut usize, seed: &mut u64| -> Result<Option<Vec<f32>>, Error> {
+    let start = |w: &mut W, next: &mut usize, seed: &mut u64| -> Result<Option<Vec<f32>>, Error> {
         if *next >= episodes {
             return Ok(None);
         }

@@ -3,7 +3,7 @@
 pub mod agent;
 pub mod assist;
 pub mod assistive_policy;
-mod atomic;
+pub mod files;
 pub mod config;
 pub mod data;
 pub mod evaluate;
@@ -32,9 +32,11 @@ pub enum Error {
     #[error(transparent)]
     Stored(#[from] stored::StoredFileError),
     #[error(transparent)]
-    Diverged(#[from] train::Diverged),
+    File(#[from] files::FileError),
     #[error(transparent)]
-    Plot(#[from] report::PlotError),
+    Sweep(#[from] study::SweepError),
+    #[error(transparent)]
+    Diverged(#[from] train::Diverged),
     /// A failure inside one episode of a stage (a simulator error, a non-finite value), with the
     /// episode it happened in; the source names the step.
     #[error("{episode}: {source}")]
@@ -47,12 +49,16 @@ pub enum Error {
     /// (and the file, where the episodes were read from one).
     #[error("{}episode {episode}, frame {frame}: {what} is {value}; training stops here rather than learn from it", origin.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default())]
     NonFiniteData { origin: Option<std::path::PathBuf>, episode: usize, frame: usize, what: String, value: f32 },
-    #[error("generating the dataset failed: {0}")]
-    Generate(String),
-    #[error("the environment does not fit PATO: {0}")]
-    Environment(String),
-    #[error("calibrating the gate: {0}")]
-    Calibration(String),
+    #[error("{0} is a LeRobot dataset (dataset.source = \"lerobot\"): it is D_pre as it is, never generated or written")]
+    GenerateLabDataset(std::path::PathBuf),
+    #[error("generating the dataset failed: the scripted expert failed {attempts} times in a row on `{task}` (episode {episode}); lower dataset.expert_noise or raise dataset.max_attempts")]
+    ExpertFailed { task: String, episode: usize, attempts: u64 },
+    #[error("the environment does not fit PATO: `{env}` has no `{slice}` observation slice")]
+    MissingObservation { env: String, slice: &'static str },
+    #[error("a session needs at least one robot")]
+    NoRobots,
+    #[error("calibrating the gate: no held-out episode of {} to calibrate on: train.validation_fraction = {validation_fraction} of its {episodes} episodes leaves none out of training; raise it (each task keeps at least one training episode) and train again", dataset.display())]
+    NoHeldOutEpisode { dataset: std::path::PathBuf, validation_fraction: f64, episodes: usize },
     #[error("{report} would be written from uncommitted code ({versions}); commit first, or pass --allow-dirty for a report that will not be committed")]
     DirtyCode { report: std::path::PathBuf, versions: String },
 }

@@ -1,7 +1,7 @@
 //! Reading the files the stages store (manifests, results, evaluations, signals): a missing file
 //! is `None`, and the stage recomputes it; a file that is there but cannot be read or parsed is an
 //! error naming it and saying what to do, never taken for absent (that would silently redo, or
-//! silently drop, hours of work). Writing is [`crate::atomic`]'s: a killed writer leaves only a
+//! silently drop, hours of work). Writing is [`crate::files`]'s: a killed writer leaves only a
 //! temporary file, which no reader looks at.
 
 use std::path::{Path, PathBuf};

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 /// Lowest first. Layer 0 holds the utilities every layer may use (no PATO concepts in them).
 const LAYERS: &[&[&str]] = &[
-    &["atomic", "bridge", "progress", "report", "seeds", "stored", "Error"],
+    &["files", "bridge", "progress", "report", "seeds", "stored", "Error"],
     &["config"],
     &["data"],
     &["model"],

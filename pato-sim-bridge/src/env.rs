@@ -35,3 +35,23 @@ pub trait Env {
 
     fn set_state(&mut self, state: &EnvState) -> Result<Transition, BridgeError>;
 }
+
+/// An environment that answers later: `send_step` or `send_reset` starts a request and `receive`
+/// reads its answer, so that several simulate at once while one thread decides for all (the
+/// fleet session's robots, the evaluation's workers). A [`Worker`](crate::Worker) is one; a
+/// scripted stand-in is another, for unit tests of what a session keeps track of.
+pub trait PipelinedEnv {
+    fn spec(&self) -> &EnvSpec;
+
+    /// Starts one control step (see [`Env::step_with`]). One request may be in flight.
+    fn send_step(&mut self, action: &[f32], expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError>;
+
+    /// Starts an episode (see [`Env::reset_with`]).
+    fn send_reset(&mut self, seed: Option<u64>, task: Option<&str>, perturb: bool, expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError>;
+
+    /// The transition answering the request sent last.
+    fn receive(&mut self) -> Result<Transition, BridgeError>;
+
+    /// The scripted expert's action toward `task` from the current state, at once.
+    fn expert_action(&mut self, task: &str, noise: f32) -> Result<Vec<f32>, BridgeError>;
+}

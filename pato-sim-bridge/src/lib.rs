@@ -8,7 +8,7 @@ pub mod protocol;
 pub mod python_env;
 mod worker;
 
-pub use env::{Env, EnvState};
+pub use env::{Env, EnvState, PipelinedEnv};
 pub use error::BridgeError;
 pub use protocol::{EnvSpec, ExpertQuery, ObservationSlice, Transition};
 pub use worker::{DEFAULT_TIMEOUT, Worker, WorkerOptions};

@@ -332,6 +332,28 @@ impl Worker {
     }
 }
 
+impl crate::PipelinedEnv for Worker {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn send_step(&mut self, action: &[f32], expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError> {
+        Worker::send_step(self, action, expert)
+    }
+
+    fn send_reset(&mut self, seed: Option<u64>, task: Option<&str>, perturb: bool, expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError> {
+        Worker::send_reset(self, seed, task, perturb, expert)
+    }
+
+    fn receive(&mut self) -> Result<Transition, BridgeError> {
+        Worker::receive(self)
+    }
+
+    fn expert_action(&mut self, task: &str, noise: f32) -> Result<Vec<f32>, BridgeError> {
+        Env::expert_action(self, task, noise)
+    }
+}
+
 impl Env for Worker {
     fn spec(&self) -> &EnvSpec {
         &self.spec

@@ -4,7 +4,9 @@
 
 use pato_core::config::ConfigError;
 use pato_core::data::DatasetError;
+use pato_core::files::FileError;
 use pato_core::stored::StoredFileError;
+use pato_core::study::SweepError;
 use pato_core::train::RunError;
 use pato_sim_bridge::BridgeError;
 
@@ -56,10 +58,16 @@ fn classify(e: &(dyn std::error::Error + 'static)) -> Option<Failure> {
             pato_core::Error::Bridge(e) => Some(bridge(e)),
             pato_core::Error::Run(e) => run(e),
             pato_core::Error::Stored(e) => Some(stored(e)),
-            pato_core::Error::NonFiniteData { .. } | pato_core::Error::Environment(_) | pato_core::Error::DirtyCode { .. } => Some(BadInput),
+            pato_core::Error::File(e) => Some(file(e)),
+            pato_core::Error::Sweep(e) => Some(sweep(e)),
+            pato_core::Error::NonFiniteData { .. }
+            | pato_core::Error::MissingObservation { .. }
+            | pato_core::Error::DirtyCode { .. }
+            | pato_core::Error::GenerateLabDataset(_)
+            | pato_core::Error::NoHeldOutEpisode { .. } => Some(BadInput),
             // What failed in the episode decides.
             pato_core::Error::InEpisode { source, .. } => classify(source.as_ref()),
-            pato_core::Error::Diverged(_) | pato_core::Error::Plot(_) | pato_core::Error::Generate(_) | pato_core::Error::Calibration(_) => Some(Internal),
+            pato_core::Error::Diverged(_) | pato_core::Error::ExpertFailed { .. } | pato_core::Error::NoRobots => Some(Internal),
         };
     }
     if e.downcast_ref::<InputError>().is_some() {
@@ -77,6 +85,9 @@ fn classify(e: &(dyn std::error::Error + 'static)) -> Option<Failure> {
     if let Some(e) = e.downcast_ref::<StoredFileError>() {
         return Some(stored(e));
     }
+    if let Some(e) = e.downcast_ref::<FileError>() {
+        return Some(file(e));
+    }
     e.downcast_ref::<BridgeError>().map(bridge)
 }
 
@@ -90,17 +101,19 @@ fn config(e: &ConfigError) -> Failure {
 fn dataset(e: &DatasetError) -> Failure {
     match e {
         DatasetError::Missing(_) | DatasetError::MissingLeRobot(_) => Failure::Missing,
-        DatasetError::Io { .. } => Failure::Internal,
+        DatasetError::File(e) => file(e),
         _ => Failure::BadInput,
     }
 }
 
 fn run(e: &RunError) -> Option<Failure> {
     match e {
-        RunError::NotTrained(_) | RunError::MissingModel { .. } | RunError::NotCalibrated(_) | RunError::NoResultsFolder(_) => Some(Failure::Missing),
-        RunError::Mismatch { .. } | RunError::Record { .. } => Some(Failure::BadInput),
-        RunError::Io { .. } => Some(Failure::Internal),
+        RunError::NotTrained(_) | RunError::MissingModel { .. } | RunError::NotCalibrated(_) | RunError::NoResultsFolder(_) | RunError::MissingNormalization(_) | RunError::NotPrepared(_) => {
+            Some(Failure::Missing)
+        }
+        RunError::Mismatch { .. } | RunError::Record { .. } | RunError::PreparedForOtherSettings(_) | RunError::Damaged { .. } => Some(Failure::BadInput),
         RunError::Stored(e) => Some(stored(e)),
+        RunError::File(e) => Some(file(e)),
     }
 }
 
@@ -109,6 +122,21 @@ fn stored(e: &StoredFileError) -> Failure {
         StoredFileError::Read { source, .. } if source.kind() == std::io::ErrorKind::NotFound => Failure::Missing,
         StoredFileError::Read { .. } => Failure::Internal,
         _ => Failure::BadInput,
+    }
+}
+
+/// A file we could not read is missing if it is not there; any other I/O failure is ours.
+fn file(e: &FileError) -> Failure {
+    match e {
+        FileError::Read { source, .. } if source.kind() == std::io::ErrorKind::NotFound => Failure::Missing,
+        _ => Failure::Internal,
+    }
+}
+
+fn sweep(e: &SweepError) -> Failure {
+    match e {
+        SweepError::UnknownJob { .. } => Failure::BadInput,
+        SweepError::CountMatchedToMissing { .. } | SweepError::SessionMissing { .. } => Failure::Missing,
     }
 }
 
@@ -144,6 +172,17 @@ mod tests {
         assert_eq!(failure(in_episode), Failure::Missing);
         assert_eq!(failure(anyhow::anyhow!("something of ours")), Failure::Internal);
         assert_eq!(failure(bad_input("--robots must be at least 1")), Failure::BadInput);
+        // I/O: a file that is not there is a stage not yet run; any other failure is ours.
+        let absent = FileError::Read { path: "runs/b/q_transitions.bin".into(), source: std::io::ErrorKind::NotFound.into() };
+        assert_eq!(failure(pato_core::Error::Dataset(DatasetError::File(absent))), Failure::Missing);
+        let full = FileError::Write { path: "results/b/x.json".into(), source: std::io::Error::other("no space left on device") };
+        assert_eq!(failure(pato_core::Error::File(full)), Failure::Internal);
+        assert_eq!(failure(pato_core::Error::Run(RunError::NotPrepared("runs/b/thriftydagger.toml".into()))), Failure::Missing);
+        assert_eq!(failure(pato_core::Error::Run(RunError::PreparedForOtherSettings("runs/b/thriftydagger.toml".into()))), Failure::BadInput);
+        let unknown = SweepError::UnknownJob { job: "bc/x".into(), config: "b.toml".into() };
+        assert_eq!(failure(pato_core::Error::Sweep(unknown)), Failure::BadInput);
+        let before = SweepError::SessionMissing { job: "bc/x".into(), session: "bc/s".into(), results: "results/b".into() };
+        assert_eq!(failure(pato_core::Error::Sweep(before)), Failure::Missing);
         assert_eq!([Failure::Internal, Failure::BadInput, Failure::Missing].map(Failure::code), [1, 2, 3]);
     }
 }

@@ -26,7 +26,7 @@ use crate::bridge::Env;
 use crate::config::ExperimentConfig;
 use crate::data::{Dataset, Episode, Frame, Transitions};
 use crate::model::TwinQ;
-use crate::train::{self, ModelEntry, ModelReport, Q_FUNCTION, RunError, RunFolder, TrainingData, write_atomic};
+use crate::train::{self, ModelEntry, ModelReport, Q_FUNCTION, RunError, RunFolder, TrainingData};
 use crate::{Error, progress};
 use crate::seeds::{self, Stream};
 
@@ -114,12 +114,12 @@ impl ThriftyPreparation {
         let dataset = || Dataset::open_for(config);
         match Self::read_current(config, &run, dataset)? {
             Current::Prepared(prep) => Ok(prep),
-            Current::Missing => Err(RunError::Io { path, message: "ThriftyDAgger++ is not prepared; run `pato-train train <config>`".into() }.into()),
+            Current::Missing => Err(RunError::NotPrepared(path).into()),
             Current::Stale(now) => {
                 // The manifest names the settings that changed, when it has them.
                 let manifest = run.read_manifest()?;
                 run.checked_entry(&manifest, Q_FUNCTION, &now)?;
-                Err(RunError::Io { path, message: "was prepared for other models or settings (rollouts, gate, alpha); run `pato-train train <config>` to prepare it again".into() }.into())
+                Err(RunError::PreparedForOtherSettings(path).into())
             }
         }
     }
@@ -142,8 +142,12 @@ impl ThriftyPreparation {
     /// The rows the preparation trained Q on, for the session's between-episode retraining.
     pub fn q_transitions(config: &ExperimentConfig) -> Result<Transitions, Error> {
         let path = Self::transitions_path(&RunFolder::new(config.run_dir()));
-        let bytes = std::fs::read(&path).map_err(|e| RunError::Io { path: path.clone(), message: format!("{e}; run `pato-train train <config>` to prepare ThriftyDAgger++") })?;
-        Ok(Transitions::from_bytes(&bytes).ok_or_else(|| RunError::Io { path, message: "not a transitions file (truncated?); run `pato-train train <config> --retrain`".into() })?)
+        let bytes = match std::fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(RunError::NotPrepared(path).into()),
+            Err(source) => return Err(crate::files::FileError::Read { path, source }.into()),
+        };
+        Ok(Transitions::from_bytes(&bytes).ok_or(RunError::Damaged { path, what: "not a transitions file (truncated?)", remedy: "run `pato-train train <config> --retrain`" })?)
     }
 }
 
@@ -213,7 +217,7 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
     train::write_curve(&run, Q_FUNCTION, &curve)?;
     let (d_pre_transitions, rollout_transitions) = (pre.len, rollouts.len);
     pre.extend(&rollouts);
-    write_atomic(&ThriftyPreparation::transitions_path(&run), &pre.to_bytes())?;
+    crate::files::write_bytes(&ThriftyPreparation::transitions_path(&run), &pre.to_bytes())?;
     let entry = ModelEntry { fingerprint: fingerprint.clone(), settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds };
     let report = ModelReport { name: Q_FUNCTION.into(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds, reused: false };
     manifest.models.insert(Q_FUNCTION.into(), entry);
@@ -243,7 +247,7 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
     };
     let mut text = String::from("# Written by `pato-train train`: ThriftyDAgger++'s Q-function data and its thresholds' starting values.\n");
     text.push_str(&toml::to_string_pretty(&prep).expect("preparation serialises"));
-    write_atomic(&ThriftyPreparation::path(&run), text.as_bytes())?;
+    crate::files::write_bytes(&ThriftyPreparation::path(&run), text.as_bytes())?;
     Ok((prep, report))
 }
 

@@ -107,7 +107,7 @@ pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, pace: Exp
 /// (`force` starts over). Failed expert episodes are discarded and retried with the next seed.
 pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: bool) -> Result<GenerateSummary, Error> {
     if config.is_lab_dataset() {
-        return Err(Error::Generate(format!("{} is a LeRobot dataset (dataset.source = \"lerobot\"): it is D_pre as it is, never generated or written", config.dataset_dir().display())));
+        return Err(Error::GenerateLabDataset(config.dataset_dir()));
     }
     let start = Instant::now();
     config.check_tasks(&env.spec().tasks)?;
@@ -138,10 +138,7 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
             }
         }
         let Some(episode) = recorded else {
-            return Err(Error::Generate(format!(
-                "the scripted expert failed {} times in a row on `{task}` (episode {i}); lower dataset.expert_noise or raise dataset.max_attempts",
-                ds.max_attempts
-            )));
+            return Err(Error::ExpertFailed { task: task.clone(), episode: i, attempts: ds.max_attempts });
         };
         writer.append(&episode)?;
         bar.set_message(format!("{task}, {} frames", episode.len()));

@@ -10,7 +10,6 @@
 //! (first) task, and no frame is labelled a decision point or unseen: LeRobot has no such labels.
 
 use std::collections::BTreeMap;
-use std::fs;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -18,7 +17,7 @@ use pato_sim_bridge::{EnvSpec, ObservationSlice};
 use polars::prelude::*;
 
 use super::dataset::{Dataset, DatasetError, EpisodeMeta, episode_metas};
-use super::metadata::{DatasetInfo, DatasetKind, Feature, format_err, info_path, io_err, new_pato_info, read_parquet};
+use super::metadata::{DatasetInfo, DatasetKind, Feature, format_err, info_path, new_pato_info, read_parquet};
 use super::{Episode, Frame};
 use crate::config::LabFeatures;
 
@@ -62,7 +61,7 @@ fn read_info(root: &Path) -> Result<DatasetInfo, DatasetError> {
     if !path.exists() {
         return Err(DatasetError::MissingLeRobot(root.to_path_buf()));
     }
-    let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+    let text = crate::files::read_to_string(&path)?;
     let raw: serde_json::Value = serde_json::from_str(&text).map_err(|e| format_err(&path, e))?;
     let version = raw.get("codebase_version").and_then(|v| v.as_str()).ok_or_else(|| format_err(&path, "has no `codebase_version`: not a LeRobot dataset"))?;
     if !version.starts_with("v3.") {
@@ -121,8 +120,7 @@ fn declared(info: &DatasetInfo, path: &Path, name: &str, key: &str, dtypes: &[&s
 fn episode_table_files(root: &Path) -> Result<Vec<PathBuf>, DatasetError> {
     let dir = root.join("meta").join("episodes");
     let sorted = |dir: &Path, prefix: &str, file: bool| -> Result<Vec<PathBuf>, DatasetError> {
-        let mut out: Vec<PathBuf> = fs::read_dir(dir)
-            .map_err(|e| io_err(dir, e))?
+        let mut out: Vec<PathBuf> = crate::files::read_dir(dir)?
             .filter_map(|e| e.ok().map(|e| e.path()))
             .filter(|p| p.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(prefix) && (!file || n.ends_with(".parquet"))))
             .collect();
@@ -369,7 +367,7 @@ fn content_hash(metas: &[EpisodeMeta], files: &[PathBuf], spec: &EnvSpec, mappin
         h.update(format!("{}:{}:{};", m.task, m.length, m.from_index));
     }
     for path in files {
-        h.update(fs::read(path).map_err(|e| io_err(path, e))?);
+        h.update(crate::files::read(path)?);
     }
     h.update(serde_json::to_string(spec).expect("the spec serialises"));
     h.update(serde_json::to_string(mapping).expect("the mapping serialises"));

@@ -4,7 +4,7 @@
 //! recorded).
 
 use std::collections::BTreeMap;
-use std::fs::{self, File};
+use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use pato_sim_bridge::EnvSpec;
@@ -24,10 +24,6 @@ const CODEBASE_VERSION: &str = "v3.0";
 /// The version of `meta/pato.json` and of the columns PATO adds. 2: PATO's metadata moved out
 /// of `info.json`, statistics, no nulls.
 const PATO_FORMAT_VERSION: u32 = 2;
-
-pub(super) fn io_err(path: &Path, e: impl std::fmt::Display) -> DatasetError {
-    DatasetError::Io { path: path.to_path_buf(), message: e.to_string() }
-}
 
 pub(super) fn format_err(path: &Path, e: impl std::fmt::Display) -> DatasetError {
     DatasetError::Format { path: path.to_path_buf(), message: e.to_string() }
@@ -171,7 +167,7 @@ pub(super) fn new_pato_info(spec: &EnvSpec, kind: DatasetKind) -> PatoInfo {
 }
 
 fn write_atomic(path: &Path, write: impl FnOnce(&mut File) -> Result<(), String>) -> Result<(), DatasetError> {
-    crate::atomic::write_with(path, write).map_err(|e| io_err(path, e))
+    Ok(crate::files::write_with(path, write)?)
 }
 
 pub(super) fn write_parquet(path: &Path, df: &mut DataFrame) -> Result<(), DatasetError> {
@@ -194,7 +190,7 @@ fn write_parquet_with(path: &Path, df: &mut DataFrame, metadata: Vec<(String, St
 }
 
 pub(super) fn read_parquet(path: &Path) -> Result<DataFrame, DatasetError> {
-    let file = File::open(path).map_err(|e| io_err(path, e))?;
+    let file = crate::files::open(path)?;
     // The Parquet decoder trusts a damaged file's counts and offsets in places and panics on
     // them (found by `tests/fuzz_readers.rs`); that is the same damage as any other.
     match std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| ParquetReader::new(file).finish())) {
@@ -229,7 +225,7 @@ pub(super) fn read_metadata(root: &Path) -> Result<(DatasetInfo, PatoInfo), Data
     if !path.exists() {
         return Err(DatasetError::Missing(root.to_path_buf()));
     }
-    let text = fs::read_to_string(&path).map_err(|e| io_err(&path, e))?;
+    let text = crate::files::read_to_string(&path)?;
     let raw: serde_json::Value = serde_json::from_str(&text).map_err(|e| format_err(&path, e))?;
     if raw.get("pato").is_some() {
         return Err(DatasetError::Outdated(root.to_path_buf()));
@@ -239,7 +235,7 @@ pub(super) fn read_metadata(root: &Path) -> Result<(DatasetInfo, PatoInfo), Data
     if !pato_file.exists() {
         return Err(format_err(&pato_file, "is missing: PATO did not write this dataset (it has no environment spec); to train on a LeRobot dataset of your own, set dataset.source = \"lerobot\" and map its features in [dataset.features]"));
     }
-    let text = fs::read_to_string(&pato_file).map_err(|e| io_err(&pato_file, e))?;
+    let text = crate::files::read_to_string(&pato_file)?;
     let pato: PatoInfo = serde_json::from_str(&text).map_err(|e| format_err(&pato_file, e))?;
     if pato.format_version != PATO_FORMAT_VERSION {
         return Err(format_err(&pato_file, format!("has format version {}, this PATO reads {PATO_FORMAT_VERSION}; regenerate the dataset", pato.format_version)));

@@ -12,8 +12,8 @@ use super::{EventLog, Metrics, Operator, SimulatedOperator, run_session};
 use crate::bridge::{Env, EnvSpec, spawn_fleet_like};
 use crate::config::{ExperimentConfig, Method};
 use crate::data::{DatasetKind, DatasetWriter};
-use crate::train::{RunError, continuous_actions, write_atomic};
-use crate::{Error, agent, progress};
+use crate::train::continuous_actions;
+use crate::{Error, agent, files, progress};
 use crate::seeds::{self, Stream};
 
 /// What `session.json` records beside the metrics.
@@ -104,11 +104,10 @@ pub fn collect_by<'a>(
     // Written beside the final folder and moved in place at the end, so an earlier session's
     // results stay whole until this one is complete.
     let partial = dir.with_extension("partial");
-    let io = |path: &PathBuf, e: std::io::Error| RunError::Io { path: path.clone(), message: e.to_string() };
     if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(|e| io(&partial, e))?;
+        files::remove_dir_all(&partial)?;
     }
-    std::fs::create_dir_all(&partial).map_err(|e| io(&partial, e))?;
+    files::create_dir_all(&partial)?;
     let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, DatasetKind::Session, true)?) } else { None };
     let mut operator = operator(&spec)?;
 
@@ -130,12 +129,12 @@ pub fn collect_by<'a>(
         episodes_recorded: outcome.episodes,
         learning: agent.session_learning(),
     };
-    write_atomic(&partial.join("metrics.json"), pretty(&metrics).as_bytes())?;
-    write_atomic(&partial.join("session.json"), pretty(&info).as_bytes())?;
+    files::write_bytes(&partial.join("metrics.json"), pretty(&metrics).as_bytes())?;
+    files::write_bytes(&partial.join("session.json"), pretty(&info).as_bytes())?;
     if dir.exists() {
-        std::fs::remove_dir_all(&dir).map_err(|e| io(&dir, e))?;
+        files::remove_dir_all(&dir)?;
     }
-    std::fs::rename(&partial, &dir).map_err(|e| io(&dir, e))?;
+    files::rename(&partial, &dir)?;
     Ok(CollectReport { dir, info, metrics, log: outcome.log })
 }
 

@@ -195,17 +195,17 @@ impl EventLog {
 
     /// Writes the log as Parquet.
     pub fn write(&self, path: &Path) -> Result<(), DatasetError> {
-        let err = |e: &dyn std::fmt::Display| DatasetError::Io { path: path.to_path_buf(), message: e.to_string() };
-        let mut df = self.frame().map_err(|e| err(&e))?;
+        let encode = |e: PolarsError| crate::files::FileError::Encode { path: path.to_path_buf(), message: e.to_string() };
+        let mut df = self.frame().map_err(encode)?;
         let mut bytes = vec![];
-        ParquetWriter::new(&mut bytes).finish(&mut df).map_err(|e| err(&e))?;
-        crate::train::write_atomic(path, &bytes).map_err(|e| err(&e))
+        ParquetWriter::new(&mut bytes).finish(&mut df).map_err(encode)?;
+        Ok(crate::files::write_bytes(path, &bytes)?)
     }
 
     /// Reads a log written by `write`.
     pub fn read(path: &Path) -> Result<Self, DatasetError> {
         let bad = |m: String| DatasetError::Format { path: path.to_path_buf(), message: m };
-        let file = std::fs::File::open(path).map_err(|e| DatasetError::Io { path: path.to_path_buf(), message: e.to_string() })?;
+        let file = crate::files::open(path)?;
         let df = ParquetReader::new(file).finish().map_err(|e| bad(e.to_string()))?;
         let col = |name: &str| df.column(name).map_err(|e| bad(e.to_string()));
         let time = col("time")?.f64().map_err(|e| bad(e.to_string()))?.clone();

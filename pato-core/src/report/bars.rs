@@ -9,7 +9,8 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::plot::{PALETTE, PlotError, register_fonts};
+use super::plot::{PALETTE, register_fonts};
+use crate::files::FileError;
 
 /// One method's bars: `values[g]` is (mean, error-bar half-height, e.g. the std) for group g,
 /// None for no bar.
@@ -82,16 +83,15 @@ impl BarChart {
     }
 
     /// Writes the chart to `path` as a 1000 x 560 PNG, creating the folder.
-    pub fn draw(&self, path: &Path) -> Result<(), PlotError> {
+    pub fn draw(&self, path: &Path) -> Result<(), FileError> {
         register_fonts();
         // Through a temporary file, so an interrupted run never leaves half a PNG under the name.
-        crate::atomic::write_via_path(path, |tmp| {
+        crate::files::write_via_path(path, |tmp| {
             let root = BitMapBackend::new(tmp, (1000, 560)).into_drawing_area();
             root.fill(&WHITE).map_err(|e| e.to_string())?;
             self.draw_on(&root)?;
             root.present().map_err(|e| e.to_string())
         })
-        .map_err(|message| PlotError { path: path.to_path_buf(), message })
     }
 
     fn draw_on(&self, area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String> {

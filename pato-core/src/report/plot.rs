@@ -2,17 +2,12 @@
 //! uncertainty-over-time plots of calibration later. The font ships inside the binary, so plots
 //! have text on machines without system fonts.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Once;
 
 use plotters::prelude::*;
 
-#[derive(Debug, thiserror::Error)]
-#[error("cannot draw {path}: {message}")]
-pub struct PlotError {
-    pub path: PathBuf,
-    pub message: String,
-}
+use crate::files::FileError;
 
 /// A named series of (x, y) points.
 #[derive(Debug, Clone)]
@@ -85,7 +80,7 @@ impl LineChart {
     }
 
     /// Writes the chart to `path` as a 1000 x 560 PNG.
-    pub fn draw(&self, path: &Path) -> Result<(), PlotError> {
+    pub fn draw(&self, path: &Path) -> Result<(), FileError> {
         draw_stacked(path, std::slice::from_ref(self), 560)
     }
 
@@ -158,10 +153,10 @@ impl LineChart {
 }
 
 /// Draws `charts` one above the other into one PNG, `panel_height` pixels each.
-pub fn draw_stacked(path: &Path, charts: &[LineChart], panel_height: u32) -> Result<(), PlotError> {
+pub fn draw_stacked(path: &Path, charts: &[LineChart], panel_height: u32) -> Result<(), FileError> {
     register_fonts();
     // Through a temporary file, so an interrupted run never leaves half a PNG under the name.
-    crate::atomic::write_via_path(path, |tmp| {
+    crate::files::write_via_path(path, |tmp| {
         let root = BitMapBackend::new(tmp, (1000, panel_height * charts.len().max(1) as u32)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| e.to_string())?;
         for (chart, area) in charts.iter().zip(root.split_evenly((charts.len().max(1), 1))) {
@@ -169,7 +164,6 @@ pub fn draw_stacked(path: &Path, charts: &[LineChart], panel_height: u32) -> Res
         }
         root.present().map_err(|e| e.to_string())
     })
-    .map_err(|message| PlotError { path: path.to_path_buf(), message })
 }
 
 /// A tick label: plain for ordinary magnitudes, scientific for tiny or huge ones.

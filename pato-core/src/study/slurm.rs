@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 
 use super::job::Job;
 use crate::Error;
-use crate::train::{RunError, write_atomic};
 
 /// The files written.
 #[derive(Debug, Clone)]
@@ -21,7 +20,7 @@ pub struct SlurmExport {
 /// Writes `phase<N>.txt` (one job id per line), `pato-sweep.sbatch` and `submit.sh` into `dir`.
 /// `config` is written into the script as given, so pass a path valid on the cluster.
 pub fn emit_slurm(jobs: &[Job], config: &Path, dir: &Path) -> Result<SlurmExport, Error> {
-    std::fs::create_dir_all(dir).map_err(|e| RunError::Io { path: dir.to_path_buf(), message: e.to_string() })?;
+    crate::files::create_dir_all(dir)?;
     let mut phases: Vec<u8> = jobs.iter().map(|j| j.phase).collect();
     phases.sort();
     phases.dedup();
@@ -31,7 +30,7 @@ pub fn emit_slurm(jobs: &[Job], config: &Path, dir: &Path) -> Result<SlurmExport
     for phase in phases {
         let ids: Vec<&str> = jobs.iter().filter(|j| j.phase == phase).map(|j| j.id.as_str()).collect();
         let list = dir.join(format!("phase{phase}.txt"));
-        write_atomic(&list, format!("{}\n", ids.join("\n")).as_bytes())?;
+        crate::files::write_bytes(&list, format!("{}\n", ids.join("\n")).as_bytes())?;
         let var = format!("PHASE{phase}");
         let dependency = previous.as_ref().map_or(String::new(), |p| format!("--dependency=afterok:${p} "));
         submit.push_str(&format!("{var}=$(sbatch --parsable {dependency}--array=1-{} pato-sweep.sbatch phase{phase}.txt)\necho \"phase {phase}: {} jobs, array ${var}\"\n", ids.len(), ids.len()));
@@ -40,7 +39,7 @@ pub fn emit_slurm(jobs: &[Job], config: &Path, dir: &Path) -> Result<SlurmExport
     }
     let script = dir.join("pato-sweep.sbatch");
     let config = config.display();
-    write_atomic(
+    crate::files::write_bytes(
         &script,
         format!(
             "#!/bin/sh\n\
@@ -57,7 +56,7 @@ pub fn emit_slurm(jobs: &[Job], config: &Path, dir: &Path) -> Result<SlurmExport
         .as_bytes(),
     )?;
     let submit_path = dir.join("submit.sh");
-    write_atomic(&submit_path, submit.as_bytes())?;
+    crate::files::write_bytes(&submit_path, submit.as_bytes())?;
     Ok(SlurmExport { job_lists, script, submit: submit_path })
 }
 

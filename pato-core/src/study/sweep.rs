@@ -16,7 +16,7 @@ use super::job::{Job, OperatorSpread, StudyKind, Work, operator_config, operator
 use crate::config::ExperimentConfig;
 use crate::fleet::{CollectOptions, Metrics, collect_with};
 use crate::stored::{FileKind, StoredFileError, read_bytes, read_json};
-use crate::train::{RunError, RunFolder, write_atomic};
+use crate::train::RunFolder;
 use crate::{Error, progress};
 
 /// What a job wrote: its cell, the inputs it ran with (by fingerprint) and what it measured.
@@ -50,6 +50,17 @@ impl JobResult {
 /// taking it for absent would rerun the job over it and taking it for stale would hide it.
 fn done(results: &Path, job: &Job, fingerprints: &Fingerprints) -> Result<bool, StoredFileError> {
     Ok(read_result(&result_path(results, &job.id))?.is_some_and(|r| r.is_current(job, fingerprints.for_job(job))))
+}
+
+/// A sweep asked for something it cannot do.
+#[derive(Debug, thiserror::Error)]
+pub enum SweepError {
+    #[error("job `{job}` is not in the sweep of {}", config.display())]
+    UnknownJob { job: String, config: PathBuf },
+    #[error("job `{job}` collects as many demonstrations as `{target}`, whose result is missing in {}; run its phase first", results.display())]
+    CountMatchedToMissing { job: String, target: String, results: PathBuf },
+    #[error("BC job `{job}` trains on session `{session}`, whose result is missing in {}; run phase 1 first", results.display())]
+    SessionMissing { job: String, session: String, results: PathBuf },
 }
 
 /// The result file of `job` under `results`.
@@ -173,7 +184,6 @@ pub fn results_root(config: &ExperimentConfig) -> PathBuf {
 /// Runs one job and writes its result file.
 pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint: &str, version: &str, device: &burn::prelude::Device) -> Result<JobResult, Error> {
     let start = Instant::now();
-    let io = |path: &Path, e: std::io::Error| Error::from(RunError::Io { path: path.to_path_buf(), message: e.to_string() });
     // The models of the job's training seed (and their run folder); the first seed's config is
     // the experiment's own.
     let config = &config.for_training_seed(job.training_seed(config));
@@ -193,9 +203,9 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 f.retry_failed = true;
             }
             if let Some(target) = &s.count_matched_to {
-                let matched = read_result(&result_path(results, target))?.and_then(|r| r.metrics).ok_or_else(|| {
-                    Error::Environment(format!("job `{}` collects as many demonstrations as `{target}`, whose result is missing in {}; run its phase first", job.id, results.display()))
-                })?;
+                let matched = read_result(&result_path(results, target))?
+                    .and_then(|r| r.metrics)
+                    .ok_or_else(|| SweepError::CountMatchedToMissing { job: job.id.clone(), target: target.clone(), results: results.to_path_buf() })?;
                 f.stop_after_demonstrations = Some(matched.demonstrations);
             }
             let mut median = config.operator.clone();
@@ -212,10 +222,10 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
         Work::Bc(b) => {
             let source = read_result(&result_path(results, &b.session))?
                 .and_then(|r| r.session_dir)
-                .ok_or_else(|| Error::Environment(format!("BC job `{}` trains on session `{}`, whose result is missing in {}; run phase 1 first", job.id, b.session, results.display())))?;
+                .ok_or_else(|| SweepError::SessionMissing { job: job.id.clone(), session: b.session.clone(), results: results.to_path_buf() })?;
             let bc = config.studies.bc.clone().unwrap_or_default();
             let out = results.join(&job.id);
-            std::fs::create_dir_all(&out).map_err(|e| io(&out, e))?;
+            crate::files::create_dir_all(&out)?;
             result.intended_tasks = config.intended_tasks();
             result.bc = Some(train_and_evaluate(config, &results.join(source).join("dataset"), b.seed, bc.epochs, bc.rollouts, &out, device)?);
         }
@@ -223,9 +233,9 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
     result.wall_seconds = start.elapsed().as_secs_f64();
     let path = result_path(results, &job.id);
     if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+        crate::files::create_dir_all(dir)?;
     }
-    write_atomic(&path, serde_json::to_string_pretty(&result).expect("serialises").as_bytes())?;
+    crate::files::write_bytes(&path, serde_json::to_string_pretty(&result).expect("serialises").as_bytes())?;
     Ok(result)
 }
 
@@ -280,7 +290,7 @@ pub fn run_sweep(config: &ExperimentConfig, device: &burn::prelude::Device, only
     if let Some(ids) = only
         && let Some(unknown) = ids.iter().find(|id| !all.iter().any(|j| &j.id == *id))
     {
-        return Err(Error::Environment(format!("job `{unknown}` is not in the sweep of {}", config.source.display())));
+        return Err(SweepError::UnknownJob { job: unknown.clone(), config: config.source.clone() }.into());
     }
     let selected: Vec<Job> = all.into_iter().filter(|j| only.is_none_or(|ids| ids.contains(&j.id))).collect();
     // Every result is read before any job runs: a damaged one stops the sweep untouched.
@@ -349,8 +359,8 @@ fn write_timing(results: &Path, summary: &SweepSummary) -> Result<(), Error> {
             all.insert(*study, t.clone());
         }
     }
-    std::fs::create_dir_all(results).map_err(|e| RunError::Io { path: results.to_path_buf(), message: e.to_string() })?;
-    write_atomic(&path, serde_json::to_string_pretty(&all).expect("serialises").as_bytes())?;
+    crate::files::create_dir_all(results)?;
+    crate::files::write_bytes(&path, serde_json::to_string_pretty(&all).expect("serialises").as_bytes())?;
     Ok(())
 }
 

@@ -3,7 +3,7 @@
 use super::*;
 
 pub(crate) fn write_curve(run: &RunFolder, name: &str, curve: &LossCurve) -> Result<(), Error> {
-    write_atomic(&run.loss_csv(name), curve.to_csv().as_bytes())?;
+    crate::files::write_bytes(&run.loss_csv(name), curve.to_csv().as_bytes())?;
     let positive = curve.rows.iter().all(|r| r.1 > 0.0 && r.2.is_none_or(|v| v > 0.0));
     let mut chart = LineChart::new(format!("{name}: training loss"), "training step", "loss")
         .series("train (mean since last point)", curve.rows.iter().map(|r| (r.0 as f64, r.1 as f64)).collect());
@@ -20,7 +20,7 @@ pub(crate) fn save<M: Module>(model: &M, run: &RunFolder, name: &str) -> Result<
     // valid() first: it syncs batch-norm running statistics into what is recorded.
     let bytes = model.valid().into_record().into_bytes().map_err(|e| RunError::Record { path: path.clone(), message: e.to_string() })?;
     // Atomically: a kill mid-write must not leave half a checkpoint under the manifest's name.
-    write_atomic(&path, &bytes)?;
+    crate::files::write_bytes(&path, &bytes)?;
     Ok(())
 }
 

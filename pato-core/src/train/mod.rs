@@ -32,7 +32,7 @@ use crate::seeds::{self, Stream};
 pub use fit::{Diverged, FitOptions, LossCurve, fit};
 pub use fused_adam::FusedAdam;
 pub use q_learning::{QUpdate, polyak, train_q, update_q};
-pub use run_folder::{Manifest, ModelEntry, RunError, RunFolder, differences, write_atomic};
+pub use run_folder::{Manifest, ModelEntry, RunError, RunFolder, differences};
 pub use batches::{Sampler, gather, split_episodes};
 pub(crate) use batches::{eval_indices, tensor};
 pub use checkpoint::{checkpoint_parameters, load, parameters};
@@ -128,8 +128,8 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
     }
     run.write_normalizer(&data.norm)?;
     // The run folder's copy of the config says what trained it; an empty copy would say nothing.
-    let config_text = std::fs::read_to_string(&config.source).map_err(|e| RunError::Io { path: config.source.clone(), message: format!("cannot read the config to copy it into the run folder: {e}") })?;
-    write_atomic(&run.config_path(), config_text.as_bytes())?;
+    let config_text = crate::files::read_to_string(&config.source)?;
+    crate::files::write_bytes(&run.config_path(), config_text.as_bytes())?;
 
     let mut report = TrainReport::default();
     for (i, kind) in ModelKind::TRAINED_ON_D_PRE.into_iter().enumerate() {

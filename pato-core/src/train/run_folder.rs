@@ -9,19 +9,18 @@
 //! ```
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
 use crate::data::Normalizer;
+use crate::files::FileError;
 use crate::stored::{FileKind, StoredFileError, read_json};
 
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
     #[error("no trained models in {0} (manifest.json is missing); run `pato-train train <config>` first")]
     NotTrained(PathBuf),
-    #[error("{path}: {message}")]
-    Io { path: PathBuf, message: String },
     #[error("model `{model}` in {run} was trained with different settings than the config has now ({differences}); retrain with `pato-train train <config> --retrain`")]
     Mismatch { run: PathBuf, model: String, differences: String },
     #[error("model `{model}` is missing from {run}; run `pato-train train <config>`")]
@@ -32,16 +31,22 @@ pub enum RunError {
     NoResultsFolder(PathBuf),
     #[error("cannot load {path}: {message}")]
     Record { path: PathBuf, message: String },
+    #[error("{0}: no normalisation statistics; run `pato-train train <config>` first")]
+    MissingNormalization(PathBuf),
+    #[error("{0}: ThriftyDAgger++ is not prepared; run `pato-train train <config>`")]
+    NotPrepared(PathBuf),
+    #[error("{0}: ThriftyDAgger++ was prepared for other models or settings (rollouts, gate, alpha); run `pato-train train <config>` to prepare it again")]
+    PreparedForOtherSettings(PathBuf),
+    #[error("{path} is {what}; {remedy}")]
+    Damaged { path: PathBuf, what: &'static str, remedy: &'static str },
     #[error(transparent)]
     Stored(#[from] StoredFileError),
+    #[error(transparent)]
+    File(#[from] FileError),
 }
 
 const MANIFEST: FileKind = FileKind { name: "training manifest", remedy: "delete the run folder's manifest.json and run `pato-train train <config>` to retrain every model" };
 const NORMALIZATION: FileKind = FileKind { name: "normalisation statistics file", remedy: "delete it and run `pato-train train <config>` to recompute it (the checkpoints are retrained too)" };
-
-fn io(path: &Path, e: impl std::fmt::Display) -> RunError {
-    RunError::Io { path: path.to_path_buf(), message: e.to_string() }
-}
 
 /// What the manifest records about one trained model.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -110,12 +115,12 @@ impl RunFolder {
     }
 
     pub fn write_manifest(&self, manifest: &Manifest) -> Result<(), RunError> {
-        write_atomic(&self.manifest_path(), serde_json::to_string_pretty(manifest).expect("manifest serialises").as_bytes())
+        Ok(crate::files::write_bytes(&self.manifest_path(), serde_json::to_string_pretty(manifest).expect("manifest serialises").as_bytes())?)
     }
 
     pub fn read_normalizer(&self) -> Result<Normalizer, RunError> {
         let path = self.normalizer_path();
-        self.normalizer_if_any()?.ok_or_else(|| io(&path, "missing; run `pato-train train <config>`"))
+        self.normalizer_if_any()?.ok_or(RunError::MissingNormalization(path))
     }
 
     /// The normalisation statistics; `None` before the first training.
@@ -124,7 +129,7 @@ impl RunFolder {
     }
 
     pub fn write_normalizer(&self, norm: &Normalizer) -> Result<(), RunError> {
-        write_atomic(&self.normalizer_path(), serde_json::to_string_pretty(norm).expect("stats serialise").as_bytes())
+        Ok(crate::files::write_bytes(&self.normalizer_path(), serde_json::to_string_pretty(norm).expect("stats serialise").as_bytes())?)
     }
 
     /// The manifest entry of `model`, checked against the settings the config implies now.
@@ -139,11 +144,6 @@ impl RunFolder {
         }
         Ok(entry.clone())
     }
-}
-
-/// Writes a file atomically (see [`crate::atomic`]).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), RunError> {
-    crate::atomic::write_bytes(path, bytes).map_err(|e| io(path, e))
 }
 
 /// Dotted keys whose values differ between two JSON trees, with both values.

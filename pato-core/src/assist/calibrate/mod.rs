@@ -23,7 +23,7 @@ use crate::config::{ExperimentConfig, Method, ThresholdRule};
 use crate::data::Dataset;
 use crate::report::{Band, HLine, LineChart, PALETTE, Series, draw_stacked};
 use crate::stored::{FileKind, StoredFileError, read_json, read_toml};
-use crate::train::{RunFolder, RunError, write_atomic};
+use crate::train::{RunFolder, RunError};
 use crate::{Error, progress};
 use crate::seeds::{self, Stream};
 
@@ -72,7 +72,7 @@ pub(super) fn choose_by(config: &ExperimentConfig, rule: ThresholdRule, method: 
 pub(super) fn write_thresholds(run: &RunFolder, th: &Thresholds, note: &str) -> Result<(), Error> {
     let mut text = format!("# Written by `pato-train calibrate` for `{}`. {note}\n", th.method.as_str());
     text.push_str(&toml::to_string_pretty(th).expect("thresholds serialise"));
-    write_atomic(&Thresholds::path_for(run, th.method), text.as_bytes())?;
+    crate::files::write_bytes(&Thresholds::path_for(run, th.method), text.as_bytes())?;
     Ok(())
 }
 
@@ -125,12 +125,7 @@ pub fn calibrate_on_dataset(config: &ExperimentConfig, policy: &Arc<AssistivePol
     let episodes = dataset.load_episodes()?;
     let held_out: Vec<usize> = manifest.validation_episodes.iter().copied().take(config.gate.held_out_episodes).collect();
     if held_out.is_empty() {
-        return Err(Error::Calibration(format!(
-            "no held-out episode of {} to calibrate on: train.validation_fraction = {} of its {} episodes leaves none out of training; raise it (each task keeps at least one training episode) and train again",
-            dataset.root.display(),
-            config.train.validation_fraction,
-            episodes.len()
-        )));
+        return Err(Error::NoHeldOutEpisode { dataset: dataset.root.clone(), validation_fraction: config.train.validation_fraction, episodes: episodes.len() });
     }
     policy.reseed(config.gate.seed);
     let flat = FlatPolicy::load(config, device)?;
@@ -172,9 +167,9 @@ pub fn calibrate_on_dataset(config: &ExperimentConfig, policy: &Arc<AssistivePol
 pub(super) fn write_calibration(config: &ExperimentConfig, mut cal: Calibration) -> Result<Calibration, Error> {
     let run = RunFolder::new(config.run_dir());
     write_thresholds(&run, &cal.pato, "Thresholds set in the config's [gate] section win over these.")?;
-    write_atomic(&signals_path_for(&run, Method::Pato), serde_json::to_string(&cal.trajectories).expect("signals serialise").as_bytes())?;
+    crate::files::write_bytes(&signals_path_for(&run, Method::Pato), serde_json::to_string(&cal.trajectories).expect("signals serialise").as_bytes())?;
     write_thresholds(&run, &cal.flat, "Chosen by PATO's rule ([gate] rule) on its own signals; [gate] gamma and omega do not apply.")?;
-    write_atomic(&signals_path_for(&run, Method::PatoFlat), serde_json::to_string(&cal.flat_trajectories).expect("signals serialise").as_bytes())?;
+    crate::files::write_bytes(&signals_path_for(&run, Method::PatoFlat), serde_json::to_string(&cal.flat_trajectories).expect("signals serialise").as_bytes())?;
     let dir = config.reports_dir().join("calibration");
     // Plots of an earlier calibration (other trajectory names) would mix with these.
     if let Ok(entries) = std::fs::read_dir(&dir) {

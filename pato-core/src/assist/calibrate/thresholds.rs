@@ -183,8 +183,8 @@ pub fn by_hand(previous: &Thresholds, trajectories: &[CalibrationTrajectory], pe
 pub fn write_by_hand(run: &RunFolder, th: &Thresholds) -> Result<PathBuf, Error> {
     let path = Thresholds::path_for(run, th.method);
     let backup = path.with_extension("previous.toml");
-    let before = std::fs::read(&path).map_err(|e| RunError::Io { path: path.clone(), message: e.to_string() })?;
-    write_atomic(&backup, &before)?;
+    let before = crate::files::read(&path)?;
+    crate::files::write_bytes(&backup, &before)?;
     let note = "Set by hand on the console's tune page; the file before is beside it as .previous.toml. A new `pato-train calibrate` replaces these; to keep them, set gate.gamma and gate.omega in the config.";
     write_thresholds(run, th, note)?;
     Ok(backup)

@@ -30,7 +30,7 @@ use polars::prelude::*;
 
 pub use super::metadata::{DatasetInfo, DatasetKind, Feature, PatoInfo};
 use super::metadata::{
-    CHUNKS_SIZE, data_file, episodes_path, format_err, info_path, io_err, new_info, new_pato_info, pato_path, read_metadata, read_parquet, write_info, write_parquet,
+    CHUNKS_SIZE, data_file, episodes_path, format_err, info_path, new_info, new_pato_info, pato_path, read_metadata, read_parquet, write_info, write_parquet,
     write_pato_info, write_stats, write_tasks,
 };
 use super::stats::FeatureStats;
@@ -60,8 +60,8 @@ pub enum DatasetError {
     Missing(PathBuf),
     #[error("the dataset at {0} was written by an older PATO (its metadata is inside meta/info.json, which LeRobot does not read); regenerate it with `pato-train generate <config> --force` (or delete it)")]
     Outdated(PathBuf),
-    #[error("{path}: {message}")]
-    Io { path: PathBuf, message: String },
+    #[error(transparent)]
+    File(#[from] crate::files::FileError),
     #[error("{path}: {message}")]
     Format { path: PathBuf, message: String },
     #[error("{path}: episode {episode}, frame {frame}: `{column}` {problem}")]

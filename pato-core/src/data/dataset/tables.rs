@@ -15,7 +15,7 @@ pub(super) fn content_hash(root: &Path, episodes: &[EpisodeMeta], spec: &EnvSpec
     files.dedup();
     for (chunk, file) in files {
         let path = data_file(root, chunk, file);
-        h.update(fs::read(&path).map_err(|e| io_err(&path, e))?);
+        h.update(crate::files::read(&path)?);
     }
     h.update(serde_json::to_string(spec).expect("the spec serialises"));
     Ok(h.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect())

@@ -27,7 +27,7 @@ impl DatasetWriter {
             if !written_by_pato(root) {
                 return Err(DatasetError::NotOurs(root.to_path_buf()));
             }
-            fs::remove_dir_all(root).map_err(|e| io_err(root, e))?;
+            crate::files::remove_dir_all(root)?;
         }
         if !info_path(root).exists() {
             let (info, pato) = (new_info(spec, kind), new_pato_info(spec, kind));

@@ -20,7 +20,7 @@ use crate::config::{ExperimentConfig, Method};
 use crate::fleet::Metrics;
 use crate::stored::StoredFileError;
 use crate::report::{BarChart, Direction, Judgement, Summary, Verdict, judge, summarize, wilcoxon_signed_rank};
-use crate::train::{RunError, RunFolder, write_atomic};
+use crate::train::{RunError, RunFolder};
 
 mod by_seed;
 mod comparisons;
@@ -106,7 +106,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
     if !allow_dirty && !dirty.is_empty() {
         return Err(Error::DirtyCode { report: dir, versions: dirty.iter().map(|v| v.as_str()).collect::<Vec<_>>().join(", ") });
     }
-    std::fs::create_dir_all(&dir).map_err(|e| RunError::Io { path: dir.clone(), message: e.to_string() })?;
+    crate::files::create_dir_all(&dir)?;
     let mut tables = vec![];
     let mut comparisons = vec![];
     let no_claims = |t: Table| (t, vec![]);
@@ -144,10 +144,10 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
         config: serde_json::to_value(config).expect("config serialises"),
     };
     let json = dir.join("summary.json");
-    write_atomic(&json, serde_json::to_string_pretty(&summary).expect("serialises").as_bytes())?;
+    crate::files::write_bytes(&json, serde_json::to_string_pretty(&summary).expect("serialises").as_bytes())?;
     files.push(json);
     let readme = dir.join("README.md");
-    write_atomic(&readme, experiment_readme(config, &summary, &files, run_files).as_bytes())?;
+    crate::files::write_bytes(&readme, experiment_readme(config, &summary, &files, run_files).as_bytes())?;
     files.push(readme);
     Ok(ReportOutput { dir, files, summary })
 }
@@ -165,7 +165,7 @@ pub fn update_index(config: &ExperimentConfig, summary: &ReportSummary) -> Resul
         (Some(a), Some(b)) if b > a => format!("{}{}{}", &old[..a], block, &old[b + end.len()..]),
         _ => format!("{}\n{}\n", old.trim_end(), block),
     };
-    write_atomic(&index, new.as_bytes())?;
+    crate::files::write_bytes(&index, new.as_bytes())?;
     Ok(index)
 }
 

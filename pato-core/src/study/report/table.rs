@@ -118,12 +118,13 @@ impl Table {
     /// Writes `<dir>/<name>.md` and `<dir>/<name>.csv`.
     pub fn write(&self, dir: &Path) -> Result<Vec<PathBuf>, Error> {
         let md = dir.join(format!("{}.md", self.name));
-        write_atomic(&md, self.markdown().as_bytes())?;
+        crate::files::write_bytes(&md, self.markdown().as_bytes())?;
         let csv = dir.join(format!("{}.csv", self.name));
-        let mut df = self.frame().map_err(|e| RunError::Io { path: csv.clone(), message: e.to_string() })?;
+        let encode = |e: polars::error::PolarsError| crate::files::FileError::Encode { path: csv.clone(), message: e.to_string() };
+        let mut df = self.frame().map_err(encode)?;
         let mut bytes = vec![];
-        CsvWriter::new(&mut bytes).finish(&mut df).map_err(|e| RunError::Io { path: csv.clone(), message: e.to_string() })?;
-        write_atomic(&csv, &bytes)?;
+        CsvWriter::new(&mut bytes).finish(&mut df).map_err(encode)?;
+        crate::files::write_bytes(&csv, &bytes)?;
         Ok(vec![md, csv])
     }
 
