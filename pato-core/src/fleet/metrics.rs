@@ -97,6 +97,58 @@ pub struct Metrics {
     /// demonstration's episode), averaged over the demonstrations; the rest the robot drove.
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub operator_steps_to_completion: f64,
+    /// How the demonstrations in which the robot went the wrong way were finished; absent in
+    /// results written before it (the report fills it in from their event logs).
+    #[serde(default)]
+    pub corrections: Option<Corrections>,
+}
+
+/// The demonstrations in which the robot, on its own, pursued a subtask the operator did not
+/// want (a `wrong_subtask` event before the episode's `success`): how many, the control steps
+/// from that event to the success, averaged over them, and in how many of them control went
+/// back to the robot (a `handback`) after it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Corrections {
+    pub demonstrations: usize,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub steps_after_wrong_subtask: f64,
+    pub handed_back: usize,
+}
+
+impl Corrections {
+    pub fn of(log: &EventLog) -> Self {
+        let mut wrong_at: HashMap<(Option<usize>, Option<usize>), usize> = HashMap::new();
+        let mut handed: HashMap<(Option<usize>, Option<usize>), bool> = HashMap::new();
+        let (mut steps, mut handed_back) = (vec![], 0);
+        for e in &log.events {
+            let key = (e.robot, e.episode);
+            match e.kind {
+                EventKind::EpisodeStart => {
+                    wrong_at.remove(&key);
+                    handed.remove(&key);
+                }
+                EventKind::WrongSubtask => {
+                    wrong_at.entry(key).or_insert(e.step.unwrap_or(0));
+                }
+                EventKind::Handback if wrong_at.contains_key(&key) => {
+                    handed.insert(key, true);
+                }
+                EventKind::Success => {
+                    if let Some(at) = wrong_at.remove(&key) {
+                        steps.push(e.step.unwrap_or(0).saturating_sub(at) as f64);
+                        handed_back += usize::from(handed.remove(&key).unwrap_or(false));
+                    }
+                }
+                _ => {}
+            }
+        }
+        Self { demonstrations: steps.len(), steps_after_wrong_subtask: ratio(steps.iter().sum(), steps.len()), handed_back }
+    }
+
+    /// Of the demonstrations corrected, the share handed back to the robot (NaN without any).
+    pub fn handed_back_rate(&self) -> f64 {
+        ratio(self.handed_back as f64, self.demonstrations)
+    }
 }
 
 fn nan() -> f64 {
@@ -180,6 +232,7 @@ impl Metrics {
             steps_to_completion: mean(&steps),
             steps_to_completion_with_waiting: mean(&durations) * control_hz,
             operator_steps_to_completion: Self::operator_steps_to_completion_of(log),
+            corrections: Some(Corrections::of(log)),
         }
     }
 
@@ -372,6 +425,34 @@ mod tests {
         // Still driving at the success: counted to it.
         e.push(at(56.0, EventKind::Success, 0, 2));
         assert_eq!(Metrics::from_log(&log, 60.0, 1, 10.0).operator_steps_to_completion, (20.0 + 30.0 + 60.0) / 2.0);
+    }
+
+    #[test]
+    fn corrections_run_from_the_first_wrong_subtask_to_the_success_and_count_hand_backs_after_it() {
+        let mut log = log();
+        assert_eq!(Corrections::of(&log).demonstrations, 0, "no wrong subtask in a demonstration yet");
+        let e = &mut log.events;
+        // Wrong at step 450, overridden, handed back at 500 (a hand-back before it would not
+        // count), a success at 700: 250 steps.
+        e.push(at(41.0, EventKind::EpisodeStart, 0, 2).detail("stack_left"));
+        e.push(at(42.0, EventKind::Handback, 0, 2).detail("operator"));
+        e.push(at(45.0, EventKind::WrongSubtask, 0, 2).detail("stack_right"));
+        e.push(at(46.0, EventKind::WrongSubtask, 0, 2).detail("stack_right"));
+        e.push(at(48.0, EventKind::Takeover, 0, 2).reason("override"));
+        e.push(at(50.0, EventKind::Handback, 0, 2).detail("robot"));
+        e.push(at(70.0, EventKind::Success, 0, 2));
+        // Wrong at 800, driven by the operator to the success at 950: 150 steps.
+        e.push(at(75.0, EventKind::EpisodeStart, 0, 3).detail("stack_left"));
+        e.push(at(80.0, EventKind::WrongSubtask, 0, 3).detail("stack_right"));
+        e.push(at(82.0, EventKind::Takeover, 0, 3).reason("override"));
+        e.push(at(95.0, EventKind::Success, 0, 3));
+        // Wrong and reset: no demonstration.
+        e.push(at(96.0, EventKind::EpisodeStart, 0, 4).detail("stack_left"));
+        e.push(at(97.0, EventKind::WrongSubtask, 0, 4).detail("stack_right"));
+        e.push(at(99.0, EventKind::Reset, 0, 4));
+        let c = Metrics::from_log(&log, 120.0, 1, 10.0).corrections.expect("computed with the metrics");
+        assert_eq!(c, Corrections { demonstrations: 2, steps_after_wrong_subtask: 200.0, handed_back: 1 });
+        assert_eq!(c.handed_back_rate(), 0.5);
     }
 
     #[test]

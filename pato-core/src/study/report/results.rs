@@ -42,6 +42,10 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Jo
                         let steps = session_log(&path, &r).map_or(f64::NAN, |log| Metrics::operator_steps_to_completion_of(&log));
                         r.metrics.as_mut().expect("checked above").operator_steps_to_completion = steps;
                     }
+                    if r.metrics.as_ref().is_some_and(|m| m.corrections.is_none()) {
+                        let corrections = session_log(&path, &r).map(|log| crate::fleet::Corrections::of(&log));
+                        r.metrics.as_mut().expect("checked above").corrections = corrections;
+                    }
                     out.insert(r.job.id.clone(), r);
                 }
             }

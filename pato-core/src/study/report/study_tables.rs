@@ -33,6 +33,9 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
         ("wrong subtasks pursued".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
         ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
         ("hand-backs to the robot".into(), Box::new(|m: &Metrics| m.handbacks as f64), None),
+        // How a demonstration the robot took the wrong way was finished: who drove after it.
+        ("steps from a wrong subtask to success".into(), Box::new(|m: &Metrics| m.corrections.map_or(f64::NAN, |c| c.steps_after_wrong_subtask)), None),
+        ("demonstrations handed back to the robot after a wrong subtask [%]".into(), Box::new(|m: &Metrics| m.corrections.map_or(f64::NAN, |c| percent(c.handed_back_rate()))), None),
     ];
     for reason in reasons {
         let key = reason.clone();
