@@ -1,0 +1,151 @@
+//! `pato-train bench ...`: speed figures as ratios against a reference measured in the same run;
+//! the benches themselves by what they time, in `simulator`, `models` and `fleet`.
+
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Subcommand;
+use pato_core::config::Backend;
+use pato_sim_bridge::{Env, ExpertQuery, Worker, WorkerOptions, python_env};
+
+mod fleet;
+mod models;
+mod simulator;
+
+use fleet::{fleet_bench, q_update_bench};
+use models::{gate_bench, train_bench};
+use simulator::{bridge, expert_bench};
+
+#[derive(Subcommand)]
+pub enum Bench {
+    /// Control steps per second through the bridge vs. the same environment stepped in-process in Python.
+    Bridge {
+        #[arg(long, default_value = "blocks")]
+        env: String,
+        #[arg(long, default_value_t = 3000)]
+        steps: usize,
+    },
+    /// Training-step times of the models (the skill ensemble at blocks and kitchen sizes) and
+    /// inference times, with FLOPs and achieved GFLOP/s next to a large matrix product measured
+    /// in the same run, and the peak RSS, on each backend.
+    Train {
+        /// `flex`, `ndarray` or `both`.
+        #[arg(long, default_value = "both")]
+        backend: String,
+        /// Timed repetitions per figure.
+        #[arg(long, default_value_t = 30)]
+        reps: usize,
+    },
+    /// Latency of full gate decisions (N subgoals + K plans + both signals) for 1, 4, 16 and 64
+    /// robots in one batch, with the trained policy of a config.
+    Gate {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value_t = 30)]
+        reps: usize,
+    },
+    /// The scripted expert's success rate per task, noise-free and at the default noise, through
+    /// the bridge (the full-count check; the test suite runs fewer seeds).
+    Expert {
+        #[arg(long, default_value = "kitchen")]
+        env: String,
+        #[arg(long, default_value_t = 100)]
+        seeds: u64,
+    },
+    /// ThriftyDAgger++'s between-episode Q update at a config's sizes (`[model.q]`,
+    /// `thriftydagger.q_update_steps`) on synthetic rows, against one Q training step, the
+    /// prepared training's full schedule and the scene's reset time, measured in the same run.
+    QUpdate {
+        #[arg(long, default_value = "experiments/kitchen.toml")]
+        config: std::path::PathBuf,
+        /// The environment's observation and action sizes (kitchen: 21 and 4).
+        #[arg(long, default_value_t = 21)]
+        observation_size: usize,
+        #[arg(long, default_value_t = 4)]
+        action_size: usize,
+        /// Timed updates.
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+    },
+    /// Simulated minutes per wall-clock second of collection sessions with one operator, for
+    /// several fleet sizes, against real time and against the one-robot cost per robot.
+    Fleet {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value = "pato")]
+        method: pato_core::config::Method,
+        /// Fleet sizes, comma-separated.
+        #[arg(long, default_value = "1,4,16,64", value_delimiter = ',')]
+        robots: Vec<usize>,
+        /// Simulated minutes per session.
+        #[arg(long, default_value_t = 4.0)]
+        minutes: f64,
+    },
+    /// The web console's latency: state messages' interval and a command's round trip to the
+    /// robots' next step, as a page sees them, in a real-time unassisted session.
+    Console {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value_t = 4)]
+        robots: usize,
+        /// Seconds measured after the first state arrives.
+        #[arg(long, default_value_t = 20.0)]
+        seconds: f64,
+    },
+}
+
+pub fn run(which: Bench) -> Result<()> {
+    match which {
+        Bench::Bridge { env, steps } => bridge(&env, steps),
+        Bench::Gate { config, reps } => gate_bench(&config, reps),
+        Bench::Expert { env, seeds } => expert_bench(&env, seeds),
+        Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),
+        Bench::Console { config, robots, seconds } => crate::console::latency::bench(&config, robots, seconds),
+        Bench::QUpdate { config, observation_size, action_size, reps } => q_update_bench(&config, observation_size, action_size, reps),
+        Bench::Train { backend, reps } => {
+            let backends: Vec<Backend> = match backend.as_str() {
+                "flex" => vec![Backend::Flex],
+                "ndarray" => vec![Backend::Ndarray],
+                "both" => vec![Backend::Flex, Backend::Ndarray],
+                other => return Err(crate::exit_code::bad_input(format!("unknown backend `{other}` (flex, ndarray or both)"))),
+            };
+            for b in backends {
+                train_bench(b, reps);
+            }
+            Ok(())
+        }
+    }
+}
+
+/// Mean seconds per call of `f` over `reps` calls after `warmup` calls.
+fn time_it(warmup: usize, reps: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..warmup {
+        f();
+    }
+    let start = Instant::now();
+    for _ in 0..reps {
+        f();
+    }
+    start.elapsed().as_secs_f64() / reps as f64
+}
+
+/// GFLOP/s of a large square matrix product on `device`: the reference rate of the run.
+pub fn matmul_reference(device: &burn::prelude::Device) -> f64 {
+    use burn::prelude::*;
+    use burn::tensor::Distribution;
+    let n = 1024;
+    let a = Tensor::<2>::random([n, n], Distribution::Normal(0.0, 1.0), device);
+    let b = Tensor::<2>::random([n, n], Distribution::Normal(0.0, 1.0), device);
+    let secs = time_it(2, 8, || {
+        let _: f32 = a.clone().matmul(b.clone()).slice(s![0..1, 0..1]).into_scalar();
+    });
+    2.0 * (n * n * n) as f64 / secs / 1e9
+}
+
+/// Peak resident memory of this process so far (Linux), in MiB.
+pub fn peak_rss_mib() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024.0)
+}
