@@ -38,6 +38,15 @@ pub enum FileError {
     Encode { path: PathBuf, message: String },
 }
 
+impl FileError {
+    /// The file or folder it happened at.
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::Read { path, .. } | Self::Write { path, .. } | Self::CreateFolder { path, .. } | Self::Remove { path, .. } | Self::Encode { path, .. } => path,
+        }
+    }
+}
+
 pub fn read(path: &Path) -> Result<Vec<u8>, FileError> {
     std::fs::read(path).map_err(|source| FileError::Read { path: path.to_path_buf(), source })
 }
@@ -74,37 +83,33 @@ fn folder_of(path: &Path) -> Result<&Path, FileError> {
     Ok(dir)
 }
 
-/// Writes what `write` produces to `path` atomically; `write`'s error is the format writer's
-/// message.
-pub fn write_with(path: &Path, write: impl FnOnce(&mut std::fs::File) -> Result<(), String>) -> Result<(), FileError> {
+/// A temporary file in `path`'s folder (ending in `suffix`), filled by `fill`, synced and renamed
+/// over `path`; dropped, and so removed, if anything fails.
+fn atomically(path: &Path, suffix: &str, fill: impl FnOnce(&mut tempfile::NamedTempFile) -> Result<(), FileError>) -> Result<(), FileError> {
     let failed = |source| FileError::Write { path: path.to_path_buf(), source };
-    let mut tmp = tempfile::NamedTempFile::new_in(folder_of(path)?).map_err(failed)?;
-    write(tmp.as_file_mut()).map_err(|message| FileError::Encode { path: path.to_path_buf(), message })?;
+    let mut tmp = tempfile::Builder::new().prefix(".tmp").suffix(suffix).tempfile_in(folder_of(path)?).map_err(failed)?;
+    fill(&mut tmp)?;
     tmp.as_file().sync_all().map_err(failed)?;
     tmp.persist(path).map_err(|e| failed(e.error))?;
     Ok(())
 }
 
+/// Writes what `write` produces to `path` atomically; `write`'s error is the format writer's
+/// message.
+pub fn write_with(path: &Path, write: impl FnOnce(&mut std::fs::File) -> Result<(), String>) -> Result<(), FileError> {
+    atomically(path, "", |tmp| write(tmp.as_file_mut()).map_err(|message| FileError::Encode { path: path.to_path_buf(), message }))
+}
+
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), FileError> {
-    let failed = |source| FileError::Write { path: path.to_path_buf(), source };
-    let mut tmp = tempfile::NamedTempFile::new_in(folder_of(path)?).map_err(failed)?;
-    tmp.as_file_mut().write_all(bytes).map_err(failed)?;
-    tmp.as_file().sync_all().map_err(failed)?;
-    tmp.persist(path).map_err(|e| failed(e.error))?;
-    Ok(())
+    atomically(path, "", |tmp| tmp.as_file_mut().write_all(bytes).map_err(|source| FileError::Write { path: path.to_path_buf(), source }))
 }
 
 /// The same for writers that open the file themselves by name (the plotting backend): `write`
 /// writes to a temporary path in the target's folder ending in the target's extension (the
 /// writer picks the format by it), which is then renamed over `path`.
 pub fn write_via_path(path: &Path, write: impl FnOnce(&Path) -> Result<(), String>) -> Result<(), FileError> {
-    let failed = |source| FileError::Write { path: path.to_path_buf(), source };
     let suffix = path.extension().map(|e| format!(".{}", e.to_string_lossy())).unwrap_or_default();
-    let tmp = tempfile::Builder::new().prefix(".tmp").suffix(&suffix).tempfile_in(folder_of(path)?).map_err(failed)?;
-    write(tmp.path()).map_err(|message| FileError::Encode { path: path.to_path_buf(), message })?;
-    tmp.as_file().sync_all().map_err(failed)?;
-    tmp.persist(path).map_err(|e| failed(e.error))?;
-    Ok(())
+    atomically(path, &suffix, |tmp| write(tmp.path()).map_err(|message| FileError::Encode { path: path.to_path_buf(), message }))
 }
 
 #[cfg(test)]

@@ -8,15 +8,13 @@ use std::path::{Path, PathBuf};
 
 use serde::de::DeserializeOwned;
 
+use crate::files::FileError;
+
 /// A stored file that is there but unusable.
 #[derive(Debug, thiserror::Error)]
 pub enum StoredFileError {
-    #[error("cannot read {path}: {source}")]
-    Read {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    Read(#[from] FileError),
     /// serde_json's message carries the line and column, or the missing or mistyped key.
     #[error("{path} is not a readable {kind} ({source}); it is damaged or was written by other code: {remedy}")]
     Json {
@@ -41,7 +39,8 @@ impl StoredFileError {
     /// The file that is unusable.
     pub fn path(&self) -> &Path {
         match self {
-            Self::Read { path, .. } | Self::Json { path, .. } | Self::Toml { path, .. } => path,
+            Self::Read(e) => e.path(),
+            Self::Json { path, .. } | Self::Toml { path, .. } => path,
         }
     }
 }
@@ -60,7 +59,7 @@ pub fn read_bytes(path: &Path) -> Result<Option<Vec<u8>>, StoredFileError> {
     match std::fs::read(path) {
         Ok(bytes) => Ok(Some(bytes)),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(source) => Err(StoredFileError::Read { path: path.to_path_buf(), source }),
+        Err(source) => Err(FileError::Read { path: path.to_path_buf(), source }.into()),
     }
 }
 

@@ -119,8 +119,7 @@ fn run(e: &RunError) -> Option<Failure> {
 
 fn stored(e: &StoredFileError) -> Failure {
     match e {
-        StoredFileError::Read { source, .. } if source.kind() == std::io::ErrorKind::NotFound => Failure::Missing,
-        StoredFileError::Read { .. } => Failure::Internal,
+        StoredFileError::Read(e) => file(e),
         _ => Failure::BadInput,
     }
 }

@@ -142,11 +142,7 @@ impl ThriftyPreparation {
     /// The rows the preparation trained Q on, for the session's between-episode retraining.
     pub fn q_transitions(config: &ExperimentConfig) -> Result<Transitions, Error> {
         let path = Self::transitions_path(&RunFolder::new(config.run_dir()));
-        let bytes = match std::fs::read(&path) {
-            Ok(bytes) => bytes,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(RunError::NotPrepared(path).into()),
-            Err(source) => return Err(crate::files::FileError::Read { path, source }.into()),
-        };
+        let Some(bytes) = crate::stored::read_bytes(&path)? else { return Err(RunError::NotPrepared(path).into()) };
         Ok(Transitions::from_bytes(&bytes).ok_or(RunError::Damaged { path, what: "not a transitions file (truncated?)", remedy: "run `pato-train train <config> --retrain`" })?)
     }
 }

@@ -1,6 +1,6 @@
 //! Session metrics, computed from the event log alone.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, HashSet};
 
 use serde::{Deserialize, Serialize};
 
@@ -118,7 +118,7 @@ pub struct Corrections {
 impl Corrections {
     pub fn of(log: &EventLog) -> Self {
         let mut wrong_at: HashMap<(Option<usize>, Option<usize>), usize> = HashMap::new();
-        let mut handed: HashMap<(Option<usize>, Option<usize>), bool> = HashMap::new();
+        let mut handed: HashSet<(Option<usize>, Option<usize>)> = HashSet::new();
         let (mut steps, mut handed_back) = (vec![], 0);
         for e in &log.events {
             let key = (e.robot, e.episode);
@@ -131,12 +131,12 @@ impl Corrections {
                     wrong_at.entry(key).or_insert(e.step.unwrap_or(0));
                 }
                 EventKind::Handback if wrong_at.contains_key(&key) => {
-                    handed.insert(key, true);
+                    handed.insert(key);
                 }
                 EventKind::Success => {
                     if let Some(at) = wrong_at.remove(&key) {
                         steps.push(e.step.unwrap_or(0).saturating_sub(at) as f64);
-                        handed_back += usize::from(handed.remove(&key).unwrap_or(false));
+                        handed_back += usize::from(handed.remove(&key));
                     }
                 }
                 _ => {}

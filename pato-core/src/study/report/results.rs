@@ -38,13 +38,17 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Jo
                     if r.learning.is_none() {
                         r.learning = session_learning(&path, &r);
                     }
-                    if r.metrics.as_ref().is_some_and(|m| m.operator_steps_to_completion.is_nan() && m.demonstrations > 0) {
-                        let steps = session_log(&path, &r).map_or(f64::NAN, |log| Metrics::operator_steps_to_completion_of(&log));
-                        r.metrics.as_mut().expect("checked above").operator_steps_to_completion = steps;
-                    }
-                    if r.metrics.as_ref().is_some_and(|m| m.corrections.is_none()) {
-                        let corrections = session_log(&path, &r).map(|log| crate::fleet::Corrections::of(&log));
-                        r.metrics.as_mut().expect("checked above").corrections = corrections;
+                    // Figures older results lack, from their event log (read once).
+                    let lacks_steps = |m: &Metrics| m.operator_steps_to_completion.is_nan() && m.demonstrations > 0;
+                    if r.metrics.as_ref().is_some_and(|m| lacks_steps(m) || m.corrections.is_none()) {
+                        let log = session_log(&path, &r);
+                        let m = r.metrics.as_mut().expect("checked above");
+                        if lacks_steps(m) {
+                            m.operator_steps_to_completion = log.as_ref().map_or(f64::NAN, Metrics::operator_steps_to_completion_of);
+                        }
+                        if m.corrections.is_none() {
+                            m.corrections = log.as_ref().map(crate::fleet::Corrections::of);
+                        }
                     }
                     out.insert(r.job.id.clone(), r);
                 }
