@@ -8,9 +8,16 @@ the gaps between neighbouring blocks.
 
 Gravity compensation on the hand and fingers means the servos only fight the payload, so a held
 block sags the hand by well under a millimetre.
+
+Observables: `eef_pos` and `eef_vel` (the hand joints' positions and velocities, which are the
+end-effector's in the arena frame) and `opening` (0 closed .. 1 open, from the finger joints).
 """
 
+import numpy as np
 from dm_control import composer, mjcf
+from dm_control.composer import define
+
+from pato_sim.entities.observables import PerPhysics, joint_values
 
 # Finger travel: q = 0 is fully open (inner pad faces 4.5 cm from the centre), q = FINGER_TRAVEL
 # is fully closed (0.5 cm). A 5 cm block is gripped at q ~ 0.02, so a closed command keeps
@@ -25,8 +32,32 @@ WORKSPACE_LOW = (-0.3, -0.3, 0.02)
 WORKSPACE_HIGH = (0.3, 0.3, 0.4)
 
 
+def finger_opening(finger_qpos: np.ndarray) -> float:
+    """Finger opening, 0 closed .. 1 open, from the two finger joint positions."""
+    return float(1.0 - (finger_qpos[0] + finger_qpos[1]) / (2 * FINGER_TRAVEL))
+
+
+class GripperObservables(composer.Observables):
+    @define.observable
+    def eef_pos(self):
+        return joint_values("qpos", self._entity.hand_joints, "qposadr")
+
+    @define.observable
+    def eef_vel(self):
+        return joint_values("qvel", self._entity.hand_joints, "dofadr")
+
+    @define.observable
+    def opening(self):
+        fingers = joint_values("qpos", self._entity.finger_joints, "qposadr")
+
+        def make(physics):
+            read = fingers.observation_callable(physics)
+            return lambda: np.array([finger_opening(read())])
+        return PerPhysics(make)
+
+
 class Gripper(composer.Entity):
-    def _build(self, name="gripper"):
+    def _build(self, name: str = "gripper") -> None:
         root = mjcf.RootElement(model=name)
         self._mjcf_root = root
         self.hand = root.worldbody.add("body", name="hand", gravcomp=1)
@@ -80,6 +111,9 @@ class Gripper(composer.Entity):
             for side, j in zip(("left", "right"), self.finger_joints)
         ]
 
+    def _build_observables(self) -> GripperObservables:
+        return GripperObservables(self)
+
     @property
-    def mjcf_model(self):
+    def mjcf_model(self) -> mjcf.RootElement:
         return self._mjcf_root

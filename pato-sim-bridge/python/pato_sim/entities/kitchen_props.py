@@ -3,9 +3,13 @@
 The oven is an open-top box (four walls on the table, no lid): the hand, which always points
 down, lowers food into it from above. Its walls are low enough that the hand clears them while
 carrying and wide enough apart that the open fingers do not touch them when releasing.
+
+The food's observables are its pose (`FreeBodyObservables`: position, orientation).
 """
 
 from dm_control import composer, mjcf
+
+from pato_sim.entities.observables import FreeBodyObservables
 
 # Food shapes (half sizes, metres): boxes, which neither roll away nor tip over easily when
 # released. The meat is long along y so that the two fingers on one side of the Jaco hand
@@ -23,7 +27,8 @@ PLATE_HALF_HEIGHT = 0.006
 
 
 class Food(composer.Entity):
-    def _build(self, name, half_size, rgba):
+    def _build(self, name: str, half_size: tuple[float, float, float],
+               rgba: tuple[float, float, float, float]) -> None:
         self._mjcf_root = mjcf.RootElement(model=name)
         body = self._mjcf_root.worldbody.add("body", name="body")
         self.half_size = half_size
@@ -31,13 +36,16 @@ class Food(composer.Entity):
         self.geom = body.add("geom", name="geom", type="box", size=half_size, mass=FOOD_MASS,
                              rgba=rgba, friction=FOOD_FRICTION, condim=4)
 
+    def _build_observables(self) -> FreeBodyObservables:
+        return FreeBodyObservables(self)
+
     @property
-    def mjcf_model(self):
+    def mjcf_model(self) -> mjcf.RootElement:
         return self._mjcf_root
 
 
 class Oven(composer.Entity):
-    def _build(self, name="oven"):
+    def _build(self, name: str = "oven") -> None:
         self._mjcf_root = mjcf.RootElement(model=name)
         body = self._mjcf_root.worldbody.add("body", name="body")
         hx, hy = OVEN_INNER_HALF
@@ -53,12 +61,12 @@ class Oven(composer.Entity):
                  rgba=(0.6, 0.2, 0.1, 1), contype=0, conaffinity=0)
 
     @property
-    def mjcf_model(self):
+    def mjcf_model(self) -> mjcf.RootElement:
         return self._mjcf_root
 
 
 class Plate(composer.Entity):
-    def _build(self, name="plate"):
+    def _build(self, name: str = "plate") -> None:
         self._mjcf_root = mjcf.RootElement(model=name)
         body = self._mjcf_root.worldbody.add("body", name="body")
         self.geom = body.add("geom", name="geom", type="cylinder",
@@ -66,5 +74,5 @@ class Plate(composer.Entity):
                              rgba=(0.92, 0.92, 0.95, 1), friction=(1.0, 0.01, 0.0001))
 
     @property
-    def mjcf_model(self):
+    def mjcf_model(self) -> mjcf.RootElement:
         return self._mjcf_root

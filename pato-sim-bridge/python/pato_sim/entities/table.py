@@ -14,7 +14,8 @@ class Table(composer.Arena):
     """Table arena. Holds the global options (timestep, integrator) because only the root model
     of a composed MJCF tree may define them."""
 
-    def _build(self, name="table", timestep=0.005, impratio=1.0, noslip_iterations=0):
+    def _build(self, name: str = "table", timestep: float = 0.005, impratio: float = 1.0,
+               noslip_iterations: int = 0) -> None:
         # Built in code rather than from composer's default arena XML: that one brings a skybox
         # texture and a large floor we do not need.
         root = mjcf.RootElement(model=name)
