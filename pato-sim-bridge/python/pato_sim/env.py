@@ -1,11 +1,15 @@
-"""A simulated environment as the worker serves it: one task (model, observation, labels), its
-scripted expert, a random generator and the episode bookkeeping.
+"""A simulated environment as the worker serves it: one task (a `tasks.base.LabelledTask`, a
+dm_control composer task), its scripted expert, a random generator and the episode bookkeeping.
 
-The hot path is plain MuJoCo: `mj_step` with `nstep` substeps on the compiled MjModel/MjData,
-then one `mj_forward` so that contacts (used by the labels) describe the state being returned
-rather than the state one substep earlier. `mj_forward` does not change the integration state,
-so it does not alter the trajectory, and it makes `set_state` return exactly the transition
-that was returned when the state was reached.
+It plays the part of `composer.Environment`: it compiles the task's MJCF model once
+(`mjcf.Physics`), calls the task's `after_compile`, `initialize_episode` and `before_step`, and
+reads the observation from the task's entity observables. The hot path is plain MuJoCo, though:
+`mj_step` with the task's `physics_steps_per_control_step` substeps on the raw MjModel/MjData
+(composer's per-substep callbacks, observation buffers and physics checks cost time and are not
+needed), then one `mj_forward` so that contacts (used by the labels) describe the state being
+returned rather than the state one substep earlier. `mj_forward` does not change the
+integration state, so it does not alter the trajectory, and it makes `set_state` return exactly
+the transition that was returned when the state was reached.
 
 State (`get_state`) is JSON but carries every float losslessly: the MuJoCo integration state
 (mj_getState with mjSTATE_INTEGRATION: time, qpos, qvel, act, warm start, ctrl, applied forces,
@@ -15,28 +19,32 @@ JSON numbers through f64 or i64 can therefore store it and hand it back unchange
 """
 
 import base64
+from collections.abc import Sequence
 
 import mujoco
 import numpy as np
+from dm_control import mjcf
 
+from pato_sim.experts.scripted import ScriptedExpert
 from pato_sim.protocol import Transition
+from pato_sim.tasks.base import LabelledTask
 
 STATE_VERSION = 1
 _STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
-def _encode_floats(a):
+def _encode_floats(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f8").tobytes()).decode("ascii")
 
 
-def _decode_floats(s, n):
+def _decode_floats(s: str, n: int) -> np.ndarray:
     a = np.frombuffer(base64.b64decode(s.encode("ascii"), validate=True), dtype="<f8")
     if a.size != n:
         raise ValueError(f"expected {n} floats, got {a.size}")
     return a.astype(np.float64)
 
 
-def _rng_state(rng):
+def _rng_state(rng: np.random.Generator) -> dict:
     st = rng.bit_generator.state
     return {
         "bit_generator": st["bit_generator"],
@@ -45,7 +53,7 @@ def _rng_state(rng):
     }
 
 
-def _set_rng_state(rng, s):
+def _set_rng_state(rng: np.random.Generator, s: dict) -> None:
     if s["bit_generator"] != rng.bit_generator.state["bit_generator"]:
         raise ValueError(f"unsupported generator {s['bit_generator']!r}")
     rng.bit_generator.state = {
@@ -61,13 +69,16 @@ class NonFiniteState(FloatingPointError):
 
 
 class Environment:
-    def __init__(self, task, expert, seed):
+    def __init__(self, task: LabelledTask, expert: ScriptedExpert, seed: int | None):
         # Tests only: a value put into the next observation (see the worker's PATO_SIM_NONFINITE).
-        self.inject_nonfinite = None
+        self.inject_nonfinite: float | None = None
         self.task = task
         self.expert = expert
-        self.model, self.data = task.model, task.data
         self.rng = np.random.default_rng(seed)
+        self.physics = mjcf.Physics.from_mjcf_model(task.root_entity.mjcf_model)
+        self.model, self.data = self.physics.model.ptr, self.physics.data.ptr
+        task.after_compile(self.physics, self.rng)
+        self.n_substeps = task.physics_steps_per_control_step
         self.tasks = tuple(task.tasks)
         self.action_size = len(task.action_names)
         self._state_buf = np.empty(mujoco.mj_stateSize(self.model, _STATE_SIG))
@@ -90,42 +101,48 @@ class Environment:
 
     # -- episode --------------------------------------------------------------------------
 
-    def reset(self, seed=None, task=None, perturb=False):
+    @property
+    def episode_task(self) -> str | None:
+        return self.task.episode_task
+
+    @property
+    def perturb(self) -> bool:
+        return self.task.perturb
+
+    def reset(self, seed: int | None = None, task: str | None = None,
+              perturb: bool = False) -> Transition:
         if task is not None and task not in self.tasks:
             raise ValueError(f"unknown task {task!r}")
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        self.episode_task = task
-        self.perturb = bool(perturb)
+        self.task.episode_task = task
+        self.task.perturb = bool(perturb)
         self.steps = 0
-        self.episode = self.task.initialize_episode(self.rng, self.perturb)
+        self.task.initialize_episode(self.physics, self.rng)
         self.expert.reset(self.rng)
         return self._transition()
 
-    def step(self, action):
+    def step(self, action: Sequence[float] | np.ndarray) -> Transition:
         """Advances one control step with an already validated action (finite, right size)."""
-        self.task.apply_action(np.asarray(action, dtype=np.float64))
-        mujoco.mj_step(self.model, self.data, self.task.n_substeps)
+        self.task.before_step(self.physics, np.asarray(action, dtype=np.float64), self.rng)
+        mujoco.mj_step(self.model, self.data, self.n_substeps)
         mujoco.mj_forward(self.model, self.data)
         self.steps += 1
         return self._transition()
 
-    def expert_action(self, task, noise):
+    def expert_action(self, task: str, noise: float) -> list[float]:
         if task not in self.tasks:
             raise ValueError(f"unknown task {task!r}")
         a = self.expert.act(self._features, task, float(noise), self.steps, self.rng)
         return a.tolist()
 
-    def _transition(self):
-        f = self.task.features()
+    def _transition(self) -> Transition:
+        f = self.task.features(self.physics)
         self._features = f  # reused by expert_action for the same state
-        lab = self.task.labels(f, self.episode)
+        lab = self.task.labels(f)
         achieved = lab.achieved
-        if self.episode_task is None:
-            success = achieved is not None
-        else:
-            success = achieved == self.episode_task
-        obs = self.task.observation(f)
+        success = self.task.is_success(lab)
+        obs = self.task.observation(self.physics)
         if self.inject_nonfinite is not None:
             obs = np.array(obs, dtype=np.float64)
             obs[0], self.inject_nonfinite = self.inject_nonfinite, None
@@ -145,7 +162,7 @@ class Environment:
 
     # -- state ----------------------------------------------------------------------------
 
-    def get_state(self):
+    def get_state(self) -> dict:
         mujoco.mj_getState(self.model, self.data, self._state_buf, _STATE_SIG)
         return {
             "version": STATE_VERSION,
@@ -154,12 +171,12 @@ class Environment:
             "step": self.steps,
             "task": self.episode_task,
             "perturb": self.perturb,
-            "episode": _encode_floats(self.episode.ravel()),
+            "episode": _encode_floats(self.task.episode.ravel()),
             "rng": _rng_state(self.rng),
             "expert": self.expert.get_state(),
         }
 
-    def set_state(self, s):
+    def set_state(self, s: dict) -> Transition:
         """Restores a `get_state` object. Everything is decoded and checked before anything is
         changed, so a bad state leaves the environment as it was."""
         try:
@@ -176,7 +193,8 @@ class Environment:
             perturb = s["perturb"]
             if not isinstance(perturb, bool):
                 raise ValueError("'perturb' must be a boolean")
-            episode = _decode_floats(s["episode"], self.episode.size).reshape(self.episode.shape)
+            shape = self.task.episode.shape
+            episode = _decode_floats(s["episode"], self.task.episode.size).reshape(shape)
             rng = np.random.default_rng()
             _set_rng_state(rng, s["rng"])
             expert_state = s["expert"]
@@ -186,7 +204,7 @@ class Environment:
             raise ValueError(f"invalid state: {name}") from None
         mujoco.mj_setState(self.model, self.data, physics, _STATE_SIG)
         mujoco.mj_forward(self.model, self.data)
-        self.steps, self.episode_task, self.perturb = steps, task, perturb
-        self.episode, self.rng = episode, rng
+        self.steps, self.task.episode_task, self.task.perturb = steps, task, perturb
+        self.task.episode, self.rng = episode, rng
         self.expert.set_state(expert_state)
         return self._transition()

@@ -14,10 +14,12 @@ The interface (what `pato_sim.worker` calls; `pato_sim.env.Environment` is the r
   environment has no scripted expert;
 - an attribute `inject_nonfinite` (None), which the worker's test hook sets.
 
-Add a built-in environment by writing a task (tasks/), an expert (experts/) and a factory here.
+Add a built-in environment by writing a task (tasks/: a `tasks.base.LabelledTask`, which is a
+dm_control composer task), an expert (experts/) and a factory here.
 """
 
 import importlib
+from typing import Any
 
 from pato_sim.env import Environment
 
@@ -34,26 +36,26 @@ class FactoryError(Exception):
     fit the worker's interface. The message names the factory and what is wrong."""
 
 
-def blocks(seed=None):
+def blocks(seed: int | None = None) -> Environment:
     from pato_sim.experts.blocks_expert import BlocksExpert
     from pato_sim.tasks.blocks import BlocksTask
     return Environment(BlocksTask(), BlocksExpert(), seed)
 
 
-def kitchen(seed=None):
+def kitchen(seed: int | None = None) -> Environment:
     from pato_sim.experts.kitchen_expert import KitchenExpert
-    from pato_sim.tasks.kitchen import KitchenEnvironment, KitchenTask
-    return KitchenEnvironment(KitchenTask(), KitchenExpert(), seed)
+    from pato_sim.tasks.kitchen import KitchenTask
+    return Environment(KitchenTask(), KitchenExpert(), seed)
 
 
 _BUILT_IN = {"blocks": "pato_sim.registry:blocks", "kitchen": "pato_sim.registry:kitchen"}
 
 
-def names():
+def names() -> list[str]:
     return sorted(_BUILT_IN)
 
 
-def make(name, seed=None):
+def make(name: str, seed: int | None = None) -> Any:
     try:
         factory = _BUILT_IN[name]
     except KeyError:
@@ -61,7 +63,7 @@ def make(name, seed=None):
     return load(factory, seed)
 
 
-def load(factory, seed=None, options=None):
+def load(factory: str, seed: int | None = None, options: dict | None = None) -> Any:
     """Imports `package.module:callable`, calls it with `seed` and `options` as keywords, and
     checks what it returns."""
     module_name, sep, attr = factory.partition(":")
@@ -84,7 +86,7 @@ def load(factory, seed=None, options=None):
     return env
 
 
-def check_interface(env, factory):
+def check_interface(env: Any, factory: str) -> None:
     """Raises FactoryError naming `factory` unless `env` has the worker's environment interface."""
     missing = [m for m in _METHODS if not callable(getattr(env, m, None))]
     missing += [a for a in ("spec", "tasks", "action_size") if not hasattr(env, a)]

@@ -1,1 +1,2 @@
-"""Tasks: compose entities into a model and define reset, observation and per-step labels."""
+"""Tasks: dm_control composer tasks (`base.LabelledTask`) that compose entities into a model and
+define reset, action, observation (entity observables) and per-step labels."""

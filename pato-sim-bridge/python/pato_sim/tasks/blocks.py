@@ -16,9 +16,9 @@ pushing against something) and inside the workspace.
 Control runs at 10 Hz: 20 physics steps of 5 ms per control step (4 ms gave the same expert
 success at 25% more cost; at 10 ms most grasps fail).
 
-Observation (28 floats): eef_pos (3), eef_vel (3), gripper (1: finger opening, 0 closed .. 1
-open), then for the left, middle and right block: pos (3) and quat (4, w x y z, sign chosen so
-that w >= 0).
+Observation (28 floats), the entities' observables: eef_pos (3), eef_vel (3), gripper (1: finger
+opening, 0 closed .. 1 open), then for the left, middle and right block: pos (3) and quat (4,
+w x y z, sign chosen so that w >= 0).
 
 Grasping is real physics: the fingers are force-limited position servos that keep squeezing
 (15 N each) when closed on a block, and the block is held by pad friction (mu 1.5, torsional
@@ -35,7 +35,8 @@ Per-step labels come from the physical state, never from the expert:
   not held, the gripper is around the block and commanded closed        -> grasp
   otherwise                                                             -> reach
   The lift origin is where the middle block last stood on the table (its reset position
-  unless it was pushed or dropped and picked up again); it is part of the episode state.
+  unless it was pushed or dropped and picked up again); it is part of the episode state
+  (`BlocksTask.episode`).
 - decision_point: the "lift" states: held, off the table (lifted at least 1 cm) and still within
   2.5 cm of the lift origin, before the carry commits to a side. From every one of them D_pre
   continues both left and right, and the subgoal H steps ahead already lies on one side, so this
@@ -53,6 +54,7 @@ Per-step labels come from the physical state, never from the expert:
 """
 
 import dataclasses
+import functools
 
 import mujoco
 import numpy as np
@@ -60,11 +62,11 @@ from dm_control import mjcf
 
 from pato_sim.entities.block import BLOCK_HALF_SIZE, Block
 from pato_sim.entities.gripper import (
-    FINGER_TRAVEL, WORKSPACE_HIGH, WORKSPACE_LOW, Gripper,
+    FINGER_TRAVEL, WORKSPACE_HIGH, WORKSPACE_LOW, Gripper, finger_opening,
 )
 from pato_sim.entities.table import Table
 from pato_sim.labels import Labels
-from pato_sim.tasks.observation import observation_layout
+from pato_sim.tasks.base import LabelledTask, element_ids
 
 BLOCK_NAMES = ("left", "middle", "right")
 BLOCK_X = (-0.12, 0.0, 0.12)
@@ -74,8 +76,7 @@ TASK_TARGET = {"stack_left": 0, "stack_right": 2}  # index into BLOCK_NAMES
 SUBTASKS = ("reach", "grasp", "lift", "carry", "place", "release")
 
 CONTROL_HZ = 10
-TIMESTEP = 0.005
-N_SUBSTEPS = 20  # 20 * 5 ms = 0.1 s
+TIMESTEP = 0.005  # 20 physics steps per 0.1 s control step
 MAX_EPISODE_STEPS = 120
 MAX_DELTA = 0.03
 DEFAULT_EXPERT_NOISE = 0.1
@@ -100,11 +101,6 @@ TARGET_MOVED = 0.08
 OFF_TABLE = 0.35
 
 
-OBSERVATION_SLICES, OBSERVATION_NAMES = observation_layout(
-    [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None)]
-    + [s for name in BLOCK_NAMES for s in ((f"block_{name}_pos", 3, "xyz"), (f"block_{name}_quat", 4, "wxyz"))])
-
-
 @dataclasses.dataclass
 class Features:
     """The physical quantities labels and the expert are computed from (one per state)."""
@@ -114,52 +110,51 @@ class Features:
     opening: float           # 0 closed .. 1 open
     closed_cmd: bool
     blocks: np.ndarray       # (3, 3) positions left, middle, right
-    quats: np.ndarray        # (3, 4)
     middle_speed: float
     touch: tuple             # (left pad touches middle block, right pad touches middle block)
 
     @property
-    def middle(self):
+    def middle(self) -> np.ndarray:
         return self.blocks[1]
 
     @property
-    def held(self):
+    def held(self) -> bool:
         return self.touch[0] and self.touch[1] and self.closed_cmd
 
 
-class BlocksTask:
-    """Composes the entities, compiles them once, and exposes raw MuJoCo model/data."""
+class BlocksTask(LabelledTask):
+    """The gripper and the three blocks on the table. `episode` (see `initialize_episode`):
+    rows 0..2 the block start positions, row 3 the middle block's lift origin."""
 
     name = "blocks"
     tasks = TASKS
     subtasks = SUBTASKS
     control_hz = CONTROL_HZ
-    n_substeps = N_SUBSTEPS
     max_episode_steps = MAX_EPISODE_STEPS
     default_expert_noise = DEFAULT_EXPERT_NOISE
-    observation_slices = OBSERVATION_SLICES
-    observation_names = OBSERVATION_NAMES
     action_names = ("dx", "dy", "dz", "gripper")
     action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
     action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
 
     def __init__(self):
-        self.arena = Table(timestep=TIMESTEP)
+        arena = Table(timestep=TIMESTEP)
         self.gripper = Gripper()
-        self.arena.attach(self.gripper)
+        arena.attach(self.gripper)
         self.blocks = [Block(name=f"block_{n}", rgba=c) for n, c in zip(BLOCK_NAMES, BLOCK_COLORS)]
-        block_joints = [self.arena.add_free_entity(b).freejoint for b in self.blocks]
+        self._block_joints = [arena.add_free_entity(b).freejoint for b in self.blocks]
+        g = self.gripper.observables
+        super().__init__(arena, [
+            ("eef_pos", g.eef_pos, "xyz"), ("eef_vel", g.eef_vel, "xyz"),
+            ("gripper", g.opening, None),
+            *[obs for name, b in zip(BLOCK_NAMES, self.blocks)
+              for obs in ((f"block_{name}_pos", b.observables.position, "xyz"),
+                          (f"block_{name}_quat", b.observables.orientation, "wxyz"))]])
+        self.ws_low = np.array(WORKSPACE_LOW)
+        self.ws_high = np.array(WORKSPACE_HIGH)
 
-        # mjcf.Physics only for the element -> index bindings; the hot path uses the raw
-        # mujoco MjModel/MjData below.
-        physics = mjcf.Physics.from_mjcf_model(self.arena.mjcf_model)
-        self._physics = physics  # keeps model/data alive
-        self.model = physics.model.ptr
-        self.data = physics.data.ptr
-
-        def ids(elements, attr):
-            return np.array([getattr(physics.bind(e), attr) for e in elements], dtype=np.int64)
-
+    def after_compile(self, physics: mjcf.Physics, random_state: np.random.Generator) -> None:
+        """Looks up the element indices the hot path reads and writes raw MjData with."""
+        ids = functools.partial(element_ids, physics)
         self.hand_qadr = ids(self.gripper.hand_joints, "qposadr")
         self.hand_dadr = ids(self.gripper.hand_joints, "dofadr")
         self.finger_qadr = ids(self.gripper.finger_joints, "qposadr")
@@ -167,22 +162,19 @@ class BlocksTask:
         self.finger_act = ids(self.gripper.finger_actuators, "element_id")
         self.pad_geoms = ids(self.gripper.pads, "element_id")
         self.block_geoms = ids([b.geom for b in self.blocks], "element_id")
-        block_qadr = ids(block_joints, "qposadr")
-        block_dadr = ids(block_joints, "dofadr")
+        block_qadr = ids(self._block_joints, "qposadr")
+        block_dadr = ids(self._block_joints, "dofadr")
         self.block_pos_idx = (block_qadr[:, None] + np.arange(3)).ravel()
-        self.block_quat_idx = (block_qadr[:, None] + np.arange(3, 7)).ravel()
         self.block_qadr = block_qadr
         self.middle_vel_idx = block_dadr[1] + np.arange(3)
-        self.ws_low = np.array(WORKSPACE_LOW)
-        self.ws_high = np.array(WORKSPACE_HIGH)
-        self.observation_size = len(OBSERVATION_NAMES)
 
     # -- episode --------------------------------------------------------------------------
 
-    def initialize_episode(self, rng, perturb):
-        """Resets model/data to a new random initial state; returns the episode record the
-        labels refer to: rows 0..2 the block start positions, row 3 the lift origin."""
-        m, d = self.model, self.data
+    def initialize_episode(self, physics: mjcf.Physics, random_state: np.random.Generator) -> None:
+        """Resets the physics to a new random initial state (perturbed if `perturb`) and sets
+        `episode`. `random_state` is the environment's generator."""
+        rng, perturb = random_state, self.perturb
+        m, d = physics.model.ptr, physics.data.ptr
         mujoco.mj_resetData(m, d)
         starts = np.zeros((4, 3))
         for i, x in enumerate(BLOCK_X):
@@ -207,11 +199,12 @@ class BlocksTask:
         d.ctrl[self.hand_act] = eef
         d.ctrl[self.finger_act] = 0.0
         mujoco.mj_forward(m, d)
-        return starts
+        self.episode = starts
 
-    def apply_action(self, action):
+    def before_step(self, physics: mjcf.Physics, action: np.ndarray,
+                    random_state: np.random.Generator) -> None:
         """Sets the actuator controls for one control step from a validated action."""
-        d = self.data
+        d = physics.data.ptr
         measured = d.qpos[self.hand_qadr]
         target = d.ctrl[self.hand_act] + np.clip(action[:3], -MAX_DELTA, MAX_DELTA)
         target = np.clip(target, measured - ANTI_WINDUP, measured + ANTI_WINDUP)
@@ -220,8 +213,8 @@ class BlocksTask:
 
     # -- measurements ---------------------------------------------------------------------
 
-    def features(self):
-        d = self.data
+    def features(self, physics: mjcf.Physics) -> Features:
+        d = physics.data.ptr
         qpos = d.qpos
         ncon = d.ncon
         touch_l = touch_r = False
@@ -240,27 +233,28 @@ class BlocksTask:
             eef=qpos[self.hand_qadr].copy(),
             eef_vel=d.qvel[self.hand_dadr].copy(),
             eef_target=d.ctrl[self.hand_act].copy(),
-            opening=float(1.0 - (fingers[0] + fingers[1]) / (2 * FINGER_TRAVEL)),
+            opening=finger_opening(fingers),
             closed_cmd=bool(d.ctrl[self.finger_act[0]] > 0.5 * FINGER_TRAVEL),
             blocks=qpos[self.block_pos_idx].reshape(3, 3),
-            quats=qpos[self.block_quat_idx].reshape(3, 4),
             middle_speed=float(np.linalg.norm(d.qvel[self.middle_vel_idx])),
             touch=(touch_l, touch_r),
         )
 
-    def observation(self, f):
-        quats = f.quats * np.where(f.quats[:, :1] < 0.0, -1.0, 1.0)
-        per_block = np.concatenate([f.blocks, quats], axis=1).ravel()
-        return np.concatenate([f.eef, f.eef_vel, [f.opening], per_block])
+    # -- labels ---------------------------------------------------------------------------
 
-    def labels(self, f, episode):
-        """Returns the state's `Labels`, and updates the lift origin in `episode` (a function of
-        the state, so recomputing it is harmless)."""
-        starts = episode
+    def update_episode(self, f: Features) -> None:
+        """The lift origin follows the middle block while it stands on the table."""
+        mid = f.middle
+        if mid[2] - BLOCK_HALF_SIZE < LIFTED:
+            self.episode[3, :2] = mid[:2]
+
+    def labels(self, f: Features) -> Labels:
+        """Returns the state's `Labels`, and first advances the lift origin (a function of the
+        state, so recomputing it is harmless)."""
+        self.update_episode(f)
+        starts = self.episode
         mid = f.middle
         lift = mid[2] - BLOCK_HALF_SIZE
-        if lift < LIFTED:
-            episode[3, :2] = mid[:2]
         on_target = [None, None]
         over_target = False
         target_dist = [0.0, 0.0]

@@ -4,7 +4,7 @@ Scene: a table (top at z = 0) with the Jaco arm at its back edge (base at y = -0
 open-top oven (24 x 24 cm inside, 4.5 cm walls) at (-0.22, 0.22) and a plate (10 cm radius) at
 (+0.22, 0.22), and two foods, "meat" (a brown 4 x 7 x 4 cm box) and "vegetable" (a green
 5 x 5 x 6 cm upright block). Two starting layouts, each with +-1 cm position noise and a small
-yaw per seed (the layout is the reset task's; see `KitchenEnvironment`):
+yaw per seed (the layout is the reset task's; see `KitchenTask.initialize_episode`):
   layout 1: meat at (-0.10, -0.05), vegetable at (+0.10, -0.05)
   layout 2: meat at (+0.15, -0.02), vegetable at (-0.12, -0.04)
 From every start the oven and the plate lie in directions at least 70 degrees apart, so a carry
@@ -24,9 +24,9 @@ workspace (an unreachable target, where the damped solve trades position for ori
 discarded and the servo targets are kept. The IK runs on a scratch MjData, so it never
 disturbs the simulation state. 10 Hz control: 20 physics steps of 5 ms.
 
-Observation (21 floats): eef_pos (3), eef_vel (3), gripper (1: finger opening, 0 closed .. 1
-open), meat_pos (3), meat_quat (4), vegetable_pos (3), vegetable_quat (4) (quaternions w x y z,
-sign chosen so that w >= 0).
+Observation (21 floats), the entities' observables: eef_pos (3), eef_vel (3), gripper (1: finger
+opening, 0 closed .. 1 open), meat_pos (3), meat_quat (4), vegetable_pos (3), vegetable_quat (4)
+(quaternions w x y z, sign chosen so that w >= 0).
 
 Grasping is real physics: friction between the Jaco fingers (force-limited velocity actuators
 that keep squeezing when closed, at twice dm_control's torque limit) and the food (mu 1.5,
@@ -40,8 +40,9 @@ fingers touch the food):
   vegetable.
 - subtask (`{skill}_{meat|veg}` for the active food): held and over a destination -> place;
   held and still on the table -> grasp; held, lifted and within 4 cm (xy) of where it last stood
-  on the table (its lift origin) -> lift; held otherwise -> carry; in a destination and not held
-  -> release; gripper closed around it -> grasp; otherwise reach.
+  on the table (its lift origin, part of the episode state `KitchenTask.episode`) -> lift; held
+  otherwise -> carry; in a destination and not held -> release; gripper closed around it ->
+  grasp; otherwise reach.
 - commitment of a food to a destination: it is over it (xy, at any height: carried, falling
   or lying in it), or it is held and 7 cm or more (xy) from its lift origin, then the
   destination it has made more progress towards.
@@ -84,19 +85,19 @@ episodes of D_pre's own tasks, so it never sees the study's tasks. Its whole epi
 """
 
 import dataclasses
+import functools
 
 import mujoco
 import numpy as np
 from dm_control import mjcf
 
-from pato_sim.entities.jaco import FINGER_CLOSED, FINGER_OPEN, FINGER_SPEED, build_jaco
+from pato_sim.entities.jaco import FINGER_OPEN, FINGER_SPEED, build_jaco, finger_opening
 from pato_sim.entities.kitchen_props import (
     MEAT_HALF, OVEN_INNER_HALF, PLATE_HALF_HEIGHT, PLATE_RADIUS, VEG_HALF, Food, Oven, Plate,
 )
 from pato_sim.entities.table import Table
-from pato_sim.env import Environment
 from pato_sim.labels import Labels
-from pato_sim.tasks.observation import observation_layout
+from pato_sim.tasks.base import LabelledTask, element_ids
 
 FOODS = ("meat", "veg")
 DESTINATIONS = ("oven", "plate")
@@ -116,7 +117,7 @@ START_XY = {1: ((-0.10, -0.05), (0.10, -0.05)), 2: ((0.15, -0.02), (-0.12, -0.04
 PLACE_OFFSET = ((0.0, -0.04), (0.0, 0.04))
 
 CONTROL_HZ = 10
-TIMESTEP = 0.005
+TIMESTEP = 0.005  # 20 physics steps per 0.1 s control step
 # MuJoCo's soft contacts let a friction grasp creep: at a human's pace with a gamepad (about a
 # tenth of the expert's speed) a carried food slides out of the hand, and one dropped on its side
 # or against the oven cannot be picked again. Friction 10x harder than the normal impedance (the
@@ -125,7 +126,6 @@ TIMESTEP = 0.005
 # The blocks' gripper pads hold without them.
 IMPRATIO = 10.0
 NOSLIP_ITERATIONS = 3
-N_SUBSTEPS = 20
 # The step cap of D_pre's and calibration's episodes: 6 minutes, the session's cap (the expert at
 # full speed needs ~15 s, at a human's pace ~2 minutes).
 MAX_EPISODE_STEPS = 3600
@@ -160,7 +160,7 @@ RELEASE_ZONE_XY = 0.05
 RELEASE_ZONE_Z = 0.07
 
 
-def parse_task(task):
+def parse_task(task: str) -> tuple[str, str, int]:
     """'meat_oven_veg_plate_2' -> ('oven', 'plate', 2)."""
     _, m, _, v, layout = task.split("_")
     return m, v, int(layout)
@@ -183,7 +183,7 @@ FOOD_HALF = np.array([MEAT_HALF[2], VEG_HALF[2]])  # half heights
 DEST_XY = np.array([OVEN_XY, PLATE_XY])
 
 
-def over_destination(p):
+def over_destination(p: np.ndarray) -> str | None:
     """The destination whose area (xy, with a small margin) the point is over, or None."""
     if (abs(p[0] - OVEN_XY[0]) < OVEN_INNER_HALF[0] + DEST_MARGIN
             and abs(p[1] - OVEN_XY[1]) < OVEN_INNER_HALF[1] + DEST_MARGIN):
@@ -193,24 +193,18 @@ def over_destination(p):
     return None
 
 
-def surface(dest):
+def surface(dest: str | None) -> float:
     """Height of the surface food rests on in a destination (the table elsewhere)."""
     return 2 * PLATE_HALF_HEIGHT if dest == "plate" else 0.0
 
 
-def in_destination(f, food):
+def in_destination(f: "Features", food: int) -> str | None:
     """The destination the food lies in (over it and down on its surface), or None."""
     dest = over_destination(f.pos[food])
     if dest is None:
         return None
     height = f.pos[food, 2] - FOOD_HALF[food] - surface(dest)
     return dest if height < IN_DEST_Z else None
-
-
-OBSERVATION_SLICES, OBSERVATION_NAMES = observation_layout(
-    [("eef_pos", 3, "xyz"), ("eef_vel", 3, "xyz"), ("gripper", 1, None),
-     ("meat_pos", 3, "xyz"), ("meat_quat", 4, "wxyz"),
-     ("vegetable_pos", 3, "xyz"), ("vegetable_quat", 4, "wxyz")])
 
 
 @dataclasses.dataclass
@@ -221,59 +215,63 @@ class Features:
     opening: float           # 0 closed .. 1 open
     closed_cmd: bool
     pos: np.ndarray          # (2, 3) meat, vegetable
-    quat: np.ndarray         # (2, 4)
     speed: np.ndarray        # (2,)
     touch: np.ndarray        # (2, 3) bool: food x finger
 
-    def held(self, food):
+    def held(self, food: int) -> bool:
         return self.closed_cmd and int(self.touch[food].sum()) >= 2
 
 
-class KitchenTask:
+class KitchenTask(LabelledTask):
+    """The Jaco arm, the oven, the plate and the two foods on the table. `episode` (see
+    `initialize_episode`): row 0 [layout, perturbed, 0], rows 1-2 the food start positions,
+    rows 3-4 their lift origins."""
+
     name = "kitchen"
     tasks = TASKS
     subtasks = SUBTASKS
     control_hz = CONTROL_HZ
-    n_substeps = N_SUBSTEPS
     max_episode_steps = MAX_EPISODE_STEPS
     default_expert_noise = DEFAULT_EXPERT_NOISE
-    observation_slices = OBSERVATION_SLICES
-    observation_names = OBSERVATION_NAMES
     action_names = ("dx", "dy", "dz", "gripper")
     action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
     action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
 
     def __init__(self):
-        self.episode_task = None
-        self.arena = Table(timestep=TIMESTEP, impratio=IMPRATIO, noslip_iterations=NOSLIP_ITERATIONS)
-        self.arm, self.hand, arm_actuators = build_jaco()
-        self.arena.attach(self.arm).pos = ARM_BASE
-        self.arena.attach(Oven()).pos = OVEN_XY + (0.0,)
-        self.arena.attach(Plate()).pos = PLATE_XY + (0.0,)
+        arena = Table(timestep=TIMESTEP, impratio=IMPRATIO, noslip_iterations=NOSLIP_ITERATIONS)
+        self.arm, self.hand, self._arm_actuators = build_jaco()
+        arena.attach(self.arm).pos = ARM_BASE
+        arena.attach(Oven()).pos = OVEN_XY + (0.0,)
+        arena.attach(Plate()).pos = PLATE_XY + (0.0,)
         self.foods = [Food(name="meat", half_size=MEAT_HALF, rgba=(0.55, 0.2, 0.15, 1)),
                       Food(name="vegetable", half_size=VEG_HALF, rgba=(0.2, 0.65, 0.2, 1))]
-        food_joints = [self.arena.add_free_entity(f).freejoint for f in self.foods]
+        self._food_joints = [arena.add_free_entity(f).freejoint for f in self.foods]
+        hand = self.hand.observables.get_observable
+        meat, veg = (f.observables for f in self.foods)
+        super().__init__(arena, [
+            ("eef_pos", hand("pinch_site_pos"), "xyz"), ("eef_vel", hand("pinch_site_vel"), "xyz"),
+            ("gripper", hand("opening"), None),
+            ("meat_pos", meat.position, "xyz"), ("meat_quat", meat.orientation, "wxyz"),
+            ("vegetable_pos", veg.position, "xyz"), ("vegetable_quat", veg.orientation, "wxyz")])
+        self.ws_low = np.array(WORKSPACE_LOW)
+        self.ws_high = np.array(WORKSPACE_HIGH)
 
-        physics = mjcf.Physics.from_mjcf_model(self.arena.mjcf_model)
-        self._physics = physics
+    def after_compile(self, physics: mjcf.Physics, random_state: np.random.Generator) -> None:
+        """Looks up the element indices the hot path reads and writes raw MjData with, and
+        solves the home posture the episodes start from."""
         m = self.model = physics.model.ptr
-        self.data = physics.data.ptr
         self._scratch = mujoco.MjData(m)  # IK and forward kinematics of the servo targets
-
-        def ids(elements, attr):
-            return np.array([getattr(physics.bind(e), attr) for e in elements], dtype=np.int64)
-
+        ids = functools.partial(element_ids, physics)
         self.arm_qadr = ids(self.arm.joints, "qposadr")
         self.arm_dadr = ids(self.arm.joints, "dofadr")
-        self.arm_act = ids(arm_actuators, "element_id")
+        self.arm_act = ids(self._arm_actuators, "element_id")
         self.finger_qadr = ids(self.hand.joints, "qposadr")
         self.finger_act = ids(self.hand.actuators, "element_id")
         self.site = int(physics.bind(self.hand.pinch_site).element_id)
-        food_qadr = ids(food_joints, "qposadr")
-        food_dadr = ids(food_joints, "dofadr")
+        food_qadr = ids(self._food_joints, "qposadr")
+        food_dadr = ids(self._food_joints, "dofadr")
         self.food_qadr = food_qadr
         self.food_pos_idx = (food_qadr[:, None] + np.arange(3)).ravel()
-        self.food_quat_idx = (food_qadr[:, None] + np.arange(3, 7)).ravel()
         self.food_vel_idx = (food_dadr[:, None] + np.arange(3)).ravel()
         # Geom -> finger index (0..2) and geom -> food index (0..1), -1 elsewhere.
         self.geom_finger = np.full(m.ngeom, -1, dtype=np.int64)
@@ -285,9 +283,6 @@ class KitchenTask:
         self.ctrl_low = m.actuator_ctrlrange[self.arm_act, 0].copy()
         self.ctrl_high = m.actuator_ctrlrange[self.arm_act, 1].copy()
         self.ctrl_limited = m.actuator_ctrllimited[self.arm_act].astype(bool)
-        self.ws_low = np.array(WORKSPACE_LOW)
-        self.ws_high = np.array(WORKSPACE_HIGH)
-        self.observation_size = len(OBSERVATION_NAMES)
         self._jp = np.zeros((3, m.nv))
         self._jr = np.zeros((3, m.nv))
         self._vel = np.zeros(6)
@@ -297,13 +292,15 @@ class KitchenTask:
 
     # -- kinematics -----------------------------------------------------------------------
 
-    def fk(self, q):
+    def fk(self, q: np.ndarray) -> np.ndarray:
+        """Pinch-site position for arm joint positions `q` (on the scratch data)."""
         s = self._scratch
         s.qpos[self.arm_qadr] = q
         mujoco.mj_kinematics(self.model, s)
         return s.site_xpos[self.site].copy()
 
-    def ik(self, q0, target, iters=IK_ITERS):
+    def ik(self, q0: np.ndarray, target: np.ndarray,
+           iters: int = IK_ITERS) -> tuple[np.ndarray, float]:
         """Damped least squares on the pinch site (position + fixed orientation) from q0.
         Returns (joint targets, remaining position error of the last iterate)."""
         m, s = self.model, self._scratch
@@ -332,13 +329,13 @@ class KitchenTask:
 
     # -- episode --------------------------------------------------------------------------
 
-    def initialize_episode(self, rng, perturb):
-        """New random initial state of a random layout's scene. Returns the episode record:
-        row 0 [layout, perturbed, 0], rows 1-2 the food start positions, rows 3-4 their lift
-        origins. The layout is the one of `self.episode_task` (set by `KitchenEnvironment.reset`),
-        or random without a task; it is drawn either way, and so is the perturbation, so the
-        random stream depends on neither the task nor `perturb`."""
-        m, d = self.model, self.data
+    def initialize_episode(self, physics: mjcf.Physics, random_state: np.random.Generator) -> None:
+        """New random initial state of a random layout's scene, perturbed if `perturb`; sets
+        `episode`. The layout is the one of `episode_task`, or random without a task; it is
+        drawn either way, and so is the perturbation, so the random stream (`random_state`, the
+        environment's generator) depends on neither the task nor `perturb`."""
+        rng, perturb = random_state, self.perturb
+        m, d = physics.model.ptr, physics.data.ptr
         mujoco.mj_resetData(m, d)
         layout = LAYOUTS[int(rng.integers(len(LAYOUTS)))]
         if self.episode_task is not None:
@@ -364,10 +361,13 @@ class KitchenTask:
         d.qpos[self.finger_qadr] = FINGER_OPEN
         d.ctrl[self.finger_act] = -FINGER_SPEED
         mujoco.mj_forward(m, d)
-        return episode
+        self.episode = episode
 
-    def apply_action(self, action):
-        d = self.data
+    def before_step(self, physics: mjcf.Physics, action: np.ndarray,
+                    random_state: np.random.Generator) -> None:
+        """Sets the arm's servo targets (one IK solve) and the finger command from a validated
+        action."""
+        d = physics.data.ptr
         q_cmd = d.ctrl[self.arm_act]
         measured = d.site_xpos[self.site]
         target = self.fk(q_cmd) + np.clip(action[:3], -MAX_DELTA, MAX_DELTA)
@@ -384,8 +384,8 @@ class KitchenTask:
 
     # -- measurements ---------------------------------------------------------------------
 
-    def features(self):
-        m, d = self.model, self.data
+    def features(self, physics: mjcf.Physics) -> Features:
+        m, d = physics.model.ptr, physics.data.ptr
         touch = np.zeros((2, 3), dtype=bool)
         ncon = d.ncon
         if ncon:
@@ -401,23 +401,24 @@ class KitchenTask:
             eef=d.site_xpos[self.site].copy(),
             eef_vel=self._vel[3:].copy(),
             eef_target=self.fk(d.ctrl[self.arm_act]),
-            opening=float(np.clip(1.0 - (fingers.mean() - FINGER_OPEN)
-                                  / (FINGER_CLOSED - FINGER_OPEN), 0.0, 1.0)),
+            opening=finger_opening(fingers),
             closed_cmd=bool(d.ctrl[self.finger_act[0]] > 0.0),
             pos=d.qpos[self.food_pos_idx].reshape(2, 3).copy(),
-            quat=d.qpos[self.food_quat_idx].reshape(2, 4).copy(),
             speed=np.linalg.norm(d.qvel[self.food_vel_idx].reshape(2, 3), axis=1),
             touch=touch,
         )
 
-    def observation(self, f):
-        quat = f.quat * np.where(f.quat[:, :1] < 0.0, -1.0, 1.0)
-        return np.concatenate([f.eef, f.eef_vel, [f.opening],
-                               f.pos[0], quat[0], f.pos[1], quat[1]])
-
     # -- labels ---------------------------------------------------------------------------
 
-    def _commitment(self, f, food, episode, in_dest):
+    def update_episode(self, f: Features) -> None:
+        """A food's lift origin follows it while it stands on the table outside the
+        destinations."""
+        for i in range(2):
+            p = f.pos[i]
+            if p[2] - FOOD_HALF[i] < LIFTED and over_destination(p) is None:
+                self.episode[3 + i, :2] = p[:2]
+
+    def _commitment(self, f, food, in_dest):
         if in_dest is not None:
             return in_dest
         p = f.pos[food]
@@ -426,7 +427,7 @@ class KitchenTask:
             return over
         if not f.held(food):
             return None
-        origin = episode[3 + food, :2]
+        origin = self.episode[3 + food, :2]
         if (p[2] - FOOD_HALF[food] < LIFTED
                 or np.hypot(*(p[:2] - origin)) < COMMIT_DIST):
             return None
@@ -434,16 +435,14 @@ class KitchenTask:
                     - np.hypot(*(DEST_XY - p[:2]).T))
         return DESTINATIONS[int(np.argmax(progress))]
 
-    def labels(self, f, episode):
-        """The state's `Labels`; updates the lift origins in `episode` (a function of the
-        state, so recomputing it is harmless)."""
+    def labels(self, f: Features) -> Labels:
+        """The state's `Labels`; first advances the lift origins (a function of the state, so
+        recomputing it is harmless)."""
+        self.update_episode(f)
+        episode = self.episode
         layout = int(round(episode[0, 0]))
         in_dest = [in_destination(f, i) for i in range(2)]
-        for i in range(2):
-            p = f.pos[i]
-            if p[2] - FOOD_HALF[i] < LIFTED and over_destination(p) is None:
-                episode[3 + i, :2] = p[:2]
-        commit = [self._commitment(f, i, episode, in_dest[i]) for i in range(2)]
+        commit = [self._commitment(f, i, in_dest[i]) for i in range(2)]
 
         meat_placed = in_dest[0] is not None and not f.held(0)
         near_meat = (np.hypot(*(f.eef[:2] - f.pos[0, :2])) < RELEASE_ZONE_XY
@@ -488,13 +487,3 @@ class KitchenTask:
         failed = bool(np.any(f.pos[:, 2] < -0.05) or np.any(np.abs(f.pos[:, :2]) > OFF_TABLE))
         return Labels(f"{skill}_{name}", decision, achieved, failed, consistent, bool(unseen))
 
-
-class KitchenEnvironment(Environment):
-    """The generic Environment, except that a reset with a task lays out that task's layout
-    (the generic reset does not pass the task to the scene)."""
-
-    def reset(self, seed=None, task=None, perturb=False):
-        if task is not None and task not in self.tasks:
-            raise ValueError(f"unknown task {task!r}")
-        self.task.episode_task = task
-        return super().reset(seed=seed, task=task, perturb=perturb)
