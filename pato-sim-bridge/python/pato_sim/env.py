@@ -11,6 +11,9 @@ returned rather than the state one substep earlier. `mj_forward` does not change
 integration state, so it does not alter the trajectory, and it makes `set_state` return exactly
 the transition that was returned when the state was reached.
 
+Each transition first advances the task's episode record (`update_episode`, e.g. a lift origin),
+then labels the state (`labels`, a pure function).
+
 State (`get_state`) is JSON but carries every float losslessly: the MuJoCo integration state
 (mj_getState with mjSTATE_INTEGRATION: time, qpos, qvel, act, warm start, ctrl, applied forces,
 mocap, equality activations, ...) as base64 of little-endian float64, other floats as
@@ -139,6 +142,8 @@ class Environment:
     def _transition(self) -> Transition:
         f = self.task.features(self.physics)
         self._features = f  # reused by expert_action for the same state
+        # The one change of episode state a transition makes; the labels only read it.
+        self.task.update_episode(f)
         lab = self.task.labels(f)
         achieved = lab.achieved
         success = self.task.is_success(lab)

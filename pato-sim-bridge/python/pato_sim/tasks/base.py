@@ -10,8 +10,9 @@ Per-episode state lives on the task, in documented attributes:
 - `episode_task` and `perturb`, set by the environment before `initialize_episode` (the task
   the episode is reset for, or None, and whether the scene is perturbed);
 - `episode`, a float array `initialize_episode` fills (e.g. start positions, lift origins) and
-  `labels` advances (`update_episode`) from each state labelled; the environment saves it with
-  the state.
+  `update_episode` advances from each state reached; the environment saves it with the state.
+`labels` is a pure function of a state's `Features` and `episode`: the environment's transition
+calls `update_episode` first, then `labels`.
 
 Observations are entity observables (`entities/observables.py`): each task hands its base class
 the observables of the observation vector in order, with their slice names, and `observation`
@@ -100,7 +101,7 @@ class LabelledTask(composer.Task):
         raise NotImplementedError
 
     def labels(self, features) -> Labels:
-        """The state's labels, from `features` and `episode` (advanced to the state first)."""
+        """The state's labels, from `features` and `episode`; changes nothing."""
         raise NotImplementedError
 
     # -- episode end, in composer's terms -------------------------------------------------

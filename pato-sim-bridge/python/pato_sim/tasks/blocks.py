@@ -36,7 +36,7 @@ Per-step labels come from the physical state, never from the expert:
   otherwise                                                             -> reach
   The lift origin is where the middle block last stood on the table (its reset position
   unless it was pushed or dropped and picked up again); it is part of the episode state
-  (`BlocksTask.episode`).
+  (`BlocksTask.episode`), which `update_episode` advances before the labels are read.
 - decision_point: the "lift" states: held, off the table (lifted at least 1 cm) and still within
   2.5 cm of the lift origin, before the carry commits to a side. From every one of them D_pre
   continues both left and right, and the subgoal H steps ahead already lies on one side, so this
@@ -249,9 +249,6 @@ class BlocksTask(LabelledTask):
             self.episode[3, :2] = mid[:2]
 
     def labels(self, f: Features) -> Labels:
-        """Returns the state's `Labels`, and first advances the lift origin (a function of the
-        state, so recomputing it is harmless)."""
-        self.update_episode(f)
         starts = self.episode
         mid = f.middle
         lift = mid[2] - BLOCK_HALF_SIZE

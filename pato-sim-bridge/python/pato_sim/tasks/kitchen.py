@@ -40,9 +40,9 @@ fingers touch the food):
   vegetable.
 - subtask (`{skill}_{meat|veg}` for the active food): held and over a destination -> place;
   held and still on the table -> grasp; held, lifted and within 4 cm (xy) of where it last stood
-  on the table (its lift origin, part of the episode state `KitchenTask.episode`) -> lift; held
-  otherwise -> carry; in a destination and not held -> release; gripper closed around it ->
-  grasp; otherwise reach.
+  on the table (its lift origin, part of the episode state `KitchenTask.episode`, which
+  `update_episode` advances before the labels are read) -> lift; held otherwise -> carry; in a
+  destination and not held -> release; gripper closed around it -> grasp; otherwise reach.
 - commitment of a food to a destination: it is over it (xy, at any height: carried, falling
   or lying in it), or it is held and 7 cm or more (xy) from its lift origin, then the
   destination it has made more progress towards.
@@ -436,9 +436,6 @@ class KitchenTask(LabelledTask):
         return DESTINATIONS[int(np.argmax(progress))]
 
     def labels(self, f: Features) -> Labels:
-        """The state's `Labels`; first advances the lift origins (a function of the state, so
-        recomputing it is harmless)."""
-        self.update_episode(f)
         episode = self.episode
         layout = int(round(episode[0, 0]))
         in_dest = [in_destination(f, i) for i in range(2)]
