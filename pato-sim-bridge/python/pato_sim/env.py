@@ -100,6 +100,8 @@ class Environment:
             "subtasks": list(task.subtasks),
             "default_expert_noise": task.default_expert_noise,
         }
+        expert.use_action_spec(self.spec["action_names"], self.spec["action_low"],
+                               self.spec["action_high"])
         self.reset(seed=None)
 
     # -- episode --------------------------------------------------------------------------

@@ -21,7 +21,7 @@ block is first used by the carry phase).
 import numpy as np
 
 from pato_sim.experts.scripted import ScriptedExpert
-from pato_sim.tasks.blocks import BLOCK_HALF_SIZE, MAX_DELTA, ON_TARGET_XY, TASK_TARGET
+from pato_sim.tasks.blocks import BLOCK_HALF_SIZE, ON_TARGET_XY, TASK_TARGET, Features
 
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "open", "retreat")
 
@@ -37,7 +37,7 @@ NOISE_REFERENCE = 0.1   # noise level at which the style variation below has uni
 # noise: grasp dx, dy, place dx, dy, carry dz, hover dz, speed.
 
 
-def _rests_on_other(f, task):
+def _rests_on_other(f: Features, task: str) -> bool:
     """Whether the middle block sits on the block that is not the task's target."""
     other = f.blocks[2 - TASK_TARGET[task]]
     return (np.hypot(*(f.middle[:2] - other[:2])) < ON_TARGET_XY
@@ -47,7 +47,8 @@ def _rests_on_other(f, task):
 class BlocksExpert(ScriptedExpert):
     PHASES = PHASES
 
-    def act(self, f, task, noise, step, rng):
+    def act(self, f: Features, task: str, noise: float, step: int,
+            rng: np.random.Generator) -> np.ndarray:
         """Action for the state `f` at control step `step` of the episode."""
         draws = self._draw(rng)
         j = noise / NOISE_REFERENCE
@@ -59,7 +60,7 @@ class BlocksExpert(ScriptedExpert):
         hover_dz = HOVER_DZ + float(np.clip(0.01 * j * s[5], -0.015, 0.015))
 
         # Waypoint tolerances grow with the noise: a noisy hand never lands within millimetres.
-        tol = 0.005 + MAX_DELTA * noise
+        tol = 0.005 + self.actions.max_delta * noise
         mid = f.middle
         eef = f.eef
         target_block = f.blocks[TASK_TARGET[task]]
@@ -141,4 +142,4 @@ class BlocksExpert(ScriptedExpert):
         # Deltas are taken from the commanded position so the hand lands on the waypoint
         # instead of overshooting by the servo lag.
         delta = np.clip(wp - f.eef_target, -speed, speed)
-        return self._finish(delta, grip, noise, j, step, draws, MAX_DELTA)
+        return self._finish(delta, grip, noise, j, step, draws)

@@ -21,8 +21,7 @@ import numpy as np
 
 from pato_sim.experts.scripted import ScriptedExpert
 from pato_sim.tasks.kitchen import (
-    DEST_XY, DESTINATIONS, FOOD_HALF, MAX_DELTA, PLACE_OFFSET, in_destination, parse_task,
-    surface,
+    DEST_XY, DESTINATIONS, FOOD_HALF, PLACE_OFFSET, Features, in_destination, parse_task, surface,
 )
 
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "open", "retreat")
@@ -43,20 +42,22 @@ NOISE_REFERENCE = 0.1
 class KitchenExpert(ScriptedExpert):
     PHASES = PHASES
 
-    def __init__(self):
-        super().__init__()
+    def _forget(self) -> None:
+        super()._forget()
         self.food = 0   # 0 meat, 1 vegetable
 
-    def get_state(self):
+    def get_state(self) -> dict:
         return {"food": self.food, **super().get_state()}
 
-    def set_state(self, s):
+    def set_state(self, s: dict) -> None:
         if s["food"] not in (0, 1):
             raise ValueError(f"unknown expert food {s['food']!r}")
         super().set_state(s)
         self.food = int(s["food"])
 
-    def act(self, f, task, noise, step, rng):
+    def act(self, f: Features, task: str, noise: float, step: int,
+            rng: np.random.Generator) -> np.ndarray:
+        """Action for the state `f` at control step `step` of the episode."""
         draws = self._draw(rng)
         j = noise / NOISE_REFERENCE
         s = self.style
@@ -65,7 +66,7 @@ class KitchenExpert(ScriptedExpert):
         place_off = np.clip(0.004 * j * s[2:4], -0.008, 0.008)
         carry_z = CARRY_Z + float(np.clip(0.01 * j * s[4], -0.015, 0.015))
         hover_dz = HOVER_DZ + float(np.clip(0.01 * j * s[5], -0.015, 0.015))
-        tol = 0.005 + MAX_DELTA * noise * 0.5
+        tol = 0.005 + self.actions.max_delta * noise * 0.5
 
         dest_names = parse_task(task)[:2]
         # The meat comes first: back to it whenever it is not where the task wants it, unless
@@ -157,4 +158,4 @@ class KitchenExpert(ScriptedExpert):
                 self._enter("approach", step)
 
         delta = np.clip(wp - f.eef_target, -speed, speed)
-        return self._finish(delta, grip, noise, j, step, draws, MAX_DELTA)
+        return self._finish(delta, grip, noise, j, step, draws)
