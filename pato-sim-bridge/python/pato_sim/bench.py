@@ -14,7 +14,7 @@ import time
 from pato_sim import protocol, registry
 
 
-def run(env_name, steps, seed):
+def run(env_name: str, steps: int, seed: int) -> float:
     env = registry.make(env_name, seed)
     noise = env.spec["default_expert_noise"]
     tasks = env.tasks
@@ -38,7 +38,7 @@ def run(env_name, steps, seed):
     return steps / elapsed if elapsed > 0 else float("inf")
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pato_sim.bench")
     parser.add_argument("--env", default="blocks")
     parser.add_argument("--steps", type=int, default=2000)

@@ -11,13 +11,15 @@ the mean and median episode length, then the in-process speed of one environment
 import argparse
 import json
 import sys
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
 from pato_sim import bench, registry
 
 
-def success_rates(seeds, noises, speed=1.0, tasks=None, soft_grip=False):
+def success_rates(seeds: int, noises: Sequence[float], speed: float = 1.0,
+                  tasks: Sequence[str] | None = None, soft_grip: bool = False) -> Iterator[dict]:
     env = registry.make("kitchen", 0)
     if soft_grip:
         # MuJoCo's defaults, as before the kitchen's IMPRATIO and NOSLIP_ITERATIONS.
@@ -37,7 +39,7 @@ def success_rates(seeds, noises, speed=1.0, tasks=None, soft_grip=False):
                    "mean_steps": float(np.mean(steps)), "median_steps": float(np.median(steps))}
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pato_sim.kitchen_bench")
     parser.add_argument("--seeds", type=int, default=100)
     parser.add_argument("--steps", type=int, default=2000)

@@ -11,7 +11,7 @@ class Labels:
     failed: bool
     # Tasks the state is still consistent with: all of them before the robot commits to a
     # branch. The simulated operator uses it to notice a robot pursuing the wrong subtask.
-    consistent: tuple
+    consistent: tuple[str, ...]
     # Whether the state belongs to a transition D_pre never shows; None means "the episode was
     # reset with perturb", for tasks whose novelty is a perturbed scene.
     unseen: bool | None = None

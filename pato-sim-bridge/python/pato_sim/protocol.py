@@ -13,6 +13,8 @@ accepted as numbers. NaN/Infinity literals and nulls inside an action are reject
 import dataclasses
 import json
 import math
+from collections.abc import Sequence
+from typing import Any
 
 from pato_sim import PROTOCOL_VERSION
 
@@ -47,7 +49,7 @@ def _finite_float(v, what):
     return f
 
 
-def validate_action(action, size):
+def validate_action(action: Any, size: int) -> list[float]:
     """Returns the action as a list of finite floats of length `size`."""
     if not isinstance(action, list):
         raise ProtocolError(f"step: 'action' must be a list of {size} numbers")
@@ -56,7 +58,7 @@ def validate_action(action, size):
     return [_finite_float(v, f"step: action[{i}]") for i, v in enumerate(action)]
 
 
-def validate_task(task, tasks, what, allow_none):
+def validate_task(task: Any, tasks: Sequence[str], what: str, allow_none: bool) -> str | None:
     if task is None and allow_none:
         return None
     if not isinstance(task, str):
@@ -73,7 +75,7 @@ class Hello:
     protocol: int
 
     @classmethod
-    def parse(cls, obj):
+    def parse(cls, obj: dict) -> "Hello":
         p = _field(obj, "protocol")
         if not _is_int(p):
             raise ProtocolError("hello: 'protocol' must be an integer")
@@ -102,7 +104,7 @@ class Reset:
     expert: "ExpertAction | None" = None
 
     @classmethod
-    def parse(cls, obj):
+    def parse(cls, obj: dict) -> "Reset":
         seed = _field(obj, "seed", None)
         if seed is not None and (not _is_int(seed) or seed < 0):
             raise ProtocolError("reset: 'seed' must be a non-negative integer or null")
@@ -121,7 +123,7 @@ class Step:
     expert: "ExpertAction | None" = None
 
     @classmethod
-    def parse(cls, obj):
+    def parse(cls, obj: dict) -> "Step":
         action = _field(obj, "action")
         if not isinstance(action, list):
             raise ProtocolError("step: 'action' must be a list of numbers")
@@ -134,7 +136,7 @@ class ExpertAction:
     noise: float
 
     @classmethod
-    def parse(cls, obj):
+    def parse(cls, obj: dict) -> "ExpertAction":
         task = _field(obj, "task")
         if not isinstance(task, str):
             raise ProtocolError("expert_action: 'task' must be a string")
@@ -147,7 +149,7 @@ class ExpertAction:
 @dataclasses.dataclass
 class GetState:
     @classmethod
-    def parse(cls, obj):
+    def parse(cls, obj: dict) -> "GetState":
         return cls()
 
 
@@ -156,7 +158,7 @@ class SetState:
     state: dict
 
     @classmethod
-    def parse(cls, obj):
+    def parse(cls, obj: dict) -> "SetState":
         state = _field(obj, "state")
         if not isinstance(state, dict):
             raise ProtocolError("set_state: 'state' must be an object from get_state")
@@ -166,9 +168,11 @@ class SetState:
 @dataclasses.dataclass
 class Close:
     @classmethod
-    def parse(cls, obj):
+    def parse(cls, obj: dict) -> "Close":
         return cls()
 
+
+Request = Hello | Reset | Step | ExpertAction | GetState | SetState | Close
 
 REQUESTS = {
     "hello": Hello, "reset": Reset, "step": Step, "expert_action": ExpertAction,
@@ -180,7 +184,7 @@ def _reject_constant(name):
     raise ProtocolError(f"malformed JSON: {name} is not valid JSON")
 
 
-def parse_request(line):
+def parse_request(line: str) -> "Request":
     """Decodes one request line into one of the request dataclasses."""
     try:
         obj = json.loads(line, parse_constant=_reject_constant)
@@ -220,11 +224,11 @@ class Transition:
     failed: bool = False
 
 
-def hello_message(spec):
+def hello_message(spec: dict) -> dict:
     return {"type": "hello", "protocol": PROTOCOL_VERSION, "spec": spec}
 
 
-def transition_message(t):
+def transition_message(t: Transition) -> dict:
     # Built by hand: dataclasses.asdict deep-copies, which costs more than the rest of a step.
     return {
         "type": "transition", "observation": t.observation, "subtask": t.subtask,
@@ -234,23 +238,23 @@ def transition_message(t):
     }
 
 
-def action_message(action):
+def action_message(action: list[float]) -> dict:
     return {"type": "action", "action": action}
 
 
-def state_message(state):
+def state_message(state: dict) -> dict:
     return {"type": "state", "state": state}
 
 
-def closed_message():
+def closed_message() -> dict:
     return {"type": "closed"}
 
 
-def error_message(message):
+def error_message(message: str) -> dict:
     return {"type": "error", "message": message}
 
 
-def encode(message):
+def encode(message: dict) -> str:
     """One protocol line. allow_nan=False: the JSON standard has no NaN, and a client must never
     see one (it is turned into an error answer instead)."""
     return json.dumps(message, allow_nan=False, separators=(",", ":")) + "\n"

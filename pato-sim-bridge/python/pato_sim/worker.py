@@ -17,17 +17,18 @@ import os
 import sys
 import time
 import traceback
+from typing import Any, TextIO
 
 from pato_sim import protocol, registry
 from pato_sim.env import NonFiniteState
 from pato_sim.protocol import ProtocolError
 
 
-def log(*args):
+def log(*args: object) -> None:
     print("pato_sim.worker:", *args, file=sys.stderr, flush=True)
 
 
-def hang_at_step(seed):
+def hang_at_step(seed: int) -> int | None:
     """For tests of hung workers: `PATO_SIM_HANG=SEED:STEP` makes the worker started with --seed
     SEED stop answering at its STEP-th `step` request (counted from 1); None otherwise."""
     value = os.environ.get("PATO_SIM_HANG")
@@ -37,7 +38,7 @@ def hang_at_step(seed):
     return int(step) if int(hang_seed) == seed else None
 
 
-def nonfinite_at_step(seed):
+def nonfinite_at_step(seed: int) -> tuple[int, float] | None:
     """For tests of blown-up simulations: `PATO_SIM_NONFINITE=SEED:STEP[:VALUE]` makes the worker
     started with --seed SEED put VALUE (default nan; e.g. 1e39, finite here but beyond a client's
     float32) into the observation its STEP-th `step` request (counted from 1) returns. (step,
@@ -52,14 +53,15 @@ def nonfinite_at_step(seed):
 
 
 class Worker:
-    def __init__(self, env, hang_at=None, nonfinite_at=None):
+    def __init__(self, env: Any, hang_at: int | None = None,
+                 nonfinite_at: tuple[int, float] | None = None):
         self.env = env
         self.closed = False
         self.hang_at = hang_at
         self.nonfinite_at = nonfinite_at
         self.steps = 0
 
-    def handle(self, line):
+    def handle(self, line: str) -> dict:
         """Answers one request line; never raises."""
         try:
             req = protocol.parse_request(line)
@@ -123,7 +125,8 @@ class Worker:
             raise ProtocolError(f"expert_action: {e}") from None
 
 
-def serve(env, stdin, stdout, hang_at=None, nonfinite_at=None):
+def serve(env: Any, stdin: TextIO, stdout: TextIO, hang_at: int | None = None,
+          nonfinite_at: tuple[int, float] | None = None) -> None:
     worker = Worker(env, hang_at, nonfinite_at)
     for raw in stdin:
         if not raw.strip():
@@ -139,7 +142,7 @@ def serve(env, stdin, stdout, hang_at=None, nonfinite_at=None):
             break
 
 
-def main(argv=None):
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m pato_sim.worker", description=__doc__.split("\n")[0])
     parser.add_argument("--env", required=True, help=f"one of {registry.names()}, or the name of a --factory environment")
     parser.add_argument("--factory", help="package.module:callable building the environment (called with seed= and the options)")

@@ -17,6 +17,8 @@ reports neither success nor termination: Gymnasium computes those in `step`, not
 one slice, `observation`.
 """
 
+from typing import Any
+
 import gymnasium
 import mujoco
 import numpy as np
@@ -29,7 +31,8 @@ SUBTASK = "episode"
 _STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
-def make(seed=None, id=None, observation_slices=None, **kwargs):
+def make(seed: int | None = None, id: str | None = None, observation_slices: list | None = None,
+         **kwargs: Any) -> "GymnasiumEnvironment":
     if not id:
         raise ValueError("the Gymnasium adapter needs the environment's `id` among the options")
     return GymnasiumEnvironment(gymnasium.make(id, **kwargs), id, seed, observation_slices)
@@ -56,7 +59,8 @@ def _slices(named, size):
 
 
 class GymnasiumEnvironment:
-    def __init__(self, env, env_id, seed, observation_slices=None):
+    def __init__(self, env: gymnasium.Env, env_id: str, seed: int | None,
+                 observation_slices: list | None = None):
         self.inject_nonfinite = None
         self.env = env
         self.env_id = env_id
@@ -93,20 +97,21 @@ class GymnasiumEnvironment:
         self._mujoco = hasattr(unwrapped, "model") and hasattr(unwrapped, "data")
         self.reset(seed=seed)
 
-    def reset(self, seed=None, task=None, perturb=False):
+    def reset(self, seed: int | None = None, task: str | None = None,
+              perturb: bool = False) -> Transition:
         if task is not None and task not in self.tasks:
             raise ValueError(f"unknown task {task!r}")
         obs, _ = self.env.reset(seed=seed)
         self.steps, self.perturb = 0, bool(perturb)
         return self._transition(obs, success=False, terminated=False, truncated=False)
 
-    def step(self, action):
+    def step(self, action: list[float]) -> Transition:
         a = np.asarray(action, dtype=self.env.action_space.dtype)
         obs, _, terminated, truncated, info = self.env.step(a)
         self.steps += 1
         return self._transition(obs, bool(info.get("is_success", False)), bool(terminated), bool(truncated))
 
-    def expert_action(self, task, noise):
+    def expert_action(self, task: str, noise: float) -> list[float]:
         raise ValueError(f"{self.env_id} has no scripted expert: its demonstrations come from a dataset or the console")
 
     def _transition(self, obs, success, terminated, truncated):
@@ -133,7 +138,7 @@ class GymnasiumEnvironment:
         u = self.env.unwrapped
         return u.model, u.data
 
-    def get_state(self):
+    def get_state(self) -> dict:
         model, data = self._physics()
         buf = np.empty(mujoco.mj_stateSize(model, _STATE_SIG))
         mujoco.mj_getState(model, data, buf, _STATE_SIG)
@@ -142,7 +147,7 @@ class GymnasiumEnvironment:
             "step": self.steps, "perturb": self.perturb, "rng": _rng_state(self.env.unwrapped.np_random),
         }
 
-    def set_state(self, s):
+    def set_state(self, s: dict) -> Transition:
         """Restores a `get_state` object; everything is checked before anything changes."""
         model, data = self._physics()
         try:
