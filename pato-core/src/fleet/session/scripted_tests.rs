@@ -7,7 +7,7 @@ use std::path::Path;
 use super::*;
 use crate::bridge::{EnvSpec, ObservationSlice};
 use crate::config::Method;
-use crate::fleet::{Metrics, SimulatedOperator};
+use crate::fleet::{Event, Metrics, SimulatedOperator};
 
 const STEP_SIZE: f32 = 0.25;
 

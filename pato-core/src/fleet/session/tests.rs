@@ -7,7 +7,7 @@ use super::*;
 use crate::agent::RequestReason;
 use crate::bridge::spawn_fleet;
 use crate::config::Method;
-use crate::fleet::SimulatedOperator;
+use crate::fleet::{Event, SimulatedOperator};
 
 /// The blocks observation: end-effector position, then each block's position and quaternion.
 const EEF: usize = 0;
