@@ -241,10 +241,21 @@ fn member_backward(s: &Saved, m: usize, grad_out: &[f32]) -> MemberGrads {
     let w = &slice(&s.w)[m * i * o..(m + 1) * i * o];
     grads.b = vec![0f32; o];
     g.chunks_exact(o).for_each(|row| add_into(&mut grads.b, row));
-    grads.w = vec![0f32; i * o];
-    matmul(i, rows, o, x, (1, i), &g, (o, 1), &mut grads.w, o, false);
-    grads.x = vec![0f32; rows * i];
-    matmul(rows, o, i, &g, (o, 1), w, (1, o), &mut grads.x, i, false);
+    // The two products are independent: with five members on two cores, the core left idle by
+    // the last member takes one (the same calls either way, so the same numbers).
+    let (dw, dx) = rayon::join(
+        || {
+            let mut dw = vec![0f32; i * o];
+            matmul(i, rows, o, x, (1, i), &g, (o, 1), &mut dw, o, false);
+            dw
+        },
+        || {
+            let mut dx = vec![0f32; rows * i];
+            matmul(rows, o, i, &g, (o, 1), w, (1, o), &mut dx, i, false);
+            dx
+        },
+    );
+    (grads.w, grads.x) = (dw, dx);
     grads
 }
 

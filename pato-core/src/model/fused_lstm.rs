@@ -298,12 +298,21 @@ fn member_backward(s: &Saved, member: usize, grad_out: &[f32], g: MemberGrads<'_
         }
     }
     // dX = dP W_in^T, dW_in = X^T dP, dW_rec = sum over (batch, step) of h_in^T dG (h_in = 0 at step 0).
-    matmul(b, g4, e, &grad_projected, (g4, 1), w_in, (1, g4), g.embedded, e, false);
-    matmul(e, b, g4, x, (1, e), &grad_projected, (g4, 1), g.input, g4, false);
-    matmul(h, rows, g4, hidden_in, (1, h), &grad_pre, (g4, 1), g.recurrent, g4, false);
-    g.bias.fill(0.0);
+    // Three independent products: with five members on two cores, the core left idle by the
+    // last member takes some (the same calls either way, so the same numbers).
+    let MemberGrads { embedded, input, recurrent, bias } = g;
+    rayon::join(
+        || matmul(h, rows, g4, hidden_in, (1, h), &grad_pre, (g4, 1), recurrent, g4, false),
+        || {
+            rayon::join(
+                || matmul(b, g4, e, &grad_projected, (g4, 1), w_in, (1, g4), embedded, e, false),
+                || matmul(e, b, g4, x, (1, e), &grad_projected, (g4, 1), input, g4, false),
+            )
+        },
+    );
+    bias.fill(0.0);
     for row in grad_projected.chunks(g4) {
-        for (acc, v) in g.bias.iter_mut().zip(row) {
+        for (acc, v) in bias.iter_mut().zip(row) {
             *acc += v;
         }
     }
