@@ -117,17 +117,25 @@ fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) 
     };
     // ThriftyDAgger++'s Q-function needs the trained policy's own rollouts, so it comes last.
     let policy = load_policy(&config, &device)?;
-    let mut env = Worker::spawn(&env_config.worker_options(config.train.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
-    let mut actor = pato_core::agent::autonomous_actor(&policy);
-    let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
+    // The rollouts over both cores, as the evaluation's.
+    let workers = pato_core::evaluate::WORKERS.min(config.fleet.q_rollouts).max(1);
+    let mut fleet = pato_sim_bridge::spawn_fleet_like(&env_config.worker_options(config.train.seed), workers).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
+    let mut actor = pato_core::agent::autonomous_fleet_actor(&policy);
+    let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut fleet, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
     report.models.push(q);
     println!("train: {}{} in {:.1} s{} -> {}\n{report}", config.name, seed_label(&config, all), start.elapsed().as_secs_f64(), rss(), config.run_dir().display());
     println!(
-        "  ThriftyDAgger++: Q on {} D_pre and {} rollout transitions ({} rollouts, {} successful); switch-back discrepancy {:.4}; first novelty threshold {:.3e} (alpha {}) -> {}",
+        "  ThriftyDAgger++: Q on {} D_pre and {} rollout transitions ({} rollouts, {} successful{}); switch-back discrepancy {:.4}; first novelty threshold {:.3e} (alpha {}) -> {}",
         prep.d_pre_transitions,
         prep.rollout_transitions,
         prep.rollouts,
         prep.rollout_successes,
+        if prep.rollout_workers == 0 {
+            String::new()
+        } else {
+            let plural = if prep.rollout_workers == 1 { "" } else { "s" };
+            format!(", in {:.1} s on {} simulator worker{plural}; pi(s') for the Q targets in {:.1} s", prep.rollout_seconds, prep.rollout_workers, prep.targets_seconds)
+        },
         prep.switch_back_discrepancy,
         prep.initial_novelty,
         prep.target_rate,

@@ -156,6 +156,22 @@ pub fn autonomous_actor(policy: &Arc<AssistivePolicy>) -> impl FnMut(&[f32], boo
     }
 }
 
+/// The hierarchical policy alone for several robots deciding together (ThriftyDAgger++'s
+/// rollouts over several simulator workers), one batch per step; see
+/// [`crate::assist::thrifty::FleetActor`].
+pub fn autonomous_fleet_actor(policy: &Arc<AssistivePolicy>) -> impl FnMut(&[(usize, &[f32], bool)]) -> Vec<Vec<f32>> + use<> {
+    let mut agent = ActionRepeat::wrap(Box::new(PatoNoUncertainty::new(Arc::clone(policy))), policy.action_repeat, crate::data::continuous_actions(&policy.spec));
+    move |robots: &[(usize, &[f32], bool)]| {
+        for &(robot, _, restart) in robots {
+            if restart {
+                agent.restart(robot);
+            }
+        }
+        let observations: Vec<(usize, &[f32])> = robots.iter().map(|&(robot, observation, _)| (robot, observation)).collect();
+        agent.decide(&observations).into_iter().map(|d| d.action.expect("never asks")).collect()
+    }
+}
+
 /// Builds the agent of `method` from the config's run folder, loading only what `pato-train
 /// train` and `calibrate` prepared there; `describe` says what the agent runs with, for the
 /// session summary.

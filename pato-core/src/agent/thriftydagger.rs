@@ -280,6 +280,9 @@ mod tests {
             discrepancy_states: 0,
             initial_novelty: 1.0,
             held_out_states: 0,
+            rollout_workers: 0,
+            rollout_seconds: 0.0,
+            targets_seconds: 0.0,
         };
         ThriftyRules::new(&prep, &ThriftyConfig { target_rate: 0.1, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, q_update_steps: 1 })
     }

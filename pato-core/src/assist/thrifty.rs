@@ -20,9 +20,8 @@ use std::sync::Arc;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::calibrate::Actor;
 use crate::assistive_policy::AssistivePolicy;
-use crate::bridge::Env;
+use crate::bridge::{PipelinedEnv, Transition};
 use crate::config::ExperimentConfig;
 use crate::data::{Dataset, Episode, Frame, Transitions};
 use crate::model::TwinQ;
@@ -94,6 +93,15 @@ pub struct ThriftyPreparation {
     /// quantile over the held-out D_pre states.
     pub initial_novelty: f32,
     pub held_out_states: usize,
+    /// Where this run's preparation time went (wall-clock seconds, not stored: the file is the
+    /// same for the same settings): the rollouts, over how many simulator workers, and the
+    /// policy's next actions pi(s') for the Q targets. Zero when the preparation was reused.
+    #[serde(skip)]
+    pub rollout_workers: usize,
+    #[serde(skip)]
+    pub rollout_seconds: f64,
+    #[serde(skip)]
+    pub targets_seconds: f64,
 }
 
 impl ThriftyPreparation {
@@ -174,9 +182,14 @@ pub fn settings(config: &ExperimentConfig, dataset: &Dataset) -> serde_json::Val
     })
 }
 
+/// Several robots' next actions at once: each robot's index, its observation and whether its
+/// episode has just started (its plan restarts).
+pub type FleetActor<'a> = dyn FnMut(&[(usize, &[f32], bool)]) -> Vec<Vec<f32>> + 'a;
+
 /// Prepares ThriftyDAgger++ into the run folder, or reuses the preparation whose settings
-/// match. `actor` drives the autonomous rollouts (the hierarchical policy alone).
-pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, actor: &mut Actor<'_>, device: &Device, retrain: bool) -> Result<(ThriftyPreparation, ModelReport), Error> {
+/// match. `actor` drives the autonomous rollouts (the hierarchical policy alone), spread over
+/// `workers`.
+pub fn prepare<W: PipelinedEnv>(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, workers: &mut [W], actor: &mut FleetActor<'_>, device: &Device, retrain: bool) -> Result<(ThriftyPreparation, ModelReport), Error> {
     let dataset = Dataset::open_for(config)?;
     let run = RunFolder::new(config.run_dir());
     let settings = settings(config, &dataset);
@@ -195,7 +208,9 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
         return Ok((prep, report));
     }
     policy.reseed(config.train.seed);
-    let episodes = autonomous_rollouts(config, env, actor)?;
+    let clock = std::time::Instant::now();
+    let episodes = autonomous_rollouts(config, workers, actor)?;
+    let rollout_seconds = clock.elapsed().as_secs_f64();
     let data = TrainingData::new(config, &dataset)?;
     // Q learns at the policies' decision rate, as D_pre's rows have it.
     let decided = train::at_decision_rate(config, &data.spec, &episodes);
@@ -207,6 +222,7 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
         policy_next_actions(policy, &data.norm, t, &bar);
     }
     bar.finish_and_clear();
+    let targets_seconds = clock.elapsed().as_secs_f64() - rollout_seconds;
     let seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(17);
     device.seed(seed);
     let (curve, seconds) = train::train_q(config, &data.spec, &[&pre, &rollouts], &validation, device, seed, &run, Q_FUNCTION)?;
@@ -240,6 +256,9 @@ pub fn prepare(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &m
         discrepancy_states,
         initial_novelty: upper_quantile(&novelty, config.thriftydagger.target_rate).unwrap_or(f32::INFINITY),
         held_out_states: novelty.len(),
+        rollout_workers: workers.len(),
+        rollout_seconds,
+        targets_seconds,
     };
     let mut text = String::from("# Written by `pato-train train`: ThriftyDAgger++'s Q-function data and its thresholds' starting values.\n");
     text.push_str(&toml::to_string_pretty(&prep).expect("preparation serialises"));
@@ -315,42 +334,178 @@ fn mean_discrepancy(policy: &AssistivePolicy, frames: &[&Frame]) -> (f32, usize)
 /// Episodes of the hierarchical policy alone, from resets without a task; success is whatever
 /// task the environment sees achieved. An episode cut off by the step limit is not ended (its
 /// last step has no outcome, as in ThriftyDAgger).
-fn autonomous_rollouts(config: &ExperimentConfig, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Vec<Episode>, Error> {
+///
+/// The workers step in lockstep, each taking the next episode when its own ends, so their
+/// simulations run in parallel while the policy decides for all at once. Every scene comes
+/// from its episode's seed (the tasks reset the whole simulation); the policy draws its prior
+/// samples from one stream in the order the robots decide, so the rollouts are reproducible
+/// for a given number of workers, as the policy's evaluation is.
+fn autonomous_rollouts<W: PipelinedEnv>(config: &ExperimentConfig, workers: &mut [W], actor: &mut FleetActor<'_>) -> Result<Vec<Episode>, Error> {
+    struct Running {
+        episode: usize,
+        frames: Vec<Frame>,
+        at: Transition,
+    }
     let n = config.fleet.q_rollouts;
     let bar = progress::stage_bar(n as u64, "rollouts", "Q-function rollouts");
+    let Some(first) = workers.first() else { return Ok(vec![]) };
     // The policy moves at D_pre's pace.
-    let pace = crate::data::ExpertPace::of_dataset(config, env.spec());
+    let pace = crate::data::ExpertPace::of_dataset(config, first.spec());
     let limit = pace.step_cap();
-    let mut out = Vec::with_capacity(n);
-    for i in 0..n {
-        let task = config.dataset.tasks[i % config.dataset.tasks.len()].clone();
-        let mut t = env.reset_with(Some(seeds::derive(Stream::QRollout { train_seed: config.train.seed, episode: i })), None, false, None)?;
-        let mut frames: Vec<Frame> = vec![];
-        while frames.len() < limit {
-            let action = actor(&t.observation, frames.is_empty());
-            let next = env.step(&action)?;
-            frames.push(Frame::step(&mut t, action, &next));
-            t = next;
-            if pace.ends_episode(&t) {
-                break;
+    let mut next = 0usize;
+    let mut start = |w: &mut W| -> Result<Option<Running>, Error> {
+        if next >= n {
+            return Ok(None);
+        }
+        let episode = next;
+        next += 1;
+        w.send_reset(Some(seeds::derive(Stream::QRollout { train_seed: config.train.seed, episode })), None, false, None)?;
+        Ok(Some(Running { episode, frames: vec![], at: w.receive()? }))
+    };
+    let mut running = Vec::with_capacity(workers.len());
+    for w in workers.iter_mut() {
+        running.push(start(w)?);
+    }
+    let mut out: Vec<Option<Episode>> = (0..n).map(|_| None).collect();
+    while running.iter().any(Option::is_some) {
+        let robots: Vec<(usize, &[f32], bool)> = running.iter().enumerate().filter_map(|(i, r)| r.as_ref().map(|r| (i, r.at.observation.as_slice(), r.frames.is_empty()))).collect();
+        let active: Vec<usize> = robots.iter().map(|r| r.0).collect();
+        let actions = actor(&robots);
+        for (&i, action) in active.iter().zip(&actions) {
+            workers[i].send_step(action, None)?;
+        }
+        for (&i, action) in active.iter().zip(actions) {
+            let after = workers[i].receive()?;
+            let r = running[i].as_mut().expect("an active worker runs an episode");
+            r.frames.push(Frame::step(&mut r.at, action, &after));
+            r.at = after;
+            if r.frames.len() < limit && !pace.ends_episode(&r.at) {
+                continue;
             }
+            let Running { episode, mut frames, at } = running[i].take().expect("an active worker runs an episode");
+            if !at.success
+                && frames.len() >= limit
+                && let Some(last) = frames.last_mut()
+            {
+                last.done = false;
+            }
+            let task = config.dataset.tasks[episode % config.dataset.tasks.len()].clone();
+            out[episode] = Some(Episode { task, seed: None, success: at.success, frames });
+            bar.inc(1);
+            running[i] = start(&mut workers[i])?;
         }
-        if !t.success
-            && frames.len() >= limit
-            && let Some(last) = frames.last_mut()
-        {
-            last.done = false;
-        }
-        out.push(Episode { task, seed: None, success: t.success, frames });
-        bar.inc(1);
     }
     bar.finish_and_clear();
-    Ok(out)
+    Ok(out.into_iter().map(|e| e.expect("every rollout ran")).collect())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::bridge::{BridgeError, EnvSpec, ExpertQuery, ObservationSlice};
+
+    /// A stand-in simulator whose scene is its reset seed: the observation is (seed mod 1000,
+    /// step), and the episode succeeds after 2 + seed mod 3 steps. No MuJoCo: the test is about
+    /// which episode each worker runs.
+    struct Scene {
+        spec: EnvSpec,
+        seed: u64,
+        step: usize,
+        answer: Option<Transition>,
+    }
+
+    impl Scene {
+        fn new() -> Self {
+            let spec = EnvSpec {
+                name: "scene".into(),
+                observation_size: 2,
+                observation_slices: vec![ObservationSlice { name: "eef_pos".into(), start: 0, size: 2 }],
+                observation_names: vec!["scene".into(), "step".into()],
+                action_size: 1,
+                action_low: vec![-1.0],
+                action_high: vec![1.0],
+                action_names: vec!["a".into()],
+                control_hz: 10.0,
+                max_episode_steps: 100,
+                tasks: vec!["left".into(), "right".into()],
+                subtasks: vec!["move".into()],
+                default_expert_noise: 0.0,
+            };
+            Self { spec, seed: 0, step: 0, answer: None }
+        }
+
+        fn transition(&self) -> Transition {
+            let success = self.step == 2 + (self.seed % 3) as usize;
+            Transition {
+                observation: vec![(self.seed % 1000) as f32, self.step as f32],
+                subtask: "move".into(),
+                decision_point: false,
+                unseen: false,
+                achieved: None,
+                success,
+                done: success,
+                step: self.step,
+                consistent: vec![],
+                failed: false,
+                expert_action: None,
+            }
+        }
+    }
+
+    impl PipelinedEnv for Scene {
+        fn spec(&self) -> &EnvSpec {
+            &self.spec
+        }
+        fn send_step(&mut self, _action: &[f32], _expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError> {
+            self.step += 1;
+            self.answer = Some(self.transition());
+            Ok(())
+        }
+        fn send_reset(&mut self, seed: Option<u64>, _task: Option<&str>, _perturb: bool, _expert: Option<ExpertQuery<'_>>) -> Result<(), BridgeError> {
+            (self.seed, self.step) = (seed.expect("rollouts reset with their seed"), 0);
+            self.answer = Some(self.transition());
+            Ok(())
+        }
+        fn receive(&mut self) -> Result<Transition, BridgeError> {
+            Ok(self.answer.take().expect("receive follows a send"))
+        }
+        fn expert_action(&mut self, _task: &str, _noise: f32) -> Result<Vec<f32>, BridgeError> {
+            Ok(vec![0.0])
+        }
+    }
+
+    /// The rollouts on `workers` stand-ins, with an actor that answers each robot with its own
+    /// observation's scene and counts the plan restarts.
+    fn rollouts(workers: usize) -> (Vec<Episode>, usize) {
+        let text = "name = \"rollouts\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"left\", \"right\"]\n[fleet]\nq_rollouts = 7\n";
+        let config = ExperimentConfig::parse(text, std::path::Path::new("rollouts.toml")).unwrap();
+        let mut envs: Vec<Scene> = (0..workers).map(|_| Scene::new()).collect();
+        let mut restarts = 0;
+        let mut actor = |robots: &[(usize, &[f32], bool)]| {
+            restarts += robots.iter().filter(|r| r.2).count();
+            robots.iter().map(|r| vec![r.1[0]]).collect::<Vec<_>>()
+        };
+        (autonomous_rollouts(&config, &mut envs, &mut actor).unwrap(), restarts)
+    }
+
+    #[test]
+    fn rollouts_over_several_workers_are_the_same_episodes_in_the_same_order() {
+        let (one, restarts) = rollouts(1);
+        assert_eq!((one.len(), restarts), (7, 7));
+        for (i, e) in one.iter().enumerate() {
+            let scene = (seeds::derive(Stream::QRollout { train_seed: 0, episode: i }) % 1000) as f32;
+            assert_eq!(e.task, ["left", "right"][i % 2]);
+            assert!(e.success);
+            assert_eq!(e.frames.len(), 2 + (scene as usize % 3), "episode {i}");
+            // Every step of the episode is its own scene's, acted on with that scene.
+            assert!(e.frames.iter().all(|f| f.observation[0] == scene && f.action == [scene]), "episode {i}");
+        }
+        for workers in [2, 3] {
+            let (many, restarts) = rollouts(workers);
+            assert_eq!(restarts, 7);
+            assert_eq!(many.iter().map(|e| &e.frames).collect::<Vec<_>>(), one.iter().map(|e| &e.frames).collect::<Vec<_>>(), "{workers} workers");
+        }
+    }
 
     #[test]
     fn a_session_episode_ends_once_with_its_outcome_whoever_drove() {

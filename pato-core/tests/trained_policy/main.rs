@@ -73,8 +73,8 @@ pub fn trained() -> &'static ExperimentConfig {
         println!("{report}");
         // ThriftyDAgger++'s preparation, as `pato-train train` runs it after the models.
         let policy = std::sync::Arc::new(AssistivePolicy::load(&config, &Device::flex()).unwrap());
-        let mut actor = pato_core::agent::autonomous_actor(&policy);
-        let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut env, &mut actor, &Device::flex(), false).unwrap();
+        let mut actor = pato_core::agent::autonomous_fleet_actor(&policy);
+        let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, std::slice::from_mut(&mut env), &mut actor, &Device::flex(), false).unwrap();
         println!("{} {:.4}: {prep:?}", q.name, q.train_loss);
         config
     })
