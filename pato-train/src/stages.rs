@@ -17,8 +17,10 @@ pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
         return check_lab_dataset(&config, force);
     }
     let env_config = config.simulator("generating D_pre")?;
-    let mut env = Worker::spawn(&env_config.worker_options(config.dataset.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
-    let summary = generate_dataset(&config, &mut env, force)
+    // D_pre is the same for any number of workers (generate_dataset): one per core.
+    let workers = std::thread::available_parallelism().map_or(1, usize::from);
+    let mut envs = pato_sim_bridge::spawn_fleet_like(&env_config.worker_options(config.dataset.seed), workers).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
+    let summary = generate_dataset(&config, &mut envs, force)
         .with_context(|| format!("generating {}", config.dataset_dir().display()))?;
     println!("generate: {summary} -> {}", config.dataset_dir().display());
     Ok(summary)
@@ -34,7 +36,7 @@ fn check_lab_dataset(config: &ExperimentConfig, force: bool) -> Result<GenerateS
     let dataset = Dataset::open_for(config).with_context(|| format!("reading the LeRobot dataset {}", dir.display()))?;
     let spec = dataset.spec();
     let per_task = spec.tasks.iter().map(|t| (t.clone(), dataset.episodes.iter().filter(|m| &m.task == t).count(), 0, 0)).collect();
-    let summary = GenerateSummary { episodes: dataset.episodes.len(), new_episodes: 0, frames: dataset.total_frames(), per_task, seconds: 0.0 };
+    let summary = GenerateSummary { episodes: dataset.episodes.len(), new_episodes: 0, frames: dataset.total_frames(), per_task, seconds: 0.0, workers: 0 };
     println!(
         "generate: nothing to generate: {} is a LeRobot dataset (dataset.source = \"lerobot\"), read as it is: {} episodes, {} frames at {} Hz; state {} values ({}), action {} values; {} tasks; subtasks: {}",
         dir.display(),

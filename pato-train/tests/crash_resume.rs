@@ -102,6 +102,11 @@ fn kill_when(args: &[&str], stage: &str, ready: impl Fn() -> bool) -> Vec<u32> {
     workers
 }
 
+/// The simulator workers `generate` starts: one per core.
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, usize::from)
+}
+
 /// A blocks config with `episodes` demonstrations.
 fn generate_config(dir: &Path, episodes: usize) -> PathBuf {
     let path = dir.join("generate.toml");
@@ -127,7 +132,7 @@ fn generate_killed_after_an_episode_resumes_and_ends_with_the_uninterrupted_data
     let c = config.to_str().unwrap();
     let root = killed.path().join("data");
     let workers = kill_when(&["generate", c], "generate", || episode_table(&root).exists());
-    assert_eq!(workers.len(), 1, "generate runs one worker");
+    assert_eq!(workers.len(), cores(), "generate runs one worker per core");
     assert_workers_end(&workers, "generate");
     // What a reader sees after the kill: whole episodes only.
     let before = Dataset::open(&root).unwrap().load_episodes().unwrap();
@@ -349,7 +354,7 @@ fn ctrl_c_stops_generate_with_how_to_resume_and_its_workers_end() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let workers = workers_of(child.id());
-    assert_eq!(workers.len(), 1);
+    assert_eq!(workers.len(), cores(), "generate runs one worker per core");
     // SAFETY: a signal to the process group this test started.
     assert_eq!(unsafe { libc::kill(-(child.id() as i32), libc::SIGINT) }, 0);
     let out = child.wait_with_output().unwrap();

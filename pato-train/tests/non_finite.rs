@@ -26,8 +26,9 @@ fn generate_config(dir: &Path) -> PathBuf {
 fn a_nan_observation_stops_generate_naming_the_episode_and_step_and_keeps_the_episodes_before() {
     let dir = tempfile::tempdir().unwrap();
     let config = generate_config(dir.path());
-    // The worker (seed 0, the dataset's) answers its 40th step with a NaN in the observation:
-    // past the first episode (blocks demonstrations take about 36 steps).
+    // The first worker (seed 0, the dataset's) answers its 40th step with a NaN in the
+    // observation: past its first episode (blocks demonstrations take about 36 steps; on two
+    // cores it records episodes 0, 2, ...).
     let out = pato_train(&["generate", config.to_str().unwrap()], "0:40");
     let msg = text(&out);
     assert!(!out.status.success(), "{msg}");

@@ -1,11 +1,13 @@
 //! Generating D_pre with the environment's scripted expert.
 
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use pato_sim_bridge::{Env, ExpertQuery, Transition};
 
 use super::{DatasetKind, DatasetWriter, Episode, Frame};
-use crate::config::ExperimentConfig;
+use crate::config::{DatasetConfig, ExperimentConfig};
 use crate::{Error, progress};
 use crate::seeds::{self, Stream};
 
@@ -19,6 +21,8 @@ pub struct GenerateSummary {
     /// Per task: (task, episodes in the dataset, expert attempts this run, expert successes this run).
     pub per_task: Vec<(String, usize, usize, usize)>,
     pub seconds: f64,
+    /// Simulator workers that recorded the new episodes.
+    pub workers: usize,
 }
 
 impl std::fmt::Display for GenerateSummary {
@@ -26,7 +30,8 @@ impl std::fmt::Display for GenerateSummary {
         if self.new_episodes == 0 {
             write!(f, "dataset complete: {} episodes, {} frames (reused)", self.episodes, self.frames)?;
         } else {
-            write!(f, "{} episodes ({} new), {} frames in {:.1} s", self.episodes, self.new_episodes, self.frames, self.seconds)?;
+            let plural = if self.workers == 1 { "" } else { "s" };
+            write!(f, "{} episodes ({} new), {} frames in {:.1} s on {} simulator worker{plural}", self.episodes, self.new_episodes, self.frames, self.seconds, self.workers)?;
         }
         for (task, episodes, attempts, successes) in &self.per_task {
             write!(f, "; {task}: {episodes} episodes")?;
@@ -105,16 +110,21 @@ pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, pace: Exp
 
 /// Writes the config's D_pre, resuming an incomplete dataset and reusing a complete one
 /// (`force` starts over). Failed expert episodes are discarded and retried with the next seed.
-pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: bool) -> Result<GenerateSummary, Error> {
+///
+/// The `envs` (at least one) record episodes in turn, and the writer appends them in order, so an interrupted run leaves a prefix to resume
+/// from. An episode depends on its own reset seeds only (the tasks reset the whole simulation
+/// and the expert), so D_pre is the same for any number of workers.
+pub fn generate_dataset<E: Env + Send>(config: &ExperimentConfig, envs: &mut [E], force: bool) -> Result<GenerateSummary, Error> {
     if config.is_lab_dataset() {
         return Err(Error::GenerateLabDataset(config.dataset_dir()));
     }
     let start = Instant::now();
-    config.check_tasks(&env.spec().tasks)?;
+    let spec = envs.first().expect("D_pre is recorded by at least one simulator worker").spec().clone();
+    config.check_tasks(&spec.tasks)?;
     let dir = config.dataset_dir();
-    let mut writer = DatasetWriter::open(&dir, env.spec(), DatasetKind::Demonstrations, force)?;
+    let mut writer = DatasetWriter::open(&dir, &spec, DatasetKind::Demonstrations, force)?;
     let ds = &config.dataset;
-    let pace = ExpertPace::of_dataset(config, env.spec());
+    let pace = ExpertPace::of_dataset(config, &spec);
     writer.ensure_recording(serde_json::json!({ "tasks": ds.tasks, "seed": ds.seed, "expert_noise": pace.noise, "expert_speed": pace.speed, "step_cap": pace.step_cap() }))?;
     let mut attempts = vec![0usize; ds.tasks.len()];
     let mut successes = vec![0usize; ds.tasks.len()];
@@ -122,28 +132,52 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
 
     let bar = progress::stage_bar(ds.episodes as u64, "episodes", "generate");
     bar.set_position(existing.min(ds.episodes) as u64);
-    for i in existing..ds.episodes {
-        let t = i % ds.tasks.len();
-        let task = &ds.tasks[t];
-        let mut recorded = None;
-        for attempt in 0..ds.max_attempts {
-            let seed = seeds::derive(Stream::DatasetScene { dataset_seed: ds.seed, episode: i, attempt });
-            let episode = record_expert_episode(env, task, seed, pace)
-                .map_err(|e| Error::InEpisode { episode: format!("dataset episode {i} (task `{task}`, attempt {attempt}, reset seed {seed})"), source: Box::new(e) })?;
-            attempts[t] += 1;
-            if episode.success {
-                successes[t] += 1;
-                recorded = Some(episode);
-                break;
-            }
+    let stop = AtomicBool::new(false);
+    let (sender, recorded) = std::sync::mpsc::channel::<(usize, Result<(Episode, usize), Error>)>();
+    let workers = envs.len();
+    std::thread::scope(|scope| {
+        // Worker w records episodes w, w + workers, ...: which worker recorded an episode is
+        // fixed too, for reading a worker's log.
+        for (w, env) in envs.iter_mut().enumerate() {
+            let (sender, stop) = (sender.clone(), &stop);
+            scope.spawn(move || {
+                for i in (existing + w..ds.episodes).step_by(workers) {
+                    if stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let outcome = record_dataset_episode(env, ds, i, pace);
+                    let failed = outcome.is_err();
+                    if sender.send((i, outcome)).is_err() || failed {
+                        break;
+                    }
+                }
+            });
         }
-        let Some(episode) = recorded else {
-            return Err(Error::ExpertFailed { task: task.clone(), episode: i, attempts: ds.max_attempts });
+        drop(sender);
+        // In episode order: an episode waits here until those before it are written.
+        let mut ready = BTreeMap::new();
+        let mut write_in_order = || -> Result<(), Error> {
+            let mut due = existing;
+            for (i, outcome) in recorded.iter() {
+                ready.insert(i, outcome);
+                while let Some(outcome) = ready.remove(&due) {
+                    let (episode, tries) = outcome?;
+                    let t = due % ds.tasks.len();
+                    attempts[t] += tries;
+                    successes[t] += 1;
+                    writer.append(&episode)?;
+                    bar.set_message(format!("{}, {} frames", episode.task, episode.len()));
+                    bar.inc(1);
+                    due += 1;
+                }
+            }
+            Ok(())
         };
-        writer.append(&episode)?;
-        bar.set_message(format!("{task}, {} frames", episode.len()));
-        bar.inc(1);
-    }
+        let written = write_in_order();
+        // The workers finish the episode they are recording and stop.
+        stop.store(true, Ordering::Relaxed);
+        written
+    })?;
     bar.finish_and_clear();
 
     let metas = writer.episodes();
@@ -159,7 +193,23 @@ pub fn generate_dataset(config: &ExperimentConfig, env: &mut dyn Env, force: boo
         frames: metas.last().map_or(0, |m| m.to_index),
         per_task,
         seconds: start.elapsed().as_secs_f64(),
+        workers: envs.len(),
     })
+}
+
+/// D_pre's episode `i`: the expert on its task from the episode's reset seeds, attempt after
+/// attempt until one succeeds, with the number of attempts it took.
+fn record_dataset_episode(env: &mut dyn Env, ds: &DatasetConfig, i: usize, pace: ExpertPace) -> Result<(Episode, usize), Error> {
+    let task = &ds.tasks[i % ds.tasks.len()];
+    for attempt in 0..ds.max_attempts {
+        let seed = seeds::derive(Stream::DatasetScene { dataset_seed: ds.seed, episode: i, attempt });
+        let episode = record_expert_episode(env, task, seed, pace)
+            .map_err(|e| Error::InEpisode { episode: format!("dataset episode {i} (task `{task}`, attempt {attempt}, reset seed {seed})"), source: Box::new(e) })?;
+        if episode.success {
+            return Ok((episode, attempt as usize + 1));
+        }
+    }
+    Err(Error::ExpertFailed { task: task.clone(), episode: i, attempts: ds.max_attempts })
 }
 
 #[cfg(test)]
@@ -180,5 +230,23 @@ mod tests {
         // Measured: 34 and 131 steps (reset seed 3): a quarter of the speed takes about four times as
         // long, past the environment's cap of 120.
         assert!(paced.len() > full.max_steps && paced.len() > 3 * fast.len(), "{} steps at a quarter of the speed, {} at full speed", paced.len(), fast.len());
+    }
+
+    #[test]
+    fn d_pre_is_the_same_recorded_by_one_worker_or_two() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = "name = \"generate\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 6\ntasks = [\"stack_left\", \"stack_right\"]\n";
+        let path = dir.path().join("generate.toml");
+        std::fs::write(&path, text).unwrap();
+        let config = ExperimentConfig::load(&path).unwrap();
+        let record = |workers: usize| {
+            let mut envs = spawn_fleet("blocks", 0, workers).unwrap();
+            let summary = generate_dataset(&config, &mut envs, true).unwrap();
+            assert_eq!(summary.new_episodes, 6);
+            (super::super::Dataset::open(&config.dataset_dir()).unwrap().load_episodes().unwrap(), summary.per_task)
+        };
+        let (one, two) = (record(1), record(2));
+        assert_eq!(one.0.iter().map(|e| e.task.as_str()).collect::<Vec<_>>(), ["stack_left", "stack_right"].repeat(3));
+        assert!(one == two, "two workers recorded other episodes or counts: {:?} against {:?}", two.1, one.1);
     }
 }

@@ -68,7 +68,7 @@ pub fn trained() -> &'static ExperimentConfig {
         std::fs::write(&path, config_text()).unwrap();
         let config = ExperimentConfig::load(&path).unwrap();
         let mut env = Worker::spawn(&WorkerOptions::new("blocks", 0)).unwrap();
-        generate_dataset(&config, &mut env, false).unwrap();
+        generate_dataset(&config, std::slice::from_mut(&mut env), false).unwrap();
         let report = pato_core::train::train_all(&config, &Device::flex(), false).unwrap();
         println!("{report}");
         // ThriftyDAgger++'s preparation, as `pato-train train` runs it after the models.
