@@ -33,6 +33,17 @@ pub enum StoredFileError {
         #[source]
         source: toml::de::Error,
     },
+    /// A file that parses but holds a value no stage would have written (a hand edit gone wrong,
+    /// a NaN): refused, since using it would decide sessions on it, and never written over.
+    #[error("{path}{}: `{key}` = {value} {problem}; {remedy}", line.map_or(String::new(), |l| format!(", line {l}")))]
+    Value {
+        path: PathBuf,
+        line: Option<usize>,
+        key: String,
+        value: String,
+        problem: String,
+        remedy: String,
+    },
 }
 
 impl StoredFileError {
@@ -40,7 +51,7 @@ impl StoredFileError {
     pub fn path(&self) -> &Path {
         match self {
             Self::Read(e) => e.path(),
-            Self::Json { path, .. } | Self::Toml { path, .. } => path,
+            Self::Json { path, .. } | Self::Toml { path, .. } | Self::Value { path, .. } => path,
         }
     }
 }

@@ -56,6 +56,41 @@ pub fn requirements_key() -> String {
     digest.iter().take(8).map(|b| format!("{b:02x}")).collect()
 }
 
+/// A short key of the simulator this process runs: the pinned requirements and every source
+/// file of the `pato_sim` package (its tests aside), so that a stage whose outputs came from
+/// the simulator (calibration) sees when the physics, the tasks or the experts changed.
+/// Files are hashed in path order, each with its path, so a rename counts as a change.
+pub fn simulator_version() -> Result<String, BridgeError> {
+    let package = package_dir();
+    check_package(&package)?;
+    let mut files = vec![];
+    let mut folders = vec![package.join("pato_sim")];
+    while let Some(dir) = folders.pop() {
+        let entries = fs::read_dir(&dir).map_err(|e| BridgeError::Setup { dir: dir.clone(), step: "reading the simulator's sources".into(), output: e.to_string() })?;
+        for entry in entries.flatten() {
+            let path = entry.path();
+            let name = entry.file_name();
+            if path.is_dir() {
+                if name != "tests" && name != "__pycache__" {
+                    folders.push(path);
+                }
+            } else if path.extension().is_some_and(|e| e == "py" || e == "xml") {
+                files.push(path);
+            }
+        }
+    }
+    files.sort();
+    let mut hash = Sha256::new();
+    hash.update(REQUIREMENTS.as_bytes());
+    for path in &files {
+        let bytes = fs::read(path).map_err(|e| BridgeError::Setup { dir: path.clone(), step: "reading the simulator's sources".into(), output: e.to_string() })?;
+        hash.update(path.strip_prefix(&package).unwrap_or(path).to_string_lossy().as_bytes());
+        hash.update((bytes.len() as u64).to_le_bytes());
+        hash.update(&bytes);
+    }
+    Ok(hash.finalize().iter().take(8).map(|b| format!("{b:02x}")).collect())
+}
+
 /// The interpreter to run workers with: `$PATO_PYTHON` if set, else the project's venv
 /// (created on first call). The answer is computed once per process.
 pub fn python() -> Result<PathBuf, BridgeError> {

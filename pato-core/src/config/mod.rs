@@ -14,7 +14,7 @@ mod model;
 mod operator;
 mod studies;
 mod thriftydagger;
-mod toml_position;
+pub(crate) mod toml_position;
 mod train;
 mod validate;
 

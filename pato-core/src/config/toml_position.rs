@@ -32,7 +32,7 @@ pub(super) fn header_at(text: &str, offset: usize) -> Option<String> {
 
 /// The line (1-based) where dotted `key` (`studies.bc.sessions[0].minutes`) is set in `text`,
 /// or the deepest part of it that is.
-pub(super) fn line_of_key(text: &str, key: &str) -> Option<usize> {
+pub(crate) fn line_of_key(text: &str, key: &str) -> Option<usize> {
     use toml::de::{DeTable, DeValue};
     let doc = DeTable::parse(text).ok()?;
     let mut table: &DeTable<'_> = doc.get_ref();
