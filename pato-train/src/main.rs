@@ -24,6 +24,9 @@ struct Cli {
     /// With a config alone: write the reports although the code has uncommitted changes.
     #[arg(long)]
     allow_dirty: bool,
+    /// With a config alone: calibrate although the stored calibration is of the same inputs.
+    #[arg(long)]
+    recalibrate: bool,
 }
 
 #[derive(Subcommand)]
@@ -42,8 +45,20 @@ enum Command {
         #[arg(long)]
         retrain: bool,
     },
-    /// Compute both uncertainty signals along labelled trajectories, choose gamma and omega, plot them.
-    Calibrate { config: PathBuf },
+    /// Compute both uncertainty signals along labelled trajectories, choose gamma and omega, plot
+    /// them; reused when the models, dataset, settings and simulator are those of the last run.
+    /// Thresholds a person set (edited in thresholds.toml, or saved on the tune page) stay in
+    /// effect, the new calibrated values printed beside them.
+    Calibrate {
+        config: PathBuf,
+        /// Calibrate although the stored calibration is of the same inputs.
+        #[arg(long)]
+        recalibrate: bool,
+        /// Put the calibrated thresholds back in effect (PATO's and the flat ablation's),
+        /// over values set by hand; the files before go to thresholds.history/.
+        #[arg(long)]
+        use_calibrated: bool,
+    },
     /// Roll the trained hierarchical policy out alone (no operator, no gate) and count the tasks
     /// it achieves; writes evaluation.json into the run folder.
     Evaluate {
@@ -148,12 +163,12 @@ fn main() -> std::process::ExitCode {
 fn run() -> Result<()> {
     let cli = Cli::parse();
     // Resuming is the same command without the flags that start over.
-    let command: Vec<String> = std::iter::once("pato-train".to_string()).chain(std::env::args().skip(1).filter(|a| a != "--force" && a != "--retrain")).collect();
+    let command: Vec<String> = std::iter::once("pato-train".to_string()).chain(std::env::args().skip(1).filter(|a| a != "--force" && a != "--retrain" && a != "--recalibrate")).collect();
     interrupt::install(&command.join(" "));
     match (cli.command, cli.config) {
         (Some(Command::Generate { config, force }), _) => stages::generate(&config, force).map(|_| ()),
         (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
-        (Some(Command::Calibrate { config }), _) => stages::calibrate(&config),
+        (Some(Command::Calibrate { config, recalibrate, use_calibrated }), _) => stages::calibrate(&config, stages::CalibrateOptions { recalibrate, use_calibrated }),
         (Some(Command::Evaluate { config, episodes, workers }), _) => stages::evaluate(&config, episodes, workers).map(|_| ()),
         (Some(Command::Collect { config, session, seed }), _) => stages::collect(&config, stages::SessionOverrides { session, seed }).map(|_| ()),
         (Some(Command::Console { config, session, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method: session.method, port, bind }),
@@ -162,7 +177,7 @@ fn run() -> Result<()> {
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),
         (Some(Command::Bench { which }), _) => bench::run(which),
-        (None, Some(config)) => stages::run_all(&config, cli.allow_dirty),
+        (None, Some(config)) => stages::run_all(&config, cli.allow_dirty, stages::CalibrateOptions { recalibrate: cli.recalibrate, use_calibrated: false }),
         (None, None) => unreachable!("clap requires a config or a subcommand"),
     }
     .context("pato-train failed")

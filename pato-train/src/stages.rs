@@ -3,7 +3,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use pato_core::config::ExperimentConfig;
+use pato_core::config::{ExperimentConfig, Method};
 use pato_core::data::{Dataset, GenerateSummary, generate_dataset};
 use pato_sim_bridge::Worker;
 
@@ -62,13 +62,13 @@ fn seed_label(config: &ExperimentConfig, all: &ExperimentConfig) -> String {
     if all.train.seeds > 1 { format!(" (training seed {})", config.train.seed) } else { String::new() }
 }
 
-pub fn run_all(config_path: &Path, allow_dirty: bool) -> Result<()> {
+pub fn run_all(config_path: &Path, allow_dirty: bool, calibrate: CalibrateOptions) -> Result<()> {
     generate(config_path, false)?;
     let all = load(config_path)?;
     // Seed by seed, so that the first seed's models are complete before the next one trains.
     for config in seeds(&all) {
         train_seed(&config, &all, false)?;
-        calibrate_seed(&config, &all)?;
+        calibrate_seed(&config, &all, calibrate)?;
         if config.env.is_none() {
             println!("evaluate{}: skipped: the policy alone runs in a simulator, and this experiment has none ([env] is not set)", seed_label(&config, &all));
             continue;
@@ -146,14 +146,50 @@ fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) 
     Ok(())
 }
 
-/// Calibrates every training seed's gate.
-pub fn calibrate(config_path: &Path) -> Result<()> {
-    let all = load(config_path)?;
-    seeds(&all).iter().try_for_each(|config| calibrate_seed(config, &all))
+/// How `calibrate` treats what an earlier calibration left.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct CalibrateOptions {
+    /// Calibrate although the stored calibration is of the same inputs.
+    pub recalibrate: bool,
+    /// Put the calibrated values back in effect, over values a person chose.
+    pub use_calibrated: bool,
 }
 
-fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig) -> Result<()> {
+/// Calibrates every training seed's gate.
+pub fn calibrate(config_path: &Path, options: CalibrateOptions) -> Result<()> {
+    let all = load(config_path)?;
+    seeds(&all).iter().try_for_each(|config| calibrate_seed(config, &all, options))
+}
+
+fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig, options: CalibrateOptions) -> Result<()> {
     let config = config.clone();
+    let label = seed_label(&config, all);
+    let run = pato_core::train::RunFolder::new(config.run_dir());
+    let per_segment = config.gate.unseen_per_segment;
+    if options.use_calibrated {
+        for method in [Method::Pato, Method::PatoFlat] {
+            let path = pato_core::assist::Thresholds::path_for(&run, method);
+            if !path.exists() {
+                continue;
+            }
+            let (th, kept) = pato_core::assist::restore_calibrated(&config, method).with_context(|| format!("putting the calibrated thresholds back in effect in {}", path.display()))?;
+            let before = kept.map_or(" (they already were)".to_string(), |k| format!("; the file before -> {}", k.display()));
+            println!("calibrate{label}: `{method}` uses its calibrated thresholds: omega {:.3e}, gamma {:.3e} -> {}{before}", th.calibrated_omega.value, th.calibrated_gamma.value, path.display());
+        }
+    }
+    if let Some(cal) = pato_core::assist::reuse(&config, options.recalibrate).context("reading the stored calibration")? {
+        let th = &cal.pato;
+        let shown = |value: f32, source: pato_core::assist::ThresholdSource, calibrated: f32| {
+            if value == calibrated { format!("{value:.3e} [{source}]") } else { format!("{value:.3e} [{source}; calibrated {calibrated:.3e}]") }
+        };
+        println!(
+            "calibrate{label}: reused (the same models, dataset, settings and simulator; --recalibrate runs it again): omega {}, gamma {} -> {}",
+            shown(th.omega, th.omega_source, th.calibrated_omega.value),
+            shown(th.gamma, th.gamma_source, th.calibrated_gamma.value),
+            pato_core::assist::Thresholds::path(&run).display()
+        );
+        return Ok(());
+    }
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let cal = match &config.env {
@@ -166,10 +202,9 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig) -> Result<(
     }
     .context("calibrating the gate")?;
     let (th, trajectories, plots) = (&cal.pato, &cal.trajectories, &cal.plots);
-    println!("calibrate{}: {} trajectories ({} rule)", seed_label(&config, all), trajectories.len(), th.rule);
+    println!("calibrate{label}: {} trajectories ({} rule)", trajectories.len(), th.rule);
     let held_out = pato_core::assist::GateRates::measure(&th.gate(), trajectories, pato_core::assist::TrajectoryKind::HeldOut);
     let flat = &cal.flat;
-    let run = pato_core::train::RunFolder::new(config.run_dir());
     if let Some(f) = &cal.fallback {
         // No should-ask steps: what each threshold does is how often it asks.
         println!("  falling back from the {} rule to the quantile rule ({}, gate.target_rate = {}: each threshold asks at that share of the held-out steps): {}", f.configured, f.used, config.gate.target_rate, f.reason);
@@ -182,12 +217,33 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig) -> Result<(
         println!("  pato_flat ({} rule, {} trajectories): omega {:.3e} {}; gamma {:.3e} {}", flat.rule, cal.flat_trajectories.len(), flat.calibrated_omega.value, asks(&flat.calibrated_omega), flat.calibrated_gamma.value, asks(&flat.calibrated_gamma));
     } else {
         println!("  omega (task uncertainty, m^2)            {:.3e} [{}]; calibrated {}", th.omega, th.omega_source, th.calibrated_omega);
-        println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
+        println!("  gamma (policy uncertainty, (m/step)^2) {:.3e} [{}]; calibrated {}", th.gamma, th.gamma_source, th.calibrated_gamma.describe(pato_core::assist::gamma_positives(per_segment)));
         println!("  the whole gate on the held-out episodes {held_out}");
         println!("  thresholds -> {}", pato_core::assist::Thresholds::path(&run).display());
-        println!("  pato_flat ({} rule, {} trajectories): omega {}; gamma {}", flat.rule, cal.flat_trajectories.len(), flat.calibrated_omega, flat.calibrated_gamma.describe(pato_core::assist::gamma_positives(config.gate.unseen_per_segment)));
+        println!("  pato_flat ({} rule, {} trajectories): omega {}; gamma {}", flat.rule, cal.flat_trajectories.len(), flat.calibrated_omega, flat.calibrated_gamma.describe(pato_core::assist::gamma_positives(per_segment)));
     }
-    println!("  pato_flat thresholds -> {}", pato_core::assist::Thresholds::path_for(&run, pato_core::config::Method::PatoFlat).display());
+    // A person's values stay in effect over the new calibration: both, side by side.
+    let mut kept = false;
+    for (th, trajectories) in [(&cal.pato, &cal.trajectories), (flat, &cal.flat_trajectories)] {
+        let (omega, gamma) = th.in_effect_choices(trajectories, per_segment);
+        let own = th.own;
+        for (name, value, source, mine, calibrated, positives) in [
+            ("omega", own.omega, own.omega_source, omega, th.calibrated_omega, "should-ask steps"),
+            ("gamma", own.gamma, own.gamma_source, gamma, th.calibrated_gamma, pato_core::assist::gamma_positives(per_segment)),
+        ] {
+            if source.is_a_persons() && value != calibrated.value {
+                kept = true;
+                println!("  `{}` {name}, {source}, stays in effect: {}; the new calibration chose {}", th.method, mine.describe(positives), calibrated.describe(positives));
+            }
+        }
+    }
+    if kept {
+        println!("  to use the calibrated values instead: pato-train calibrate <config> --use-calibrated, or the tune page's \"restore calibrated\"");
+    }
+    for file in &cal.history {
+        println!("  the file before -> {}", file.display());
+    }
+    println!("  pato_flat thresholds -> {}", pato_core::assist::Thresholds::path_for(&run, Method::PatoFlat).display());
     if let Some(dir) = plots.first().and_then(|p| p.parent()) {
         println!("  {} plots -> {}", plots.len(), dir.display());
         println!("  what every threshold would do -> {}", pato_core::assist::threshold_sweep_path(&config).display());

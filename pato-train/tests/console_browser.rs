@@ -433,11 +433,23 @@ fn the_tune_page_moves_a_threshold_and_saves_what_it_shows() {
     assert_eq!(answer["omega"]["false_asks"], json!(rust.false_asks), "{answer}");
     let written: toml::Value = toml::from_str(&std::fs::read_to_string(&thresholds).unwrap()).unwrap();
     assert_eq!(written["omega"].as_float().unwrap() as f32, value(&after), "{written}");
-    assert_eq!(written["rule"].as_str(), Some("by_hand"), "{written}");
-    assert_eq!(std::fs::read(dir.path().join("run/thresholds.previous.toml")).unwrap(), original, "the file before is kept");
+    assert_eq!((written["omega_source"].as_str(), written["rule"].as_str()), (Some("by hand"), Some("max_margin")), "the calibrated section stays: {written}");
+    let history = dir.path().join("run/thresholds.history");
+    let kept: Vec<_> = std::fs::read_dir(&history).unwrap().flatten().map(|e| e.path()).collect();
+    assert_eq!(kept.len(), 1, "{kept:?}");
+    assert_eq!(std::fs::read(&kept[0]).unwrap(), original, "the file before is kept in the history");
+    browser.wait_for("the history listed", "document.querySelectorAll('#history-list li').length === 1");
     // The gate loads what was saved.
     let loaded = pato_core::assist::Thresholds::load(&pato_core::config::ExperimentConfig::load(&config).unwrap()).unwrap();
     assert_eq!((loaded.omega, loaded.omega_source.as_str()), (value(&after), "by hand"));
+    // "Restore calibrated" puts the calibration's values back, on the page and in the file.
+    browser.script("document.getElementById('saved').dataset.answer = '';");
+    browser.click("#restore");
+    browser.wait_for("the restore", "document.getElementById('saved').dataset.answer");
+    let restored = pato_core::assist::Thresholds::load(&pato_core::config::ExperimentConfig::load(&config).unwrap()).unwrap();
+    assert_eq!((restored.omega, restored.omega_source.as_str()), (restored.calibrated_omega.value, "calibrated"));
+    assert_eq!(value(&shown("omega")), restored.omega, "the page shows the restored value");
+    browser.wait_for("both files listed", "document.querySelectorAll('#history-list li').length === 2");
     let shot = Path::new(env!("CARGO_TARGET_TMPDIR")).join("tune.png");
     browser.screenshot(&shot);
     println!("screenshot: {}", shot.display());

@@ -172,10 +172,18 @@ pub fn autonomous_fleet_actor(policy: &Arc<AssistivePolicy>) -> impl FnMut(&[(us
     }
 }
 
+/// What an agent runs with, for the session summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Description {
+    /// In words (thresholds, the Q-function's data, ...).
+    pub text: String,
+    /// The gate's thresholds in effect and where each came from, for the methods with one.
+    pub thresholds: Option<crate::assist::InEffect>,
+}
+
 /// Builds the agent of `method` from the config's run folder, loading only what `pato-train
-/// train` and `calibrate` prepared there; `describe` says what the agent runs with, for the
-/// session summary.
-pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &burn::prelude::Device) -> Result<(Box<dyn Agent>, String), crate::Error> {
+/// train` and `calibrate` prepared there, and says what it runs with.
+pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &burn::prelude::Device) -> Result<(Box<dyn Agent>, Description), crate::Error> {
     use crate::assist::Thresholds;
     use crate::assist::thrifty::ThriftyPreparation;
 
@@ -184,10 +192,13 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &
         p.reseed(config.fleet.seed);
         Ok(Arc::new(p))
     };
+    let in_effect = |th: &Thresholds| Some(crate::assist::InEffect { omega: th.omega, gamma: th.gamma, omega_source: th.omega_source, gamma_source: th.gamma_source });
+    let mut thresholds = None;
     let (agent, text): (Box<dyn Agent>, String) = match method {
         Method::Unassisted => (Box::new(Unassisted), "no policy: the operator drives every episode".into()),
         Method::Pato => {
             let th = Thresholds::load(config)?;
+            thresholds = in_effect(&th);
             let g = &config.gate;
             let text = format!("gamma {:.3e} [{}], omega {:.3e} [{}], N = {}, {:?}", th.gamma, th.gamma_source, th.omega, th.omega_source, g.subgoal_samples, g.schedule);
             (Box::new(Pato::new(policy()?, th.gate(), g.subgoal_samples, g.schedule)), text)
@@ -206,14 +217,15 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &
         }
         Method::PatoFlat => {
             let th = Thresholds::load_method(config, Method::PatoFlat)?;
+            thresholds = in_effect(&th);
             let text = format!("flat gamma {:.3e} [{}], flat omega {:.3e} [{}] ({} rule)", th.gamma, th.gamma_source, th.omega, th.omega_source, th.rule);
             (Box::new(PatoFlat::load(config, th.gate(), device)?), text)
         }
     };
     let steps = config.model.action_repeat;
     if method == Method::Unassisted || steps == 1 {
-        return Ok((agent, text));
+        return Ok((agent, Description { text, thresholds }));
     }
     let continuous = crate::train::RunFolder::new(config.run_dir()).read_normalizer()?.continuous_actions();
-    Ok((ActionRepeat::wrap(agent, steps, continuous), format!("{text}; one decision per {steps} control steps")))
+    Ok((ActionRepeat::wrap(agent, steps, continuous), Description { text: format!("{text}; one decision per {steps} control steps"), thresholds }))
 }

@@ -42,9 +42,9 @@ pub struct GateConfig {
     pub subgoal_tracking: SubgoalTracking,
     /// Plan steps the policy uncertainty averages the members' disagreement over (1..=L).
     pub disagreement_steps: usize,
-    /// gamma (policy uncertainty, (m/step)^2): when set, it wins over the calibrated value.
+    /// gamma (policy uncertainty, (m/step)^2): when set, it wins over the thresholds file.
     pub gamma: Option<f32>,
-    /// omega (task uncertainty, m^2): when set, it wins over the calibrated value.
+    /// omega (task uncertainty, m^2): when set, it wins over the thresholds file.
     pub omega: Option<f32>,
     pub rule: ThresholdRule,
     /// Ask rate the target-rate rule aims for.

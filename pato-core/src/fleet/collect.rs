@@ -27,6 +27,9 @@ pub struct SessionInfo {
     pub intended_tasks: Vec<String>,
     /// What the agent ran with (thresholds, ...).
     pub agent: String,
+    /// The gate's thresholds in effect, for the methods with one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thresholds: Option<crate::assist::InEffect>,
     pub wall_seconds: f64,
     /// Simulated seconds per wall-clock second.
     pub speed: f64,
@@ -123,7 +126,8 @@ pub fn collect_by<'a>(
         minutes: outcome.seconds / 60.0,
         seed: f.seed,
         intended_tasks: config.intended_tasks(),
-        agent: description,
+        agent: description.text,
+        thresholds: description.thresholds,
         wall_seconds,
         speed: outcome.seconds / wall_seconds.max(1e-9),
         episodes_recorded: outcome.episodes,

@@ -37,6 +37,9 @@ pub struct JobResult {
     /// `session.json` says; read from there for results written before this field.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learning: Option<crate::agent::SessionLearning>,
+    /// The gate's thresholds in effect in the session, for the methods with one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thresholds: Option<crate::assist::InEffect>,
 }
 
 impl JobResult {
@@ -187,7 +190,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
     // The models of the job's training seed (and their run folder); the first seed's config is
     // the experiment's own.
     let config = &config.for_training_seed(job.training_seed(config));
-    let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None };
+    let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None, thresholds: None };
     match &job.work {
         Work::Session(s) => {
             let mut c = config.clone();
@@ -218,6 +221,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
             result.session_dir = report.dir.strip_prefix(results).ok().map(|p| p.to_string_lossy().into_owned());
             result.metrics = Some(report.metrics);
             result.learning = report.info.learning;
+            result.thresholds = report.info.thresholds;
         }
         Work::Bc(b) => {
             let source = read_result(&result_path(results, &b.session))?

@@ -40,7 +40,7 @@ pub(crate) use checkpoint::{save, write_curve};
 pub use families::{cvae_config, flat_config, q_config, skill_config};
 pub(crate) use families::train_flat;
 pub use settings::model_settings;
-pub(crate) use settings::fingerprint;
+pub(crate) use settings::{dataset_fingerprint, fingerprint};
 pub use training_data::{TrainingData, at_decision_rate};
 // The files' own helpers, for one another (each file takes its parent's names).
 use batches::*;

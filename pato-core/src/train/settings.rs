@@ -31,7 +31,7 @@ pub fn model_settings(config: &ExperimentConfig, dataset: &Dataset, model: Model
     settings
 }
 
-pub(super) fn dataset_fingerprint(dataset: &Dataset) -> serde_json::Value {
+pub(crate) fn dataset_fingerprint(dataset: &Dataset) -> serde_json::Value {
     // The frames themselves (read at open): a dataset regenerated with other labels or values is
     // another dataset.
     json!({ "episodes": dataset.episodes.len(), "frames": dataset.total_frames(), "hash": dataset.content_hash })

@@ -3,8 +3,9 @@
 //! shaded, and the two thresholds as sliders; as they move, the page marks where the gate would
 //! ask and shows the catch and false-ask shares. Nothing but those comparisons is recomputed:
 //! it reads the signals `calibrate` stored. Save sends the two values here, which computes the
-//! shares again in Rust (the page shows both) and writes the thresholds file by hand, the file
-//! before kept as a backup.
+//! shares again in Rust (the page shows both) and writes the values in effect by hand, the
+//! calibrated section untouched and the file before kept in the history beside it; "restore
+//! calibrated" puts the calibrated values back in effect. The page lists the history.
 
 use std::io::{Read, Write};
 use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
@@ -77,11 +78,12 @@ fn serve(mut stream: TcpStream, tune: &mut Tune) -> Result<()> {
         ("GET", "/tune.js") => respond(&mut stream, "200 OK", "text/javascript; charset=utf-8", SCRIPT),
         ("GET", "/console.css") => respond(&mut stream, "200 OK", "text/css; charset=utf-8", STYLE),
         ("GET", "/tune.json") => respond(&mut stream, "200 OK", "application/json", &tune.state().to_string()),
-        ("POST", "/thresholds") => {
+        ("POST", "/thresholds" | "/restore") => {
             if !same_origin(&head) {
                 return respond(&mut stream, "403 Forbidden", "text/plain", "thresholds are saved from the tune page only");
             }
-            let (status, body) = match body(&mut stream, &head).and_then(|b| tune.save(&b)) {
+            let restore = path == "/restore";
+            let (status, body) = match body(&mut stream, &head).and_then(|b| if restore { tune.restore() } else { tune.save(&b) }) {
                 Ok(v) => ("200 OK", v),
                 Err(e) => ("400 Bad Request", json!({ "error": format!("{e:#}") })),
             };
@@ -102,10 +104,22 @@ fn body(stream: &mut TcpStream, head: &Head) -> Result<Vec<u8>> {
 }
 
 impl Tune {
+    fn history(&self) -> Value {
+        let run = RunFolder::new(self.config.run_dir());
+        let folder = pato_core::assist::history_dir(&Thresholds::path_for(&run, self.method));
+        match pato_core::assist::history(&run, self.method) {
+            Ok(entries) => json!({ "folder": folder.display().to_string(), "files": entries }),
+            Err(e) => json!({ "folder": folder.display().to_string(), "files": [], "error": format!("{e:#}") }),
+        }
+    }
+
     fn state(&self) -> Value {
         let th = &self.thresholds;
         let run = RunFolder::new(self.config.run_dir());
         json!({
+            "calibrated_omega": th.calibrated_omega.value,
+            "calibrated_gamma": th.calibrated_gamma.value,
+            "history": self.history(),
             "experiment": self.config.name,
             "method": self.method.as_str(),
             "file": Thresholds::path_for(&run, self.method).display().to_string(),
@@ -130,21 +144,36 @@ impl Tune {
             Ok(x)
         };
         let (omega, gamma) = (number("omega")?, number("gamma")?);
-        let th = pato_core::assist::by_hand(&self.thresholds, &self.trajectories, self.config.gate.unseen_per_segment, omega, gamma);
+        let (th, backup) = pato_core::assist::write_by_hand(&self.config, self.method, omega, gamma)?;
+        self.answer(th, backup, "by hand")
+    }
+
+    /// Puts the calibrated values back in effect; answers as a save does.
+    fn restore(&mut self) -> Result<Value> {
+        let (th, backup) = pato_core::assist::restore_calibrated(&self.config, self.method)?;
+        self.answer(th, backup, "calibrated")
+    }
+
+    /// What the page shows after a write: the values in effect now with how each does (computed
+    /// here, as pato-core computes them), the file, its history.
+    fn answer(&mut self, th: Thresholds, backup: Option<PathBuf>, what: &str) -> Result<Value> {
         let run = RunFolder::new(self.config.run_dir());
-        let backup = pato_core::assist::write_by_hand(&run, &th)?;
         let written = Thresholds::path_for(&run, self.method);
+        let (omega, gamma) = th.in_effect_choices(&self.trajectories, self.config.gate.unseen_per_segment);
+        let before = backup.as_ref().map_or("unchanged".to_string(), |b| format!("the file before -> {}", b.display()));
         // Whoever started this may have stopped reading its output; the save stands regardless.
-        let _ = writeln!(std::io::stdout(), "tune: omega {omega:.3e}, gamma {gamma:.3e} by hand -> {} (the file before -> {})", written.display(), backup.display());
+        let _ = writeln!(std::io::stdout(), "tune: omega {:.3e}, gamma {:.3e} {what} -> {} ({before})", omega.value, gamma.value, written.display());
         let overridden: Vec<&str> = [("gate.omega", self.config.gate.omega), ("gate.gamma", self.config.gate.gamma)].into_iter().filter(|(_, v)| v.is_some() && self.method == Method::Pato).map(|(k, _)| k).collect();
-        let answer = json!({
-            "omega": th.calibrated_omega,
-            "gamma": th.calibrated_gamma,
-            "written": written.display().to_string(),
-            "backup": backup.display().to_string(),
-            "overridden_by_config": overridden,
-        });
         self.thresholds = th;
+        let answer = json!({
+            "omega": omega,
+            "gamma": gamma,
+            "source": what,
+            "written": written.display().to_string(),
+            "backup": backup.map(|b| b.display().to_string()),
+            "overridden_by_config": overridden,
+            "history": self.history(),
+        });
         let _ = std::io::stdout().flush();
         Ok(answer)
     }

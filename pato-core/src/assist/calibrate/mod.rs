@@ -22,16 +22,18 @@ use crate::bridge::{Env, ExpertQuery};
 use crate::config::{ExperimentConfig, Method, ThresholdRule};
 use crate::data::Dataset;
 use crate::report::{Band, HLine, LineChart, PALETTE, Series, draw_stacked};
-use crate::stored::{FileKind, StoredFileError, read_json, read_toml};
+use crate::stored::{FileKind, StoredFileError, read_json};
 use crate::train::{RunFolder, RunError};
 use crate::{Error, progress};
 use crate::seeds::{self, Stream};
 
+mod cache;
 mod plots;
 mod rules;
 mod thresholds;
 mod trajectories;
 
+pub use cache::*;
 pub use plots::*;
 pub use rules::*;
 pub use thresholds::*;
@@ -64,16 +66,9 @@ pub(super) fn choose_by(config: &ExperimentConfig, rule: ThresholdRule, method: 
     };
     let (calibrated_omega, calibrated_gamma) = (pick(&tp, &tn), pick(&pp, &pn));
     let data = CalibrationData::of(trajectories, rollout_policy, config.gate.seed);
-    let mut t = Thresholds { method, gamma: 0.0, omega: 0.0, calibrated_gamma, calibrated_omega, gamma_source: String::new(), omega_source: String::new(), rule, data };
-    t.apply_overrides(config);
+    let mut t = Thresholds::calibrated(method, rule, calibrated_gamma, calibrated_omega, data);
+    t.apply_config(config);
     Some(t)
-}
-
-pub(super) fn write_thresholds(run: &RunFolder, th: &Thresholds, note: &str) -> Result<(), Error> {
-    let mut text = format!("# Written by `pato-train calibrate` for `{}`. {note}\n", th.method.as_str());
-    text.push_str(&toml::to_string_pretty(th).expect("thresholds serialise"));
-    crate::files::write_bytes(&Thresholds::path_for(run, th.method), text.as_bytes())?;
-    Ok(())
 }
 
 /// What `calibrate` produced.
@@ -86,6 +81,10 @@ pub struct Calibration {
     pub flat_trajectories: Vec<CalibrationTrajectory>,
     /// Set when the thresholds were chosen by another rule than the config's, saying why.
     pub fallback: Option<RuleFallback>,
+    /// The outputs of an earlier calibration of the same inputs, reused.
+    pub reused: bool,
+    /// The thresholds files this calibration replaced, as kept in the history.
+    pub history: Vec<PathBuf>,
 }
 
 /// Calibration chose by `used` instead of the config's `configured` rule.
@@ -108,7 +107,7 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     let flat = FlatPolicy::load(config, device)?;
     let flat_trajectories = collect_flat(config, &flat, env, &expert)?;
     let flat_thresholds = choose_for(config, Method::PatoFlat, &flat_trajectories).expect("the flat ablation has thresholds");
-    write_calibration(config, Calibration { pato: thresholds, trajectories, plots: vec![], flat: flat_thresholds, flat_trajectories, fallback: None })
+    write_calibration(config, Calibration { pato: thresholds, trajectories, plots: vec![], flat: flat_thresholds, flat_trajectories, fallback: None, reused: false, history: vec![] })
 }
 
 /// Calibration without a simulator, for an experiment on a lab's LeRobot dataset: the dataset's
@@ -159,19 +158,40 @@ pub fn calibrate_on_dataset(config: &ExperimentConfig, policy: &Arc<AssistivePol
     };
     let pato = choose_by(config, rule, Method::Pato, &trajectories).expect("PATO has thresholds");
     let flat = choose_by(config, rule, Method::PatoFlat, &flat_trajectories).expect("the flat ablation has thresholds");
-    write_calibration(config, Calibration { pato, trajectories, plots: vec![], flat, flat_trajectories, fallback })
+    write_calibration(config, Calibration { pato, trajectories, plots: vec![], flat, flat_trajectories, fallback, reused: false, history: vec![] })
 }
 
 /// Writes a calibration's thresholds and signals (PATO's and the flat ablation's) into the run
-/// folder and its plots into the reports, returning it with the plots' paths.
+/// folder and its plots into the reports, returning it with the plots' paths. Values a person
+/// chose in the files before (by hand or edited) stay in effect; the calibrated sections take
+/// the new values. The stamp goes last, so that a calibration killed on the way is not reused.
 pub(super) fn write_calibration(config: &ExperimentConfig, mut cal: Calibration) -> Result<Calibration, Error> {
     let run = RunFolder::new(config.run_dir());
-    write_thresholds(&run, &cal.pato, "Thresholds set in the config's [gate] section win over these.")?;
+    let per_segment = config.gate.unseen_per_segment;
+    for th in [&mut cal.pato, &mut cal.flat] {
+        if let Some(previous) = Thresholds::read(&Thresholds::path_for(&run, th.method), th.method)? {
+            th.keep_persons_values(&previous);
+        }
+        th.apply_config(config);
+    }
+    cal.history.extend(cal.pato.write(&run, Some(&cal.trajectories), per_segment)?);
     crate::files::write_bytes(&signals_path_for(&run, Method::Pato), serde_json::to_string(&cal.trajectories).expect("signals serialise").as_bytes())?;
-    write_thresholds(&run, &cal.flat, "Chosen by PATO's rule ([gate] rule) on its own signals; [gate] gamma and omega do not apply.")?;
+    cal.history.extend(cal.flat.write(&run, Some(&cal.flat_trajectories), per_segment)?);
     crate::files::write_bytes(&signals_path_for(&run, Method::PatoFlat), serde_json::to_string(&cal.flat_trajectories).expect("signals serialise").as_bytes())?;
+    draw_plots(config, &mut cal)?;
+    write_stamp(&run, &CalibrationStamp { fingerprint: inputs_fingerprint(config)?, plotted: [cal.pato.gamma, cal.pato.omega] })?;
+    Ok(cal)
+}
+
+/// The plot of one calibration trajectory.
+pub fn trajectory_plot_path(config: &ExperimentConfig, t: &CalibrationTrajectory) -> PathBuf {
+    config.reports_dir().join("calibration").join(format!("{}.png", t.name))
+}
+
+/// PATO's calibration plots, one per trajectory and the threshold sweep, with the thresholds in
+/// effect; plots of an earlier calibration (other trajectory names) are removed first.
+pub(super) fn draw_plots(config: &ExperimentConfig, cal: &mut Calibration) -> Result<(), Error> {
     let dir = config.reports_dir().join("calibration");
-    // Plots of an earlier calibration (other trajectory names) would mix with these.
     if let Ok(entries) = std::fs::read_dir(&dir) {
         for entry in entries.flatten() {
             if entry.path().extension().is_some_and(|e| e == "png") {
@@ -179,16 +199,15 @@ pub(super) fn write_calibration(config: &ExperimentConfig, mut cal: Calibration)
             }
         }
     }
+    cal.plots.clear();
     for t in &cal.trajectories {
-        let path = dir.join(format!("{}.png", t.name));
+        let path = trajectory_plot_path(config, t);
         plot_trajectory(&path, t, &cal.pato, config.model.skill_horizon)?;
         cal.plots.push(path);
     }
     plot_threshold_sweep(&threshold_sweep_path(config), &cal.trajectories, &cal.pato, config.gate.unseen_per_segment)?;
-    Ok(cal)
+    Ok(())
 }
-
-/// Runs of consecutive steps where `pred` holds, as x-intervals [start - 0.5, end + 0.5].
 
 #[cfg(test)]
 mod tests;

@@ -29,14 +29,14 @@ pub(super) fn bands(steps: &[StepSignals], pred: impl Fn(&StepSignals) -> bool) 
 pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, skill_horizon: usize) -> Result<(), Error> {
     let gate = th.gate();
     let asks: Vec<&StepSignals> = t.steps.iter().filter(|s| !gate.decide(s.policy_uncertainty, s.task_uncertainty, false).assist).collect();
-    let panel = |title: &str, y: &str, value: fn(&StepSignals) -> f32, threshold: (&str, f32, f32, &str)| {
+    let panel = |title: &str, y: &str, value: fn(&StepSignals) -> f32, threshold: (&str, f32, f32, ThresholdSource)| {
         let mut c = LineChart::new(title, "control step (10 Hz)", y);
         c.log_y = true;
         c.series.push(Series { name: y.split(" [").next().unwrap_or(y).into(), points: t.steps.iter().map(|s| (s.step as f64, value(s).max(1e-12) as f64)).collect(), color: PALETTE[0], dots: false });
         c.series.push(Series { name: "gate asks".into(), points: asks.iter().map(|s| (s.step as f64, value(s).max(1e-12) as f64)).collect(), color: PALETTE[3], dots: true });
         let (name, in_effect, calibrated, source) = threshold;
         c.hlines.push(HLine { name: format!("{name} = {in_effect:.2e} ({source})"), y: in_effect as f64, color: PALETTE[1] });
-        if source == "config" {
+        if source != ThresholdSource::Calibrated && in_effect != calibrated {
             c.hlines.push(HLine { name: format!("calibrated {name} = {calibrated:.2e}"), y: calibrated as f64, color: PALETTE[4] });
         }
         c.bands.push(Band { name: "decision point".into(), ranges: bands(&t.steps, |s| s.decision_point), color: PALETTE[2] });
@@ -62,13 +62,13 @@ pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, 
         &format!("{} ({kind}): task uncertainty", t.name),
         "subgoal variance [m^2]",
         |s| s.task_uncertainty,
-        ("omega", th.omega, th.calibrated_omega.value, &th.omega_source),
+        ("omega", th.omega, th.calibrated_omega.value, th.omega_source),
     );
     let bottom = panel(
         &format!("policy uncertainty (gate evaluated every step; PATO replans every {skill_horizon})"),
         "ensemble disagreement [(m/step)^2]",
         |s| s.policy_uncertainty,
-        ("gamma", th.gamma, th.calibrated_gamma.value, &th.gamma_source),
+        ("gamma", th.gamma, th.calibrated_gamma.value, th.gamma_source),
     );
     draw_stacked(path, &[top, bottom], 430)?;
     Ok(())
@@ -93,7 +93,7 @@ pub fn is_trajectory_plot(file_name: &str) -> bool {
 /// line. Tuning by eye starts here; the per-trajectory plots show where the asks fall.
 pub fn plot_threshold_sweep(path: &Path, trajectories: &[CalibrationTrajectory], th: &Thresholds, per_segment: bool) -> Result<(), Error> {
     let ((tp, tn), (pp, pn)) = labelled_values(trajectories, per_segment);
-    let panel = |title: &str, x_label: &str, positives: &[f32], negatives: &[f32], caught: &str, (name, in_effect, calibrated, source): (&str, f32, f32, &str)| {
+    let panel = |title: &str, x_label: &str, positives: &[f32], negatives: &[f32], caught: &str, (name, in_effect, calibrated, source): (&str, f32, f32, ThresholdSource)| {
         let values: Vec<f64> = positives.iter().chain(negatives).map(|v| *v as f64).filter(|v| v.is_finite() && *v > 0.0).collect();
         let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| (lo.min(*v), hi.max(*v)));
         let (lo, hi) = if lo.is_finite() { (lo / 2.0, hi * 2.0) } else { (1e-9, 1.0) };
@@ -105,7 +105,7 @@ pub fn plot_threshold_sweep(path: &Path, trajectories: &[CalibrationTrajectory],
         c.series.push(Series { name: format!("false asks ({} should-not-ask steps)", negatives.len()), points: grid.iter().map(|&t| (t, share(negatives, t))).collect(), color: PALETTE[3], dots: false });
         let vertical = |label: String, x: f32, color| Series { name: label, points: vec![(x as f64, 0.0), (x as f64, 100.0)], color, dots: false };
         c.series.push(vertical(format!("{name} in effect = {in_effect:.2e} ({source})"), in_effect, PALETTE[1]));
-        if source == "config" {
+        if source != ThresholdSource::Calibrated && in_effect != calibrated {
             c.series.push(vertical(format!("calibrated {name} = {calibrated:.2e}"), calibrated, PALETTE[4]));
         }
         c
@@ -116,9 +116,9 @@ pub fn plot_threshold_sweep(path: &Path, trajectories: &[CalibrationTrajectory],
         &tp,
         &tn,
         "decision-point steps",
-        ("omega", th.omega, th.calibrated_omega.value, &th.omega_source),
+        ("omega", th.omega, th.calibrated_omega.value, th.omega_source),
     );
-    let bottom = panel("gamma: what each threshold would do (all calibration trajectories)", "gamma, policy-uncertainty threshold [(m/step)^2]", &pp, &pn, gamma_positives(per_segment), ("gamma", th.gamma, th.calibrated_gamma.value, &th.gamma_source));
+    let bottom = panel("gamma: what each threshold would do (all calibration trajectories)", "gamma, policy-uncertainty threshold [(m/step)^2]", &pp, &pn, gamma_positives(per_segment), ("gamma", th.gamma, th.calibrated_gamma.value, th.gamma_source));
     draw_stacked(path, &[top, bottom], 430)?;
     Ok(())
 }

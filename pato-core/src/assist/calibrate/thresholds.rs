@@ -1,4 +1,5 @@
-//! The chosen thresholds, how the gate does with them, and their files in the run folder.
+//! The chosen thresholds: the calibrated values, the values in effect with where each came
+//! from, and how the gate does with them.
 
 use super::*;
 
@@ -25,32 +26,115 @@ impl CalibrationData {
     }
 }
 
-/// What calibration writes to the run folder for one method (`thresholds.toml` for PATO,
-/// `thresholds_<method>.toml` for the others).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Where a threshold in effect came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ThresholdSource {
+    /// The last calibration's choice.
+    #[serde(rename = "calibrated")]
+    Calibrated,
+    /// Saved on the console's tune page.
+    #[serde(rename = "by hand")]
+    ByHand,
+    /// Changed in the thresholds file itself: the value there differs from the one PATO wrote.
+    #[serde(rename = "edited")]
+    Edited,
+    /// Recalibrated between the rounds of a continual collection.
+    #[serde(rename = "continual")]
+    Continual,
+    /// `[gate] gamma` or `omega` in the config, which wins over the file.
+    #[serde(rename = "config")]
+    Config,
+}
+
+impl ThresholdSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Calibrated => "calibrated",
+            Self::ByHand => "by hand",
+            Self::Edited => "edited",
+            Self::Continual => "continual",
+            Self::Config => "config",
+        }
+    }
+
+    /// A person chose the value: a new calibration keeps it in effect.
+    pub fn is_a_persons(self) -> bool {
+        matches!(self, Self::ByHand | Self::Edited | Self::Config)
+    }
+}
+
+impl std::fmt::Display for ThresholdSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The two values a thresholds file holds in effect, with their sources.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct InEffect {
+    pub omega: f32,
+    pub gamma: f32,
+    pub omega_source: ThresholdSource,
+    pub gamma_source: ThresholdSource,
+}
+
+/// One method's thresholds (`thresholds.toml` for PATO, `thresholds_<method>.toml` for the
+/// others): what calibration chose, and what the gate uses.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Thresholds {
     /// The method these thresholds gate.
-    #[serde(default = "pato_method")]
     pub method: Method,
-    /// Policy-uncertainty threshold in effect, (m/step)^2.
+    /// Policy-uncertainty threshold the gate uses, (m/step)^2: the file's value in effect, or
+    /// the config's `[gate] gamma` where set (PATO only).
     pub gamma: f32,
-    /// Task-uncertainty threshold in effect, m^2.
+    /// Task-uncertainty threshold the gate uses, m^2.
     pub omega: f32,
+    pub gamma_source: ThresholdSource,
+    pub omega_source: ThresholdSource,
+    /// The last calibration's choices and how each does on its trajectories.
     pub calibrated_gamma: ThresholdChoice,
     pub calibrated_omega: ThresholdChoice,
-    /// "calibrated" or "config" for each threshold.
-    pub gamma_source: String,
-    pub omega_source: String,
+    /// The rule the calibrated values were chosen by.
     pub rule: ThresholdRule,
-    #[serde(default)]
     pub data: CalibrationData,
+    /// The file's own values in effect, before the config's: what it keeps when written.
+    pub own: InEffect,
 }
 
 pub(super) fn pato_method() -> Method {
     Method::Pato
 }
 
+/// The file as stored. The top-level values are the ones in effect; their sources there are
+/// for the reader, since the source in effect is worked out from `written` (a value that
+/// differs from the one PATO wrote was edited).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct OnDisk {
+    #[serde(default = "pato_method")]
+    method: Method,
+    omega: f32,
+    gamma: f32,
+    #[serde(default)]
+    omega_source: String,
+    #[serde(default)]
+    gamma_source: String,
+    rule: ThresholdRule,
+    calibrated_omega: ThresholdChoice,
+    calibrated_gamma: ThresholdChoice,
+    /// What PATO last wrote as the values in effect (absent in files of older PATO).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    written: Option<InEffect>,
+    #[serde(default)]
+    data: CalibrationData,
+}
+
 impl Thresholds {
+    /// Thresholds chosen by calibration, all of them in effect as calibrated.
+    pub(super) fn calibrated(method: Method, rule: ThresholdRule, calibrated_gamma: ThresholdChoice, calibrated_omega: ThresholdChoice, data: CalibrationData) -> Self {
+        let own = InEffect { omega: calibrated_omega.value, gamma: calibrated_gamma.value, omega_source: ThresholdSource::Calibrated, gamma_source: ThresholdSource::Calibrated };
+        Self { method, gamma: own.gamma, omega: own.omega, gamma_source: own.gamma_source, omega_source: own.omega_source, calibrated_gamma, calibrated_omega, rule, data, own }
+    }
+
     pub fn gate(&self) -> Gate {
         Gate { gamma: self.gamma, omega: self.omega }
     }
@@ -68,42 +152,239 @@ impl Thresholds {
         }
     }
 
-    /// Reads PATO's calibrated thresholds; values set in the config win.
+    /// Reads PATO's thresholds in effect; values set in the config win.
     pub fn load(config: &ExperimentConfig) -> Result<Self, Error> {
         Self::load_method(config, Method::Pato)
     }
 
-    /// Reads the calibrated thresholds of `method`.
+    /// Reads the thresholds in effect of `method`.
     pub fn load_method(config: &ExperimentConfig, method: Method) -> Result<Self, Error> {
         let path = Self::path_for(&RunFolder::new(config.run_dir()), method);
         Self::load_method_if_calibrated(config, method)?.ok_or_else(|| RunError::NotCalibrated(path).into())
     }
 
-    /// The calibrated thresholds of `method`; `None` before calibration, an error when the file
-    /// is damaged.
+    /// The thresholds in effect of `method`; `None` before calibration, an error when the file
+    /// is damaged or holds a value no gate can use.
     pub fn load_method_if_calibrated(config: &ExperimentConfig, method: Method) -> Result<Option<Self>, Error> {
-        let path = Self::path_for(&RunFolder::new(config.run_dir()), method);
-        let Some(mut t) = read_toml::<Thresholds>(&path, THRESHOLDS_FILE)? else { return Ok(None) };
-        t.apply_overrides(config);
+        let Some(mut t) = Self::read(&Self::path_for(&RunFolder::new(config.run_dir()), method), method)? else { return Ok(None) };
+        t.apply_config(config);
         Ok(Some(t))
     }
 
-    pub(super) fn apply_overrides(&mut self, config: &ExperimentConfig) {
-        // The config's gamma and omega are PATO's (its signals' units); the ablation's are its own.
+    /// The file at `path` as it stands, the config not applied; `None` when there is none.
+    /// Refused, naming the file, the key and the value: a file that does not parse, a value
+    /// that is not a finite number >= 0, or a file of another method.
+    pub fn read(path: &Path, method: Method) -> Result<Option<Self>, StoredFileError> {
+        let Some(bytes) = crate::stored::read_bytes(path)? else { return Ok(None) };
+        let text = String::from_utf8_lossy(&bytes);
+        let d: OnDisk = toml::from_str(&text).map_err(|source| StoredFileError::Toml { path: path.to_path_buf(), kind: THRESHOLDS_FILE.name, remedy: THRESHOLDS_FILE.remedy, source })?;
+        let refuse = |key: &str, value: String, problem: String| StoredFileError::Value {
+            path: path.to_path_buf(),
+            line: crate::config::toml_position::line_of_key(&text, key),
+            key: key.into(),
+            value,
+            problem,
+            remedy: format!("correct it in the file (the files it replaced are in {}), or delete it and run `pato-train calibrate <config>`", history_dir(path).display()),
+        };
+        if d.method != method {
+            return Err(refuse("method", format!("\"{}\"", d.method.as_str()), format!("names another method than this file's, `{}`", method.as_str())));
+        }
+        let mut values = vec![("omega", d.omega), ("gamma", d.gamma), ("calibrated_omega.value", d.calibrated_omega.value), ("calibrated_gamma.value", d.calibrated_gamma.value)];
+        if let Some(w) = &d.written {
+            values.extend([("written.omega", w.omega), ("written.gamma", w.gamma)]);
+        }
+        for (key, v) in values {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(refuse(key, v.to_string(), "is not a threshold: it must be a finite number >= 0 (the signals are variances)".into()));
+            }
+        }
+        let own = match d.written {
+            Some(w) => InEffect {
+                omega: d.omega,
+                gamma: d.gamma,
+                // Compared as parsed: the same text gives the same value, any edit another.
+                omega_source: if d.omega == w.omega { w.omega_source } else { ThresholdSource::Edited },
+                gamma_source: if d.gamma == w.gamma { w.gamma_source } else { ThresholdSource::Edited },
+            },
+            // An older PATO's file: the calibrated values were the ones in effect, or, saved by
+            // hand, the section held the person's values.
+            None if d.rule == ThresholdRule::ByHand => InEffect { omega: d.omega, gamma: d.gamma, omega_source: ThresholdSource::ByHand, gamma_source: ThresholdSource::ByHand },
+            None => InEffect { omega: d.calibrated_omega.value, gamma: d.calibrated_gamma.value, omega_source: ThresholdSource::Calibrated, gamma_source: ThresholdSource::Calibrated },
+        };
+        Ok(Some(Self {
+            method,
+            gamma: own.gamma,
+            omega: own.omega,
+            gamma_source: own.gamma_source,
+            omega_source: own.omega_source,
+            calibrated_gamma: d.calibrated_gamma,
+            calibrated_omega: d.calibrated_omega,
+            rule: d.rule,
+            data: d.data,
+            own,
+        }))
+    }
+
+    /// The gate's values: the file's own, or the config's `[gate] gamma` and `omega` where set.
+    /// Those are PATO's (its signals' units); the ablation's thresholds are its file's alone.
+    pub(super) fn apply_config(&mut self, config: &ExperimentConfig) {
+        (self.gamma, self.gamma_source, self.omega, self.omega_source) = (self.own.gamma, self.own.gamma_source, self.own.omega, self.own.omega_source);
         if self.method != Method::Pato {
-            (self.gamma, self.gamma_source, self.omega, self.omega_source) = (self.calibrated_gamma.value, "calibrated".into(), self.calibrated_omega.value, "calibrated".into());
             return;
         }
-        let own = if self.rule == ThresholdRule::ByHand { "by hand" } else { "calibrated" };
-        (self.gamma, self.gamma_source) = match config.gate.gamma {
-            Some(g) => (g, "config".into()),
-            None => (self.calibrated_gamma.value, own.into()),
-        };
-        (self.omega, self.omega_source) = match config.gate.omega {
-            Some(o) => (o, "config".into()),
-            None => (self.calibrated_omega.value, own.into()),
-        };
+        if let Some(g) = config.gate.gamma {
+            (self.gamma, self.gamma_source) = (g, ThresholdSource::Config);
+        }
+        if let Some(o) = config.gate.omega {
+            (self.omega, self.omega_source) = (o, ThresholdSource::Config);
+        }
     }
+
+    /// After a new calibration into `self`: the values a person chose in `previous` (by hand or
+    /// edited) stay in effect; the rest take the new calibrated values.
+    pub fn keep_persons_values(&mut self, previous: &Thresholds) {
+        if previous.own.omega_source.is_a_persons() {
+            (self.own.omega, self.own.omega_source) = (previous.own.omega, previous.own.omega_source);
+        }
+        if previous.own.gamma_source.is_a_persons() {
+            (self.own.gamma, self.own.gamma_source) = (previous.own.gamma, previous.own.gamma_source);
+        }
+    }
+
+    /// The values a person set on the tune page in effect; the calibrated ones stay as they are.
+    pub fn set_by_hand(&mut self, omega: f32, gamma: f32) {
+        self.own = InEffect { omega, gamma, omega_source: ThresholdSource::ByHand, gamma_source: ThresholdSource::ByHand };
+        (self.gamma, self.gamma_source, self.omega, self.omega_source) = (gamma, ThresholdSource::ByHand, omega, ThresholdSource::ByHand);
+    }
+
+    /// The calibrated values in effect again (`calibrate --use-calibrated`, the tune page's
+    /// "restore calibrated").
+    pub fn use_calibrated(&mut self) {
+        self.own = InEffect { omega: self.calibrated_omega.value, gamma: self.calibrated_gamma.value, omega_source: ThresholdSource::Calibrated, gamma_source: ThresholdSource::Calibrated };
+    }
+
+    /// Whether a person's value is in effect where the calibrated one differs.
+    pub fn differs_from_calibrated(&self) -> bool {
+        self.own.omega != self.calibrated_omega.value || self.own.gamma != self.calibrated_gamma.value
+    }
+
+    /// How the file's values in effect do on `trajectories` (omega, gamma).
+    pub fn in_effect_choices(&self, trajectories: &[CalibrationTrajectory], per_segment: bool) -> (ThresholdChoice, ThresholdChoice) {
+        let ((tp, tn), (pp, pn)) = labelled_values(trajectories, per_segment);
+        (ThresholdChoice::at(self.own.omega, &tp, &tn), ThresholdChoice::at(self.own.gamma, &pp, &pn))
+    }
+
+    /// The file's text: the values in effect at the top, then the calibrated section and what
+    /// was written (to tell an edit from PATO's own value on reading).
+    fn to_text(&self, trajectories: Option<&[CalibrationTrajectory]>, per_segment: bool) -> String {
+        let m = self.method.as_str();
+        let mut text = format!(
+            "# The thresholds of `{m}`'s gate, written by `pato-train calibrate` or the console's tune page.\n\
+             # `omega` and `gamma` below are the values in effect; each source says where it came from:\n\
+             # calibrated, by hand (the tune page), edited (changed here), continual (recalibrated between\n\
+             # continual rounds). Change one here to set it yourself: a later calibration keeps your value\n\
+             # in effect and prints the new calibrated one beside it; `pato-train calibrate <config>\n\
+             # --use-calibrated` or the tune page's \"restore calibrated\" goes back to calibrated values.\n"
+        );
+        text.push_str(if self.method == Method::Pato {
+            "# The config's [gate] gamma and omega win over both, where set.\n"
+        } else {
+            "# Chosen by PATO's rule ([gate] rule) on this method's own signals; [gate] gamma and omega do not apply.\n"
+        });
+        text.push_str("# Every file this one replaced is in thresholds.history/ beside it. [calibrated_*]: the last\n# calibration's choice and how it does; [written]: what PATO last wrote above.\n");
+        if let Some(t) = trajectories {
+            let (o, g) = self.in_effect_choices(t, per_segment);
+            text.push_str(&format!("# In effect on the calibration trajectories: omega {o}; gamma {}.\n", g.describe(gamma_positives(per_segment))));
+        }
+        let own = self.own;
+        let d = OnDisk {
+            method: self.method,
+            omega: own.omega,
+            gamma: own.gamma,
+            omega_source: own.omega_source.as_str().into(),
+            gamma_source: own.gamma_source.as_str().into(),
+            rule: self.rule,
+            calibrated_omega: self.calibrated_omega,
+            calibrated_gamma: self.calibrated_gamma,
+            written: Some(own),
+            data: self.data.clone(),
+        };
+        text.push_str(&toml::to_string_pretty(&d).expect("thresholds serialise"));
+        text
+    }
+
+    /// Writes the file's own values in effect (never the config's) and the calibrated section
+    /// into the run folder. The file it replaces goes to the history first; a write that would
+    /// change nothing writes nothing. Returns the history copy, if one was made.
+    pub fn write(&self, run: &RunFolder, trajectories: Option<&[CalibrationTrajectory]>, per_segment: bool) -> Result<Option<PathBuf>, Error> {
+        let path = Self::path_for(run, self.method);
+        let text = self.to_text(trajectories, per_segment);
+        let before = crate::stored::read_bytes(&path)?;
+        if before.as_deref() == Some(text.as_bytes()) {
+            return Ok(None);
+        }
+        let kept = match &before {
+            Some(bytes) => Some(keep_in_history(&path, bytes)?),
+            None => None,
+        };
+        crate::files::write_bytes(&path, text.as_bytes())?;
+        Ok(kept)
+    }
+}
+
+/// The folder beside a thresholds file that keeps every file it replaced.
+pub fn history_dir(path: &Path) -> PathBuf {
+    path.with_file_name("thresholds.history")
+}
+
+/// Copies `bytes`, the file at `path` about to be replaced, into the history folder, named by
+/// the file's stem and the time (UTC, to the millisecond; a counter where two fall together).
+fn keep_in_history(path: &Path, bytes: &[u8]) -> Result<PathBuf, Error> {
+    let dir = history_dir(path);
+    let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "thresholds".into());
+    let stamp = chrono::Utc::now().format("%Y%m%dT%H%M%S%.3fZ").to_string();
+    let mut target = dir.join(format!("{stem}.{stamp}.toml"));
+    let mut k = 2;
+    while target.exists() {
+        target = dir.join(format!("{stem}.{stamp}-{k}.toml"));
+        k += 1;
+    }
+    crate::files::write_bytes(&target, bytes)?;
+    Ok(target)
+}
+
+/// One file of a thresholds history.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct HistoryEntry {
+    /// The file's name in the history folder.
+    pub name: String,
+    /// The values it held in effect, where it still reads.
+    pub omega: Option<f32>,
+    pub gamma: Option<f32>,
+    pub omega_source: Option<ThresholdSource>,
+    pub gamma_source: Option<ThresholdSource>,
+}
+
+/// The history of `method`'s thresholds file, oldest first.
+pub fn history(run: &RunFolder, method: Method) -> Result<Vec<HistoryEntry>, Error> {
+    let path = Thresholds::path_for(run, method);
+    let dir = history_dir(&path);
+    let stem = format!("{}.", path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default());
+    let Ok(entries) = std::fs::read_dir(&dir) else { return Ok(vec![]) };
+    let mut names: Vec<String> = entries
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        // `thresholds.` would also match `thresholds_pato_flat.`'s neighbours: the stem is followed by the time.
+        .filter(|n| n.strip_prefix(&stem).is_some_and(|rest| rest.starts_with(|c: char| c.is_ascii_digit())) && n.ends_with(".toml"))
+        .collect();
+    names.sort();
+    Ok(names
+        .into_iter()
+        .map(|name| {
+            let t = Thresholds::read(&dir.join(&name), method).ok().flatten();
+            HistoryEntry { omega: t.as_ref().map(|t| t.own.omega), gamma: t.as_ref().map(|t| t.own.gamma), omega_source: t.as_ref().map(|t| t.own.omega_source), gamma_source: t.as_ref().map(|t| t.own.gamma_source), name }
+        })
+        .collect())
 }
 
 /// How often the whole gate asks along the calibration trajectories of one kind: at the
@@ -170,27 +451,32 @@ pub fn read_calibration_signals_for(run: &RunFolder, method: Method) -> Result<O
     read_json(&signals_path_for(run, method), SIGNALS_FILE)
 }
 
-/// Thresholds a person set (the console's tune page) on the trajectories `previous` was
-/// calibrated on: each value with how it does there, and the rule recorded as by hand.
-pub fn by_hand(previous: &Thresholds, trajectories: &[CalibrationTrajectory], per_segment: bool, omega: f32, gamma: f32) -> Thresholds {
-    let ((tp, tn), (pp, pn)) = labelled_values(trajectories, per_segment);
-    let (calibrated_omega, calibrated_gamma) = (ThresholdChoice::at(omega, &tp, &tn), ThresholdChoice::at(gamma, &pp, &pn));
-    Thresholds { omega, gamma, calibrated_omega, calibrated_gamma, omega_source: "by hand".into(), gamma_source: "by hand".into(), rule: ThresholdRule::ByHand, ..previous.clone() }
+/// Writes values a person set on the tune page into `method`'s file, in effect with the source
+/// "by hand"; the calibrated section stays. The file before goes to the history. Returns the
+/// thresholds written and the history copy.
+pub fn write_by_hand(config: &ExperimentConfig, method: Method, omega: f32, gamma: f32) -> Result<(Thresholds, Option<PathBuf>), Error> {
+    let run = RunFolder::new(config.run_dir());
+    let mut th = Thresholds::read(&Thresholds::path_for(&run, method), method)?.ok_or_else(|| RunError::NotCalibrated(Thresholds::path_for(&run, method)))?;
+    th.set_by_hand(omega, gamma);
+    let signals = read_calibration_signals_for(&run, method)?;
+    let kept = th.write(&run, signals.as_deref(), config.gate.unseen_per_segment)?;
+    th.apply_config(config);
+    Ok((th, kept))
 }
 
-/// Writes thresholds set by hand over `method`'s file, the file before kept beside it as
-/// `<name>.previous.toml` (a second save replaces that backup). Returns the backup's path.
-pub fn write_by_hand(run: &RunFolder, th: &Thresholds) -> Result<PathBuf, Error> {
-    let path = Thresholds::path_for(run, th.method);
-    let backup = path.with_extension("previous.toml");
-    let before = crate::files::read(&path)?;
-    crate::files::write_bytes(&backup, &before)?;
-    let note = "Set by hand on the console's tune page; the file before is beside it as .previous.toml. A new `pato-train calibrate` replaces these; to keep them, set gate.gamma and gate.omega in the config.";
-    write_thresholds(run, th, note)?;
-    Ok(backup)
+/// Puts the calibrated values of `method` back in effect (`calibrate --use-calibrated`, the
+/// tune page's "restore calibrated"). Returns the thresholds and the history copy.
+pub fn restore_calibrated(config: &ExperimentConfig, method: Method) -> Result<(Thresholds, Option<PathBuf>), Error> {
+    let run = RunFolder::new(config.run_dir());
+    let mut th = Thresholds::read(&Thresholds::path_for(&run, method), method)?.ok_or_else(|| RunError::NotCalibrated(Thresholds::path_for(&run, method)))?;
+    th.use_calibrated();
+    let signals = read_calibration_signals_for(&run, method)?;
+    let kept = th.write(&run, signals.as_deref(), config.gate.unseen_per_segment)?;
+    th.apply_config(config);
+    Ok((th, kept))
 }
 
-pub(super) const THRESHOLDS_FILE: FileKind = FileKind { name: "thresholds file", remedy: "delete it and run `pato-train calibrate <config>` to calibrate again" };
+pub(super) const THRESHOLDS_FILE: FileKind = FileKind { name: "thresholds file", remedy: "correct it, or delete it and run `pato-train calibrate <config>` to calibrate again" };
 pub(super) const SIGNALS_FILE: FileKind = FileKind { name: "calibration signals file", remedy: "delete it and run `pato-train calibrate <config>` to record it again" };
 
 /// The signals of the last calibration (`calibration_signals.json` in the run folder); `None`

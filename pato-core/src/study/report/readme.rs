@@ -131,7 +131,7 @@ pub(super) fn experiment_readme(config: &ExperimentConfig, summary: &ReportSumma
     if let Some((th, trajectories)) = thresholds {
         let held_out = crate::assist::GateRates::measure(&th.gate(), &trajectories, crate::assist::TrajectoryKind::HeldOut);
         s.push_str("\n| threshold | in effect | from | the calibrated value |\n| --- | --- | --- | --- |\n");
-        let from = |source: &str| if source == "calibrated" { format!("calibrated ({} rule)", th.rule) } else { format!("{source} (overrides the calibrated value)") };
+        let from = |source: &crate::assist::ThresholdSource| if *source == crate::assist::ThresholdSource::Calibrated { format!("calibrated ({} rule)", th.rule) } else { format!("{source} (overrides the calibrated value)") };
         s.push_str(&format!("| omega, task uncertainty (m^2) | {:.3e} | {} | {} |\n", th.omega, from(&th.omega_source), th.calibrated_omega.describe("should-ask steps")));
         s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(crate::assist::gamma_positives(config.gate.unseen_per_segment))));
         s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));

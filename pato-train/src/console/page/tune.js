@@ -135,10 +135,23 @@ function render() {
   document.querySelectorAll(".trajectory canvas").forEach((c, i) => drawTrajectory(data.trajectories[i], c));
 }
 
-async function save() {
-  const button = document.getElementById("save");
-  button.disabled = true;
-  const answer = await fetch("thresholds", { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify({ omega: f32(state.omega), gamma: f32(state.gamma) }) }).then((r) => r.json());
+function showHistory(history) {
+  document.getElementById("history-folder").textContent = history.files.length
+    ? `Every file a save, a restore or a calibration replaced, oldest first, in ${history.folder}:`
+    : `No file replaced yet; each one will be kept in ${history.folder}.`;
+  const list = document.getElementById("history-list");
+  list.innerHTML = "";
+  for (const f of history.files) {
+    const item = document.createElement("li");
+    const value = (v, source) => (v === null ? "unreadable" : `${v.toExponential(3)} (${source})`);
+    item.textContent = `${f.name}: omega ${value(f.omega, f.omega_source)}, gamma ${value(f.gamma, f.gamma_source)}`;
+    list.appendChild(item);
+  }
+}
+
+async function post(path, body) {
+  for (const id of ["save", "restore"]) document.getElementById(id).disabled = true;
+  const answer = await fetch(path, { method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body) }).then((r) => r.json());
   const saved = document.getElementById("saved");
   saved.hidden = false;
   if (answer.error) {
@@ -146,16 +159,23 @@ async function save() {
   } else {
     saved.className = "good";
     const over = answer.overridden_by_config.length ? ` The config sets ${answer.overridden_by_config.join(" and ")}, which win over the file.` : "";
-    saved.textContent = `Saved to ${answer.written} (the file before: ${answer.backup}). omega ${answer.omega.value.toExponential(3)}: ${describe(answer.omega, "should-ask steps")}; gamma ${answer.gamma.value.toExponential(3)}: ${describe(answer.gamma, "should-ask values")}.${over} To keep them through a new calibration, set gate.omega = ${answer.omega.value.toExponential(4)} and gate.gamma = ${answer.gamma.value.toExponential(4)} in the config.`;
+    const before = answer.backup ? `the file before: ${answer.backup}` : "the file already held these";
+    const stays = answer.source === "by hand" ? " They stay in effect through later calibrations, which print their own values beside them; Restore calibrated goes back." : "";
+    saved.textContent = `${answer.source === "by hand" ? "Saved" : "Calibrated values restored"} to ${answer.written} (${before}). omega ${answer.omega.value.toExponential(3)}: ${describe(answer.omega, "should-ask steps")}; gamma ${answer.gamma.value.toExponential(3)}: ${describe(answer.gamma, "should-ask values")}.${over}${stays}`;
     saved.dataset.answer = JSON.stringify(answer);
+    if (answer.source === "calibrated") { state.omega = answer.omega.value; state.gamma = answer.gamma.value; render(); }
+    showHistory(answer.history);
   }
-  button.disabled = false;
+  for (const id of ["save", "restore"]) document.getElementById(id).disabled = false;
 }
+
+const save = () => post("thresholds", { omega: f32(state.omega), gamma: f32(state.gamma) });
+const restore = () => post("restore", {});
 
 async function start() {
   data = await fetch("tune.json").then((r) => r.json());
   state.omega = data.omega; state.gamma = data.gamma;
-  document.getElementById("what").textContent = `${data.experiment}, ${data.method}: ${data.trajectories.length} calibration trajectories; now omega ${data.omega_source}, gamma ${data.gamma_source} (${data.rule} rule)`;
+  document.getElementById("what").textContent = `${data.experiment}, ${data.method}: ${data.trajectories.length} calibration trajectories; now omega ${data.omega_source}, gamma ${data.gamma_source}; calibrated omega ${data.calibrated_omega.toExponential(3)}, gamma ${data.calibrated_gamma.toExponential(3)} (${data.rule} rule)`;
   document.getElementById("file").textContent = data.file;
   const values = labelled(data.trajectories, data.per_segment);
   setRange("omega", values.omega); setRange("gamma", values.gamma);
@@ -175,7 +195,9 @@ async function start() {
     });
   }
   document.getElementById("save").addEventListener("click", save);
-  document.getElementById("save").disabled = false;
+  document.getElementById("restore").addEventListener("click", restore);
+  for (const id of ["save", "restore"]) document.getElementById(id).disabled = false;
+  showHistory(data.history);
   window.addEventListener("resize", render);
   render();
   document.body.dataset.ready = "true";
