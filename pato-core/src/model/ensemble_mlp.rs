@@ -45,8 +45,34 @@ impl EnsembleLinear {
     /// - input: `[K, batch, d_input]`, or `[1, batch, d_input]` to feed every member the same input
     /// - output: `[K, batch, d_output]`
     pub fn forward(&self, x: Tensor<3>) -> Tensor<3> {
+        if let Some(y) = plain_flex_forward(&x, &self.weight.val(), &self.bias.val()) {
+            return y;
+        }
         x.matmul(self.weight.val()) + self.bias.val()
     }
+}
+
+/// `x W + b` on plain flex tensors (inference: validation losses, the Q-function's targets, BC
+/// rollouts) through PATO's own products, so that these numbers too are the same on every
+/// machine (`small_matmul`): burn's product picks its blocking from the CPU's cache sizes.
+/// `None` on any other backend.
+fn plain_flex_forward(x: &Tensor<3>, weight: &Tensor<3>, bias: &Tensor<3>) -> Option<Tensor<3>> {
+    use burn::backend::Flex;
+    let [members, rows, d_in] = x.dims();
+    let [k, _, d_out] = weight.dims();
+    let plain = |t: &Tensor<3>| t.clone().try_into_primitive::<Flex>().ok().map(super::host_ops::contiguous);
+    let (xs, ws, bs) = (plain(x)?, plain(weight)?, plain(bias)?);
+    let (xs, ws, bs) = (super::host_ops::slice(&xs), super::host_ops::slice(&ws), super::host_ops::slice(&bs));
+    let mut out = vec![0f32; k * rows * d_out];
+    for m in 0..k {
+        let input = if members == 1 { &xs[..rows * d_in] } else { &xs[m * rows * d_in..(m + 1) * rows * d_in] };
+        let y = &mut out[m * rows * d_out..(m + 1) * rows * d_out];
+        for row in y.chunks_exact_mut(d_out) {
+            row.copy_from_slice(&bs[m * d_out..(m + 1) * d_out]);
+        }
+        super::small_matmul::matmul(rows, d_in, d_out, input, (d_in, 1), &ws[m * d_in * d_out..(m + 1) * d_in * d_out], (d_out, 1), y, d_out, true);
+    }
+    Some(Tensor::from_primitive::<Flex>(super::host_ops::flex(out, [k, rows, d_out])))
 }
 
 /// Batch normalisation with separate statistics per member: `[K, B, F]` is viewed as `[B, K*F]`

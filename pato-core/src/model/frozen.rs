@@ -3,7 +3,7 @@
 //! burn stays the training framework and the reference implementation. A gate decision is a
 //! handful of small matrix products (1024 x 148 x 128 and the like) where burn's per-op
 //! dispatch, allocation and batch-norm kernels cost several times the arithmetic. Here each
-//! layer is one `sgemm` into a buffer pre-filled with the bias, then LeakyReLU in place; batch
+//! layer is one product (`small_matmul`) into a buffer pre-filled with the bias, then LeakyReLU in place; batch
 //! norm (eval mode) is folded into the weights once, at load time. The results agree with the
 //! burn modules to float rounding (tested beside the trained policy).
 
@@ -17,55 +17,12 @@ fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_into_vec::<f32>().expect("f32 parameters")
 }
 
-/// Below this many rows a product streams the weights once (`rows_times_weights`): packing them
-/// for a blocked `sgemm` would cost more than the arithmetic.
-const SMALL_ROWS: usize = 8;
-
-/// `c[rows, n] = x[rows, k] w[k, n] + c` (row-major, contiguous).
+/// `c[rows, n] = x[rows, k] w[k, n] + c` (row-major, contiguous), by PATO's own products: each
+/// element one fma chain from c's value, so the same numbers on every machine and for any
+/// number of rows (`small_matmul`).
 fn gemm_accumulate(rows: usize, k: usize, n: usize, x: &[f32], w: &[f32], c: &mut [f32]) {
     assert!(x.len() >= rows * k && w.len() >= k * n && c.len() >= rows * n, "operand sizes");
-    if rows == 0 || n == 0 {
-        return;
-    }
-    if rows < SMALL_ROWS {
-        return rows_times_weights(rows, k, n, x, w, c);
-    }
-    // SAFETY: the slices hold at least the rows x k, k x n and rows x n elements addressed
-    // with these (row-major, unit column) strides, as asserted above.
-    unsafe { matrixmultiply::sgemm(rows, k, n, 1.0, x.as_ptr(), k as isize, 1, w.as_ptr(), n as isize, 1, 1.0, c.as_mut_ptr(), n as isize, 1) }
-}
-
-/// A few rows times a weight matrix: each weight row is read once and added, scaled, into every
-/// output row. Memory-bound, so the fused multiply-add of AVX2 is worth the runtime check.
-fn rows_times_weights(rows: usize, k: usize, n: usize, x: &[f32], w: &[f32], c: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has the features the function is compiled for.
-        return unsafe { rows_times_weights_fma(rows, k, n, x, w, c) };
-    }
-    for i in 0..k {
-        let w_row = &w[i * n..(i + 1) * n];
-        for r in 0..rows {
-            let xi = x[r * k + i];
-            for (c, w) in c[r * n..(r + 1) * n].iter_mut().zip(w_row) {
-                *c += xi * w;
-            }
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn rows_times_weights_fma(rows: usize, k: usize, n: usize, x: &[f32], w: &[f32], c: &mut [f32]) {
-    for i in 0..k {
-        let w_row = &w[i * n..(i + 1) * n];
-        for r in 0..rows {
-            let xi = x[r * k + i];
-            for (c, w) in c[r * n..(r + 1) * n].iter_mut().zip(w_row) {
-                *c = w.mul_add(xi, *c);
-            }
-        }
-    }
+    super::small_matmul::matmul(rows, k, n, x, (k, 1), w, (n, 1), c, n, true);
 }
 
 fn leaky_relu(x: &mut [f32]) {

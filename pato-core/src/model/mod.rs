@@ -16,6 +16,7 @@ mod subgoal_cvae;
 
 pub use ensemble_mlp::{EnsembleBatchNorm, EnsembleLinear, EnsembleLinearConfig, EnsembleMlp, EnsembleMlpConfig, LEAKY_SLOPE};
 pub use fused_lstm::{unroll as lstm_unroll, unroll_composed as lstm_unroll_composed};
+pub use small_matmul::{Kernel as MatmulKernel, current_kernel as matmul_kernel, matmul_with};
 pub use frozen::{FrozenDecoder, FrozenLinear, FrozenMlp, FrozenPlans, FrozenSkill, FrozenSkills};
 pub use flat_policy::{FlatEnsemble, FlatEnsembleConfig, GaussianActions};
 pub use q_function::{TwinQ, TwinQConfig};
