@@ -115,6 +115,14 @@ pub fn python_command() -> Result<Command, BridgeError> {
         path.push(old);
     }
     cmd.env("PYTHONPATH", path).env("PYTHONUNBUFFERED", "1");
+    // numpy may round differently in its AVX-512 loops than in its AVX2 ones (its float64
+    // exp, log, sin and more have AVX-512 versions). With them off, every x86-64 machine with
+    // AVX2 runs the same loops. A guard, not a measured fix: D_pre of both environments came
+    // out byte for byte the same with and without it, and under an emulated AVX2 CPU. Groups
+    // a machine lacks are ignored. A caller's own choice stands.
+    if std::env::var_os("NPY_DISABLE_CPU_FEATURES").is_none() {
+        cmd.env("NPY_DISABLE_CPU_FEATURES", "X86_V4 AVX512_ICL AVX512_SPR");
+    }
     Ok(cmd)
 }
 
