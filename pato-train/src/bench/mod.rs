@@ -13,7 +13,7 @@ mod models;
 mod simulator;
 
 use fleet::{fleet_bench, q_update_bench};
-use models::{gate_bench, train_bench};
+use models::{gate_bench, products_bench, train_bench};
 use simulator::{bridge, expert_bench};
 
 #[derive(Subcommand)]
@@ -109,6 +109,7 @@ pub fn run(which: Bench) -> Result<()> {
                 "both" => vec![Backend::Flex, Backend::Ndarray],
                 other => return Err(crate::exit_code::bad_input(format!("unknown backend `{other}` (flex, ndarray or both)"))),
             };
+            products_bench(reps);
             for b in backends {
                 train_bench(b, reps);
             }

@@ -37,6 +37,40 @@ fn skill_forward_flops(members: usize, state: usize, continuous: usize, horizon:
         * (2.0 * mlp_flops(state, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + (horizon - 1) as f64 * 2.0 * (256 * 1024) as f64 + horizon as f64 * mlp_flops(256, 256, 3, continuous + 2))
 }
 
+/// The price of the same numbers on every machine: PATO's products (each element one fma chain
+/// over k, by whichever kernel the CPU has) beside `matrixmultiply` (its own kernels and
+/// blocking, what the frozen path used before), on the shapes of a training step and of the gate.
+pub(super) fn products_bench(reps: usize) {
+    use pato_core::model::{MatmulKernel, matmul_with};
+    let values = |len: usize, seed: usize| -> Vec<f32> { (0..len).map(|i| ((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.0 - 1.0).collect() };
+    let kernels: Vec<MatmulKernel> = [MatmulKernel::Avx512, MatmulKernel::Avx2Fma].into_iter().filter(|k| k.available()).collect();
+    println!("bench products: PATO's products (the same numbers on every machine) and matrixmultiply's, GFLOP/s");
+    let shapes: [(&str, usize, usize, usize, bool); 4] = [
+        ("LSTM recurrent product, 16 x 256 x 1024", 16, 256, 1024, false),
+        ("MLP input gradient g W^T, 16 x 256 x 256", 16, 256, 256, true),
+        ("the gate's CVAE layer, 1024 x 128 x 128", 1024, 128, 128, false),
+        ("one robot's plan layer, 5 x 256 x 256", 5, 256, 256, false),
+    ];
+    for (what, m, k, n, transposed) in shapes {
+        let (a, b) = (values(m * k, 1), values(k * n, 2));
+        let b_strides = if transposed { (1, k) } else { (n, 1) };
+        let mut c = vec![0f32; m * n];
+        let flops = 2.0 * (m * k * n) as f64;
+        let reps = (reps * 20).max(20);
+        let mut line = format!("  {what:<44}");
+        for &kernel in &kernels {
+            let secs = time_it(3, reps, || matmul_with(kernel, m, k, n, &a, (k, 1), &b, b_strides, &mut c, n, false));
+            line.push_str(&format!(" {}: {:>6.1}", kernel.name(), flops / secs / 1e9));
+        }
+        let secs = time_it(3, reps, || {
+            // SAFETY: a is m x k, b k x n at b_strides, c m x n, all row-major as allocated above.
+            unsafe { matrixmultiply::sgemm(m, k, n, 1.0, a.as_ptr(), k as isize, 1, b.as_ptr(), b_strides.0 as isize, b_strides.1 as isize, 0.0, c.as_mut_ptr(), n as isize, 1) }
+        });
+        line.push_str(&format!("; matrixmultiply: {:>6.1}", flops / secs / 1e9));
+        println!("{line}");
+    }
+}
+
 /// Training steps as `pato-train train` runs them (fused MLP layers, fused LSTM, fused Adam) and inference
 /// times, with achieved GFLOP/s next to a large matrix product measured in the same run. A
 /// training step counts 3x its forward FLOPs (forward, input and weight gradients).
@@ -153,7 +187,7 @@ pub(super) fn train_bench(backend: Backend, reps: usize) {
     let first_actions_flops = k as f64 * (2.0 * mlp_flops(d, 256, 3, 256) + 2.0 * (512 * 1024) as f64 + mlp_flops(256, 256, 3, c + 2));
     let flops = decoder_flops + skill_fwd(k);
     row(&format!("{n} subgoals + K = {k} plans, one state"), secs, flops);
-    // The same networks frozen (batch norm folded, one sgemm per layer): what the gate runs.
+    // The same networks frozen (batch norm folded, one product per layer): what the gate runs.
     let (decoder, skills) = (pato_core::model::FrozenDecoder::new(&cvae_eval), pato_core::model::FrozenSkills::new(&skills_eval));
     let state_row: Vec<f32> = state.clone().into_data().convert::<f32>().try_into_vec::<f32>().expect("f32");
     let z: Vec<f32> = (0..n * 128).map(|i| ((i * 7919 % 1000) as f32 / 500.0) - 1.0).collect();
