@@ -180,6 +180,10 @@ pub struct Transition {
     /// set it, so a client with its own cap can tell the two apart. Older workers omit it.
     #[serde(default)]
     pub failed: bool,
+    /// What the state asks of D_pre, the task's own key (the kitchen's
+    /// `{layout}/{food}[@{where the meat lies}]/{phase}`); empty where a task has none.
+    #[serde(default)]
+    pub situation: String,
     /// The expert's action in this state, when the request asked for it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert_action: Option<Vec<f32>>,

@@ -447,6 +447,7 @@ mod tests {
                 step: self.step,
                 consistent: vec![],
                 failed: false,
+                situation: String::new(),
                 expert_action: None,
             }
         }

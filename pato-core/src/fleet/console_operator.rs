@@ -450,6 +450,7 @@ mod tests {
             step: 3,
             consistent: vec!["stack_left".into(), "stack_right".into()],
             failed: false,
+            situation: String::new(),
             expert_action: None,
         }
     }

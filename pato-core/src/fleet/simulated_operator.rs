@@ -355,6 +355,7 @@ mod tests {
             step: 10,
             consistent: consistent.iter().map(|s| s.to_string()).collect(),
             failed: false,
+            situation: String::new(),
             expert_action: Some(vec![0.01, 0.0, 0.0, 1.0]),
         }
     }

@@ -165,6 +165,7 @@ class Environment:
             success=bool(success),
             done=bool(success or lab.failed or self.steps >= self.task.max_episode_steps),
             step=self.steps, consistent=list(lab.consistent), failed=bool(lab.failed),
+            situation=lab.situation,
         )
 
     # -- state ----------------------------------------------------------------------------

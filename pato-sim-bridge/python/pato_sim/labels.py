@@ -15,3 +15,6 @@ class Labels:
     # Whether the state belongs to a transition D_pre never shows; None means "the episode was
     # reset with perturb", for tasks whose novelty is a perturbed scene.
     unseen: bool | None = None
+    # What the state asks of D_pre, for the operator's learning and the reports: in the
+    # kitchen `{layout}/{food}[@{where the meat lies}]/{phase}`; "" where a task has none.
+    situation: str = ""

@@ -222,6 +222,8 @@ class Transition:
     # Unlike `done`, it says nothing about the step limit, so a client that runs longer
     # episodes than `max_episode_steps` (the fleet runtime's own cap) can tell the two apart.
     failed: bool = False
+    # What the state asks of D_pre (the task's own key, see labels.Labels); "" where none.
+    situation: str = ""
 
 
 def hello_message(spec: dict) -> dict:
@@ -234,7 +236,7 @@ def transition_message(t: Transition) -> dict:
         "type": "transition", "observation": t.observation, "subtask": t.subtask,
         "decision_point": t.decision_point, "unseen": t.unseen, "achieved": t.achieved,
         "success": t.success, "done": t.done, "step": t.step, "consistent": t.consistent,
-        "failed": t.failed,
+        "failed": t.failed, "situation": t.situation,
     }
 
 

@@ -57,6 +57,7 @@ impl Track {
             step: self.step,
             consistent,
             failed: false,
+            situation: String::new(),
             expert_action: expert.then(|| self.toward(&self.task)),
         }
     }

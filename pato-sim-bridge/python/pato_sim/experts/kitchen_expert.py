@@ -1,6 +1,7 @@
 """Scripted kitchen expert: for the meat, then the vegetable, reach above it, descend, close,
 lift straight up, carry to its destination (oven or plate, from the task name), lower, open,
-retreat upwards.
+retreat upwards. A one-subtask task moves one food: the meat alone (then it holds still above
+it), or the vegetable alone with the meat already in place.
 
 Like the blocks expert it is a small phase machine driven by the physical state
 (`tasks.kitchen.Features`): it restarts a food's pick when the food is lost, goes back to the
@@ -21,7 +22,7 @@ import numpy as np
 
 from pato_sim.experts.scripted import ScriptedExpert
 from pato_sim.tasks.kitchen import (
-    DEST_XY, DESTINATIONS, FOOD_HALF, PLACE_OFFSET, Features, in_destination, parse_task, surface,
+    DEST_XY, DESTINATIONS, FOOD_HALF, PLACE_OFFSET, Features, in_destination, surface, task_spec,
 )
 
 PHASES = ("approach", "descend", "close", "lift", "carry", "lower", "open", "retreat")
@@ -68,7 +69,9 @@ class KitchenExpert(ScriptedExpert):
         hover_dz = HOVER_DZ + float(np.clip(0.01 * j * s[5], -0.015, 0.015))
         tol = 0.005 + self.actions.max_delta * noise * 0.5
 
-        dest_names = parse_task(task)[:2]
+        spec = task_spec(task)
+        # Where each food goes; the meat of a vegetable-only task is already where it stays.
+        dest_names = (spec.meat or spec.meat_on, spec.veg)
         # The meat comes first: back to it whenever it is not where the task wants it, unless
         # it has just been put there (the hand is still opening or leaving).
         meat_done = in_destination(f, 0) == dest_names[0] and not f.held(0)
@@ -80,6 +83,9 @@ class KitchenExpert(ScriptedExpert):
             self.food = 1
             self._enter("approach", step)
         food = self.food
+        if dest_names[food] is None:
+            # The meat alone, put away: the task is done once the hand has opened; hold still.
+            return self._finish(np.zeros(3), -1.0, noise, j, step, draws)
         dest = DESTINATIONS.index(dest_names[food])
         p = f.pos[food]
         eef = f.eef

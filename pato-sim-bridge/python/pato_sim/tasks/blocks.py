@@ -297,4 +297,7 @@ class BlocksTask(LabelledTask):
             consistent = (TASKS[int(target_dist[1] < target_dist[0])],)
         else:
             consistent = TASKS
-        return Labels(subtask, decision, achieved, failed, consistent)
+        # One choice per episode: the middle block's, reached, lifted (where D_pre goes both
+        # ways), then carried.
+        phase = {"reach": "reach", "grasp": "reach", "lift": "lift"}.get(subtask, "carry")
+        return Labels(subtask, decision, achieved, failed, consistent, situation=f"middle/{phase}")

@@ -12,7 +12,12 @@ has clearly committed to one of them 7 cm from its start.
 
 Tasks: a long-horizon task is a meat subtask (cook = put it in the oven, serve = put it on the
 plate) then a vegetable subtask, from one layout: `meat_{oven|plate}_veg_{oven|plate}_{1|2}`, 8
-tasks. Each subtask chains the skills reach, grasp, lift, carry, place, release.
+tasks. Each subtask chains the skills reach, grasp, lift, carry, place, release. The one-subtask
+tasks are real tasks too, with their own success and the same expert: `meat_{oven|plate}_{1|2}`
+puts the meat away and leaves the vegetable where it stands; `veg_{oven|plate}_{1|2}_meat_on_
+{oven|plate}` starts with the meat already in that destination and puts the vegetable away.
+The paper's D_pre is made of such demonstrations of seen behaviour; its study tasks are unseen
+combinations of them.
 
 Action (4): delta end-effector (pinch site) position, clipped to +-0.04 m per axis per control
 step, and a gripper command (> 0 close). The delta moves the *commanded* position, which is the
@@ -46,41 +51,48 @@ fingers touch the food):
 - commitment of a food to a destination: it is over it (xy, at any height: carried, falling
   or lying in it), or it is held and 7 cm or more (xy) from its lift origin, then the
   destination it has made more progress towards.
-- consistent: the 4 tasks of the episode's layout, narrowed by the meat's and then the
-  vegetable's commitment.
-- decision_point: lift states whose continuation branches in D_pre (see below).
-- unseen: the active food is committed to a destination that D_pre never carries it to from
-  this layout. Only the food's own skill counts, not where the other food already is.
-- achieved: both foods rest (slower than 5 cm/s, untouched) in their destinations and the hand
-  is open (opening > 0.6).
+- situation: what D_pre is asked about a state, `{layout}/{food}[@{where the meat lies}]/{phase}`:
+  the layout, the active food, for the vegetable where the meat already lies, and the phase:
+  `reach` (reaching and grasping the food), `transition` (the vegetable's reach and grasp right
+  after the robot placed the meat in this episode), `lift` or `carry` (carry, place, release).
+  Both labels below are keyed on it, with what D_pre shows from it (`_situations`): the
+  destinations it carries the food to, and whether it shows the transition.
+- decision_point: lift states whose situation D_pre continues to both destinations.
+- unseen: a situation D_pre never shows: the food committed to a destination D_pre never
+  carries it to from this situation, or lifted where D_pre never carries it at all, or a
+  transition D_pre never makes (it shows placing the meat there, and reaching the vegetable
+  with the meat lying there, but never the one followed by the other); and every state of a
+  perturbed scene.
+- consistent: the tasks of the episode's layout and kind (two subtasks, the meat's alone, the
+  vegetable's alone), narrowed by the meat's and then the vegetable's commitment.
+- achieved: the episode's kind done, both foods at rest (slower than 5 cm/s, untouched) and the
+  hand open (opening > 0.6): for two subtasks both foods in their destinations; for the meat's
+  alone the meat in its destination and the vegetable on the table; for the vegetable's alone
+  the vegetable in its destination and the meat still in its own. An episode reset without a
+  task is one of two subtasks.
 - failed: a food fell off the table (or left its 0.4 m half-square).
 
-The D_pre split (DPRE_TASKS; copy it to the experiment's config). In each layout D_pre carries the
-meat to both destinations and the vegetable always to the same one (layout 1: the oven, layout 2:
-the plate); the study collects the other four tasks:
+The D_pre split (DPRE_TASKS; the experiment's config names the same tasks). Per layout, D_pre
+holds the meat to the oven then the vegetable to either destination, the meat to the plate as a
+one-subtask demonstration, and the vegetable to either destination with the meat already on the
+plate. The study collects the meat to the plate then the vegetable to either destination
+(STUDY_TASKS), which meets the three situations of the paper's figure, each strictly:
 
-| task                   | D_pre | (1) decision point | (2) unseen        | (3) override only      |
-|------------------------|-------|--------------------|-------------------|------------------------|
-| meat_oven_veg_oven_1   | yes   | meat lift          | -                 | -                      |
-| meat_plate_veg_oven_1  | yes   | meat lift          | -                 | -                      |
-| meat_oven_veg_plate_2  | yes   | meat lift          | -                 | -                      |
-| meat_plate_veg_plate_2 | yes   | meat lift          | -                 | -                      |
-| meat_oven_veg_plate_1  | no    | meat lift          | veg carry (plate) | veg lift               |
-| meat_plate_veg_plate_1 | no    | meat lift          | veg carry (plate) | veg lift               |
-| meat_oven_veg_oven_2   | no    | meat lift          | veg carry (oven)  | veg lift               |
-| meat_plate_veg_oven_2  | no    | meat lift          | veg carry (oven)  | veg lift               |
+| situation of a study task        | what D_pre shows there                                 | label            |
+|----------------------------------|--------------------------------------------------------|------------------|
+| (1) the meat lifted              | meat to the oven (4 tasks), to the plate (meat_plate)  | decision point   |
+| (2) the vegetable reached right  | meat_plate ends at its release; veg_*_meat_on_plate   | unseen           |
+|     after placing the meat       | starts with the meat there: never one after the other  | (the transition) |
+| (3) the vegetable lifted, the    | veg_oven_ and veg_plate_*_meat_on_plate: both          | decision point   |
+|     meat on the plate            |                                                        |                  |
 
-(1) D_pre takes the lifted meat to the oven and to the plate: task uncertainty is high there and
-PATO must ask, in every study task.
-(2) D_pre never carries the vegetable to the study's destination in that layout: once it is
-carried there, policy uncertainty should be high.
-(3) As the meat always goes first, no split can give every study task both (1) and (2) without
-this: after the meat is placed, D_pre lifts the vegetable the same way and always takes it to the
-other destination, so the robot's own continuation there is wrong and only the operator's
-override (or noticing it) can correct it. The study counts these branch choices separately.
+(1) and (3) are frames 2 and 4 of the paper's figure (task uncertainty: both targets proposed),
+(2) its frame 3 (policy uncertainty: a transition that was not part of the training data).
+`tests/test_kitchen.py` walks each study task's expert episodes through the labels and finds the
+three, and the D_pre tasks that make each seen or unseen.
 
-A reset with `perturb` shifts both foods 5-7 cm towards or away from the arm (beyond the
-layouts' 1 cm noise), a scene D_pre never shows: the gate's calibration calibrates gamma on such
+A reset with `perturb` shifts the foods that start on the table 5-7 cm towards or away from the
+arm (beyond the layouts' 1 cm noise), a scene D_pre never shows: the gate's calibration calibrates gamma on such
 episodes of D_pre's own tasks, so it never sees the study's tasks. Its whole episode is unseen.
 """
 
@@ -102,10 +114,15 @@ from pato_sim.tasks.base import LabelledTask, element_ids
 FOODS = ("meat", "veg")
 DESTINATIONS = ("oven", "plate")
 LAYOUTS = (1, 2)
-TASKS = tuple(f"meat_{m}_veg_{v}_{layout}"
-              for layout in LAYOUTS for m in DESTINATIONS for v in DESTINATIONS)
-DPRE_TASKS = ("meat_oven_veg_oven_1", "meat_plate_veg_oven_1", "meat_oven_veg_plate_2",
-              "meat_plate_veg_plate_2")
+TASKS = (tuple(f"meat_{m}_veg_{v}_{layout}"
+               for layout in LAYOUTS for m in DESTINATIONS for v in DESTINATIONS)
+         + tuple(f"meat_{m}_{layout}" for layout in LAYOUTS for m in DESTINATIONS)
+         + tuple(f"veg_{v}_{layout}_meat_on_{m}"
+                 for layout in LAYOUTS for m in DESTINATIONS for v in DESTINATIONS))
+DPRE_TASKS = tuple(t for layout in LAYOUTS for t in (
+    f"meat_oven_veg_oven_{layout}", f"meat_oven_veg_plate_{layout}", f"meat_plate_{layout}",
+    f"veg_oven_{layout}_meat_on_plate", f"veg_plate_{layout}_meat_on_plate"))
+STUDY_TASKS = tuple(f"meat_plate_veg_{v}_{layout}" for layout in LAYOUTS for v in DESTINATIONS)
 SKILLS = ("reach", "grasp", "lift", "carry", "place", "release")
 SUBTASKS = tuple(f"{s}_{food}" for food in FOODS for s in SKILLS)
 
@@ -160,25 +177,67 @@ RELEASE_ZONE_XY = 0.05
 RELEASE_ZONE_Z = 0.07
 
 
+# The kinds of task, as `episode[0, 2]` holds them.
+TWO_SUBTASKS, MEAT_ALONE, VEG_ALONE = 0, 1, 2
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSpec:
+    """What a task asks: where each food is carried (None: it is not moved), the layout, and
+    where the meat starts (None: on the table; else already in that destination)."""
+    meat: str | None
+    veg: str | None
+    layout: int
+    meat_on: str | None = None
+
+    @property
+    def kind(self) -> int:
+        return TWO_SUBTASKS if self.meat and self.veg else (MEAT_ALONE if self.meat else VEG_ALONE)
+
+
+def task_spec(task: str) -> TaskSpec:
+    """'meat_oven_veg_plate_2', 'meat_plate_1' or 'veg_oven_1_meat_on_plate' -> its TaskSpec."""
+    p = task.split("_")
+    spec = None
+    if len(p) == 5 and p[0] == "meat" and p[2] == "veg":
+        spec = TaskSpec(p[1], p[3], p[4])
+    elif len(p) == 3 and p[0] == "meat":
+        spec = TaskSpec(p[1], None, p[2])
+    elif len(p) == 6 and p[0] == "veg" and p[3:5] == ["meat", "on"]:
+        spec = TaskSpec(None, p[1], p[2], p[5])
+    places = [x for x in (spec.meat, spec.veg, spec.meat_on) if x is not None] if spec else []
+    if spec is None or not all(x in DESTINATIONS for x in places) or spec.layout not in ("1", "2"):
+        raise ValueError(f"not a kitchen task: {task!r}")
+    return dataclasses.replace(spec, layout=int(spec.layout))
+
+
 def parse_task(task: str) -> tuple[str, str, int]:
-    """'meat_oven_veg_plate_2' -> ('oven', 'plate', 2)."""
-    _, m, _, v, layout = task.split("_")
-    return m, v, int(layout)
+    """A two-subtask task's destinations and layout: 'meat_oven_veg_plate_2' ->
+    ('oven', 'plate', 2)."""
+    s = task_spec(task)
+    if s.kind != TWO_SUBTASKS:
+        raise ValueError(f"{task!r} is not a two-subtask task")
+    return s.meat, s.veg, s.layout
 
 
-def _branches(dpre):
-    """Next destinations D_pre shows, keyed (layout, None) for the meat and (layout, meat
-    destination) for the vegetable; and the (layout, food, destination) skills it shows."""
-    branches, seen = {}, set()
+def _situations(dpre):
+    """What D_pre shows, by situation: the destinations it carries each food to, keyed
+    (layout, food, where the meat lies: None for the meat itself), and the transitions from
+    placing the meat to reaching the vegetable it makes, keyed (layout, meat's destination)."""
+    continuations, transitions = {}, set()
     for task in dpre:
-        m, v, layout = parse_task(task)
-        branches.setdefault((layout, None), set()).add(m)
-        branches.setdefault((layout, m), set()).add(v)
-        seen.update({(layout, 0, m), (layout, 1, v)})
-    return branches, seen
+        s = task_spec(task)
+        if s.meat is not None:
+            continuations.setdefault((s.layout, 0, None), set()).add(s.meat)
+        placed = s.meat if s.meat is not None else s.meat_on
+        if s.veg is not None:
+            continuations.setdefault((s.layout, 1, placed), set()).add(s.veg)
+            if s.meat is not None:
+                transitions.add((s.layout, placed))
+    return continuations, transitions
 
 
-BRANCHES, SEEN_SKILLS = _branches(DPRE_TASKS)
+CONTINUATIONS, TRANSITIONS = _situations(DPRE_TASKS)
 FOOD_HALF = np.array([MEAT_HALF[2], VEG_HALF[2]])  # half heights
 DEST_XY = np.array([OVEN_XY, PLATE_XY])
 
@@ -331,21 +390,33 @@ class KitchenTask(LabelledTask):
 
     def initialize_episode(self, physics: mjcf.Physics, random_state: np.random.Generator) -> None:
         """New random initial state of a random layout's scene, perturbed if `perturb`; sets
-        `episode`. The layout is the one of `episode_task`, or random without a task; it is
-        drawn either way, and so is the perturbation, so the random stream (`random_state`, the
-        environment's generator) depends on neither the task nor `perturb`."""
+        `episode`. The layout and the kind are those of `episode_task` (a random layout and two
+        subtasks without a task); a vegetable-only task starts with the meat already in its
+        destination. The layout is drawn either way, and so is the perturbation, so the random
+        stream (`random_state`, the environment's generator) depends on neither the task nor
+        `perturb`."""
         rng, perturb = random_state, self.perturb
         m, d = physics.model.ptr, physics.data.ptr
         mujoco.mj_resetData(m, d)
         layout = LAYOUTS[int(rng.integers(len(LAYOUTS)))]
-        if self.episode_task is not None:
-            layout = parse_task(self.episode_task)[2]
+        spec = task_spec(self.episode_task) if self.episode_task is not None else None
+        if spec is not None:
+            layout = spec.layout
+        kind = spec.kind if spec is not None else TWO_SUBTASKS
         episode = np.zeros((5, 3))
-        episode[0] = (layout, float(perturb), 0.0)
+        episode[0] = (layout, float(perturb), float(kind))
+        on_table = [True, True]
         for i, xy in enumerate(START_XY[layout]):
             p = np.array(xy) + rng.uniform(-POS_NOISE, POS_NOISE, size=2)
             yaw = rng.uniform(-YAW_NOISE, YAW_NOISE)
-            episode[1 + i] = (p[0], p[1], FOOD_HALF[i])
+            z = FOOD_HALF[i]
+            if i == 0 and kind == VEG_ALONE:
+                # Where the expert puts it, within the same noise.
+                dest = DESTINATIONS.index(spec.meat_on)
+                p = p - np.array(xy) + DEST_XY[dest] + PLACE_OFFSET[0]
+                z += surface(spec.meat_on)
+                on_table[0] = False
+            episode[1 + i] = (p[0], p[1], z)
             adr = self.food_qadr[i]
             d.qpos[adr:adr + 3] = episode[1 + i]
             d.qpos[adr + 3:adr + 7] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
@@ -353,8 +424,11 @@ class KitchenTask(LabelledTask):
         eef = np.array(EEF_START) + rng.uniform(-1, 1, size=3) * EEF_START_NOISE
         shift = rng.uniform(*PERTURB_SHIFT) * (1.0 if rng.uniform() < 0.5 else -1.0)
         if perturb:
-            episode[1:5, 1] += shift
-            d.qpos[self.food_qadr + 1] = episode[1:3, 1]
+            # The foods on the table move off their layout; one already put away stays.
+            for i in range(2):
+                if on_table[i]:
+                    episode[[1 + i, 3 + i], 1] += shift
+                    d.qpos[self.food_qadr[i] + 1] = episode[1 + i, 1]
         q, _ = self.ik(self.home, eef, iters=30)
         d.qpos[self.arm_qadr] = q
         d.ctrl[self.arm_act] = q
@@ -438,6 +512,7 @@ class KitchenTask(LabelledTask):
     def labels(self, f: Features) -> Labels:
         episode = self.episode
         layout = int(round(episode[0, 0]))
+        kind = int(round(episode[0, 2]))
         in_dest = [in_destination(f, i) for i in range(2)]
         commit = [self._commitment(f, i, in_dest[i]) for i in range(2)]
 
@@ -447,7 +522,6 @@ class KitchenTask(LabelledTask):
         active = 1 if meat_placed and not (near_meat or f.touch[0].any()) else 0
         name = FOODS[active]
         p = f.pos[active]
-        decision = False
         if f.held(active):
             over = over_destination(p)
             height = p[2] - FOOD_HALF[active] - surface(over)
@@ -457,8 +531,6 @@ class KitchenTask(LabelledTask):
                 skill = "grasp"
             elif np.hypot(*(p[:2] - episode[3 + active, :2])) < NEAR_START:
                 skill = "lift"
-                key = (layout, None) if active == 0 else (layout, in_dest[0])
-                decision = len(BRANCHES.get(key, ())) >= 2
             else:
                 skill = "carry"
         elif in_dest[active] is not None:
@@ -469,18 +541,40 @@ class KitchenTask(LabelledTask):
         else:
             skill = "reach"
 
-        unseen = episode[0, 1] > 0.5 or (commit[active] is not None
-                                         and (layout, active, commit[active]) not in SEEN_SKILLS)
-        consistent = tuple(
-            t for t in TASKS
-            if parse_task(t)[2] == layout
-            and (commit[0] is None or parse_task(t)[0] == commit[0])
-            and (commit[1] is None or parse_task(t)[1] == commit[1]))
+        # The situation, and what D_pre shows from it.
+        placed = in_dest[0] if active == 1 else None
+        shown = CONTINUATIONS.get((layout, active, placed), set())
+        meat_moved = over_destination(episode[1, :2]) is None  # it started on the table
+        if skill in ("reach", "grasp"):
+            phase = "transition" if active == 1 and meat_moved else "reach"
+        else:
+            phase = "lift" if skill == "lift" else "carry"
+        situation = f"{layout}/{name}" + (f"@{placed}" if active == 1 else "") + f"/{phase}"
+        decision = phase == "lift" and len(shown) >= 2
+        if episode[0, 1] > 0.5:
+            unseen = True
+        elif phase in ("reach", "transition"):
+            unseen = not shown or (phase == "transition" and (layout, placed) not in TRANSITIONS)
+        else:
+            unseen = not shown or (commit[active] is not None and commit[active] not in shown)
+
+        def fits(t):
+            s = task_spec(t)
+            return (s.layout == layout and s.kind == kind
+                    and (kind != VEG_ALONE or s.meat_on == over_destination(episode[1, :2]))
+                    and (commit[0] is None or kind == VEG_ALONE or s.meat == commit[0])
+                    and (commit[1] is None or kind == MEAT_ALONE or s.veg == commit[1]))
+        consistent = tuple(t for t in TASKS if fits(t))
 
         achieved = None
-        if (in_dest[0] is not None and in_dest[1] is not None and not f.touch.any()
-                and f.opening > OPEN_FOR_SUCCESS and np.all(f.speed < RESTING_SPEED)):
-            achieved = f"meat_{in_dest[0]}_veg_{in_dest[1]}_{layout}"
+        resting = not f.touch.any() and f.opening > OPEN_FOR_SUCCESS and np.all(f.speed < RESTING_SPEED)
+        if resting:
+            if kind == TWO_SUBTASKS and in_dest[0] is not None and in_dest[1] is not None and meat_moved:
+                achieved = f"meat_{in_dest[0]}_veg_{in_dest[1]}_{layout}"
+            elif kind == MEAT_ALONE and in_dest[0] is not None and in_dest[1] is None:
+                achieved = f"meat_{in_dest[0]}_{layout}"
+            elif (kind == VEG_ALONE and in_dest[1] is not None
+                  and in_dest[0] == over_destination(episode[1, :2])):
+                achieved = f"veg_{in_dest[1]}_{layout}_meat_on_{in_dest[0]}"
         failed = bool(np.any(f.pos[:, 2] < -0.05) or np.any(np.abs(f.pos[:, :2]) > OFF_TABLE))
-        return Labels(f"{skill}_{name}", decision, achieved, failed, consistent, bool(unseen))
-
+        return Labels(f"{skill}_{name}", decision, achieved, failed, consistent, bool(unseen), situation)

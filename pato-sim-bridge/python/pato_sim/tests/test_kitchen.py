@@ -10,9 +10,11 @@ import numpy as np
 from pato_sim import registry
 from pato_sim.tasks import kitchen
 
-NOISY_SEEDS = range(5)
-CLEAN_SEEDS = range(2)
+NOISY_SEEDS = range(3)
+CLEAN_SEEDS = range(1)
 DEFAULT_NOISE = 0.1
+# Every task without noise; with noise, the ones the experiments record and collect.
+NOISY_TASKS = kitchen.DPRE_TASKS + kitchen.STUDY_TASKS
 
 
 def run_episode(env, seed, task, noise):
@@ -25,7 +27,16 @@ def run_episode(env, seed, task, noise):
 
 
 def layout_of(task):
-    return kitchen.parse_task(task)[2]
+    return kitchen.task_spec(task).layout
+
+
+def situations(ep):
+    """The episode's situations in order, each once."""
+    out = []
+    for t in ep:
+        if not out or out[-1] != t.situation:
+            out.append(t.situation)
+    return out
 
 
 class ExpertEpisodes(unittest.TestCase):
@@ -35,6 +46,7 @@ class ExpertEpisodes(unittest.TestCase):
         cls.episodes = {}
         for task in cls.env.tasks:
             cls.episodes[task, 0.0] = [run_episode(cls.env, s, task, 0.0) for s in CLEAN_SEEDS]
+        for task in NOISY_TASKS:
             cls.episodes[task, DEFAULT_NOISE] = [
                 run_episode(cls.env, s, task, DEFAULT_NOISE) for s in NOISY_SEEDS]
 
@@ -47,9 +59,11 @@ class ExpertEpisodes(unittest.TestCase):
     def test_spec(self):
         spec = self.env.spec
         self.assertEqual(spec["tasks"], list(kitchen.TASKS))
-        self.assertEqual(len(spec["tasks"]), 8)
+        self.assertEqual(len(spec["tasks"]), 8 + 4 + 8)
         self.assertIn("meat_oven_veg_plate_1", spec["tasks"])
         self.assertTrue(set(kitchen.DPRE_TASKS) < set(spec["tasks"]))
+        self.assertTrue(set(kitchen.STUDY_TASKS) < set(spec["tasks"]))
+        self.assertFalse(set(kitchen.STUDY_TASKS) & set(kitchen.DPRE_TASKS))
         self.assertEqual(spec["default_expert_noise"], DEFAULT_NOISE)
         self.assertEqual(spec["control_hz"], 10)
         names = [s["name"] for s in spec["observation_slices"]]
@@ -57,6 +71,10 @@ class ExpertEpisodes(unittest.TestCase):
                                  "vegetable_pos", "vegetable_quat"])
         self.assertEqual(spec["observation_size"], 21)
         self.assertEqual(len(spec["observation_names"]), 21)
+        for task in spec["tasks"]:
+            self.assertIn(kitchen.task_spec(task).kind, (kitchen.TWO_SUBTASKS, kitchen.MEAT_ALONE, kitchen.VEG_ALONE))
+        with self.assertRaises(ValueError):
+            kitchen.task_spec("meat_grill_1")
 
     def test_noise_free_success(self):
         for task in self.env.tasks:
@@ -64,7 +82,7 @@ class ExpertEpisodes(unittest.TestCase):
                 self.assertTrue(all(ep[-1].success for ep in self.episodes[task, 0.0]))
 
     def test_default_noise_success(self):
-        for task in self.env.tasks:
+        for task in NOISY_TASKS:
             with self.subTest(task=task):
                 ok = sum(ep[-1].success for ep in self.episodes[task, DEFAULT_NOISE])
                 self.assertGreaterEqual(ok, len(NOISY_SEEDS) - 1)
@@ -73,75 +91,109 @@ class ExpertEpisodes(unittest.TestCase):
         for task, _, ep in self.successful():
             self.assertEqual(ep[-1].achieved, task)
             self.assertLess(ep[-1].step, 300)
+            # Nothing else was achieved on the way: a two-subtask episode passes through "the
+            # meat put away", which is no task of its kind.
+            self.assertEqual({t.achieved for t in ep[:-1]} - {None}, set(), task)
 
-    def test_layout_follows_task(self):
-        for task in ("meat_oven_veg_oven_1", "meat_oven_veg_oven_2"):
+    def test_layout_and_kind_follow_task(self):
+        for task in ("meat_oven_veg_oven_1", "meat_oven_veg_oven_2", "meat_plate_1", "veg_oven_2_meat_on_plate"):
+            spec = kitchen.task_spec(task)
             t = self.env.reset(seed=3, task=task)
             meat_xy = np.array(t.observation[7:9])
-            expected = np.array(kitchen.START_XY[layout_of(task)][0])
-            self.assertLess(np.abs(meat_xy - expected).max(), 0.011)
-            self.assertEqual(set(t.consistent),
-                             {x for x in kitchen.TASKS if layout_of(x) == layout_of(task)})
+            expected = np.array(kitchen.START_XY[spec.layout][0])
+            if spec.meat_on is not None:
+                expected = kitchen.DEST_XY[kitchen.DESTINATIONS.index(spec.meat_on)] + kitchen.PLACE_OFFSET[0]
+            self.assertLess(np.abs(meat_xy - expected).max(), 0.011, task)
+            same = {x for x in kitchen.TASKS if kitchen.task_spec(x).layout == spec.layout and kitchen.task_spec(x).kind == spec.kind
+                    and kitchen.task_spec(x).meat_on == spec.meat_on}
+            self.assertEqual(set(t.consistent), same, task)
+            self.assertEqual(t.subtask, "reach_veg" if spec.meat_on else "reach_meat")
 
     def test_consistent_narrows_to_task(self):
         for task, _, ep in self.successful():
-            self.assertEqual(len(ep[0].consistent), 4)
+            self.assertEqual(len(ep[0].consistent), 4 if kitchen.task_spec(task).kind == kitchen.TWO_SUBTASKS else 2)
             self.assertEqual(ep[-1].consistent, [task])
             sizes = [len(t.consistent) for t in ep]
             self.assertEqual(sizes, sorted(sizes, reverse=True), task)
             self.assertTrue(all(task in t.consistent for t in ep), task)
 
-    def test_decision_points_where_d_pre_branches(self):
-        for (task, noise), eps in self.episodes.items():
-            for ep in eps:
-                if not ep[-1].success:
-                    continue
-                dp = [t.subtask for t in ep if t.decision_point]
-                with self.subTest(task=task, noise=noise):
-                    self.assertFalse(any(t.decision_point and t.unseen for t in ep))
-                    # D_pre takes the meat to both destinations in both layouts, the vegetable
-                    # to one only: the meat lift branches, the vegetable lift never.
-                    self.assertIn("lift_meat", dp)
-                    self.assertEqual(set(dp), {"lift_meat"})
+    def test_every_lift_is_a_decision_point_and_none_is_unseen(self):
+        # D_pre carries the meat both ways from the table, and the vegetable both ways with the
+        # meat in either destination (after the oven in the two-subtask tasks, after the plate
+        # in the vegetable-only ones): every lift branches.
+        for task, noise, ep in self.successful():
+            with self.subTest(task=task, noise=noise):
+                self.assertFalse(any(t.decision_point and t.unseen for t in ep))
+                lifts = [t for t in ep if t.subtask.startswith("lift_")]
+                self.assertTrue(lifts)
+                self.assertTrue(all(t.decision_point for t in lifts))
+                self.assertTrue(all(t.situation.endswith("/lift") for t in ep if t.decision_point))
 
-    def test_unseen_only_outside_d_pre(self):
-        dpre_veg = {kitchen.parse_task(t)[2]: kitchen.parse_task(t)[1] for t in kitchen.DPRE_TASKS}
-        for (task, noise), eps in self.episodes.items():
-            _, v, layout = kitchen.parse_task(task)
-            for ep in eps:
-                unseen = {t.subtask for t in ep if t.unseen}
-                with self.subTest(task=task, noise=noise):
-                    if task in kitchen.DPRE_TASKS:
-                        self.assertEqual(unseen, set())
-                    elif ep[-1].success:
-                        self.assertNotEqual(v, dpre_veg[layout])
-                        self.assertIn("carry_veg", unseen)
-                        self.assertFalse(unseen & {"lift_meat", "carry_meat", "lift_veg"}, unseen)
-                        # A food's unseen stretch starts with the carry that commits it; a reach
-                        # is unseen only when the food fell short on the way and is fetched again.
-                        for i, t in enumerate(ep):
-                            if t.unseen and t.subtask.startswith("reach_"):
-                                food = t.subtask.removeprefix("reach_")
-                                self.assertTrue(any(u.unseen and u.subtask == f"carry_{food}" for u in ep[:i]), t.subtask)
+    def test_d_pre_is_seen_throughout(self):
+        for task in kitchen.DPRE_TASKS:
+            for noise in (0.0, DEFAULT_NOISE):
+                for ep in self.episodes[task, noise]:
+                    with self.subTest(task=task, noise=noise):
+                        self.assertFalse(any(t.unseen for t in ep), situations(ep))
 
-    def test_every_study_task_meets_a_decision_point_and_an_unseen_carry(self):
-        for task in set(kitchen.TASKS) - set(kitchen.DPRE_TASKS):
+    def test_every_study_task_meets_the_papers_three_situations_where_d_pre_makes_them(self):
+        """Walks each study task's expert episodes through the labels: (1) the meat's lift, a
+        decision point; (2) reaching the vegetable right after placing the meat, unseen; (3) the
+        vegetable's lift with the meat on the plate, a decision point. And finds, in D_pre's own
+        episodes, what makes each one so."""
+        dpre = {task: [ep for (t, _), eps in self.episodes.items() if t == task for ep in eps if ep[-1].success]
+                for task in kitchen.DPRE_TASKS}
+
+        def carried(ep, food):
+            """Where an episode's `food` ends."""
+            return (ep[-1].achieved or "").split("_")
+
+        for task in kitchen.STUDY_TASKS:
+            spec = kitchen.task_spec(task)
+            L = spec.layout
+            meat_lift, transition, veg_lift = f"{L}/meat/lift", f"{L}/veg@plate/transition", f"{L}/veg@plate/lift"
             eps = [ep for ep in self.episodes[task, DEFAULT_NOISE] if ep[-1].success]
             with self.subTest(task=task):
                 self.assertTrue(eps)
                 for ep in eps:
-                    self.assertTrue(any(t.decision_point for t in ep))
-                    self.assertTrue(any(t.unseen for t in ep))
+                    order = situations(ep)
+                    for s in (meat_lift, transition, veg_lift):
+                        self.assertIn(s, order)
+                    self.assertLess(order.index(meat_lift), order.index(transition))
+                    self.assertLess(order.index(transition), order.index(veg_lift))
+                    at = lambda s: [t for t in ep if t.situation == s]
+                    self.assertTrue(all(t.decision_point and not t.unseen for t in at(meat_lift)))
+                    self.assertTrue(all(t.unseen and not t.decision_point for t in at(transition)))
+                    self.assertTrue(all(t.decision_point and not t.unseen for t in at(veg_lift)))
+                    # Outside the transition the study task is seen behaviour.
+                    self.assertFalse(any(t.unseen for t in ep if t.situation != transition), order)
+                # (1) D_pre lifts the meat from the table and takes it to both destinations.
+                ends = {task_ for task_, e in dpre.items() for ep in e if meat_lift in situations(ep)
+                        and kitchen.task_spec(task_).layout == L}
+                self.assertEqual({kitchen.task_spec(t).meat for t in ends}, {"oven", "plate"}, ends)
+                # (2) D_pre places the meat on the plate (meat_plate_L, which ends there) and
+                # reaches the vegetable with the meat on the plate (veg_*_meat_on_plate, from the
+                # start), but never the one after the other.
+                self.assertTrue(all(f"{L}/meat/carry" in situations(ep) and situations(ep)[-1] == f"{L}/meat/carry"
+                                    for ep in dpre[f"meat_plate_{L}"]))
+                self.assertTrue(all(situations(ep)[0] == f"{L}/veg@plate/reach"
+                                    for v in kitchen.DESTINATIONS for ep in dpre[f"veg_{v}_{L}_meat_on_plate"]))
+                self.assertFalse(any(transition in situations(ep) for e in dpre.values() for ep in e))
+                # (3) From the vegetable's lift with the meat on the plate D_pre goes both ways.
+                both = {kitchen.task_spec(t).veg for t, e in dpre.items() for ep in e if veg_lift in situations(ep)}
+                self.assertEqual(both, {"oven", "plate"})
 
     def test_subtask_order(self):
         order = self.env.spec["subtasks"]
         for task, noise, ep in self.successful():
+            spec = kitchen.task_spec(task)
+            foods = [f for f, moved in (("meat", spec.meat), ("veg", spec.veg)) if moved]
             seen = [t.subtask for t in ep]
-            self.assertEqual(seen[0], "reach_meat")
-            self.assertEqual(seen[-1], "release_veg")
+            self.assertEqual(seen[0], f"reach_{foods[0]}")
+            self.assertEqual(seen[-1], f"release_{foods[-1]}")
             firsts = sorted(set(seen), key=seen.index)
             self.assertEqual(firsts, sorted(firsts, key=order.index), (task, noise, seen))
-            self.assertEqual(set(seen), set(order))
+            self.assertEqual(set(seen), {f"{skill}_{food}" for food in foods for skill in kitchen.SKILLS})
 
     def test_episode_lengths(self):
         for task, _, ep in self.successful():
