@@ -58,6 +58,9 @@ pub enum Stream {
     BcEvaluationScene { rollout: usize },
     /// The console's side-task items, from the console session's seed.
     ConsoleSideTask { seed: u64 },
+    /// The fleet seed of the practice session before the session of `fleet_seed`: its own
+    /// scenes (far from every session's) and draws.
+    PracticeSession { fleet_seed: u64 },
 }
 
 /// The first reset seed of `pato-train evaluate`'s scenes: far from D_pre's
@@ -88,6 +91,7 @@ pub fn derive(stream: Stream) -> u64 {
         BcDraws { seed } => seed ^ 0xbc,
         BcEvaluationScene { rollout } => 90_000_000 + rollout as u64,
         ConsoleSideTask { seed } => seed ^ 0x0dd_c4a2,
+        PracticeSession { fleet_seed } => 10_000 + fleet_seed,
     }
 }
 
@@ -118,6 +122,8 @@ mod tests {
         let sessions = derive(Stream::SessionScene { fleet_seed: derive(Stream::OperatorSessions { operator: 0 }), robot: 0, episode: 0 })
             ..=derive(Stream::SessionScene { fleet_seed: derive(Stream::OperatorSessions { operator: 100 }), robot: 3, episode: 99 });
         ranges.push(("sessions", sessions));
+        let practice = |op| derive(Stream::PracticeSession { fleet_seed: derive(Stream::OperatorSessions { operator: op }) });
+        ranges.push(("practice sessions", derive(Stream::SessionScene { fleet_seed: practice(0), robot: 0, episode: 0 })..=derive(Stream::SessionScene { fleet_seed: practice(100), robot: 0, episode: 99 })));
         for (i, (a, ra)) in ranges.iter().enumerate() {
             for (b, rb) in &ranges[..i] {
                 let overlap = ra.start() <= rb.end() && rb.start() <= ra.end();

@@ -68,7 +68,7 @@ fn full(path: &Path) -> Value {
     let mut v: Value = toml::from_str(&toml::to_string(&config).unwrap()).unwrap();
     // `env.options` is left out: its keys are the factory's own keyword arguments, which the
     // factory checks when the worker starts (tested in the bridge's conformance tests).
-    let optional: [(&str, &str, Value); 11] = [
+    let optional: [(&str, &str, Value); 12] = [
         ("", "reports_dir", Value::String("reports".into())),
         ("env", "factory", Value::String("pato_sim.registry:blocks".into())),
         ("dataset", "expert_noise", Value::Float(0.1)),
@@ -77,6 +77,7 @@ fn full(path: &Path) -> Value {
         ("fleet", "episode_seconds", Value::Float(60.0)),
         ("fleet", "stop_after_demonstrations", Value::Integer(3)),
         ("fleet", "output_dir", Value::String("collected".into())),
+        ("fleet", "practice_minutes", Value::Float(1.0)),
         ("studies", "results_dir", Value::String("results".into())),
         ("studies", "parallel", Value::Integer(2)),
         ("studies", "skill_spread", Value::Float(0.25)),
@@ -113,12 +114,13 @@ const AT_MOST_ONE: &[&str] = &[
     "thriftydagger.initial_handback_risk",
     "train.validation_fraction",
     "operator.teleop_speed",
+    "operator.preempt_probability",
     "studies.operator_calibration.speeds",
 ];
 
 /// String keys that take any text; the task names are checked against the environment's.
 const FREE_TEXT: &[&str] = &["name", "env.name", "dataset.path", "train.run_dir", "reports_dir", "fleet.output_dir", "studies.results_dir"];
-const TASK_LISTS: &[&str] = &["dataset.tasks", "fleet.intended_tasks"];
+const TASK_LISTS: &[&str] = &["dataset.tasks", "fleet.intended_tasks", "fleet.practice_tasks"];
 /// Subtask names, checked against the environment's labels.
 const SUBTASK_LISTS: &[&str] = &["operator.redirect_subtasks"];
 

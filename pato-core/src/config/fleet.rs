@@ -87,6 +87,13 @@ pub struct FleetConfig {
     pub stop_after_demonstrations: Option<usize>,
     /// A robot retries a task until it succeeds instead of moving on to the next one.
     pub retry_failed: bool,
+    /// Before the session, an unscored practice session of `practice_minutes` with the same
+    /// operator and method on one robot: these tasks, each until collected, or, without tasks,
+    /// the intended ones. What the simulated operator learns there (the situations it distrusts)
+    /// carries over; the agent starts the session as loaded. Not for unassisted sessions: there
+    /// is no policy to learn about. Unset: no practice.
+    pub practice_minutes: Option<f64>,
+    pub practice_tasks: Vec<String>,
 }
 
 impl Default for FleetConfig {
@@ -105,6 +112,8 @@ impl Default for FleetConfig {
             output_dir: None,
             stop_after_demonstrations: None,
             retry_failed: false,
+            practice_minutes: None,
+            practice_tasks: vec![],
         }
     }
 }

@@ -221,6 +221,14 @@ impl ExperimentConfig {
                 ));
             }
         }
+        for task in &self.fleet.practice_tasks {
+            if !available.contains(task) {
+                return Err(self.invalid(
+                    "fleet.practice_tasks",
+                    format!("names `{task}`, which environment `{}` does not have (it has: {})", self.env_name(), available.join(", ")),
+                ));
+            }
+        }
         for task in &self.dataset.tasks {
             if !available.contains(task) {
                 return Err(self.invalid(

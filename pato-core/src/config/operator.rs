@@ -66,6 +66,18 @@ pub struct OperatorConfig {
     /// object still in its hand: carrying it elsewhere undoes nothing). Empty: always reset.
     pub redirect_subtasks: Vec<String>,
     pub attend: AttendRule,
+    /// Whether the operator has a side task (the kitchen study's odd-character game). Without
+    /// one (the paper's multi-robot study) it stays in the robot view when it has nothing to do.
+    pub side_task: bool,
+    /// The chance that an operator who has seen robots go wrong in a situation (a choice, a
+    /// transition) takes a robot over as it reaches that situation, before it commits there;
+    /// drawn once each time a robot reaches it while the operator is looking.
+    pub preempt_probability: f64,
+    /// A robot on its own whose labelled subtask has not changed, and whose end effector has
+    /// stayed within `stall_distance` metres, for `stall_seconds` is taken over, as a person
+    /// who sees it stuck would, instead of left to the step cap.
+    pub stall_seconds: f64,
+    pub stall_distance: f64,
 }
 
 impl Default for OperatorConfig {
@@ -88,18 +100,41 @@ impl Default for OperatorConfig {
             wrong_branch_correction: WrongBranchCorrection::Undo,
             redirect_subtasks: vec![],
             attend: AttendRule::OldestRequest,
+            side_task: true,
+            preempt_probability: 0.5,
+            stall_seconds: 10.0,
+            stall_distance: 0.02,
         }
     }
 }
 
 impl OperatorConfig {
-    /// The time constants a study may scale (sensitivity variants, per-operator differences).
-    pub const SCALABLE: [&'static str; 8] = ["reaction_seconds", "switch_seconds", "side_task_seconds", "detection_seconds", "watch_seconds", "glance_seconds", "view_switch_seconds", "reset_seconds"];
+    /// The constants a study may scale (sensitivity variants, per-operator differences).
+    pub const SCALABLE: [&'static str; 11] = [
+        "reaction_seconds",
+        "switch_seconds",
+        "side_task_seconds",
+        "detection_seconds",
+        "watch_seconds",
+        "glance_seconds",
+        "view_switch_seconds",
+        "reset_seconds",
+        "preempt_probability",
+        "stall_seconds",
+        "stall_distance",
+    ];
 
-    /// A copy with the time constant `key` multiplied by `factor`; `None` for another key.
+    /// A copy with the constant `key` multiplied by `factor` (a probability capped at 1);
+    /// `None` for another key.
     pub fn scaled(&self, key: &str, factor: f64) -> Option<Self> {
         let mut o = self.clone();
+        if key == "preempt_probability" {
+            o.preempt_probability = (o.preempt_probability * factor).min(1.0);
+            return Some(o);
+        }
         let v = match key {
+            "stall_seconds" => &mut o.stall_seconds,
+            "stall_distance" => &mut o.stall_distance,
             "reaction_seconds" => &mut o.reaction_seconds,
             "switch_seconds" => &mut o.switch_seconds,
             "side_task_seconds" => &mut o.side_task_seconds,

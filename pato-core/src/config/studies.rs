@@ -27,11 +27,27 @@ pub struct StudiesConfig {
     /// `[operator] teleop_speed` and `teleop_noise`.
     pub skill_spread: f64,
     pub operator_calibration: Option<OperatorCalibrationConfig>,
+    /// Before every session of the fleet studies (fleet scaling, ablations, sensitivity, BC)
+    /// with an assisted method, an unscored practice session of this many minutes on one robot
+    /// with the same operator and method (`fleet.practice_minutes`); unset: none.
+    pub practice_minutes: Option<f64>,
 }
 
 impl Default for StudiesConfig {
     fn default() -> Self {
-        Self { results_dir: None, parallel: None, operator_spread: 0.2, user_study: None, fleet_scaling: None, ablations: None, bc: None, sensitivity: None, skill_spread: 0.25, operator_calibration: None }
+        Self {
+            results_dir: None,
+            parallel: None,
+            operator_spread: 0.2,
+            user_study: None,
+            fleet_scaling: None,
+            ablations: None,
+            bc: None,
+            sensitivity: None,
+            skill_spread: 0.25,
+            operator_calibration: None,
+            practice_minutes: None,
+        }
     }
 }
 
@@ -63,11 +79,15 @@ pub struct UserStudyConfig {
     pub tasks_per_operator: usize,
     /// A session that has not collected its tasks by then ends anyway (simulated minutes).
     pub max_minutes: f64,
+    /// Before each assisted method's scored tasks, this many unscored practice tasks with it
+    /// (the paper's "additional training task for each of the assisted methods"), drawn from
+    /// `fleet.intended_tasks` beside the operator's scored ones, each capped at `max_minutes`.
+    pub practice_tasks: usize,
 }
 
 impl Default for UserStudyConfig {
     fn default() -> Self {
-        Self { operators: 16, methods: vec![Method::Unassisted, Method::Thriftydagger, Method::Pato], tasks_per_operator: 3, max_minutes: 15.0 }
+        Self { operators: 16, methods: vec![Method::Unassisted, Method::Thriftydagger, Method::Pato], tasks_per_operator: 3, max_minutes: 15.0, practice_tasks: 1 }
     }
 }
 

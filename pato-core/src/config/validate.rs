@@ -120,6 +120,14 @@ impl ExperimentConfig {
         {
             return Err(self.invalid("fleet.episode_seconds", format!("must be a positive number of seconds, got {v}")));
         }
+        if let Some(v) = f.practice_minutes
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(self.invalid("fleet.practice_minutes", format!("must be a positive number of minutes, got {v}")));
+        }
+        if !f.practice_tasks.is_empty() && f.practice_minutes.is_none() {
+            return Err(self.invalid("fleet.practice_tasks", "are practised only with fleet.practice_minutes set"));
+        }
         if f.stop_after_demonstrations == Some(0) {
             return Err(self.invalid("fleet.stop_after_demonstrations", "must be at least 1 (a session that stops at 0 collects nothing)"));
         }
@@ -148,6 +156,8 @@ impl ExperimentConfig {
             ("operator.side_task_spread", o.side_task_spread),
             ("operator.view_switch_seconds", o.view_switch_seconds),
             ("operator.reset_seconds", o.reset_seconds),
+            ("operator.stall_seconds", o.stall_seconds),
+            ("operator.stall_distance", o.stall_distance),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
@@ -155,6 +165,9 @@ impl ExperimentConfig {
         }
         if !o.redirect_subtasks.is_empty() && o.wrong_branch_correction != WrongBranchCorrection::Reset {
             return Err(self.invalid("operator.redirect_subtasks", "applies only with wrong_branch_correction = \"reset\" (undo always drives)"));
+        }
+        if !(0.0..=1.0).contains(&o.preempt_probability) {
+            return Err(self.invalid("operator.preempt_probability", format!("must lie in [0, 1], got {}", o.preempt_probability)));
         }
         if o.side_task_items_per_look == 0 {
             return Err(self.invalid("operator.side_task_items_per_look", "must be at least 1"));

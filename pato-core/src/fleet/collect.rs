@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::{EventLog, Metrics, Operator, SimulatedOperator, run_session};
+use super::{EventKind, EventLog, Metrics, Operator, SimulatedOperator, run_session};
 use crate::bridge::{Env, EnvSpec, spawn_fleet_like};
 use crate::config::{ExperimentConfig, Method};
 use crate::data::{DatasetKind, DatasetWriter};
@@ -38,6 +38,46 @@ pub struct SessionInfo {
     /// long); absent for agents that do not learn.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learning: Option<agent::SessionLearning>,
+    /// The practice session before it, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub practice: Option<PracticeInfo>,
+}
+
+/// The unscored practice session before a session (`fleet.practice_minutes`): on one robot,
+/// with the same operator and method; its events are in `practice_events.parquet`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PracticeInfo {
+    pub tasks: Vec<String>,
+    pub minutes: f64,
+    pub demonstrations: usize,
+    /// The situations the operator distrusted when the practice ended (simulated operators).
+    #[serde(default)]
+    pub distrusted: Vec<String>,
+}
+
+/// Runs the practice session `config.fleet` asks for before a session, with `operator`, whose
+/// learning carries on into the session; its event log goes to `dir`. None without practice,
+/// and for unassisted sessions (no policy to learn about).
+fn practise(config: &ExperimentConfig, device: &burn::prelude::Device, operator: &mut dyn Operator, dir: &std::path::Path) -> Result<Option<PracticeInfo>, Error> {
+    let f = &config.fleet;
+    let Some(minutes) = f.practice_minutes.filter(|_| f.method != crate::config::Method::Unassisted) else { return Ok(None) };
+    let mut practice = config.clone();
+    let p = &mut practice.fleet;
+    p.robots = 1;
+    p.minutes = minutes;
+    p.seed = seeds::derive(Stream::PracticeSession { fleet_seed: f.seed });
+    if !f.practice_tasks.is_empty() {
+        p.intended_tasks = f.practice_tasks.clone();
+        p.stop_after_demonstrations = Some(f.practice_tasks.len());
+        p.retry_failed = true;
+    }
+    let workers = spawn_fleet_like(&config.simulator("a practice session")?.worker_options(seeds::derive(Stream::SessionWorkers { fleet_seed: p.seed })), 1)?;
+    // The agent as loaded: the practice teaches the person, not the policy.
+    let (mut agent, _) = agent::build(f.method, &practice, device)?;
+    let outcome = run_session(&practice, workers, agent.as_mut(), operator, |_| Ok(()), |_| {})?;
+    outcome.log.write(&dir.join("practice_events.parquet"))?;
+    operator.begin_session();
+    Ok(Some(PracticeInfo { tasks: practice.intended_tasks(), minutes: outcome.seconds / 60.0, demonstrations: outcome.log.count(EventKind::Success), distrusted: operator.learnt() }))
 }
 
 pub struct CollectReport {
@@ -79,7 +119,13 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
     let seconds = f.minutes * 60.0;
     let bar = if options.progress { progress::bar((seconds / 6.0).round() as u64, "simulated min/10") } else { indicatif::ProgressBar::hidden() };
     bar.set_prefix(f.method.to_string());
-    let operator = |spec: &EnvSpec| -> Result<Box<dyn Operator>, Error> { Ok(Box::new(SimulatedOperator::new(config.operator.clone(), continuous_actions(spec), seeds::derive(Stream::SessionOperatorDraws { fleet_seed: f.seed })))) };
+    let operator = |spec: &EnvSpec| -> Result<Box<dyn Operator>, Error> {
+        let mut op = SimulatedOperator::new(config.operator.clone(), continuous_actions(spec), seeds::derive(Stream::SessionOperatorDraws { fleet_seed: f.seed }));
+        if let Some(eef) = spec.slice("eef_pos") {
+            op = op.with_end_effector(eef.start..eef.start + eef.size);
+        }
+        Ok(Box::new(op))
+    };
     let report = collect_by(config, device, options, session_dir(config), operator, |t| bar.set_position((t / 6.0) as u64));
     bar.finish_and_clear();
     report
@@ -115,6 +161,7 @@ pub fn collect_by<'a>(
     let mut operator = operator(&spec)?;
 
     let start = Instant::now();
+    let practice = practise(config, device, operator.as_mut(), &partial)?;
     let outcome = run_session(config, workers, agent.as_mut(), operator.as_mut(), |episode| writer.as_mut().map_or(Ok(()), |w| w.append(episode).map_err(Error::from)), on_tick)?;
     let wall_seconds = start.elapsed().as_secs_f64();
     let metrics = Metrics::from_log(&outcome.log, outcome.seconds, outcome.robots, spec.control_hz);
@@ -132,6 +179,7 @@ pub fn collect_by<'a>(
         speed: outcome.seconds / wall_seconds.max(1e-9),
         episodes_recorded: outcome.episodes,
         learning: agent.session_learning(),
+        practice,
     };
     files::write_bytes(&partial.join("metrics.json"), pretty(&metrics).as_bytes())?;
     files::write_bytes(&partial.join("session.json"), pretty(&info).as_bytes())?;

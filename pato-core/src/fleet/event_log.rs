@@ -26,8 +26,12 @@ pub enum EventKind {
     HandbackRefused,
     /// A watching operator stops a robot pursuing the wrong subtask.
     Override,
-    /// A robot enters a decision point for the first time in its episode.
+    /// A robot reaches a decision point, once per branch choice ahead of it (reason: who is in
+    /// control, `robot` or why the operator drives; detail: the situation).
     DecisionPoint,
+    /// The robot's state enters another situation of the task's (detail: its label, e.g.
+    /// `1/veg@plate/transition`; reason: who is in control, as for `decision_point`).
+    Situation,
     /// The episode commits to a branch (reason: `robot`, or why the operator was driving: a
     /// request reason or `override`; detail: the tasks still consistent).
     Commit,
@@ -67,7 +71,7 @@ pub enum EventKind {
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 22] = [
+    pub const ALL: [EventKind; 23] = [
         EventKind::EpisodeStart,
         EventKind::Request,
         EventKind::Arrival,
@@ -76,6 +80,7 @@ impl EventKind {
         EventKind::HandbackRefused,
         EventKind::Override,
         EventKind::DecisionPoint,
+        EventKind::Situation,
         EventKind::Commit,
         EventKind::OverrideOnlyChoice,
         EventKind::WrongSubtask,
@@ -102,6 +107,7 @@ impl EventKind {
             EventKind::HandbackRefused => "handback_refused",
             EventKind::Override => "override",
             EventKind::DecisionPoint => "decision_point",
+            EventKind::Situation => "situation",
             EventKind::Commit => "commit",
             EventKind::OverrideOnlyChoice => "override_only_choice",
             EventKind::WrongSubtask => "wrong_subtask",

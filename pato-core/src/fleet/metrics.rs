@@ -51,11 +51,17 @@ pub struct Metrics {
     /// Requests by reason.
     pub requests: BTreeMap<String, usize>,
     pub overrides: usize,
+    /// Of the overrides, the operator's takeovers of a robot reaching a situation it distrusts
+    /// (`override` events with detail `preempt`), and of a robot it saw stuck (`stalled`).
+    #[serde(default)]
+    pub preemptive_takeovers: usize,
+    #[serde(default)]
+    pub stall_takeovers: usize,
     /// Branch choices after a labelled decision point: every narrowing of the tasks the scene is
-    /// still consistent with, once the episode has been at a decision point (`commit` events).
+    /// still consistent with that follows a `decision_point` event (`commit` events).
     pub decision_commits: usize,
-    /// Of those, made by the operator driving because the robot asked (any reason; not plain
-    /// teleoperation, not an override).
+    /// Of those, the ones where the robot asked (any reason) between reaching the decision
+    /// point and the choice.
     pub commits_after_request: usize,
     /// Of those, after a question about the task (task uncertainty above omega).
     #[serde(default)]
@@ -63,15 +69,33 @@ pub struct Metrics {
     /// `commits_after_task_request / decision_commits`: the paper's correct elicitation.
     #[serde(deserialize_with = "nan_if_null")]
     pub correct_elicitation: f64,
-    /// `commits_after_request / decision_commits`: the robot asked, for whatever reason.
+    /// `commits_after_request / decision_commits`: the robot asked there, for whatever reason.
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub asked_at_decision: f64,
-    /// Branch choices the robot made on its own toward a task other than the intended one.
+    /// Branch choices whose decision point the operator reached already driving (taken over
+    /// earlier: a request before the decision point, an override, plain teleoperation).
+    #[serde(default)]
+    pub decisions_already_driven: usize,
+    /// Of those, driven since a question about the task raised before the decision point.
+    #[serde(default)]
+    pub decisions_already_driven_after_task_request: usize,
+    /// `decisions_already_driven / decision_commits`.
+    #[serde(default = "nan", deserialize_with = "nan_if_null")]
+    pub already_driven_at_decision: f64,
+    /// Branch choices whose decision point the robot reached in control.
+    #[serde(default)]
+    pub decisions_in_control: usize,
+    /// Of those, the robot chose on its own a branch toward a task other than the intended one.
     #[serde(default)]
     pub wrong_branch_commits: usize,
-    /// `wrong_branch_commits / decision_commits`: the paper's erroneous skill executions.
+    /// `wrong_branch_commits / decisions_in_control`: the paper's erroneous skill executions, of
+    /// the decision points the robot reached in control.
     #[serde(default = "nan", deserialize_with = "nan_if_null")]
     pub wrong_branch_rate: f64,
+    /// By situation kind (the `situation` label without its layout, e.g. `veg@plate/lift`):
+    /// how often the robot reached it in control, asked there, went its own way, went wrong.
+    #[serde(default)]
+    pub situations: BTreeMap<String, SituationCounts>,
     /// Times control returned to the robot (`handback` events: the operator's offer accepted,
     /// or the robot taking control back by its own rule).
     #[serde(default)]
@@ -101,6 +125,40 @@ pub struct Metrics {
     /// results written before it (the report fills it in from their event logs).
     #[serde(default)]
     pub corrections: Option<Corrections>,
+}
+
+/// What happened in one kind of situation, over the times the robot reached it in control. At a
+/// decision point (`*/lift`): `asked`, a request between reaching it and the branch choice;
+/// `own_way`, the robot chose itself; `wrong`, it chose a branch toward another task than the
+/// intended one. Elsewhere: `asked`, a request while in it; `own_way`, left without one.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SituationCounts {
+    pub reached: usize,
+    pub asked: usize,
+    pub own_way: usize,
+    pub wrong: usize,
+}
+
+impl SituationCounts {
+    pub fn asked_rate(&self) -> f64 {
+        ratio(self.asked as f64, self.reached)
+    }
+
+    pub fn own_way_rate(&self) -> f64 {
+        ratio(self.own_way as f64, self.reached)
+    }
+
+    pub fn wrong_rate(&self) -> f64 {
+        ratio(self.wrong as f64, self.reached)
+    }
+}
+
+/// The situation label's kind: without the layout (its first part), where the label has one.
+pub fn situation_kind(label: &str) -> &str {
+    match label.split_once('/') {
+        Some((first, rest)) if first.chars().all(|c| c.is_ascii_digit()) && !first.is_empty() => rest,
+        _ => label,
+    }
 }
 
 /// The demonstrations in which the robot, on its own, pursued a subtask the operator did not
@@ -196,7 +254,7 @@ impl Metrics {
         let durations: Vec<f64> = windows.iter().map(|(a, b)| b - a).collect();
         let answers: Vec<f64> = log.events.iter().filter(|e| e.kind == EventKind::SideTaskAnswer).map(|e| e.time).collect();
         let side_per_demo: Vec<f64> = windows.iter().map(|(a, b)| answers.iter().filter(|&&t| t > *a && t <= *b).count() as f64).collect();
-        let branches = branch_choices(log, EventKind::Commit);
+        let d = decisions(log);
         let single = branch_choices(log, EventKind::OverrideOnlyChoice);
         let mean = |v: &[f64]| ratio(v.iter().sum(), v.len());
         Self {
@@ -218,13 +276,20 @@ impl Metrics {
             human_input_seconds_per_demonstration: ratio(human, demonstrations),
             requests,
             overrides: count(EventKind::Override),
-            decision_commits: branches.choices,
-            commits_after_request: branches.after_request,
-            commits_after_task_request: branches.after_task_request,
-            correct_elicitation: ratio(branches.after_task_request as f64, branches.choices),
-            asked_at_decision: ratio(branches.after_request as f64, branches.choices),
-            wrong_branch_commits: branches.wrong_by_robot,
-            wrong_branch_rate: ratio(branches.wrong_by_robot as f64, branches.choices),
+            preemptive_takeovers: log.events.iter().filter(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("preempt")).count(),
+            stall_takeovers: log.events.iter().filter(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("stalled")).count(),
+            decision_commits: d.choices,
+            commits_after_request: d.asked,
+            commits_after_task_request: d.asked_task,
+            correct_elicitation: ratio(d.asked_task as f64, d.choices),
+            asked_at_decision: ratio(d.asked as f64, d.choices),
+            decisions_already_driven: d.already_driven,
+            decisions_already_driven_after_task_request: d.already_driven_task,
+            already_driven_at_decision: ratio(d.already_driven as f64, d.choices),
+            decisions_in_control: d.in_control,
+            wrong_branch_commits: d.wrong_by_robot,
+            wrong_branch_rate: ratio(d.wrong_by_robot as f64, d.in_control),
+            situations: d.situations,
             handbacks: count(EventKind::Handback),
             override_only_choices: single.choices,
             override_only_wrong_by_robot: single.wrong_by_robot,
@@ -288,7 +353,117 @@ fn demonstration_windows(log: &EventLog) -> Vec<(f64, f64)> {
     out
 }
 
-/// How a session's branch choices after decision points were made.
+/// How a session's branch choices after decision points were made (`decisions`).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+struct Decisions {
+    choices: usize,
+    asked: usize,
+    asked_task: usize,
+    already_driven: usize,
+    already_driven_task: usize,
+    in_control: usize,
+    wrong_by_robot: usize,
+    situations: BTreeMap<String, SituationCounts>,
+}
+
+/// Follows each episode through its situations and decisions. A decision opens at its
+/// `decision_point` event (with who was in control) and closes at the next `commit`; requests
+/// in between count as asked there. Other situations open at their `situation` event and close
+/// at the next one.
+fn decisions(log: &EventLog) -> Decisions {
+    type Key = (Option<usize>, Option<usize>);
+    struct Open {
+        kind: String,
+        in_control: bool,
+        asked: bool,
+        asked_task: bool,
+        /// Why the operator drives, when it does.
+        driven_by: String,
+    }
+    let mut intended: HashMap<Key, String> = HashMap::new();
+    let mut decision: HashMap<Key, Open> = HashMap::new();
+    let mut situation: HashMap<Key, Open> = HashMap::new();
+    // The reason of the takeover in effect, per episode.
+    let mut control: HashMap<Key, String> = HashMap::new();
+    let mut d = Decisions::default();
+    let close_situation = |open: Open, d: &mut Decisions| {
+        if open.in_control && !open.kind.ends_with("/lift") {
+            let c = d.situations.entry(open.kind).or_default();
+            c.reached += 1;
+            c.asked += usize::from(open.asked);
+            c.own_way += usize::from(!open.asked);
+        }
+    };
+    for e in &log.events {
+        let key = (e.robot, e.episode);
+        let reason = e.reason.as_deref().unwrap_or_default();
+        match e.kind {
+            EventKind::EpisodeStart => {
+                intended.insert(key, e.detail.clone().unwrap_or_default());
+                decision.remove(&key);
+                control.remove(&key);
+                if let Some(open) = situation.remove(&key) {
+                    close_situation(open, &mut d);
+                }
+            }
+            EventKind::Takeover => {
+                control.insert(key, reason.to_string());
+            }
+            EventKind::Handback => {
+                control.remove(&key);
+            }
+            EventKind::Situation => {
+                if let Some(open) = situation.remove(&key) {
+                    close_situation(open, &mut d);
+                }
+                let label = e.detail.clone().unwrap_or_default();
+                situation.insert(key, Open { kind: situation_kind(&label).to_string(), in_control: reason == "robot", asked: false, asked_task: false, driven_by: String::new() });
+            }
+            EventKind::DecisionPoint => {
+                let label = e.detail.clone().unwrap_or_default();
+                // Logs written before the event said who was in control: the robot.
+                let in_control = e.reason.is_none() || reason == "robot";
+                decision.insert(key, Open { kind: situation_kind(&label).to_string(), in_control, asked: false, asked_task: false, driven_by: control.get(&key).cloned().unwrap_or_default() });
+            }
+            EventKind::Request => {
+                let task = RequestReason::parse(reason) == Some(RequestReason::UncertainTask);
+                for open in [decision.get_mut(&key), situation.get_mut(&key)].into_iter().flatten() {
+                    open.asked = true;
+                    open.asked_task |= task;
+                }
+            }
+            EventKind::Commit => {
+                let Some(open) = decision.remove(&key) else { continue };
+                d.choices += 1;
+                d.asked += usize::from(open.asked);
+                d.asked_task += usize::from(open.asked_task);
+                let consistent = e.detail.as_deref().unwrap_or_default();
+                let wrong = reason == "robot" && intended.get(&key).is_some_and(|t| !consistent.split(',').any(|c| c == t));
+                if open.in_control {
+                    d.in_control += 1;
+                    d.wrong_by_robot += usize::from(wrong);
+                } else {
+                    d.already_driven += 1;
+                    d.already_driven_task += usize::from(RequestReason::parse(&open.driven_by) == Some(RequestReason::UncertainTask));
+                }
+                if open.in_control && !open.kind.is_empty() {
+                    let c = d.situations.entry(open.kind).or_default();
+                    c.reached += 1;
+                    c.asked += usize::from(open.asked);
+                    c.own_way += usize::from(reason == "robot");
+                    c.wrong += usize::from(wrong);
+                }
+            }
+            _ => {}
+        }
+    }
+    for (_, open) in situation.drain() {
+        close_situation(open, &mut d);
+    }
+    d
+}
+
+/// How a session's branch choices away from decision points were made.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 struct BranchChoices {
     choices: usize,
@@ -351,17 +526,22 @@ impl std::fmt::Display for Metrics {
         writeln!(f, "  side-task items answered {} ({:.2} per demonstration)", self.side_tasks, self.side_tasks_per_demonstration)?;
         let reasons: Vec<String> = self.requests.iter().map(|(k, v)| format!("{k} {v}")).collect();
         writeln!(f, "  requests                 {}", if reasons.is_empty() { "none".into() } else { reasons.join(", ") })?;
-        writeln!(f, "  overrides                {}", self.overrides)?;
+        writeln!(f, "  overrides                {} ({} ahead of a distrusted situation, {} of a stuck robot)", self.overrides, self.preemptive_takeovers, self.stall_takeovers)?;
         writeln!(
             f,
-            "  branch choices           {} after decision points: {} by the operator after a question about the task ({:.0} % correct elicitation), {} after any request, {} wrong by the robot ({:.0} %)",
+            "  branch choices           {} after decision points: asked there about the task {} ({:.0} % correct elicitation), for any reason {}; reached already driven {}; reached by the robot in control {}, of them wrong by the robot {} ({:.0} %)",
             self.decision_commits,
             self.commits_after_task_request,
             100.0 * self.correct_elicitation,
             self.commits_after_request,
+            self.decisions_already_driven,
+            self.decisions_in_control,
             self.wrong_branch_commits,
             100.0 * self.wrong_branch_rate
         )?;
+        for (kind, c) in &self.situations {
+            writeln!(f, "  situation {kind:<22} reached by the robot {}: asked {}, its own way {}, wrong {}", c.reached, c.asked, c.own_way, c.wrong)?;
+        }
         writeln!(f, "  override-only choices    {} where D_pre shows one way only, {} wrong by the robot", self.override_only_choices, self.override_only_wrong_by_robot)?;
         writeln!(f, "  wrong-subtask executions {}", self.wrong_subtask)?;
         write!(f, "  steps to completion      {:.1} moving, {:.1} with waiting", self.steps_to_completion, self.steps_to_completion_with_waiting)
@@ -472,6 +652,44 @@ mod tests {
         assert_eq!(m.wrong_branch_rate, 0.5);
         assert_eq!(m.resets, 1);
         assert_eq!(m.handbacks, 1);
+    }
+
+    #[test]
+    fn a_choice_the_operator_reached_already_driving_is_not_asked_there_and_situations_count_the_robots_own() {
+        let mut log = EventLog::default();
+        let e = &mut log.events;
+        let task = "meat_plate_veg_oven_1";
+        e.push(at(0.0, EventKind::EpisodeStart, 0, 0).detail(task));
+        // A novelty ask early on: the operator drives through the meat's decision point.
+        e.push(at(1.0, EventKind::Request, 0, 0).reason("unseen_state"));
+        e.push(at(2.0, EventKind::Takeover, 0, 0).reason("unseen_state"));
+        e.push(at(3.0, EventKind::DecisionPoint, 0, 0).reason("unseen_state").detail("1/meat/lift"));
+        e.push(at(4.0, EventKind::Commit, 0, 0).reason("unseen_state").detail("meat_plate_veg_oven_1,meat_plate_veg_plate_1"));
+        e.push(at(5.0, EventKind::Handback, 0, 0).detail("operator"));
+        // The transition: the robot asks there.
+        e.push(at(6.0, EventKind::Situation, 0, 0).reason("robot").detail("1/veg@plate/transition"));
+        e.push(at(7.0, EventKind::Request, 0, 0).reason("unseen_state"));
+        e.push(at(8.0, EventKind::Takeover, 0, 0).reason("unseen_state"));
+        e.push(at(9.0, EventKind::Handback, 0, 0).detail("operator"));
+        // The vegetable's decision point in control: the robot goes its own way, wrongly.
+        e.push(at(10.0, EventKind::Situation, 0, 0).reason("robot").detail("1/veg@plate/lift"));
+        e.push(at(10.0, EventKind::DecisionPoint, 0, 0).reason("robot").detail("1/veg@plate/lift"));
+        e.push(at(11.0, EventKind::Commit, 0, 0).reason("robot").detail("meat_plate_veg_plate_1"));
+        e.push(at(12.0, EventKind::Situation, 0, 0).reason("robot").detail("1/veg@plate/carry"));
+        // A second episode: the transition passed without a question.
+        e.push(at(20.0, EventKind::EpisodeStart, 0, 1).detail(task));
+        e.push(at(21.0, EventKind::Situation, 0, 1).reason("robot").detail("1/veg@plate/transition"));
+        e.push(at(22.0, EventKind::Situation, 0, 1).reason("robot").detail("1/veg@plate/lift"));
+        let m = Metrics::from_log(&log, 30.0, 1, 10.0);
+        assert_eq!(m.decision_commits, 2);
+        assert_eq!((m.commits_after_request, m.asked_at_decision), (0, 0.0), "the early ask is not an ask at the decision point");
+        assert_eq!((m.decisions_already_driven, m.already_driven_at_decision, m.decisions_already_driven_after_task_request), (1, 0.5, 0));
+        assert_eq!((m.decisions_in_control, m.wrong_branch_commits, m.wrong_branch_rate), (1, 1, 1.0), "of the decision points reached in control");
+        assert_eq!(m.situations["veg@plate/transition"], SituationCounts { reached: 2, asked: 1, own_way: 1, wrong: 0 });
+        assert_eq!(m.situations["veg@plate/lift"], SituationCounts { reached: 1, asked: 0, own_way: 1, wrong: 1 });
+        assert!(!m.situations.contains_key("meat/lift"), "reached already driven: not the robot's");
+        assert_eq!(situation_kind("2/veg@oven/lift"), "veg@oven/lift");
+        assert_eq!(situation_kind("middle/lift"), "middle/lift");
     }
 
     #[test]

@@ -90,6 +90,15 @@ pub trait Operator {
     /// task, whether it succeeded, and the last state.
     fn episode_ended(&mut self, _robot: usize, _intended: &str, _success: bool, _last: Option<&Transition>) {}
 
+    /// A new session starts with this operator (after a practice session): what it was doing
+    /// ends; what it has learnt stays.
+    fn begin_session(&mut self) {}
+
+    /// What a simulated operator has learnt so far: the situations it distrusts.
+    fn learnt(&self) -> Vec<String> {
+        vec![]
+    }
+
     /// The agent decided for `robot` on this tick, on these signals (a console draws them
     /// beside the gate's thresholds).
     fn signals(&mut self, _robot: usize, _task_uncertainty: Option<f32>, _policy_uncertainty: Option<f32>) {}

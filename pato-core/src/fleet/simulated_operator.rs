@@ -14,9 +14,15 @@
 //! teleoperation, or it resets the scene (`reset_seconds` of its own time) and demonstrates the
 //! intended branch in the new episode, except while the robot still holds what it is taking the
 //! wrong way (`redirect_subtasks`): then it drives it the intended way from there. It never
-//! hands back a robot headed for the wrong branch, and once it has seen a robot go wrong on a task (an override, or an episode failing
-//! off course) it keeps an eye on robots doing that task until they have committed to a branch:
-//! the distrust a person learns.
+//! hands back a robot headed for the wrong branch.
+//!
+//! It learns, as the paper's participants do in their practice and over their tasks: once it has
+//! seen a robot go wrong in a situation (a branch choice it took the wrong way, a transition it
+//! got stuck in; the situation labels of the task, so what it learns carries across tasks and
+//! from a practice session), it distrusts that situation. It keeps an eye on robots approaching
+//! it instead of turning to the side task, and takes one over as it reaches it, before it
+//! commits there, with `preempt_probability`. A robot it sees make no progress for
+//! `stall_seconds` it takes over. Without a side task it stays in the robot view.
 
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -60,7 +66,9 @@ enum Mode {
     /// driving until the episode has committed on the operator's side: fewer tasks consistent
     /// than this many (the count at a question's takeover or a new episode's start; one more
     /// than the wrong branch had at an override), the intended one among them.
-    Driving { robot: usize, clear_steps: usize, settle: Option<usize> },
+    /// `past`: after taking over a stuck robot, the subtask it was stuck in, which the operator
+    /// drives it out of before handing back.
+    Driving { robot: usize, clear_steps: usize, settle: Option<usize>, past: Option<String> },
     Watching { robot: usize, until: f64, wrong_since: Option<f64> },
     /// Resetting a robot's scene (taken over, so it holds still) until `until`.
     Resetting { robot: usize, until: f64 },
@@ -77,9 +85,42 @@ pub struct SimulatedOperator {
     /// on its own.
     glance_due: bool,
     next_glance: usize,
-    /// Intended tasks on which this operator has seen a robot go wrong.
+    /// Situations (`distrust_key`) in which this operator has seen a robot go wrong.
     distrust: Vec<String>,
+    /// Where the observation holds the end effector's position, for noticing a stuck robot.
+    eef: Option<std::ops::Range<usize>>,
+    /// Per robot: its subtask and end effector when it last made progress, and since when.
+    anchors: Vec<Option<Anchor>>,
+    /// The (robot, episode, situation) whose chance of a takeover ahead of it was drawn.
+    preempt_drawn: std::collections::HashSet<(usize, usize, String)>,
     rng: StdRng,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct Anchor {
+    episode: usize,
+    subtask: String,
+    eef: Vec<f32>,
+    since: f64,
+}
+
+/// What a state's situation is, for what the operator learns: the situation label without its
+/// layout, with a branch choice's carry folded into its lift (`veg@plate/lift`); without labels,
+/// the intended task (a person then learns per task).
+fn distrust_key(t: &Transition, intended: &str) -> String {
+    if t.situation.is_empty() {
+        return intended.to_string();
+    }
+    let kind = super::metrics::situation_kind(&t.situation);
+    match kind.rsplit_once('/') {
+        Some((food, "carry")) => format!("{food}/lift"),
+        _ => kind.to_string(),
+    }
+}
+
+/// The food (or object) part of a situation key: `veg@plate/lift` -> `veg@plate`.
+fn choice_of(key: &str) -> &str {
+    key.rsplit_once('/').map_or(key, |(food, _)| food)
 }
 
 fn off_course(t: &Transition, intended: &str) -> bool {
@@ -88,7 +129,31 @@ fn off_course(t: &Transition, intended: &str) -> bool {
 
 impl SimulatedOperator {
     pub fn new(config: OperatorConfig, continuous_actions: usize, seed: u64) -> Self {
-        Self { config, continuous_actions, mode: Mode::Idle, last_robot: None, glance_due: false, next_glance: 0, distrust: vec![], rng: StdRng::seed_from_u64(seed) }
+        Self {
+            config,
+            continuous_actions,
+            mode: Mode::Idle,
+            last_robot: None,
+            glance_due: false,
+            next_glance: 0,
+            distrust: vec![],
+            eef: None,
+            anchors: vec![],
+            preempt_drawn: Default::default(),
+            rng: StdRng::seed_from_u64(seed),
+        }
+    }
+
+    /// Where the observation holds the end effector's position (`eef_pos`): with it, the
+    /// operator notices a robot that has stopped making progress.
+    pub fn with_end_effector(mut self, eef: std::ops::Range<usize>) -> Self {
+        self.eef = Some(eef);
+        self
+    }
+
+    /// The situations this operator distrusts, in the order it learnt them.
+    pub fn distrusted(&self) -> &[String] {
+        &self.distrust
     }
 
     /// What the screen shows now. While the view button is pressed it shows neither view.
@@ -100,13 +165,65 @@ impl SimulatedOperator {
         }
     }
 
-    /// Remembers the task: the wrong branch often shows only at a later stage than the one
-    /// that went wrong (the meat in the wrong place is noticed while the robot reaches for the
-    /// vegetable), so the whole task is watched, not a stage of it.
-    fn distrust(&mut self, intended: &str) {
-        if !self.distrust.iter().any(|t| t == intended) {
-            self.distrust.push(intended.to_string());
+    /// Remembers the situation a robot went wrong in.
+    fn distrust(&mut self, t: &Transition, intended: &str) {
+        let key = distrust_key(t, intended);
+        if !self.distrust.contains(&key) {
+            self.distrust.push(key);
         }
+    }
+
+    /// Whether a robot in state `t` is approaching or in a distrusted situation it has not yet
+    /// committed past.
+    fn suspect(&self, t: &Transition, intended: &str) -> bool {
+        if t.consistent.len() <= 1 {
+            return false;
+        }
+        if t.situation.is_empty() {
+            return self.distrust.iter().any(|d| d == intended);
+        }
+        let food = choice_of(&distrust_key(t, intended)).to_string();
+        self.distrust.iter().any(|d| choice_of(d) == food)
+    }
+
+    /// Follows each robot's progress: a new subtask or a move beyond `stall_distance` is progress.
+    fn track_progress(&mut self, view: &FleetView<'_>) {
+        let Some(eef) = self.eef.clone() else { return };
+        self.anchors.resize(view.robots.len(), None);
+        for (i, r) in view.robots.iter().enumerate() {
+            let Some(t) = r.transition.filter(|_| r.status != RobotStatus::Resetting) else {
+                self.anchors[i] = None;
+                continue;
+            };
+            let Some(pos) = t.observation.get(eef.clone()) else { continue };
+            let moved = |a: &Anchor| a.episode != r.episode || a.subtask != t.subtask || a.eef.iter().zip(pos).map(|(x, y)| (x - y) * (x - y)).sum::<f32>().sqrt() as f64 > self.config.stall_distance;
+            // Only the robot's own driving can stall; waiting for the operator is not its fault.
+            if r.status != RobotStatus::Autonomous || self.anchors[i].as_ref().is_none_or(moved) {
+                self.anchors[i] = Some(Anchor { episode: r.episode, subtask: t.subtask.clone(), eef: pos.to_vec(), since: view.time });
+            }
+        }
+    }
+
+    /// A robot working on its own that has made no progress for `stall_seconds`.
+    fn stalled(&self, view: &FleetView<'_>) -> Option<usize> {
+        (0..view.robots.len()).find(|&i| view.robots[i].status == RobotStatus::Autonomous && self.anchors.get(i).and_then(Option::as_ref).is_some_and(|a| view.time - a.since >= self.config.stall_seconds))
+    }
+
+    /// A robot on its own that has just reached a situation this operator distrusts, where the
+    /// draw says it takes the robot over before it commits.
+    fn preempt(&mut self, view: &FleetView<'_>) -> Option<usize> {
+        for (i, r) in view.robots.iter().enumerate() {
+            let Some(t) = r.transition.filter(|t| r.status == RobotStatus::Autonomous && !t.situation.is_empty() && t.consistent.len() > 1) else { continue };
+            let key = distrust_key(t, r.intended_task);
+            let at_it = key.ends_with("/lift") || key.ends_with("/transition");
+            if !at_it || !self.distrust.contains(&key) || !self.preempt_drawn.insert((i, r.episode, key)) {
+                continue;
+            }
+            if self.rng.random::<f64>() < self.config.preempt_probability {
+                return Some(i);
+            }
+        }
+        None
     }
 
     fn log_normal(&mut self, median: f64, spread: f64) -> f64 {
@@ -144,7 +261,7 @@ impl SimulatedOperator {
         let redirect = self.config.redirect_subtasks.iter().any(|s| s == subtask);
         self.mode = match self.config.wrong_branch_correction {
             WrongBranchCorrection::Reset if !redirect => Mode::Resetting { robot, until: now + self.config.reset_seconds },
-            WrongBranchCorrection::Undo | WrongBranchCorrection::Reset => Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1) },
+            WrongBranchCorrection::Undo | WrongBranchCorrection::Reset => Mode::Driving { robot, clear_steps: 0, settle: Some(wrong_branch + 1), past: None },
         };
     }
 }
@@ -152,8 +269,9 @@ impl SimulatedOperator {
 impl Operator for SimulatedOperator {
     fn tick(&mut self, view: &FleetView<'_>, log: &mut EventLog) -> Option<OperatorCommand> {
         let now = view.time;
+        self.track_progress(view);
         match self.mode.clone() {
-            Mode::Driving { robot, clear_steps, settle } => {
+            Mode::Driving { robot, clear_steps, settle, past } => {
                 let r = &view.robots[robot];
                 if r.status != RobotStatus::Teleoperated {
                     // The episode ended or the robot took control back.
@@ -163,17 +281,17 @@ impl Operator for SimulatedOperator {
                 let t = r.transition.expect("a teleoperated robot has a state");
                 let on_course = !off_course(t, r.intended_task);
                 if !on_course {
-                    self.distrust(r.intended_task);
+                    self.distrust(t, r.intended_task);
                 }
-                let settled = settle.is_none_or(|before| on_course && t.consistent.len() < before);
+                let settled = settle.is_none_or(|before| on_course && t.consistent.len() < before) && past.as_ref().is_none_or(|s| *s != t.subtask);
                 let passed = !t.decision_point && !t.unseen && settled && on_course;
                 let clear_steps = if passed { clear_steps + 1 } else { 0 };
                 if r.accepts_handback && !r.takes_back_itself && clear_steps >= self.config.handback_steps {
                     // If the robot declines, the operator drives on and offers again later.
-                    self.mode = Mode::Driving { robot, clear_steps: 0, settle };
+                    self.mode = Mode::Driving { robot, clear_steps: 0, settle, past };
                     return Some(OperatorCommand::HandBack { robot });
                 }
-                self.mode = Mode::Driving { robot, clear_steps, settle };
+                self.mode = Mode::Driving { robot, clear_steps, settle, past };
                 let mut action = t.expert_action.clone().expect("the runtime asks for the expert's action while teleoperating");
                 for a in action.iter_mut().take(self.continuous_actions) {
                     *a *= self.config.teleop_speed;
@@ -189,11 +307,11 @@ impl Operator for SimulatedOperator {
                 log.push(Event::new(now, EventKind::Arrival).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
                 if asked && r.status == RobotStatus::Waiting {
                     let settle = (reason == RequestReason::UncertainTask).then(|| r.transition.map_or(usize::MAX, |t| t.consistent.len()));
-                    self.mode = Mode::Driving { robot, clear_steps: 0, settle };
+                    self.mode = Mode::Driving { robot, clear_steps: 0, settle, past: None };
                     if let Some(t) = r.transition.filter(|t| off_course(t, r.intended_task)) {
                         // The robot went wrong before it asked: corrected like a wrong branch seen
                         // while watching (its own driving afterwards the operator trusts).
-                        self.distrust(r.intended_task);
+                        self.distrust(t, r.intended_task);
                         self.correct(robot, now, t.consistent.len(), &t.subtask);
                     }
                     return Some(OperatorCommand::TakeOver { robot, overriding: false });
@@ -224,7 +342,7 @@ impl Operator for SimulatedOperator {
                         return None;
                     }
                 };
-                self.mode = Mode::Driving { robot, clear_steps: 0, settle: Some(consistent) };
+                self.mode = Mode::Driving { robot, clear_steps: 0, settle: Some(consistent), past: None };
                 return Some(OperatorCommand::TakeOver { robot, overriding });
             }
             Mode::SideTask { left, answered } => {
@@ -262,6 +380,28 @@ impl Operator for SimulatedOperator {
         if self.respond(view) {
             return None;
         }
+        // Then a robot seen stuck, or one reaching a situation this operator distrusts.
+        let ahead = match self.stalled(view) {
+            Some(robot) => Some((robot, "stalled")),
+            None => self.preempt(view).map(|robot| (robot, "preempt")),
+        };
+        if let Some((robot, why)) = ahead {
+            let r = &view.robots[robot];
+            log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)).detail(why));
+            if why == "stalled"
+                && let Some(t) = r.transition
+            {
+                self.distrust(t, r.intended_task);
+            }
+            if let Some(a) = self.anchors.get_mut(robot) {
+                *a = None;
+            }
+            let settle = r.transition.map(|t| t.consistent.len());
+            let past = (why == "stalled").then(|| r.transition.map(|t| t.subtask.clone())).flatten();
+            self.mode = Mode::Driving { robot, clear_steps: 0, settle: if why == "preempt" { settle } else { None }, past };
+            self.last_robot = Some(robot);
+            return Some(OperatorCommand::TakeOver { robot, overriding: true });
+        }
         match self.mode.clone() {
             Mode::Watching { robot, until, wrong_since } => {
                 let r = &view.robots[robot];
@@ -270,8 +410,10 @@ impl Operator for SimulatedOperator {
                 if let Some(since) = wrong_since
                     && now - since >= self.config.detection_seconds
                 {
-                    log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)));
-                    self.distrust(r.intended_task);
+                    log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)).detail("wrong_branch"));
+                    if let Some(t) = r.transition {
+                        self.distrust(t, r.intended_task);
+                    }
                     let (wrong_branch, subtask) = r.transition.map_or((0, ""), |t| (t.consistent.len(), t.subtask.as_str()));
                     self.correct(robot, now, wrong_branch, subtask);
                     self.last_robot = Some(robot);
@@ -295,9 +437,7 @@ impl Operator for SimulatedOperator {
                 }
                 let suspect = (0..n).find(|&i| {
                     let r = &view.robots[i];
-                    r.status == RobotStatus::Autonomous
-                        && r.transition.is_some_and(|t| t.consistent.len() > 1)
-                        && self.distrust.iter().any(|task| task == r.intended_task)
+                    r.status == RobotStatus::Autonomous && r.transition.is_some_and(|t| self.suspect(t, r.intended_task))
                 });
                 if let Some(robot) = suspect {
                     self.mode = Mode::Watching { robot, until: now + self.config.glance_seconds, wrong_since: None };
@@ -313,7 +453,10 @@ impl Operator for SimulatedOperator {
                     return None;
                 }
                 self.glance_due = false;
-                self.mode = Mode::Switching { to: View::SideTask, until: now + self.config.view_switch_seconds };
+                // Nothing to do: to the side task, where the study has one.
+                if self.config.side_task {
+                    self.mode = Mode::Switching { to: View::SideTask, until: now + self.config.view_switch_seconds };
+                }
                 None
             }
             _ => unreachable!("the other modes return above"),
@@ -332,9 +475,20 @@ impl Operator for SimulatedOperator {
     }
 
     fn episode_ended(&mut self, _robot: usize, intended: &str, success: bool, last: Option<&Transition>) {
-        if last.is_some_and(|t| !success && off_course(t, intended)) {
-            self.distrust(intended);
+        if let Some(t) = last.filter(|t| !success && off_course(t, intended)) {
+            self.distrust(t, intended);
         }
+    }
+
+    fn learnt(&self) -> Vec<String> {
+        self.distrust.clone()
+    }
+
+    fn begin_session(&mut self) {
+        // What it learnt stays; where it was looking and what it was doing do not.
+        (self.mode, self.last_robot, self.glance_due, self.next_glance) = (Mode::Idle, None, false, 0);
+        self.anchors.clear();
+        self.preempt_drawn.clear();
     }
 }
 
@@ -371,7 +525,7 @@ mod tests {
         let steps = config.handback_steps + 3;
         for (consistent, hands_back) in [(vec!["veg_oven"], false), (vec!["veg_plate"], true)] {
             let mut op = SimulatedOperator::new(config.clone(), 3, 0);
-            op.mode = Mode::Driving { robot: 0, clear_steps: 0, settle: None };
+            op.mode = Mode::Driving { robot: 0, clear_steps: 0, settle: None, past: None };
             let t = state(&consistent);
             let mut log = EventLog::default();
             let handed = (0..steps).any(|k| {
@@ -535,5 +689,108 @@ mod tests {
         let (robot, at) = overridden.expect("the robot off course was overridden");
         assert_eq!(robot, 1);
         assert!(at <= exact().detection_seconds + 0.2, "after {at:.1} s");
+    }
+
+    /// A state in a labelled situation, with the tasks it is consistent with.
+    fn at(situation: &str, consistent: &[&str]) -> Transition {
+        Transition { situation: situation.into(), ..state(consistent) }
+    }
+
+    fn one<'a>(status: RobotStatus, t: &'a Transition, intended: &'static str) -> [RobotView<'a>; 1] {
+        [RobotView { status, episode: 0, transition: Some(t), intended_task: intended, accepts_handback: true, takes_back_itself: false }]
+    }
+
+    #[test]
+    fn distrust_is_learnt_per_situation_and_carries_to_other_tasks_and_layouts() {
+        let mut op = SimulatedOperator::new(exact(), 3, 0);
+        // Seen going the wrong way with the vegetable, in layout 1, on one task.
+        op.episode_ended(0, "meat_plate_veg_oven_1", false, Some(&at("1/veg@plate/carry", &["meat_plate_veg_plate_1"])));
+        assert_eq!(op.distrusted(), ["veg@plate/lift"], "the choice, not the carry nor the task");
+        // Another task in the other layout, approaching the same choice: watched, no side task.
+        let approaching = at("2/veg@plate/transition", &["meat_plate_veg_oven_2", "meat_plate_veg_plate_2"]);
+        let mut log = EventLog::default();
+        op.tick(&FleetView { time: 0.0, dt: 0.1, requests: &[], robots: &one(RobotStatus::Autonomous, &approaching, "meat_plate_veg_plate_2") }, &mut log);
+        assert_eq!(op.attending(), Some(0));
+        // The meat's choice, which it has not seen go wrong, it trusts.
+        let mut op2 = SimulatedOperator::new(exact(), 3, 0);
+        op2.episode_ended(0, "meat_plate_veg_oven_1", false, Some(&at("1/veg@plate/carry", &["meat_plate_veg_plate_1"])));
+        let meat = at("2/meat/reach", &["meat_plate_veg_oven_2", "meat_plate_veg_plate_2", "meat_oven_veg_oven_2"]);
+        op2.tick(&FleetView { time: 0.0, dt: 0.1, requests: &[], robots: &one(RobotStatus::Autonomous, &meat, "meat_plate_veg_plate_2") }, &mut log);
+        assert_eq!(op2.attending(), None, "off to the side task");
+        // A new session keeps what was learnt.
+        op.begin_session();
+        assert_eq!(op.distrusted(), ["veg@plate/lift"]);
+    }
+
+    #[test]
+    fn a_distrusted_choice_is_taken_over_before_the_robot_commits_as_often_as_the_prior_says() {
+        let lift = at("2/veg@plate/lift", &["meat_plate_veg_oven_2", "meat_plate_veg_plate_2"]);
+        let takeovers = |p: f64, seed: u64| {
+            let mut op = SimulatedOperator::new(OperatorConfig { preempt_probability: p, ..exact() }, 3, seed);
+            op.episode_ended(0, "meat_plate_veg_oven_1", false, Some(&at("1/veg@plate/carry", &["meat_plate_veg_plate_1"])));
+            let mut log = EventLog::default();
+            // Looking at the robots, one robot reaches the choice; ticks until the operator acts.
+            let first = (0..30).find_map(|k| match op.tick(&FleetView { time: k as f64 * 0.1, dt: 0.1, requests: &[], robots: &one(RobotStatus::Autonomous, &lift, "meat_plate_veg_plate_2") }, &mut log) {
+                Some(OperatorCommand::TakeOver { overriding: true, .. }) => Some(k),
+                _ => None,
+            });
+            (first, log)
+        };
+        let (first, log) = takeovers(1.0, 0);
+        assert_eq!(first, Some(0), "at once, before the commit");
+        assert!(log.events.iter().any(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("preempt")));
+        assert_eq!(takeovers(0.0, 0).0, None, "never at 0");
+        // Drawn once per reaching: at 0.5, about half of 200 operators take it over.
+        let taken = (0..200).filter(|&seed| takeovers(0.5, seed).0.is_some()).count();
+        assert!((70..=130).contains(&taken), "{taken} of 200");
+    }
+
+    #[test]
+    fn a_robot_stuck_for_the_stall_time_is_taken_over_and_driven_out_of_its_subtask() {
+        let config = OperatorConfig { side_task: false, ..exact() };
+        let mut op = SimulatedOperator::new(config.clone(), 3, 0).with_end_effector(0..3);
+        let stuck = Transition { observation: vec![0.1, 0.2, 0.05, 0.0], subtask: "reach_veg".into(), ..at("1/veg@plate/transition", &["a", "b"]) };
+        let mut log = EventLog::default();
+        let mut status = RobotStatus::Autonomous;
+        let mut took = None;
+        for k in 0..200 {
+            let now = k as f64 * 0.1;
+            match op.tick(&FleetView { time: now, dt: 0.1, requests: &[], robots: &one(status, &stuck, "a") }, &mut log) {
+                Some(OperatorCommand::TakeOver { overriding: true, .. }) => {
+                    took = Some(now);
+                    status = RobotStatus::Teleoperated;
+                }
+                Some(OperatorCommand::HandBack { .. }) => panic!("handed back while still in the subtask it was stuck in"),
+                _ => {}
+            }
+        }
+        let took = took.expect("taken over");
+        assert!((took - config.stall_seconds).abs() < 0.15, "after {took:.1} s");
+        assert!(log.events.iter().any(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("stalled")));
+        assert_eq!(op.distrusted(), ["veg@plate/transition"], "where it got stuck");
+        // Moving on resets the clock: a robot that advances a little each second is no stall.
+        let mut op = SimulatedOperator::new(config.clone(), 3, 0).with_end_effector(0..3);
+        for k in 0..300 {
+            let x = 0.03 * (k / 10) as f32;
+            let moving = Transition { observation: vec![x, 0.2, 0.05, 0.0], subtask: "reach_veg".into(), ..at("1/veg@plate/transition", &["a", "b"]) };
+            let c = op.tick(&FleetView { time: k as f64 * 0.1, dt: 0.1, requests: &[], robots: &one(RobotStatus::Autonomous, &moving, "a") }, &mut log);
+            assert!(!matches!(c, Some(OperatorCommand::TakeOver { .. })), "a moving robot taken over at {k}");
+        }
+    }
+
+    #[test]
+    fn without_a_side_task_the_operator_stays_in_the_robot_view() {
+        let t = state(&["veg_oven", "veg_plate"]);
+        for (side_task, switches) in [(true, true), (false, false)] {
+            let mut op = SimulatedOperator::new(OperatorConfig { side_task, ..exact() }, 3, 0);
+            let mut log = EventLog::default();
+            let mut always_robots = true;
+            for k in 0..100 {
+                op.tick(&FleetView { time: k as f64 * 0.1, dt: 0.1, requests: &[], robots: &one(RobotStatus::Autonomous, &t, "veg_plate") }, &mut log);
+                always_robots &= op.view() == Some(View::Robots);
+            }
+            assert_eq!(log.count(EventKind::SideTaskAnswer) > 0, switches, "side task {side_task}");
+            assert_eq!(always_robots, !switches, "side task {side_task}");
+        }
     }
 }

@@ -84,6 +84,11 @@ pub struct SessionJob {
     /// The training seed whose models the session runs (`train.seeds` > 1); none: the first.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub training_seed: Option<u64>,
+    /// The unscored practice session before it (`fleet.practice_minutes` and `practice_tasks`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub practice_minutes: Option<f64>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub practice_tasks: Vec<String>,
 }
 
 /// A behavioural-cloning policy trained on one session's demonstrations, then evaluated.
@@ -218,8 +223,8 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for &speed in &c.speeds {
             for op in 0..c.operators {
                 let job = match (&s.user_study, &s.fleet_scaling) {
-                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None },
-                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None },
+                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None, practice_minutes: None, practice_tasks: vec![] },
+                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None, practice_minutes: None, practice_tasks: vec![] },
                     (None, None) => continue,
                 };
                 jobs.push(session(StudyKind::OperatorCalibration, format!("speed{speed}-op{op:02}"), job));
@@ -241,9 +246,17 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
     if let Some(u) = &s.user_study {
         let orders = orders(&u.methods);
         for (training_seed, op) in nested(u.operators) {
-            let tasks = user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op);
+            // The practice tasks follow the scored ones in the same draw, so the scored tasks are
+            // those of a study without practice; with too few tasks left, any are practised.
+            let drawn = user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator + u.practice_tasks, op);
+            let tasks: Vec<String> = drawn.iter().take(u.tasks_per_operator).cloned().collect();
+            let mut practice: Vec<String> = drawn.iter().skip(u.tasks_per_operator).cloned().collect();
+            if practice.len() < u.practice_tasks {
+                practice.extend(user_tasks(&config.fleet.intended_tasks, u.practice_tasks - practice.len(), op + 1_000));
+            }
             for (order, &method) in orders[op % orders.len()].iter().enumerate() {
-                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed };
+                let (practice_minutes, practice_tasks) = if method == Method::Unassisted || practice.is_empty() { (None, vec![]) } else { (Some(u.max_minutes), practice.clone()) };
+                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed, practice_minutes, practice_tasks };
                 jobs.push(session(StudyKind::UserStudy, format!("{}op{op:02}-{method}", seed_prefix(training_seed)), job));
             }
         }
@@ -253,7 +266,8 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for &r in robots {
             for &method in methods {
                 for &(training_seed, op) in operators {
-                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed };
+                    let practice_minutes = s.practice_minutes.filter(|_| method != Method::Unassisted);
+                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed, practice_minutes, practice_tasks: vec![] };
                     jobs.push(session(study, format!("{prefix}{}r{r}-{method}-op{op:02}", seed_prefix(training_seed)), job));
                 }
             }
@@ -288,7 +302,8 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
             for op in 0..operators {
                 let count_matched_to = c.count_matched.map(|k| source(k, op));
                 let phase = if count_matched_to.is_some() { 2 } else { 1 };
-                let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None, count_matched_to, training_seed: None };
+                let practice_minutes = s.practice_minutes.filter(|_| c.method != Method::Unassisted);
+                let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None, count_matched_to, training_seed: None, practice_minutes, practice_tasks: vec![] };
                 let id = source(row, op);
                 jobs.push(Job { id: id.clone(), study: StudyKind::Bc, phase, work: Work::Session(job) });
                 for seed in 0..b.seeds as u64 {

@@ -205,6 +205,8 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 f.stop_after_demonstrations = Some(s.tasks.len());
                 f.retry_failed = true;
             }
+            f.practice_minutes = s.practice_minutes;
+            f.practice_tasks = s.practice_tasks.clone();
             if let Some(target) = &s.count_matched_to {
                 let matched = read_result(&result_path(results, target))?
                     .and_then(|r| r.metrics)

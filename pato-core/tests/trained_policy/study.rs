@@ -16,7 +16,7 @@ fn smoke_config(root: &Path) -> ExperimentConfig {
     c.fleet.intended_tasks = vec!["stack_left".into()];
     let s = &mut c.studies;
     s.results_dir = Some(root.join("results"));
-    s.user_study = Some(UserStudyConfig { operators: 2, methods: vec![Method::Unassisted, Method::Thriftydagger, Method::Pato], tasks_per_operator: 1, max_minutes: 1.0 });
+    s.user_study = Some(UserStudyConfig { operators: 2, methods: vec![Method::Unassisted, Method::Thriftydagger, Method::Pato], tasks_per_operator: 1, max_minutes: 1.0, practice_tasks: 0 });
     s.fleet_scaling = Some(FleetScalingConfig { operators: 2, robots: vec![1, 2], methods: vec![Method::Unassisted, Method::Pato], minutes: 1.0 });
     s.ablations = Some(AblationsConfig { operators: 2, robots: 2, methods: vec![Method::Pato, Method::PatoFlat, Method::PatoNoUncertainty], minutes: 1.0 });
     s.sensitivity = Some(SensitivityConfig { constants: vec!["switch_seconds".into()], factors: vec![2.0], operators: Some(2) });

@@ -51,6 +51,9 @@ fn thresholds(config: &ExperimentConfig, method: Method) -> Option<ThresholdLine
 pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let mut config = stages::load(&args.config)?;
     stages::SessionOverrides { session: args.session, seed: None }.apply(&mut config)?;
+    // A person practises on their own; the config's practice is the simulated operator's.
+    config.fleet.practice_minutes = None;
+    config.fleet.practice_tasks.clear();
     if !(args.teleop_scale.is_finite() && args.teleop_scale > 0.0 && args.teleop_scale <= 1.0) {
         return Err(crate::exit_code::bad_input(format!("--teleop-scale must be in (0, 1], got {}", args.teleop_scale)));
     }

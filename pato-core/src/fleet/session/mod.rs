@@ -329,13 +329,18 @@ impl<'a, W: PipelinedEnv, R: FnMut(&Episode) -> Result<(), Error>> Session<'a, W
         let gate_reason = if intervention { r.control_reason.clone() } else { None };
         r.frames.push(Frame { intervention, task_uncertainty, policy_uncertainty, gate_reason, ..Frame::step(&mut state, action, &next) });
         let narrowed = next.consistent.len() < state.consistent.len() || (state.consistent.is_empty() && !next.consistent.is_empty() && next.consistent.len() < all_tasks);
+        let entered = (next.situation != state.situation && !next.situation.is_empty()).then(|| next.situation.clone());
         r.transition = Some(next);
         let log = &mut self.books.log;
         let t = r.transition.as_ref().expect("just set");
+        // Who is in control as the robot reaches what follows: the robot, or why the operator drives.
+        let control = if r.status == RobotStatus::Teleoperated { r.control_reason.clone().unwrap_or_default() } else { "robot".into() };
+        if let Some(situation) = entered {
+            log.push(r.event(time, EventKind::Situation, i).reason(control.clone()).detail(situation));
+        }
         if t.decision_point {
-            if !r.decision_seen {
-                r.decision_seen = true;
-                log.push(r.event(time, EventKind::DecisionPoint, i));
+            if !r.decision_pending {
+                log.push(r.event(time, EventKind::DecisionPoint, i).reason(control).detail(t.situation.clone()));
             }
             r.decision_pending = true;
         }

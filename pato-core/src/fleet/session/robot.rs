@@ -17,7 +17,6 @@ pub(super) struct Robot<W> {
     pub(super) seed: u64,
     /// While teleoperated: the request's reason, or `override`.
     pub(super) control_reason: Option<String>,
-    pub(super) decision_seen: bool,
     /// A decision point was passed since the episode last narrowed to a branch.
     pub(super) decision_pending: bool,
     pub(super) wrong_logged: bool,
@@ -42,7 +41,6 @@ impl<W> Robot<W> {
             intended: String::new(),
             seed: 0,
             control_reason: None,
-            decision_seen: false,
             decision_pending: false,
             wrong_logged: false,
             wrong_task: false,
@@ -59,7 +57,6 @@ impl<W> Robot<W> {
         self.frames.clear();
         self.status = RobotStatus::Autonomous;
         self.control_reason = None;
-        self.decision_seen = false;
         self.decision_pending = false;
         self.wrong_logged = false;
         self.wrong_task = false;

@@ -192,3 +192,41 @@ fn a_wrong_task_reached_is_logged_once_and_does_not_end_the_episode() {
     assert!(of(&outcome, 0, EventKind::Success).is_empty(), "the intended task was never reached by the robot alone");
     assert!(episodes.first().is_some_and(|e| !e.success && e.frames.len() > 4), "the episode went on past the wrong task");
 }
+
+/// Drives right until x = 0.5, then holds still there for ever: stuck.
+struct StopsHalfway;
+
+impl Agent for StopsHalfway {
+    fn method(&self) -> Method {
+        Method::PatoNoUncertainty
+    }
+    fn restart(&mut self, _robot: usize) {}
+    fn resume(&mut self, _robot: usize, _observation: &[f32]) -> bool {
+        true
+    }
+    fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
+        robots.iter().map(|(_, obs)| AgentDecision::act(vec![if obs[0] < 0.5 { 1.0 } else { 0.0 }], None, None)).collect()
+    }
+}
+
+#[test]
+fn a_stuck_robot_is_taken_over_after_the_stall_time_instead_of_running_to_the_step_cap() {
+    let mut config = config(1, "right");
+    config.fleet.max_episode_steps = 1000;
+    config.operator.side_task = false;
+    config.operator.stall_seconds = 2.0;
+    let mut operator = SimulatedOperator::new(config.operator.clone(), 1, 0).with_end_effector(0..1);
+    let outcome = run_session(&config, vec![Track::new(None)], &mut StopsHalfway, &mut operator, |_| Ok(()), |_| {}).unwrap();
+    let stalled: Vec<&Event> = outcome.log.events.iter().filter(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("stalled")).collect();
+    let first = stalled.first().expect("the stuck robot was taken over");
+    // x = 0.5 after 2 steps (0.2 s); then 2 s without progress.
+    assert!((first.time - 2.2).abs() < 0.15, "taken over at {:.1} s", first.time);
+    let success = of(&outcome, 0, EventKind::Success);
+    assert!(success.first().is_some_and(|s| s.episode == Some(0) && s.time > first.time), "the operator drove it on to success: {success:?}");
+    assert!(of(&outcome, 0, EventKind::StepCap).is_empty());
+    // Without stall detection (no end effector to follow), the same robot runs to the cap.
+    let mut blind = SimulatedOperator::new(config.operator.clone(), 1, 0);
+    config.fleet.max_episode_steps = 60;
+    let outcome = run_session(&config, vec![Track::new(None)], &mut StopsHalfway, &mut blind, |_| Ok(()), |_| {}).unwrap();
+    assert!(!of(&outcome, 0, EventKind::StepCap).is_empty());
+}

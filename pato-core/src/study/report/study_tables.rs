@@ -25,13 +25,16 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
         ("failed episodes".into(), Box::new(|m: &Metrics| m.failures as f64), None),
         ("episodes at the step cap".into(), Box::new(|m: &Metrics| m.step_caps as f64), None),
         ("scene resets".into(), Box::new(|m: &Metrics| m.resets as f64), None),
+        // A branch choice after a decision point: the robot asked there (between reaching it
+        // and the choice), or the operator reached it already driving, or the robot chose.
         ("correct elicitation at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.correct_elicitation)), Some(paper::correct_elicitation)),
-        ("asked at decision points, any reason [%]".into(), Box::new(|m: &Metrics| percent(m.asked_at_decision)), None),
-        ("wrong-branch executions at decision points [%]".into(), Box::new(|m: &Metrics| percent(m.wrong_branch_rate)), Some(paper::wrong_branch_rate)),
-        ("override-only choices (D_pre shows one way)".into(), Box::new(|m: &Metrics| m.override_only_choices as f64), None),
-        ("override-only choices wrong by the robot".into(), Box::new(|m: &Metrics| m.override_only_wrong_by_robot as f64), None),
+        ("asked at the decision point, any reason [%]".into(), Box::new(|m: &Metrics| percent(m.asked_at_decision)), None),
+        ("decision points reached with the operator already driving [%]".into(), Box::new(|m: &Metrics| percent(m.already_driven_at_decision)), None),
+        ("erroneous skill executions, of decision points the robot reached in control [%]".into(), Box::new(|m: &Metrics| percent(m.wrong_branch_rate)), Some(paper::wrong_branch_rate)),
         ("wrong subtasks pursued".into(), Box::new(|m: &Metrics| m.wrong_subtask as f64), None),
         ("overrides".into(), Box::new(|m: &Metrics| m.overrides as f64), None),
+        ("of them, ahead of a situation the operator distrusts".into(), Box::new(|m: &Metrics| m.preemptive_takeovers as f64), None),
+        ("of them, of a robot the operator saw stuck".into(), Box::new(|m: &Metrics| m.stall_takeovers as f64), None),
         ("hand-backs to the robot".into(), Box::new(|m: &Metrics| m.handbacks as f64), None),
         // How a demonstration the robot took the wrong way was finished: who drove after it.
         ("steps from a wrong subtask to success".into(), Box::new(|m: &Metrics| m.corrections.map_or(f64::NAN, |c| c.steps_after_wrong_subtask)), None),
@@ -40,6 +43,24 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
     for reason in reasons {
         let key = reason.clone();
         metrics.push((format!("requests: {reason}"), Box::new(move |m: &Metrics| *m.requests.get(&key).unwrap_or(&0) as f64), None));
+    }
+    // Per situation of the task (the kitchen's meat lift, transition, vegetable lift): how often
+    // the robot reached it in control, asked there, and went its own way (or the wrong way).
+    let mut kinds: Vec<String> = cells.values().flatten().flat_map(|(_, m)| m.situations.keys().cloned()).collect();
+    kinds.sort();
+    kinds.dedup();
+    for kind in kinds {
+        let key = kind.clone();
+        let of = move |m: &Metrics, f: fn(&crate::fleet::SituationCounts) -> f64| m.situations.get(&key).map_or(f64::NAN, f);
+        let k = kind.clone();
+        metrics.push((format!("{kind}: reached by the robot in control"), Box::new(move |m: &Metrics| m.situations.get(&k).map_or(0.0, |c| c.reached as f64)), None));
+        let of_asked = of.clone();
+        metrics.push((format!("{kind}: asked there [%]"), Box::new(move |m: &Metrics| percent(of_asked(m, |c| c.asked_rate()))), None));
+        let of_own = of.clone();
+        metrics.push((format!("{kind}: went its own way [%]"), Box::new(move |m: &Metrics| percent(of_own(m, |c| c.own_way_rate()))), None));
+        if kind.ends_with("/lift") {
+            metrics.push((format!("{kind}: went the wrong way [%]"), Box::new(move |m: &Metrics| percent(of(m, |c| c.wrong_rate()))), None));
+        }
     }
     let mut rows = vec![];
     let reference = methods.iter().copied().find(|&m| m == Method::Pato);
@@ -98,11 +119,11 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
         // ThriftyDAgger++ has no task uncertainty to ask with: its asks at decision points are
         // counted whatever their reason.
         let asked = |m: Method| by(m, &|x| percent(x.asked_at_decision));
-        cmp.push(stated_claim(format!("{env}: asks before a branch choice at decision points [%] (paper: PATO's correct elicitation {})", paper::correct_elicitation(p).map_or_else(String::new, |v| format!("{} %", v.text()))), paper::THRIFTYDAGGER_RARELY_ASKS, (p.as_str(), &asked(p)), (t.as_str(), &asked(t))));
+        cmp.push(stated_claim(format!("{env}: asks at decision points, between reaching one and the branch choice [%] (paper: PATO's correct elicitation {})", paper::correct_elicitation(p).map_or_else(String::new, |v| format!("{} %", v.text()))), paper::THRIFTYDAGGER_RARELY_ASKS, (p.as_str(), &asked(p)), (t.as_str(), &asked(t))));
         let wrong = |m: Method| by(m, &|x| percent(x.wrong_branch_rate));
         let paper_wrong = paper::wrong_branch_rate(t).map_or_else(String::new, |v| format!("{} %", v.text()));
         cmp.push(claim(
-            format!("{env}: wrong-branch executions at decision points [%]"),
+            format!("{env}: erroneous skill executions, of decision points the robot reached in control [%]"),
             format!("{} > {}: ThriftyDAgger++ erroneous in {paper_wrong} of the cases; PATO asks instead", t.as_str(), p.as_str()),
             (t.as_str(), &wrong(t)),
             (p.as_str(), &wrong(p)),
@@ -173,7 +194,7 @@ pub(super) fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Op
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.steps_to_completion, &|_| "steps to completion".into(), &paper::steps_to_completion));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.steps_to_completion_with_waiting, &|_| "steps to completion, waiting included".into(), &paper::steps_to_completion));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.failures as f64, &|_| "failed episodes".into(), &|_| None));
-    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| percent(m.wrong_branch_rate), &|_| "wrong-branch executions at decision points [%]".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| percent(m.wrong_branch_rate), &|_| "erroneous skill executions, of decision points the robot reached in control [%]".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.resets as f64, &|_| "scene resets".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.step_caps as f64, &|_| "episodes at the step cap".into(), &|_| None));
     // Where a demonstration's steps and time go: who drove, and how often the robots asked.
@@ -181,6 +202,8 @@ pub(super) fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Op
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.human_input_seconds_per_demonstration, &|_| "human input per demonstration [s]".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| if m.demonstrations == 0 { f64::NAN } else { m.requests.values().sum::<usize>() as f64 / m.demonstrations as f64 }, &|_| "requests per demonstration".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.overrides as f64, &|_| "overrides".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.preemptive_takeovers as f64, &|_| "of them, ahead of a situation the operator distrusts".into(), &|_| None));
+    rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.stall_takeovers as f64, &|_| "of them, of a robot the operator saw stuck".into(), &|_| None));
     let operators = cells.values().map(Vec::len).max().unwrap_or(0);
     let table = Table {
         name: "ablations".into(),
