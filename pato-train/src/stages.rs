@@ -13,14 +13,23 @@ pub fn load(path: &Path) -> Result<ExperimentConfig> {
 
 pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
     let config = load(config_path)?;
+    let summary = generate_config(&config, force)?;
+    // Each recorder pace of the studies records its own D_pre.
+    for (_, variant) in config.recorder_paces() {
+        generate_config(&variant, force)?;
+    }
+    Ok(summary)
+}
+
+fn generate_config(config: &ExperimentConfig, force: bool) -> Result<GenerateSummary> {
     if config.is_lab_dataset() {
-        return check_lab_dataset(&config, force);
+        return check_lab_dataset(config, force);
     }
     let env_config = config.simulator("generating D_pre")?;
     // D_pre is the same for any number of workers (generate_dataset): one per core.
     let workers = std::thread::available_parallelism().map_or(1, usize::from);
     let mut envs = pato_sim_bridge::spawn_fleet_like(&env_config.worker_options(config.dataset.seed), workers).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
-    let summary = generate_dataset(&config, &mut envs, force)
+    let summary = generate_dataset(config, &mut envs, force)
         .with_context(|| format!("generating {}", config.dataset_dir().display()))?;
     println!("generate: {summary} -> {}", config.dataset_dir().display());
     Ok(summary)
@@ -52,13 +61,19 @@ fn check_lab_dataset(config: &ExperimentConfig, force: bool) -> Result<GenerateS
     Ok(summary)
 }
 
-/// The config of each training seed (`train.seeds`), the first seed's being the config's own.
+/// The config of each training seed (`train.seeds`), the first seed's being the config's own,
+/// then each recorder pace's of `[studies.recorder_pace]` (its own D_pre and models).
 fn seeds(config: &ExperimentConfig) -> Vec<ExperimentConfig> {
-    config.training_seeds().into_iter().map(|s| config.for_training_seed(s)).collect()
+    let mut all: Vec<ExperimentConfig> = config.training_seeds().into_iter().map(|s| config.for_training_seed(s)).collect();
+    all.extend(config.recorder_paces().into_iter().map(|(_, c)| c));
+    all
 }
 
-/// Names the seed in a stage's output when there are several.
+/// Names the seed (or the recorder pace) in a stage's output when there are several.
 fn seed_label(config: &ExperimentConfig, all: &ExperimentConfig) -> String {
+    if let Some((pace, _)) = all.recorder_paces().into_iter().find(|(_, c)| c.train.run_dir == config.train.run_dir) {
+        return format!(" (D_pre at {pace}x the operator's pace)");
+    }
     if all.train.seeds > 1 { format!(" (training seed {})", config.train.seed) } else { String::new() }
 }
 

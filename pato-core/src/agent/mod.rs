@@ -84,7 +84,8 @@ impl AgentDecision {
 /// time is the machine's, not the operator's.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SessionLearning {
-    /// Q updates that ran, one after each finished episode, of this many gradient steps each.
+    /// Retrainings of Q that ran (one per iteration of `thriftydagger.retrain_every_steps`),
+    /// of this many gradient steps each.
     pub q_updates: usize,
     pub q_update_steps: usize,
     /// Wall seconds of all updates (pi(s') for the new rows, the steps, re-scoring the risk of
@@ -210,8 +211,8 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &
             let online = OnlineQ::new(config, &q, ThriftyPreparation::q_transitions(config)?, device);
             let rules = ThriftyRules::new(&prep, &config.thriftydagger);
             let text = format!(
-                "{rules}; Q-function on D_pre and {} rollouts ({} successful), retrained for {} steps after every episode on them and the session's episodes",
-                prep.rollouts, prep.rollout_successes, config.thriftydagger.q_update_steps
+                "{rules}; Q-function on D_pre and {} rollouts ({} successful), retrained from fresh networks for {} steps every {} environment steps on them and the session's episodes",
+                prep.rollouts, prep.rollout_successes, config.thriftydagger.q_update_steps, config.thriftydagger.retrain_every_steps
             );
             (Box::new(ThriftyDagger::new(policy()?, q, rules).learning(online)), text)
         }

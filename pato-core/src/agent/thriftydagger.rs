@@ -4,18 +4,27 @@
 //!   threshold) or, if not novel, risky (1 - min Q above its threshold);
 //! - switch back when the operator's action and the policy's are within the mean training
 //!   discrepancy and the risk of the policy's action is below its median-based threshold;
-//! - after every episode, Q is retrained on D_pre, the prepared rollouts and the session's
-//!   finished episodes (operator-driven steps included, each episode ending in its outcome),
-//!   the risk at every state seen so far is re-scored by the new Q, and both switch-to
-//!   thresholds become the (1 - alpha) quantiles and the switch-back risk the median of the
-//!   novelty and risk at the states the robot drove so far in the session (all robots), once
-//!   there are more than `min_states` of them.
+//! - after every episode, both switch-to thresholds become the (1 - alpha) quantiles and the
+//!   switch-back risk the median of the novelty and risk at the states the robot drove so far
+//!   in the session (all robots), once there are more than `min_states` of them;
+//! - once per iteration of `retrain_every_steps` environment steps (its code: 2000), at the end
+//!   of the episode that completes it, Q is retrained from fresh networks (its code makes a new
+//!   actor-critic every iteration and keeps the target networks) for `q_update_steps` (its
+//!   code: 12500) on D_pre, the prepared rollouts and the session's finished episodes
+//!   (operator-driven steps included, each episode ending in its outcome), and the risk at
+//!   every state seen so far is re-scored by the new Q.
+//! Where it departs from the original, and why: the original also retrains its policy from
+//! scratch every iteration; ThriftyDAgger++ here keeps PATO's hierarchical policy as trained on
+//! D_pre, as the paper's PATO keeps its own, so that the comparison is of the rules that ask, not
+//! of policies that learn (and a retraining of the skill ensemble costs minutes per iteration).
+//! An iteration ends at an episode's end, not mid-episode as in the original, since an episode
+//! of the study is a demonstration the operator is collecting.
 //! The signals are taken where the hierarchical policy decides, at its skill boundaries. It
 //! has no task uncertainty, so at a decision point it picks a branch.
 //!
 //! Where Q learns: the house rule is that agents load and do not train. ThriftyDAgger's
-//! between-episode retraining of Q is part of the method itself (the original retrains Q on
-//! the data collected so far during collection), so this agent does update Q, but only by
+//! retraining of Q during collection is part of the method itself (the original retrains Q on
+//! the data collected so far after every iteration), so this agent does update Q, but only by
 //! calling `train::update_q`: the training code stays in `train/`, the prepared rows come
 //! from `pato-train train`'s cache, and the agent only holds the session's own rows.
 
@@ -137,6 +146,8 @@ pub struct OnlineQ {
     prepared: Transitions,
     /// The session's finished episodes.
     session: Transitions,
+    /// Environment steps of the finished episodes since Q was last retrained.
+    steps_since: usize,
     /// The session's seed (the operator's, in a study): each update draws its batches from it.
     seed: u64,
     device: Device,
@@ -149,20 +160,27 @@ impl OnlineQ {
     /// two are close).
     pub fn new(config: &ExperimentConfig, q: &TwinQ, prepared: Transitions, device: &Device) -> Self {
         let learning = SessionLearning { q_update_steps: config.thriftydagger.q_update_steps, prepared_transitions: prepared.len, ..Default::default() };
-        Self { config: config.clone(), target: q.clone(), prepared, session: Transitions::default(), seed: config.fleet.seed, device: device.clone(), learning }
+        Self { config: config.clone(), target: q.clone(), prepared, session: Transitions::default(), steps_since: 0, seed: config.fleet.seed, device: device.clone(), learning }
     }
 
-    /// Adds an episode's rows and retrains `q` on all rows so far.
-    fn update(&mut self, q: &mut TwinQ, rows: &Transitions) -> Result<(), Error> {
+    /// Adds an episode's rows (`steps` environment steps long); retrains `q` on all rows so far
+    /// from fresh networks once an iteration's steps are complete. Whether it retrained.
+    fn update(&mut self, q: &mut TwinQ, rows: &Transitions, steps: usize) -> Result<bool, Error> {
         self.session.extend(rows);
+        self.steps_since += steps;
+        if self.steps_since < self.config.thriftydagger.retrain_every_steps {
+            return Ok(false);
+        }
+        self.steps_since = 0;
         let seed = self.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(self.learning.q_updates as u64 + 1);
+        let fresh = seed ^ 0x0f4e_54a1;
         let steps = self.config.thriftydagger.q_update_steps;
-        let u = train::update_q(&self.config, q, &self.target, &[&self.prepared, &self.session], steps, seed, &self.device)?;
+        let u = train::update_q(&self.config, q, &self.target, &[&self.prepared, &self.session], steps, seed, Some(fresh), &self.device)?;
         (*q, self.target) = (u.q, u.target);
         self.learning.q_updates += 1;
         self.learning.session_transitions = self.session.len;
         self.learning.last_loss = u.final_loss.is_finite().then_some(u.final_loss);
-        Ok(())
+        Ok(true)
     }
 }
 
@@ -211,18 +229,19 @@ impl Agent for ThriftyDagger {
         self.skills.clear(robot);
     }
 
-    /// Retrains Q with the episode (if learning), re-scores the risk of the states seen, and
-    /// recomputes the thresholds from them.
+    /// Keeps the episode's rows and, once an iteration is complete, retrains Q (if learning) and
+    /// re-scores the risk of the states seen; then recomputes the thresholds from them.
     fn episode_ended(&mut self, _robot: usize, episode: &Episode) -> Result<(), Error> {
         if let Some(online) = self.online.as_mut() {
             let start = Instant::now();
             let rows = session_transitions(&self.policy, episode);
-            online.update(&mut self.q, &rows)?;
-            self.rescore();
-            let seconds = start.elapsed().as_secs_f64();
-            let l = &mut self.online.as_mut().expect("learning").learning;
-            l.q_update_seconds += seconds;
-            l.q_update_max_seconds = l.q_update_max_seconds.max(seconds);
+            if online.update(&mut self.q, &rows, episode.frames.len())? {
+                self.rescore();
+                let seconds = start.elapsed().as_secs_f64();
+                let l = &mut self.online.as_mut().expect("learning").learning;
+                l.q_update_seconds += seconds;
+                l.q_update_max_seconds = l.q_update_max_seconds.max(seconds);
+            }
         }
         self.rules.episode_ended();
         Ok(())
@@ -284,7 +303,7 @@ mod tests {
             rollout_seconds: 0.0,
             targets_seconds: 0.0,
         };
-        ThriftyRules::new(&prep, &ThriftyConfig { target_rate: 0.1, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, q_update_steps: 1 })
+        ThriftyRules::new(&prep, &ThriftyConfig { target_rate: 0.1, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, retrain_every_steps: 1, q_update_steps: 1 })
     }
 
     #[test]

@@ -179,6 +179,29 @@ impl ExperimentConfig {
         c
     }
 
+    /// This experiment with D_pre recorded at `pace` times the median operator's teleoperation
+    /// speed (`[studies.recorder_pace]`), on the first training seed: its own dataset and models,
+    /// in folders beside the experiment's named `<dataset.path>-pace<pace>` and
+    /// `<train.run_dir>-pace<pace>`, and its calibration plots in that run folder's `reports/`.
+    pub fn for_recorder_pace(&self, pace: f64) -> ExperimentConfig {
+        let mut c = self.for_training_seed(self.train.seed);
+        let beside = |p: &Path| {
+            let mut name = p.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+            name.push(format!("-pace{pace}"));
+            p.with_file_name(name)
+        };
+        c.dataset.path = beside(&self.dataset.path);
+        c.train.run_dir = beside(&self.train.run_dir);
+        c.reports_dir = Some(c.train.run_dir.join("reports"));
+        c.dataset.expert_speed = (pace * f64::from(self.operator.teleop_speed)) as f32;
+        c
+    }
+
+    /// The recorder paces of `[studies.recorder_pace]`, with each one's experiment.
+    pub fn recorder_paces(&self) -> Vec<(f64, ExperimentConfig)> {
+        self.studies.recorder_pace.as_ref().map_or(vec![], |r| r.paces.iter().map(|&p| (p, self.for_recorder_pace(p))).collect())
+    }
+
     pub fn reports_dir(&self) -> PathBuf {
         match &self.reports_dir {
             Some(p) => self.resolve(p),

@@ -27,6 +27,7 @@ pub struct StudiesConfig {
     /// `[operator] teleop_speed` and `teleop_noise`.
     pub skill_spread: f64,
     pub operator_calibration: Option<OperatorCalibrationConfig>,
+    pub recorder_pace: Option<RecorderPaceConfig>,
     /// Before every session of the fleet studies (fleet scaling, ablations, sensitivity, BC)
     /// with an assisted method, an unscored practice session of this many minutes on one robot
     /// with the same operator and method (`fleet.practice_minutes`); unset: none.
@@ -46,6 +47,7 @@ impl Default for StudiesConfig {
             sensitivity: None,
             skill_spread: 0.25,
             operator_calibration: None,
+            recorder_pace: None,
             practice_minutes: None,
         }
     }
@@ -66,6 +68,24 @@ pub struct OperatorCalibrationConfig {
 impl Default for OperatorCalibrationConfig {
     fn default() -> Self {
         Self { operators: 10, speeds: vec![0.2, 0.3, 0.4, 0.5, 0.7] }
+    }
+}
+
+/// How much the user study's verdicts hang on who recorded D_pre: the user study's assisted
+/// sessions again, for the operators of the first training seed, with D_pre recorded at each of
+/// `paces` times the median operator's `[operator] teleop_speed` instead of `[dataset]
+/// expert_speed` (each pace its own D_pre and models, one training seed:
+/// [`super::ExperimentConfig::for_recorder_pace`]). Unassisted sessions do not depend on D_pre;
+/// the user study's are paired with them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderPaceConfig {
+    pub paces: Vec<f64>,
+}
+
+impl Default for RecorderPaceConfig {
+    fn default() -> Self {
+        Self { paces: vec![1.0, 1.5] }
     }
 }
 

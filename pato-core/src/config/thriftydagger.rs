@@ -20,14 +20,17 @@ pub struct ThriftyConfig {
     pub initial_handback_risk: f32,
     /// The thresholds are recomputed only from more states than this (ThriftyDAgger: 25).
     pub min_states: usize,
-    /// Gradient steps of each between-episode retraining of Q on D_pre, the prepared rollouts
-    /// and the session's finished episodes (ThriftyDAgger retrains Q during collection; its
-    /// code spends 12500 steps per 2000 environment steps collected).
+    /// ThriftyDAgger's iteration: once the session's finished episodes hold this many more
+    /// environment (control) steps, Q is retrained at the next episode's end (its code: 2000
+    /// environment steps per iteration, `obs_per_iter`).
+    pub retrain_every_steps: usize,
+    /// Gradient steps of each retraining of Q, from fresh networks (its code: 5 epochs of 5 x 500
+    /// = 12500), on D_pre, the prepared rollouts and the session's finished episodes.
     pub q_update_steps: usize,
 }
 
 impl Default for ThriftyConfig {
     fn default() -> Self {
-        Self { target_rate: 0.01, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, q_update_steps: 1000 }
+        Self { target_rate: 0.01, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, retrain_every_steps: 2000, q_update_steps: 12500 }
     }
 }

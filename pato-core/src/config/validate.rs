@@ -188,8 +188,11 @@ impl ExperimentConfig {
                 return Err(self.invalid(key, format!("must lie in [0, 1] (a risk is 1 - a probability of success), got {v}")));
             }
         }
+        if self.thriftydagger.retrain_every_steps == 0 {
+            return Err(self.invalid("thriftydagger.retrain_every_steps", "must be at least 1: ThriftyDAgger retrains its Q-function once per iteration of this many steps"));
+        }
         if self.thriftydagger.q_update_steps == 0 {
-            return Err(self.invalid("thriftydagger.q_update_steps", "must be at least 1: ThriftyDAgger retrains its Q-function between episodes"));
+            return Err(self.invalid("thriftydagger.q_update_steps", "must be at least 1: ThriftyDAgger retrains its Q-function during collection"));
         }
         let q = &self.model.q;
         if q.batch_size == 0 {
@@ -301,6 +304,26 @@ impl ExperimentConfig {
             positive("studies.user_study.max_minutes", u.max_minutes)?;
             if self.fleet.intended_tasks.len() < u.tasks_per_operator {
                 return Err(self.invalid("studies.user_study.tasks_per_operator", format!("is {}, but fleet.intended_tasks lists only {} tasks to draw from", u.tasks_per_operator, self.fleet.intended_tasks.len())));
+            }
+        }
+        if let Some(m) = s.practice_minutes {
+            positive("studies.practice_minutes", m)?;
+        }
+        if let Some(r) = &s.recorder_pace {
+            if s.user_study.is_none() {
+                return Err(self.invalid("studies.recorder_pace", "reruns the user study's assisted sessions: it needs [studies.user_study]"));
+            }
+            if r.paces.is_empty() {
+                return Err(self.invalid("studies.recorder_pace.paces", "must list at least one pace"));
+            }
+            for &p in &r.paces {
+                positive("studies.recorder_pace.paces", p)?;
+                if p * f64::from(self.operator.teleop_speed) > 1.0 {
+                    return Err(self.invalid("studies.recorder_pace.paces", format!("{p} x operator.teleop_speed is beyond the scripted expert's speed (1)")));
+                }
+            }
+            if let Some(p) = first_repeat(&r.paces) {
+                return Err(self.invalid("studies.recorder_pace.paces", format!("lists {p} twice")));
             }
         }
         if let Some(f) = &s.fleet_scaling {

@@ -72,7 +72,6 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
         e => e,
     })?;
     let run = RunFolder::new(out_dir);
-    device.seed(seed);
     let (curve, train_seconds) = train::train_flat(&c, &data, device, seed, &run)?;
     train::write_curve(&run, FLAT_ENSEMBLE, &curve)?;
     let policy: FlatEnsemble = train::load(train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;

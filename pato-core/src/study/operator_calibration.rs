@@ -95,10 +95,15 @@ pub fn table(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
     let Some(paper_value) = paper_value else { return Some((table, vec![])) };
     let ours_now = unassisted.map(|u| (with_interval(u), summarize(&u.values().copied().collect::<Vec<_>>()).mean));
     let within = ours_now.as_ref().map(|(_, m)| ((m - paper_value.mean) / paper_value.mean).abs() <= TOLERANCE);
+    let bracketed = |v: Option<f64>| v.map_or_else(|| "– (not bracketed by the grid)".to_string(), |v| format!("{v:.3}"));
+    // D_pre's recorder is an experienced operator (the paper's authors): the speed at which the
+    // same sessions take the paper's mean less one std, where the paper gives one.
+    let recorder = recorder_target(paper_value).map(|t| (t, crossing(&points, t)));
     let ours = format!(
-        "{}; the grid meets the paper's value at speed {}",
+        "{}; the grid meets the paper's value at speed {}{}",
         ours_now.as_ref().map_or_else(|| "the studies have no unassisted cell yet".to_string(), |(text, _)| format!("{text} at the config's speed {}", config.operator.teleop_speed)),
-        fit.map_or_else(|| "– (not bracketed by the grid)".to_string(), |v| format!("{v:.3}")),
+        bracketed(fit),
+        recorder.map_or_else(String::new, |(t, v)| format!(", and the experienced recorder's (its mean less one std, {t:.1}) at speed {} (D_pre's recorder in the config: {})", bracketed(v), config.dataset.expert_speed)),
     );
     let verdict_word = match within {
         Some(true) => format!("within {:.0} % of the paper", 100.0 * TOLERANCE),
@@ -113,6 +118,12 @@ pub fn table(config: &ExperimentConfig, results: &[&JobResult]) -> Option<(Table
         judgement: None,
     }];
     Some((table, cmp))
+}
+
+/// The experienced recorder's figure: the paper's mean less one std (a faster operator has the
+/// lower time), where the paper gives a std.
+pub fn recorder_target(paper: crate::study::paper::PaperValue) -> Option<f64> {
+    paper.std.map(|s| paper.mean - s)
 }
 
 /// The fit as a plot: the mean (and its bootstrap interval) at each grid speed, the paper's
@@ -134,6 +145,9 @@ pub fn plot(config: &ExperimentConfig, results: &[&JobResult], dir: &Path) -> Re
     }
     if let Some(target) = target {
         chart.hlines.push(HLine { name: format!("paper, unassisted: {}", target.value().text()), y: target.value().mean, color: PALETTE[3] });
+        if let Some(t) = recorder_target(target.value()).filter(|_| config.studies.user_study.is_some()) {
+            chart.hlines.push(HLine { name: format!("the experienced recorder: the paper's mean less one std, {t:.1}"), y: t, color: PALETTE[4] });
+        }
     }
     let path = dir.join("operator_calibration.png");
     chart.draw(&path)?;

@@ -71,6 +71,18 @@ pub fn bc_row(method: Method, robots: usize, minutes: f64, count_matched: bool) 
     if count_matched && method == Method::Unassisted && robots == 1 { bc(method, robots, 10.0) } else { bc(method, robots, minutes) }
 }
 
+/// Which of our two counts of steps to completion the paper's 322 / 398 / 375 are, read from the
+/// paper's own numbers before any run (our reading; the paper does not say): its PATO collected
+/// 28 demonstrations with 4 robots in 4 minutes (the BC table), so a demonstration had 4 x 4 x
+/// 60 / 28 seconds of one robot's time; at `control_hz` that is the steps returned here beside
+/// the paper's 322, which fill most of it: the paper's count includes the steps a robot stood
+/// waiting for its operator. The verdict on steps to completion is decided on that count.
+pub fn steps_per_robot_demonstration(control_hz: f64) -> Option<(f64, f64, PaperValue)> {
+    let (demos, _) = bc(Method::Pato, 4, 4.0)?;
+    let seconds = 4.0 * 4.0 * 60.0 / demos as f64;
+    Some((seconds, seconds * control_hz, steps_to_completion(Method::Pato)?))
+}
+
 /// BC on collected data: (trajectories collected, success rate in percent).
 pub fn bc(method: Method, robots: usize, minutes: f64) -> Option<(usize, PaperValue)> {
     match (method, robots, minutes.round() as i64) {

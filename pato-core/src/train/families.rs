@@ -102,7 +102,8 @@ pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, devic
 
 pub(crate) fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    let model: FlatEnsemble = flat_config(config, &data.spec).init(&ad);
+    // Seeded here (BC trains in parallel sweep jobs); nothing after the initialisation draws.
+    let model: FlatEnsemble = super::seeded_init(device, seed, || flat_config(config, &data.spec).init(&ad));
     let (k, b, d, a) = (config.model.ensemble_size, config.train.batch_size, data.spec.observation_size, data.spec.action_size);
     let w = &data.train;
     let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seeds::derive(Stream::FlatMemberBatches { model_seed: seed, member: m }))).collect();

@@ -46,6 +46,16 @@ pub use training_data::{TrainingData, at_decision_rate};
 use batches::*;
 use families::*;
 
+/// Seeds the device's generator and initialises a model with it, one thread at a time: burn's
+/// generator is the process's, and two sweep jobs seeding and initialising at once (BC
+/// policies, ThriftyDAgger++'s fresh Q) would draw from each other's streams.
+pub(crate) fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _one = INIT.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    device.seed(seed);
+    init()
+}
+
 pub const SUBGOAL_CVAE: &str = ModelKind::SubgoalCvae.name();
 pub const SKILL_ENSEMBLE: &str = ModelKind::SkillEnsemble.name();
 pub const FLAT_ENSEMBLE: &str = ModelKind::FlatEnsemble.name();

@@ -3,8 +3,9 @@
 //! a fixed share of rewarded transitions in every batch (so that success propagates back).
 //! The next actions pi(s') come with the transitions (the caller fills them with the policy's
 //! own actions); this file only fits: once before the sessions ([`train_q`], part of
-//! `pato-train train`) and again between a session's episodes ([`update_q`], which
-//! ThriftyDAgger's method does itself: it retrains Q on the data collected so far).
+//! `pato-train train`) and again during a session ([`update_q`], which ThriftyDAgger's method
+//! does itself: after each iteration of collection it retrains Q, from fresh networks, on the
+//! data collected so far). As its code, the target networks are averaged every second step.
 
 use std::time::Instant;
 
@@ -84,6 +85,7 @@ pub fn train_q(config: &ExperimentConfig, spec: &EnvSpec, sets: &[&Transitions],
     let opts = FitOptions { name, steps: q.steps, learning_rate: config.train.learning_rate, schedule: q.learning_rate_schedule, eval_every: config.train.eval_every };
     let val_idx = eval_indices(validation.len, 1024);
     let target_cell = std::cell::RefCell::new(&mut target);
+    let mut averaged = 0usize;
     let (model, curve, secs) = fit(
         model,
         &opts,
@@ -96,16 +98,20 @@ pub fn train_q(config: &ExperimentConfig, spec: &EnvSpec, sets: &[&Transitions],
             Some(td_loss(q, &m.valid(), &target_cell.borrow(), &batch, sizes, device).into_scalar())
         },
         |m| {
-            let mut t = target_cell.borrow_mut();
-            let updated = polyak(std::mem::replace(&mut **t, m.valid()), m, q.polyak);
-            **t = updated;
+            // ThriftyDAgger's code averages the targets every second step (`timer % 2 == 0`).
+            averaged += 1;
+            if averaged % 2 == 1 {
+                let mut t = target_cell.borrow_mut();
+                let updated = polyak(std::mem::replace(&mut **t, m.valid()), m, q.polyak);
+                **t = updated;
+            }
         },
     )?;
     save(&model, run, name)?;
     Ok((curve, secs))
 }
 
-/// One between-episode retraining of Q: the networks after it and what it cost.
+/// One retraining of Q during a session: the networks after it and what it cost.
 #[derive(Debug, Clone)]
 pub struct QUpdate {
     pub q: TwinQ,
@@ -118,12 +124,15 @@ pub struct QUpdate {
     pub seconds: f64,
 }
 
-/// ThriftyDAgger's retraining of Q between episodes: `steps` more steps of [`train_q`]'s
-/// regression (same target, batches and Polyak averaging, at `[model.q]`'s settings) on the
-/// union of `sets`, continued from `q` and its `target` networks. A fresh Adam, as the original
-/// makes one for every retraining; the learning-rate schedule runs over the update's own steps.
-/// Quiet (it runs inside a session) and deterministic given `seed` and the device's seed.
-pub fn update_q(config: &ExperimentConfig, q: &TwinQ, target: &TwinQ, sets: &[&Transitions], steps: usize, seed: u64, device: &Device) -> Result<QUpdate, Error> {
+/// ThriftyDAgger's retraining of Q during collection: `steps` steps of [`train_q`]'s regression
+/// (same target, batches and Polyak averaging every second step, at `[model.q]`'s settings) on
+/// the union of `sets`, continued from `q`, or, with `fresh`, from new networks drawn from that
+/// seed (the original makes a new actor-critic every iteration but keeps its target networks).
+/// A fresh Adam, as the original makes one for every retraining; the learning-rate schedule
+/// runs over the update's own steps. Quiet (it runs inside a session) and deterministic given
+/// `seed`, `fresh` and the device's seed.
+#[allow(clippy::too_many_arguments)]
+pub fn update_q(config: &ExperimentConfig, q: &TwinQ, target: &TwinQ, sets: &[&Transitions], steps: usize, seed: u64, fresh: Option<u64>, device: &Device) -> Result<QUpdate, Error> {
     let start = Instant::now();
     let transitions = sets.iter().map(|t| t.len).sum();
     let first = sets.iter().find(|t| t.len > 0);
@@ -133,7 +142,10 @@ pub fn update_q(config: &ExperimentConfig, q: &TwinQ, target: &TwinQ, sets: &[&T
     let sizes = (first.states.len() / first.len, first.actions.len() / first.len);
     let qc = &config.model.q;
     let ad = device.clone().autodiff();
-    let mut model = q.clone().to_device(&ad).train();
+    let mut model = match fresh {
+        Some(init) => super::seeded_init(&ad, init, || crate::model::TwinQConfig::new(sizes.0, sizes.1).with_width(qc.width).with_depth(qc.depth).init(&ad)),
+        None => q.clone().to_device(&ad).train(),
+    };
     let mut target = target.clone();
     let mut batches = QBatches::new(sets, qc, seed);
     let mut optim = FusedAdam::new(0.9, 0.999, 1e-8);
@@ -147,7 +159,9 @@ pub fn update_q(config: &ExperimentConfig, q: &TwinQ, target: &TwinQ, sets: &[&T
         }
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optim.step(qc.learning_rate_schedule.rate(config.train.learning_rate, step, steps), model, grads);
-        target = polyak(target, &model, qc.polyak);
+        if step % 2 == 1 {
+            target = polyak(target, &model, qc.polyak);
+        }
         if step + tail > steps {
             tail_sum += value as f64;
             tail_n += 1;
@@ -259,7 +273,7 @@ mod tests {
         device.seed(3);
         let fresh = TwinQConfig::new(D, 1).with_width(32).with_depth(2).init(device);
         let pre = d_pre();
-        let u = update_q(config, &fresh, &fresh, &[&pre], 600, 1, device).unwrap();
+        let u = update_q(config, &fresh, &fresh, &[&pre], 600, 1, None, device).unwrap();
         (u.q, u.target)
     }
 
@@ -272,7 +286,7 @@ mod tests {
         // The session's episode: from place 1 the task failed (an operator's reset, say).
         let pre = d_pre();
         let session = transitions(&[(2, 1, 0.0, 0.0), (1, 1, 0.0, 1.0), (1, 1, 0.0, 1.0), (1, 1, 0.0, 1.0)]);
-        let u = update_q(&config, &q, &target, &[&pre, &session], 400, 2, &device).unwrap();
+        let u = update_q(&config, &q, &target, &[&pre, &session], 400, 2, None, &device).unwrap();
         let after: Vec<f32> = (0..D).map(|k| q_at(&u.q, k, &device)).collect();
         println!("min Q at the three places: before {before:?}, after {after:?}");
         assert_eq!((u.steps, u.transitions), (400, pre.len + session.len));
@@ -290,13 +304,29 @@ mod tests {
         let pre = d_pre();
         let session = transitions(&[(1, 1, 0.0, 1.0)]);
         let run = |seed| {
-            let u = update_q(&config, &q, &target, &[&pre, &session], 50, seed, &device).unwrap();
+            let u = update_q(&config, &q, &target, &[&pre, &session], 50, seed, None, &device).unwrap();
             (0..D).map(|k| q_at(&u.q, k, &device)).collect::<Vec<f32>>()
         };
         assert_eq!(run(7), run(7));
         assert_ne!(run(7), run(8), "the seed draws the batches");
-        let none = update_q(&config, &q, &target, &[&pre, &session], 0, 7, &device).unwrap();
+        let none = update_q(&config, &q, &target, &[&pre, &session], 0, 7, None, &device).unwrap();
         assert_eq!(none.steps, 0);
         assert_eq!(q_at(&none.q, 1, &device), q_at(&q, 1, &device), "no steps, no change");
+    }
+
+    #[test]
+    fn a_retraining_from_fresh_networks_learns_the_session_s_failure_and_is_deterministic() {
+        let (config, device) = (config(), Device::default());
+        let (q, target) = prepared(&config, &device);
+        let pre = d_pre();
+        let session = transitions(&[(2, 1, 0.0, 0.0), (1, 1, 0.0, 1.0), (1, 1, 0.0, 1.0), (1, 1, 0.0, 1.0)]);
+        let fresh = |init| update_q(&config, &q, &target, &[&pre, &session], 600, 2, Some(init), &device).unwrap();
+        let u = fresh(5);
+        let at = |q: &TwinQ| (0..D).map(|k| q_at(q, k, &device)).collect::<Vec<f32>>();
+        let (before, after) = (at(&q), at(&u.q));
+        println!("fresh retraining: before {before:?}, after {after:?}");
+        assert!(after[1] < before[1] - 0.3 && after[0] > 0.8, "{before:?} -> {after:?}");
+        assert_eq!(at(&fresh(5).q), after, "the same fresh seed, the same networks");
+        assert_ne!(at(&fresh(6).q), after, "another fresh seed, other networks");
     }
 }

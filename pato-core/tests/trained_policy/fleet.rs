@@ -112,10 +112,13 @@ fn a_multi_robot_session_keeps_its_invariants_and_writes_its_files() {
 #[test]
 fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     let pato = &pato_session().metrics;
-    println!("MEASURED pato asked before {} of {} branch choices", pato.commits_after_request, pato.decision_commits);
+    let split = |m: &Metrics| format!("{} choices: asked at the decision point {} (about the task {}), reached already driven {} (after a task question {}), reached by the robot in control {} (wrong {})", m.decision_commits, m.commits_after_request, m.commits_after_task_request, m.decisions_already_driven, m.decisions_already_driven_after_task_request, m.decisions_in_control, m.wrong_branch_commits);
+    println!("MEASURED pato {}", split(pato));
     assert!(pato.decision_commits >= 5, "{} branch choices", pato.decision_commits);
-    // Measured over fixture seeds 0, 1, 2: 19/19, 25/25, 20/20.
-    assert!(pato.asked_at_decision >= 0.8, "pato asked before {} of {} branch choices", pato.commits_after_request, pato.decision_commits);
+    // Asked between reaching the decision point and the choice (not before it, which counts
+    // as reached already driving). Measured over fixture seeds 0, 1, 2: 16/22, 16/20, 20/22
+    // (mean 0.81, SD 0.09); the bound is 3.5 SD below the mean.
+    assert!(pato.asked_at_decision >= 0.5, "pato {}", split(pato));
     let report = collect(Method::Thriftydagger, 4, 2.0);
     let thrifty = report.metrics;
     assert!(thrifty.decision_commits >= 5, "{} branch choices", thrifty.decision_commits);
@@ -126,8 +129,10 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     let (requests, takeovers, robot_handbacks) = (count(EventKind::Request, None), count(EventKind::Takeover, None), count(EventKind::Handback, Some("robot")));
     println!("ThriftyDAgger++: {requests} requests {:?}, {takeovers} takeovers, {robot_handbacks} hand-backs by the robot", thrifty.requests);
     assert!(thrifty.requests.keys().all(|r| r == "risk" || r == "unseen_state"), "{:?}", thrifty.requests);
+    // It asks for real, by novelty or risk, and takes control back by its own rule.
+    assert!(requests >= 1 && thrifty.requests.values().sum::<usize>() == requests, "ThriftyDAgger++ never asked: {:?}", thrifty.requests);
     assert_eq!(count(EventKind::Handback, None), robot_handbacks, "the operator never hands back to ThriftyDAgger++: the robot takes over itself");
-    assert!(robot_handbacks <= takeovers, "{robot_handbacks} hand-backs after {takeovers} takeovers");
+    assert!(robot_handbacks >= 1 && robot_handbacks <= takeovers, "{robot_handbacks} hand-backs by the robot after {takeovers} takeovers");
     // Q learned after every episode that ended with steps (not after the ones the session's end
     // cut off), and session.json says how often and how long.
     let ended = log.events.iter().filter(|e| matches!(e.kind, EventKind::Success | EventKind::SuccessAfterWrongTask | EventKind::Failure | EventKind::StepCap | EventKind::Reset | EventKind::Timeout) && e.step.unwrap_or(0) > 0).count();
@@ -137,9 +142,10 @@ fn pato_asks_at_the_decision_point_and_thriftydagger_much_less() {
     assert!(ended >= 2 && learning.q_updates == ended && learning.q_update_steps == 100, "{learning:?} after {ended} ended episodes");
     assert!(learning.session_transitions > 0 && learning.q_update_seconds > 0.0);
     assert_eq!(info["learning"]["q_updates"].as_u64(), Some(ended as u64), "{info}");
-    println!("MEASURED thriftydagger asked before {} of {} branch choices", thrifty.commits_after_request, thrifty.decision_commits);
-    // Measured over fixture seeds 0, 1, 2: ThriftyDAgger++ before 5/21, 1/14, 9/26 (mean 21.8 %,
-    // SD 13.9), PATO before all: the bound (at most PATO's less 30 points) is 2 SD clear.
+    println!("MEASURED thriftydagger {}", split(&thrifty));
+    // Measured over fixture seeds 1 and 2: ThriftyDAgger++ at the decision point 1/18 and 2/19
+    // (5.6 % and 10.5 %), PATO 80 % and 91 %: the bound (at most PATO's less 30 points) leaves
+    // 44 and 50 points.
     assert!(
         thrifty.asked_at_decision <= pato.asked_at_decision - 0.3,
         "ThriftyDAgger++ asked before {:.0} % of branch choices, PATO before {:.0} %",
@@ -223,4 +229,39 @@ fn a_dead_worker_ends_its_episode_and_the_session_goes_on() {
     let later = log.events.iter().filter(|e| e.robot == Some(0) && e.time > error.time + 5.0).count();
     let robot0: Vec<String> = log.events.iter().filter(|e| e.robot == Some(0)).map(|e| format!("{:.1} {}", e.time, e.kind.as_str())).collect();
     assert!(later > 0, "robot 0 went on after robot 1 died: {robot0:?}");
+}
+
+#[test]
+fn what_the_operator_learns_in_practice_carries_into_the_session() {
+    // A robot that never asks goes its own way at the choice, about half the time the wrong way:
+    // in a practice session the operator sees it and learns to distrust the choice.
+    let learnt = |practice: Option<f64>| {
+        let mut config = session_config(Method::PatoNoUncertainty, 1, 1.0, 3);
+        config.operator.side_task = false;
+        config.operator.preempt_probability = 1.0;
+        config.fleet.practice_minutes = practice;
+        config.fleet.output_dir = Some(config.collected_dir().join(if practice.is_some() { "practised" } else { "cold" }));
+        let report = fleet::collect(&config, &Device::flex()).unwrap();
+        let first_decision = report.log.events.iter().find(|e| e.kind == EventKind::DecisionPoint).cloned();
+        (report, first_decision)
+    };
+    let (practised, decision) = learnt(Some(2.0));
+    let p = practised.info.practice.as_ref().expect("session.json says what the practice did");
+    println!("practice: {p:?}; first decision point of the session: {decision:?}");
+    assert!(p.distrusted.iter().any(|d| d == "middle/lift"), "the operator saw a wrong choice in practice: {p:?}");
+    assert!(practised.dir.join("practice_events.parquet").exists());
+    // The session's first choice: the operator takes the robot over as it reaches it, before it
+    // commits, so the commit is the operator's.
+    let first_commit = |r: &CollectReport| r.log.events.iter().find(|e| e.kind == EventKind::Commit).cloned().expect("a branch choice");
+    let commit = first_commit(&practised);
+    println!("first commit with practice: {commit:?}");
+    assert!(decision.is_some());
+    assert_eq!(commit.reason.as_deref(), Some("override"), "taken over ahead of the choice it distrusts: {commit:?}");
+    assert!(practised.log.events.iter().any(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("preempt") && e.time <= commit.time));
+    // Without practice, the same operator lets the robot make its first choice.
+    let (cold, _) = learnt(None);
+    assert!(cold.info.practice.is_none());
+    let commit = first_commit(&cold);
+    println!("first commit without practice: {commit:?}");
+    assert_eq!(commit.reason.as_deref(), Some("robot"));
 }

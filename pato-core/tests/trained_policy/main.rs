@@ -30,8 +30,10 @@ steps = 300
 [model.q]
 steps = 300
 [thriftydagger]
-# A test budget like [model.q]'s: 100 steps of Q per finished episode.
+# A test budget like [model.q]'s: 100 steps of Q, after every finished episode (an iteration of
+# one step) so that a short session retrains it.
 q_update_steps = 100
+retrain_every_steps = 1
 [train]
 run_dir = "run"
 eval_every = 250

@@ -93,9 +93,12 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
         // The corrections' rows count only demonstrations in which the robot went the wrong way,
         // which unassisted teleoperation (and a short session) may have none of.
         let over_corrections = |row: &[String]| ["steps from a wrong subtask to success", "demonstrations handed back to the robot after a wrong subtask [%]"].contains(&row[0].as_str());
+        // So do the rows of what a robot did at the decision points it reached in control, and
+        // in each situation, which a short session may never see.
+        let over_control = |row: &[String]| row[0].contains("the robot reached in control") || row[0].ends_with("there [%]") || row[0].ends_with("way [%]");
         for row in &rows[1..] {
             let count: usize = row[n].parse().unwrap();
-            assert!(count >= 1 || no_demonstrations(row) || over_corrections(row), "{name}: every cell has results: {row:?}");
+            assert!(count >= 1 || no_demonstrations(row) || over_corrections(row) || over_control(row), "{name}: every cell has results: {row:?}");
             // Ratios without demonstrations are empty (NaN); everything else is a finite number.
             if !row[mean].is_empty() {
                 assert!(row[mean].parse::<f64>().unwrap().is_finite(), "{name}: {row:?}");

@@ -57,7 +57,7 @@ pub(super) fn q_update_bench(config_path: &std::path::Path, d: usize, a: usize, 
     device.seed(0);
     let twin = pato_core::model::TwinQConfig::new(d, a).with_width(q.width).with_depth(q.depth).init(&device);
     let sets = [&prepared, &session];
-    let update = |n: usize| pato_core::train::update_q(&config, &twin, &twin, &sets, n, 7, &device).map(|u| u.seconds);
+    let update = |n: usize| pato_core::train::update_q(&config, &twin, &twin, &sets, n, 7, Some(11), &device).map(|u| u.seconds);
     println!("bench q-update ({}, Q {}x{} on obs {d} + action {a}, batch {}, {} + {} rows, {steps} steps per update)", config.name, q.width, q.depth, q.batch_size, prepared.len, session.len);
     update(50)?;
     let reference_steps = 500;

@@ -26,6 +26,7 @@ mod by_seed;
 mod comparisons;
 mod plots;
 mod readme;
+mod recorder_pace;
 mod results;
 mod study_tables;
 mod table;
@@ -34,6 +35,7 @@ use by_seed::*;
 pub use comparisons::*;
 use plots::*;
 use readme::*;
+use recorder_pace::recorder_pace;
 pub use results::*;
 use study_tables::*;
 pub use table::*;
@@ -114,6 +116,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
         super::operator_calibration::table(config, &used),
         user_study(config, &used),
         user_study_by_seed(config, &used).map(no_claims),
+        recorder_pace(config, &used),
         fleet_scaling(config, &used),
         fleet_scaling_by_seed(config, &used).map(no_claims),
         ablations(config, &used),

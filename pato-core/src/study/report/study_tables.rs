@@ -68,6 +68,10 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
         let pato = reference.map(|m| values(&get(m), f.as_ref()));
         for &m in &methods {
             let ours = values(&get(m), f.as_ref());
+            // What the robot does in control has no value where no robot ever drives.
+            if m == Method::Unassisted && !ours.is_empty() && ours.values().all(|v| v.is_nan()) {
+                continue;
+            }
             let versus = match (&pato, Some(m) == reference) {
                 (Some(p), false) => Some(("pato", p)),
                 _ => None,
@@ -95,7 +99,12 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
         name: "user_study".into(),
         title: format!("User study ({}): {} tasks per operator, one robot", config.env_name(), u.tasks_per_operator),
         group_header: "measure".into(),
-        note: format!("mean ± std over {operators} simulated operators{} (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others); p: Wilcoxon signed-rank test against PATO, paired by operator", seeds_note(config), u.max_minutes),
+        note: format!(
+            "mean ± std over {operators} simulated operators{} (one session per operator and method; sessions end once the operator's tasks are collected, or after {} simulated minutes; a session without demonstrations has no per-demonstration figures, so n counts the others{}); p: Wilcoxon signed-rank test against PATO, paired by operator. Rows by situation (`food[@where the meat lies]/phase`) count the times the robot reached it in control",
+            seeds_note(config),
+            u.max_minutes,
+            if u.practice_tasks > 0 { format!("; every assisted session follows {} unscored practice task(s) with its method, whose learning carries over", u.practice_tasks) } else { String::new() }
+        ),
         rows,
     };
     let env = config.env_name();
@@ -131,6 +140,11 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
         ));
     }
     Some((table, cmp))
+}
+
+/// The fleet studies' practice, in words, for a table's note.
+fn practice_note(config: &ExperimentConfig) -> String {
+    config.studies.practice_minutes.map_or_else(String::new, |m| format!(" (every assisted session follows its operator's {m} unscored minute(s) of practice with its method on one robot, whose learning carries over)"))
 }
 
 pub(super) fn fleet_rows(cells: &Cells<'_>, variant: &str, robots: &[usize], methods: &[Method], metric: MetricFn, group: &dyn Fn(usize) -> String, paper: &dyn Fn(Method) -> Option<PaperValue>) -> Vec<Row> {
@@ -180,7 +194,7 @@ pub(super) fn fleet_scaling(config: &ExperimentConfig, results: &[&JobResult]) -
         name: "fleet_scaling".into(),
         title: format!("Demonstrations in {} minutes by fleet size", f.minutes),
         group_header: "fleet".into(),
-        note: format!("mean ± std over {operators} simulated operators{}; p: Wilcoxon signed-rank test against PATO, paired by operator. The paper gives this result as a figure: PATO grows with the fleet, unassisted cannot use more than one robot", seeds_note(config)),
+        note: format!("mean ± std over {operators} simulated operators{}{}; p: Wilcoxon signed-rank test against PATO, paired by operator. The paper gives this result as a figure: PATO grows with the fleet, unassisted cannot use more than one robot", seeds_note(config), practice_note(config)),
         rows,
     };
     let cmp = fleet_claims(config, &cells, "base");
@@ -205,11 +219,20 @@ pub(super) fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Op
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.preemptive_takeovers as f64, &|_| "of them, ahead of a situation the operator distrusts".into(), &|_| None));
     rows.extend(fleet_rows(&cells, "base", &[a.robots], &a.methods, |m| m.stall_takeovers as f64, &|_| "of them, of a robot the operator saw stuck".into(), &|_| None));
     let operators = cells.values().map(Vec::len).max().unwrap_or(0);
+    // Which count the paper's steps are, read from its numbers (paper::steps_per_robot_demonstration).
+    let hz = crate::data::Dataset::open_for(config).map(|d| d.spec().control_hz).unwrap_or(10.0);
+    let reading = paper::steps_per_robot_demonstration(hz).map_or_else(String::new, |(seconds, steps, pato)| {
+        format!(
+            ". Steps to completion: the paper's PATO collected its demonstrations with 4 robots in 4 minutes at {seconds:.1} s of one robot's time each, {steps:.0} control steps at this environment's {hz} Hz (the paper gives no rate for its simulated environment: our reading), and its PATO's {} steps fill {:.0} % of that, so its count includes the steps a robot stood waiting; the verdict on steps to completion is decided on the count with the waiting, the moving count beside it",
+            pato.mean,
+            100.0 * pato.mean / steps
+        )
+    });
     let table = Table {
         name: "ablations".into(),
         title: format!("Ablations with {} robots, {} minutes", a.robots, a.minutes),
         group_header: "measure".into(),
-        note: format!("mean ± std over {operators} simulated operators{}; p: Wilcoxon signed-rank test against PATO, paired by operator", seeds_note(config)),
+        note: format!("mean ± std over {operators} simulated operators{}{}; p: Wilcoxon signed-rank test against PATO, paired by operator{reading}", seeds_note(config), practice_note(config)),
         rows,
     };
     let get = |m: Method, f: MetricFn| cells.get(&(m.to_string(), a.robots, "base".to_string())).map(|c| values(c, &f)).unwrap_or_default();
@@ -219,8 +242,8 @@ pub(super) fn ablations(config: &ExperimentConfig, results: &[&JobResult]) -> Op
     if a.methods.contains(&p) {
         for &m in a.methods.iter().filter(|&&m| m != p) {
             cmp.push(stated_claim(format!("{env} ablations: demonstrations in {} min, {} robots", a.minutes, a.robots), paper::ABLATIONS_COLLECT_LESS, (p.as_str(), &get(p, |x| x.demonstrations as f64)), (m.as_str(), &get(m, |x| x.demonstrations as f64))));
-            let steps = |m: Method| get(m, |x| x.steps_to_completion);
-            cmp.extend(numeric_claim(format!("{env} ablations: steps to completion"), (p.as_str(), &steps(p), paper::steps_to_completion(p)), (m.as_str(), &steps(m), paper::steps_to_completion(m))));
+            let steps = |m: Method| get(m, |x| x.steps_to_completion_with_waiting);
+            cmp.extend(numeric_claim(format!("{env} ablations: steps to completion, waiting included (the count the paper's numbers imply; see the ablations table)"), (p.as_str(), &steps(p), paper::steps_to_completion(p)), (m.as_str(), &steps(m), paper::steps_to_completion(m))));
         }
     }
     Some((table, cmp))
