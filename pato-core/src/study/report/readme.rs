@@ -61,6 +61,8 @@ pub(super) struct RunFiles {
     evaluation: Option<crate::evaluate::Evaluation>,
     /// Of the other training seeds, by seed.
     seed_evaluations: Vec<(u64, crate::evaluate::Evaluation)>,
+    /// Of the recorder paces' models (`[studies.recorder_pace]`), by pace.
+    pace_evaluations: Vec<(f64, crate::evaluate::Evaluation)>,
     thresholds: Option<(crate::assist::Thresholds, Vec<crate::assist::CalibrationTrajectory>)>,
     methods: Option<String>,
 }
@@ -74,9 +76,16 @@ impl RunFiles {
                 seed_evaluations.push((seed, e));
             }
         }
+        let mut pace_evaluations = vec![];
+        for (pace, variant) in config.recorder_paces() {
+            if let Some(e) = crate::evaluate::Evaluation::read(&RunFolder::new(variant.run_dir()))? {
+                pace_evaluations.push((pace, e));
+            }
+        }
         Ok(Self {
             evaluation: crate::evaluate::Evaluation::read(&run)?,
             seed_evaluations,
+            pace_evaluations,
             thresholds: crate::assist::Thresholds::load_method_if_calibrated(config, Method::Pato)?.zip(crate::assist::read_calibration_signals(&run)?),
             methods: crate::study::methods_table::markdown(config)?,
         })
@@ -105,6 +114,16 @@ pub(super) fn experiment_readme(config: &ExperimentConfig, summary: &ReportSumma
             s.push_str(&format!("\nThat is training seed {}'s policy; the studies' other training seeds (their run folders beside it):\n\n", config.train.seed));
             for (seed, e) in &run_files.seed_evaluations {
                 s.push_str(&format!("- training seed {seed}: {e}\n"));
+            }
+        }
+        if !run_files.pace_evaluations.is_empty() {
+            s.push_str(&format!(
+                "\nThe recorder-pace study's models (training seed {}, D_pre recorded at each multiple of the median operator's speed; this experiment's own D_pre is at {:.2}x):\n\n",
+                config.train.seed,
+                f64::from(config.dataset.expert_speed) / f64::from(config.operator.teleop_speed)
+            ));
+            for (pace, e) in &run_files.pace_evaluations {
+                s.push_str(&format!("- D_pre at {pace}x the operator's pace: {e}\n"));
             }
         }
     }

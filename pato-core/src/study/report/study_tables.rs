@@ -46,7 +46,8 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
     }
     // Per situation of the task (the kitchen's meat lift, transition, vegetable lift): how often
     // the robot reached it in control, asked there, and went its own way (or the wrong way).
-    let mut kinds: Vec<String> = cells.values().flatten().flat_map(|(_, m)| m.situations.keys().cloned()).collect();
+    // The paper's figure's situations: the choices (lifts) and the transitions between subtasks.
+    let mut kinds: Vec<String> = cells.values().flatten().flat_map(|(_, m)| m.situations.keys().cloned()).filter(|k| k.ends_with("/lift") || k.ends_with("/transition")).collect();
     kinds.sort();
     kinds.dedup();
     for kind in kinds {
@@ -69,7 +70,7 @@ pub(super) fn user_study(config: &ExperimentConfig, results: &[&JobResult]) -> O
         for &m in &methods {
             let ours = values(&get(m), f.as_ref());
             // What the robot does in control has no value where no robot ever drives.
-            if m == Method::Unassisted && !ours.is_empty() && ours.values().all(|v| v.is_nan()) {
+            if m == Method::Unassisted && ((!ours.is_empty() && ours.values().all(|v| v.is_nan())) || name.contains("reached by the robot in control")) {
                 continue;
             }
             let versus = match (&pato, Some(m) == reference) {
