@@ -14,9 +14,11 @@ pub fn load(path: &Path) -> Result<ExperimentConfig> {
 pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
     let config = load(config_path)?;
     let summary = generate_config(&config, force)?;
-    // Each recorder pace of the studies records its own D_pre.
-    for (_, variant) in config.recorder_paces() {
-        generate_config(&variant, force)?;
+    // Each recorder pace of the studies records its own D_pre (a time scale uses the experiment's).
+    for (_, variant) in config.study_variants() {
+        if variant.dataset.path != config.dataset.path {
+            generate_config(&variant, force)?;
+        }
     }
     Ok(summary)
 }
@@ -62,17 +64,19 @@ fn check_lab_dataset(config: &ExperimentConfig, force: bool) -> Result<GenerateS
 }
 
 /// The config of each training seed (`train.seeds`), the first seed's being the config's own,
-/// then each recorder pace's of `[studies.recorder_pace]` (its own D_pre and models).
+/// then each study variant's (`[studies.recorder_pace]`, `[studies.time_scale]`: its own models).
 fn seeds(config: &ExperimentConfig) -> Vec<ExperimentConfig> {
     let mut all: Vec<ExperimentConfig> = config.training_seeds().into_iter().map(|s| config.for_training_seed(s)).collect();
-    all.extend(config.recorder_paces().into_iter().map(|(_, c)| c));
+    all.extend(config.study_variants().into_iter().map(|(_, c)| c));
     all
 }
 
-/// Names the seed (or the recorder pace) in a stage's output when there are several.
+/// Names the seed (or the study variant) in a stage's output when there are several.
 fn seed_label(config: &ExperimentConfig, all: &ExperimentConfig) -> String {
-    if let Some((pace, _)) = all.recorder_paces().into_iter().find(|(_, c)| c.train.run_dir == config.train.run_dir) {
-        return format!(" (D_pre at {pace}x the operator's pace)");
+    match all.study_variants().into_iter().find(|(_, c)| c.train.run_dir == config.train.run_dir) {
+        Some((pato_core::config::StudyVariant::RecorderPace(pace), _)) => return format!(" (D_pre at {pace}x the operator's pace)"),
+        Some((pato_core::config::StudyVariant::TimeScale(t), _)) => return format!(" (H = {}, L = {} decisions)", t.goal_horizon, t.skill_horizon),
+        None => {}
     }
     if all.train.seeds > 1 { format!(" (training seed {})", config.train.seed) } else { String::new() }
 }

@@ -23,7 +23,7 @@ pub use fleet::{FleetConfig, Method};
 pub use gate::{GateConfig, SignalSchedule, SubgoalTracking, ThresholdRule};
 pub use model::{MIN_STD, FlatModelConfig, ModelConfig, QModelConfig, SkillModelConfig, SubgoalModelConfig};
 pub use operator::{AttendRule, OperatorConfig, WrongBranchCorrection};
-pub use studies::{AblationsConfig, BcConfig, BcSession, FleetScalingConfig, OperatorCalibrationConfig, SensitivityConfig, StudiesConfig, UserStudyConfig};
+pub use studies::{AblationsConfig, BcConfig, BcSession, FleetScalingConfig, OperatorCalibrationConfig, RecorderPaceConfig, SensitivityConfig, StudiesConfig, StudyVariant, TimeScale, TimeScaleConfig, UserStudyConfig};
 pub use thriftydagger::ThriftyConfig;
 pub use train::{Backend, LearningRateSchedule, TrainConfig};
 
@@ -179,27 +179,39 @@ impl ExperimentConfig {
         c
     }
 
-    /// This experiment with D_pre recorded at `pace` times the median operator's teleoperation
-    /// speed (`[studies.recorder_pace]`), on the first training seed: its own dataset and models,
-    /// in folders beside the experiment's named `<dataset.path>-pace<pace>` and
-    /// `<train.run_dir>-pace<pace>`, and its calibration plots in that run folder's `reports/`.
-    pub fn for_recorder_pace(&self, pace: f64) -> ExperimentConfig {
+    /// This experiment as `variant` describes it, on the first training seed: its own models (and,
+    /// for a recorder pace, its own dataset) in folders beside the experiment's, named with the
+    /// variant's label (`<train.run_dir>-pace1.5`, `<dataset.path>-pace1.5`, `<train.run_dir>-h35l3`),
+    /// and its calibration plots in that run folder's `reports/`.
+    pub fn for_variant(&self, variant: StudyVariant) -> ExperimentConfig {
         let mut c = self.for_training_seed(self.train.seed);
+        let label = variant.label();
         let beside = |p: &Path| {
             let mut name = p.file_name().map(|n| n.to_os_string()).unwrap_or_default();
-            name.push(format!("-pace{pace}"));
+            name.push(format!("-{label}"));
             p.with_file_name(name)
         };
-        c.dataset.path = beside(&self.dataset.path);
         c.train.run_dir = beside(&self.train.run_dir);
         c.reports_dir = Some(c.train.run_dir.join("reports"));
-        c.dataset.expert_speed = (pace * f64::from(self.operator.teleop_speed)) as f32;
+        match variant {
+            StudyVariant::RecorderPace(pace) => {
+                c.dataset.path = beside(&self.dataset.path);
+                c.dataset.expert_speed = (pace * f64::from(self.operator.teleop_speed)) as f32;
+            }
+            StudyVariant::TimeScale(t) => {
+                c.model.goal_horizon = t.goal_horizon;
+                c.model.skill_horizon = t.skill_horizon;
+            }
+        }
         c
     }
 
-    /// The recorder paces of `[studies.recorder_pace]`, with each one's experiment.
-    pub fn recorder_paces(&self) -> Vec<(f64, ExperimentConfig)> {
-        self.studies.recorder_pace.as_ref().map_or(vec![], |r| r.paces.iter().map(|&p| (p, self.for_recorder_pace(p))).collect())
+    /// The variants of `[studies.recorder_pace]` and `[studies.time_scale]`, with each one's
+    /// experiment.
+    pub fn study_variants(&self) -> Vec<(StudyVariant, ExperimentConfig)> {
+        let paces = self.studies.recorder_pace.iter().flat_map(|r| r.paces.iter().map(|&p| StudyVariant::RecorderPace(p)));
+        let scales = self.studies.time_scale.iter().flat_map(|t| t.scales.iter().map(|&s| StudyVariant::TimeScale(s)));
+        paces.chain(scales).map(|v| (v, self.for_variant(v))).collect()
     }
 
     pub fn reports_dir(&self) -> PathBuf {

@@ -28,6 +28,7 @@ pub struct StudiesConfig {
     pub skill_spread: f64,
     pub operator_calibration: Option<OperatorCalibrationConfig>,
     pub recorder_pace: Option<RecorderPaceConfig>,
+    pub time_scale: Option<TimeScaleConfig>,
     /// Before every session of the fleet studies (fleet scaling, ablations, sensitivity, BC)
     /// with an assisted method, an unscored practice session of this many minutes on one robot
     /// with the same operator and method (`fleet.practice_minutes`); unset: none.
@@ -48,6 +49,7 @@ impl Default for StudiesConfig {
             skill_spread: 0.25,
             operator_calibration: None,
             recorder_pace: None,
+            time_scale: None,
             practice_minutes: None,
         }
     }
@@ -75,7 +77,7 @@ impl Default for OperatorCalibrationConfig {
 /// sessions again, for the operators of the first training seed, with D_pre recorded at each of
 /// `paces` times the median operator's `[operator] teleop_speed` instead of `[dataset]
 /// expert_speed` (each pace its own D_pre and models, one training seed:
-/// [`super::ExperimentConfig::for_recorder_pace`]). Unassisted sessions do not depend on D_pre;
+/// [`super::ExperimentConfig::for_variant`]). Unassisted sessions do not depend on D_pre;
 /// the user study's are paired with them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -86,6 +88,49 @@ pub struct RecorderPaceConfig {
 impl Default for RecorderPaceConfig {
     fn default() -> Self {
         Self { paces: vec![1.0, 1.5] }
+    }
+}
+
+/// How much the user study's verdicts hang on the models' time scale: the user study's assisted
+/// sessions again, for the operators of the first training seed, with models of each other
+/// subgoal horizon H and skill length L (in decisions; each its own models, one training seed,
+/// on the experiment's D_pre: [`super::ExperimentConfig::for_variant`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TimeScaleConfig {
+    pub scales: Vec<TimeScale>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeScale {
+    pub goal_horizon: usize,
+    pub skill_horizon: usize,
+}
+
+impl Default for TimeScaleConfig {
+    fn default() -> Self {
+        Self { scales: vec![] }
+    }
+}
+
+/// A variant of the experiment that the user study's assisted sessions are rerun on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StudyVariant {
+    /// D_pre recorded at this multiple of the median operator's speed.
+    RecorderPace(f64),
+    /// Models of another subgoal horizon and skill length.
+    TimeScale(TimeScale),
+}
+
+impl StudyVariant {
+    /// Its name in job ids and folder names: `pace1.5`, `h35l3`.
+    pub fn label(&self) -> String {
+        match self {
+            Self::RecorderPace(p) => format!("pace{p}"),
+            Self::TimeScale(t) => format!("h{}l{}", t.goal_horizon, t.skill_horizon),
+        }
     }
 }
 

@@ -326,6 +326,18 @@ impl ExperimentConfig {
                 return Err(self.invalid("studies.recorder_pace.paces", format!("lists {p} twice")));
             }
         }
+        if let Some(t) = &s.time_scale {
+            if s.user_study.is_none() {
+                return Err(self.invalid("studies.time_scale", "reruns the user study's assisted sessions: it needs [studies.user_study]"));
+            }
+            for (i, scale) in t.scales.iter().enumerate() {
+                some(&format!("studies.time_scale.scales[{i}].goal_horizon"), scale.goal_horizon)?;
+                some(&format!("studies.time_scale.scales[{i}].skill_horizon"), scale.skill_horizon)?;
+            }
+            if let Some(i) = (0..t.scales.len()).find(|&i| t.scales[..i].contains(&t.scales[i])) {
+                return Err(self.invalid(&format!("studies.time_scale.scales[{i}]"), "lists a scale twice"));
+            }
+        }
         if let Some(f) = &s.fleet_scaling {
             some("studies.fleet_scaling.operators", f.operators)?;
             methods("studies.fleet_scaling.methods", &f.methods)?;

@@ -17,6 +17,7 @@ pub enum StudyKind {
     OperatorCalibration,
     UserStudy,
     RecorderPace,
+    TimeScale,
     FleetScaling,
     Ablations,
     Sensitivity,
@@ -24,13 +25,14 @@ pub enum StudyKind {
 }
 
 impl StudyKind {
-    pub const ALL: [StudyKind; 7] = [StudyKind::OperatorCalibration, StudyKind::UserStudy, StudyKind::RecorderPace, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc];
+    pub const ALL: [StudyKind; 8] = [StudyKind::OperatorCalibration, StudyKind::UserStudy, StudyKind::RecorderPace, StudyKind::TimeScale, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc];
 
     pub fn as_str(self) -> &'static str {
         match self {
             StudyKind::OperatorCalibration => "operator_calibration",
             StudyKind::UserStudy => "user_study",
             StudyKind::RecorderPace => "recorder_pace",
+            StudyKind::TimeScale => "time_scale",
             StudyKind::FleetScaling => "fleet_scaling",
             StudyKind::Ablations => "ablations",
             StudyKind::Sensitivity => "sensitivity",
@@ -91,10 +93,10 @@ pub struct SessionJob {
     pub practice_minutes: Option<f64>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub practice_tasks: Vec<String>,
-    /// The models of D_pre recorded at this multiple of the median operator's speed
-    /// (`[studies.recorder_pace]`), in place of the experiment's own.
+    /// The experiment's variant whose models the session runs (`[studies.recorder_pace]`,
+    /// `[studies.time_scale]`), in place of the experiment's own.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub recorder_pace: Option<f64>,
+    pub variant: Option<crate::config::StudyVariant>,
 }
 
 /// A behavioural-cloning policy trained on one session's demonstrations, then evaluated.
@@ -229,8 +231,8 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         for &speed in &c.speeds {
             for op in 0..c.operators {
                 let job = match (&s.user_study, &s.fleet_scaling) {
-                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None, practice_minutes: None, practice_tasks: vec![], recorder_pace: None },
-                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None, practice_minutes: None, practice_tasks: vec![], recorder_pace: None },
+                    (Some(u), _) => SessionJob { method: Method::Unassisted, robots: 1, minutes: u.max_minutes, operator: op, tasks: user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator, op), order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None, practice_minutes: None, practice_tasks: vec![], variant: None },
+                    (None, Some(f)) => SessionJob { method: Method::Unassisted, robots: 1, minutes: f.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: false, teleop_speed: Some(speed), count_matched_to: None, training_seed: None, practice_minutes: None, practice_tasks: vec![], variant: None },
                     (None, None) => continue,
                 };
                 jobs.push(session(StudyKind::OperatorCalibration, format!("speed{speed}-op{op:02}"), job));
@@ -262,20 +264,25 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
             }
             for (order, &method) in orders[op % orders.len()].iter().enumerate() {
                 let (practice_minutes, practice_tasks) = if method == Method::Unassisted || practice.is_empty() { (None, vec![]) } else { (Some(u.max_minutes), practice.clone()) };
-                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed, practice_minutes, practice_tasks, recorder_pace: None };
+                let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed, practice_minutes, practice_tasks, variant: None };
                 jobs.push(session(StudyKind::UserStudy, format!("{}op{op:02}-{method}", seed_prefix(training_seed)), job));
             }
         }
     }
     // The user study's assisted sessions of the first training seed's operators, on the models of
-    // each other recorder pace; its unassisted sessions pair with them as they are.
-    if let (Some(r), Some(_)) = (&s.recorder_pace, &s.user_study) {
+    // each variant (another recorder pace, another time scale); its unassisted sessions pair
+    // with them as they are.
+    if s.user_study.is_some() {
         let first = seeds.first().copied();
         let sessions: Vec<SessionJob> = jobs.iter().filter(|j| j.study == StudyKind::UserStudy).filter_map(Job::session).filter(|s| s.method != Method::Unassisted && (s.training_seed.is_none() || s.training_seed == first)).cloned().collect();
-        for &pace in &r.paces {
+        for (variant, _) in config.study_variants() {
+            let study = match variant {
+                crate::config::StudyVariant::RecorderPace(_) => StudyKind::RecorderPace,
+                crate::config::StudyVariant::TimeScale(_) => StudyKind::TimeScale,
+            };
             for s in &sessions {
-                let job = SessionJob { recorder_pace: Some(pace), training_seed: None, ..s.clone() };
-                jobs.push(session(StudyKind::RecorderPace, format!("pace{pace}/op{:02}-{}", s.operator, s.method), job));
+                let job = SessionJob { variant: Some(variant), training_seed: None, ..s.clone() };
+                jobs.push(session(study, format!("{}/op{:02}-{}", variant.label(), s.operator, s.method), job));
             }
         }
     }
@@ -285,7 +292,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
             for &method in methods {
                 for &(training_seed, op) in operators {
                     let practice_minutes = s.practice_minutes.filter(|_| method != Method::Unassisted);
-                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed, practice_minutes, practice_tasks: vec![], recorder_pace: None };
+                    let job = SessionJob { method, robots: r, minutes, operator: op, tasks: vec![], order: 0, scale: scale.clone(), keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed, practice_minutes, practice_tasks: vec![], variant: None };
                     jobs.push(session(study, format!("{prefix}{}r{r}-{method}-op{op:02}", seed_prefix(training_seed)), job));
                 }
             }
@@ -321,7 +328,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
                 let count_matched_to = c.count_matched.map(|k| source(k, op));
                 let phase = if count_matched_to.is_some() { 2 } else { 1 };
                 let practice_minutes = s.practice_minutes.filter(|_| c.method != Method::Unassisted);
-                let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None, count_matched_to, training_seed: None, practice_minutes, practice_tasks: vec![], recorder_pace: None };
+                let job = SessionJob { method: c.method, robots: c.robots, minutes: c.minutes, operator: op, tasks: vec![], order: 0, scale: None, keep_dataset: true, teleop_speed: None, count_matched_to, training_seed: None, practice_minutes, practice_tasks: vec![], variant: None };
                 let id = source(row, op);
                 jobs.push(Job { id: id.clone(), study: StudyKind::Bc, phase, work: Work::Session(job) });
                 for seed in 0..b.seeds as u64 {

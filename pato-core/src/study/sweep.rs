@@ -98,8 +98,8 @@ pub struct Fingerprints {
     pub models: String,
     /// Each training seed's models, the first included.
     pub seed_models: BTreeMap<u64, String>,
-    /// Each recorder pace's models (`[studies.recorder_pace]`), by the pace's text.
-    pub pace_models: BTreeMap<String, String>,
+    /// Each study variant's models (`[studies.recorder_pace]`, `[studies.time_scale]`), by its label.
+    pub variant_models: BTreeMap<String, String>,
     pub operator_only: String,
     pub own_speed: String,
 }
@@ -112,11 +112,11 @@ impl Fingerprints {
         for seed in config.training_seeds() {
             seed_models.insert(seed, Self::of_seed(&config.for_training_seed(seed))?.models);
         }
-        let mut pace_models = BTreeMap::new();
-        for (pace, variant) in config.recorder_paces() {
-            pace_models.insert(pace.to_string(), Self::of_seed(&variant)?.models);
+        let mut variant_models = BTreeMap::new();
+        for (variant, c) in config.study_variants() {
+            variant_models.insert(variant.label(), Self::of_seed(&c)?.models);
         }
-        Ok(Self { seed_models, pace_models, ..Self::of_seed(&config.for_training_seed(config.train.seed))? })
+        Ok(Self { seed_models, variant_models, ..Self::of_seed(&config.for_training_seed(config.train.seed))? })
     }
 
     /// The fingerprints of one training seed's config (`ExperimentConfig::for_training_seed`).
@@ -144,7 +144,7 @@ impl Fingerprints {
         let models = crate::train::fingerprint(&serde_json::json!([value, manifest, thresholds, spreads, bc]));
         Ok(Self {
             seed_models: BTreeMap::from([(config.train.seed, models.clone())]),
-            pace_models: BTreeMap::new(),
+            variant_models: BTreeMap::new(),
             models,
             operator_only: session(&operator),
             own_speed: session(&without_speed),
@@ -156,7 +156,7 @@ impl Fingerprints {
         match job.session() {
             Some(s) if s.method == crate::config::Method::Unassisted && s.teleop_speed.is_some() => &self.own_speed,
             Some(s) if s.method == crate::config::Method::Unassisted => &self.operator_only,
-            Some(s) if s.recorder_pace.is_some() => s.recorder_pace.and_then(|p| self.pace_models.get(&p.to_string())).map_or("", String::as_str),
+            Some(s) if s.variant.is_some() => s.variant.and_then(|v| self.variant_models.get(&v.label())).map_or("", String::as_str),
             Some(s) => s.training_seed.and_then(|seed| self.seed_models.get(&seed)).unwrap_or(&self.models),
             None => &self.models,
         }
@@ -197,8 +197,8 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
     let start = Instant::now();
     // The models of the job's training seed (and their run folder), or of its recorder pace; the
     // first seed's config is the experiment's own.
-    let config = &match job.session().and_then(|s| s.recorder_pace) {
-        Some(pace) => config.for_recorder_pace(pace),
+    let config = &match job.session().and_then(|s| s.variant) {
+        Some(variant) => config.for_variant(variant),
         None => config.for_training_seed(job.training_seed(config)),
     };
     let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None, thresholds: None };

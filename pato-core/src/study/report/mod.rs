@@ -26,7 +26,7 @@ mod by_seed;
 mod comparisons;
 mod plots;
 mod readme;
-mod recorder_pace;
+mod variants;
 mod results;
 mod study_tables;
 mod table;
@@ -35,7 +35,7 @@ use by_seed::*;
 pub use comparisons::*;
 use plots::*;
 use readme::*;
-use recorder_pace::recorder_pace;
+use variants::{Choice, variant_table};
 pub use results::*;
 use study_tables::*;
 pub use table::*;
@@ -116,7 +116,8 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
         super::operator_calibration::table(config, &used),
         user_study(config, &used),
         user_study_by_seed(config, &used).map(no_claims),
-        recorder_pace(config, &used),
+        variant_table(config, &used, Choice::RecorderPace),
+        variant_table(config, &used, Choice::TimeScale),
         fleet_scaling(config, &used),
         fleet_scaling_by_seed(config, &used).map(no_claims),
         ablations(config, &used),

@@ -22,7 +22,7 @@ pub(super) fn plots(config: &ExperimentConfig, table: &Table, dir: &Path) -> Res
         p
     };
     match table.name.as_str() {
-        "recorder_pace" => files.extend(super::recorder_pace::recorder_pace_plot(config, table, dir)?),
+        "recorder_pace" | "time_scale" => files.extend(super::variants::variant_plot(table, dir)?),
         "user_study" => {
             per_method(table, "side tasks per demonstration", "User study: side tasks completed per demonstration", "side tasks per demonstration", &push("user_study_side_tasks.png"))?;
             per_method(table, "time per demonstration [s]", "User study: time per demonstration", "seconds per demonstration (simulated)", &push("user_study_time.png"))?;

@@ -61,8 +61,8 @@ pub(super) struct RunFiles {
     evaluation: Option<crate::evaluate::Evaluation>,
     /// Of the other training seeds, by seed.
     seed_evaluations: Vec<(u64, crate::evaluate::Evaluation)>,
-    /// Of the recorder paces' models (`[studies.recorder_pace]`), by pace.
-    pace_evaluations: Vec<(f64, crate::evaluate::Evaluation)>,
+    /// Of the study variants' models (`[studies.recorder_pace]`, `[studies.time_scale]`).
+    variant_evaluations: Vec<(crate::config::StudyVariant, crate::evaluate::Evaluation)>,
     thresholds: Option<(crate::assist::Thresholds, Vec<crate::assist::CalibrationTrajectory>)>,
     methods: Option<String>,
 }
@@ -76,16 +76,16 @@ impl RunFiles {
                 seed_evaluations.push((seed, e));
             }
         }
-        let mut pace_evaluations = vec![];
-        for (pace, variant) in config.recorder_paces() {
-            if let Some(e) = crate::evaluate::Evaluation::read(&RunFolder::new(variant.run_dir()))? {
-                pace_evaluations.push((pace, e));
+        let mut variant_evaluations = vec![];
+        for (variant, c) in config.study_variants() {
+            if let Some(e) = crate::evaluate::Evaluation::read(&RunFolder::new(c.run_dir()))? {
+                variant_evaluations.push((variant, e));
             }
         }
         Ok(Self {
             evaluation: crate::evaluate::Evaluation::read(&run)?,
             seed_evaluations,
-            pace_evaluations,
+            variant_evaluations,
             thresholds: crate::assist::Thresholds::load_method_if_calibrated(config, Method::Pato)?.zip(crate::assist::read_calibration_signals(&run)?),
             methods: crate::study::methods_table::markdown(config)?,
         })
@@ -116,14 +116,21 @@ pub(super) fn experiment_readme(config: &ExperimentConfig, summary: &ReportSumma
                 s.push_str(&format!("- training seed {seed}: {e}\n"));
             }
         }
-        if !run_files.pace_evaluations.is_empty() {
+        if !run_files.variant_evaluations.is_empty() {
             s.push_str(&format!(
-                "\nThe recorder-pace study's models (training seed {}, D_pre recorded at each multiple of the median operator's speed; this experiment's own D_pre is at {:.2}x):\n\n",
+                "\nThe study variants' models (training seed {}; this experiment's own D_pre is at {:.2}x the median operator's speed, its H = {} and L = {} decisions of {} control steps):\n\n",
                 config.train.seed,
-                f64::from(config.dataset.expert_speed) / f64::from(config.operator.teleop_speed)
+                f64::from(config.dataset.expert_speed) / f64::from(config.operator.teleop_speed),
+                config.model.goal_horizon,
+                config.model.skill_horizon,
+                config.model.action_repeat
             ));
-            for (pace, e) in &run_files.pace_evaluations {
-                s.push_str(&format!("- D_pre at {pace}x the operator's pace: {e}\n"));
+            for (variant, e) in &run_files.variant_evaluations {
+                let what = match variant {
+                    crate::config::StudyVariant::RecorderPace(p) => format!("D_pre at {p}x the operator's pace"),
+                    crate::config::StudyVariant::TimeScale(t) => format!("H = {}, L = {} decisions", t.goal_horizon, t.skill_horizon),
+                };
+                s.push_str(&format!("- {what}: {e}\n"));
             }
         }
     }
