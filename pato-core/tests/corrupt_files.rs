@@ -255,4 +255,15 @@ fn a_damaged_thriftydagger_preparation_is_an_error_naming_it_not_unprepared() {
     write(&ThriftyPreparation::path(&run), "fingerprint = \"ab12\"\n");
     let err = ThriftyPreparation::load(&config).unwrap_err().to_string();
     assert!(err.contains("thriftydagger.toml") && err.contains("target_rate"), "{err}");
+    // Well-formed, but with values no preparation writes: refused before they reach a session.
+    let whole = |discrepancy: &str, novelty: &str| {
+        format!(
+            "fingerprint = \"ab12\"\ntarget_rate = 0.01\nrollouts = 2\nrollout_successes = 1\nd_pre_transitions = 10\nrollout_transitions = 5\nswitch_back_discrepancy = {discrepancy}\ndiscrepancy_states = 10\ninitial_novelty = {novelty}\nheld_out_states = 4\n"
+        )
+    };
+    for (discrepancy, novelty, key, line) in [("nan", "0.5", "switch_back_discrepancy", "line 7"), ("0.8", "-1.0", "initial_novelty", "line 9")] {
+        write(&ThriftyPreparation::path(&run), &whole(discrepancy, novelty));
+        let err = ThriftyPreparation::load(&config).unwrap_err().to_string();
+        assert!(err.contains("thriftydagger.toml") && err.contains(key) && err.contains(line) && err.contains("pato-train train"), "{err}");
+    }
 }

@@ -146,7 +146,7 @@ pub struct OnlineQ {
     prepared: Transitions,
     /// The session's finished episodes.
     session: Transitions,
-    /// Environment steps of the finished episodes since Q was last retrained.
+    /// Environment steps of the finished episodes since Q was last retrained (`iteration_complete`).
     steps_since: usize,
     /// The session's seed (the operator's, in a study): each update draws its batches from it.
     seed: u64,
@@ -163,15 +163,14 @@ impl OnlineQ {
         Self { config: config.clone(), target: q.clone(), prepared, session: Transitions::default(), steps_since: 0, seed: config.fleet.seed, device: device.clone(), learning }
     }
 
-    /// Adds an episode's rows (`steps` environment steps long); retrains `q` on all rows so far
+    /// Adds an episode's rows (`decisions` decisions long); retrains `q` on all rows so far
     /// from fresh networks once an iteration's steps are complete. Whether it retrained.
-    fn update(&mut self, q: &mut TwinQ, rows: &Transitions, steps: usize) -> Result<bool, Error> {
+    fn update(&mut self, q: &mut TwinQ, rows: &Transitions, decisions: usize) -> Result<bool, Error> {
         self.session.extend(rows);
-        self.steps_since += steps;
-        if self.steps_since < self.config.thriftydagger.retrain_every_steps {
+        let (every, per_decision) = (self.config.thriftydagger.retrain_every_steps, self.config.model.action_repeat);
+        if !iteration_complete(&mut self.steps_since, decisions, per_decision, every) {
             return Ok(false);
         }
-        self.steps_since = 0;
         let seed = self.seed.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(self.learning.q_updates as u64 + 1);
         let fresh = seed ^ 0x0f4e_54a1;
         let steps = self.config.thriftydagger.q_update_steps;
@@ -182,6 +181,20 @@ impl OnlineQ {
         self.learning.last_loss = u.final_loss.is_finite().then_some(u.final_loss);
         Ok(true)
     }
+}
+
+/// Counts an ended episode of `decisions` decisions, `per_decision` control steps each, into
+/// `steps_since`: whether the iteration of `every` environment steps is complete (and the count
+/// starts again). The agent sees episodes at its decision rate (`ActionRepeat`), while the
+/// iteration is ThriftyDAgger's, in environment steps; an episode's last decision may be short
+/// of `per_decision` steps, which shifts an iteration's end by less than one decision.
+fn iteration_complete(steps_since: &mut usize, decisions: usize, per_decision: usize, every: usize) -> bool {
+    *steps_since += decisions * per_decision;
+    let complete = *steps_since >= every;
+    if complete {
+        *steps_since = 0;
+    }
+    complete
 }
 
 pub struct ThriftyDagger {
@@ -304,6 +317,17 @@ mod tests {
             targets_seconds: 0.0,
         };
         ThriftyRules::new(&prep, &ThriftyConfig { target_rate: 0.1, initial_risk: 0.52, initial_handback_risk: 0.505, min_states: 25, retrain_every_steps: 1, q_update_steps: 1 })
+    }
+
+    #[test]
+    fn an_iteration_counts_environment_steps_not_decisions() {
+        // The kitchen's: decisions of 5 control steps, an iteration of 2000 steps.
+        let mut since = 0;
+        assert!(!iteration_complete(&mut since, 399, 5, 2000), "1995 steps");
+        assert!(iteration_complete(&mut since, 1, 5, 2000), "2000 steps");
+        assert_eq!(since, 0);
+        // Counted in decisions, the kitchen's 15-minute session (1800 decisions) never retrained.
+        assert!(iteration_complete(&mut since, 1800, 1, 1800) && !iteration_complete(&mut since, 1800, 1, 2000));
     }
 
     #[test]

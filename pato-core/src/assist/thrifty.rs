@@ -14,7 +14,7 @@
 //! rows too (with their pi(s')), since ThriftyDAgger retrains Q on them plus the session's own
 //! episodes between episodes; agents only load it.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use burn::prelude::*;
@@ -136,8 +136,32 @@ impl ThriftyPreparation {
     /// before the dataset is opened, so a damaged file is named first.
     fn read_current(config: &ExperimentConfig, run: &RunFolder, dataset: impl FnOnce() -> Result<Dataset, crate::data::DatasetError>) -> Result<Current, Error> {
         let Some(prep) = crate::stored::read_toml::<Self>(&Self::path(run), PREPARATION_FILE)? else { return Ok(Current::Missing) };
+        prep.check_values(&Self::path(run))?;
         let now = settings(config, &dataset()?);
         Ok(if prep.fingerprint == train::fingerprint(&now) { Current::Prepared(prep) } else { Current::Stale(now) })
+    }
+
+    /// Refuses a value no preparation writes (a NaN switch-back distance would hand control back
+    /// never, a negative novelty threshold would ask always), naming the file, line, key and value.
+    fn check_values(&self, path: &Path) -> Result<(), crate::stored::StoredFileError> {
+        let problem = [
+            ("target_rate", self.target_rate, self.target_rate > 0.0 && self.target_rate < 1.0, "is not a rate strictly between 0 and 1"),
+            ("switch_back_discrepancy", self.switch_back_discrepancy as f64, self.switch_back_discrepancy.is_finite() && self.switch_back_discrepancy >= 0.0, "is not a finite distance of at least 0"),
+            // Infinite when no held-out state was drawn: then the session's own states decide.
+            ("initial_novelty", self.initial_novelty as f64, self.initial_novelty >= 0.0, "is not a threshold of at least 0"),
+        ]
+        .into_iter()
+        .find(|(_, _, ok, _)| !ok);
+        let Some((key, value, _, problem)) = problem else { return Ok(()) };
+        let text = std::fs::read_to_string(path).unwrap_or_default();
+        Err(crate::stored::StoredFileError::Value {
+            path: path.to_path_buf(),
+            line: crate::config::toml_position::line_of_key(&text, key),
+            key: key.into(),
+            value: value.to_string(),
+            problem: problem.into(),
+            remedy: PREPARATION_FILE.remedy.into(),
+        })
     }
 
     /// The Q-function the preparation trained.
@@ -151,7 +175,13 @@ impl ThriftyPreparation {
     pub fn q_transitions(config: &ExperimentConfig) -> Result<Transitions, Error> {
         let path = Self::transitions_path(&RunFolder::new(config.run_dir()));
         let Some(bytes) = crate::stored::read_bytes(&path)? else { return Err(RunError::NotPrepared(path).into()) };
-        Ok(Transitions::from_bytes(&bytes).ok_or(RunError::Damaged { path, what: "not a transitions file (truncated?)", remedy: "run `pato-train train <config> --retrain`" })?)
+        let dataset = Dataset::open_for(config)?;
+        let spec = dataset.spec();
+        Ok(Transitions::from_bytes(&bytes, spec.observation_size, spec.action_size).ok_or(RunError::Damaged {
+            path,
+            what: "not a transitions file of this dataset's observation and action sizes (truncated?)",
+            remedy: "run `pato-train train <config> --retrain`",
+        })?)
     }
 }
 

@@ -152,8 +152,10 @@ impl Transitions {
         out
     }
 
-    /// Reads [`Transitions::to_bytes`]; `None` for anything else (a truncated or foreign file).
-    pub fn from_bytes(bytes: &[u8]) -> Option<Self> {
+    /// Reads [`Transitions::to_bytes`] of rows `state_width` and `action_width` wide; `None` for
+    /// anything else (a truncated or foreign file, or one whose columns do not hold `len` rows of
+    /// those widths, which `td_loss` would slice past).
+    pub fn from_bytes(bytes: &[u8], state_width: usize, action_width: usize) -> Option<Self> {
         let rest = bytes.strip_prefix(TRANSITIONS_MAGIC)?;
         let word = |i: usize| -> Option<usize> { Some(u64::from_le_bytes(rest.get(8 * i..8 * i + 8)?.try_into().ok()?) as usize) };
         let len = word(0)?;
@@ -166,7 +168,14 @@ impl Transitions {
             at += 4 * n;
         }
         let [states, actions, rewards, next_states, next_actions, dones]: [Vec<f32>; 6] = columns.try_into().ok()?;
-        let whole = at == rest.len() && rewards.len() == len && dones.len() == len && states.len() == next_states.len() && actions.len() == next_actions.len();
+        let rows = |column: &[f32], width: usize| len.checked_mul(width) == Some(column.len());
+        let whole = at == rest.len()
+            && rows(&rewards, 1)
+            && rows(&dones, 1)
+            && rows(&states, state_width)
+            && rows(&next_states, state_width)
+            && rows(&actions, action_width)
+            && rows(&next_actions, action_width);
         whole.then_some(Self { len, states, actions, rewards, next_states, next_actions, dones })
     }
 }
@@ -182,10 +191,17 @@ mod tests {
     fn transitions_round_trip_through_bytes_and_refuse_a_truncated_file() {
         let t = Transitions::from_episodes(&[&episode(5), &episode(3)], &identity());
         let bytes = t.to_bytes();
-        let back = Transitions::from_bytes(&bytes).unwrap();
+        let back = Transitions::from_bytes(&bytes, 2, 2).unwrap();
         assert_eq!((back.len, &back.states, &back.next_actions, &back.dones), (t.len, &t.states, &t.next_actions, &t.dones));
-        assert!(Transitions::from_bytes(&bytes[..bytes.len() - 1]).is_none());
-        assert!(Transitions::from_bytes(b"not transitions").is_none());
+        assert!(Transitions::from_bytes(&bytes[..bytes.len() - 1], 2, 2).is_none());
+        assert!(Transitions::from_bytes(b"not transitions", 2, 2).is_none());
+        // Self-consistent counts of the wrong width: refused, not sliced past later.
+        assert!(Transitions::from_bytes(&bytes, 3, 2).is_none());
+        assert!(Transitions::from_bytes(&bytes, 2, 1).is_none());
+        let mut short = t.clone();
+        short.states.truncate(short.states.len() - 2);
+        short.next_states.truncate(short.next_states.len() - 2);
+        assert!(Transitions::from_bytes(&short.to_bytes(), 2, 2).is_none());
         let mut joined = t.clone();
         joined.extend(&back);
         assert_eq!((joined.len, joined.rewards.len()), (2 * t.len, 2 * t.len));
