@@ -1,6 +1,6 @@
 //! The web console end to end: the real binary serves the real blocks simulator to headless
-//! Chromium, driven through WebDriver (`chromedriver`, Debian's `chromium-driver`; `.ci/run`
-//! installs it). The browser does what a person does (waits for a red indicator, takes over,
+//! Chromium, driven through WebDriver (`chromedriver`, Debian's `chromium-driver`; the test
+//! installs both where they are missing). The browser does what a person does (waits for a red indicator, takes over,
 //! holds keys, hands back, plays the side task, ends the session) and the test then reads the
 //! session folder the binary wrote.
 
@@ -44,14 +44,17 @@ struct Browser {
 
 impl Browser {
     fn start() -> Self {
-        let driver = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| "chromedriver".into());
+        let driver = std::env::var("CHROMEDRIVER").unwrap_or_else(|_| {
+            common::ensure_debian_packages(&[("chromium", "chromium"), ("chromedriver", "chromium-driver")]).unwrap_or_else(|why| panic!("the browser test needs Chromium: {why}"));
+            "chromedriver".into()
+        });
         let port = free_port();
         let child = Command::new(&driver)
             .arg(format!("--port={port}"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
-            .unwrap_or_else(|e| panic!("cannot start `{driver}` ({e}): install Debian's chromium and chromium-driver (`.ci/run` does), or set CHROMEDRIVER"));
+            .unwrap_or_else(|e| panic!("cannot start `{driver}` ({e}): install Debian's chromium and chromium-driver, or set CHROMEDRIVER"));
         let driver = Reaped(child);
         let start = Instant::now();
         while http(port, "GET", "/status", None).is_err() {

@@ -4,8 +4,8 @@
 //! of threads or the product kernel. Losses are compared as the loss files print them, which
 //! is f32's shortest exact form, so equal text is equal bits.
 //!
-//! A CPU without AVX-512 is checked here too, where `qemu-x86_64` is installed (`.ci/run`
-//! installs it): QEMU emulates an AVX2 machine (`-cpu Haswell`), so the dispatch in PATO's
+//! A CPU without AVX-512 is checked here too, with `qemu-x86_64` (installed by the test where it
+//! can be, Debian's `qemu-user`): QEMU emulates an AVX2 machine (`-cpu Haswell`), so the dispatch in PATO's
 //! products, in burn, in glibc takes that machine's paths.
 //!
 //! After a change that is meant to change the numbers (a model, the training loop), write the
@@ -118,10 +118,9 @@ fn the_losses_are_the_same_for_every_kernel_and_thread_count() {
 
 #[test]
 fn a_cpu_without_avx512_gives_the_stored_losses_too() {
-    let qemu = Command::new("qemu-x86_64").arg("--version").output();
-    if qemu.is_err() {
-        assert!(std::env::var_os("PATO_REQUIRE_QEMU").is_none(), "PATO_REQUIRE_QEMU is set but qemu-x86_64 is not installed (apt-get install qemu-user)");
-        eprintln!("skipped: qemu-x86_64 is not installed (apt-get install qemu-user; .ci/run installs it)");
+    if let Err(why) = common::ensure_debian_packages(&[("qemu-x86_64", "qemu-user")]) {
+        assert!(std::env::var_os("PATO_REQUIRE_QEMU").is_none(), "PATO_REQUIRE_QEMU is set but qemu-x86_64 is not installed: {why}");
+        eprintln!("skipped: qemu-x86_64 is not installed: {why}");
         return;
     }
     // Haswell: AVX2 and FMA, no AVX-512. QEMU warns of CPUID bits it cannot emulate; harmless.
