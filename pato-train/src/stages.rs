@@ -73,10 +73,8 @@ fn seeds(config: &ExperimentConfig) -> Vec<ExperimentConfig> {
 
 /// Names the seed (or the study variant) in a stage's output when there are several.
 fn seed_label(config: &ExperimentConfig, all: &ExperimentConfig) -> String {
-    match all.study_variants().into_iter().find(|(_, c)| c.train.run_dir == config.train.run_dir) {
-        Some((pato_core::config::StudyVariant::RecorderPace(pace), _)) => return format!(" (D_pre at {pace}x the operator's pace)"),
-        Some((pato_core::config::StudyVariant::TimeScale(t), _)) => return format!(" (H = {}, L = {} decisions)", t.goal_horizon, t.skill_horizon),
-        None => {}
+    if let Some((variant, _)) = all.study_variants().into_iter().find(|(_, c)| c.train.run_dir == config.train.run_dir) {
+        return format!(" ({})", variant.describe());
     }
     if all.train.seeds > 1 { format!(" (training seed {})", config.train.seed) } else { String::new() }
 }

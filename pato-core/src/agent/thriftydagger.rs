@@ -13,6 +13,7 @@
 //!   code: 12500) on D_pre, the prepared rollouts and the session's finished episodes
 //!   (operator-driven steps included, each episode ending in its outcome), and the risk at
 //!   every state seen so far is re-scored by the new Q.
+//!
 //! Where it departs from the original, and why: the original also retrains its policy from
 //! scratch every iteration; ThriftyDAgger++ here keeps PATO's hierarchical policy as trained on
 //! D_pre, as the paper's PATO keeps its own, so that the comparison is of the rules that ask, not

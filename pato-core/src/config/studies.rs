@@ -132,6 +132,15 @@ impl StudyVariant {
             Self::TimeScale(t) => format!("h{}l{}", t.goal_horizon, t.skill_horizon),
         }
     }
+
+    /// In words, for the stages' output and the reports: `D_pre at 1x the operator's pace`,
+    /// `H = 35, L = 3 decisions`.
+    pub fn describe(&self) -> String {
+        match self {
+            Self::RecorderPace(p) => format!("D_pre at {p}x the operator's pace"),
+            Self::TimeScale(t) => format!("H = {}, L = {} decisions", t.goal_horizon, t.skill_horizon),
+        }
+    }
 }
 
 /// The kitchen user study: each operator collects `tasks_per_operator` tasks drawn from

@@ -226,6 +226,7 @@ impl Metrics {
     /// The session's metrics from its event log; `control_hz` converts time to control steps.
     pub fn from_log(log: &EventLog, session_seconds: f64, robots: usize, control_hz: f64) -> Self {
         let count = |k| log.count(k);
+        let overrides_for = |why: &str| log.events.iter().filter(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some(why)).count();
         let demonstrations = count(EventKind::Success);
         let mut requests: BTreeMap<String, usize> = BTreeMap::new();
         let mut driving: HashMap<usize, f64> = HashMap::new();
@@ -276,8 +277,8 @@ impl Metrics {
             human_input_seconds_per_demonstration: ratio(human, demonstrations),
             requests,
             overrides: count(EventKind::Override),
-            preemptive_takeovers: log.events.iter().filter(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("preempt")).count(),
-            stall_takeovers: log.events.iter().filter(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("stalled")).count(),
+            preemptive_takeovers: overrides_for("preempt"),
+            stall_takeovers: overrides_for("stalled"),
             decision_commits: d.choices,
             commits_after_request: d.asked,
             commits_after_task_request: d.asked_task,

@@ -96,6 +96,25 @@ pub struct SimulatedOperator {
     rng: StdRng,
 }
 
+/// Why the operator takes a robot over without being asked or seeing it go wrong.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum EarlyTakeover {
+    /// It made no progress for `stall_seconds`.
+    Stalled,
+    /// It reached a situation this operator distrusts (`preempt_probability`).
+    Preempt,
+}
+
+impl EarlyTakeover {
+    /// The `override` event's detail, which the metrics count by.
+    fn detail(self) -> &'static str {
+        match self {
+            Self::Stalled => "stalled",
+            Self::Preempt => "preempt",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq)]
 struct Anchor {
     episode: usize,
@@ -382,23 +401,27 @@ impl Operator for SimulatedOperator {
         }
         // Then a robot seen stuck, or one reaching a situation this operator distrusts.
         let ahead = match self.stalled(view) {
-            Some(robot) => Some((robot, "stalled")),
-            None => self.preempt(view).map(|robot| (robot, "preempt")),
+            Some(robot) => Some((robot, EarlyTakeover::Stalled)),
+            None => self.preempt(view).map(|robot| (robot, EarlyTakeover::Preempt)),
         };
         if let Some((robot, why)) = ahead {
             let r = &view.robots[robot];
-            log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)).detail(why));
-            if why == "stalled"
-                && let Some(t) = r.transition
-            {
-                self.distrust(t, r.intended_task);
-            }
+            log.push(Event::new(now, EventKind::Override).robot(robot, r.episode, r.transition.map_or(0, |t| t.step)).detail(why.detail()));
             if let Some(a) = self.anchors.get_mut(robot) {
                 *a = None;
             }
-            let settle = r.transition.map(|t| t.consistent.len());
-            let past = (why == "stalled").then(|| r.transition.map(|t| t.subtask.clone())).flatten();
-            self.mode = Mode::Driving { robot, clear_steps: 0, settle: if why == "preempt" { settle } else { None }, past };
+            // Stuck: the operator drives it out of the subtask it was stuck in, and distrusts
+            // where it got stuck. Ahead of a choice: until the choice is made the operator's way.
+            let (settle, past) = match why {
+                EarlyTakeover::Stalled => {
+                    if let Some(t) = r.transition {
+                        self.distrust(t, r.intended_task);
+                    }
+                    (None, r.transition.map(|t| t.subtask.clone()))
+                }
+                EarlyTakeover::Preempt => (r.transition.map(|t| t.consistent.len()), None),
+            };
+            self.mode = Mode::Driving { robot, clear_steps: 0, settle, past };
             self.last_robot = Some(robot);
             return Some(OperatorCommand::TakeOver { robot, overriding: true });
         }

@@ -27,6 +27,14 @@ pub enum StudyKind {
 impl StudyKind {
     pub const ALL: [StudyKind; 8] = [StudyKind::OperatorCalibration, StudyKind::UserStudy, StudyKind::RecorderPace, StudyKind::TimeScale, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc];
 
+    /// The study whose sessions run on `variant`'s models.
+    pub fn of_variant(variant: crate::config::StudyVariant) -> Self {
+        match variant {
+            crate::config::StudyVariant::RecorderPace(_) => StudyKind::RecorderPace,
+            crate::config::StudyVariant::TimeScale(_) => StudyKind::TimeScale,
+        }
+    }
+
     pub fn as_str(self) -> &'static str {
         match self {
             StudyKind::OperatorCalibration => "operator_calibration",
@@ -276,10 +284,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
         let first = seeds.first().copied();
         let sessions: Vec<SessionJob> = jobs.iter().filter(|j| j.study == StudyKind::UserStudy).filter_map(Job::session).filter(|s| s.method != Method::Unassisted && (s.training_seed.is_none() || s.training_seed == first)).cloned().collect();
         for (variant, _) in config.study_variants() {
-            let study = match variant {
-                crate::config::StudyVariant::RecorderPace(_) => StudyKind::RecorderPace,
-                crate::config::StudyVariant::TimeScale(_) => StudyKind::TimeScale,
-            };
+            let study = StudyKind::of_variant(variant);
             for s in &sessions {
                 let job = SessionJob { variant: Some(variant), training_seed: None, ..s.clone() };
                 jobs.push(session(study, format!("{}/op{:02}-{}", variant.label(), s.operator, s.method), job));

@@ -120,17 +120,13 @@ pub(super) fn experiment_readme(config: &ExperimentConfig, summary: &ReportSumma
             s.push_str(&format!(
                 "\nThe study variants' models (training seed {}; this experiment's own D_pre is at {:.2}x the median operator's speed, its H = {} and L = {} decisions of {} control steps):\n\n",
                 config.train.seed,
-                f64::from(config.dataset.expert_speed) / f64::from(config.operator.teleop_speed),
+                super::variants::prior_pace(config),
                 config.model.goal_horizon,
                 config.model.skill_horizon,
                 config.model.action_repeat
             ));
             for (variant, e) in &run_files.variant_evaluations {
-                let what = match variant {
-                    crate::config::StudyVariant::RecorderPace(p) => format!("D_pre at {p}x the operator's pace"),
-                    crate::config::StudyVariant::TimeScale(t) => format!("H = {}, L = {} decisions", t.goal_horizon, t.skill_horizon),
-                };
-                s.push_str(&format!("- {what}: {e}\n"));
+                s.push_str(&format!("- {}: {e}\n", variant.describe()));
             }
         }
     }

@@ -49,7 +49,7 @@ impl Choice {
     }
 
     fn of(self, v: &StudyVariant) -> bool {
-        matches!((self, v), (Self::RecorderPace, StudyVariant::RecorderPace(_)) | (Self::TimeScale, StudyVariant::TimeScale(_)))
+        StudyKind::of_variant(*v) == self.study()
     }
 
     /// The experiment's own setting, and a variant's, in words; with its sort key.
@@ -93,12 +93,14 @@ fn per_operator(config: &ExperimentConfig, results: &[&JobResult], method: Metho
         .collect()
 }
 
-pub(super) fn variant_table(config: &ExperimentConfig, results: &[&JobResult], choice: Choice) -> Option<(Table, Vec<Comparison>)> {
+pub(super) fn variant_table(config: &ExperimentConfig, results: &[&JobResult], choice: Choice) -> Option<Table> {
     let variants: Vec<StudyVariant> = config.study_variants().into_iter().map(|(v, _)| v).filter(|v| choice.of(v)).collect();
     if variants.is_empty() {
         return None;
     }
-    let mut settings: Vec<(f64, String, Option<(Choice, StudyVariant)>)> = variants.iter().map(|v| {
+    // Each setting: its sort key, its label, and its variant (none: the experiment's own).
+    type Setting = (f64, String, Option<(Choice, StudyVariant)>);
+    let mut settings: Vec<Setting> = variants.iter().map(|v| {
         let (key, label) = choice.variant(config, v);
         (key, label, Some((choice, *v)))
     }).collect();
@@ -153,7 +155,7 @@ pub(super) fn variant_table(config: &ExperimentConfig, results: &[&JobResult], c
         ),
         rows,
     };
-    Some((table, vec![]))
+    Some(table)
 }
 
 /// A variant table as bar charts: a group per verdict, a bar per setting (the mean paired
