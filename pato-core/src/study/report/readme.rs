@@ -64,6 +64,10 @@ pub(super) struct RunFiles {
     /// Of the study variants' models (`[studies.recorder_pace]`, `[studies.time_scale]`).
     variant_evaluations: Vec<(crate::config::StudyVariant, crate::evaluate::Evaluation)>,
     thresholds: Option<(crate::assist::Thresholds, Vec<crate::assist::CalibrationTrajectory>)>,
+    /// PATO's thresholds of every model set the studies use: this seed's, the other training
+    /// seeds', the variants'. The gate of each set is calibrated on its own models, so what one
+    /// set's gate catches and falsely asks says little about another's.
+    model_set_thresholds: Vec<(String, crate::assist::Thresholds)>,
     methods: Option<String>,
 }
 
@@ -76,16 +80,26 @@ impl RunFiles {
                 seed_evaluations.push((seed, e));
             }
         }
+        let mut model_set_thresholds = vec![];
+        for seed in config.training_seeds() {
+            if let Some(t) = crate::assist::Thresholds::load_method_if_calibrated(&config.for_training_seed(seed), Method::Pato)? {
+                model_set_thresholds.push((format!("training seed {seed}"), t));
+            }
+        }
         let mut variant_evaluations = vec![];
         for (variant, c) in config.study_variants() {
             if let Some(e) = crate::evaluate::Evaluation::read(&RunFolder::new(c.run_dir()))? {
                 variant_evaluations.push((variant, e));
+            }
+            if let Some(t) = crate::assist::Thresholds::load_method_if_calibrated(&c, Method::Pato)? {
+                model_set_thresholds.push((variant.describe(), t));
             }
         }
         Ok(Self {
             evaluation: crate::evaluate::Evaluation::read(&run)?,
             seed_evaluations,
             variant_evaluations,
+            model_set_thresholds,
             thresholds: crate::assist::Thresholds::load_method_if_calibrated(config, Method::Pato)?.zip(crate::assist::read_calibration_signals(&run)?),
             methods: crate::study::methods_table::markdown(config)?,
         })
@@ -158,6 +172,9 @@ pub(super) fn experiment_readme(config: &ExperimentConfig, summary: &ReportSumma
         s.push_str(&format!("| gamma, policy uncertainty ((m/step)^2) | {:.3e} | {} | {} |\n", th.gamma, from(&th.gamma_source), th.calibrated_gamma.describe(crate::assist::gamma_positives(config.gate.unseen_per_segment))));
         s.push_str(&format!("\nWith these thresholds, on the held-out episodes the whole gate {held_out}.\n"));
     }
+    if run_files.model_set_thresholds.len() > 1 {
+        s.push_str(&model_sets_calibration(&run_files.model_set_thresholds, &crate::assist::gamma_positives(config.gate.unseen_per_segment)));
+    }
     if let Some(table) = run_files.methods {
         s.push_str(&format!("\n## How each method decides to ask\n\nFrom the run folder, as `pato-train train` and `pato-train calibrate` wrote it:\n\n{table}"));
     }
@@ -174,5 +191,33 @@ pub(super) fn experiment_readme(config: &ExperimentConfig, summary: &ReportSumma
             }
         }
     }
+    s
+}
+
+/// PATO's gate on every model set the studies use, each calibrated on its own models: the
+/// calibrated values and what they catch and falsely ask there, and the values in effect.
+pub(super) fn model_sets_calibration(sets: &[(String, crate::assist::Thresholds)], gamma_positives: &str) -> String {
+    let mut s = format!(
+        "\nEvery model set the studies use is calibrated on its own models by the same rule (`pato-train calibrate` on its run folder):\n\n| models | omega in effect | omega catches (should-ask steps) | omega false asks (steps) | gamma in effect | gamma catches ({gamma_positives}) | gamma false asks (steps) |\n| --- | --- | --- | --- | --- | --- | --- |\n"
+    );
+    let caught = |c: &crate::assist::ThresholdChoice| format!("{}/{} ({:.0} %)", c.caught, c.should_ask, 100.0 * c.catch_rate());
+    let false_asks = |c: &crate::assist::ThresholdChoice| format!("{}/{} ({:.1} %)", c.false_asks, c.should_not_ask, 100.0 * c.false_ask_rate());
+    let value = |v: f32, source: crate::assist::ThresholdSource| match source {
+        crate::assist::ThresholdSource::Calibrated => format!("{v:.3e}"),
+        other => format!("{v:.3e} ({other})"),
+    };
+    for (name, t) in sets {
+        // The rates are the calibrated values'; a value a person chose is marked beside it.
+        s.push_str(&format!(
+            "| {name} | {} | {} | {} | {} | {} | {} |\n",
+            value(t.omega, t.omega_source),
+            caught(&t.calibrated_omega),
+            false_asks(&t.calibrated_omega),
+            value(t.gamma, t.gamma_source),
+            caught(&t.calibrated_gamma),
+            false_asks(&t.calibrated_gamma)
+        ));
+    }
+    s.push_str("\nThe catches and false asks are the calibrated values' on that set's calibration trajectories; a value in effect that a person chose is marked with its source.\n");
     s
 }

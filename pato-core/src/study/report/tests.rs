@@ -18,3 +18,21 @@ fn a_study_reused_from_earlier_sweeps_shows_its_jobs_run_times_not_a_wall_time_o
     assert!(whole.ends_with("— 2.0 min in all"), "{whole}");
     assert!(!StudyTiming { reused: 1, ran: 3, ..full.clone() }.is_full_run() && !StudyTiming { failed: 1, ran: 3, ..full.clone() }.is_full_run() && full.is_full_run());
 }
+
+#[test]
+fn every_model_set_shows_its_own_calibration_with_a_persons_value_marked() {
+    use crate::assist::{InEffect, ThresholdChoice, ThresholdSource, Thresholds};
+    let choice = |value, caught, should_ask, false_asks, should_not_ask| ThresholdChoice { value, caught, should_ask, false_asks, should_not_ask, separable: false };
+    let set = |omega: ThresholdChoice, gamma: ThresholdChoice, omega_source| {
+        let own = InEffect { omega: omega.value, gamma: gamma.value, omega_source, gamma_source: ThresholdSource::Calibrated };
+        Thresholds { method: Method::Pato, gamma: gamma.value, omega: omega.value, gamma_source: ThresholdSource::Calibrated, omega_source, calibrated_gamma: gamma, calibrated_omega: omega, rule: crate::config::ThresholdRule::MaxMargin, data: Default::default(), own }
+    };
+    let sets = vec![
+        ("training seed 0".to_string(), set(choice(1.186e-4, 668, 680, 13989, 16997), choice(3.5e-6, 8, 8, 454, 6877), ThresholdSource::Calibrated)),
+        ("training seed 1".to_string(), set(choice(2.0e-4, 600, 680, 5000, 16000), choice(4.0e-6, 7, 8, 100, 6877), ThresholdSource::ByHand)),
+    ];
+    let table = model_sets_calibration(&sets, "unseen stretches");
+    assert!(table.contains("| training seed 0 | 1.186e-4 | 668/680 (98 %) | 13989/16997 (82.3 %) | 3.500e-6 | 8/8 (100 %) | 454/6877 (6.6 %) |"), "{table}");
+    assert!(table.contains("| training seed 1 | 2.000e-4 (by hand) | 600/680 (88 %) | 5000/16000 (31.2 %) |"), "{table}");
+    assert!(table.contains("gamma catches (unseen stretches)"), "{table}");
+}
