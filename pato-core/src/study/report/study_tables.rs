@@ -263,6 +263,12 @@ pub(super) fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> 
     }
     let mut rows = fleet_rows(&base, "base", &f.robots, &f.methods, |m| m.demonstrations as f64, &|r| format!("base, {}", robots_label(r)), &|_| None);
     let ends = crate::study::job::sensitivity_fleets(f);
+    // The variants run fewer operators than the study, on the first seed's models; their
+    // sessions with no constant scaled are the study's own sessions of those operators, and that
+    // is the base each variant is read against, so a flip is the constant's and not the sample's.
+    let same = same_operators(&base, &scaled, SAME_OPERATORS);
+    let n_same = same.values().map(Vec::len).max().unwrap_or(0);
+    rows.extend(fleet_rows(&same, SAME_OPERATORS, &ends, &f.methods, |m| m.demonstrations as f64, &|r| format!("base, the variants' {n_same} operators, {}", robots_label(r)), &|_| None));
     for variant in &variants {
         rows.extend(fleet_rows(&scaled, variant, &ends, &f.methods, |m| m.demonstrations as f64, &|r| format!("{variant}, {}", robots_label(r)), &|_| None));
     }
@@ -276,8 +282,8 @@ pub(super) fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> 
     };
     // Which results hinge on which constant. A variant has fewer operators than the study (too
     // few for the test to reach p < 0.05), so it is read by the sign of the paired mean
-    // difference: whether it still points the way it points in the study itself.
-    let reference = fleet_claims(config, &base, "base");
+    // difference: whether it still points the way it points for the same operators unscaled.
+    let reference = fleet_claims(config, &same, SAME_OPERATORS);
     let sign = |c: &Comparison| c.judgement.and_then(|j| Direction::of(j.mean_difference, 0.0));
     let mut cmp = vec![];
     for (k, claim) in reference.iter().enumerate() {
@@ -293,14 +299,30 @@ pub(super) fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> 
             }
         }
         let way = if base_sign == Direction::Greater { "first ahead" } else { "first behind" };
+        let unscaled = format!("the variants' {n_same} operators unscaled: {way}");
         let ours = if flipped.is_empty() {
-            format!("the mean difference keeps its sign ({way}) with all {judged} scaled constants")
+            format!("{unscaled}; the mean difference keeps that sign with all {judged} scaled constants")
         } else {
-            format!("the mean difference keeps its sign ({way}) in {} of {judged} scaled variants; it flips with {}", judged - flipped.len(), flipped.join(", "))
+            format!("{unscaled}; the mean difference keeps that sign in {} of {judged} scaled variants; it flips with {}", judged - flipped.len(), flipped.join(", "))
         };
         cmp.push(Comparison { result: format!("{} — with one operator constant halved or doubled", claim.result), paper: "(not studied in the paper)".into(), ours, verdict: None, judgement: None });
     }
     Some((table, cmp))
+}
+
+/// The variant key of the study's own sessions of the sensitivity variants' operators.
+const SAME_OPERATORS: &str = "base, same operators";
+
+/// The cells of `base` (no constant scaled) of only the operators that `scaled` ran, under the
+/// variant key `key`; an operator's sessions depend on its index alone, so these are the
+/// sessions the variants would have run with every constant at its prior.
+pub(super) fn same_operators<'a>(base: &Cells<'a>, scaled: &Cells<'a>, key: &str) -> Cells<'a> {
+    let operators: std::collections::BTreeSet<usize> = scaled.values().flatten().map(|(op, _)| *op).collect();
+    base.iter()
+        .filter(|((_, _, variant), _)| variant == "base")
+        .map(|((method, robots, _), v)| ((method.clone(), *robots, key.to_string()), v.iter().filter(|(op, _)| operators.contains(op)).copied().collect::<Vec<_>>()))
+        .filter(|(_, v)| !v.is_empty())
+        .collect()
 }
 
 /// A BC row's label: the session that collected its data.

@@ -36,3 +36,17 @@ fn every_model_set_shows_its_own_calibration_with_a_persons_value_marked() {
     assert!(table.contains("| training seed 1 | 2.000e-4 (by hand) | 600/680 (88 %) | 5000/16000 (31.2 %) |"), "{table}");
     assert!(table.contains("gamma catches (unseen stretches)"), "{table}");
 }
+
+#[test]
+fn the_sensitivity_reads_each_variant_against_the_same_operators_unscaled() {
+    let m = crate::fleet::Metrics::from_log(&crate::fleet::EventLog::default(), 240.0, 1, 10.0);
+    let key = |method: &str, robots, variant: &str| (method.to_string(), robots, variant.to_string());
+    // The study ran operators 0..4; the variants ran 0 and 2.
+    let base: Cells<'_> = BTreeMap::from([(key("pato", 4, "base"), (0..4).map(|op| (op, &m)).collect()), (key("unassisted", 1, "base"), (0..4).map(|op| (op, &m)).collect())]);
+    let scaled: Cells<'_> = BTreeMap::from([(key("pato", 4, "reset_seconds-x2"), vec![(0, &m), (2, &m)])]);
+    let same = same_operators(&base, &scaled, "same");
+    let ops = |k: &(String, usize, String)| same.get(k).map(|v| v.iter().map(|(op, _)| *op).collect::<Vec<_>>());
+    assert_eq!(ops(&key("pato", 4, "same")), Some(vec![0, 2]));
+    assert_eq!(ops(&key("unassisted", 1, "same")), Some(vec![0, 2]));
+    assert_eq!(same.len(), 2, "only the base's cells, under the new key: {:?}", same.keys().collect::<Vec<_>>());
+}
