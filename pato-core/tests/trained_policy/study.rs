@@ -134,6 +134,10 @@ fn a_smoke_sweep_runs_every_study_and_resumes_only_missing_jobs() {
     // The run is calibrated: the page shows the thresholds and how the whole gate does.
     let page = std::fs::read_to_string(dir.join("README.md")).unwrap();
     assert!(page.contains("| omega, task uncertainty (m^2) |") && page.contains("on the held-out episodes the whole gate asks at"), "{page}");
+    // Each scaled constant is read against the same operators unscaled, whose rows are in the table.
+    assert!(page.contains("— with one operator constant halved or doubled") && page.contains("the variants' 2 operators unscaled: "), "{page}");
+    let sensitivity = std::fs::read_to_string(dir.join("sensitivity.md")).unwrap();
+    assert!(sensitivity.contains("| base, the variants' 2 operators, 2 robots | pato |"), "{sensitivity}");
     let summary: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["jobs"]["found"], plan.len());
     assert!(summary["config"]["studies"]["fleet_scaling"].is_object() && !summary["code_versions"].as_array().unwrap().is_empty());

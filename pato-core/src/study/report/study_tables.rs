@@ -285,25 +285,36 @@ pub(super) fn sensitivity(config: &ExperimentConfig, results: &[&JobResult]) -> 
     // difference: whether it still points the way it points for the same operators unscaled.
     let reference = fleet_claims(config, &same, SAME_OPERATORS);
     let sign = |c: &Comparison| c.judgement.and_then(|j| Direction::of(j.mean_difference, 0.0));
+    // A constant that changed no session's count at all plays no part in these sessions (a
+    // side-task constant with no side task, say); the reader should not read it as robustness.
+    let demos = |cells: &Cells<'_>, m: Method, r: usize, variant: &str| cells.get(&(m.to_string(), r, variant.to_string())).map(|c| values(c, &|x: &Metrics| x.demonstrations as f64));
+    let unchanged: Vec<&String> = variants.iter().filter(|v| ends.iter().all(|&r| f.methods.iter().all(|&m| demos(&scaled, m, r, v).is_some_and(|x| Some(x) == demos(&same, m, r, SAME_OPERATORS))))).collect();
+    let no_effect = match unchanged.len() {
+        0 => String::new(),
+        n => format!(" ({n} of them changed no session's count: {})", unchanged.iter().map(|v| v.as_str()).collect::<Vec<_>>().join(", ")),
+    };
+    let way = |d: Option<Direction>| match d {
+        Some(Direction::Greater) => "first ahead",
+        Some(Direction::Less) => "first behind",
+        None => "tied",
+    };
     let mut cmp = vec![];
     for (k, claim) in reference.iter().enumerate() {
-        let Some(base_sign) = sign(claim) else { continue };
+        let base_sign = sign(claim);
         let mut flipped = vec![];
         let mut judged = 0;
         for variant in &variants {
             let Some(again) = fleet_claims(config, &scaled, variant).into_iter().nth(k) else { continue };
-            let Some(s) = sign(&again) else { continue };
             judged += 1;
-            if s != base_sign {
-                flipped.push(variant.clone());
+            if sign(&again) != base_sign {
+                flipped.push(format!("{variant} ({})", way(sign(&again))));
             }
         }
-        let way = if base_sign == Direction::Greater { "first ahead" } else { "first behind" };
-        let unscaled = format!("the variants' {n_same} operators unscaled: {way}");
+        let unscaled = format!("the variants' {n_same} operators unscaled: {}", way(base_sign));
         let ours = if flipped.is_empty() {
-            format!("{unscaled}; the mean difference keeps that sign with all {judged} scaled constants")
+            format!("{unscaled}; the mean difference keeps that sign with all {judged} scaled constants{no_effect}")
         } else {
-            format!("{unscaled}; the mean difference keeps that sign in {} of {judged} scaled variants; it flips with {}", judged - flipped.len(), flipped.join(", "))
+            format!("{unscaled}; the mean difference keeps that sign in {} of {judged} scaled variants{no_effect}; it changes with {}", judged - flipped.len(), flipped.join(", "))
         };
         cmp.push(Comparison { result: format!("{} — with one operator constant halved or doubled", claim.result), paper: "(not studied in the paper)".into(), ours, verdict: None, judgement: None });
     }
