@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 pub enum ReadOutcome {
     Line(String),
-    /// The worker closed its stdout (it exited).
-    Eof,
+    /// The worker closed its stdout (it exited), `unfinished` bytes into a line it never ended.
+    Eof { unfinished: usize },
     TimedOut,
 }
 
@@ -86,7 +86,7 @@ impl LineReader {
                 Err(e) => return Err(e),
             };
             if n == 0 {
-                return Ok(ReadOutcome::Eof);
+                return Ok(ReadOutcome::Eof { unfinished: self.buf.len() - self.start });
             }
             if self.start > 0 && self.start == self.buf.len() {
                 self.buf.clear();

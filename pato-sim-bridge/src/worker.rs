@@ -84,6 +84,9 @@ pub struct Worker {
     /// A request sent with `send_step` whose answer `receive` has not read yet:
     /// (kind, whether it asked for the expert's action).
     pending: Option<(&'static str, bool)>,
+    /// The step count of the last transition answered: a step's answer must carry the next one,
+    /// or it answers another request (a stale or crossed reply). `None` until the first.
+    episode_step: Option<usize>,
 }
 
 impl Worker {
@@ -137,6 +140,7 @@ impl Worker {
             timeout: options.startup_timeout,
             failed: None,
             pending: None,
+            episode_step: None,
         };
         worker.stdin = worker.child.stdin.take();
         match worker.request(&Request::Hello { protocol: PROTOCOL_VERSION })? {
@@ -221,7 +225,14 @@ impl Worker {
     fn receive_response(&mut self, kind: &'static str) -> Result<Response, BridgeError> {
         let answer = match self.lines.read_line(self.timeout) {
             Ok(ReadOutcome::Line(answer)) => answer,
-            Ok(ReadOutcome::Eof) => return Err(self.exited(kind)),
+            Ok(ReadOutcome::Eof { unfinished: 0 }) => return Err(self.exited(kind)),
+            Ok(ReadOutcome::Eof { unfinished }) => {
+                let mut err = self.exited(kind);
+                if let BridgeError::WorkerExited { status, .. } = &mut err {
+                    status.push_str(&format!(", partway through its answer ({unfinished} bytes of it, no end of line)"));
+                }
+                return Err(err);
+            }
             Ok(ReadOutcome::TimedOut) => {
                 let _ = self.child.kill();
                 let _ = self.child.wait();
@@ -290,13 +301,15 @@ impl Worker {
     fn transition(&mut self, kind: &str, response: Response, expert: bool) -> Result<Transition, BridgeError> {
         match response {
             Response::Transition(t) => {
-                match (&t.expert_action, expert) {
-                    (Some(a), true) if a.len() == self.spec.action_size => {}
-                    (None, false) => {}
-                    (a, _) => {
-                        let detail = format!("expert action {a:?} does not answer the request (asked: {expert})");
-                        return Err(self.protocol_error(kind, detail, String::new()));
-                    }
+                let wrong_expert = match (&t.expert_action, expert) {
+                    (Some(a), true) if a.len() == self.spec.action_size => None,
+                    (None, false) => None,
+                    (Some(a), true) => Some(format!("the expert's action has {} values, the spec says {}", a.len(), self.spec.action_size)),
+                    (Some(a), false) => Some(format!("an expert action {a:?} nobody asked for")),
+                    (None, true) => Some("no expert action, though the request asked for one".to_string()),
+                };
+                if let Some(detail) = wrong_expert {
+                    return Err(self.protocol_error(kind, detail, String::new()));
                 }
                 if t.observation.len() != self.spec.observation_size {
                     let detail = format!("observation has {} values, the spec says {}", t.observation.len(), self.spec.observation_size);
@@ -311,9 +324,16 @@ impl Worker {
                     return Err(BridgeError::NonFinite { env: self.env.clone(), request: kind.into(), step: Some(t.step), detail });
                 }
                 if self.spec.subtask_index(&t.subtask).is_none() {
-                    let detail = format!("unknown subtask `{}`", t.subtask);
+                    let detail = format!("unknown subtask `{}` (the spec's: {})", t.subtask, self.spec.subtasks.join(", "));
                     return Err(self.protocol_error(kind, detail, String::new()));
                 }
+                if let (Some(last), "step") = (self.episode_step, kind)
+                    && t.step != last + 1
+                {
+                    let detail = format!("the answer is for step {} of the episode, the request was for step {}: an answer to another request", t.step, last + 1);
+                    return Err(self.protocol_error(kind, detail, String::new()));
+                }
+                self.episode_step = Some(t.step);
                 Ok(t)
             }
             other => Err(self.unexpected(kind, &other)),

@@ -246,3 +246,50 @@ fn a_factory_that_cannot_be_loaded_is_an_error_naming_it() {
         Ok(_) => panic!("a missing package started"),
     }
 }
+
+/// The real worker, told (by a variable it honours only for tests) to lie in its third step's
+/// answer in the way `lie` names; the error that lie gives, after two honest steps.
+fn lying_at_step_3(lie: &str, expert: bool) -> BridgeError {
+    let mut cmd = pato_sim_bridge::python_env::python_command().unwrap();
+    cmd.args(["-m", "pato_sim.worker", "--env", "blocks", "--seed", "5"]).env("PATO_SIM_LIE", format!("5:3:{lie}"));
+    let mut env = Worker::spawn_command(cmd, &WorkerOptions::new("blocks", 5)).unwrap();
+    let query = expert.then_some(pato_sim_bridge::ExpertQuery { task: "stack_left", noise: 0.0 });
+    env.reset_with(Some(1), Some("stack_left"), false, query).unwrap();
+    let action = vec![0.0; env.spec().action_size];
+    for _ in 0..2 {
+        env.step_with(&action, query).unwrap();
+    }
+    let err = env.step_with(&action, query).unwrap_err();
+    // Nothing it says afterwards is trusted: every later request reports the same cause.
+    let again = env.step_with(&action, query).unwrap_err().to_string();
+    assert!(again.contains("already failed"), "{lie}: {again}");
+    err
+}
+
+#[test]
+fn a_worker_that_lies_mid_episode_is_stopped_and_the_error_says_what_was_wrong() {
+    let protocol = |lie: &str, expert: bool| match lying_at_step_3(lie, expert) {
+        BridgeError::Protocol { request, detail, .. } => {
+            assert_eq!(request, "step", "{lie}");
+            detail
+        }
+        other => panic!("{lie}: expected Protocol, got {other:?}"),
+    };
+    let short = protocol("short_observation", false);
+    assert!(short.contains("observation has") && short.contains("the spec says"), "{short}");
+    let subtask = protocol("unknown_subtask", false);
+    assert!(subtask.contains("unknown subtask `no_such_subtask`"), "{subtask}");
+    let expert = protocol("expert_size", true);
+    assert!(expert.contains("the expert's action has 5 values, the spec says 4"), "{expert}");
+    let unasked = protocol("expert_size", false);
+    assert!(unasked.contains("nobody asked for"), "{unasked}");
+    let stale = protocol("stale", false);
+    assert!(stale.contains("the answer is for step 2 of the episode, the request was for step 3"), "{stale}");
+    match lying_at_step_3("exit_mid_reply", false) {
+        BridgeError::WorkerExited { request, status, .. } => {
+            assert_eq!(request, "step");
+            assert!(status.contains("exit status: 3") && status.contains("partway through its answer"), "{status}");
+        }
+        other => panic!("exit_mid_reply: expected WorkerExited, got {other:?}"),
+    }
+}

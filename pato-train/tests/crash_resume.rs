@@ -399,6 +399,37 @@ fn a_robot_whose_worker_hangs_mid_episode_is_marked_failed_and_the_session_goes_
     assert!(last_of_robot_0 > error.time + 30.0, "robot 0 goes on after robot 1 failed at {} s (last event {last_of_robot_0} s)", error.time);
 }
 
+#[test]
+fn a_robot_whose_worker_lies_mid_episode_is_marked_failed_with_what_was_wrong_and_the_session_goes_on() {
+    // Robot 1 (worker seed 1) answers its 40th step wrongly, in each way a worker can.
+    for (lie, says) in [
+        ("short_observation", "observation has"),
+        ("unknown_subtask", "unknown subtask `no_such_subtask`"),
+        ("expert_size", "the expert's action has"),
+        ("stale", "an answer to another request"),
+        ("exit_mid_reply", "partway through its answer"),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let config = session_config(dir.path());
+        let out = Command::new(env!("CARGO_BIN_EXE_pato-train"))
+            .args(["collect", config.to_str().unwrap(), "--method", "unassisted", "--robots", "2", "--minutes", "2"])
+            .env("PATO_SIM_LIE", format!("1:40:{lie}"))
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{lie}: {}", text(&out));
+        let log = pato_core::fleet::EventLog::read(&dir.path().join("collected/unassisted-r2-m2-s0/events.parquet")).unwrap();
+        let errors: Vec<_> = log.events.iter().filter(|e| e.kind.as_str() == "error").collect();
+        assert_eq!(errors.len(), 1, "{lie}: {errors:?}");
+        let error = errors[0];
+        assert_eq!(error.robot, Some(1), "{lie}");
+        let detail = error.detail.as_deref().or(error.reason.as_deref()).unwrap_or_default();
+        assert!(detail.contains(says) && detail.contains("`step`"), "{lie}: the error says what was wrong: {error:?}");
+        assert!(log.events.iter().all(|e| e.robot != Some(1) || e.time <= error.time), "{lie}: robot 1 is out of the session");
+        let last_of_robot_0 = log.events.iter().filter(|e| e.robot == Some(0)).map(|e| e.time).fold(0.0, f64::max);
+        assert!(last_of_robot_0 > error.time + 30.0, "{lie}: robot 0 goes on after robot 1 failed at {} s (last event {last_of_robot_0} s)", error.time);
+    }
+}
+
 /// Runs `args` in its own process group (as a shell runs a command), waits until `ready()`, sends
 /// Ctrl-C (SIGINT to the group, so the workers get it too, as from a terminal) and returns the
 /// binary's output and its workers' pids (taken just before). Fails if the stage ends first.

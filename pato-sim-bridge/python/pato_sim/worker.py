@@ -52,20 +52,52 @@ def nonfinite_at_step(seed: int) -> tuple[int, float] | None:
     return int(parts[1]), float(parts[2]) if len(parts) > 2 else float("nan")
 
 
+# The ways `PATO_SIM_LIE` makes a worker lie in one answer.
+LIES = ("short_observation", "unknown_subtask", "expert_size", "stale", "exit_mid_reply")
+
+
+def lie_at_step(seed: int) -> tuple[int, str] | None:
+    """For tests of workers that lie mid-session: `PATO_SIM_LIE=SEED:STEP:KIND` makes the worker
+    started with --seed SEED answer its STEP-th `step` request (counted from 1) wrongly, in one of
+    the ways of LIES: an observation one value short, a subtask no spec names, an expert action
+    one value long, the answer to the request before (a stale reply), or half an answer and then
+    an exit. (step, kind) or None."""
+    value = os.environ.get("PATO_SIM_LIE")
+    if not value:
+        return None
+    lie_seed, step, kind = value.split(":")
+    if kind not in LIES:
+        raise ValueError(f"PATO_SIM_LIE: unknown lie {kind!r}; one of {', '.join(LIES)}")
+    return (int(step), kind) if int(lie_seed) == seed else None
+
+
+class ExitMidReply(Exception):
+    """Raised to `serve` to write half of the answer it carries and exit."""
+
+    def __init__(self, message: dict):
+        super().__init__("exit mid-reply")
+        self.message = message
+
+
 class Worker:
     def __init__(self, env: Any, hang_at: int | None = None,
-                 nonfinite_at: tuple[int, float] | None = None):
+                 nonfinite_at: tuple[int, float] | None = None,
+                 lie_at: tuple[int, str] | None = None):
         self.env = env
         self.closed = False
         self.hang_at = hang_at
         self.nonfinite_at = nonfinite_at
+        self.lie_at = lie_at
         self.steps = 0
+        self.last_step_answer: dict | None = None
 
     def handle(self, line: str) -> dict:
-        """Answers one request line; never raises."""
+        """Answers one request line; never raises, but for the ExitMidReply a test asked for."""
         try:
             req = protocol.parse_request(line)
             return self._dispatch(req)
+        except ExitMidReply:
+            raise
         except (ProtocolError, NonFiniteState) as e:
             return protocol.error_message(str(e))
         except Exception as e:  # keep serving: a bug in one request must not kill the bridge
@@ -93,7 +125,11 @@ class Worker:
             action = protocol.validate_action(req.action, env.action_size)
             if req.expert is not None:
                 protocol.validate_task(req.expert.task, env.tasks, "step: expert", allow_none=False)
-            return self._with_expert(env.step(action), req.expert)
+            answer = self._with_expert(env.step(action), req.expert)
+            if self.lie_at is not None and self.steps == self.lie_at[0]:
+                answer = self._lie(answer, self.lie_at[1])
+            self.last_step_answer = answer
+            return answer
         if isinstance(req, protocol.ExpertAction):
             protocol.validate_task(req.task, env.tasks, "expert_action", allow_none=False)
             return protocol.action_message(self._expert_action(req.task, req.noise))
@@ -109,6 +145,18 @@ class Worker:
             self.closed = True
             return protocol.closed_message()
         raise ProtocolError(f"unhandled request {type(req).__name__}")
+
+    def _lie(self, answer: dict, kind: str) -> dict:
+        log(f"lying at step request {self.steps}: {kind} (PATO_SIM_LIE)")
+        if kind == "short_observation":
+            return {**answer, "observation": answer["observation"][:-1]}
+        if kind == "unknown_subtask":
+            return {**answer, "subtask": "no_such_subtask"}
+        if kind == "expert_size":
+            return {**answer, "expert_action": list(answer.get("expert_action") or []) + [0.0]}
+        if kind == "stale":
+            return self.last_step_answer if self.last_step_answer is not None else answer
+        raise ExitMidReply(answer)
 
     def _with_expert(self, transition, expert):
         """The transition, plus the expert's action in its state when one was asked for."""
@@ -126,12 +174,19 @@ class Worker:
 
 
 def serve(env: Any, stdin: TextIO, stdout: TextIO, hang_at: int | None = None,
-          nonfinite_at: tuple[int, float] | None = None) -> None:
-    worker = Worker(env, hang_at, nonfinite_at)
+          nonfinite_at: tuple[int, float] | None = None,
+          lie_at: tuple[int, str] | None = None) -> None:
+    worker = Worker(env, hang_at, nonfinite_at, lie_at)
     for raw in stdin:
         if not raw.strip():
             continue  # blank lines are not requests; answering them would desync the client
-        answer = worker.handle(raw)
+        try:
+            answer = worker.handle(raw)
+        except ExitMidReply as e:
+            line = protocol.encode(e.message)
+            stdout.write(line[: len(line) // 2])
+            stdout.flush()
+            os._exit(3)
         try:
             line = protocol.encode(answer)
         except ValueError as e:  # e.g. a non-finite float slipped into an answer
@@ -170,10 +225,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     # Lines in, lines out; errors="replace" turns invalid UTF-8 into a malformed-JSON error
     # answer instead of an exception in the loop.
+    try:
+        lie_at = lie_at_step(args.seed)
+    except ValueError as e:
+        log(str(e))
+        return 2
     stdin = open(sys.stdin.fileno(), "r", encoding="utf-8", errors="replace", closefd=False)
     log(f"serving '{args.env}' (seed {args.seed}, protocol {protocol.PROTOCOL_VERSION})")
     try:
-        serve(env, stdin, sys.stdout, hang_at_step(args.seed), nonfinite_at_step(args.seed))
+        serve(env, stdin, sys.stdout, hang_at_step(args.seed), nonfinite_at_step(args.seed), lie_at)
     except BrokenPipeError:
         pass  # the owner went away while we were answering
     except KeyboardInterrupt:

@@ -171,6 +171,15 @@ class Startup(unittest.TestCase):
         self.assertIn("blocks", err)
 
 
+    def test_an_unknown_lie_is_refused_at_start(self):
+        environ = dict(os.environ, PYTHONPATH=PYTHON_DIR, PATO_SIM_LIE="0:3:fib")
+        proc = subprocess.run([sys.executable, "-m", "pato_sim.worker", "--env", "blocks"],
+                              input="", capture_output=True, text=True, env=environ, cwd=PYTHON_DIR, timeout=60)
+        self.assertEqual(proc.returncode, 2)
+        self.assertIn("unknown lie 'fib'", proc.stderr)
+        self.assertIn("stale", proc.stderr)
+
+
 class Bench(unittest.TestCase):
     def test_bench_prints_one_json_line(self):
         out = subprocess.run(
