@@ -33,6 +33,9 @@ pub enum StoredFileError {
         #[source]
         source: toml::de::Error,
     },
+    /// A binary file (an event log's Parquet) that its decoder refused.
+    #[error("{path} is not a readable {kind} ({message}); it is damaged or was written by other code: {remedy}")]
+    Decode { path: PathBuf, kind: &'static str, remedy: &'static str, message: String },
     /// A file that parses but holds a value no stage would have written (a hand edit gone wrong,
     /// a NaN): refused, since using it would decide sessions on it, and never written over.
     #[error("{path}{}: `{key}` = {value} {problem}; {remedy}", line.map_or(String::new(), |l| format!(", line {l}")))]
@@ -51,7 +54,7 @@ impl StoredFileError {
     pub fn path(&self) -> &Path {
         match self {
             Self::Read(e) => e.path(),
-            Self::Json { path, .. } | Self::Toml { path, .. } | Self::Value { path, .. } => path,
+            Self::Json { path, .. } | Self::Toml { path, .. } | Self::Decode { path, .. } | Self::Value { path, .. } => path,
         }
     }
 }

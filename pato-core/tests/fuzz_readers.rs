@@ -1,5 +1,7 @@
-//! Fuzz-style property tests of the readers of user and stored input: the experiment config and
-//! the dataset (`meta/info.json`, the episode table, the data files). Random bytes and random
+//! Fuzz-style property tests of the readers of user and stored input: the experiment config, the
+//! dataset (`meta/info.json`, the episode table, the data files) and every file a stage stores for
+//! a later one (event logs, results, session records, calibration signals and thresholds,
+//! ThriftyDAgger++'s preparation and Q rows, evaluations, checkpoints). Random bytes and random
 //! edits of valid files, a bounded number of seeded cases (a few seconds): no reader panics, and
 //! every refusal is a typed error that names the file. Only the public reader API is used
 //! (`ExperimentConfig::parse`/`load`, `Dataset::open`, `load_episodes`, `DatasetWriter::open`).
@@ -423,4 +425,211 @@ fn the_dataset_readers_never_panic_and_name_the_file_on_damaged_or_edited_files(
         }
     }
     assert!(refused > 0, "refused {refused}, read {read}");
+}
+
+/// How a stored file is edited: by value (JSON, TOML, a Parquet table) or by its bytes.
+#[derive(Clone, Copy)]
+enum Form {
+    Json,
+    Toml,
+    Parquet,
+    Binary,
+}
+
+/// One stored file of a stage, with the reader a later stage reads it by.
+struct Stored {
+    name: &'static str,
+    path: PathBuf,
+    form: Form,
+    read: Box<dyn Fn() -> Result<(), String>>,
+}
+
+/// Each stored file, edited `cases` times (by value and by bytes): no reader panics, every
+/// refusal names the file, and some edits are refused (so the check is not vacuous).
+fn fuzz_stored(files: &[Stored], cases: usize) {
+    for f in files {
+        let valid = std::fs::read(&f.path).unwrap();
+        assert_eq!((f.read)(), Ok(()), "{}: the valid file reads", f.name);
+        let file_name = f.path.file_name().unwrap().to_string_lossy().into_owned();
+        let mut refused = 0;
+        for case in 0..cases {
+            let mut rng = StdRng::seed_from_u64(seed().wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (case as u64) ^ ((f.name.len() as u64) << 40));
+            let by_value = rng.random_bool(0.5);
+            let edited = match (f.form, by_value) {
+                (Form::Json, true) => {
+                    let mut v: serde_json::Value = serde_json::from_slice(&valid).unwrap();
+                    edit_json(&mut v, &mut rng);
+                    serde_json::to_vec_pretty(&v).unwrap()
+                }
+                (Form::Toml, true) => edit_toml(std::str::from_utf8(&valid).unwrap(), &mut rng),
+                (Form::Parquet, true) => edit_table(&valid, &mut rng),
+                _ => edit_bytes(&valid, &mut rng),
+            };
+            std::fs::write(&f.path, &edited).unwrap();
+            let what = format!("{} case {case} (PATO_FUZZ_SEED={}): {}", f.name, seed(), if by_value { "a value edited" } else { "its bytes edited" });
+            if let Err(text) = no_panic(&what, || (f.read)()) {
+                assert!(text.contains(&file_name), "{what}: the error does not name the file: {text}");
+                refused += 1;
+            }
+        }
+        std::fs::write(&f.path, &valid).unwrap();
+        assert!(refused > 0, "{}: no edit was refused in {cases}", f.name);
+    }
+}
+
+#[test]
+fn the_stages_stored_files_never_panic_their_readers_and_a_refusal_names_the_file() {
+    use pato_core::assist::{CalibrationTrajectory, StepSignals, Thresholds, TrajectoryKind, read_calibration_signals};
+    use pato_core::assist::thrifty::ThriftyPreparation;
+    use pato_core::config::Method;
+    use pato_core::data::Transitions;
+    use pato_core::evaluate::Evaluation;
+    use pato_core::fleet::{Event, EventKind, EventLog};
+    use pato_core::study::{self, Fingerprints, JobResult};
+    use pato_core::train::RunFolder;
+
+    let dir = tempfile::tempdir().unwrap();
+    let text = "name = \"c\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"left\"]\n[train]\nrun_dir = \"run\"\n[fleet]\nintended_tasks = [\"left\"]\n\
+        [studies]\nresults_dir = \"results\"\n[studies.fleet_scaling]\noperators = 1\nrobots = [1]\nmethods = [\"unassisted\"]\nminutes = 1.0\n";
+    std::fs::write(dir.path().join("c.toml"), text).unwrap();
+    let config = ExperimentConfig::load(&dir.path().join("c.toml")).unwrap();
+    let run = RunFolder::new(config.run_dir());
+    std::fs::create_dir_all(&run.root).unwrap();
+    let spec = spec();
+    let mut writer = DatasetWriter::open(&config.dataset_dir(), &spec, DatasetKind::Session, false).unwrap();
+    writer.append(&episode("left", 6)).unwrap();
+    drop(writer);
+    let mut files = vec![];
+
+    // The event log of a session.
+    let events = dir.path().join("events.parquet");
+    let mut log = EventLog::default();
+    for (i, kind) in [EventKind::EpisodeStart, EventKind::Request, EventKind::Takeover, EventKind::Handback, EventKind::Success].into_iter().enumerate() {
+        log.push(Event::new(i as f64 * 1.5, kind).robot(0, 0, i * 10).reason("uncertain_task").detail("meat/lift"));
+    }
+    log.write(&events).unwrap();
+    let p = events.clone();
+    files.push(Stored { name: "events.parquet", path: events, form: Form::Parquet, read: Box::new(move || EventLog::read(&p).map(|_| ()).map_err(|e| e.to_string())) });
+
+    // A job's result and its session's record, as the report reads them.
+    let plan = study::plan(&config);
+    let results = study::results_root(&config);
+    let result_path = study::result_path(&results, &plan[0].id);
+    let fp = Fingerprints::of(&config).unwrap();
+    let result = JobResult { job: plan[0].clone(), fingerprint: fp.for_job(&plan[0]).into(), code_version: "test".into(), wall_seconds: 1.0, intended_tasks: vec!["left".into()], metrics: None, session_dir: Some("sessions/s0".into()), bc: None, learning: None, thresholds: None };
+    std::fs::create_dir_all(result_path.parent().unwrap()).unwrap();
+    std::fs::write(&result_path, serde_json::to_vec_pretty(&result).unwrap()).unwrap();
+    let session_json = results.join("sessions/s0/session.json");
+    let info = pato_core::fleet::SessionInfo {
+        experiment: "c".into(),
+        method: Method::Thriftydagger,
+        robots: 1,
+        minutes: 1.0,
+        seed: 0,
+        intended_tasks: vec!["left".into()],
+        agent: "thriftydagger".into(),
+        thresholds: None,
+        wall_seconds: 2.0,
+        speed: 30.0,
+        episodes_recorded: 1,
+        learning: Some(pato_core::agent::SessionLearning { q_updates: 1, q_update_steps: 10, q_update_seconds: 0.5, q_update_max_seconds: 0.5, prepared_transitions: 10, session_transitions: 5, last_loss: Some(0.25) }),
+        practice: None,
+    };
+    std::fs::create_dir_all(session_json.parent().unwrap()).unwrap();
+    std::fs::write(&session_json, serde_json::to_vec_pretty(&info).unwrap()).unwrap();
+    let load = {
+        let (results, fp, plan) = (results.clone(), fp.clone(), plan.clone());
+        move || study::load_results(std::slice::from_ref(&results), &fp, &plan).map(|_| ()).map_err(|e| e.to_string())
+    };
+    let read_result = load.clone();
+    files.push(Stored { name: "a job's result", path: result_path, form: Form::Json, read: Box::new(read_result) });
+    files.push(Stored { name: "session.json", path: session_json, form: Form::Json, read: Box::new(load) });
+
+    // Calibration: its signals and the thresholds chosen on them.
+    let signals = run.root.join("calibration_signals.json");
+    let steps = (0..4).map(|step| StepSignals { step, task_uncertainty: 1e-3 * step as f32, policy_uncertainty: 2e-6, decision_point: step == 2, unseen: step == 3, subtask: None }).collect();
+    std::fs::write(&signals, serde_json::to_vec_pretty(&vec![CalibrationTrajectory { name: "held_out_0".into(), kind: TrajectoryKind::HeldOut, success: true, steps }]).unwrap()).unwrap();
+    let r = run.clone();
+    files.push(Stored { name: "calibration_signals.json", path: signals, form: Form::Json, read: Box::new(move || read_calibration_signals(&r).map(|_| ()).map_err(|e| e.to_string())) });
+    let thresholds = Thresholds::path(&run);
+    let choice = |value: f64| format!("value = {value}\ncaught = 3\nshould_ask = 4\nfalse_asks = 2\nshould_not_ask = 40\nseparable = false\n");
+    std::fs::write(
+        &thresholds,
+        format!(
+            "method = \"pato\"\nomega = 0.001\ngamma = 2e-6\nomega_source = \"calibrated\"\ngamma_source = \"calibrated\"\nrule = \"max_margin\"\n\n[calibrated_omega]\n{}\n[calibrated_gamma]\n{}\n[written]\nomega = 0.001\ngamma = 2e-6\nomega_source = \"calibrated\"\ngamma_source = \"calibrated\"\n\n[data]\nheld_out = 1\nperturbed = 0\nrollouts = 0\nrollout_successes = 0\nrollout_policy = \"hierarchical\"\nseed = 0\n",
+            choice(0.001),
+            choice(2e-6)
+        ),
+    )
+    .unwrap();
+    let p = thresholds.clone();
+    files.push(Stored { name: "thresholds.toml", path: thresholds, form: Form::Toml, read: Box::new(move || Thresholds::read(&p, Method::Pato).map(|_| ()).map_err(|e| e.to_string())) });
+
+    // ThriftyDAgger++'s preparation and the rows its Q was trained on.
+    let preparation = ThriftyPreparation::path(&run);
+    std::fs::write(&preparation, "fingerprint = \"ab12\"\ntarget_rate = 0.01\nrollouts = 2\nrollout_successes = 1\nd_pre_transitions = 10\nrollout_transitions = 5\nswitch_back_discrepancy = 0.8\ndiscrepancy_states = 10\ninitial_novelty = 0.5\nheld_out_states = 4\n").unwrap();
+    // Its fingerprint is of no models here, so the whole file is refused as stale (made for other
+    // settings); an edit must be refused naming the file, or be taken as just as stale.
+    let stale = ThriftyPreparation::load(&config).err().map(|e| e.to_string());
+    assert!(stale.as_deref().is_some_and(|e| e.contains("pato-train train")), "{stale:?}");
+    let c = config.clone();
+    files.push(Stored {
+        name: "thriftydagger.toml",
+        path: preparation,
+        form: Form::Toml,
+        read: Box::new(move || match ThriftyPreparation::load(&c) {
+            Err(e) if Some(e.to_string()) == stale => Ok(()),
+            read => read.map(|_| ()).map_err(|e| e.to_string()),
+        }),
+    });
+    let (d, a) = (spec.observation_size, spec.action_size);
+    let rows = 5;
+    let transitions = Transitions { len: rows, states: vec![0.5; rows * d], actions: vec![0.1; rows * a], rewards: vec![0.0; rows], next_states: vec![0.25; rows * d], next_actions: vec![0.2; rows * a], dones: vec![0.0; rows] };
+    let q_rows = ThriftyPreparation::transitions_path(&run);
+    std::fs::write(&q_rows, transitions.to_bytes()).unwrap();
+    let c = config.clone();
+    files.push(Stored { name: "q_transitions.bin", path: q_rows, form: Form::Binary, read: Box::new(move || ThriftyPreparation::q_transitions(&c).map(|_| ()).map_err(|e| e.to_string())) });
+
+    // The policy's evaluation.
+    let evaluation = Evaluation { episodes: 4, achieved: [("left".to_string(), 3)].into(), failed: 1, failed_in: [("reach".to_string(), 1)].into(), failed_seeds: vec![7], mean_steps: 40.5, first_seed: 1000, models: Some("ab".into()) };
+    std::fs::write(run.evaluation_path(), serde_json::to_vec_pretty(&evaluation).unwrap()).unwrap();
+    let r = run.clone();
+    files.push(Stored { name: "evaluation.json", path: run.evaluation_path(), form: Form::Json, read: Box::new(move || Evaluation::read(&r).map(|_| ()).map_err(|e| e.to_string())) });
+
+    // A checkpoint (burn's record of the Q-function).
+    let device = burn::prelude::Device::flex();
+    let q = pato_core::train::q_config(&config, &spec);
+    let name = "q_function";
+    std::fs::create_dir_all(run.model_path(name).parent().unwrap()).unwrap();
+    burn::module::Module::save_file(q.init(&device), run.model_path(name)).unwrap();
+    let r = run.clone();
+    files.push(Stored { name: "a .bpk checkpoint", path: run.model_path(name), form: Form::Binary, read: Box::new(move || pato_core::train::load(q.init(&device), &r, name).map(|_| ()).map_err(|e| e.to_string())) });
+
+    fuzz_stored(&files, cases(60));
+
+    // Damage that parses: refused by name, never read as absent or as a huge index.
+    let by_name = |name: &str| files.iter().find(|f| f.name == name).unwrap();
+    let session = by_name("session.json");
+    let whole = std::fs::read(&session.path).unwrap();
+    std::fs::write(&session.path, &whole[..whole.len() / 2]).unwrap();
+    let err = (session.read)().unwrap_err();
+    assert!(err.contains("session.json") && err.contains("pato-train sweep"), "a damaged session record is not taken for absent: {err}");
+    std::fs::write(&session.path, &whole).unwrap();
+    let signals = by_name("calibration_signals.json");
+    let whole = std::fs::read_to_string(&signals.path).unwrap();
+    std::fs::write(&signals.path, whole.replacen("0.002", "1e300", 1)).unwrap();
+    let err = (signals.read)().unwrap_err();
+    assert!(err.contains("held_out_0: steps[2].task_uncertainty") && err.contains("inf"), "{err}");
+    let events = by_name("events.parquet");
+    {
+        use polars::prelude::*;
+        let mut df = ParquetReader::new(std::io::Cursor::new(std::fs::read(&events.path).unwrap())).finish().unwrap();
+        let robots: Vec<Option<i64>> = vec![Some(-1); df.height()];
+        df.replace("robot", Column::new("robot".into(), robots)).unwrap();
+        let mut out = vec![];
+        ParquetWriter::new(&mut out).finish(&mut df).unwrap();
+        std::fs::write(&events.path, out).unwrap();
+    }
+    let err = (events.read)().unwrap_err();
+    assert!(err.contains("events.parquet") && err.contains("`robot` is -1"), "{err}");
 }

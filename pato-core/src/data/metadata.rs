@@ -189,7 +189,7 @@ fn write_parquet_with(path: &Path, df: &mut DataFrame, metadata: Vec<(String, St
     write_atomic(path, |file| ParquetWriter::new(file).with_key_value_metadata(Some(metadata)).finish(df).map(|_| ()).map_err(|e| e.to_string()))
 }
 
-pub(super) fn read_parquet(path: &Path) -> Result<DataFrame, DatasetError> {
+pub(crate) fn read_parquet(path: &Path) -> Result<DataFrame, DatasetError> {
     let file = crate::files::open(path)?;
     // The Parquet decoder trusts a damaged file's counts and offsets in places and panics on
     // them (found by `tests/fuzz_readers.rs`); that is the same damage as any other.

@@ -15,6 +15,7 @@ pub use generate::{ExpertPace, GenerateSummary, generate_dataset, record_expert_
 pub use normalize::{MIN_STD, Normalizer};
 pub use stats::{FeatureStats, QUANTILES};
 pub use windows::{Transitions, Windows, gripper_closes};
+pub(crate) use metadata::read_parquet;
 
 /// The last action dimension is the gripper command; the others are continuous.
 pub fn continuous_actions(spec: &pato_sim_bridge::EnvSpec) -> usize {

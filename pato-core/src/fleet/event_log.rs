@@ -211,8 +211,8 @@ impl EventLog {
     /// Reads a log written by `write`.
     pub fn read(path: &Path) -> Result<Self, DatasetError> {
         let bad = |m: String| DatasetError::Format { path: path.to_path_buf(), message: m };
-        let file = crate::files::open(path)?;
-        let df = ParquetReader::new(file).finish().map_err(|e| bad(e.to_string()))?;
+        // Guarded: the Parquet decoder panics on some damaged files.
+        let df = crate::data::read_parquet(path)?;
         let col = |name: &str| df.column(name).map_err(|e| bad(e.to_string()));
         let time = col("time")?.f64().map_err(|e| bad(e.to_string()))?.clone();
         let kind = col("kind")?.str().map_err(|e| bad(e.to_string()))?.clone();
@@ -224,12 +224,20 @@ impl EventLog {
         for i in 0..df.height() {
             let k = kind.get(i).unwrap_or("");
             let kind = EventKind::parse(k).ok_or_else(|| bad(format!("row {i}: unknown event kind `{k}`")))?;
+            let time = time.get(i).ok_or_else(|| bad(format!("row {i}: `time` is missing")))?;
+            if !(time.is_finite() && time >= 0.0) {
+                return Err(bad(format!("row {i}: `time` is {time}, not a time in the session")));
+            }
+            // A count stored as i64: a negative one is damage, not a huge index.
+            let count = |name: &str, column: &Int64Chunked| -> Result<Option<usize>, DatasetError> {
+                column.get(i).map(|v| usize::try_from(v).map_err(|_| bad(format!("row {i}: `{name}` is {v}")))).transpose()
+            };
             events.push(Event {
-                time: time.get(i).ok_or_else(|| bad(format!("row {i}: `time` is missing")))?,
+                time,
                 kind,
-                robot: robot.get(i).map(|v| v as usize),
-                episode: episode.get(i).map(|v| v as usize),
-                step: step.get(i).map(|v| v as usize),
+                robot: count("robot", &robot)?,
+                episode: count("episode", &episode)?,
+                step: count("step", &step)?,
                 reason: reason.get(i).map(str::to_string),
                 detail: detail.get(i).map(str::to_string),
             });

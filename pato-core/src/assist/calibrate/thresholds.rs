@@ -448,7 +448,27 @@ pub fn signals_path_for(run: &RunFolder, method: Method) -> PathBuf {
 
 /// `method`'s calibration signals; `None` before calibration, an error when the file is damaged.
 pub fn read_calibration_signals_for(run: &RunFolder, method: Method) -> Result<Option<Vec<CalibrationTrajectory>>, StoredFileError> {
-    read_json(&signals_path_for(run, method), SIGNALS_FILE)
+    let path = signals_path_for(run, method);
+    let Some(trajectories) = read_json::<Vec<CalibrationTrajectory>>(&path, SIGNALS_FILE)? else { return Ok(None) };
+    // An uncertainty is a variance: a negative or infinite one (JSON's 1e300 read as f32) is
+    // damage, and would move the thresholds the tune page and the report derive from it.
+    for t in &trajectories {
+        for (i, step) in t.steps.iter().enumerate() {
+            for (name, v) in [("task_uncertainty", step.task_uncertainty), ("policy_uncertainty", step.policy_uncertainty)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(StoredFileError::Value {
+                        path,
+                        line: None,
+                        key: format!("{}: steps[{i}].{name}", t.name),
+                        value: v.to_string(),
+                        problem: "is not an uncertainty (a finite number >= 0)".into(),
+                        remedy: SIGNALS_FILE.remedy.into(),
+                    });
+                }
+            }
+        }
+    }
+    Ok(Some(trajectories))
 }
 
 /// Writes values a person set on the tune page into `method`'s file, in effect with the source

@@ -35,13 +35,21 @@ pub fn load_results(dirs: &[PathBuf], fingerprints: &Fingerprints, planned: &[Jo
                 let better = out.get(&r.job.id).is_none_or(|old| old.fingerprint != fingerprints.for_job(&old.job));
                 if better {
                     let mut r = r;
+                    // A planned job's session files must be readable, as its result must.
+                    let planned_job = planned.iter().any(|p| path.ends_with(p));
                     if r.learning.is_none() {
-                        r.learning = session_learning(&path, &r);
+                        r.learning = match session_learning(&path, &r) {
+                            Err(e) if planned_job => return Err(e),
+                            read => read.ok().flatten(),
+                        };
                     }
                     // Figures older results lack, from their event log (read once).
                     let lacks_steps = |m: &Metrics| m.operator_steps_to_completion.is_nan() && m.demonstrations > 0;
                     if r.metrics.as_ref().is_some_and(|m| lacks_steps(m) || m.corrections.is_none()) {
-                        let log = session_log(&path, &r);
+                        let log = match session_log(&path, &r) {
+                            Err(e) if planned_job => return Err(e),
+                            read => read.ok().flatten(),
+                        };
                         let m = r.metrics.as_mut().expect("checked above");
                         if lacks_steps(m) {
                             m.operator_steps_to_completion = log.as_ref().map_or(f64::NAN, Metrics::operator_steps_to_completion_of);
@@ -64,16 +72,32 @@ pub(super) fn session_folder(path: &Path, result: &JobResult) -> Option<PathBuf>
     Some(Path::new(root).join(result.session_dir.as_ref()?))
 }
 
+/// What a user does about a damaged file of a session folder.
+const SESSION_FILE: crate::stored::FileKind = crate::stored::FileKind {
+    name: "session record",
+    remedy: "delete the session's folder and its result file and run `pato-train sweep <config>` to run the session again",
+};
+const EVENT_LOG_FILE: crate::stored::FileKind = crate::stored::FileKind { name: "session event log", remedy: SESSION_FILE.remedy };
+
 /// What the agent of `result`'s session learned, from the `session.json` in its session folder;
-/// none when absent.
-pub(super) fn session_learning(path: &Path, result: &JobResult) -> Option<crate::agent::SessionLearning> {
-    let text = std::fs::read_to_string(session_folder(path, result)?.join("session.json")).ok()?;
-    serde_json::from_str::<crate::fleet::SessionInfo>(&text).ok()?.learning
+/// none when the folder or the file is absent (a result kept without its session), an error
+/// naming the file when it is damaged.
+pub(super) fn session_learning(path: &Path, result: &JobResult) -> Result<Option<crate::agent::SessionLearning>, StoredFileError> {
+    let Some(folder) = session_folder(path, result) else { return Ok(None) };
+    Ok(crate::stored::read_json::<crate::fleet::SessionInfo>(&folder.join("session.json"), SESSION_FILE)?.and_then(|info| info.learning))
 }
 
-/// The event log of `result`'s session, for the metrics added after it was written.
-pub(super) fn session_log(path: &Path, result: &JobResult) -> Option<crate::fleet::EventLog> {
-    crate::fleet::EventLog::read(&session_folder(path, result)?.join("events.parquet")).ok()
+/// The event log of `result`'s session, for the metrics added after it was written; none when
+/// absent, an error naming the file when it is damaged.
+pub(super) fn session_log(path: &Path, result: &JobResult) -> Result<Option<crate::fleet::EventLog>, StoredFileError> {
+    let Some(folder) = session_folder(path, result) else { return Ok(None) };
+    let file = folder.join("events.parquet");
+    if !file.exists() {
+        return Ok(None);
+    }
+    crate::fleet::EventLog::read(&file)
+        .map(Some)
+        .map_err(|e| StoredFileError::Decode { path: file, kind: EVENT_LOG_FILE.name, remedy: EVENT_LOG_FILE.remedy, message: e.to_string() })
 }
 
 /// The results of one study's session jobs, keyed by (method, robots, variant label), each a
