@@ -352,6 +352,9 @@ pub fn collect(config_path: &Path, o: SessionOverrides) -> Result<pato_core::fle
     let (method, robots, minutes) = (f.method, f.robots, f.minutes);
     let report = pato_core::fleet::collect(&config, &device).with_context(|| format!("collecting with `{method}`, {robots} robot(s), {minutes} min"))?;
     let i = &report.info;
+    if let Some((kept, held)) = &report.kept_interrupted {
+        println!("collect: the session killed before this one is kept in {} ({held})", kept.display());
+    }
     println!("collect: {} with {} robot(s), {} simulated min in {:.1} s wall ({:.0}x real time) -> {}", i.method, i.robots, i.minutes, i.wall_seconds, i.speed, report.dir.display());
     println!("  agent: {}", i.agent);
     if let Some(l) = &i.learning {

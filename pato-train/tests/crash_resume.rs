@@ -313,18 +313,31 @@ fn collect_killed_mid_session_keeps_the_earlier_session_whole_and_reruns_to_the_
     let uninterrupted_info = session_without_wall_time(&session);
 
     // The same session again, killed once its partial folder holds an episode.
-    let workers = kill_when(&args, "collect", || episode_table(&partial.join("dataset")).exists());
+    // The journal is flushed at the tick after an episode ends: wait for both.
+    let recorded = || episode_table(&partial.join("dataset")).exists() && std::fs::read_to_string(partial.join("events.jsonl")).is_ok_and(|t| t.contains("\"success\""));
+    let workers = kill_when(&args, "collect", recorded);
     assert_eq!(workers.len(), 2, "one worker per robot");
     assert_workers_end(&workers, "collect");
     assert!(partial.exists(), "killed inside the session");
     let kept = files(&session);
     assert!(differing(&kept, &uninterrupted).is_empty(), "the finished session is kept whole until a new one is complete: {:?}", differing(&kept, &uninterrupted));
+    // What it recorded up to the kill is readable: the first events of the same session.
+    let full = pato_core::fleet::EventLog::read(&session.join("events.parquet")).unwrap();
+    let journal = pato_core::fleet::EventLog::read_journal(&partial.join("events.jsonl")).unwrap();
+    assert!(journal.events.iter().any(|e| e.kind.as_str() == "success"), "the journal holds the finished episode: {:?}", journal.events.len());
+    // Times through JSON may differ from Parquet's in the last bit.
+    let same = |a: &pato_core::fleet::Event, b: &pato_core::fleet::Event| (a.time - b.time).abs() < 1e-9 && pato_core::fleet::Event { time: b.time, ..a.clone() } == *b;
+    assert!(journal.events.len() <= full.events.len() && full.events.iter().zip(&journal.events).all(|(a, b)| same(a, b)), "the journal is the session's log up to the kill");
 
-    // A session is one unit (its simulated clock cannot resume): the rerun discards the partial
-    // folder and runs it again, which records the same session, wall time aside.
+    // A session is one unit (its simulated clock cannot resume): the rerun keeps the killed
+    // one's recording beside it and runs the session again, which records the same session,
+    // wall time aside.
     let out = pato_train(&args);
     assert!(out.status.success(), "{}", text(&out));
-    assert!(!partial.exists(), "the partial session is discarded");
+    assert!(!partial.exists(), "the partial session is moved aside");
+    let interrupted = session.with_extension("interrupted");
+    assert_eq!(pato_core::fleet::EventLog::read_journal(&interrupted.join("events.jsonl")).unwrap(), journal, "kept as it was");
+    assert!(String::from_utf8_lossy(&out.stdout).contains(&format!("kept in {}", interrupted.display())), "{}", text(&out));
     let mut got = files(&session);
     let mut expected = uninterrupted.clone();
     got.remove(Path::new("session.json"));

@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::{EventKind, EventLog, Metrics, Operator, SimulatedOperator, run_session};
+use super::{Event, EventJournal, EventKind, EventLog, Metrics, Operator, SimulatedOperator, run_session};
 use crate::bridge::{Env, EnvSpec, spawn_fleet_like};
 use crate::config::{ExperimentConfig, Method};
 use crate::data::{DatasetKind, DatasetWriter};
@@ -74,7 +74,7 @@ fn practise(config: &ExperimentConfig, device: &burn::prelude::Device, operator:
     let workers = spawn_fleet_like(&config.simulator("a practice session")?.worker_options(seeds::derive(Stream::SessionWorkers { fleet_seed: p.seed })), 1)?;
     // The agent as loaded: the practice teaches the person, not the policy.
     let (mut agent, _) = agent::build(f.method, &practice, device)?;
-    let outcome = run_session(&practice, workers, agent.as_mut(), operator, |_| Ok(()), |_| {})?;
+    let outcome = run_session(&practice, workers, agent.as_mut(), operator, |_| Ok(()), |_, _| Ok(()))?;
     outcome.log.write(&dir.join("practice_events.parquet"))?;
     operator.begin_session();
     Ok(Some(PracticeInfo { tasks: practice.intended_tasks(), minutes: outcome.seconds / 60.0, demonstrations: outcome.log.count(EventKind::Success), distrusted: operator.learnt() }))
@@ -82,6 +82,9 @@ fn practise(config: &ExperimentConfig, device: &burn::prelude::Device, operator:
 
 pub struct CollectReport {
     pub dir: PathBuf,
+    /// Where the recording of a session killed before this one was kept (its `events.jsonl`
+    /// and the episodes it finished), with what it held; see [`CollectOptions::keep_interrupted`].
+    pub kept_interrupted: Option<(PathBuf, String)>,
     pub info: SessionInfo,
     pub metrics: Metrics,
     pub log: EventLog,
@@ -100,11 +103,16 @@ pub struct CollectOptions {
     pub progress: bool,
     /// Record the episodes as a dataset (`dataset/`); the event log is always written.
     pub dataset: bool,
+    /// A session killed before this one left its partial folder: keep it beside the session
+    /// (`<session>.interrupted`, then `-2`, ...) instead of discarding it. On for sessions a
+    /// person ran or started (their time and their demonstrations); off for a sweep's jobs, which
+    /// rerun a killed session whole.
+    pub keep_interrupted: bool,
 }
 
 impl Default for CollectOptions {
     fn default() -> Self {
-        Self { progress: true, dataset: true }
+        Self { progress: true, dataset: true, keep_interrupted: true }
     }
 }
 
@@ -153,19 +161,34 @@ pub fn collect_by<'a>(
     // Written beside the final folder and moved in place at the end, so an earlier session's
     // results stay whole until this one is complete.
     let partial = dir.with_extension("partial");
+    let mut kept_interrupted = None;
     if partial.exists() {
-        files::remove_dir_all(&partial)?;
+        match options.keep_interrupted.then(|| interrupted_recording(&partial)).flatten() {
+            Some(held) => {
+                let kept = free_name(&dir, "interrupted");
+                files::rename(&partial, &kept)?;
+                kept_interrupted = Some((kept, held));
+            }
+            None => files::remove_dir_all(&partial)?,
+        }
     }
     files::create_dir_all(&partial)?;
+    let mut journal = EventJournal::create(&partial.join(JOURNAL))?;
     let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, DatasetKind::Session, true)?) } else { None };
     let mut operator = operator(&spec)?;
 
     let start = Instant::now();
     let practice = practise(config, device, operator.as_mut(), &partial)?;
-    let outcome = run_session(config, workers, agent.as_mut(), operator.as_mut(), |episode| writer.as_mut().map_or(Ok(()), |w| w.append(episode).map_err(Error::from)), on_tick)?;
+    let mut on_tick = on_tick;
+    let tick = |now: f64, events: &[Event]| -> Result<(), Error> {
+        on_tick(now);
+        Ok(journal.append(events)?)
+    };
+    let outcome = run_session(config, workers, agent.as_mut(), operator.as_mut(), |episode| writer.as_mut().map_or(Ok(()), |w| w.append(episode).map_err(Error::from)), tick)?;
     let wall_seconds = start.elapsed().as_secs_f64();
     let metrics = Metrics::from_log(&outcome.log, outcome.seconds, outcome.robots, spec.control_hz);
     outcome.log.write(&partial.join("events.parquet"))?;
+    journal.finish()?;
     let info = SessionInfo {
         experiment: config.name.clone(),
         method: f.method,
@@ -187,7 +210,25 @@ pub fn collect_by<'a>(
         files::remove_dir_all(&dir)?;
     }
     files::rename(&partial, &dir)?;
-    Ok(CollectReport { dir, info, metrics, log: outcome.log })
+    Ok(CollectReport { dir, kept_interrupted, info, metrics, log: outcome.log })
+}
+
+/// The journal of the session in progress, in its partial folder.
+const JOURNAL: &str = "events.jsonl";
+
+/// What a killed session's partial folder holds worth keeping, in words; `None` when it holds
+/// nothing recorded (killed before its first tick) or its journal cannot be read.
+fn interrupted_recording(partial: &std::path::Path) -> Option<String> {
+    let log = EventLog::read_journal(&partial.join(JOURNAL)).ok()?;
+    let last = log.events.last()?;
+    let episodes = crate::data::Dataset::open(&partial.join("dataset")).map_or(0, |d| d.episodes.len());
+    Some(format!("{} events up to {:.0} simulated s, {episodes} finished episodes", log.events.len(), last.time))
+}
+
+/// `<dir>.<what>`, or `<dir>.<what>-2`, ... : the first that does not exist.
+fn free_name(dir: &std::path::Path, what: &str) -> PathBuf {
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    (1..).map(|k| dir.with_file_name(if k == 1 { format!("{name}.{what}") } else { format!("{name}.{what}-{k}") })).find(|p| !p.exists()).expect("a free name")
 }
 
 fn pretty(value: &impl Serialize) -> String {

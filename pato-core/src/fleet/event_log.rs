@@ -1,7 +1,9 @@
 //! The session's event log: everything that happens, in time order, as one Parquet table
-//! (`events.parquet`). Every metric is computed from it.
+//! (`events.parquet`). Every metric is computed from it. While the session runs, the same events
+//! go to a journal (`events.jsonl`), so a session killed mid-way leaves what it recorded readable.
 
-use std::path::Path;
+use std::io::Write;
+use std::path::{Path, PathBuf};
 
 use polars::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -131,7 +133,7 @@ impl EventKind {
 }
 
 /// One row of the log.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Event {
     /// Simulated seconds since the session started.
     pub time: f64,
@@ -243,5 +245,91 @@ impl EventLog {
             });
         }
         Ok(Self { events })
+    }
+}
+
+/// The log as it grows, one JSON line per event, flushed at every tick that added any: a session
+/// killed mid-way (a person's, at the console) leaves every event up to its last tick readable
+/// by [`EventLog::read_journal`]. Flushed to the operating system, not synced: it survives the
+/// process being killed, not the machine losing power. The finished session's `events.parquet`
+/// replaces it.
+pub struct EventJournal {
+    path: PathBuf,
+    file: std::io::BufWriter<std::fs::File>,
+    written: usize,
+}
+
+impl EventJournal {
+    pub fn create(path: &Path) -> Result<Self, crate::files::FileError> {
+        let file = std::fs::File::create(path).map_err(|source| crate::files::FileError::Write { path: path.to_path_buf(), source })?;
+        Ok(Self { path: path.to_path_buf(), file: std::io::BufWriter::new(file), written: 0 })
+    }
+
+    /// Appends the events of `log` not written yet (the log only grows).
+    pub fn append(&mut self, events: &[Event]) -> Result<(), crate::files::FileError> {
+        if events.len() <= self.written {
+            return Ok(());
+        }
+        let write = |file: &mut std::io::BufWriter<std::fs::File>| -> std::io::Result<()> {
+            for e in &events[self.written..] {
+                serde_json::to_writer(&mut *file, e)?;
+                file.write_all(b"\n")?;
+            }
+            file.flush()
+        };
+        write(&mut self.file).map_err(|source| crate::files::FileError::Write { path: self.path.clone(), source })?;
+        self.written = events.len();
+        Ok(())
+    }
+
+    /// The session finished and its Parquet log is written: the journal goes.
+    pub fn finish(self) -> Result<(), crate::files::FileError> {
+        drop(self.file);
+        std::fs::remove_file(&self.path).map_err(|source| crate::files::FileError::Remove { path: self.path.clone(), source })
+    }
+}
+
+impl EventLog {
+    /// Reads a journal a killed session left. Its last line may be cut short by the kill and is
+    /// then left out; any other line that is not an event is damage, refused with its number.
+    pub fn read_journal(path: &Path) -> Result<Self, DatasetError> {
+        let text = crate::files::read_to_string(path)?;
+        let complete = match text.rfind('\n') {
+            Some(end) => &text[..end],
+            None => "",
+        };
+        let mut events = vec![];
+        for (i, line) in complete.lines().enumerate() {
+            let event: Event = serde_json::from_str(line).map_err(|e| DatasetError::Format { path: path.to_path_buf(), message: format!("line {}: not an event ({e})", i + 1) })?;
+            events.push(event);
+        }
+        Ok(Self { events })
+    }
+}
+
+#[cfg(test)]
+mod journal_tests {
+    use super::*;
+
+    #[test]
+    fn a_journal_cut_by_a_kill_reads_up_to_its_last_whole_line_and_damage_before_it_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("events.jsonl");
+        let events: Vec<Event> = (0..3).map(|i| Event::new(i as f64 * 0.1, EventKind::Request).robot(1, 0, i).reason("uncertain_task")).collect();
+        let mut journal = EventJournal::create(&path).unwrap();
+        journal.append(&events[..2]).unwrap();
+        journal.append(&events[..2]).unwrap(); // nothing new: nothing written twice
+        journal.append(&events).unwrap();
+        assert_eq!(EventLog::read_journal(&path).unwrap().events, events);
+        // Killed partway through a line: the whole lines before it are the log.
+        let text = std::fs::read_to_string(&path).unwrap();
+        std::fs::write(&path, &text[..text.len() - 10]).unwrap();
+        assert_eq!(EventLog::read_journal(&path).unwrap().events, events[..2]);
+        // A damaged line that is not the last is refused with its number.
+        std::fs::write(&path, text.replacen("request", "requ", 1)).unwrap();
+        let err = EventLog::read_journal(&path).unwrap_err().to_string();
+        assert!(err.contains("events.jsonl") && err.contains("line 1"), "{err}");
+        journal.finish().unwrap();
+        assert!(!path.exists());
     }
 }

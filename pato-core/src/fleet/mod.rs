@@ -12,7 +12,7 @@ mod simulated_operator;
 
 pub use collect::{CollectOptions, CollectReport, SessionInfo, collect, collect_by, collect_with, session_dir};
 pub use console_operator::{ConsoleInput, ConsoleOperator, ConsoleSettings};
-pub use event_log::{Event, EventKind, EventLog};
+pub use event_log::{Event, EventJournal, EventKind, EventLog};
 pub use metrics::{Corrections, Metrics, SituationCounts, situation_kind};
 pub use operator::{FleetView, OpenRequest, Operator, OperatorCommand, RobotStatus, RobotView};
 pub use session::{SessionOutcome, run_session};

@@ -189,7 +189,7 @@ fn run(config: &ExperimentConfig, kill_robot_at: Option<(usize, f64)>) -> EventL
     let spec = workers[0].spec().clone();
     let mut operator = SimulatedOperator::new(config.operator.clone(), continuous_actions(&spec), config.fleet.seed);
     let mut killed = false;
-    let outcome = fleet::run_session(config, workers, agent.as_mut(), &mut operator, |_| Ok(()), |t| {
+    let outcome = fleet::run_session(config, workers, agent.as_mut(), &mut operator, |_| Ok(()), |t, _| {
         if let Some((robot, at)) = kill_robot_at
             && t >= at
             && !killed
@@ -197,6 +197,7 @@ fn run(config: &ExperimentConfig, kill_robot_at: Option<(usize, f64)>) -> EventL
             killed = true;
             std::process::Command::new("kill").args(["-9", &pids[robot].to_string()]).status().unwrap();
         }
+        Ok(())
     })
     .unwrap();
     outcome.log

@@ -16,7 +16,7 @@ pub(super) fn fleet_bench(config_path: &std::path::Path, method: pato_core::conf
         let spec = workers[0].spec().clone();
         let mut operator = pato_core::fleet::SimulatedOperator::new(config.operator.clone(), pato_core::train::continuous_actions(&spec), config.fleet.seed);
         let start = Instant::now();
-        let outcome = pato_core::fleet::run_session(&config, workers, agent.as_mut(), &mut operator, |_| Ok(()), |_| {})?;
+        let outcome = pato_core::fleet::run_session(&config, workers, agent.as_mut(), &mut operator, |_| Ok(()), |_, _| Ok(()))?;
         let wall = start.elapsed().as_secs_f64();
         let speed = outcome.seconds / wall;
         let per_robot_step = wall / (outcome.seconds * spec.control_hz * robots as f64);

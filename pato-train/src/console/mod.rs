@@ -94,7 +94,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
         println!("console: {robots} robot(s) ready under {method}; waiting for the page");
         Ok(Box::new(op))
     };
-    let options = CollectOptions { progress: false, dataset: true };
+    let options = CollectOptions { progress: false, dataset: true, keep_interrupted: true };
     let report = collect_by(&config, &device, options, dir, operator, |_| {}).with_context(|| format!("the console session with `{method}`, {robots} robot(s)"));
     let summary = match &report {
         Ok(r) => format!("{} demonstrations, {} side-task items; written to {}", r.metrics.demonstrations, r.metrics.side_tasks, r.dir.display()),
@@ -105,6 +105,9 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     std::thread::sleep(std::time::Duration::from_millis(300));
     let report = report?;
     let i = &report.info;
+    if let Some((kept, held)) = &report.kept_interrupted {
+        println!("console: the session killed before this one is kept in {} ({held})", kept.display());
+    }
     println!("console: {} with {} robot(s), {:.1} min -> {}", i.method, i.robots, i.minutes, report.dir.display());
     println!("{}", report.metrics);
     Ok(report)

@@ -13,7 +13,7 @@
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use super::event_log::{EventKind, EventLog};
+use super::event_log::{Event, EventKind, EventLog};
 use super::operator::{FleetView, OpenRequest, Operator, OperatorCommand, RobotStatus, RobotView};
 use crate::Error;
 use crate::agent::{Agent, AgentDecision};
@@ -41,7 +41,7 @@ pub struct SessionOutcome {
 
 /// Runs one session. Every finished episode goes to `record` as soon as it ends (so an
 /// interrupted session keeps them), then to the agent's `episode_ended`; `on_tick` sees the
-/// simulated time (for a progress bar).
+/// simulated time (for a progress bar) and the events so far (for a journal).
 ///
 /// Each tick has four turns, in this order: the scenes that are due reset; episodes out of
 /// time end; the operator acts; the agent decides for the robots it drives, then every moving
@@ -52,7 +52,7 @@ pub fn run_session<W: PipelinedEnv>(
     agent: &mut dyn Agent,
     operator: &mut dyn Operator,
     record: impl FnMut(&Episode) -> Result<(), Error>,
-    mut on_tick: impl FnMut(f64),
+    mut on_tick: impl FnMut(f64, &[Event]) -> Result<(), Error>,
 ) -> Result<SessionOutcome, Error> {
     let mut session = Session::new(config, workers, agent, operator, record)?;
     let ticks = (config.fleet.minutes * 60.0 / session.dt).round() as u64;
@@ -63,7 +63,7 @@ pub fn run_session<W: PipelinedEnv>(
             break;
         }
         let now = tick as f64 * session.dt;
-        on_tick(now);
+        on_tick(now, &session.books.log.events)?;
         session.start_due_episodes(now)?;
         session.end_timed_out_episodes(now)?;
         let driven = session.operator_turn(now)?;

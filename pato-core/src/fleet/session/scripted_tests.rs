@@ -130,7 +130,7 @@ fn run(config: &ExperimentConfig, envs: Vec<Track>) -> (SessionOutcome, Vec<Epis
     let outcome = run_session(config, envs, &mut GoesRight, &mut operator, |e| {
         episodes.push(e.clone());
         Ok(())
-    }, |_| {})
+    }, |_, _| Ok(()))
     .unwrap();
     (outcome, episodes)
 }
@@ -216,7 +216,7 @@ fn a_stuck_robot_is_taken_over_after_the_stall_time_instead_of_running_to_the_st
     config.operator.side_task = false;
     config.operator.stall_seconds = 2.0;
     let mut operator = SimulatedOperator::new(config.operator.clone(), 1, 0).with_end_effector(0..1);
-    let outcome = run_session(&config, vec![Track::new(None)], &mut StopsHalfway, &mut operator, |_| Ok(()), |_| {}).unwrap();
+    let outcome = run_session(&config, vec![Track::new(None)], &mut StopsHalfway, &mut operator, |_| Ok(()), |_, _| Ok(())).unwrap();
     let stalled: Vec<&Event> = outcome.log.events.iter().filter(|e| e.kind == EventKind::Override && e.detail.as_deref() == Some("stalled")).collect();
     let first = stalled.first().expect("the stuck robot was taken over");
     // x = 0.5 after 2 steps (0.2 s); then 2 s without progress.
@@ -227,6 +227,6 @@ fn a_stuck_robot_is_taken_over_after_the_stall_time_instead_of_running_to_the_st
     // Without stall detection (no end effector to follow), the same robot runs to the cap.
     let mut blind = SimulatedOperator::new(config.operator.clone(), 1, 0);
     config.fleet.max_episode_steps = 60;
-    let outcome = run_session(&config, vec![Track::new(None)], &mut StopsHalfway, &mut blind, |_| Ok(()), |_| {}).unwrap();
+    let outcome = run_session(&config, vec![Track::new(None)], &mut StopsHalfway, &mut blind, |_| Ok(()), |_, _| Ok(())).unwrap();
     assert!(!of(&outcome, 0, EventKind::StepCap).is_empty());
 }

@@ -149,7 +149,7 @@ fn run(config: &ExperimentConfig, agent: &mut dyn Agent) -> (EventLog, Vec<Episo
     let outcome = run_session(config, workers, agent, &mut operator, |e| {
         episodes.push(e.clone());
         Ok(())
-    }, |_| {})
+    }, |_, _| Ok(()))
     .unwrap();
     (outcome.log, episodes)
 }
