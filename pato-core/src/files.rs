@@ -91,7 +91,38 @@ fn atomically(path: &Path, suffix: &str, fill: impl FnOnce(&mut tempfile::NamedT
     fill(&mut tmp)?;
     tmp.as_file().sync_all().map_err(failed)?;
     tmp.persist(path).map_err(|e| failed(e.error))?;
+    kill_point::committed(path);
     Ok(())
+}
+
+/// For tests of kills that land between the writes of a stage, which polling for a file cannot
+/// place: `PATO_TRACE_WRITES=1` prints each commit's number and path to stderr (`pato write 7:
+/// <path>`), and `PATO_KILL_AFTER_WRITE=N` makes the process kill itself (SIGKILL, so nothing
+/// cleans up) right after its N-th commit. A test traces a run, picks the writes of each
+/// distinct step, and kills after each. Both unset in normal runs: one relaxed counter.
+mod kill_point {
+    use std::sync::OnceLock;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    static COMMITS: AtomicUsize = AtomicUsize::new(0);
+
+    pub(super) fn committed(path: &std::path::Path) {
+        static SETTINGS: OnceLock<(bool, Option<usize>)> = OnceLock::new();
+        let (trace, kill_after) = *SETTINGS.get_or_init(|| (std::env::var_os("PATO_TRACE_WRITES").is_some(), std::env::var("PATO_KILL_AFTER_WRITE").ok().and_then(|v| v.parse().ok())));
+        if !trace && kill_after.is_none() {
+            return;
+        }
+        let n = COMMITS.fetch_add(1, Ordering::Relaxed) + 1;
+        if trace {
+            eprintln!("pato write {n}: {}", path.display());
+        }
+        if kill_after == Some(n) {
+            // SAFETY: a signal to this process itself.
+            unsafe {
+                libc::kill(libc::getpid(), libc::SIGKILL);
+            }
+        }
+    }
 }
 
 /// Writes what `write` produces to `path` atomically; `write`'s error is the format writer's

@@ -150,6 +150,57 @@ fn generate_killed_after_an_episode_resumes_and_ends_with_the_uninterrupted_data
     assert!(differing(&got, &expected).is_empty(), "differ from an uninterrupted run: {:?}", differing(&got, &expected));
 }
 
+/// The commits a run of `args` makes, in order (number, path), from `PATO_TRACE_WRITES`; and
+/// the run's output.
+fn traced_writes(args: &[&str]) -> (Vec<(usize, PathBuf)>, Output) {
+    let out = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).env("PATO_TRACE_WRITES", "1").output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let writes = String::from_utf8_lossy(&out.stderr)
+        .lines()
+        .filter_map(|l| l.strip_prefix("pato write ")?.split_once(": ").map(|(n, p)| (n.parse().unwrap(), PathBuf::from(p))))
+        .collect();
+    (writes, out)
+}
+
+/// Runs `args` killed (SIGKILL) right after its `n`-th commit; the kill must land.
+fn killed_after_write(args: &[&str], n: usize) {
+    let out = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).env("PATO_KILL_AFTER_WRITE", n.to_string()).output().unwrap();
+    assert_eq!(std::os::unix::process::ExitStatusExt::signal(&out.status), Some(libc::SIGKILL), "killed after write {n}: {}", text(&out));
+}
+
+#[test]
+fn generate_killed_between_the_writes_of_an_episodes_commit_resumes_to_the_uninterrupted_dataset() {
+    let whole = tempfile::tempdir().unwrap();
+    let config = generate_config(whole.path(), 4);
+    let (writes, _) = traced_writes(&["generate", config.to_str().unwrap()]);
+    let expected = files(&whole.path().join("data"));
+    // The second episode's commit: its data file, the episode table (the commit itself), then
+    // the files derived from the table. A kill after each, and the first episode's alone.
+    let table = |p: &Path| p.ends_with("meta/episodes/chunk-000/file-000.parquet");
+    let data = |p: &Path| p.ends_with("data/chunk-000/file-000.parquet");
+    let tables: Vec<usize> = writes.iter().filter(|(_, p)| table(p)).map(|(n, _)| *n).collect();
+    assert!(tables.len() == 4, "one table commit per episode: {writes:?}");
+    let second: Vec<&(usize, PathBuf)> = writes.iter().filter(|(n, _)| *n > tables[0] && *n < tables[2]).collect();
+    let start = second.iter().position(|(_, p)| data(p)).expect("the second episode's data file");
+    let end = second.iter().rposition(|(_, p)| data(p)).expect("the third's");
+    let points: Vec<usize> = second[start..end].iter().map(|(n, _)| *n).collect();
+    assert!(points.len() >= 3, "data file, table and what derives from it: {second:?}");
+    for n in points {
+        let killed = tempfile::tempdir().unwrap();
+        let config = generate_config(killed.path(), 4);
+        let c = config.to_str().unwrap();
+        killed_after_write(&["generate", c], n);
+        let root = killed.path().join("data");
+        // What a reader sees after the kill: whole episodes only, one or two.
+        let before = Dataset::open(&root).unwrap().load_episodes().unwrap();
+        assert!((1..=2).contains(&before.len()), "killed after write {n}: {} episodes", before.len());
+        let out = pato_train(&["generate", c]);
+        assert!(out.status.success(), "{}", text(&out));
+        let got = files(&root);
+        assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "killed after write {n} and resumed: differs from an uninterrupted run: {:?}", differing(&got, &expected));
+    }
+}
+
 /// Tiny training budgets (as the CLI test's): this checks resuming, not model quality.
 fn tiny_config(dir: &Path) -> PathBuf {
     let path = dir.join("tiny.toml");
