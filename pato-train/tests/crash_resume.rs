@@ -263,21 +263,81 @@ fn train_killed_after_a_checkpoint_resumes_reusing_it_and_ends_with_the_uninterr
     for (path, bytes) in &models {
         assert_eq!(after.get(path), Some(bytes), "{} was rewritten", path.display());
     }
-    // Training is deterministic (README), so the resumed run's weights, loss curves and
-    // ThriftyDAgger++ preparation are the uninterrupted run's exactly. The checkpoint files
-    // themselves differ: burn stores random parameter ids in them. The manifest differs only in
-    // the wall time of the models trained after the kill.
+    assert_trained_as_uninterrupted(killed.path(), "killed after a checkpoint");
+}
+
+/// Training is deterministic (README), so a resumed run's weights, loss curves and
+/// ThriftyDAgger++ preparation are the uninterrupted run's exactly. The checkpoint files
+/// themselves differ: burn stores random parameter ids in them. The manifest differs only in the
+/// wall time of the models trained after the kill.
+fn assert_trained_as_uninterrupted(dir: &Path, how: &str) {
+    let run = dir.join("run");
     let reference = trained();
-    let (got, expected) = (weights(killed.path()), weights(reference));
+    let (got, expected) = (weights(dir), weights(reference));
     assert_eq!(got.keys().collect::<Vec<_>>(), ["flat_ensemble", "q_function", "skill_ensemble", "subgoal_cvae"]);
     for (model, params) in &expected {
-        assert!(got[model] == *params, "{model}: the resumed run's weights differ from an uninterrupted run's");
+        assert!(got[model] == *params, "{how}: {model}: the resumed run's weights differ from an uninterrupted run's");
     }
     let reference = reference.join("run");
     let (got, expected) = (files(&run.join("losses")), files(&reference.join("losses")));
-    assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "losses: differ from an uninterrupted run: {:?}", differing(&got, &expected));
-    assert_eq!(std::fs::read(run.join("thriftydagger.toml")).unwrap(), std::fs::read(reference.join("thriftydagger.toml")).unwrap());
-    assert_eq!(manifest_without_wall_time(&run), manifest_without_wall_time(&reference));
+    assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "{how}: losses: differ from an uninterrupted run: {:?}", differing(&got, &expected));
+    for file in ["thriftydagger.toml", "q_transitions.bin", "normalization.json", "config.toml"] {
+        assert_eq!(std::fs::read(run.join(file)).unwrap(), std::fs::read(reference.join(file)).unwrap(), "{how}: {file}");
+    }
+    assert_eq!(manifest_without_wall_time(&run), manifest_without_wall_time(&reference), "{how}");
+}
+
+/// The first commit of each file `writes` lists, and every commit of the ones in `all`.
+fn kill_points(writes: &[(usize, PathBuf)], all: &[&str]) -> Vec<usize> {
+    let mut seen = std::collections::BTreeSet::new();
+    writes.iter().filter(|(_, p)| seen.insert(p.clone()) || all.iter().any(|a| p.ends_with(a))).map(|(n, _)| *n).collect()
+}
+
+#[test]
+fn train_killed_between_its_writes_resumes_to_the_uninterrupted_models() {
+    // The tiny run's commits: the normalisation and config, then per model its checkpoint, loss
+    // curve and plot and the manifest that commits it, then ThriftyDAgger++'s Q rows and
+    // preparation. A kill after the first of each, and after every manifest write of the last
+    // two models (a checkpoint the manifest does not list yet, the preparation's inputs).
+    let traced = tempfile::tempdir().unwrap();
+    copy_dir(generated(), traced.path());
+    let (writes, _) = traced_writes(&["train", traced.path().join("tiny.toml").to_str().unwrap()]);
+    let points = kill_points(&writes, &[]);
+    assert!(points.len() >= 8, "{writes:?}");
+    let last_manifest = writes.iter().rev().find(|(_, p)| p.ends_with("manifest.json")).map(|(n, _)| *n).unwrap();
+    for n in points.into_iter().chain([last_manifest]) {
+        let killed = tempfile::tempdir().unwrap();
+        copy_dir(generated(), killed.path());
+        let c = killed.path().join("tiny.toml");
+        killed_after_write(&["train", c.to_str().unwrap()], n);
+        let out = pato_train(&["train", c.to_str().unwrap()]);
+        assert!(out.status.success(), "killed after write {n}: {}", text(&out));
+        assert_trained_as_uninterrupted(killed.path(), &format!("killed after write {n} ({})", writes[n - 1].1.display()));
+    }
+}
+
+#[test]
+fn calibrate_killed_between_its_writes_reruns_to_the_uninterrupted_outputs() {
+    let whole = tempfile::tempdir().unwrap();
+    copy_dir(trained(), whole.path());
+    let (writes, _) = traced_writes(&["calibrate", whole.path().join("tiny.toml").to_str().unwrap()]);
+    // PATO's thresholds and signals, the flat ablation's, the plots, the stamp that marks the
+    // calibration done (the last write): one kill after each kind.
+    let plots = writes.iter().filter(|(_, p)| p.extension().is_some_and(|e| e == "png")).map(|(n, _)| *n).collect::<Vec<_>>();
+    let points: Vec<usize> = writes.iter().map(|(n, _)| *n).filter(|n| !plots.contains(n) || Some(n) == plots.first()).collect();
+    assert!(points.len() >= 6, "{writes:?}");
+    for n in points {
+        let killed = tempfile::tempdir().unwrap();
+        copy_dir(trained(), killed.path());
+        let c = killed.path().join("tiny.toml");
+        killed_after_write(&["calibrate", c.to_str().unwrap()], n);
+        let out = pato_train(&["calibrate", c.to_str().unwrap()]);
+        assert!(out.status.success(), "killed after write {n}: {}", text(&out));
+        for folder in ["run", "reports"] {
+            let (got, expected) = (files(&killed.path().join(folder)), files(&whole.path().join(folder)));
+            assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "killed after write {n} ({}): {folder}: differs from an uninterrupted run: {:?}", writes[n - 1].1.display(), differing(&got, &expected));
+        }
+    }
 }
 
 /// The trained weights in `dir`'s run folder, by model and parameter.
