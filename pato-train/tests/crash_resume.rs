@@ -119,13 +119,21 @@ fn episode_table(dataset: &Path) -> PathBuf {
     dataset.join("meta/episodes/chunk-000/file-000.parquet")
 }
 
+/// The files of `generate_config(_, 6)`'s dataset generated without interruption, made once.
+fn generated_six() -> &'static BTreeMap<PathBuf, Vec<u8>> {
+    static FILES: OnceLock<BTreeMap<PathBuf, Vec<u8>>> = OnceLock::new();
+    FILES.get_or_init(|| {
+        let whole = tempfile::tempdir().unwrap();
+        let config = generate_config(whole.path(), 6);
+        let out = pato_train(&["generate", config.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", text(&out));
+        files(&whole.path().join("data"))
+    })
+}
+
 #[test]
 fn generate_killed_after_an_episode_resumes_and_ends_with_the_uninterrupted_dataset() {
-    let whole = tempfile::tempdir().unwrap();
-    let config = generate_config(whole.path(), 6);
-    let out = pato_train(&["generate", config.to_str().unwrap()]);
-    assert!(out.status.success(), "{}", text(&out));
-    let expected = files(&whole.path().join("data"));
+    let expected = generated_six();
 
     let killed = tempfile::tempdir().unwrap();
     let config = generate_config(killed.path(), 6);
@@ -147,7 +155,7 @@ fn generate_killed_after_an_episode_resumes_and_ends_with_the_uninterrupted_data
     // uninterrupted one byte for byte, every file.
     let got = files(&root);
     assert_eq!(got.keys().collect::<Vec<_>>(), expected.keys().collect::<Vec<_>>());
-    assert!(differing(&got, &expected).is_empty(), "differ from an uninterrupted run: {:?}", differing(&got, &expected));
+    assert!(differing(&got, expected).is_empty(), "differ from an uninterrupted run: {:?}", differing(&got, expected));
 }
 
 /// The commits a run of `args` makes, in order (number, path), from `PATO_TRACE_WRITES`; and
@@ -318,9 +326,9 @@ fn train_killed_between_its_writes_resumes_to_the_uninterrupted_models() {
 
 #[test]
 fn calibrate_killed_between_its_writes_reruns_to_the_uninterrupted_outputs() {
-    let whole = tempfile::tempdir().unwrap();
-    copy_dir(trained(), whole.path());
-    let (writes, _) = traced_writes(&["calibrate", whole.path().join("tiny.toml").to_str().unwrap()]);
+    let traced = tempfile::tempdir().unwrap();
+    copy_dir(trained(), traced.path());
+    let (writes, _) = traced_writes(&["calibrate", traced.path().join("tiny.toml").to_str().unwrap()]);
     // PATO's thresholds and signals, the flat ablation's, the plots, the stamp that marks the
     // calibration done (the last write): one kill after each kind.
     let plots = writes.iter().filter(|(_, p)| p.extension().is_some_and(|e| e == "png")).map(|(n, _)| *n).collect::<Vec<_>>();
@@ -333,10 +341,7 @@ fn calibrate_killed_between_its_writes_reruns_to_the_uninterrupted_outputs() {
         killed_after_write(&["calibrate", c.to_str().unwrap()], n);
         let out = pato_train(&["calibrate", c.to_str().unwrap()]);
         assert!(out.status.success(), "killed after write {n}: {}", text(&out));
-        for folder in ["run", "reports"] {
-            let (got, expected) = (files(&killed.path().join(folder)), files(&whole.path().join(folder)));
-            assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "killed after write {n} ({}): {folder}: differs from an uninterrupted run: {:?}", writes[n - 1].1.display(), differing(&got, &expected));
-        }
+        assert_calibrated_as_uninterrupted(killed.path(), &format!("killed after write {n} ({})", writes[n - 1].1.display()));
     }
 }
 
@@ -366,11 +371,6 @@ fn training_twice_from_the_same_dataset_gives_identical_weights() {
 
 #[test]
 fn calibrate_killed_after_its_thresholds_reruns_to_the_uninterrupted_outputs() {
-    let whole = tempfile::tempdir().unwrap();
-    copy_dir(trained(), whole.path());
-    let out = pato_train(&["calibrate", whole.path().join("tiny.toml").to_str().unwrap()]);
-    assert!(out.status.success(), "{}", text(&out));
-
     let killed = tempfile::tempdir().unwrap();
     copy_dir(trained(), killed.path());
     let c = killed.path().join("tiny.toml");
@@ -387,10 +387,7 @@ fn calibrate_killed_after_its_thresholds_reruns_to_the_uninterrupted_outputs() {
     let out = pato_train(&["calibrate", c]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(std::fs::read(run.join("thresholds.toml")).unwrap(), thresholds, "the thresholds written before the kill are the rerun's");
-    for folder in ["run", "reports"] {
-        let (got, expected) = (files(&killed.path().join(folder)), files(&whole.path().join(folder)));
-        assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "{folder}: differ from an uninterrupted run: {:?}", differing(&got, &expected));
-    }
+    assert_calibrated_as_uninterrupted(killed.path(), "killed after its thresholds");
 }
 
 /// Unassisted sessions need no models.
@@ -495,6 +492,8 @@ fn ctrl_c_stops_generate_with_how_to_resume_and_its_workers_end() {
     let after = Dataset::open(&root).unwrap().load_episodes().unwrap();
     assert_eq!(after.len(), 6);
     assert_eq!(&after[..before.len()], &before[..], "the episodes before Ctrl-C are kept");
+    let got = files(&root);
+    assert!(got.len() == generated_six().len() && differing(&got, generated_six()).is_empty(), "after Ctrl-C and the rerun: differs from an uninterrupted run: {:?}", differing(&got, generated_six()));
 }
 
 #[test]
@@ -604,6 +603,7 @@ fn ctrl_c_stops_train_after_a_checkpoint_and_the_rerun_reuses_it() {
     for (path, bytes) in &models {
         assert_eq!(files(&run.join("models")).get(path), Some(bytes), "{} was rewritten", path.display());
     }
+    assert_trained_as_uninterrupted(dir.path(), "after Ctrl-C");
 }
 
 #[test]
@@ -623,10 +623,33 @@ fn ctrl_c_stops_calibrate_its_worker_ends_and_the_rerun_calibrates() {
     let out = pato_train(&["calibrate", c]);
     assert!(out.status.success(), "{}", text(&out));
     assert_eq!(std::fs::read(run.join("thresholds.toml")).unwrap(), thresholds, "calibration is deterministic");
+    assert_calibrated_as_uninterrupted(dir.path(), "after Ctrl-C");
+}
+
+/// The trained tiny run, calibrated without interruption, made once.
+fn calibrated() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        copy_dir(trained(), dir.path());
+        let out = pato_train(&["calibrate", dir.path().join("tiny.toml").to_str().unwrap()]);
+        assert!(out.status.success(), "{}", text(&out));
+        dir
+    })
+    .path()
+}
+
+/// Calibration is deterministic: a rerun after an interruption writes what an uninterrupted
+/// calibration writes, every file of the run folder and the reports.
+fn assert_calibrated_as_uninterrupted(dir: &Path, how: &str) {
+    for folder in ["run", "reports"] {
+        let (got, expected) = (files(&dir.join(folder)), files(&calibrated().join(folder)));
+        assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "{how}: {folder}: differs from an uninterrupted run: {:?}", differing(&got, &expected));
+    }
 }
 
 #[test]
-fn ctrl_c_stops_collect_keeps_the_earlier_session_and_the_rerun_discards_the_partial_one() {
+fn ctrl_c_stops_collect_keeps_the_earlier_session_and_the_rerun_keeps_the_partial_one_beside() {
     let dir = tempfile::tempdir().unwrap();
     let config = session_config(dir.path());
     let c = config.to_str().unwrap();
@@ -643,11 +666,15 @@ fn ctrl_c_stops_collect_keeps_the_earlier_session_and_the_rerun_discards_the_par
     assert_eq!(workers.len(), 2, "one worker per robot");
     assert_workers_end(&workers, "collect after Ctrl-C");
     assert!(differing(&files(&session), &finished).is_empty(), "the finished session is kept whole");
-    // The session in progress never took the session's name; the rerun discards it.
+    // The session in progress never took the session's name; the rerun moves it aside.
     let out = pato_train(&args);
     assert!(out.status.success(), "{}", text(&out));
-    assert!(!partial.exists(), "the partial session is discarded");
+    assert!(!partial.exists() && session.with_extension("interrupted").join("events.jsonl").exists(), "the partial session is kept beside");
     assert_eq!(session_without_wall_time(&session), finished_info, "the rerun records the same session");
+    let (mut got, mut expected) = (files(&session), finished.clone());
+    got.remove(Path::new("session.json"));
+    expected.remove(Path::new("session.json"));
+    assert!(got.len() == expected.len() && differing(&got, &expected).is_empty(), "after Ctrl-C and the rerun: differs from the uninterrupted session: {:?}", differing(&got, &expected));
 }
 
 /// A sweep of unassisted sessions (no models needed), one job at a time (as `cli.rs`'s).
@@ -683,5 +710,20 @@ fn ctrl_c_stops_a_sweep_between_results_and_the_rerun_runs_only_the_rest() {
     assert_eq!(after.len(), 4);
     for (path, bytes) in &before {
         assert_eq!(after.get(path), Some(bytes), "{} was rewritten", path.display());
+    }
+    // Every result is an uninterrupted sweep's, wall times aside.
+    let whole = tempfile::tempdir().unwrap();
+    let out = pato_train(&["sweep", sweep_config(whole.path()).to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let comparable = |bytes: &[u8]| {
+        let mut v: serde_json::Value = serde_json::from_slice(bytes).unwrap();
+        v.as_object_mut().unwrap().remove("wall_seconds");
+        v
+    };
+    let expected = json(&whole.path().join("results/fleet_scaling"));
+    assert_eq!(expected.len(), 4);
+    for (path, bytes) in &after {
+        let name = path.file_name().unwrap();
+        assert_eq!(comparable(bytes), comparable(&expected[&whole.path().join("results/fleet_scaling").join(name)]), "{}: differs from an uninterrupted sweep's", name.to_string_lossy());
     }
 }
