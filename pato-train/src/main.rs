@@ -110,6 +110,10 @@ enum Command {
         /// Write a Slurm array script and job lists into DIR instead of running.
         #[arg(long, value_name = "DIR")]
         emit_slurm: Option<PathBuf>,
+        /// The pato-train binary the Slurm tasks run (default: this one), e.g. one on a shared
+        /// file system.
+        #[arg(long, requires = "emit_slurm")]
+        binary: Option<PathBuf>,
     },
     /// Merge the studies' result files into reports/<experiment>/ (tables, plots, summary.json).
     Report {
@@ -173,7 +177,7 @@ fn run() -> Result<()> {
         (Some(Command::Collect { config, session, seed }), _) => stages::collect(&config, stages::SessionOverrides { session, seed }).map(|_| ()),
         (Some(Command::Console { config, session, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method: session.method, port, bind }),
         (Some(Command::Console { config, session, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, session, port, bind, teleop_scale }).map(|_| ()),
-        (Some(Command::Sweep { config, jobs, emit_slurm }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref()),
+        (Some(Command::Sweep { config, jobs, emit_slurm, binary }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref(), binary.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),
         (Some(Command::Bench { which }), _) => bench::run(which),

@@ -101,7 +101,7 @@ pub fn run_all(config_path: &Path, allow_dirty: bool, calibrate: CalibrateOption
     }
     let config = all;
     if !pato_core::study::plan(&config).is_empty() {
-        sweep(config_path, &[], None)?;
+        sweep(config_path, &[], None, None)?;
         // The studies' results are kept, so a refused report costs only this command again.
         report(config_path, &[], allow_dirty)?;
     }
@@ -384,18 +384,27 @@ pub fn events(dir: &Path, robot: Option<usize>) -> Result<()> {
     Ok(())
 }
 
-pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>) -> Result<()> {
+pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>, binary: Option<&Path>) -> Result<()> {
     let config = load(config_path)?;
     let plan = pato_core::study::plan(&config);
     if plan.is_empty() {
         return Err(crate::exit_code::bad_input(format!("{} has no [studies] section, so there is nothing to sweep", config_path.display())));
     }
     if let Some(dir) = emit_slurm {
-        let export = pato_core::study::emit_slurm(&plan, config_path, dir).with_context(|| format!("writing the Slurm export to {}", dir.display()))?;
+        // Absolute, so that the scripts run from wherever they are submitted and the tasks from
+        // wherever Slurm starts them; the tasks run in this folder (the project's).
+        let absolute = |p: &Path| std::path::absolute(p).with_context(|| format!("making {} absolute", p.display()));
+        let binary = match binary {
+            Some(b) => absolute(b)?,
+            None => std::env::current_exe().context("finding this pato-train binary for the Slurm tasks")?,
+        };
+        let paths = pato_core::study::SlurmPaths { config: absolute(config_path)?, workdir: std::env::current_dir().context("reading the working folder")?, binary };
+        let export = pato_core::study::emit_slurm(&plan, &paths, dir).with_context(|| format!("writing the Slurm export to {}", dir.display()))?;
         println!("sweep: {} jobs as Slurm arrays -> {}", plan.len(), dir.display());
         for list in &export.job_lists {
             println!("  job list {}", list.display());
         }
+        println!("  tasks run {} in {}", paths.binary.display(), paths.workdir.display());
         println!("  submit with: sh {}", export.submit.display());
         println!("  results land in {}; merge them with: pato-train report {}", pato_core::study::results_root(&config).display(), config_path.display());
         return Ok(());
