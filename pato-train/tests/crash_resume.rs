@@ -727,3 +727,113 @@ fn ctrl_c_stops_a_sweep_between_results_and_the_rerun_runs_only_the_rest() {
         assert_eq!(comparable(bytes), comparable(&expected[&whole.path().join("results/fleet_scaling").join(name)]), "{}: differs from an uninterrupted sweep's", name.to_string_lossy());
     }
 }
+
+/// A sweep of BC on collected sessions, one session count-matched to another: its three phases
+/// (sessions, count-matched sessions, BC trainings), two jobs at a time.
+fn bc_sweep_config(dir: &Path) -> PathBuf {
+    let path = dir.join("bc.toml");
+    let text = "name = \"bcsweep\"\nreports_dir = \"reports\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"stack_left\", \"stack_right\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\nintended_tasks = [\"stack_left\"]\n[studies]\nresults_dir = \"results\"\nparallel = 2\n\
+        [studies.bc]\noperators = 2\nseeds = 1\nepochs = 2\nrollouts = 3\nsessions = [\n  { method = \"unassisted\", robots = 1, minutes = 1.0 },\n  { method = \"unassisted\", robots = 1, minutes = 3.0, count_matched = 0 },\n]\n";
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Every job result under `results`, by path below it, without its wall time.
+fn results_without_wall_time(results: &Path) -> BTreeMap<PathBuf, serde_json::Value> {
+    files(results)
+        .into_iter()
+        .filter(|(p, _)| p.extension().is_some_and(|e| e == "json") && p.components().count() == 2)
+        .filter_map(|(p, bytes)| {
+            let mut v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
+            v.as_object_mut()?.remove("wall_seconds")?;
+            Some((p, v))
+        })
+        .collect()
+}
+
+#[test]
+fn a_sweep_killed_with_bc_and_count_matched_jobs_in_flight_reruns_to_the_uninterrupted_results() {
+    let whole = tempfile::tempdir().unwrap();
+    let (writes, _) = traced_writes(&["sweep", bc_sweep_config(whole.path()).to_str().unwrap()]);
+    let expected = results_without_wall_time(&whole.path().join("results"));
+    assert_eq!(expected.len(), 6, "2 sessions, 2 count-matched, 2 BC trainings: {:?}", expected.keys().collect::<Vec<_>>());
+    // A kill right after the first result of each phase, with the phase's other job in flight.
+    let first = |pick: &dyn Fn(&str) -> bool| writes.iter().find(|(_, p)| p.parent().is_some_and(|d| d.ends_with("results/bc")) && pick(&p.file_name().unwrap().to_string_lossy())).map(|(n, _)| *n).unwrap();
+    let points = [
+        first(&|f| f.ends_with(".json") && !f.contains("matched") && !f.contains("-bc-")),
+        first(&|f| f.ends_with(".json") && f.contains("matched") && !f.contains("-bc-")),
+        first(&|f| f.ends_with(".json") && f.contains("-bc-")),
+    ];
+    for n in points {
+        let killed = tempfile::tempdir().unwrap();
+        let c = bc_sweep_config(killed.path());
+        let c = c.to_str().unwrap();
+        killed_after_write(&["sweep", c], n);
+        let out = pato_train(&["sweep", c]);
+        assert!(out.status.success(), "killed after write {n}: {}", text(&out));
+        let got = results_without_wall_time(&killed.path().join("results"));
+        assert_eq!(got.keys().collect::<Vec<_>>(), expected.keys().collect::<Vec<_>>(), "killed after write {n}");
+        for (path, v) in &got {
+            assert_eq!(v, &expected[path], "killed after write {n} ({}): {} differs from an uninterrupted sweep's", writes[n - 1].1.display(), path.display());
+        }
+    }
+}
+
+#[test]
+fn evaluate_killed_mid_run_reruns_to_the_uninterrupted_evaluation() {
+    let args = |dir: &Path| vec!["evaluate".to_string(), dir.join("tiny.toml").display().to_string(), "--episodes".into(), "6".into()];
+    let whole = tempfile::tempdir().unwrap();
+    copy_dir(trained(), whole.path());
+    let out = pato_train(&args(whole.path()).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(out.status.success(), "{}", text(&out));
+    let expected = std::fs::read(whole.path().join("run/evaluation.json")).unwrap();
+
+    let killed = tempfile::tempdir().unwrap();
+    copy_dir(trained(), killed.path());
+    let a = args(killed.path());
+    let a: Vec<&str> = a.iter().map(String::as_str).collect();
+    // Killed once its workers run episodes (it writes nothing before the end).
+    let started = Instant::now();
+    let workers = kill_when(&a, "evaluate", || started.elapsed() > Duration::from_secs(3));
+    assert!(!workers.is_empty(), "killed while its workers ran");
+    assert_workers_end(&workers, "evaluate");
+    assert!(!killed.path().join("run/evaluation.json").exists(), "killed inside the evaluation");
+    let out = pato_train(&a);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(std::fs::read(killed.path().join("run/evaluation.json")).unwrap(), expected, "the rerun's evaluation is the uninterrupted one's");
+}
+
+#[test]
+fn report_killed_between_its_writes_reruns_to_the_uninterrupted_report() {
+    // A finished sweep of unassisted sessions, reported whole once (traced) and killed after
+    // each of its first writes and its last.
+    let whole = tempfile::tempdir().unwrap();
+    let config = sweep_config(whole.path());
+    let out = pato_train(&["sweep", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let swept = files(whole.path());
+    let (writes, _) = traced_writes(&["report", config.to_str().unwrap(), "--allow-dirty"]);
+    let expected = files(&whole.path().join("reports"));
+    assert!(writes.len() >= 4, "{writes:?}");
+    let points: Vec<usize> = [1, 2, writes.len() / 2, writes.len() - 1].into_iter().collect();
+    for n in points {
+        let killed = tempfile::tempdir().unwrap();
+        for (path, bytes) in &swept {
+            let to = killed.path().join(path);
+            std::fs::create_dir_all(to.parent().unwrap()).unwrap();
+            std::fs::write(to, bytes).unwrap();
+        }
+        let c = killed.path().join("sweep.toml");
+        let c = c.to_str().unwrap();
+        killed_after_write(&["report", c, "--allow-dirty"], n);
+        let out = pato_train(&["report", c, "--allow-dirty"]);
+        assert!(out.status.success(), "killed after write {n}: {}", text(&out));
+        // The report names the files it read by path: the folders differ, the rest must not.
+        let strip = |files: BTreeMap<PathBuf, Vec<u8>>, root: &Path| -> BTreeMap<PathBuf, Vec<u8>> {
+            files.into_iter().map(|(p, b)| (p, String::from_utf8_lossy(&b).replace(&root.display().to_string(), "<root>").into_bytes())).collect()
+        };
+        let (got, want) = (strip(files(&killed.path().join("reports")), killed.path()), strip(expected.clone(), whole.path()));
+        assert!(got.len() == want.len() && differing(&got, &want).is_empty(), "killed after write {n} ({}): differs from an uninterrupted report: {:?}", writes[n - 1].1.display(), differing(&got, &want));
+    }
+}

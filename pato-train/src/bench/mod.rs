@@ -11,10 +11,13 @@ use pato_sim_bridge::{Env, ExpertQuery, Worker, WorkerOptions, python_env};
 mod fleet;
 mod models;
 mod simulator;
+mod soak;
 
 use fleet::{fleet_bench, q_update_bench};
 use models::{gate_bench, products_bench, train_bench};
 use simulator::{bridge, expert_bench};
+use soak::soak_bench;
+pub(crate) use soak::family_rss_mib;
 
 #[derive(Subcommand)]
 pub enum Bench {
@@ -81,6 +84,27 @@ pub enum Bench {
         #[arg(long, default_value_t = 4.0)]
         minutes: f64,
     },
+    /// A large fleet for a long simulated time with the simulated operator: memory at the start
+    /// and the end (this process and its workers), the gate's p99 decide latency, and the
+    /// session's events against those its journal and Parquet log hold.
+    Soak {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
+        #[arg(long, default_value = "pato")]
+        method: pato_core::config::Method,
+        /// Robots of the fleet half (0: skip it).
+        #[arg(long, default_value_t = 64)]
+        robots: usize,
+        /// Simulated minutes.
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
+        /// Then the console: this many pages connected to a real-time session (0: skip it).
+        #[arg(long, default_value_t = 4)]
+        pages: usize,
+        /// Wall minutes the pages stay connected.
+        #[arg(long, default_value_t = 10.0)]
+        console_minutes: f64,
+    },
     /// The web console's latency: state messages' interval and a command's round trip to the
     /// robots' next step, as a page sees them, in a real-time unassisted session.
     Console {
@@ -100,6 +124,15 @@ pub fn run(which: Bench) -> Result<()> {
         Bench::Gate { config, reps } => gate_bench(&config, reps),
         Bench::Expert { env, seeds } => expert_bench(&env, seeds),
         Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),
+        Bench::Soak { config, method, robots, minutes, pages, console_minutes } => {
+            if robots > 0 {
+                soak_bench(&config, method, robots, minutes)?;
+            }
+            if pages > 0 {
+                crate::console::latency::soak(&config, 4, pages, console_minutes * 60.0)?;
+            }
+            Ok(())
+        }
         Bench::Console { config, robots, seconds } => crate::console::latency::bench(&config, robots, seconds),
         Bench::QUpdate { config, observation_size, action_size, reps } => q_update_bench(&config, observation_size, action_size, reps),
         Bench::Train { backend, reps } => {

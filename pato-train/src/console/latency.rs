@@ -24,7 +24,12 @@ impl Drop for Reaped {
 }
 
 pub fn bench(config: &Path, robots: usize, seconds: f64) -> Result<()> {
-    // The config as it is, but writing the bench's session to a folder that is removed after.
+    with_temporary_output(config, |copy, _| measure(copy, robots, seconds))
+}
+
+/// Runs `f` on a copy of the config that writes its sessions to a temporary folder (also given
+/// to `f`), removed after with the copy.
+fn with_temporary_output(config: &Path, f: impl FnOnce(&Path, &Path) -> Result<()>) -> Result<()> {
     let text = std::fs::read_to_string(config).with_context(|| format!("reading {}", config.display()))?;
     let mut value: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", config.display()))?;
     let out = tempfile::tempdir()?;
@@ -33,15 +38,17 @@ pub fn bench(config: &Path, robots: usize, seconds: f64) -> Result<()> {
     // Beside the original, so its relative paths mean the same.
     let copy = config.with_file_name(format!(".bench-console-{}.toml", std::process::id()));
     std::fs::write(&copy, toml::to_string(&value)?)?;
-    let result = measure(&copy, robots, seconds);
+    let result = f(&copy, out.path());
     let _ = std::fs::remove_file(&copy);
     result
 }
 
-fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
+/// `pato-train console` on `config` (unassisted, so no trained model is needed) for `minutes`,
+/// and the address it serves.
+fn start_console(config: &Path, robots: usize, minutes: f64) -> Result<(Reaped, String)> {
     let exe = std::env::current_exe()?;
     let child = Command::new(exe)
-        .args(["console", &config.display().to_string(), "--method", "unassisted", "--robots", &robots.to_string(), "--port", "0", "--minutes", "60"])
+        .args(["console", &config.display().to_string(), "--method", "unassisted", "--robots", &robots.to_string(), "--port", "0", "--minutes", &minutes.to_string()])
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -52,8 +59,12 @@ fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
     lines.read_line(&mut line)?;
     let address = line.split_whitespace().find_map(|w| w.strip_prefix("http://")).map(|a| a.trim_end_matches('/').to_string()).with_context(|| format!("the console printed no address: {line:?}"))?;
     std::thread::spawn(move || lines.lines().map_while(Result::ok).for_each(drop));
+    Ok((console, address))
+}
 
-    let mut socket = TcpStream::connect(&address)?;
+/// A page's WebSocket to the console at `address`, reading with a short timeout.
+fn connect_page(address: &str) -> Result<TcpStream> {
+    let mut socket = TcpStream::connect(address)?;
     write!(socket, "GET /ws HTTP/1.1\r\nHost: {address}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n")?;
     let mut head = vec![];
     let mut byte = [0u8; 1];
@@ -65,6 +76,102 @@ fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
         bail!("the console refused the socket: {}", String::from_utf8_lossy(&head));
     }
     socket.set_read_timeout(Some(Duration::from_millis(50)))?;
+    Ok(socket)
+}
+
+/// The soak bench's console half: `pages` pages connected to a real-time unassisted session for
+/// `seconds`, the console's memory (the process and its workers) sampled every 10 s, every page's
+/// state messages against the session's steps, and the session's journal against its final
+/// Parquet log.
+pub fn soak(config: &Path, robots: usize, pages: usize, seconds: f64) -> Result<()> {
+    with_temporary_output(config, |copy, out| soak_in(copy, out, robots, pages, seconds))
+}
+
+fn soak_in(config: &Path, out: &Path, robots: usize, pages: usize, seconds: f64) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let (console, address) = start_console(config, robots, seconds / 60.0 + 1.0)?;
+    let pid = console.0.id();
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    let mut readers = vec![];
+    for _ in 0..pages {
+        let mut socket = connect_page(&address)?;
+        let stop = stop.clone();
+        readers.push(std::thread::spawn(move || -> Result<(usize, TcpStream)> {
+            let (mut states, mut buffer) = (0usize, vec![]);
+            let mut chunk = vec![0u8; 1 << 16];
+            while !stop.load(Ordering::Relaxed) {
+                match socket.read(&mut chunk) {
+                    Ok(0) => bail!("the console closed a page's socket"),
+                    Ok(n) => buffer.extend_from_slice(&chunk[..n]),
+                    Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {}
+                    Err(e) => return Err(e.into()),
+                }
+                while let Some((text, used)) = server_frame(&buffer)? {
+                    buffer.drain(..used);
+                    if text.and_then(|t| serde_json::from_str::<Value>(&t).ok()).is_some_and(|m| m["type"] == "state") {
+                        states += 1;
+                    }
+                }
+            }
+            Ok((states, socket))
+        }));
+    }
+    let start = Instant::now();
+    let mut samples = vec![];
+    while start.elapsed().as_secs_f64() < seconds {
+        samples.push(crate::bench::family_rss_mib(pid));
+        std::thread::sleep(Duration::from_secs_f64(10.0_f64.min(seconds / 4.0)));
+    }
+    samples.push(crate::bench::family_rss_mib(pid));
+    let journal = find(out, "events.jsonl").map(|p| pato_core::fleet::EventLog::read_journal(&p)).transpose()?;
+    stop.store(true, Ordering::Relaxed);
+    let mut states = vec![];
+    let mut sockets = vec![];
+    for r in readers {
+        let (n, socket) = r.join().map_err(|_| anyhow::anyhow!("a page's reader panicked"))??;
+        states.push(n);
+        sockets.push(socket);
+    }
+    send_text(&mut sockets[0], r#"{"type":"end_session"}"#)?;
+    let mut console = console;
+    let status = console.0.wait()?;
+    let log = find(out, "events.parquet").map(|p| pato_core::fleet::EventLog::read(&p)).transpose()?;
+    println!("console soak: {robots} robot(s), unassisted, {pages} pages connected for {seconds} s of a real-time session (10 Hz); the console exited {status}");
+    // The first sample is taken as the console starts its workers; memory is read against the
+    // next one, with the session running.
+    let (first, last) = (samples.get(1).copied().unwrap_or(samples[0]), *samples.last().expect("sampled"));
+    println!("  memory [MiB]: once the session runs {:.0} (the console) + {:.0} (its workers), at the end {:.0} + {:.0}: {:.3}x", first.0, first.1, last.0, last.1, (last.0 + last.1) / (first.0 + first.1));
+    println!("  state messages per page: {states:?} of about {:.0} steps", seconds * 10.0);
+    match (journal, log) {
+        (Some(j), Some(l)) => {
+            let prefix = j.events.len() <= l.events.len() && j.events.iter().zip(&l.events).all(|(a, b)| a.kind == b.kind && a.robot == b.robot && a.step == b.step);
+            println!("  events: {} in the journal read mid-session, {} in events.parquet at the end ({})", j.events.len(), l.events.len(), if prefix { "the journal's are its first" } else { "DIFFERENT" });
+        }
+        (j, l) => println!("  events: journal {}, events.parquet {} (one was not found)", j.map_or("none".into(), |j| j.events.len().to_string()), l.map_or("none".into(), |l| l.events.len().to_string())),
+    }
+    println!("  goals: memory flat within 10 %; every page sees every step's state; no event lost");
+    Ok(())
+}
+
+/// The first file named `name` under `dir`.
+fn find(dir: &Path, name: &str) -> Option<std::path::PathBuf> {
+    for entry in std::fs::read_dir(dir).ok()?.flatten() {
+        let path = entry.path();
+        if path.is_dir() {
+            if let Some(found) = find(&path, name) {
+                return Some(found);
+            }
+        } else if path.file_name().is_some_and(|n| n == name) {
+            return Some(path);
+        }
+    }
+    None
+}
+
+fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
+    let (mut console, address) = start_console(config, robots, 60.0)?;
+    let _ = &mut console;
+    let mut socket = connect_page(&address)?;
 
     let (mut states, mut state_bytes, mut pongs) = (vec![], 0usize, vec![]);
     let mut sent: Vec<Instant> = vec![];
