@@ -97,8 +97,8 @@ pub(super) fn soak_bench(config_path: &std::path::Path, method: Method, robots: 
     })?;
     bar.finish_and_clear();
     let wall = start.elapsed().as_secs_f64();
-    let (own, workers) = family_rss_mib(me);
-    samples.push((outcome.seconds / 60.0, own, workers));
+    // The last sample is the last simulated minute's: once the session returns, its workers
+    // are gone.
     // The last tick's events, then the Parquet log, each read back.
     journal.append(&outcome.log.events)?;
     let parquet = dir.path().join("events.parquet");
@@ -114,8 +114,8 @@ pub(super) fn soak_bench(config_path: &std::path::Path, method: Method, robots: 
     let end = *samples.last().expect("sampled at the end");
     let peak = samples.iter().map(|s| s.1 + s.2).fold(0.0, f64::max);
     println!(
-        "  memory [MiB]: at start {:.0} (this process) + {:.0} (its {robots} workers); after the first minute {:.0} + {:.0}; at the end {:.0} + {:.0}: {:.3}x the first minute's in all (peak {:.0})",
-        samples[0].1, samples[0].2, warm.1, warm.2, end.1, end.2, (end.1 + end.2) / (warm.1 + warm.2), peak
+        "  memory [MiB]: at start {:.0} (this process) + {:.0} (its {robots} workers); after the first minute {:.0} + {:.0}; at minute {:.0} {:.0} + {:.0}: {:.3}x the first minute's in all (peak {:.0})",
+        samples[0].1, samples[0].2, warm.1, warm.2, end.0, end.1, end.2, (end.1 + end.2) / (warm.1 + warm.2), peak
     );
     let mut per_robot: Vec<f64> = agent.calls.iter().filter(|c| c.1 > 0).map(|c| c.0 * 1e3).collect();
     per_robot.sort_by(f64::total_cmp);
