@@ -102,6 +102,19 @@ fn kill_when(args: &[&str], stage: &str, ready: impl Fn() -> bool) -> Vec<u32> {
     workers
 }
 
+/// As `kill_when`, with `ready` given the stage's pid (to wait for its workers, say).
+fn kill_when_started(args: &[&str], stage: &str, ready: impl Fn(u32) -> bool) -> Vec<u32> {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    while !ready(child.id()) {
+        assert!(child.try_wait().unwrap().is_none(), "{stage} ended before it was killed");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let workers = workers_of(child.id());
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    workers
+}
+
 /// The simulator workers `generate` starts: one per core.
 fn cores() -> usize {
     std::thread::available_parallelism().map_or(1, usize::from)
@@ -804,9 +817,8 @@ fn evaluate_killed_mid_run_reruns_to_the_uninterrupted_evaluation() {
     copy_dir(trained(), killed.path());
     let a = args(killed.path());
     let a: Vec<&str> = a.iter().map(String::as_str).collect();
-    // Killed once its workers run episodes (it writes nothing before the end).
-    let started = Instant::now();
-    let workers = kill_when(&a, "evaluate", || started.elapsed() > Duration::from_secs(3));
+    // Killed once its workers are up (it writes nothing before the end), whatever the machine's speed.
+    let workers = kill_when_started(&a, "evaluate", |pid| !workers_of(pid).is_empty());
     assert!(!workers.is_empty(), "killed while its workers ran");
     assert_workers_end(&workers, "evaluate");
     assert!(!killed.path().join("run/evaluation.json").exists(), "killed inside the evaluation");

@@ -169,8 +169,8 @@ fn find(dir: &Path, name: &str) -> Option<std::path::PathBuf> {
 }
 
 fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
-    let (mut console, address) = start_console(config, robots, 60.0)?;
-    let _ = &mut console;
+    // Held to the end: dropping it stops the console.
+    let (_console, address) = start_console(config, robots, 60.0)?;
     let mut socket = connect_page(&address)?;
 
     let (mut states, mut state_bytes, mut pongs) = (vec![], 0usize, vec![]);
