@@ -85,8 +85,8 @@ impl AssistivePolicy {
         }
         let spec = dataset.spec().clone();
         let norm = run.read_normalizer()?;
-        let cvae = train::load(train::cvae_config(config, &spec).init(device), &run, SUBGOAL_CVAE)?;
-        let skills = train::load(train::skill_config(config, &spec).init(device), &run, SKILL_ENSEMBLE)?;
+        let cvae = train::load(|| train::cvae_config(config, &spec).init(device), &run, SUBGOAL_CVAE)?;
+        let skills = train::load(|| train::skill_config(config, &spec).init(device), &run, SKILL_ENSEMBLE)?;
         let eef_start = spec
             .slice("eef_pos")
             .map(|s| s.start)

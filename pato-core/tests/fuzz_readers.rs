@@ -603,7 +603,7 @@ fn the_stages_stored_files_never_panic_their_readers_and_a_refusal_names_the_fil
     std::fs::create_dir_all(run.model_path(name).parent().unwrap()).unwrap();
     burn::module::Module::save_file(q.init(&device), run.model_path(name)).unwrap();
     let r = run.clone();
-    files.push(Stored { name: "a .bpk checkpoint", path: run.model_path(name), form: Form::Binary, read: Box::new(move || pato_core::train::load(q.init(&device), &r, name).map(|_| ()).map_err(|e| e.to_string())) });
+    files.push(Stored { name: "a .bpk checkpoint", path: run.model_path(name), form: Form::Binary, read: Box::new(move || pato_core::train::load(|| q.init(&device), &r, name).map(|_| ()).map_err(|e| e.to_string())) });
 
     fuzz_stored(&files, cases(60));
 

@@ -752,7 +752,8 @@ fn bc_sweep_config(dir: &Path) -> PathBuf {
     path
 }
 
-/// Every job result under `results`, by path below it, without its wall time.
+/// Every job result under `results`, by path below it, without its times (the job's, and a BC
+/// result's training).
 fn results_without_wall_time(results: &Path) -> BTreeMap<PathBuf, serde_json::Value> {
     files(results)
         .into_iter()
@@ -760,6 +761,9 @@ fn results_without_wall_time(results: &Path) -> BTreeMap<PathBuf, serde_json::Va
         .filter_map(|(p, bytes)| {
             let mut v: serde_json::Value = serde_json::from_slice(&bytes).ok()?;
             v.as_object_mut()?.remove("wall_seconds")?;
+            if let Some(bc) = v.get_mut("bc").and_then(|b| b.as_object_mut()) {
+                bc.remove("train_seconds");
+            }
             Some((p, v))
         })
         .collect()
@@ -787,19 +791,8 @@ fn a_sweep_killed_with_bc_and_count_matched_jobs_in_flight_reruns_to_the_uninter
         assert!(out.status.success(), "killed after write {n}: {}", text(&out));
         let got = results_without_wall_time(&killed.path().join("results"));
         assert_eq!(got.keys().collect::<Vec<_>>(), expected.keys().collect::<Vec<_>>(), "killed after write {n}");
-        // BC training is not yet reproducible between a sweep and its resumed run: this test found
-        // a final training loss of 0.2283 against 0.2350 on the same frames (open in the
-        // reliability issue). Until it is, a BC result is compared on the data it trained on and
-        // rolled out, and every session's result whole.
-        let comparable = |v: &serde_json::Value| {
-            let mut v = v.clone();
-            if let Some(bc) = v.get_mut("bc").and_then(|b| b.as_object_mut()) {
-                bc.retain(|k, _| ["demonstrations", "frames", "rollouts"].contains(&k.as_str()));
-            }
-            v
-        };
         for (path, v) in &got {
-            assert_eq!(comparable(v), comparable(&expected[path]), "killed after write {n} ({}): {} differs from an uninterrupted sweep's", writes[n - 1].1.display(), path.display());
+            assert_eq!(v, &expected[path], "killed after write {n} ({}): {} differs from an uninterrupted sweep's", writes[n - 1].1.display(), path.display());
         }
     }
 }

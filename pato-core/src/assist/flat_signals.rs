@@ -36,7 +36,7 @@ impl FlatPolicy {
         let manifest = run.read_manifest()?;
         run.checked_entry(&manifest, FLAT_ENSEMBLE, &train::model_settings(config, &dataset, train::ModelKind::FlatEnsemble))?;
         let spec: EnvSpec = dataset.spec().clone();
-        let flat = train::load(train::flat_config(config, &spec).init(device), &run, FLAT_ENSEMBLE)?;
+        let flat = train::load(|| train::flat_config(config, &spec).init(device), &run, FLAT_ENSEMBLE)?;
         Ok(Self { flat, norm: run.read_normalizer()?, device: device.clone(), action_size: spec.action_size })
     }
 

@@ -168,7 +168,7 @@ impl ThriftyPreparation {
     pub fn q_function(config: &ExperimentConfig, device: &Device) -> Result<TwinQ, Error> {
         let dataset = Dataset::open_for(config)?;
         let run = RunFolder::new(config.run_dir());
-        Ok(train::load(train::q_config(config, dataset.spec()).init(device), &run, Q_FUNCTION)?)
+        Ok(train::load(|| train::q_config(config, dataset.spec()).init(device), &run, Q_FUNCTION)?)
     }
 
     /// The rows the preparation trained Q on, for the session's between-episode retraining.
@@ -254,7 +254,6 @@ pub fn prepare<W: PipelinedEnv>(config: &ExperimentConfig, policy: &Arc<Assistiv
     bar.finish_and_clear();
     let targets_seconds = clock.elapsed().as_secs_f64() - rollout_seconds;
     let seed = config.train.seed.wrapping_mul(1_000_003).wrapping_add(17);
-    device.seed(seed);
     let (curve, seconds) = train::train_q(config, &data.spec, &[&pre, &rollouts], &validation, device, seed, &run, Q_FUNCTION)?;
     train::write_curve(&run, Q_FUNCTION, &curve)?;
     let (d_pre_transitions, rollout_transitions) = (pre.len, rollouts.len);

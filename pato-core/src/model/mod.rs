@@ -2,6 +2,7 @@
 //! ensemble and ThriftyDAgger's twin Q-function, all built from member-batched MLPs; and frozen,
 //! inference-only copies of the CVAE decoder and the skill ensemble for the gate's hot path.
 
+pub mod backend_rng;
 mod ensemble_mlp;
 mod flat_policy;
 mod frozen;

@@ -70,7 +70,7 @@ impl SubgoalCvae {
     /// - output: `[batch, n, state]`
     pub fn sample(&self, state: Tensor<2>, n: usize) -> Tensor<3> {
         let [b, _] = state.dims();
-        let z = Tensor::<2>::random([b * n, self.latent], Distribution::Normal(0.0, 1.0), &state.device());
+        let z = super::backend_rng::exclusive(|| Tensor::<2>::random([b * n, self.latent], Distribution::Normal(0.0, 1.0), &state.device()));
         self.sample_with(state, z)
     }
 

@@ -74,7 +74,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
     let run = RunFolder::new(out_dir);
     let (curve, train_seconds) = train::train_flat(&c, &data, device, seed, &run)?;
     train::write_curve(&run, FLAT_ENSEMBLE, &curve)?;
-    let policy: FlatEnsemble = train::load(train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;
+    let policy: FlatEnsemble = train::load(|| train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;
 
     let mut env = Worker::spawn(&config.simulator("the BC study's rollouts")?.worker_options(seeds::derive(Stream::BcWorker { seed })))?;
     let tasks = config.intended_tasks();

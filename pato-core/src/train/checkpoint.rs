@@ -24,10 +24,11 @@ pub(crate) fn save<M: Module>(model: &M, run: &RunFolder, name: &str) -> Result<
     Ok(())
 }
 
-/// Loads a checkpoint into a freshly initialised module on `device`.
-pub fn load<M: Module>(fresh: M, run: &RunFolder, name: &str) -> Result<M, RunError> {
+/// Loads a checkpoint into the module `fresh` initialises (on the generator alone: see
+/// `model::backend_rng`).
+pub fn load<M: Module>(fresh: impl FnOnce() -> M, run: &RunFolder, name: &str) -> Result<M, RunError> {
     let path = run.model_path(name);
-    fresh.try_load_file(&path).map_err(|e| RunError::Record { path, message: e.to_string() })
+    crate::model::backend_rng::exclusive(|| fresh().try_load_file(&path)).map_err(|e| RunError::Record { path, message: e.to_string() })
 }
 
 /// Every float parameter of a module, flattened, by its module path: what a checkpoint holds
@@ -67,10 +68,10 @@ pub fn checkpoint_parameters(config: &ExperimentConfig, device: &Device) -> Resu
             continue;
         }
         let weights = match kind {
-            ModelKind::SubgoalCvae => parameters(&load(cvae_config(config, &spec).init(device), &run, name)?),
-            ModelKind::SkillEnsemble => parameters(&load(skill_config(config, &spec).init(device), &run, name)?),
-            ModelKind::FlatEnsemble => parameters(&load(flat_config(config, &spec).init(device), &run, name)?),
-            ModelKind::QFunction => parameters(&load(q_config(config, &spec).init(device), &run, name)?),
+            ModelKind::SubgoalCvae => parameters(&load(|| cvae_config(config, &spec).init(device), &run, name)?),
+            ModelKind::SkillEnsemble => parameters(&load(|| skill_config(config, &spec).init(device), &run, name)?),
+            ModelKind::FlatEnsemble => parameters(&load(|| flat_config(config, &spec).init(device), &run, name)?),
+            ModelKind::QFunction => parameters(&load(|| q_config(config, &spec).init(device), &run, name)?),
         };
         out.insert(name.to_string(), weights);
     }

@@ -27,7 +27,7 @@ pub fn q_config(config: &ExperimentConfig, spec: &EnvSpec) -> TwinQConfig {
 
 pub(super) fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    let model: SubgoalCvae = cvae_config(config, &data.spec).init(&ad);
+    let model: SubgoalCvae = super::lazily_seeded(device, seed, || cvae_config(config, &data.spec).init(&ad));
     let (b, d, beta) = (config.train.batch_size, data.spec.observation_size, config.model.subgoal.beta);
     let w = &data.train;
     let mut sampler = Sampler::new(w.len, seed);
@@ -66,7 +66,7 @@ pub(super) fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device:
 
 pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    let model: SkillEnsemble = skill_config(config, &data.spec).init(&ad);
+    let model: SkillEnsemble = super::lazily_seeded(device, seed, || skill_config(config, &data.spec).init(&ad));
     let (k, b) = (config.model.ensemble_size, config.train.batch_size);
     let w = &data.train;
     let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seeds::derive(Stream::SkillMemberBatches { model_seed: seed, member: m }))).collect();
@@ -102,7 +102,7 @@ pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, devic
 
 pub(crate) fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    // Seeded here (BC trains in parallel sweep jobs); nothing after the initialisation draws.
+    // Nothing after the initialisation draws.
     let model: FlatEnsemble = super::seeded_init(device, seed, || flat_config(config, &data.spec).init(&ad));
     let (k, b, d, a) = (config.model.ensemble_size, config.train.batch_size, data.spec.observation_size, data.spec.action_size);
     let w = &data.train;

@@ -46,12 +46,11 @@ pub use training_data::{TrainingData, at_decision_rate};
 use batches::*;
 use families::*;
 
-/// Seeds the device's generator and initialises a model with it, one thread at a time: burn's
-/// generator is the process's, and two sweep jobs seeding and initialising at once (BC
-/// policies, ThriftyDAgger++'s fresh Q) would draw from each other's streams.
-pub(crate) fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
-    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _one = INIT.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+use crate::model::backend_rng::seeded as seeded_init;
+
+/// Seeds the generator for a model that trains alone in its stage: its parameters are drawn on
+/// first use, interleaved with what its training draws (the CVAE's noise), as they always were.
+fn lazily_seeded<M>(device: &Device, seed: u64, init: impl FnOnce() -> M) -> M {
     device.seed(seed);
     init()
 }
@@ -154,8 +153,8 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
             report.models.push(ModelReport { name: name.to_string(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds: entry.seconds, reused: true });
             continue;
         }
+        // Each family seeds its own initialisation with it.
         let seed = seeds::derive(Stream::ModelInit { train_seed: config.train.seed, model: i });
-        device.seed(seed);
         let (curve, seconds) = match kind {
             ModelKind::SubgoalCvae => train_cvae(config, &data, device, seed, &run)?,
             ModelKind::SkillEnsemble => train_skills(config, &data, device, seed, &run)?,

@@ -77,7 +77,7 @@ fn td_loss(q: &QModelConfig, m: &TwinQ, target: &TwinQ, batch: &[(&Transitions, 
 #[allow(clippy::too_many_arguments)]
 pub fn train_q(config: &ExperimentConfig, spec: &EnvSpec, sets: &[&Transitions], validation: &Transitions, device: &Device, seed: u64, run: &RunFolder, name: &str) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    let model: TwinQ = q_config(config, spec).init(&ad);
+    let model: TwinQ = super::seeded_init(&ad, seed, || q_config(config, spec).init(&ad));
     let mut target = model.valid();
     let sizes = (spec.observation_size, spec.action_size);
     let q = &config.model.q;
