@@ -134,7 +134,7 @@ fn file(e: &FileError) -> Failure {
 
 fn sweep(e: &SweepError) -> Failure {
     match e {
-        SweepError::UnknownJob { .. } => Failure::BadInput,
+        SweepError::UnknownJob { .. } | SweepError::SlurmArgument { .. } => Failure::BadInput,
         SweepError::CountMatchedToMissing { .. } | SweepError::SessionMissing { .. } => Failure::Missing,
     }
 }

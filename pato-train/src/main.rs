@@ -7,6 +7,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 
 mod bench;
+mod cluster;
 mod console;
 mod exit_code;
 mod interrupt;
@@ -27,6 +28,15 @@ struct Cli {
     /// With a config alone: calibrate although the stored calibration is of the same inputs.
     #[arg(long)]
     recalibrate: bool,
+    /// With a config alone: instead of running, write every stage as Slurm job arrays into DIR
+    /// (generate, train, calibrate and evaluate, the studies, the report), each phase after the
+    /// one before, a failed task retried once.
+    #[arg(long, value_name = "DIR")]
+    emit_slurm: Option<PathBuf>,
+    /// With --emit-slurm: the pato-train binary the tasks run (default: this one), e.g. one on
+    /// a shared file system.
+    #[arg(long, requires = "emit_slurm")]
+    binary: Option<PathBuf>,
 }
 
 #[derive(Subcommand)]
@@ -44,6 +54,10 @@ enum Command {
         /// Train again even where the checkpoint matches the config.
         #[arg(long)]
         retrain: bool,
+        /// Only this model set (0: the config's own; then its other training seeds, then its
+        /// study variants), as a Slurm task runs it.
+        #[arg(long, value_name = "N")]
+        model_set: Option<usize>,
     },
     /// Compute both uncertainty signals along labelled trajectories, choose gamma and omega, plot
     /// them; reused when the models, dataset, settings and simulator are those of the last run.
@@ -58,9 +72,14 @@ enum Command {
         /// over values set by hand; the files before go to thresholds.history/.
         #[arg(long)]
         use_calibrated: bool,
+        /// Only this model set (0: the config's own; then its other training seeds, then its
+        /// study variants), as a Slurm task runs it.
+        #[arg(long, value_name = "N")]
+        model_set: Option<usize>,
     },
     /// Roll the trained hierarchical policy out alone (no operator, no gate) and count the tasks
-    /// it achieves; writes evaluation.json into the run folder.
+    /// it achieves; writes evaluation.json into the run folder (reused when it is of the same
+    /// models and episodes).
     Evaluate {
         config: PathBuf,
         /// Episodes, from evaluation seeds no dataset or study uses.
@@ -69,6 +88,10 @@ enum Command {
         /// Simulator workers stepping in parallel.
         #[arg(long, default_value_t = pato_core::evaluate::WORKERS)]
         workers: usize,
+        /// Only this model set (0: the config's own; then its other training seeds, then its
+        /// study variants), as a Slurm task runs it.
+        #[arg(long, value_name = "N")]
+        model_set: Option<usize>,
     },
     /// Run one assisted-collection session with the simulated operator and write its dataset,
     /// event log and metrics.
@@ -126,6 +149,13 @@ enum Command {
         #[arg(long)]
         allow_dirty: bool,
     },
+    /// What a Slurm export's tasks have done, phase by phase, from the files they record.
+    Status {
+        config: PathBuf,
+        /// The export's folder (default: the config's last export).
+        #[arg(long, value_name = "DIR")]
+        slurm: Option<PathBuf>,
+    },
     /// Print a session's event log (`events.parquet` in a collect folder), optionally one robot's.
     Events {
         dir: PathBuf,
@@ -171,16 +201,18 @@ fn run() -> Result<()> {
     interrupt::install(&command.join(" "));
     match (cli.command, cli.config) {
         (Some(Command::Generate { config, force }), _) => stages::generate(&config, force).map(|_| ()),
-        (Some(Command::Train { config, retrain }), _) => stages::train(&config, retrain),
-        (Some(Command::Calibrate { config, recalibrate, use_calibrated }), _) => stages::calibrate(&config, stages::CalibrateOptions { recalibrate, use_calibrated }),
-        (Some(Command::Evaluate { config, episodes, workers }), _) => stages::evaluate(&config, episodes, workers).map(|_| ()),
+        (Some(Command::Train { config, retrain, model_set }), _) => stages::train(&config, retrain, model_set),
+        (Some(Command::Calibrate { config, recalibrate, use_calibrated, model_set }), _) => stages::calibrate(&config, stages::CalibrateOptions { recalibrate, use_calibrated }, model_set),
+        (Some(Command::Evaluate { config, episodes, workers, model_set }), _) => stages::evaluate(&config, episodes, workers, model_set).map(|_| ()),
         (Some(Command::Collect { config, session, seed }), _) => stages::collect(&config, stages::SessionOverrides { session, seed }).map(|_| ()),
         (Some(Command::Console { config, session, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method: session.method, port, bind }),
         (Some(Command::Console { config, session, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, session, port, bind, teleop_scale }).map(|_| ()),
         (Some(Command::Sweep { config, jobs, emit_slurm, binary }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref(), binary.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),
+        (Some(Command::Status { config, slurm }), _) => cluster::status(&config, slurm.as_deref()),
         (Some(Command::Bench { which }), _) => bench::run(which),
+        (None, Some(config)) if cli.emit_slurm.is_some() => cluster::export_experiment(&config, cli.emit_slurm.as_deref().expect("checked"), cli.binary.as_deref(), cli.allow_dirty),
         (None, Some(config)) => stages::run_all(&config, cli.allow_dirty, stages::CalibrateOptions { recalibrate: cli.recalibrate, use_calibrated: false }),
         (None, None) => unreachable!("clap requires a config or a subcommand"),
     }

@@ -65,10 +65,25 @@ fn check_lab_dataset(config: &ExperimentConfig, force: bool) -> Result<GenerateS
 
 /// The config of each training seed (`train.seeds`), the first seed's being the config's own,
 /// then each study variant's (`[studies.recorder_pace]`, `[studies.time_scale]`: its own models).
-fn seeds(config: &ExperimentConfig) -> Vec<ExperimentConfig> {
+pub(crate) fn seeds(config: &ExperimentConfig) -> Vec<ExperimentConfig> {
     let mut all: Vec<ExperimentConfig> = config.training_seeds().into_iter().map(|s| config.for_training_seed(s)).collect();
     all.extend(config.study_variants().into_iter().map(|(_, c)| c));
     all
+}
+
+/// Every model set, or only the `only`-th (as a Slurm task runs it).
+fn model_sets(config: &ExperimentConfig, only: Option<usize>) -> Result<Vec<ExperimentConfig>> {
+    let all = seeds(config);
+    match only {
+        None => Ok(all),
+        Some(i) if i < all.len() => Ok(vec![all[i].clone()]),
+        Some(i) => Err(crate::exit_code::bad_input(format!(
+            "--model-set {i}: {} has {} model sets (0 to {}: its training seeds, then its study variants)",
+            config.source.display(),
+            all.len(),
+            all.len() - 1
+        ))),
+    }
 }
 
 /// Names the seed (or the study variant) in a stage's output when there are several.
@@ -90,14 +105,7 @@ pub fn run_all(config_path: &Path, allow_dirty: bool, calibrate: CalibrateOption
             println!("evaluate{}: skipped: the policy alone runs in a simulator, and this experiment has none ([env] is not set)", seed_label(&config, &all));
             continue;
         }
-        let run = pato_core::train::RunFolder::new(config.run_dir());
-        let models = pato_core::evaluate::models_fingerprint(&run)?;
-        match pato_core::evaluate::Evaluation::read(&run)? {
-            Some(e) if e.models.is_some() && e.models == models && e.episodes == pato_core::evaluate::EPISODES => println!("evaluate{}: {e} (reused: the same models)", seed_label(&config, &all)),
-            _ => {
-                evaluate_seed(&config, &all, pato_core::evaluate::EPISODES, pato_core::evaluate::WORKERS)?;
-            }
-        }
+        evaluate_seed(&config, &all, pato_core::evaluate::EPISODES, pato_core::evaluate::WORKERS)?;
     }
     let config = all;
     if !pato_core::study::plan(&config).is_empty() {
@@ -118,9 +126,9 @@ pub fn device(backend: pato_core::config::Backend) -> burn::prelude::Device {
 }
 
 /// Trains every training seed's models (each seed is its own cached stage).
-pub fn train(config_path: &Path, retrain: bool) -> Result<()> {
+pub fn train(config_path: &Path, retrain: bool, model_set: Option<usize>) -> Result<()> {
     let all = load(config_path)?;
-    seeds(&all).iter().try_for_each(|config| train_seed(config, &all, retrain))
+    model_sets(&all, model_set)?.iter().try_for_each(|config| train_seed(config, &all, retrain))
 }
 
 fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) -> Result<()> {
@@ -173,9 +181,9 @@ pub struct CalibrateOptions {
 }
 
 /// Calibrates every training seed's gate.
-pub fn calibrate(config_path: &Path, options: CalibrateOptions) -> Result<()> {
+pub fn calibrate(config_path: &Path, options: CalibrateOptions, model_set: Option<usize>) -> Result<()> {
     let all = load(config_path)?;
-    seeds(&all).iter().try_for_each(|config| calibrate_seed(config, &all, options))
+    model_sets(&all, model_set)?.iter().try_for_each(|config| calibrate_seed(config, &all, options))
 }
 
 fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig, options: CalibrateOptions) -> Result<()> {
@@ -275,16 +283,28 @@ fn load_policy(config: &pato_core::config::ExperimentConfig, device: &burn::prel
 }
 
 /// Evaluates every training seed's policy alone.
-pub fn evaluate(config_path: &Path, episodes: usize, workers: usize) -> Result<Vec<pato_core::evaluate::Evaluation>> {
+pub fn evaluate(config_path: &Path, episodes: usize, workers: usize, model_set: Option<usize>) -> Result<Vec<pato_core::evaluate::Evaluation>> {
     let all = load(config_path)?;
     if episodes == 0 || workers == 0 {
         return Err(crate::exit_code::bad_input("--episodes and --workers must be at least 1"));
     }
-    seeds(&all).iter().map(|config| evaluate_seed(config, &all, episodes, workers)).collect()
+    model_sets(&all, model_set)?.iter().map(|config| evaluate_seed(config, &all, episodes, workers)).collect()
 }
 
+/// Evaluates one model set's policy alone, or reuses its stored evaluation of the same models
+/// and episodes (the evaluation seeds are fixed, so it would come out the same).
 fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: usize, workers: usize) -> Result<pato_core::evaluate::Evaluation> {
     let config = config.clone();
+    let run = pato_core::train::RunFolder::new(config.run_dir());
+    let models = pato_core::evaluate::models_fingerprint(&run)?;
+    if let Some(e) = pato_core::evaluate::Evaluation::read(&run)?
+        && e.models.is_some()
+        && e.models == models
+        && e.episodes == episodes
+    {
+        println!("evaluate{}: {e} (reused: the same models and episodes)", seed_label(&config, all));
+        return Ok(e);
+    }
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let env_config = config.simulator("evaluating the policy alone")?;
@@ -391,23 +411,7 @@ pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>, bin
         return Err(crate::exit_code::bad_input(format!("{} has no [studies] section, so there is nothing to sweep", config_path.display())));
     }
     if let Some(dir) = emit_slurm {
-        // Absolute, so that the scripts run from wherever they are submitted and the tasks from
-        // wherever Slurm starts them; the tasks run in this folder (the project's).
-        let absolute = |p: &Path| std::path::absolute(p).with_context(|| format!("making {} absolute", p.display()));
-        let binary = match binary {
-            Some(b) => absolute(b)?,
-            None => std::env::current_exe().context("finding this pato-train binary for the Slurm tasks")?,
-        };
-        let paths = pato_core::study::SlurmPaths { config: absolute(config_path)?, workdir: std::env::current_dir().context("reading the working folder")?, binary };
-        let export = pato_core::study::emit_slurm(&plan, &paths, dir).with_context(|| format!("writing the Slurm export to {}", dir.display()))?;
-        println!("sweep: {} jobs as Slurm arrays -> {}", plan.len(), dir.display());
-        for list in &export.job_lists {
-            println!("  job list {}", list.display());
-        }
-        println!("  tasks run {} in {}", paths.binary.display(), paths.workdir.display());
-        println!("  submit with: sh {}", export.submit.display());
-        println!("  results land in {}; merge them with: pato-train report {}", pato_core::study::results_root(&config).display(), config_path.display());
-        return Ok(());
+        return crate::cluster::export_sweep(&config, config_path, dir, binary);
     }
     let pending = pato_core::study::pending(&config).context("reading the sweep's result files")?;
     let only = (!jobs.is_empty()).then_some(jobs);

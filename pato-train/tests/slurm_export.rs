@@ -21,24 +21,37 @@ fn sweep_config(dir: &Path) -> std::path::PathBuf {
     path
 }
 
-/// `sbatch --parsable [--dependency=...] --array=1-N SCRIPT LIST`, run at once.
+/// `sbatch --parsable [options] SCRIPT ARGS...`, run at once: an array's tasks one after
+/// another (a failed one stays failed), then any job submitted after it, whose dependency on
+/// the array has then been met.
 const STAND_IN_SBATCH: &str = r#"#!/bin/sh
-set -e
-for a in "$@"; do
-  case "$a" in
-    --array=1-*) n="${a#--array=1-}" ;;
+array=""
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --array=*) array="${1#--array=}" ;;
     --*) ;;
-    *) if [ -z "$script" ]; then script="$a"; else list="$a"; fi ;;
+    *) break ;;
   esac
+  shift
 done
+script=$1
+shift
 dir=$(sed -n 's/^#SBATCH --chdir=//p' "$script")
-cd "${dir:-/}"
-i=1
-while [ "$i" -le "$n" ]; do
-  SLURM_ARRAY_TASK_ID=$i sh "$script" "$list" > "$STAND_IN_LOG.$i" 2>&1 || { cat "$STAND_IN_LOG.$i" >&2; exit 1; }
-  i=$((i + 1))
-done
-echo 4242
+id=$(($(cat "$STAND_IN_LOG.id" 2>/dev/null || echo 4241) + 1))
+echo "$id" > "$STAND_IN_LOG.id"
+(
+  cd "${dir:-/}"
+  if [ -n "$array" ]; then
+    for range in $(echo "$array" | tr , ' '); do
+      for i in $(seq "${range%-*}" "${range#*-}"); do
+        SLURM_ARRAY_JOB_ID=$id SLURM_JOB_ID=$id SLURM_ARRAY_TASK_ID=$i sh "$script" "$@" > "$STAND_IN_LOG.$id.$i" 2>&1
+      done
+    done
+  else
+    SLURM_JOB_ID=$id sh "$script" "$@" > "$STAND_IN_LOG.$id" 2>&1
+  fi
+) >&2
+echo "$id"
 "#;
 
 #[test]
@@ -57,9 +70,17 @@ fn the_exported_arrays_run_from_another_folder_and_their_results_merge() {
     std::fs::set_permissions(&sbatch, std::os::unix::fs::PermissionsExt::from_mode(0o755)).unwrap();
     let elsewhere = tempfile::tempdir().unwrap();
     let path = format!("{}:{}", bin.path().display(), std::env::var("PATH").unwrap_or_default());
-    let submit = Command::new("sh").arg(export.join("submit.sh")).current_dir(elsewhere.path()).env("PATH", path).env("STAND_IN_LOG", elsewhere.path().join("task")).output().unwrap();
+    let submit = Command::new("sh").arg(export.join("submit.sh")).current_dir(elsewhere.path()).env("PATH", &path).env("STAND_IN_LOG", elsewhere.path().join("task")).output().unwrap();
     assert!(submit.status.success(), "submit.sh from another folder: {}", text(&submit));
-    assert!(text(&submit).contains("phase 1: 4 jobs, array 4242"), "{}", text(&submit));
+    assert!(text(&submit).contains("phase 1 (studies1): tasks 1-4 of 4 as array 4242"), "{}", text(&submit));
+    assert!(export.join("state/COMPLETE").exists(), "the check job found every task done");
+    // Resubmitted with one task's end lost (as with a node that stopped): only it runs again.
+    let first = std::fs::read_to_string(export.join("tasks/01-studies1.txt")).unwrap().lines().next().unwrap().split('\t').next().unwrap().to_string();
+    std::fs::remove_file(export.join(format!("state/{first}.done"))).unwrap();
+    let again = Command::new("sh").arg(export.join("submit.sh")).current_dir(elsewhere.path()).env("PATH", &path).env("STAND_IN_LOG", elsewhere.path().join("task")).output().unwrap();
+    assert!(again.status.success(), "{}", text(&again));
+    assert!(text(&again).contains(&format!("resuming at phase 1 (studies1): {first}\n")) && text(&again).contains("tasks 1 of 4 as array"), "{}", text(&again));
+    assert!(export.join(format!("state/{first}.done")).exists() && export.join("state/COMPLETE").exists());
 
     let out = pato_train(&["report", config.to_str().unwrap(), "--allow-dirty"]);
     assert!(out.status.success(), "{}", text(&out));

@@ -12,6 +12,7 @@ mod fleet;
 mod gate;
 mod model;
 mod operator;
+mod slurm;
 mod studies;
 mod thriftydagger;
 pub(crate) mod toml_position;
@@ -23,6 +24,7 @@ pub use fleet::{FleetConfig, Method};
 pub use gate::{GateConfig, SignalSchedule, SubgoalTracking, ThresholdRule};
 pub use model::{MIN_STD, FlatModelConfig, ModelConfig, QModelConfig, SkillModelConfig, SubgoalModelConfig};
 pub use operator::{AttendRule, OperatorConfig, WrongBranchCorrection};
+pub use slurm::SlurmConfig;
 pub use studies::{AblationsConfig, BcConfig, BcSession, FleetScalingConfig, OperatorCalibrationConfig, RecorderPaceConfig, SensitivityConfig, StudiesConfig, StudyVariant, TimeScale, TimeScaleConfig, UserStudyConfig};
 pub use thriftydagger::ThriftyConfig;
 pub use train::{Backend, LearningRateSchedule, TrainConfig};
@@ -80,6 +82,9 @@ pub struct ExperimentConfig {
     /// The paper's studies, run as sweeps of sessions and merged into reports.
     #[serde(default)]
     pub studies: StudiesConfig,
+    /// A lab's cluster, for `--emit-slurm`.
+    #[serde(default, skip_serializing_if = "SlurmConfig::is_default")]
+    pub slurm: SlurmConfig,
     /// Where reports (calibration plots, tables) go; default `../reports/<name>`.
     #[serde(default)]
     pub reports_dir: Option<PathBuf>,

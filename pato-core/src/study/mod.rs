@@ -13,5 +13,5 @@ pub mod sweep;
 pub use bc::{BcOutcome, train_and_evaluate};
 pub use job::{BcJob, Job, OperatorSpread, Scale, SessionJob, StudyKind, Work, operator_config, operator_seed, plan};
 pub use report::{ReportOutput, ReportSummary, Table, load_results, update_index, write_report};
-pub use slurm::{SlurmExport, SlurmPaths, emit_slurm};
+pub use slurm::{ExportPlan, Resources, SlurmExport, SlurmPaths, SlurmPhase, SlurmTask, TaskState, emit_slurm, study_phases, task_name};
 pub use sweep::{Fingerprints, JobResult, StudyTiming, SweepError, SweepSummary, code_version, inputs_fingerprint, is_dirty, pending, read_result, result_path, results_root, run_job, run_sweep};

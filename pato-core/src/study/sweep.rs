@@ -64,6 +64,8 @@ pub enum SweepError {
     CountMatchedToMissing { job: String, target: String, results: PathBuf },
     #[error("BC job `{job}` trains on session `{session}`, whose result is missing in {}; run phase 1 first", results.display())]
     SessionMissing { job: String, session: String, results: PathBuf },
+    #[error("the Slurm export cannot carry the argument {argument:?}: a tab or a line break in it would split a task's arguments")]
+    SlurmArgument { argument: String },
 }
 
 /// The result file of `job` under `results`.
@@ -125,6 +127,7 @@ impl Fingerprints {
         if let Some(map) = value.as_object_mut() {
             map.remove("studies");
             map.remove("reports_dir");
+            map.remove("slurm");
         }
         let run = RunFolder::new(config.run_dir());
         let read = |p: PathBuf| -> Result<String, StoredFileError> { Ok(read_bytes(&p)?.map(|b| String::from_utf8_lossy(&b).into_owned()).unwrap_or_default()) };
