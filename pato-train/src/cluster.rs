@@ -11,13 +11,14 @@ use pato_core::study::{ExportPlan, Resources, SlurmPaths, SlurmPhase, SlurmTask,
 use crate::stages::{load, seeds};
 
 /// Stated defaults per phase, where no run measured the phase: a task's cores, memory (MiB)
-/// and time limit (minutes). Generation and training use both cores of a 2-core machine as the
-/// local run does; the kitchen's training took up to 25 minutes per seed on one, so 4 hours
-/// leaves room for a slower node.
+/// and time limit (minutes). Generation, training and calibration use both cores of a 2-core
+/// machine as the local run does; the kitchen's training took up to 25 minutes per seed on one,
+/// so 4 hours leaves room for a slower node. A study job gets one core, as the local sweep runs
+/// one job per core.
 const GENERATE: Resources = Resources { cpus: 2, mem_mib: 4096, minutes: 120, measured: false };
 const TRAIN: Resources = Resources { cpus: 2, mem_mib: 8192, minutes: 240, measured: false };
 const CALIBRATE: Resources = Resources { cpus: 2, mem_mib: 4096, minutes: 60, measured: false };
-const STUDY: Resources = Resources { cpus: 2, mem_mib: 4096, minutes: 60, measured: false };
+const STUDY: Resources = Resources { cpus: 1, mem_mib: 4096, minutes: 60, measured: false };
 const REPORT: Resources = Resources { cpus: 1, mem_mib: 2048, minutes: 15, measured: false };
 
 /// The file in the config's first run folder that names its last export, for `status`.
