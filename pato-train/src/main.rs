@@ -156,7 +156,8 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         slurm: Option<PathBuf>,
     },
-    /// Print a session's event log (`events.parquet` in a collect folder), optionally one robot's.
+    /// Print a session's event log (`events.parquet` in a collect folder, or the journal a
+    /// killed session left in its `.partial` folder), optionally one robot's.
     Events {
         dir: PathBuf,
         #[arg(long)]

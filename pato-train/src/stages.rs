@@ -386,7 +386,14 @@ pub fn collect(config_path: &Path, o: SessionOverrides) -> Result<pato_core::fle
 
 pub fn events(dir: &Path, robot: Option<usize>) -> Result<()> {
     let path = if dir.is_dir() { dir.join("events.parquet") } else { dir.to_path_buf() };
-    let log = pato_core::fleet::EventLog::read(&path)?;
+    // A session killed before its end left only its journal (`<session>.partial/events.jsonl`).
+    let journal = dir.join("events.jsonl");
+    let log = if dir.is_dir() && !path.exists() && journal.exists() {
+        println!("{} has no events.parquet (the session did not end): its journal {}, up to where it stopped", dir.display(), journal.display());
+        pato_core::fleet::EventLog::read_journal(&journal)?
+    } else {
+        pato_core::fleet::EventLog::read(&path)?
+    };
     let show = |v: Option<usize>| v.map_or("-".to_string(), |v| v.to_string());
     println!("{:>8} {:>5} {:>7} {:>5}  {:<15} {:<15} detail", "time [s]", "robot", "episode", "step", "event", "reason");
     for e in log.events.iter().filter(|e| robot.is_none() || e.robot == robot) {

@@ -853,3 +853,69 @@ fn report_killed_between_its_writes_reruns_to_the_uninterrupted_report() {
         assert!(got.len() == want.len() && differing(&got, &want).is_empty(), "killed after write {n} ({}): differs from an uninterrupted report: {:?}", writes[n - 1].1.display(), differing(&got, &want));
     }
 }
+
+/// `pato-train console` started with a page connected (its WebSocket, which starts the session):
+/// the process, and the socket to keep open.
+fn console_with_a_page(args: &[&str]) -> (std::process::Child, std::net::TcpStream) {
+    use std::io::{BufRead, Read, Write};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
+    let mut lines = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    lines.read_line(&mut line).unwrap();
+    let address = line.split_whitespace().find_map(|w| w.strip_prefix("http://")).map(|a| a.trim_end_matches('/').to_string()).unwrap_or_else(|| panic!("no address in {line:?}"));
+    std::thread::spawn(move || lines.lines().map_while(Result::ok).for_each(drop));
+    let mut socket = std::net::TcpStream::connect(&address).unwrap();
+    write!(socket, "GET /ws HTTP/1.1\r\nHost: {address}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n").unwrap();
+    let mut head = vec![];
+    let mut byte = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        socket.read_exact(&mut byte).unwrap();
+        head.push(byte[0]);
+    }
+    assert!(head.starts_with(b"HTTP/1.1 101"), "{}", String::from_utf8_lossy(&head));
+    // The state stream is not read: the console must not wait on a page that reads slowly.
+    (child, socket)
+}
+
+#[test]
+fn a_console_killed_mid_session_leaves_what_it_recorded_readable_and_the_next_session_beside_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = session_config(dir.path());
+    let c = config.to_str().unwrap();
+    // A real-time session with nobody at the page: both robots ask from the start.
+    let args = |minutes: &str| ["console", c, "--method", "unassisted", "--robots", "2", "--port", "0", "--minutes", minutes].map(String::from);
+    let partial = dir.path().join("collected/console-unassisted-r2-0.partial");
+    let journal = partial.join("events.jsonl");
+    // Each robot's episode start and its first request for the operator.
+    let recorded = || std::fs::read_to_string(&journal).is_ok_and(|t| t.matches('\n').count() >= 4);
+    let long = args("5");
+    let (mut child, _page) = console_with_a_page(&long.iter().map(String::as_str).collect::<Vec<_>>());
+    let start = Instant::now();
+    while !recorded() {
+        assert!(child.try_wait().unwrap().is_none(), "the console ended before it was killed");
+        assert!(start.elapsed() < Duration::from_secs(120), "no requests in the journal within 2 minutes");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let workers = workers_of(child.id());
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert_eq!(workers.len(), 2, "one worker per robot");
+    assert_workers_end(&workers, "console");
+    let log = pato_core::fleet::EventLog::read_journal(&journal).unwrap();
+    let requests = |robot| log.events.iter().any(|e| e.robot == Some(robot) && e.kind == pato_core::fleet::EventKind::Request);
+    assert!(requests(0) && requests(1), "each robot's first request: {:?}", log.events);
+    let kept = files(&partial);
+    // `events` reads it as a person would, from the folder.
+    let out = pato_train(&["events", partial.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("has no events.parquet (the session did not end)") && text(&out).matches(" request ").count() >= 2, "{}", text(&out));
+
+    // The next session goes beside it and leaves it as it was.
+    let short = args("0.1");
+    let (mut child, _page) = console_with_a_page(&short.iter().map(String::as_str).collect::<Vec<_>>());
+    let status = child.wait().unwrap();
+    assert!(status.success(), "the next console session: {status}");
+    assert!(dir.path().join("collected/console-unassisted-r2-1/events.parquet").exists(), "the next session's folder is the next number");
+    let after = files(&partial);
+    assert!(differing(&after, &kept).is_empty() && after.len() == kept.len(), "the killed session's folder changed: {:?}", differing(&after, &kept));
+}
