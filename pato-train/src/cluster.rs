@@ -105,7 +105,8 @@ fn write(config: &ExperimentConfig, config_path: &Path, phases: &[SlurmPhase], p
     for (phase, list) in phases.iter().zip(&export.task_lists) {
         let r = phase.resources.overridden_by(&config.slurm);
         let source = if r.measured { "time from the last run's" } else { "stated defaults" };
-        println!("  {:<10} {:>4} {}, each {} cores, {} MiB, {} min ({source}) <- {}", phase.name, phase.tasks.len(), plural(phase.tasks.len()), r.cpus, r.mem_mib, r.minutes, list.display());
+        let cores = if r.cpus == 1 { "core" } else { "cores" };
+        println!("  {:<10} {:>4} {}, each {} {cores}, {} MiB, {} min ({source}) <- {}", phase.name, phase.tasks.len(), plural(phase.tasks.len()), r.cpus, r.mem_mib, r.minutes, list.display());
     }
     println!("  tasks run {} in {}", paths.binary.display(), paths.workdir.display());
     println!("  submit with: sh {}   (again after a failure: it resumes at the first task not done)", export.submit.display());

@@ -129,16 +129,16 @@ fn processes_with(needle: &str) -> Vec<i32> {
 }
 
 /// What a run must reproduce, by path under the project: the report's tables, each model set's
-/// loss curves, thresholds and evaluation, and every job result, apart from times and burn's
-/// parameter ids, with the project's folder written as `<root>`.
+/// loss curves, thresholds and evaluation, and every job result, apart from times, with the
+/// project's folder written as `<root>`.
 fn outcome(project: &Path) -> BTreeMap<String, String> {
     let mut out = BTreeMap::new();
     let root = project.display().to_string();
     let mut add = |path: PathBuf| {
         let rel = path.strip_prefix(project).unwrap().display().to_string();
         let mut text = std::fs::read_to_string(&path).unwrap().replace(&root, "<root>");
-        // A job's wall time; an evaluation's fingerprint of the checkpoint files, which hold
-        // burn's parameter ids (random per process).
+        // A job's wall time; an evaluation's fingerprint of its run's manifest, which holds
+        // the models' training times.
         for (file, key) in [("results/", "wall_seconds"), ("evaluation.json", "models")] {
             if rel.starts_with(file) || rel.ends_with(file) {
                 let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
