@@ -89,7 +89,12 @@ fn assert_workers_end(pids: &[u32], stage: &str) {
 /// Runs `args`, waits until `ready()`, SIGKILLs the binary and returns its workers' pids (taken
 /// just before the kill). Fails if the stage ends before it is killed.
 fn kill_when(args: &[&str], stage: &str, ready: impl Fn() -> bool) -> Vec<u32> {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    kill_child_when(child, stage, ready)
+}
+
+/// As `kill_when`, for a stage already started.
+fn kill_child_when(mut child: std::process::Child, stage: &str, ready: impl Fn() -> bool) -> Vec<u32> {
     let start = Instant::now();
     while !ready() {
         assert!(child.try_wait().unwrap().is_none(), "{stage} ended before it was killed");
@@ -889,16 +894,8 @@ fn a_console_killed_mid_session_leaves_what_it_recorded_readable_and_the_next_se
     // Each robot's episode start and its first request for the operator.
     let recorded = || std::fs::read_to_string(&journal).is_ok_and(|t| t.matches('\n').count() >= 4);
     let long = args("5");
-    let (mut child, _page) = console_with_a_page(&long.iter().map(String::as_str).collect::<Vec<_>>());
-    let start = Instant::now();
-    while !recorded() {
-        assert!(child.try_wait().unwrap().is_none(), "the console ended before it was killed");
-        assert!(start.elapsed() < Duration::from_secs(120), "no requests in the journal within 2 minutes");
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let workers = workers_of(child.id());
-    child.kill().unwrap(); // SIGKILL
-    child.wait().unwrap();
+    let (child, _page) = console_with_a_page(&long.iter().map(String::as_str).collect::<Vec<_>>());
+    let workers = kill_child_when(child, "console", recorded);
     assert_eq!(workers.len(), 2, "one worker per robot");
     assert_workers_end(&workers, "console");
     let log = pato_core::fleet::EventLog::read_journal(&journal).unwrap();
