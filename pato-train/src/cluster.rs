@@ -15,11 +15,16 @@ use crate::stages::{load, seeds};
 /// machine as the local run does; the kitchen's training took up to 25 minutes per seed on one,
 /// so 4 hours leaves room for a slower node. A study job gets one core, as the local sweep runs
 /// one job per core.
-const GENERATE: Resources = Resources { cpus: 2, mem_mib: 4096, minutes: 120, measured: false };
-const TRAIN: Resources = Resources { cpus: 2, mem_mib: 8192, minutes: 240, measured: false };
-const CALIBRATE: Resources = Resources { cpus: 2, mem_mib: 4096, minutes: 60, measured: false };
-const STUDY: Resources = Resources { cpus: 1, mem_mib: 4096, minutes: 60, measured: false };
-const REPORT: Resources = Resources { cpus: 1, mem_mib: 2048, minutes: 15, measured: false };
+const GENERATE: Resources = Resources { cpus: 2, mem_mib: 4096, minutes: 120, measured: false, mem_measured: false };
+const TRAIN: Resources = Resources { cpus: 2, mem_mib: 8192, minutes: 240, measured: false, mem_measured: false };
+const CALIBRATE: Resources = Resources { cpus: 2, mem_mib: 4096, minutes: 60, measured: false, mem_measured: false };
+const STUDY: Resources = Resources { cpus: 1, mem_mib: 4096, minutes: 60, measured: false, mem_measured: false };
+const REPORT: Resources = Resources { cpus: 1, mem_mib: 2048, minutes: 15, measured: false, mem_measured: false };
+
+/// `base` with its memory from the largest of these footprints, where any was recorded.
+fn with_memory<'a>(base: Resources, footprints: impl IntoIterator<Item = &'a PathBuf>) -> Resources {
+    crate::footprint::largest(footprints).map_or(base, |peak| Resources { mem_mib: Resources::mem_for(peak), mem_measured: true, ..base })
+}
 
 /// The file in the config's first run folder that names its last export, for `status`.
 fn pointer(config: &ExperimentConfig) -> PathBuf {
@@ -52,9 +57,19 @@ fn study_phases(config: &ExperimentConfig, config_arg: &Path) -> Vec<SlurmPhase>
             .map(|r| r.wall_seconds)
             .fold(None, |m: Option<f64>, s| Some(m.map_or(s, |m| m.max(s))))
     };
-    pato_core::study::study_phases(&jobs, config_arg, |phase| match slowest(phase) {
-        Some(s) => Resources { minutes: Resources::minutes_for(s), measured: true, ..STUDY },
-        None => STUDY,
+    // A job run alone (a Slurm task) recorded its own need; a local sweep ran several at once,
+    // so its record bounds any one job's.
+    let memory = |phase: u8, base: Resources| {
+        let alone: Vec<PathBuf> = jobs.iter().filter(|j| j.phase == phase).map(|j| crate::footprint::path(&results, &format!("job.{}", pato_core::study::task_name(&j.id)))).collect();
+        let measured = with_memory(base, &alone);
+        if measured.mem_measured { measured } else { with_memory(base, &[crate::footprint::path(&results, "sweep")]) }
+    };
+    pato_core::study::study_phases(&jobs, config_arg, |phase| {
+        let timed = match slowest(phase) {
+            Some(s) => Resources { minutes: Resources::minutes_for(s), measured: true, ..STUDY },
+            None => STUDY,
+        };
+        memory(phase, timed)
     })
 }
 
@@ -65,14 +80,16 @@ fn experiment_phases(config: &ExperimentConfig, config_arg: &Path, allow_dirty: 
     let c = config_arg.display().to_string();
     let task = |name: String, args: &[&str]| SlurmTask { name, args: args.iter().map(|a| a.to_string()).collect() };
     let sets = seeds(config);
-    let mut phases = vec![SlurmPhase { name: "generate".into(), tasks: vec![task("generate".into(), &["generate", &c])], resources: GENERATE }];
+    let recorded = |name: &str| -> Vec<PathBuf> { sets.iter().map(|s| crate::footprint::path(&s.run_dir(), name)).collect() };
+    let generate = with_memory(GENERATE, &[crate::footprint::path(&config.run_dir(), "generate")]);
+    let mut phases = vec![SlurmPhase { name: "generate".into(), tasks: vec![task("generate".into(), &["generate", &c])], resources: generate }];
     // The slowest measured training of a set, its models' times summed.
     let trained = sets
         .iter()
         .filter_map(|s| pato_core::train::RunFolder::new(s.run_dir()).manifest_if_trained().ok().flatten())
         .map(|m| m.models.values().map(|e| e.seconds).sum::<f64>())
         .fold(None, |m: Option<f64>, s| Some(m.map_or(s, |m| m.max(s))));
-    let train = trained.map_or(TRAIN, |s| Resources { minutes: Resources::minutes_for(s), measured: true, ..TRAIN });
+    let train = with_memory(trained.map_or(TRAIN, |s| Resources { minutes: Resources::minutes_for(s), measured: true, ..TRAIN }), &recorded("train"));
     let numbered: Vec<(String, String)> = sets.iter().enumerate().map(|(i, s)| (i.to_string(), set_name(s))).collect();
     phases.push(SlurmPhase { name: "train".into(), tasks: numbered.iter().map(|(i, n)| task(format!("train.{n}"), &["train", &c, "--model-set", i])).collect(), resources: train });
     let mut gate = vec![];
@@ -82,14 +99,16 @@ fn experiment_phases(config: &ExperimentConfig, config_arg: &Path, allow_dirty: 
             gate.push(task(format!("evaluate.{n}"), &["evaluate", &c, "--model-set", i]));
         }
     }
-    phases.push(SlurmPhase { name: "calibrate".into(), tasks: gate, resources: CALIBRATE });
+    let calibrate = with_memory(CALIBRATE, recorded("calibrate").iter().chain(&recorded("evaluate")));
+    phases.push(SlurmPhase { name: "calibrate".into(), tasks: gate, resources: calibrate });
     if !pato_core::study::plan(config).is_empty() {
         phases.extend(study_phases(config, config_arg));
         let mut args = vec!["report", c.as_str()];
         if allow_dirty {
             args.push("--allow-dirty");
         }
-        phases.push(SlurmPhase { name: "report".into(), tasks: vec![task("report".into(), &args)], resources: REPORT });
+        let report = with_memory(REPORT, &[crate::footprint::path(&config.run_dir(), "report")]);
+        phases.push(SlurmPhase { name: "report".into(), tasks: vec![task("report".into(), &args)], resources: report });
     }
     phases
 }
@@ -104,7 +123,12 @@ fn write(config: &ExperimentConfig, config_path: &Path, phases: &[SlurmPhase], p
     let plural = |n: usize| if n == 1 { "task" } else { "tasks" };
     for (phase, list) in phases.iter().zip(&export.task_lists) {
         let r = phase.resources.overridden_by(&config.slurm);
-        let source = if r.measured { "time from the last run's" } else { "stated defaults" };
+        let source = match (r.measured, r.mem_measured) {
+            (true, true) => "memory and time from the last run's",
+            (true, false) => "time from the last run's, memory a stated default",
+            (false, true) => "memory from the last run's, time a stated default",
+            (false, false) => "stated defaults",
+        };
         let cores = if r.cpus == 1 { "core" } else { "cores" };
         println!("  {:<10} {:>4} {}, each {} {cores}, {} MiB, {} min ({source}) <- {}", phase.name, phase.tasks.len(), plural(phase.tasks.len()), r.cpus, r.mem_mib, r.minutes, list.display());
     }

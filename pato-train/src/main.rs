@@ -10,6 +10,7 @@ mod bench;
 mod cluster;
 mod console;
 mod exit_code;
+mod footprint;
 mod interrupt;
 mod stages;
 

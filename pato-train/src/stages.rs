@@ -13,12 +13,17 @@ pub fn load(path: &Path) -> Result<ExperimentConfig> {
 
 pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
     let config = load(config_path)?;
+    let meter = crate::footprint::Meter::start();
     let summary = generate_config(&config, force)?;
+    let mut recorded = summary.new_episodes;
     // Each recorder pace of the studies records its own D_pre (a time scale uses the experiment's).
     for (_, variant) in config.study_variants() {
         if variant.dataset.path != config.dataset.path {
-            generate_config(&variant, force)?;
+            recorded += generate_config(&variant, force)?.new_episodes;
         }
+    }
+    if recorded > 0 {
+        meter.record(&crate::footprint::path(&config.run_dir(), "generate"));
     }
     Ok(summary)
 }
@@ -135,11 +140,16 @@ fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) 
     let config = config.clone();
     let device = device(config.train.backend);
     let start = std::time::Instant::now();
+    let meter = crate::footprint::Meter::start();
+    let footprint = crate::footprint::path(&config.run_dir(), "train");
     let mut report = pato_core::train::train_all(&config, &device, retrain).with_context(|| format!("training into {}", config.run_dir().display()))?;
     let rss = || crate::bench::peak_rss_mib().map_or(String::new(), |mib| format!(", peak RSS {mib:.0} MiB"));
     let Some(env_config) = &config.env else {
         println!("train: {}{} in {:.1} s{} -> {}\n{report}", config.name, seed_label(&config, all), start.elapsed().as_secs_f64(), rss(), config.run_dir().display());
         println!("  ThriftyDAgger++: not prepared: its Q-function learns from the policy's own rollouts in a simulator, and this experiment has none ([env] is not set)");
+        if report.models.iter().any(|m| !m.reused) {
+            meter.record(&footprint);
+        }
         return Ok(());
     };
     // ThriftyDAgger++'s Q-function needs the trained policy's own rollouts, so it comes last.
@@ -150,6 +160,9 @@ fn train_seed(config: &ExperimentConfig, all: &ExperimentConfig, retrain: bool) 
     let mut actor = pato_core::agent::autonomous_fleet_actor(&policy);
     let (prep, q) = pato_core::assist::thrifty::prepare(&config, &policy, &mut fleet, &mut actor, &device, retrain).context("preparing ThriftyDAgger++ (its Q-function)")?;
     report.models.push(q);
+    if report.models.iter().any(|m| !m.reused) {
+        meter.record(&footprint);
+    }
     println!("train: {}{} in {:.1} s{} -> {}\n{report}", config.name, seed_label(&config, all), start.elapsed().as_secs_f64(), rss(), config.run_dir().display());
     println!(
         "  ThriftyDAgger++: Q on {} D_pre and {} rollout transitions ({} rollouts, {} successful{}); switch-back discrepancy {:.4}; first novelty threshold {:.3e} (alpha {}) -> {}",
@@ -215,6 +228,7 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig, options: Ca
         );
         return Ok(());
     }
+    let meter = crate::footprint::Meter::start();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let cal = match &config.env {
@@ -226,6 +240,7 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig, options: Ca
         None => pato_core::assist::calibrate_on_dataset(&config, &policy, &device),
     }
     .context("calibrating the gate")?;
+    meter.record(&crate::footprint::path(&config.run_dir(), "calibrate"));
     let (th, trajectories, plots) = (&cal.pato, &cal.trajectories, &cal.plots);
     println!("calibrate{label}: {} trajectories ({} rule)", trajectories.len(), th.rule);
     let held_out = pato_core::assist::GateRates::measure(&th.gate(), trajectories, pato_core::assist::TrajectoryKind::HeldOut);
@@ -305,6 +320,7 @@ fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: us
         println!("evaluate{}: {e} (reused: the same models and episodes)", seed_label(&config, all));
         return Ok(e);
     }
+    let meter = crate::footprint::Meter::start();
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let env_config = config.simulator("evaluating the policy alone")?;
@@ -321,6 +337,7 @@ fn evaluate_seed(config: &ExperimentConfig, all: &ExperimentConfig, episodes: us
     let mut eval = eval;
     eval.models = pato_core::evaluate::models_fingerprint(&run)?;
     let path = eval.write(&run)?;
+    meter.record(&crate::footprint::path(&config.run_dir(), "evaluate"));
     println!("evaluate{}: {eval} -> {}", seed_label(&config, all), path.display());
     Ok(eval)
 }
@@ -426,7 +443,17 @@ pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>, bin
     let selected = only.map_or(plan.len(), |ids| ids.len());
     println!("sweep: {} jobs, {} with an up-to-date result, {} to run -> {}", selected, selected.saturating_sub(todo), todo, pato_core::study::results_root(&config).display());
     let device = device(config.train.backend);
+    let meter = crate::footprint::Meter::start();
     let summary = pato_core::study::run_sweep(&config, &device, only).context("running the sweep")?;
+    if summary.studies.values().any(|t| t.ran > 0) {
+        // One job alone (a Slurm task) is that job's need; a sweep of several at once, an upper
+        // bound on any one's.
+        let name = match jobs {
+            [one] => format!("job.{}", pato_core::study::task_name(one)),
+            _ => "sweep".into(),
+        };
+        meter.record(&crate::footprint::path(&pato_core::study::results_root(&config), &name));
+    }
     for (study, t) in &summary.studies {
         println!("  {:<14} {:>4} jobs ({} reused, {} ran, {} failed) in {:.1} min", study.as_str(), t.jobs, t.reused, t.ran, t.failed, t.wall_seconds / 60.0);
     }
@@ -441,7 +468,9 @@ pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>, bin
 
 pub fn report(config_path: &Path, results: &[std::path::PathBuf], allow_dirty: bool) -> Result<()> {
     let config = load(config_path)?;
+    let meter = crate::footprint::Meter::start();
     let out = pato_core::study::write_report(&config, results, allow_dirty).context("writing the reports")?;
+    meter.record(&crate::footprint::path(&config.run_dir(), "report"));
     let index = pato_core::study::update_index(&config, &out.summary).context("updating the reports index")?;
     let j = &out.summary.jobs;
     println!("report: {} of {} job results{} -> {}", j.found, j.planned, if j.missing.is_empty() { String::new() } else { format!(" ({} missing or stale: run the sweep)", j.missing.len()) }, out.dir.display());

@@ -18,13 +18,18 @@ mod common;
 use common::{TINY_GATE, pato_train, text};
 
 /// Every file under `root` by path relative to it, leaving out the temporary files an atomic
-/// write uses (hidden `.tmp*`), which a kill may leave and no reader looks at.
+/// write uses (hidden `.tmp*`), which a kill may leave and no reader looks at, and the stages'
+/// footprint records.
 fn files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<PathBuf, Vec<u8>>) {
         let Ok(entries) = std::fs::read_dir(dir) else { return };
         for entry in entries.flatten() {
             let path = entry.path();
             if entry.file_name().to_string_lossy().starts_with(".tmp") {
+                continue;
+            }
+            // A stage's measured time and memory differ from run to run, as wall times do.
+            if path.is_dir() && entry.file_name() == "footprint" {
                 continue;
             }
             if path.is_dir() {

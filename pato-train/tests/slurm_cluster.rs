@@ -184,6 +184,22 @@ fn the_whole_experiment_runs_through_a_one_node_slurm_in_order_retrying_a_killed
     let local = project();
     let out = Command::new(env!("CARGO_BIN_EXE_pato-train")).current_dir(local.path()).args(["experiments/tiny.toml", "--allow-dirty"]).output().unwrap();
     assert!(out.status.success(), "the local run: {}", text(&out));
+    // The local run recorded each stage's peak memory; an export from it asks for that.
+    let peak = |path: PathBuf| -> f64 {
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap();
+        v["peak_tree_mib"].as_f64().unwrap()
+    };
+    let l = local.path();
+    let train_peak = peak(l.join("run/footprint/train.json")).max(peak(l.join("run-seed1/footprint/train.json")));
+    let out = Command::new(env!("CARGO_BIN_EXE_pato-train")).current_dir(l).args(["experiments/tiny.toml", "--emit-slurm", "measured", "--allow-dirty"]).output().unwrap();
+    let printed = text(&out);
+    let train_line = printed.lines().find(|line| line.trim_start().starts_with("train ")).unwrap_or_else(|| panic!("{printed}"));
+    let want = pato_core::study::Resources::mem_for(train_peak);
+    assert!(train_line.contains(&format!(" {want} MiB")) && train_line.contains("memory and time from the last run's"), "training's peak {train_peak:.0} MiB asks for {want} MiB: {train_line}");
+    assert!(train_peak > 100.0, "a training's tree holds its models and simulator workers: {train_peak:.0} MiB");
+    let studies_line = printed.lines().find(|line| line.trim_start().starts_with("studies1 ")).unwrap_or_else(|| panic!("{printed}"));
+    let want = pato_core::study::Resources::mem_for(peak(l.join("results/footprint/sweep.json")));
+    assert!(studies_line.contains(&format!(" {want} MiB")), "the local sweep's peak bounds a study job's: {studies_line}");
 
     let cluster = Cluster::start();
     let on_slurm = project();
@@ -237,6 +253,11 @@ fn the_whole_experiment_runs_through_a_one_node_slurm_in_order_retrying_a_killed
         let ended = names(&pair[0]).iter().map(|n| times[n].1).fold(f64::MIN, f64::max);
         let began = names(&pair[1]).iter().map(|n| times[n].0).fold(f64::MAX, f64::min);
         assert!(began >= ended, "{} began at {began} before {} ended at {ended}", pair[1].display(), pair[0].display());
+    }
+
+    // Each study task, a process of its own on the cluster, recorded its own need.
+    for (name, _) in &study_tasks {
+        assert!(peak(p.join(format!("results/footprint/job.{name}.json"))) > 0.0, "{name}");
     }
 
     let (want, got) = (outcome(local.path()), outcome(p));

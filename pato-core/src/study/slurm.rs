@@ -34,12 +34,20 @@ pub struct Resources {
     pub minutes: usize,
     /// Whether `minutes` comes from a measured run (else it is the phase's stated default).
     pub measured: bool,
+    /// Whether `mem_mib` comes from a measured run's footprint (else the stated default).
+    pub mem_measured: bool,
 }
 
 impl Resources {
     /// The `[slurm]` section's values, where it sets them, over these.
     pub fn overridden_by(self, section: &SlurmConfig) -> Self {
-        Self { cpus: section.cpus_per_task.unwrap_or(self.cpus), mem_mib: section.mem_mib.unwrap_or(self.mem_mib), minutes: section.time_minutes.unwrap_or(self.minutes), measured: self.measured && section.time_minutes.is_none() }
+        Self { cpus: section.cpus_per_task.unwrap_or(self.cpus), mem_mib: section.mem_mib.unwrap_or(self.mem_mib), minutes: section.time_minutes.unwrap_or(self.minutes), measured: self.measured && section.time_minutes.is_none(), mem_measured: self.mem_measured && section.mem_mib.is_none() }
+    }
+
+    /// A memory request from a measured peak (the task's process tree): half again over it,
+    /// and 256 MiB, rounded up to a multiple of 256 MiB.
+    pub fn mem_for(peak_mib: f64) -> usize {
+        (((peak_mib * 1.5 + 256.0) / 256.0).ceil() as usize) * 256
     }
 
     /// A time limit from a measured wall time: half again, and ten minutes, over it.
@@ -314,12 +322,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_memory_request_leaves_room_over_the_measured_peak() {
+        // 600 MiB measured: 900 + 256 = 1156, up to 1280.
+        assert_eq!(Resources::mem_for(600.0), 1280);
+        assert_eq!(Resources::mem_for(0.0), 256);
+        for peak in [1.0, 199.9, 631.0, 4000.0] {
+            let m = Resources::mem_for(peak);
+            assert!(m as f64 >= peak * 1.5 + 256.0 && m % 256 == 0, "{peak} -> {m}");
+        }
+    }
+
+    #[test]
     fn the_export_lists_every_job_exactly_once_in_its_phase() {
         let config = crate::study::job::tests::config("[studies.user_study]\noperators = 3\n[studies.fleet_scaling]\noperators = 2\n[studies.sensitivity]\n[studies.bc]\nseeds = 2\n");
         let jobs = crate::study::plan(&config);
         let dir = tempfile::tempdir().unwrap();
         let paths = SlurmPaths { config: "/lab/pato/experiments/t.toml".into(), workdir: "/lab/pato".into(), binary: "/lab/pato/target/debug/pato-train".into() };
-        let r = Resources { cpus: 2, mem_mib: 4096, minutes: 60, measured: false };
+        let r = Resources { cpus: 2, mem_mib: 4096, minutes: 60, measured: false, mem_measured: false };
         let phases = study_phases(&jobs, &paths.config, |_| r);
         let cluster = SlurmConfig { partition: Some("cpu".into()), extra_sbatch: vec!["--constraint=avx2".into()], mem_mib: Some(2048), ..Default::default() };
         let export = emit_slurm(&phases, &paths, &cluster, dir.path()).unwrap();
@@ -349,7 +368,7 @@ mod tests {
     fn a_task_argument_with_a_tab_is_refused() {
         let dir = tempfile::tempdir().unwrap();
         let paths = SlurmPaths { config: "/c.toml".into(), workdir: "/".into(), binary: "/b".into() };
-        let phase = SlurmPhase { name: "x".into(), tasks: vec![SlurmTask { name: "t".into(), args: vec!["a\tb".into()] }], resources: Resources { cpus: 1, mem_mib: 1, minutes: 1, measured: false } };
+        let phase = SlurmPhase { name: "x".into(), tasks: vec![SlurmTask { name: "t".into(), args: vec!["a\tb".into()] }], resources: Resources { cpus: 1, mem_mib: 1, minutes: 1, measured: false, mem_measured: false } };
         let e = emit_slurm(&[phase], &paths, &SlurmConfig::default(), dir.path()).unwrap_err();
         assert!(e.to_string().contains("a\\tb"), "{e}");
     }
