@@ -11,6 +11,9 @@ pub enum BridgeError {
     #[error("setting up the simulator's Python environment in {dir} failed while {step}:\n{output}")]
     Setup { dir: PathBuf, step: String, output: String },
 
+    #[error("the camera views cannot render: {cause}\n{hint}")]
+    Renderer { cause: String, hint: String },
+
     #[error("cannot find the simulator package: {0} has no `pato_sim/worker.py`; run from inside the PATO checkout, or set PATO_SIM_PATH to its `pato-sim-bridge/python` folder")]
     PackageNotFound(PathBuf),
 

@@ -6,12 +6,13 @@ mod error;
 mod line_reader;
 pub mod protocol;
 pub mod python_env;
+pub mod system_packages;
 mod worker;
 
 pub use env::{Env, EnvState, PipelinedEnv};
 pub use error::BridgeError;
-pub use protocol::{EnvSpec, ExpertQuery, ObservationSlice, Transition};
-pub use worker::{DEFAULT_TIMEOUT, Worker, WorkerOptions};
+pub use protocol::{EnvSpec, ExpertQuery, ObservationSlice, Transition, Views};
+pub use worker::{DEFAULT_TIMEOUT, Frames, Worker, WorkerOptions};
 
 /// Starts `count` workers of one environment in parallel (start-up is dominated by Python
 /// imports), with seeds `seed, seed + 1, ...`.

@@ -32,6 +32,15 @@ pub enum Request<'a> {
     SetState {
         state: &'a serde_json::Value,
     },
+    /// JPEG views of the named cameras (of the worker's state, or of `pose`: another worker's
+    /// joint positions), for a person watching; never an observation.
+    Render {
+        cameras: &'a [String],
+        width: u32,
+        height: u32,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        pose: Option<&'a [f64]>,
+    },
     Close,
 }
 
@@ -53,6 +62,7 @@ impl Request<'_> {
             Request::ExpertAction { .. } => "expert_action",
             Request::GetState => "get_state",
             Request::SetState { .. } => "set_state",
+            Request::Render { .. } => "render",
             Request::Close => "close",
         }
     }
@@ -62,10 +72,17 @@ impl Request<'_> {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
 pub enum Response {
-    Hello { protocol: u32, spec: EnvSpec },
+    Hello {
+        protocol: u32,
+        spec: EnvSpec,
+        #[serde(default)]
+        views: Views,
+    },
     Transition(Transition),
     Action { action: Vec<f32> },
     State { state: serde_json::Value },
+    /// Base64 JPEG images in the order of the request's cameras, and the seconds they took.
+    Frames { frames: Vec<String>, seconds: f64 },
     Closed,
     Error { message: String },
 }
@@ -77,6 +94,7 @@ impl Response {
             Response::Transition(_) => "transition",
             Response::Action { .. } => "action",
             Response::State { .. } => "state",
+            Response::Frames { .. } => "frames",
             Response::Closed => "closed",
             Response::Error { .. } => "error",
         }
@@ -107,6 +125,18 @@ pub struct EnvSpec {
     pub tasks: Vec<String>,
     pub subtasks: Vec<String>,
     pub default_expert_noise: f32,
+}
+
+/// What a person can watch of an environment, beside its spec (which is the simulation's
+/// contract, stored with every dataset): none in older workers and a lab's own environments.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Views {
+    /// Cameras `render` can show.
+    #[serde(default)]
+    pub cameras: Vec<String>,
+    /// The length of a transition's `pose` (the joint positions), 0 where there is none.
+    #[serde(default)]
+    pub pose_size: usize,
 }
 
 impl EnvSpec {
@@ -187,4 +217,8 @@ pub struct Transition {
     /// The expert's action in this state, when the request asked for it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expert_action: Option<Vec<f32>>,
+    /// The joint positions, from a worker started to send them (`WorkerOptions::with_pose`),
+    /// for rendering this state in another worker.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<Vec<f64>>,
 }

@@ -9,7 +9,7 @@ use std::time::Duration;
 
 use crate::env::{Env, EnvState};
 use crate::line_reader::{LineReader, ReadOutcome};
-use crate::protocol::{EnvSpec, ExpertQuery, PROTOCOL_VERSION, Request, Response, Transition};
+use crate::protocol::{EnvSpec, ExpertQuery, PROTOCOL_VERSION, Request, Response, Transition, Views};
 use crate::{BridgeError, python_env};
 
 /// Lines of the worker's stderr kept for error messages.
@@ -30,6 +30,12 @@ pub struct WorkerOptions {
     /// Longest wait for any other answer: [`DEFAULT_TIMEOUT`], or `$PATO_WORKER_TIMEOUT` seconds.
     /// A worker that does not answer in time is killed and the error names the request.
     pub timeout: Duration,
+    /// Every transition also carries the joint positions (`Transition::pose`), so another
+    /// worker can render this one's state.
+    pub with_pose: bool,
+    /// The worker gets an OpenGL backend for `render` (`MUJOCO_GL=egl`, unless the caller set
+    /// another); without one it refuses to render. Off for simulation, which never renders.
+    pub renderer: bool,
 }
 
 /// The longest wait for an answer after the handshake. One step or reset takes milliseconds; a
@@ -57,7 +63,21 @@ impl WorkerOptions {
             seed,
             startup_timeout: Duration::from_secs(120),
             timeout: answer_timeout(),
+            with_pose: false,
+            renderer: false,
         }
+    }
+
+    /// See [`WorkerOptions::with_pose`].
+    pub fn sending_poses(mut self) -> Self {
+        self.with_pose = true;
+        self
+    }
+
+    /// See [`WorkerOptions::renderer`].
+    pub fn rendering(mut self) -> Self {
+        self.renderer = true;
+        self
     }
 
     /// The environment built by `factory` (`package.module:callable`), called with these keyword
@@ -66,6 +86,14 @@ impl WorkerOptions {
         self.factory = Some((factory.into(), options_json.into()));
         self
     }
+}
+
+/// Camera views a worker rendered: JPEG images in base64, as they crossed the bridge (the
+/// console passes them on to its pages as they are), and the worker's time for them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frames {
+    pub jpeg_base64: Vec<String>,
+    pub seconds: f64,
 }
 
 /// A running `python -m pato_sim.worker`. Killed when dropped, so it never outlives its owner;
@@ -78,6 +106,7 @@ pub struct Worker {
     stderr: Arc<Mutex<VecDeque<String>>>,
     stderr_reader: Option<JoinHandle<()>>,
     spec: EnvSpec,
+    views: Views,
     timeout: Duration,
     /// Set once the worker has failed; every later call reports the same cause.
     failed: Option<String>,
@@ -96,6 +125,12 @@ impl Worker {
         cmd.args(["-m", "pato_sim.worker", "--env", &options.env, "--seed", &options.seed.to_string()]);
         if let Some((factory, json)) = &options.factory {
             cmd.args(["--factory", factory, "--options", json]);
+        }
+        if options.with_pose {
+            cmd.arg("--with-pose");
+        }
+        if options.renderer && std::env::var("MUJOCO_GL").ok().is_none_or(|gl| gl.is_empty() || gl == "disable") {
+            cmd.env("MUJOCO_GL", "egl");
         }
         Self::spawn_command(cmd, options)
     }
@@ -137,6 +172,7 @@ impl Worker {
             stderr,
             stderr_reader: Some(stderr_reader),
             spec: placeholder_spec(),
+            views: Default::default(),
             timeout: options.startup_timeout,
             failed: None,
             pending: None,
@@ -144,7 +180,7 @@ impl Worker {
         };
         worker.stdin = worker.child.stdin.take();
         match worker.request(&Request::Hello { protocol: PROTOCOL_VERSION })? {
-            Response::Hello { protocol, spec } => {
+            Response::Hello { protocol, spec, views } => {
                 if protocol != PROTOCOL_VERSION {
                     return Err(worker.protocol_error("hello", format!("worker speaks protocol {protocol}, this client {PROTOCOL_VERSION}"), String::new()));
                 }
@@ -152,6 +188,7 @@ impl Worker {
                     return Err(worker.protocol_error("hello", format!("invalid spec: {detail}"), String::new()));
                 }
                 worker.spec = spec;
+                worker.views = views;
             }
             other => return Err(worker.unexpected("hello", &other)),
         }
@@ -162,6 +199,11 @@ impl Worker {
     /// Sets the longest wait for an answer from now on.
     pub fn set_timeout(&mut self, timeout: Duration) {
         self.timeout = timeout;
+    }
+
+    /// Its cameras and pose size.
+    pub fn views(&self) -> &Views {
+        &self.views
     }
 
     /// The worker's process id (for tests that kill it).
@@ -190,6 +232,15 @@ impl Worker {
         self.send(&Request::Reset { seed, task, perturb, expert })?;
         self.pending = Some(("reset", expert.is_some()));
         Ok(())
+    }
+
+    /// JPEG images of `cameras` (base64, in order), of this worker's state or of `pose`.
+    pub fn render(&mut self, cameras: &[String], width: u32, height: u32, pose: Option<&[f64]>) -> Result<Frames, BridgeError> {
+        match self.request(&Request::Render { cameras, width, height, pose })? {
+            Response::Frames { frames, seconds } if frames.len() == cameras.len() => Ok(Frames { jpeg_base64: frames, seconds }),
+            Response::Frames { frames, .. } => Err(self.protocol_error("render", format!("{} frames for {} cameras", frames.len(), cameras.len()), String::new())),
+            other => Err(self.unexpected("render", &other)),
+        }
     }
 
     /// The transition answering the request sent last with `send_step` or `send_reset`.
@@ -309,6 +360,12 @@ impl Worker {
                     (None, true) => Some("no expert action, though the request asked for one".to_string()),
                 };
                 if let Some(detail) = wrong_expert {
+                    return Err(self.protocol_error(kind, detail, String::new()));
+                }
+                if let Some(pose) = &t.pose
+                    && (pose.len() != self.views.pose_size || pose.iter().any(|v| !v.is_finite()))
+                {
+                    let detail = format!("a pose of {} values (finite: {}), the worker said {}", pose.len(), pose.iter().all(|v| v.is_finite()), self.views.pose_size);
                     return Err(self.protocol_error(kind, detail, String::new()));
                 }
                 if t.observation.len() != self.spec.observation_size {

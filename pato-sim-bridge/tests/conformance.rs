@@ -293,3 +293,31 @@ fn a_worker_that_lies_mid_episode_is_stopped_and_the_error_says_what_was_wrong()
         other => panic!("exit_mid_reply: expected WorkerExited, got {other:?}"),
     }
 }
+
+#[test]
+fn a_rendering_worker_shows_another_worker_s_pose_through_the_bridge() {
+    let mut renderer = pato_sim_bridge::system_packages::spawn_renderer(&WorkerOptions::new("kitchen", 0)).expect("the renderer starts").expect("the kitchen has cameras");
+    let cameras = renderer.views().cameras.clone();
+    assert_eq!(cameras, ["front", "wrist"]);
+    let mut robot = Worker::spawn(&WorkerOptions::new("kitchen", 0).sending_poses()).unwrap();
+    let start = robot.reset(Some(1), None).unwrap();
+    let pose = start.pose.clone().expect("a worker started with poses sends them");
+    assert_eq!(pose.len(), renderer.views().pose_size);
+    let before = renderer.render(&cameras, 224, 224, Some(&pose)).unwrap();
+    assert_eq!(before.jpeg_base64.len(), 2);
+    // JPEG's start-of-image marker (FF D8 FF) in base64.
+    assert!(before.jpeg_base64.iter().all(|f| f.starts_with("/9j/")), "JPEG images");
+    for _ in 0..8 {
+        robot.step(&[0.0, 0.0, 0.02, 0.0]).unwrap();
+    }
+    let moved = robot.step(&[0.0, 0.0, 0.02, 0.0]).unwrap().pose.unwrap();
+    let after = renderer.render(&cameras, 224, 224, Some(&moved)).unwrap();
+    assert_ne!(before.jpeg_base64[0], after.jpeg_base64[0], "the front view follows the arm");
+    // A worker without poses sends none, and one without a renderer refuses by name.
+    let mut plain = Worker::spawn(&WorkerOptions::new("kitchen", 0)).unwrap();
+    assert_eq!(plain.reset(Some(1), None).unwrap().pose, None);
+    let err = plain.render(&cameras, 32, 32, None).unwrap_err();
+    assert!(err.to_string().contains("MUJOCO_GL=egl"), "{err}");
+    let err = renderer.render(&cameras, 32, 32, Some(&pose[1..])).unwrap_err();
+    assert!(err.to_string().contains("'pose' has"), "{err}");
+}

@@ -100,6 +100,9 @@ class Environment:
             "subtasks": list(task.subtasks),
             "default_expert_noise": task.default_expert_noise,
         }
+        # What a person can watch (`render`), beside the spec: images are never observations.
+        self.views = {"cameras": list(getattr(task, "cameras", ())), "pose_size": int(self.model.nq)}
+        self._frames = None
         expert.use_action_spec(self.spec["action_names"], self.spec["action_low"],
                                self.spec["action_high"])
         self.reset(seed=None)
@@ -167,6 +170,20 @@ class Environment:
             step=self.steps, consistent=list(lab.consistent), failed=bool(lab.failed),
             situation=lab.situation,
         )
+
+    # -- views ----------------------------------------------------------------------------
+
+    def pose(self) -> list[float]:
+        """The joint positions, all a camera view needs of the state."""
+        return self.data.qpos.tolist()
+
+    def render(self, cameras, width: int, height: int, pose=None) -> list[bytes]:
+        """JPEG bytes of each named camera, of this state or of `pose` (another robot's)."""
+        from pato_sim.cameras import Frames
+
+        if self._frames is None:
+            self._frames = Frames(self.model, self.data)
+        return self._frames.render(cameras, width, height, pose)
 
     # -- state ----------------------------------------------------------------------------
 

@@ -10,6 +10,7 @@ accepted where floats are expected (JSON does not distinguish 1 from 1.0); boole
 accepted as numbers. NaN/Infinity literals and nulls inside an action are rejected.
 """
 
+import base64
 import dataclasses
 import json
 import math
@@ -165,6 +166,36 @@ class SetState:
         return cls(state)
 
 
+# Image sides a `render` may ask for: a thumbnail up to the paper's 224 and a large view.
+MIN_SIDE, MAX_SIDE = 16, 1024
+
+
+@dataclasses.dataclass
+class Render:
+    cameras: list
+    width: int
+    height: int
+    pose: list | None
+
+    @classmethod
+    def parse(cls, obj: dict) -> "Render":
+        cameras = _field(obj, "cameras")
+        if not isinstance(cameras, list) or not cameras or not all(isinstance(c, str) for c in cameras):
+            raise ProtocolError("render: 'cameras' must be a non-empty list of camera names")
+        sides = []
+        for name in ("width", "height"):
+            v = _field(obj, name)
+            if not _is_int(v) or not MIN_SIDE <= v <= MAX_SIDE:
+                raise ProtocolError(f"render: '{name}' must be an integer from {MIN_SIDE} to {MAX_SIDE}, got {json.dumps(v)}")
+            sides.append(v)
+        pose = _field(obj, "pose", None)
+        if pose is not None:
+            if not isinstance(pose, list):
+                raise ProtocolError("render: 'pose' must be a list of numbers or null")
+            pose = [_finite_float(v, f"render: pose[{i}]") for i, v in enumerate(pose)]
+        return cls(cameras, sides[0], sides[1], pose)
+
+
 @dataclasses.dataclass
 class Close:
     @classmethod
@@ -172,11 +203,11 @@ class Close:
         return cls()
 
 
-Request = Hello | Reset | Step | ExpertAction | GetState | SetState | Close
+Request = Hello | Reset | Step | ExpertAction | GetState | SetState | Render | Close
 
 REQUESTS = {
     "hello": Hello, "reset": Reset, "step": Step, "expert_action": ExpertAction,
-    "get_state": GetState, "set_state": SetState, "close": Close,
+    "get_state": GetState, "set_state": SetState, "render": Render, "close": Close,
 }
 
 
@@ -226,8 +257,10 @@ class Transition:
     situation: str = ""
 
 
-def hello_message(spec: dict) -> dict:
-    return {"type": "hello", "protocol": PROTOCOL_VERSION, "spec": spec}
+def hello_message(spec: dict, views: dict | None = None) -> dict:
+    """`views`: the cameras `render` can show and the length of a `pose`; none by default."""
+    return {"type": "hello", "protocol": PROTOCOL_VERSION, "spec": spec,
+            "views": views or {"cameras": [], "pose_size": 0}}
 
 
 def transition_message(t: Transition) -> dict:
@@ -246,6 +279,12 @@ def action_message(action: list[float]) -> dict:
 
 def state_message(state: dict) -> dict:
     return {"type": "state", "state": state}
+
+
+def frames_message(frames: list[bytes], seconds: float) -> dict:
+    """JPEG images in base64, in the order of the request's cameras, and the time they took."""
+    return {"type": "frames", "frames": [base64.b64encode(f).decode("ascii") for f in frames],
+            "seconds": seconds}
 
 
 def closed_message() -> dict:

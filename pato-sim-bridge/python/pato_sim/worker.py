@@ -82,8 +82,9 @@ class ExitMidReply(Exception):
 class Worker:
     def __init__(self, env: Any, hang_at: int | None = None,
                  nonfinite_at: tuple[int, float] | None = None,
-                 lie_at: tuple[int, str] | None = None):
+                 lie_at: tuple[int, str] | None = None, with_pose: bool = False):
         self.env = env
+        self.with_pose = with_pose
         self.closed = False
         self.hang_at = hang_at
         self.nonfinite_at = nonfinite_at
@@ -107,7 +108,7 @@ class Worker:
     def _dispatch(self, req):
         env = self.env
         if isinstance(req, protocol.Hello):
-            return protocol.hello_message(env.spec)
+            return protocol.hello_message(env.spec, getattr(env, "views", None))
         if isinstance(req, protocol.Reset):
             protocol.validate_task(req.task, env.tasks, "reset", allow_none=True)
             if req.expert is not None:
@@ -141,6 +142,19 @@ class Worker:
             except ValueError as e:
                 raise ProtocolError(f"set_state: {e}") from None
             return protocol.transition_message(t)
+        if isinstance(req, protocol.Render):
+            views = getattr(env, "views", {"cameras": [], "pose_size": 0})
+            if req.pose is not None and len(req.pose) != views["pose_size"]:
+                raise ProtocolError(f"render: 'pose' has {len(req.pose)} values, expected {views['pose_size']}")
+            unknown = [c for c in req.cameras if c not in views["cameras"]]
+            if unknown:
+                raise ProtocolError(f"render: no camera {unknown[0]!r}; this environment has {views['cameras']}")
+            start = time.perf_counter()
+            try:
+                frames = env.render(req.cameras, req.width, req.height, req.pose)
+            except RuntimeError as e:  # no OpenGL backend in this process
+                raise ProtocolError(f"render: {e}") from None
+            return protocol.frames_message(frames, time.perf_counter() - start)
         if isinstance(req, protocol.Close):
             self.closed = True
             return protocol.closed_message()
@@ -159,8 +173,11 @@ class Worker:
         raise ExitMidReply(answer)
 
     def _with_expert(self, transition, expert):
-        """The transition, plus the expert's action in its state when one was asked for."""
+        """The transition, plus the expert's action in its state when one was asked for, and
+        the pose when the worker was started with --with-pose."""
         message = protocol.transition_message(transition)
+        if self.with_pose and hasattr(self.env, "pose"):
+            message["pose"] = self.env.pose()
         if expert is not None:
             message["expert_action"] = self._expert_action(expert.task, expert.noise)
         return message
@@ -175,8 +192,8 @@ class Worker:
 
 def serve(env: Any, stdin: TextIO, stdout: TextIO, hang_at: int | None = None,
           nonfinite_at: tuple[int, float] | None = None,
-          lie_at: tuple[int, str] | None = None) -> None:
-    worker = Worker(env, hang_at, nonfinite_at, lie_at)
+          lie_at: tuple[int, str] | None = None, with_pose: bool = False) -> None:
+    worker = Worker(env, hang_at, nonfinite_at, lie_at, with_pose)
     for raw in stdin:
         if not raw.strip():
             continue  # blank lines are not requests; answering them would desync the client
@@ -203,6 +220,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--factory", help="package.module:callable building the environment (called with seed= and the options)")
     parser.add_argument("--options", default="{}", help="the factory's keyword arguments as a JSON object")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--with-pose", action="store_true", help="every transition also carries the joint positions (`pose`), for a renderer elsewhere")
     args = parser.parse_args(argv)
     if args.factory is None and args.env not in registry.names():
         log(f"unknown environment {args.env!r}; available: {', '.join(registry.names())}")
@@ -233,7 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     stdin = open(sys.stdin.fileno(), "r", encoding="utf-8", errors="replace", closefd=False)
     log(f"serving '{args.env}' (seed {args.seed}, protocol {protocol.PROTOCOL_VERSION})")
     try:
-        serve(env, stdin, sys.stdout, hang_at_step(args.seed), nonfinite_at_step(args.seed), lie_at)
+        serve(env, stdin, sys.stdout, hang_at_step(args.seed), nonfinite_at_step(args.seed), lie_at, args.with_pose)
     except BrokenPipeError:
         pass  # the owner went away while we were answering
     except KeyboardInterrupt:

@@ -31,30 +31,14 @@ pub const TINY_GATE: &str = "[gate]\nsubgoal_samples = 64\nheld_out_episodes = 2
 /// Makes sure each `(command, Debian package)` is installed, installing the missing packages
 /// with apt-get (as root, or through `sudo -n`) and saying so in a line, so that the README's
 /// bare `cargo test --workspace` sets up a fresh Debian machine as `.ci/run` does. Tests of one
-/// binary run in threads, hence the lock; cargo runs the binaries one after another. Err: why
+/// binary run in threads and the installer runs one install at a time. Err: why
 /// the packages could not be installed, with the command a person would run.
 pub fn ensure_debian_packages(needs: &[(&str, &str)]) -> Result<(), String> {
-    static INSTALLING: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    let _one_at_a_time = INSTALLING.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
     let present = |command: &str| Command::new("sh").args(["-c", &format!("command -v {command}")]).output().is_ok_and(|o| o.status.success());
     let mut missing: Vec<&str> = needs.iter().filter(|(command, _)| !present(command)).map(|&(_, package)| package).collect();
     missing.dedup();
     if missing.is_empty() {
         return Ok(());
     }
-    let by_hand = format!("apt-get update && apt-get install -y {}", missing.join(" "));
-    let root = Command::new("id").arg("-u").output().is_ok_and(|o| o.stdout.trim_ascii() == b"0");
-    let apt = |args: &[&str]| -> Result<(), String> {
-        let mut command = if root { Command::new("apt-get") } else { Command::new("sudo") };
-        if !root {
-            command.args(["-n", "apt-get"]);
-        }
-        let out = command.args(args).env("DEBIAN_FRONTEND", "noninteractive").output().map_err(|e| format!("cannot run apt-get ({e}); install them by hand: {by_hand}"))?;
-        out.status.success().then_some(()).ok_or_else(|| format!("`apt-get {}` failed ({}); install them by hand: {by_hand}", args.join(" "), text(&out).trim_end()))
-    };
-    // Past the test harness's capture of `eprintln!`, so the line shows in a passing run too.
-    use std::io::Write;
-    let _ = writeln!(std::io::stderr(), "tests: installing Debian's {} (apt-get), which these tests need", missing.join(", "));
-    apt(&["update"])?;
-    apt(&[&["install", "-y"][..], &missing[..]].concat())
+    pato_sim_bridge::system_packages::install_debian(&missing, "these tests need")
 }

@@ -41,7 +41,4 @@ class Table(composer.Arena):
             pos=(0.0, 0.0, -TABLE_HALF_SIZE[2]), material="wood", friction=(0.8, 0.005, 0.0001),
         )
         root.worldbody.add("light", name="light", pos=(0.0, -0.4, 1.2), dir=(0.0, 0.3, -1.0))
-        root.worldbody.add(
-            "camera", name="front", pos=(0.0, -0.7, 0.45), xyaxes=(1, 0, 0, 0, 0.55, 0.83),
-        )
         self._mjcf_root = root

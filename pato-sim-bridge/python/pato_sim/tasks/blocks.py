@@ -64,6 +64,7 @@ from pato_sim.entities.block import BLOCK_HALF_SIZE, Block
 from pato_sim.entities.gripper import (
     FINGER_TRAVEL, WORKSPACE_HIGH, WORKSPACE_LOW, Gripper, finger_opening,
 )
+from pato_sim.cameras import look_at
 from pato_sim.entities.table import Table
 from pato_sim.labels import Labels
 from pato_sim.tasks.base import LabelledTask, element_ids
@@ -122,6 +123,18 @@ class Features:
         return self.touch[0] and self.touch[1] and self.closed_cmd
 
 
+def add_cameras(arena, gripper) -> None:
+    """A front view across the table, a top view of the whole workspace with the
+    targets, and an in-hand view from above the palm down between the fingers."""
+    front = (0.0, -0.7, 0.45)
+    arena.mjcf_model.worldbody.add("camera", name="front", pos=front, xyaxes=look_at(front, (0.0, 0.0, 0.0)))
+    arena.mjcf_model.worldbody.add("camera", name="top", pos=(0.0, 0.0, 0.8), fovy=45,
+                                   xyaxes=look_at((0.0, 0.0, 0.8), (0.0, 0.0, 0.0), up=(0, 1, 0)))
+    wrist = (-0.09, 0.0, 0.05)
+    gripper.hand.add("camera", name="wrist", pos=wrist, fovy=75,
+                     xyaxes=look_at(wrist, (0.0, 0.0, -0.05)))
+
+
 class BlocksTask(LabelledTask):
     """The gripper and the three blocks on the table. `episode` (see `initialize_episode`):
     rows 0..2 the block start positions, row 3 the middle block's lift origin."""
@@ -135,11 +148,13 @@ class BlocksTask(LabelledTask):
     action_names = ("dx", "dy", "dz", "gripper")
     action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
     action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
+    cameras = ("front", "wrist", "top")
 
     def __init__(self):
         arena = Table(timestep=TIMESTEP)
         self.gripper = Gripper()
         arena.attach(self.gripper)
+        add_cameras(arena, self.gripper)
         self.blocks = [Block(name=f"block_{n}", rgba=c) for n, c in zip(BLOCK_NAMES, BLOCK_COLORS)]
         self._block_joints = [arena.add_free_entity(b).freejoint for b in self.blocks]
         g = self.gripper.observables

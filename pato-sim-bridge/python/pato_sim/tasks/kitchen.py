@@ -107,6 +107,7 @@ from pato_sim.entities.jaco import FINGER_OPEN, FINGER_SPEED, build_jaco, finger
 from pato_sim.entities.kitchen_props import (
     MEAT_HALF, OVEN_INNER_HALF, PLATE_HALF_HEIGHT, PLATE_RADIUS, VEG_HALF, Food, Oven, Plate,
 )
+from pato_sim.cameras import look_at
 from pato_sim.entities.table import Table
 from pato_sim.labels import Labels
 from pato_sim.tasks.base import LabelledTask, element_ids
@@ -281,6 +282,18 @@ class Features:
         return self.closed_cmd and int(self.touch[food].sum()) >= 2
 
 
+def add_cameras(arena, hand) -> None:
+    """The paper's two views: a front view facing the robot across the table, framing the foods,
+    the oven and the plate, and an in-hand view from the wrist toward the fingertips."""
+    front = (0.0, 0.68, 0.58)
+    arena.mjcf_model.worldbody.add("camera", name="front", pos=front, fovy=62,
+                                   xyaxes=look_at(front, (0.0, -0.12, 0.12)))
+    # In the hand's frame the fingers point along -z; the pinch point is 0.19 m down it.
+    wrist = (0.015, -0.12, -0.06)
+    hand.mjcf_model.find("body", "hand").add("camera", name="wrist", pos=wrist, fovy=75,
+                                             xyaxes=look_at(wrist, (0.015, 0.0, -0.26), up=(0, 1, 0)))
+
+
 class KitchenTask(LabelledTask):
     """The Jaco arm, the oven, the plate and the two foods on the table. `episode` (see
     `initialize_episode`): row 0 [layout, perturbed, 0], rows 1-2 the food start positions,
@@ -295,6 +308,7 @@ class KitchenTask(LabelledTask):
     action_names = ("dx", "dy", "dz", "gripper")
     action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
     action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
+    cameras = ("front", "wrist")
 
     def __init__(self):
         arena = Table(timestep=TIMESTEP, impratio=IMPRATIO, noslip_iterations=NOSLIP_ITERATIONS)
@@ -302,6 +316,7 @@ class KitchenTask(LabelledTask):
         arena.attach(self.arm).pos = ARM_BASE
         arena.attach(Oven()).pos = OVEN_XY + (0.0,)
         arena.attach(Plate()).pos = PLATE_XY + (0.0,)
+        add_cameras(arena, self.hand)
         self.foods = [Food(name="meat", half_size=MEAT_HALF, rgba=(0.55, 0.2, 0.15, 1)),
                       Food(name="vegetable", half_size=VEG_HALF, rgba=(0.2, 0.65, 0.2, 1))]
         self._food_joints = [arena.add_free_entity(f).freejoint for f in self.foods]
