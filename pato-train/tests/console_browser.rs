@@ -299,8 +299,16 @@ fn a_person_at_the_browser_console_collects_and_is_recorded() {
     assert_eq!(reason, json!("teleoperation"));
     browser.press("t");
     browser.wait_for("the green indicator on robot 1", &format!("{LAMP} === 'driven'"));
+    // The selected robot's cameras, large, from MuJoCo's renderer; the other's as a thumbnail.
+    browser.wait_for("robot 1's camera views", "['front', 'wrist', 'top'].every(c => ((window.cameraFrames[0] || {})[c] || {}).thumbnail === false)");
+    browser.wait_for("robot 2's thumbnail", "document.querySelector('#robot-1 .thumb').src.startsWith('data:image/jpeg')");
+    let front = "return document.querySelector('#camera-views img[data-camera=\"front\"]').src;";
+    let before = browser.script(front);
     // Away from the person (+y) and up, then close the gripper.
     browser.hold(&["w", "r"], Duration::from_millis(1500));
+    browser.wait_for("a front view of the moved gripper", &format!("document.querySelector('#camera-views img[data-camera=\"front\"]').src !== {before}"));
+    let shown = browser.script("return window.cameraFrames[0].front.count;").as_u64().unwrap();
+    assert!(shown >= 5, "the front view kept coming while the arm moved: {shown} frames");
     browser.press("\u{E00D}");
     // No policy to hand back to: refused with a message, the session goes on.
     browser.press("h");

@@ -108,11 +108,14 @@ pub struct CollectOptions {
     /// person ran or started (their time and their demonstrations); off for a sweep's jobs, which
     /// rerun a killed session whole.
     pub keep_interrupted: bool,
+    /// The robots' workers send their poses with every transition, for camera views rendered
+    /// elsewhere (the console's).
+    pub poses: bool,
 }
 
 impl Default for CollectOptions {
     fn default() -> Self {
-        Self { progress: true, dataset: true, keep_interrupted: true }
+        Self { progress: true, dataset: true, keep_interrupted: true, poses: false }
     }
 }
 
@@ -152,7 +155,9 @@ pub fn collect_by<'a>(
     on_tick: impl FnMut(f64),
 ) -> Result<CollectReport, Error> {
     let f = &config.fleet;
-    let workers = spawn_fleet_like(&config.simulator("a collection session")?.worker_options(seeds::derive(Stream::SessionWorkers { fleet_seed: f.seed })), f.robots)?;
+    let mut worker_options = config.simulator("a collection session")?.worker_options(seeds::derive(Stream::SessionWorkers { fleet_seed: f.seed }));
+    worker_options.with_pose = options.poses;
+    let workers = spawn_fleet_like(&worker_options, f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
     config.check_subtasks(&spec.subtasks)?;

@@ -62,9 +62,20 @@ struct SideTask {
     odd: usize,
 }
 
+/// The robots' joint positions at one tick, for camera views rendered elsewhere.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Poses {
+    /// Simulated seconds.
+    pub time: f64,
+    pub selected: usize,
+    /// Per robot; None where its worker sends no poses or it has no state yet.
+    pub poses: Vec<Option<Vec<f64>>>,
+}
+
 pub struct ConsoleOperator<'a> {
     inputs: Receiver<ConsoleInput>,
     publish: Box<dyn FnMut(ServerMessage) + 'a>,
+    on_poses: Option<Box<dyn FnMut(Poses) + 'a>>,
     hello: Hello,
     settings: ConsoleSettings,
     /// Observation offsets: end effector, finger opening, and each object's position.
@@ -109,6 +120,7 @@ impl<'a> ConsoleOperator<'a> {
         Self {
             inputs,
             publish: Box::new(publish),
+            on_poses: None,
             settings,
             eef: offset("eef_pos"),
             opening: offset("gripper"),
@@ -133,6 +145,14 @@ impl<'a> ConsoleOperator<'a> {
             lag: 0.0,
             rng,
         }
+    }
+
+    /// Hands every tick's poses to `f` as soon as the step that made them is done: before the
+    /// clock waits for real time, so that a camera view of a state is on its way up to one
+    /// control step before the state's own message.
+    pub fn on_poses(mut self, f: impl FnMut(Poses) + 'a) -> Self {
+        self.on_poses = Some(Box::new(f));
+        self
     }
 
     /// What a page is sent first.
@@ -330,6 +350,9 @@ impl Operator for ConsoleOperator<'_> {
                     Err(RecvTimeoutError::Disconnected) => self.ended = true,
                 }
             }
+        }
+        if let Some(f) = &mut self.on_poses {
+            f(Poses { time: view.time, selected: self.selected, poses: view.robots.iter().map(|r| r.transition.and_then(|t| t.pose.clone())).collect() });
         }
         self.pace(view.time, view.dt);
         loop {

@@ -98,6 +98,10 @@ pub struct Hello {
     pub subtasks: Vec<String>,
     /// Metres per step at full deflection, per axis.
     pub max_step: [f32; 3],
+    /// The camera views the console sends ([`ServerMessage::Frame`]); none where the
+    /// environment has no cameras or the renderer could not start.
+    #[serde(default)]
+    pub cameras: Vec<String>,
     /// The session's cap in simulated seconds.
     pub session_seconds: f64,
 }
@@ -163,6 +167,10 @@ pub enum ServerMessage {
     /// `robot` is an index; texts for the person name robots from 1, as the page does.
     Notice { robot: Option<usize>, text: String },
     Pong { id: u64, time: f64 },
+    /// One camera view of a robot: a base64 JPEG, large (the selected robot's) or a thumbnail,
+    /// of the state at simulated time `time`; `render_seconds` is the renderer's time for the
+    /// request that made it (all of its cameras).
+    Frame { robot: usize, camera: String, thumbnail: bool, time: f64, render_seconds: f64, jpeg: String },
     /// The session is over and written.
     Ended { summary: String },
 }
@@ -253,6 +261,7 @@ mod tests {
                 objects: vec!["middle".into()],
                 subtasks: vec!["reach".into()],
                 max_step: [0.015; 3],
+                cameras: vec!["front".into()],
                 session_seconds: 240.0,
             }),
             ServerMessage::State(ConsoleState {
@@ -268,6 +277,7 @@ mod tests {
             }),
             ServerMessage::Error { message: "no".into() },
             ServerMessage::Notice { robot: Some(0), text: "hi".into() },
+            ServerMessage::Frame { robot: 1, camera: "front".into(), thumbnail: true, time: 2.0, render_seconds: 0.01, jpeg: "/9j/".into() },
             ServerMessage::Pong { id: 4, time: 2.0 },
             ServerMessage::Ended { summary: "done".into() },
         ];

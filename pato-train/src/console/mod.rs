@@ -2,6 +2,7 @@
 //! `pato-train collect` runs (the same runtime, recording, event log and metrics), with the
 //! simulated operator replaced by [`ConsoleOperator`], which the page drives over a WebSocket.
 
+pub mod cameras;
 pub mod latency;
 mod server;
 pub mod tune;
@@ -69,6 +70,15 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     }
     crate::interrupt::stop_instead(&STOP);
 
+    // The camera views: a renderer of its own, fed the robots' poses.
+    let env_config = config.simulator("the console's camera views")?;
+    let pages = server.hub.clone();
+    let mut feed = cameras::CameraFeed::start(&env_config.worker_options(config.fleet.seed), move |m| pages.publish(Arc::from(m.to_json())))?;
+    match &feed {
+        Some(f) => println!("console: camera views {} ({}x{} at up to {} frames/s for the selected robot)", f.cameras().join(", "), cameras::LARGE_SIDE, cameras::LARGE_SIDE, cameras::LARGE_HZ),
+        None => println!("console: the `{}` environment has no cameras; the page shows the schematic only", env_config.name),
+    }
+
     let f = &config.fleet;
     let (method, robots, minutes) = (f.method, f.robots, f.minutes);
     let hello = Hello {
@@ -82,6 +92,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
         objects: vec![],
         subtasks: vec![],
         max_step: [0.0; 3],
+        cameras: feed.as_ref().map_or_else(Vec::new, |f| f.cameras().to_vec()),
         session_seconds: minutes * 60.0,
     };
     let settings = ConsoleSettings { teleop_scale: args.teleop_scale, real_time: true, wait_for_page: true, seed: f.seed, stop: Some(&STOP) };
@@ -89,12 +100,15 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let operator = move |spec: &pato_core::bridge::EnvSpec| -> Result<Box<dyn Operator>, pato_core::Error> {
         let hello = Hello { control_hz: spec.control_hz, ..hello };
         let pages = hub.clone();
-        let op = ConsoleOperator::new(spec, hello, settings, received, move |m: ServerMessage| pages.publish(Arc::from(m.to_json())));
+        let mut op = ConsoleOperator::new(spec, hello, settings, received, move |m: ServerMessage| pages.publish(Arc::from(m.to_json())));
+        if let Some(feed) = feed.take() {
+            op = op.on_poses(move |p| feed.update(p));
+        }
         hub.set_hello(Arc::from(ServerMessage::Hello(op.hello().clone()).to_json()));
         println!("console: {robots} robot(s) ready under {method}; waiting for the page");
         Ok(Box::new(op))
     };
-    let options = CollectOptions { progress: false, dataset: true, keep_interrupted: true };
+    let options = CollectOptions { progress: false, dataset: true, keep_interrupted: true, poses: true };
     let report = collect_by(&config, &device, options, dir, operator, |_| {}).with_context(|| format!("the console session with `{method}`, {robots} robot(s)"));
     let summary = match &report {
         Ok(r) => format!("{} demonstrations, {} side-task items; written to {}", r.metrics.demonstrations, r.metrics.side_tasks, r.dir.display()),

@@ -126,8 +126,8 @@ class Features:
 def add_cameras(arena, gripper) -> None:
     """A front view across the table, a top view of the whole workspace with the
     targets, and an in-hand view from above the palm down between the fingers."""
-    front = (0.0, -0.7, 0.45)
-    arena.mjcf_model.worldbody.add("camera", name="front", pos=front, xyaxes=look_at(front, (0.0, 0.0, 0.0)))
+    front = (0.0, -0.75, 0.55)
+    arena.mjcf_model.worldbody.add("camera", name="front", pos=front, fovy=50, xyaxes=look_at(front, (0.0, 0.0, 0.1)))
     arena.mjcf_model.worldbody.add("camera", name="top", pos=(0.0, 0.0, 0.8), fovy=45,
                                    xyaxes=look_at((0.0, 0.0, 0.8), (0.0, 0.0, 0.0), up=(0, 1, 0)))
     wrist = (-0.09, 0.0, 0.05)

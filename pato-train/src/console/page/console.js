@@ -55,12 +55,27 @@ function connect() {
     else if (m.type === "error") notice(`refused: ${m.message}`, "bad");
     else if (m.type === "notice") notice((m.robot === null || m.robot === undefined ? "" : `robot ${m.robot + 1}: `) + m.text);
     else if (m.type === "pong") window.lastPong = m;
+    else if (m.type === "frame") onFrame(m);
     else if (m.type === "ended") onEnded(m);
   };
 }
 
+// Per robot and camera: the last frame shown, with its simulated time and when it arrived
+// (read by the tests and `bench console`).
+window.cameraFrames = {};
+
 function onHello(m) {
   hello = m;
+  const views = $("camera-views");
+  $("cameras").hidden = !(m.cameras && m.cameras.length);
+  if (views.children.length !== (m.cameras || []).length) {
+    views.innerHTML = "";
+    for (const camera of m.cameras || []) {
+      const figure = document.createElement("figure");
+      figure.innerHTML = `<img class="camera" data-camera="${camera}" width="224" height="224" alt="${camera} camera"><figcaption>${camera}</figcaption>`;
+      views.appendChild(figure);
+    }
+  }
   $("session").textContent = `${m.experiment}: ${m.method}, ${m.robots} robot(s)`;
   const tiles = $("tiles");
   if (tiles.children.length === m.robots) return; // a reconnect: keep the traces
@@ -74,7 +89,7 @@ function onHello(m) {
     t.innerHTML = `
       <div class="top"><span class="lamp" data-state="idle"></span><span class="name">Robot ${i + 1}</span>
         <span class="reason"></span><span class="status"></span></div>
-      <canvas class="scene" width="640" height="420"></canvas>
+      <div class="views"><img class="thumb" alt="camera" hidden><canvas class="scene" width="640" height="420"></canvas></div>
       <div class="row"><span class="subtask"></span><span class="task"></span></div>
       <div class="progress"><div></div></div>
       <div class="row"><span>task uncertainty</span><span class="tu"></span></div>
@@ -89,6 +104,23 @@ function onHello(m) {
     t.querySelector(".back").addEventListener("click", (e) => { e.stopPropagation(); send({ type: "hand_back", robot: i }); });
     t.querySelector(".reset").addEventListener("click", (e) => { e.stopPropagation(); send({ type: "reset", robot: i }); });
     tiles.appendChild(t);
+  }
+}
+
+function onFrame(m) {
+  const src = `data:image/jpeg;base64,${m.jpeg}`;
+  const shown = (window.cameraFrames[m.robot] ||= {});
+  shown[m.camera] = { time: m.time, arrived: performance.now(), thumbnail: m.thumbnail, count: ((shown[m.camera] || {}).count || 0) + 1 };
+  if (!m.thumbnail && state && m.robot === state.selected) {
+    const img = document.querySelector(`#camera-views img[data-camera="${m.camera}"]`);
+    if (img) img.src = src;
+    $("cameras-title").textContent = `Robot ${m.robot + 1}: cameras`;
+    $("cameras-age").textContent = `view of ${m.time.toFixed(1)} s`;
+  }
+  // The tile shows its robot's first camera, large or thumbnail, whichever came last.
+  if (hello && m.camera === hello.cameras[0]) {
+    const thumb = document.querySelector(`#robot-${m.robot} .thumb`);
+    if (thumb) { thumb.src = src; thumb.hidden = false; }
   }
 }
 
