@@ -110,10 +110,11 @@ pub enum Bench {
     Console {
         #[arg(long, default_value = "experiments/blocks.toml")]
         config: std::path::PathBuf,
-        #[arg(long, default_value_t = 4)]
-        robots: usize,
-        /// Seconds measured after the first state arrives.
-        #[arg(long, default_value_t = 20.0)]
+        /// Fleet sizes, one session each (e.g. `1,4`).
+        #[arg(long, value_delimiter = ',', default_values_t = [1, 4])]
+        robots: Vec<usize>,
+        /// Seconds measured after the first state arrives (a key press every 3 s).
+        #[arg(long, default_value_t = 60.0)]
         seconds: f64,
     },
 }
@@ -133,7 +134,7 @@ pub fn run(which: Bench) -> Result<()> {
             }
             Ok(())
         }
-        Bench::Console { config, robots, seconds } => crate::console::latency::bench(&config, robots, seconds),
+        Bench::Console { config, robots, seconds } => crate::console::latency::bench(&config, &robots, seconds),
         Bench::QUpdate { config, observation_size, action_size, reps } => q_update_bench(&config, observation_size, action_size, reps),
         Bench::Train { backend, reps } => {
             let backends: Vec<Backend> = match backend.as_str() {

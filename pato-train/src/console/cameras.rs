@@ -59,13 +59,11 @@ impl CameraFeed {
     }
 }
 
-/// Renders the selected robot's cameras as soon as its pose changes (at most [`LARGE_HZ`]
-/// times a second), so a key press shows in the view one step and one render after it; in
-/// between, one other robot's thumbnail when one is due.
+/// Renders the selected robot's cameras as soon as its pose changes (poses come once per
+/// control step, so at most [`LARGE_HZ`] times a second; a backlog collapses to the latest),
+/// so a key press shows in the view one step and one render after it; in between, one other
+/// robot's thumbnail when one is due.
 fn render_loop(mut renderer: Worker, cameras: &[String], received: &Receiver<Poses>, publish: &dyn Fn(ServerMessage)) -> Result<()> {
-    // A little under the period, so that poses arriving on the control clock's jitter are not
-    // skipped.
-    let large_every = Duration::from_secs_f64(0.8 / LARGE_HZ);
     let mut latest: Option<Poses> = None;
     let mut next_thumbnail = Instant::now();
     // The selected robot's pose as last drawn, and when.
@@ -89,7 +87,7 @@ fn render_loop(mut renderer: Worker, cameras: &[String], received: &Receiver<Pos
         if let Some(Some(pose)) = p.poses.get(p.selected) {
             let due = match &drawn {
                 None => true,
-                Some((robot, last, at)) => *robot != p.selected || at.elapsed() >= REFRESH || (last != pose && at.elapsed() >= large_every),
+                Some((robot, last, at)) => *robot != p.selected || last != pose || at.elapsed() >= REFRESH,
             };
             if due {
                 render(p.selected, pose, cameras, LARGE_SIDE, false)?;

@@ -1,8 +1,9 @@
 //! `pato-train bench console`: how fast the console answers a page. It starts `pato-train
 //! console` (unassisted, so no trained model is needed) with the session written to a temporary
 //! folder, connects as a page over a WebSocket, and measures for a while: the interval between
-//! state messages (the page's view of the robots), and the round trip of a ping, which the
-//! session answers at the robots' next step, the path every command takes.
+//! state messages (the page's view of the robots), the round trip of a ping, which the
+//! session answers at the robots' next step, the path every command takes, and the camera
+//! views: frames per second per view, and a key press to a changed frame of the driven robot.
 
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -23,8 +24,8 @@ impl Drop for Reaped {
     }
 }
 
-pub fn bench(config: &Path, robots: usize, seconds: f64) -> Result<()> {
-    with_temporary_output(config, |copy, _| measure(copy, robots, seconds))
+pub fn bench(config: &Path, robots: &[usize], seconds: f64) -> Result<()> {
+    with_temporary_output(config, |copy, _| robots.iter().try_for_each(|&r| measure(copy, r, seconds)))
 }
 
 /// Runs `f` on a copy of the config that writes its sessions to a temporary folder (also given
@@ -168,6 +169,12 @@ fn find(dir: &Path, name: &str) -> Option<std::path::PathBuf> {
     None
 }
 
+/// A cycle of the bench's driving: the person's robot moves for [`MOVE`], holds still until
+/// the cycle ends, and the next cycle's first input is a key press whose effect in the camera
+/// view is timed.
+const CYCLE: Duration = Duration::from_millis(3000);
+const MOVE: Duration = Duration::from_millis(1200);
+
 fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
     // Held to the end: dropping it stops the console.
     let (_console, address) = start_console(config, robots, 60.0)?;
@@ -179,6 +186,22 @@ fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
     let mut next_ping = Instant::now();
     let mut buffer = vec![];
     let deadline = Instant::now() + Duration::from_secs(120);
+    // The cameras: frames by (thumbnail, camera), render times, and the driven robot's views.
+    let mut frames: std::collections::BTreeMap<(bool, String), usize> = Default::default();
+    let (mut renders, mut frame_bytes) = (vec![], 0usize);
+    let mut first_camera: Option<String> = None;
+    // Arrival times of robot 1's large frames while it moves, by cycle; still frames that
+    // differed from the one before (the robot settling), which would make a press look quicker.
+    let mut moving: Vec<Vec<Instant>> = vec![];
+    let (mut still_changes, mut still_frames) = (0usize, 0usize);
+    // The still robot's last frame, and the cycle it was seen in.
+    let mut last_still: Option<String> = None;
+    let mut still_cycle = u32::MAX;
+    let mut pressed: Option<Instant> = None;
+    let mut key_to_frame = vec![];
+    let mut cycle_start: Option<Instant> = None;
+    let (mut cycles, mut released) = (0u32, true);
+    let input = |socket: &mut TcpStream, x: f32| send_text(socket, &format!(r#"{{"type":"input","axes":[{x},0,0],"gripper_closed":false}}"#));
     loop {
         let now = Instant::now();
         if started.is_some_and(|s| now.duration_since(s).as_secs_f64() > seconds) {
@@ -193,6 +216,19 @@ fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
             // Spread over the step's phase: a command arrives at any moment of a step.
             next_ping = now + Duration::from_millis(200 + (sent.len() as u64 * 37) % 100);
         }
+        if let Some(c) = cycle_start {
+            let into = now.duration_since(c);
+            if into >= CYCLE {
+                // The key press: from still to moving, the other way each time.
+                cycles += 1;
+                (cycle_start, pressed, released) = (Some(now), Some(now), false);
+                moving.push(vec![]);
+                input(&mut socket, if cycles % 2 == 0 { 0.6 } else { -0.6 })?;
+            } else if into >= MOVE && !released {
+                input(&mut socket, 0.0)?;
+                released = true;
+            }
+        }
         let mut chunk = [0u8; 65536];
         match socket.read(&mut chunk) {
             Ok(0) => bail!("the console closed the socket"),
@@ -206,7 +242,13 @@ fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
             let arrived = Instant::now();
             let message: Value = serde_json::from_str(&text)?;
             match message["type"].as_str() {
+                Some("hello") => first_camera = message["cameras"].get(0).and_then(Value::as_str).map(str::to_string),
                 Some("state") => {
+                    if started.is_none() {
+                        // Robot 1 is the person's: taken over at once, then driven in cycles.
+                        send_text(&mut socket, r#"{"type":"take_over","robot":0}"#)?;
+                        cycle_start = Some(arrived);
+                    }
                     started.get_or_insert(arrived);
                     states.push(arrived);
                     state_bytes += text.len();
@@ -217,15 +259,63 @@ fn measure(config: &Path, robots: usize, seconds: f64) -> Result<()> {
                         pongs.push(arrived.duration_since(*at).as_secs_f64() * 1e3);
                     }
                 }
+                Some("frame") => {
+                    let (camera, thumbnail) = (message["camera"].as_str().unwrap_or_default().to_string(), message["thumbnail"].as_bool().unwrap_or(true));
+                    *frames.entry((thumbnail, camera.clone())).or_default() += 1;
+                    frame_bytes += text.len();
+                    let first = first_camera.as_deref() == Some(camera.as_str());
+                    if first {
+                        renders.push(message["render_seconds"].as_f64().unwrap_or(f64::NAN) * 1e3);
+                    }
+                    if thumbnail || !first || message["robot"].as_u64() != Some(0) {
+                        continue;
+                    }
+                    let jpeg = message["jpeg"].as_str().unwrap_or_default().to_string();
+                    let into = cycle_start.map(|c| arrived.duration_since(c));
+                    if !released && into.is_some_and(|d| d < MOVE) && let Some(cycle) = moving.last_mut() {
+                        cycle.push(arrived);
+                    }
+                    match pressed {
+                        Some(at) if last_still.as_ref().is_some_and(|s| *s != jpeg) => {
+                            key_to_frame.push(arrived.duration_since(at).as_secs_f64() * 1e3);
+                            pressed = None;
+                        }
+                        Some(_) => {}
+                        None if into.is_some_and(|d| d >= MOVE + Duration::from_millis(1200)) => {
+                            still_frames += 1;
+                            if still_cycle == cycles && last_still.as_ref().is_some_and(|s| *s != jpeg) {
+                                still_changes += 1;
+                            }
+                            (last_still, still_cycle) = (Some(jpeg), cycles);
+                        }
+                        None => {}
+                    }
+                }
                 _ => {}
             }
         }
     }
     let _ = send_text(&mut socket, r#"{"type":"end_session"}"#);
+    let elapsed = started.map_or(0.0, |s| s.elapsed().as_secs_f64());
     let mut intervals: Vec<f64> = states.windows(2).map(|w| w[1].duration_since(w[0]).as_secs_f64() * 1e3).collect();
-    println!("console bench: {robots} robot(s), unassisted, {seconds} s of a real-time session (10 Hz)");
+    println!("console bench: {robots} robot(s), unassisted, {seconds} s of a real-time session (10 Hz); robot 1 taken over and driven in {:.1} s cycles ({:.1} s moving)", CYCLE.as_secs_f64(), MOVE.as_secs_f64());
     println!("  state messages: {} ({:.1} kB each on average); interval between them [ms]: {}", states.len(), state_bytes as f64 / states.len().max(1) as f64 / 1e3, summary(&mut intervals));
     println!("  a command to the robots' next step and back (ping -> pong) [ms]: {}", summary(&mut pongs));
+    if frames.is_empty() {
+        println!("  camera views: none (the environment has no cameras)");
+    } else {
+        let total: usize = frames.values().sum();
+        println!("  camera frames: {total} ({:.1} kB each on average, base64 JPEG in JSON)", frame_bytes as f64 / total.max(1) as f64 / 1e3);
+        for ((thumbnail, camera), n) in &frames {
+            let what = if *thumbnail { format!("thumbnails ({}x{}, the {} other robot(s) in turn)", super::cameras::THUMBNAIL_SIDE, super::cameras::THUMBNAIL_SIDE, robots - 1) } else { format!("robot 1, large ({0}x{0})", super::cameras::LARGE_SIDE) };
+            println!("    {camera:<6} {what}: {n} frames, {:.1} frames/s over the run", *n as f64 / elapsed.max(1e-9));
+        }
+        let mut gaps: Vec<f64> = moving.iter().flat_map(|c| c.windows(2).map(|w| w[1].duration_since(w[0]).as_secs_f64() * 1e3)).collect();
+        let rate = if gaps.is_empty() { f64::NAN } else { 1e3 * gaps.len() as f64 / gaps.iter().sum::<f64>() };
+        println!("  robot 1's {} view while it moves: {rate:.1} frames/s (goal >= 10); interval between frames [ms]: {}", first_camera.as_deref().unwrap_or("first"), summary(&mut gaps));
+        println!("  key press to a changed camera frame [ms]: {} (goal p95 <= 150 with 4 robots); {still_changes} of {still_frames} frames of the still robot changed", summary(&mut key_to_frame));
+        println!("  where the time goes: a key waits for the next control step (0-100 ms), the step runs, then the renderer draws every camera of the robot in one request [ms]: {}", summary(&mut renders));
+    }
     println!("  (goals: a state on the page every 100 ms step; a command applied at the robots' next step, so its round trip within one step plus the transport)");
     Ok(())
 }
