@@ -57,6 +57,10 @@ impl Agent for ActionRepeat {
         self.inner.restart(robot);
     }
 
+    fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<super::HandbackCheck>> {
+        self.inner.check_handbacks(robots)
+    }
+
     fn resume(&mut self, robot: usize, observation: &[f32]) -> bool {
         self.drop_held(robot);
         self.inner.resume(robot, observation)

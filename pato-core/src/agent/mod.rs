@@ -58,6 +58,15 @@ impl RequestReason {
     }
 }
 
+/// What the gate says of a robot the operator holds: its signals, and whether it would take
+/// control back there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandbackCheck {
+    pub task_uncertainty: Option<f32>,
+    pub policy_uncertainty: Option<f32>,
+    pub accepted: bool,
+}
+
 /// What an agent does with one robot on one tick.
 #[derive(Debug, Clone, PartialEq)]
 pub struct AgentDecision {
@@ -115,6 +124,13 @@ pub trait Agent {
 
     /// Decides for each `(robot, observation)`, in one batch where the method allows.
     fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision>;
+
+    /// For robots the operator holds (waiting, or driven): the gate's signals there, and
+    /// whether a hand-back there would be taken ([`Agent::resume`]'s answer), without changing
+    /// any robot's plan. None per robot where the method has no gate to ask.
+    fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<HandbackCheck>> {
+        vec![None; robots.len()]
+    }
 
     /// While the operator drives `robot`: `Some(true)` takes control back now (ThriftyDAgger's
     /// robot-gated switch), `Some(false)` keeps waiting; `None` leaves the hand-back to the

@@ -55,6 +55,14 @@ impl Agent for Pato {
         self.skills.decide(policy, robots, |obs| boundaries(policy, gate, samples, obs))
     }
 
+    fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<super::HandbackCheck>> {
+        let observations: Vec<&[f32]> = robots.iter().map(|r| r.1).collect();
+        boundaries(&self.policy, self.gate, self.samples, &observations)
+            .into_iter()
+            .map(|b| Some(super::HandbackCheck { task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty, accepted: b.ask.is_none() }))
+            .collect()
+    }
+
     fn resume(&mut self, robot: usize, observation: &[f32]) -> bool {
         let b = boundaries(&self.policy, self.gate, self.samples, &[observation]).swap_remove(0);
         let ready = b.ask.is_none();

@@ -28,6 +28,16 @@ impl Agent for PatoFlat {
 
     fn restart(&mut self, _robot: usize) {}
 
+    fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<super::HandbackCheck>> {
+        let observations: Vec<&[f32]> = robots.iter().map(|r| r.1).collect();
+        let gate = self.gate;
+        self.policy
+            .signals(&observations)
+            .into_iter()
+            .map(|s| Some(super::HandbackCheck { task_uncertainty: Some(s.task_uncertainty), policy_uncertainty: Some(s.policy_uncertainty), accepted: gate.decide(s.policy_uncertainty, s.task_uncertainty, false).assist }))
+            .collect()
+    }
+
     fn resume(&mut self, _robot: usize, observation: &[f32]) -> bool {
         let s = self.policy.signals(&[observation]).swap_remove(0);
         self.gate.decide(s.policy_uncertainty, s.task_uncertainty, false).assist

@@ -478,6 +478,7 @@ mod tests {
                 failed: false,
                 situation: String::new(),
                 expert_action: None,
+                pose: None,
             }
         }
     }

@@ -90,6 +90,8 @@ pub struct ConsoleOperator<'a> {
     axes: [f32; 3],
     gripper_closed: Vec<bool>,
     signals: Vec<(Option<f32>, Option<f32>)>,
+    /// Per robot: whether the gate would take it back now, while the person holds it.
+    handbacks: Vec<Option<bool>>,
     side_task: SideTask,
     answered: usize,
     misses: usize,
@@ -134,6 +136,7 @@ impl<'a> ConsoleOperator<'a> {
             axes: [0.0; 3],
             gripper_closed: vec![false; robots],
             signals: vec![(None, None); robots],
+            handbacks: vec![None; robots],
             side_task,
             answered: 0,
             misses: 0,
@@ -277,6 +280,7 @@ impl<'a> ConsoleOperator<'a> {
                     "success: a demonstration".to_string()
                 }
                 EventKind::WrongTask => format!("the scene satisfies {}, not the intended task: undo it or reset", e.detail.clone().unwrap_or_default()),
+                EventKind::WrongSubtask => format!("it committed to {}, not the task it should do: take over and steer it back, or reset", e.detail.clone().unwrap_or_default()),
                 EventKind::Failure => "the episode failed".to_string(),
                 EventKind::StepCap => "the episode reached the step cap".to_string(),
                 EventKind::Error => format!("its simulator failed: {}", e.detail.clone().unwrap_or_default()),
@@ -304,6 +308,7 @@ impl<'a> ConsoleOperator<'a> {
             gripper_closed: self.gripper_closed[i],
             objects: self.objects.iter().map(|&k| xyz(Some(k))).collect(),
             consistent: r.transition.map(|t| t.consistent.clone()).unwrap_or_default(),
+            handback_accepted: if matches!(r.status, RobotStatus::Waiting | RobotStatus::Teleoperated) && r.accepts_handback { self.handbacks[i] } else { None },
         }
     }
 
@@ -405,6 +410,16 @@ impl Operator for ConsoleOperator<'_> {
         }
     }
 
+    fn wants_live_gate(&self) -> bool {
+        self.hello.accepts_handback
+    }
+
+    fn handback_check(&mut self, robot: usize, accepted: Option<bool>) {
+        if let Some(h) = self.handbacks.get_mut(robot) {
+            *h = accepted;
+        }
+    }
+
     fn ends_session(&self) -> bool {
         self.ended || self.settings.stop.is_some_and(|s| s.load(Ordering::Relaxed))
     }
@@ -454,6 +469,7 @@ mod tests {
             subtasks: vec![],
             max_step: [0.0; 3],
             session_seconds: 60.0,
+            cameras: vec![],
         }
     }
 
@@ -475,6 +491,7 @@ mod tests {
             failed: false,
             situation: String::new(),
             expert_action: None,
+            pose: None,
         }
     }
 
@@ -517,6 +534,26 @@ mod tests {
     }
 
     use RobotStatus::{Autonomous, Resetting, Teleoperated, Waiting};
+
+    #[test]
+    fn the_page_sees_whether_a_hand_back_would_be_taken_while_the_person_holds_a_robot() {
+        let mut r = rig(3);
+        assert!(r.op.wants_live_gate(), "a method with a policy: the gate runs on held robots");
+        r.op.handback_check(0, Some(true));
+        r.op.handback_check(1, Some(false));
+        r.op.handback_check(2, Some(true));
+        r.tick(&[Teleoperated, Waiting, Autonomous]);
+        let held: Vec<Option<bool>> = r.last_state().robots.iter().map(|s| s.handback_accepted).collect();
+        assert_eq!(held, [Some(true), Some(false), None], "an autonomous robot is not held: nothing to hand back");
+        // The signals the live gate reports move the traces while the robot waits.
+        r.op.signals(1, Some(3e-3), Some(1e-4));
+        r.tick(&[Teleoperated, Waiting, Autonomous]);
+        let waiting = &r.last_state().robots[1];
+        assert_eq!((waiting.task_uncertainty, waiting.policy_uncertainty), (Some(3e-3), Some(1e-4)));
+        let mut without = ConsoleOperator::new(&spec(), Hello { accepts_handback: false, ..hello(1) }, ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None }, channel().1, |_| {});
+        assert!(!without.wants_live_gate(), "unassisted: no gate to run");
+        without.handback_check(0, None);
+    }
 
     #[test]
     fn takeover_answers_a_request_or_overrides_and_the_input_drives_the_selected_robot() {

@@ -130,6 +130,10 @@ pub struct RobotState {
     pub objects: Vec<[f32; 3]>,
     /// The tasks this state is still consistent with.
     pub consistent: Vec<String>,
+    /// While the person holds it (waiting or driven): whether the gate would take it back
+    /// now; None when it is not held or the method has no gate to ask.
+    #[serde(default)]
+    pub handback_accepted: Option<bool>,
 }
 
 /// The current odd-character item: all characters alike but one.
@@ -248,6 +252,7 @@ mod tests {
             gripper_closed: true,
             objects: vec![[0.1, 0.0, 0.025]],
             consistent: vec!["stack_left".into(), "stack_right".into()],
+            handback_accepted: Some(false),
         };
         let messages = [
             ServerMessage::Hello(Hello {

@@ -103,6 +103,17 @@ pub trait Operator {
     /// beside the gate's thresholds).
     fn signals(&mut self, _robot: usize, _task_uncertainty: Option<f32>, _policy_uncertainty: Option<f32>) {}
 
+    /// Whether the operator wants the gate evaluated for the robots it holds (waiting or
+    /// driven) at every tick, to show when a hand-back would be taken; off for simulated
+    /// operators, whose sessions then draw nothing extra from the policy.
+    fn wants_live_gate(&self) -> bool {
+        false
+    }
+
+    /// The gate on a robot the operator holds, this tick ([`Operator::wants_live_gate`]):
+    /// whether a hand-back would be taken now; None where the method has no gate.
+    fn handback_check(&mut self, _robot: usize, _accepted: Option<bool>) {}
+
     /// The operator ends the session before its minutes are up (a person pressing "end").
     fn ends_session(&self) -> bool {
         false

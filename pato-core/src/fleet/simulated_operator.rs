@@ -534,6 +534,7 @@ mod tests {
             failed: false,
             situation: String::new(),
             expert_action: Some(vec![0.01, 0.0, 0.0, 1.0]),
+            pose: None,
         }
     }
 

@@ -263,6 +263,7 @@ impl<'a, W: PipelinedEnv, R: FnMut(&Episode) -> Result<(), Error>> Session<'a, W
         let autonomous: Vec<usize> = (0..self.robots.len()).filter(|&i| self.robots[i].status == RobotStatus::Autonomous).collect();
         let mut decisions: Vec<Option<AgentDecision>> = vec![None; self.robots.len()];
         if autonomous.is_empty() {
+            self.live_gate(&decisions);
             return decisions;
         }
         let inputs: Vec<(usize, &[f32])> = autonomous.iter().map(|&i| (i, self.robots[i].state().observation.as_slice())).collect();
@@ -277,7 +278,27 @@ impl<'a, W: PipelinedEnv, R: FnMut(&Episode) -> Result<(), Error>> Session<'a, W
             }
             decisions[i] = Some(d);
         }
+        self.live_gate(&decisions);
         decisions
+    }
+
+    /// The gate on the robots the operator holds, for an operator that shows it (a person):
+    /// their signals keep moving, and it sees whether a hand-back would be taken now.
+    fn live_gate(&mut self, decided: &[Option<AgentDecision>]) {
+        if !self.operator.wants_live_gate() {
+            return;
+        }
+        let held: Vec<usize> = (0..self.robots.len()).filter(|&i| decided[i].is_none() && matches!(self.robots[i].status, RobotStatus::Waiting | RobotStatus::Teleoperated)).collect();
+        if held.is_empty() {
+            return;
+        }
+        let inputs: Vec<(usize, &[f32])> = held.iter().map(|&i| (i, self.robots[i].state().observation.as_slice())).collect();
+        for (&i, check) in held.iter().zip(self.agent.check_handbacks(&inputs)) {
+            if let Some(c) = check {
+                self.operator.signals(i, c.task_uncertainty, c.policy_uncertainty);
+            }
+            self.operator.handback_check(i, check.map(|c| c.accepted));
+        }
     }
 
     /// Every moving robot steps, the agent's or the operator's action; the workers simulate at

@@ -59,6 +59,7 @@ impl Track {
             failed: false,
             situation: String::new(),
             expert_action: expert.then(|| self.toward(&self.task)),
+            pose: None,
         }
     }
 

@@ -231,3 +231,63 @@ fn the_session_caps_episodes_itself_beyond_the_environments_limit() {
     assert!(!log.events.iter().any(|e| e.kind == EventKind::Failure));
     assert_eq!(episodes[0].frames.len(), 200);
 }
+
+/// Asks at once; counts how often the gate is asked about a robot the operator holds.
+struct AsksAndCounts {
+    checks: std::rc::Rc<std::cell::Cell<usize>>,
+}
+
+impl Agent for AsksAndCounts {
+    fn method(&self) -> Method {
+        Method::Pato
+    }
+    fn restart(&mut self, _robot: usize) {}
+    fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
+        robots.iter().map(|_| AgentDecision::ask(RequestReason::UncertainTask, Some(5e-3), Some(1e-4))).collect()
+    }
+    fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<crate::agent::HandbackCheck>> {
+        self.checks.set(self.checks.get() + robots.len());
+        robots.iter().map(|_| Some(crate::agent::HandbackCheck { task_uncertainty: Some(4e-3), policy_uncertainty: Some(2e-4), accepted: false })).collect()
+    }
+}
+
+#[test]
+fn the_gate_keeps_running_on_a_held_robot_for_a_person_and_not_for_a_simulated_operator() {
+    let config = config("");
+    let checks = std::rc::Rc::new(std::cell::Cell::new(0));
+    let mut agent = AsksAndCounts { checks: checks.clone() };
+    run(&config, &mut agent);
+    assert_eq!(checks.get(), 0, "a simulated operator's session draws nothing extra from the policy");
+
+    let workers = spawn_fleet("blocks", 0, 1).unwrap();
+    let spec = workers[0].spec().clone();
+    let (_inputs, received) = std::sync::mpsc::channel();
+    let states = std::rc::Rc::new(std::cell::RefCell::new(vec![]));
+    let sink = states.clone();
+    let hello = crate::fleet::console_protocol::Hello {
+        experiment: "t".into(),
+        environment: "blocks".into(),
+        method: "pato".into(),
+        robots: 1,
+        control_hz: 10.0,
+        accepts_handback: true,
+        thresholds: None,
+        objects: vec![],
+        subtasks: vec![],
+        max_step: [0.0; 3],
+        cameras: vec![],
+        session_seconds: 60.0,
+    };
+    let settings = crate::fleet::ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None };
+    let mut operator = crate::fleet::ConsoleOperator::new(&spec, hello, settings, received, move |m| {
+        if let crate::fleet::console_protocol::ServerMessage::State(s) = m {
+            sink.borrow_mut().push(s);
+        }
+    });
+    run_session(&config, workers, &mut agent, &mut operator, |_| Ok(()), |_, _| Ok(())).unwrap();
+    let ticks = states.borrow().len();
+    // It asks on the first tick and waits for the rest of the minute: checked at every tick after.
+    assert!(checks.get() + 5 >= ticks && checks.get() > 0, "{} checks in {ticks} ticks", checks.get());
+    let last = states.borrow().last().unwrap().robots[0].clone();
+    assert_eq!((last.status.as_str(), last.handback_accepted, last.task_uncertainty), ("waiting", Some(false), Some(4e-3)));
+}

@@ -11,6 +11,9 @@ const REASONS = {
 const COLORS = ["#2f63d6", "#e0a81a", "#2c9a45", "#b8443f", "#7a55a8", "#3a9aa5"];
 const TRACE = 120; // samples kept per uncertainty trace (12 s at 10 Hz)
 const DEADZONE = 0.15;
+const SLOW = 0.25; // the share of full speed in slow mode, for fine placing
+// The connection lamp: a ping each second; its round trip above these is amber, then red.
+const PING_EVERY_MS = 1000, AMBER_MS = 150, RED_MS = 400;
 
 let socket = null;
 let hello = null;
@@ -23,6 +26,9 @@ let gripper = []; // per robot: commanded closed, as the page toggles it
 let lastInput = "";
 let cursor = 0;
 let padButtons = [];
+let slow = false;
+const pings = new Map(); // id -> sent at (performance.now())
+let pingId = 0, lastRtt = null, lastPongAt = null;
 
 const $ = (id) => document.getElementById(id);
 
@@ -54,7 +60,7 @@ function connect() {
     else if (m.type === "state") onState(m);
     else if (m.type === "error") notice(`refused: ${m.message}`, "bad");
     else if (m.type === "notice") notice((m.robot === null || m.robot === undefined ? "" : `robot ${m.robot + 1}: `) + m.text);
-    else if (m.type === "pong") window.lastPong = m;
+    else if (m.type === "pong") onPong(m);
     else if (m.type === "frame") onFrame(m);
     else if (m.type === "ended") onEnded(m);
   };
@@ -91,11 +97,13 @@ function onHello(m) {
         <span class="reason"></span><span class="status"></span></div>
       <div class="views"><img class="thumb" alt="camera" hidden><canvas class="scene" width="640" height="420"></canvas></div>
       <div class="row"><span class="subtask"></span><span class="task"></span></div>
+      <div class="warning wrong-task" hidden></div>
       <div class="progress"><div></div></div>
       <div class="row"><span>task uncertainty</span><span class="tu"></span></div>
       <canvas class="trace task-trace" width="600" height="84"></canvas>
       <div class="row"><span>policy uncertainty</span><span class="pu"></span></div>
       <canvas class="trace policy-trace" width="600" height="84"></canvas>
+      <div class="handback" data-accepted=""></div>
       <div class="buttons">
         <button class="take">Take over (T)</button><button class="back">Hand back (H)</button><button class="reset">Reset (X)</button>
       </div>`;
@@ -105,6 +113,36 @@ function onHello(m) {
     t.querySelector(".reset").addEventListener("click", (e) => { e.stopPropagation(); send({ type: "reset", robot: i }); });
     tiles.appendChild(t);
   }
+}
+
+function sendPing() {
+  if (socket && socket.readyState === WebSocket.OPEN) {
+    pingId += 1;
+    pings.set(pingId, performance.now());
+    send({ type: "ping", id: pingId });
+  }
+  showConnection();
+}
+
+function onPong(m) {
+  window.lastPong = m;
+  const at = pings.get(m.id);
+  if (at === undefined) return;
+  pings.delete(m.id);
+  lastRtt = performance.now() - at;
+  lastPongAt = performance.now();
+  showConnection();
+}
+
+// The round trip of the last ping (a command to the robots' next step and back), and a lamp:
+// green, amber above AMBER_MS, red above RED_MS or with no answer for three pings.
+function showConnection() {
+  const lamp = $("link-lamp"), text = $("latency");
+  const silent = lastPongAt === null || performance.now() - lastPongAt > 3 * PING_EVERY_MS;
+  const open = socket && socket.readyState === WebSocket.OPEN;
+  const quality = !open || silent ? "bad" : lastRtt > RED_MS ? "bad" : lastRtt > AMBER_MS ? "slow" : "good";
+  lamp.dataset.quality = quality;
+  text.textContent = !open ? "–" : lastRtt === null ? "measuring…" : `${Math.round(lastRtt)} ms` + (silent ? " (no answer)" : "");
 }
 
 function onFrame(m) {
@@ -186,6 +224,17 @@ function drawTile(i, r, s) {
   t.querySelector(".status").textContent = r.driven ? "you drive it" : r.status;
   t.querySelector(".subtask").textContent = `${r.subtask || "–"} (step ${r.step}, episode ${r.episode + 1})`;
   t.querySelector(".task").textContent = `want: ${r.intended}` + (r.consistent.length === 1 ? `, heading: ${r.consistent[0]}` : "");
+  // Committed to another task than the one wanted (by the robot or by the person's driving).
+  const wrong = r.consistent.length > 0 && !r.consistent.includes(r.intended);
+  const warning = t.querySelector(".wrong-task");
+  warning.hidden = !wrong;
+  warning.textContent = wrong ? `⚠ heading for ${r.consistent.join(" or ")}, but the task is ${r.intended}: steer back or reset` : "";
+  // While you hold it: would the gate take it back now?
+  const hb = t.querySelector(".handback");
+  const held = r.status === "waiting" || r.status === "teleoperated";
+  hb.dataset.accepted = held && r.handback_accepted !== null && r.handback_accepted !== undefined ? String(r.handback_accepted) : "";
+  hb.textContent = !held || r.handback_accepted === null || r.handback_accepted === undefined ? ""
+    : r.handback_accepted ? "hand-back: the robot would take it now" : "hand-back: it would ask again here (an uncertainty is above its line)";
   const k = hello.subtasks.indexOf(r.subtask);
   t.querySelector(".progress div").style.width = `${k < 0 ? 0 : (100 * (k + 1)) / hello.subtasks.length}%`;
   t.querySelector(".take").disabled = !(r.status === "waiting" || r.status === "autonomous" || (r.status === "teleoperated" && !r.driven));
@@ -307,6 +356,12 @@ function command(kind) {
   send({ type: kind, robot: selected() });
 }
 
+function toggleSlow() {
+  slow = !slow;
+  $("slow").hidden = !slow;
+  pushInput(true);
+}
+
 function toggleGripper() {
   const i = selected();
   gripper[i] = !gripper[i];
@@ -334,7 +389,8 @@ function padAxes(pad) {
 function pushInput(force) {
   const pad = navigator.getGamepads ? [...navigator.getGamepads()].find((p) => p) : null;
   const k = keyAxes(), p = padAxes(pad);
-  const axes = [0, 1, 2].map((a) => Math.max(-1, Math.min(1, Math.round((k[a] + p[a]) * 100) / 100)));
+  const scale = slow ? SLOW : 1;
+  const axes = [0, 1, 2].map((a) => Math.max(-1, Math.min(1, Math.round((k[a] + p[a]) * scale * 100) / 100)));
   const message = { type: "input", axes, gripper_closed: !!gripper[selected()] };
   const text = JSON.stringify(message);
   if (force || text !== lastInput) { lastInput = text; send(message); }
@@ -359,6 +415,7 @@ function pollPad() {
       if (edge(3)) command("reset");
       if (edge(4)) select(selected() - 1);
       if (edge(5)) select(selected() + 1);
+      if (edge(10)) toggleSlow();
     }
     if (edge(8)) toggleView();
     padButtons = pressed;
@@ -381,9 +438,10 @@ document.addEventListener("keydown", (e) => {
   let used = true;
   if (e.code === "KeyV") toggleView();
   else if (side && (e.code === "ArrowLeft" || e.code === "ArrowRight")) moveCursor(e.code === "ArrowRight" ? 1 : -1);
-  else if (side && e.code === "Enter") answer(cursor);
+  else if (side && (e.code === "Enter" || e.code === "NumpadEnter")) answer(cursor);
   else if (side) used = false;
   else if (e.code === "Space") toggleGripper();
+  else if (e.code === "KeyQ") toggleSlow();
   else if (e.code === "KeyT") command("take_over");
   else if (e.code === "KeyH") command("hand_back");
   else if (e.code === "KeyX") command("reset");
@@ -404,3 +462,4 @@ $("end-session").addEventListener("click", () => {
 
 connect();
 requestAnimationFrame(pollPad);
+setInterval(sendPing, PING_EVERY_MS);
