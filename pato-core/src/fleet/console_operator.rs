@@ -254,6 +254,8 @@ impl<'a> ConsoleOperator<'a> {
                     self.error("the robot view is on screen: switch to the side task to answer");
                 } else if item != self.side_task.id {
                     self.error(format!("item {item} is no longer on screen (item {} is)", self.side_task.id));
+                } else if position >= self.side_task.text.chars().count() {
+                    self.error(format!("position {position} is beyond the item's {} characters (0 to {})", self.side_task.text.chars().count(), self.side_task.text.chars().count() - 1));
                 } else if position == self.side_task.odd {
                     log.push(Event::new(view.time, EventKind::SideTaskAnswer));
                     self.answered += 1;
@@ -534,6 +536,45 @@ mod tests {
     }
 
     use RobotStatus::{Autonomous, Resetting, Teleoperated, Waiting};
+
+    #[test]
+    fn every_message_with_extreme_values_is_answered_without_a_panic() {
+        let extremes_usize = [0, 1, 13, 14, usize::MAX / 2, usize::MAX];
+        let extremes_u64 = [0, 1, u64::MAX];
+        let extremes_f32 = [0.0, -0.0, 1.0, f32::MAX, f32::MIN, f32::MIN_POSITIVE, f32::INFINITY, f32::NEG_INFINITY, f32::NAN];
+        let mut messages = vec![ClientMessage::EndSession];
+        for &robot in &extremes_usize {
+            messages.extend([ClientMessage::Select { robot }, ClientMessage::TakeOver { robot }, ClientMessage::HandBack { robot }, ClientMessage::Reset { robot }]);
+        }
+        for &item in &extremes_u64 {
+            messages.push(ClientMessage::Ping { id: item });
+            for &position in &extremes_usize {
+                messages.push(ClientMessage::Answer { item, position });
+            }
+        }
+        for &a in &extremes_f32 {
+            messages.push(ClientMessage::Input { axes: [a, -a, a], gripper_closed: true });
+        }
+        for view in [ConsoleView::SideTask, ConsoleView::Robots] {
+            let mut r = rig(2);
+            r.tx.send(ConsoleInput::Connected).unwrap();
+            r.send(ClientMessage::View { view });
+            r.tick(&[Teleoperated, Waiting]);
+            let id = r.last_state().side_task.id;
+            // The item on screen, at every extreme position (beyond it first: a right answer
+            // moves on to the next item).
+            for &position in extremes_usize.iter().rev() {
+                r.send(ClientMessage::Answer { item: id, position });
+            }
+            for m in &messages {
+                r.send(m.clone());
+                if let Some(OperatorCommand::Drive { action, .. }) = r.tick(&[Teleoperated, Waiting]) {
+                    assert!(action.iter().all(|a| a.is_finite() && a.abs() <= 1.0), "{m:?} drove with {action:?}");
+                }
+            }
+            assert!(r.errors().iter().any(|e| e.contains("beyond the item")) || view == ConsoleView::Robots, "{:?}", r.errors());
+        }
+    }
 
     #[test]
     fn the_page_sees_whether_a_hand_back_would_be_taken_while_the_person_holds_a_robot() {
