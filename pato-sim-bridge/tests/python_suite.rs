@@ -3,6 +3,9 @@
 
 #[test]
 fn pato_sim_unit_tests_pass() {
+    // The camera tests render through Mesa's EGL: installed here where it is missing, as the
+    // console installs it.
+    pato_sim_bridge::system_packages::spawn_renderer(&pato_sim_bridge::WorkerOptions::new("blocks", 0)).expect("the renderer starts");
     let out = pato_sim_bridge::python_env::python_command()
         .expect("the project's Python is available")
         .args(["-m", "unittest", "discover", "-s", "pato_sim/tests", "-t", "."])

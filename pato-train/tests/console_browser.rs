@@ -61,7 +61,8 @@ impl Browser {
             assert!(start.elapsed() < PATIENCE, "chromedriver did not come up on port {port}");
             std::thread::sleep(Duration::from_millis(100));
         }
-        let args = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1500,1050"];
+        // `rebind.test` resolves to this machine, as a DNS-rebinding attacker's name would.
+        let args = ["--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1500,1050", "--host-resolver-rules=MAP rebind.test 127.0.0.1"];
         let mut options = json!({ "args": args });
         if let Ok(binary) = std::env::var("CHROMIUM") {
             options["binary"] = json!(binary);
@@ -362,11 +363,13 @@ fn a_person_at_the_browser_console_collects_and_is_recorded() {
     browser.press("t");
     browser.wait_for("the override", &format!("{LAMP} === 'driven'"));
     browser.hold(&["a"], Duration::from_millis(1000));
-    // A closed tab pauses the robot under control; reopening resumes it.
+    // A closed tab stops the robot under control; the reopened page takes it over again.
     browser.open("about:blank");
     std::thread::sleep(Duration::from_millis(500));
     browser.open(&url);
-    browser.wait_for("the robot still under control", &format!("{LAMP} === 'driven'"));
+    browser.wait_for("the robot still under control, nobody driving", &format!("{LAMP} === 'controlled'"));
+    browser.press("t");
+    browser.wait_for("the robot driven again", &format!("{LAMP} === 'driven'"));
     browser.press("h");
     browser.wait_for("the hand-back", "document.getElementById('robot-0').dataset.status === 'autonomous'");
     end_session(&browser);
@@ -464,4 +467,53 @@ fn the_tune_page_moves_a_threshold_and_saves_what_it_shows() {
     let shot = Path::new(env!("CARGO_TARGET_TMPDIR")).join("tune.png");
     browser.screenshot(&shot);
     println!("screenshot: {}", shot.display());
+}
+
+#[test]
+fn two_pages_hold_a_robot_each_a_closed_drivers_robot_stops_and_a_rebinding_host_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("console.toml");
+    std::fs::write(&config, tiny_config("console", "", "[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"stack_left\"]\n")).unwrap();
+    let (a, b) = (Browser::start(), Browser::start());
+    let (console, url) = Console::start(&config, "unassisted", 2);
+    a.open(&url);
+    b.open(&url);
+    a.wait_for("robot 1 asking", &format!("{LAMP} === 'asking'"));
+    b.wait_for("robot 2 asking", "document.querySelector('#robot-1 .lamp').dataset.state === 'asking'");
+    // Page A holds robot 1, page B robot 2: each page its own selection.
+    a.press("t");
+    a.wait_for("page A driving robot 1", &format!("{LAMP} === 'driven'"));
+    b.press("2");
+    b.press("t");
+    b.wait_for("page B driving robot 2", "document.querySelector('#robot-1 .lamp').dataset.state === 'driven'");
+    b.wait_for("robot 1 shown as another page's", "document.querySelector('#robot-0 .status').textContent === 'driven from another page'");
+    b.script("send({ type: 'take_over', robot: 0 }); return true;");
+    b.wait_for("page B refused robot 1", "document.getElementById('notices').innerText.includes('driven from another page')");
+    // Page A holds D down (+x) and then closes mid-takeover; page B watches robot 1 stop.
+    a.call("POST", "/actions", json!({ "actions": [{ "type": "key", "id": "keyboard", "actions": [{ "type": "keyDown", "value": "d" }] }] }));
+    let x = |b: &Browser| b.script("return state.robots[0].eef[0];").as_f64().unwrap();
+    let moving_from = x(&b);
+    b.wait_for("robot 1 moving under page A's key", &format!("state.robots[0].eef[0] > {moving_from} + 0.01"));
+    a.open("about:blank");
+    let closed = Instant::now();
+    let (mut last, mut last_change) = (x(&b), closed);
+    while closed.elapsed() < Duration::from_secs(4) {
+        let now = x(&b);
+        if (now - last).abs() > 1e-4 {
+            (last, last_change) = (now, Instant::now());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let stopped = last_change.duration_since(closed).as_secs_f64();
+    // The console's heartbeat is 1.5 s (`console::server::HEARTBEAT`); a closed page stops its
+    // robot at the next step.
+    assert!(stopped <= 1.5 + 0.5, "robot 1 moved on for {stopped:.2} s after its page closed");
+    println!("robot 1 stopped {stopped:.2} s after its driver's page closed");
+    b.wait_for("robot 1 held by nobody", "document.querySelector('#robot-0 .status').textContent === 'teleoperated'");
+    // A DNS-rebinding page: this machine's console under another name is refused.
+    a.open(&url.replace("127.0.0.1", "rebind.test"));
+    let body = a.script("return document.body.innerText;");
+    assert!(body.as_str().is_some_and(|t| t.contains("answers to localhost")), "{body}");
+    end_session(&b);
+    console.finish();
 }

@@ -20,20 +20,32 @@ use std::time::{Duration, Instant};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use super::console_protocol::{ClientMessage, ConsoleState, ConsoleView, Hello, RobotState, ServerMessage, SideTaskItem};
+use super::console_protocol::{ClientMessage, ConsoleState, ConsoleView, Hello, PageState, RobotState, ServerMessage, SideTaskItem};
 use super::event_log::{Event, EventKind, EventLog};
 use super::operator::{FleetView, Operator, OperatorCommand, RobotStatus, RobotView};
 use crate::bridge::EnvSpec;
 use crate::seeds::{self, Stream};
 
-/// What reaches the operator from the pages.
+/// What reaches the operator from the pages, each named by the id the server gave its socket.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ConsoleInput {
     /// A page opened its socket.
-    Connected,
-    /// A page's socket closed.
-    Disconnected,
-    Message(ClientMessage),
+    Connected { page: u64 },
+    /// A page's socket closed: the robot it drove stops and has no driver.
+    Disconnected { page: u64 },
+    /// Nothing came from the page for longer than the heartbeat: the robot it drives stops
+    /// until the page speaks again (dead man).
+    Silent { page: u64 },
+    Message { page: u64, message: ClientMessage },
+}
+
+/// One open page: the person at it looks at their own robot and drives it with their own input.
+#[derive(Debug, Clone, PartialEq)]
+struct Page {
+    selected: usize,
+    view: ConsoleView,
+    axes: [f32; 3],
+    silent: bool,
 }
 
 /// Pairs of look-alike characters for the odd-character game: the item is a string of the
@@ -67,7 +79,8 @@ struct SideTask {
 pub struct Poses {
     /// Simulated seconds.
     pub time: f64,
-    pub selected: usize,
+    /// The robots the open pages look at.
+    pub selected: Vec<usize>,
     /// Per robot; None where its worker sends no poses or it has no state yet.
     pub poses: Vec<Option<Vec<f64>>>,
 }
@@ -84,10 +97,12 @@ pub struct ConsoleOperator<'a> {
     objects: Vec<usize>,
     action_low: Vec<f32>,
     action_high: Vec<f32>,
-    pages: usize,
-    view: ConsoleView,
-    selected: usize,
-    axes: [f32; 3],
+    pages: std::collections::BTreeMap<u64, Page>,
+    /// The page that spoke last: its selection and view are the operator's in the event log
+    /// and the metrics (one person, the paper's case, has one page).
+    active: Option<u64>,
+    /// Per robot: the page that holds it (took it over), which alone drives it.
+    drivers: Vec<Option<u64>>,
     gripper_closed: Vec<bool>,
     signals: Vec<(Option<f32>, Option<f32>)>,
     /// Per robot: whether the gate would take it back now, while the person holds it.
@@ -97,6 +112,8 @@ pub struct ConsoleOperator<'a> {
     misses: usize,
     demonstrations: usize,
     commands: VecDeque<OperatorCommand>,
+    /// This tick's drives beyond the one `tick` returned (several people, one robot each).
+    more_drives: Vec<OperatorCommand>,
     /// Events of the log already turned into notices.
     seen_events: usize,
     ended: bool,
@@ -130,10 +147,9 @@ impl<'a> ConsoleOperator<'a> {
             action_low: spec.action_low.clone(),
             action_high: spec.action_high.clone(),
             hello,
-            pages: 0,
-            view: ConsoleView::Robots,
-            selected: 0,
-            axes: [0.0; 3],
+            pages: Default::default(),
+            active: None,
+            drivers: vec![None; robots],
             gripper_closed: vec![false; robots],
             signals: vec![(None, None); robots],
             handbacks: vec![None; robots],
@@ -142,6 +158,7 @@ impl<'a> ConsoleOperator<'a> {
             misses: 0,
             demonstrations: 0,
             commands: VecDeque::new(),
+            more_drives: vec![],
             seen_events: 0,
             ended: false,
             clock: None,
@@ -186,8 +203,48 @@ impl<'a> ConsoleOperator<'a> {
         }
     }
 
-    /// Handles one message; commands for the session are queued, one goes out per tick.
-    fn handle(&mut self, message: ClientMessage, view: &FleetView<'_>, log: &mut EventLog) {
+    /// The operator's view: the active page's (robots when no page is open).
+    fn view(&self) -> ConsoleView {
+        self.active.and_then(|p| self.pages.get(&p)).map_or(ConsoleView::Robots, |p| p.view)
+    }
+
+    /// The operator's selection: the active page's.
+    fn selected(&self) -> usize {
+        self.active.and_then(|p| self.pages.get(&p)).map_or(0, |p| p.selected)
+    }
+
+    fn input(&mut self, input: ConsoleInput, view: &FleetView<'_>, log: &mut EventLog) {
+        match input {
+            ConsoleInput::Connected { page } => {
+                self.pages.insert(page, Page { selected: 0, view: ConsoleView::Robots, axes: [0.0; 3], silent: false });
+                self.active.get_or_insert(page);
+            }
+            ConsoleInput::Disconnected { page } => {
+                self.pages.remove(&page);
+                // Its robots hold still and wait for someone to take them over.
+                self.drivers.iter_mut().filter(|d| **d == Some(page)).for_each(|d| *d = None);
+                if self.active == Some(page) {
+                    self.active = self.pages.keys().next().copied();
+                }
+            }
+            ConsoleInput::Silent { page } => {
+                if let Some(p) = self.pages.get_mut(&page) {
+                    p.silent = true;
+                    p.axes = [0.0; 3];
+                }
+            }
+            ConsoleInput::Message { page, message } => {
+                if let Some(p) = self.pages.get_mut(&page) {
+                    p.silent = false;
+                    self.active = Some(page);
+                    self.handle(page, message, view, log);
+                }
+            }
+        }
+    }
+
+    /// Handles one page's message; commands for the session are queued, one goes out per tick.
+    fn handle(&mut self, page: u64, message: ClientMessage, view: &FleetView<'_>, log: &mut EventLog) {
         let n = view.robots.len();
         let robot_of = |m: &ClientMessage| match m {
             ClientMessage::Select { robot } | ClientMessage::TakeOver { robot } | ClientMessage::HandBack { robot } | ClientMessage::Reset { robot } => Some(*robot),
@@ -199,22 +256,33 @@ impl<'a> ConsoleOperator<'a> {
             return self.error(format!("no robot index {robot}: the session has robot indices 0 to {}", n - 1));
         }
         let needs_robot_view = matches!(message, ClientMessage::TakeOver { .. } | ClientMessage::HandBack { .. } | ClientMessage::Reset { .. });
-        if needs_robot_view && self.view != ConsoleView::Robots {
+        let page_view = self.pages[&page].view;
+        if needs_robot_view && page_view != ConsoleView::Robots {
             return self.error("the side task is on screen: switch to the robot view first");
         }
+        // A robot another page holds is theirs until they hand it back or close their page.
+        if let ClientMessage::TakeOver { robot } | ClientMessage::HandBack { robot } | ClientMessage::Reset { robot } = message
+            && self.drivers[robot].is_some_and(|d| d != page)
+        {
+            return self.error(format!("robot {} is driven from another page: it is theirs until they hand it back or close their page", robot + 1));
+        }
         match message {
-            ClientMessage::Select { robot } => self.selected = robot,
+            ClientMessage::Select { robot } => self.pages.get_mut(&page).expect("an open page").selected = robot,
             ClientMessage::TakeOver { robot } => {
                 let r = &view.robots[robot];
-                self.selected = robot;
+                self.pages.get_mut(&page).expect("an open page").selected = robot;
                 match r.status {
-                    RobotStatus::Waiting if view.requests.iter().any(|q| q.robot == robot) => self.commands.push_back(OperatorCommand::TakeOver { robot, overriding: false }),
+                    RobotStatus::Waiting if view.requests.iter().any(|q| q.robot == robot) => {
+                        self.drivers[robot] = Some(page);
+                        self.commands.push_back(OperatorCommand::TakeOver { robot, overriding: false });
+                    }
                     RobotStatus::Autonomous => {
                         log.push(Event::new(view.time, EventKind::Override).robot(robot, r.episode, step(r)));
+                        self.drivers[robot] = Some(page);
                         self.commands.push_back(OperatorCommand::TakeOver { robot, overriding: true });
                     }
-                    // Already under control: selecting it is all it takes to drive it again.
-                    RobotStatus::Teleoperated => {}
+                    // Under control with nobody driving (its page closed): this page holds it now.
+                    RobotStatus::Teleoperated => self.drivers[robot] = Some(page),
                     status => self.error(format!("robot {} is {}: nothing to take over", robot + 1, status_name(status))),
                 }
             }
@@ -238,19 +306,25 @@ impl<'a> ConsoleOperator<'a> {
                 if axes.iter().any(|a| !a.is_finite()) {
                     return self.error("input axes must be finite numbers");
                 }
-                self.axes = axes.map(|a| a.clamp(-1.0, 1.0));
-                self.gripper_closed[self.selected] = gripper_closed;
+                let p = self.pages.get_mut(&page).expect("an open page");
+                p.axes = axes.map(|a| a.clamp(-1.0, 1.0));
+                // The gripper of the robot this page drives; another's is not its to move.
+                let robot = p.selected;
+                if self.drivers[robot] == Some(page) {
+                    self.gripper_closed[robot] = gripper_closed;
+                }
             }
             ClientMessage::View { view: to } => {
-                if to != self.view {
-                    self.view = to;
+                let p = self.pages.get_mut(&page).expect("an open page");
+                if to != p.view {
+                    p.view = to;
                     // The hand on the stick leaves it.
-                    self.axes = [0.0; 3];
+                    p.axes = [0.0; 3];
                     log.push(Event::new(view.time, EventKind::ViewSwitch).detail(to.as_str()));
                 }
             }
             ClientMessage::Answer { item, position } => {
-                if self.view != ConsoleView::SideTask {
+                if page_view != ConsoleView::SideTask {
                     self.error("the robot view is on screen: switch to the side task to answer");
                 } else if item != self.side_task.id {
                     self.error(format!("item {item} is no longer on screen (item {} is)", self.side_task.id));
@@ -302,7 +376,8 @@ impl<'a> ConsoleOperator<'a> {
             intended: r.intended_task.to_string(),
             subtask: r.transition.map(|t| t.subtask.clone()).unwrap_or_default(),
             asking: view.requests.iter().find(|q| q.robot == i).map(|q| q.reason.as_str().to_string()),
-            driven: r.status == RobotStatus::Teleoperated && i == self.selected && self.pages > 0 && self.view == ConsoleView::Robots,
+            driven: r.status == RobotStatus::Teleoperated && self.driving_page(i).is_some(),
+            driver: self.drivers[i],
             task_uncertainty: self.signals[i].0,
             policy_uncertainty: self.signals[i].1,
             eef: xyz(self.eef),
@@ -314,10 +389,17 @@ impl<'a> ConsoleOperator<'a> {
         }
     }
 
-    /// The action for the driven robot from the person's input.
-    fn action(&self, robot: usize) -> Vec<f32> {
+    /// The page driving `robot` now: its holder, open, heard from within the heartbeat, on the
+    /// robot view and looking at it.
+    fn driving_page(&self, robot: usize) -> Option<&Page> {
+        let page = self.pages.get(&self.drivers[robot]?)?;
+        (!page.silent && page.view == ConsoleView::Robots && page.selected == robot).then_some(page)
+    }
+
+    /// The action for the driven robot from its page's input.
+    fn action(&self, robot: usize, axes: [f32; 3]) -> Vec<f32> {
         let n = self.action_high.len();
-        let mut action: Vec<f32> = (0..n.saturating_sub(1)).map(|k| self.axes.get(k).copied().unwrap_or(0.0) * self.action_high[k] * self.settings.teleop_scale).collect();
+        let mut action: Vec<f32> = (0..n.saturating_sub(1)).map(|k| axes.get(k).copied().unwrap_or(0.0) * self.action_high[k] * self.settings.teleop_scale).collect();
         action.push(if self.gripper_closed[robot] { self.action_high[n - 1] } else { self.action_low[n - 1] });
         action
     }
@@ -348,31 +430,24 @@ impl Operator for ConsoleOperator<'_> {
     fn tick(&mut self, view: &FleetView<'_>, log: &mut EventLog) -> Option<OperatorCommand> {
         if self.clock.is_none() && self.settings.wait_for_page {
             // The session starts when the person is there.
-            while self.pages == 0 && !self.ends_session() {
+            while self.pages.is_empty() && !self.ends_session() {
                 match self.inputs.recv_timeout(Duration::from_millis(200)) {
-                    Ok(ConsoleInput::Connected) => self.pages += 1,
-                    Ok(ConsoleInput::Disconnected) => self.pages = self.pages.saturating_sub(1),
-                    Ok(ConsoleInput::Message(m)) => self.handle(m, view, log),
+                    Ok(input) => self.input(input, view, log),
                     Err(RecvTimeoutError::Timeout) => {}
                     Err(RecvTimeoutError::Disconnected) => self.ended = true,
                 }
             }
         }
         if let Some(f) = &mut self.on_poses {
-            f(Poses { time: view.time, selected: self.selected, poses: view.robots.iter().map(|r| r.transition.and_then(|t| t.pose.clone())).collect() });
+            let mut selected: Vec<usize> = self.pages.values().map(|p| p.selected).collect();
+            selected.sort_unstable();
+            selected.dedup();
+            f(Poses { time: view.time, selected, poses: view.robots.iter().map(|r| r.transition.and_then(|t| t.pose.clone())).collect() });
         }
         self.pace(view.time, view.dt);
         loop {
             match self.inputs.try_recv() {
-                Ok(ConsoleInput::Connected) => self.pages += 1,
-                Ok(ConsoleInput::Disconnected) => {
-                    self.pages = self.pages.saturating_sub(1);
-                    if self.pages == 0 {
-                        // Nobody at the console: the robot under control waits, it does not drift.
-                        self.axes = [0.0; 3];
-                    }
-                }
-                Ok(ConsoleInput::Message(m)) => self.handle(m, view, log),
+                Ok(input) => self.input(input, view, log),
                 Err(TryRecvError::Empty) => break,
                 // The server is gone: nobody can operate any more.
                 Err(TryRecvError::Disconnected) => {
@@ -382,10 +457,18 @@ impl Operator for ConsoleOperator<'_> {
             }
         }
         self.notices(log);
+        // A robot no longer under control has no driver, unless a take-over of it is queued.
+        for (i, r) in view.robots.iter().enumerate() {
+            let queued = self.commands.iter().any(|c| matches!(c, OperatorCommand::TakeOver { robot, .. } if *robot == i));
+            if r.status != RobotStatus::Teleoperated && !queued {
+                self.drivers[i] = None;
+            }
+        }
         let state = ConsoleState {
             time: view.time,
-            view: self.view,
-            selected: self.selected,
+            view: self.view(),
+            selected: self.selected(),
+            pages: self.pages.iter().map(|(&id, p)| PageState { id, selected: p.selected, view: p.view }).collect(),
             robots: view.robots.iter().enumerate().map(|(i, r)| self.robot_state(i, r, view)).collect(),
             side_task: SideTaskItem { id: self.side_task.id, text: self.side_task.text.clone() },
             side_tasks_answered: self.answered,
@@ -394,16 +477,22 @@ impl Operator for ConsoleOperator<'_> {
             lag_seconds: self.lag,
         };
         (self.publish)(ServerMessage::State(state));
-        if let Some(command) = self.commands.pop_front() {
-            return Some(command);
-        }
-        let robot = self.selected;
-        let driving = self.pages > 0 && self.view == ConsoleView::Robots && view.robots.get(robot).is_some_and(|r| r.status == RobotStatus::Teleoperated);
-        driving.then(|| OperatorCommand::Drive { robot, action: self.action(robot) })
+        // Every held robot its page drives steps with that page's input.
+        let mut drives: VecDeque<OperatorCommand> = (0..view.robots.len())
+            .filter(|&i| view.robots[i].status == RobotStatus::Teleoperated)
+            .filter_map(|i| self.driving_page(i).map(|p| OperatorCommand::Drive { robot: i, action: self.action(i, p.axes) }))
+            .collect();
+        let command = self.commands.pop_front().or_else(|| drives.pop_front());
+        self.more_drives = drives.into();
+        command
+    }
+
+    fn more_drives(&mut self) -> Vec<OperatorCommand> {
+        std::mem::take(&mut self.more_drives)
     }
 
     fn attending(&self) -> Option<usize> {
-        (self.pages > 0 && self.view == ConsoleView::Robots).then_some(self.selected)
+        (!self.pages.is_empty() && self.view() == ConsoleView::Robots).then(|| self.selected())
     }
 
     fn signals(&mut self, robot: usize, task_uncertainty: Option<f32>, policy_uncertainty: Option<f32>) {
@@ -515,7 +604,7 @@ mod tests {
 
     impl Rig {
         fn send(&self, m: ClientMessage) {
-            self.tx.send(ConsoleInput::Message(m)).unwrap();
+            self.tx.send(ConsoleInput::Message { page: 1, message: m }).unwrap();
         }
 
         /// One tick over robots in these states (robot `k` asks when `Waiting`).
@@ -557,7 +646,7 @@ mod tests {
         }
         for view in [ConsoleView::SideTask, ConsoleView::Robots] {
             let mut r = rig(2);
-            r.tx.send(ConsoleInput::Connected).unwrap();
+            r.tx.send(ConsoleInput::Connected { page: 1 }).unwrap();
             r.send(ClientMessage::View { view });
             r.tick(&[Teleoperated, Waiting]);
             let id = r.last_state().side_task.id;
@@ -599,7 +688,7 @@ mod tests {
     #[test]
     fn takeover_answers_a_request_or_overrides_and_the_input_drives_the_selected_robot() {
         let mut r = rig(2);
-        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.tx.send(ConsoleInput::Connected { page: 1 }).unwrap();
         r.send(ClientMessage::TakeOver { robot: 1 });
         assert_eq!(r.tick(&[Autonomous, Waiting]), Some(OperatorCommand::TakeOver { robot: 1, overriding: false }));
         assert_eq!(r.log.count(EventKind::Override), 0);
@@ -622,23 +711,69 @@ mod tests {
     }
 
     #[test]
-    fn a_closed_tab_pauses_the_robot_under_control_and_reconnecting_resumes() {
+    fn a_closed_tab_stops_its_robot_and_the_robot_waits_for_a_page_to_take_it() {
         let mut r = rig(1);
-        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.tx.send(ConsoleInput::Connected { page: 1 }).unwrap();
+        // Under control with nobody driving: taking it over makes this page its driver.
+        r.send(ClientMessage::TakeOver { robot: 0 });
         r.send(ClientMessage::Input { axes: [1.0, 0.0, 0.0], gripper_closed: false });
-        assert!(matches!(r.tick(&[Teleoperated]), Some(OperatorCommand::Drive { .. })));
-        r.tx.send(ConsoleInput::Disconnected).unwrap();
+        let Some(OperatorCommand::Drive { action, .. }) = r.tick(&[Teleoperated]) else { panic!("the page drives its robot") };
+        assert!(action[0] > 0.0);
+        assert_eq!(r.last_state().robots[0].driver, Some(1));
+        r.tx.send(ConsoleInput::Disconnected { page: 1 }).unwrap();
         assert_eq!(r.tick(&[Teleoperated]), None, "no page: the robot holds still");
         assert_eq!(r.op.attending(), None);
-        r.tx.send(ConsoleInput::Connected).unwrap();
-        let Some(OperatorCommand::Drive { action, .. }) = r.tick(&[Teleoperated]) else { panic!("resumes driving") };
-        assert_eq!(&action[..3], &[0.0; 3], "the old input does not survive the closed tab");
+        assert_eq!(r.last_state().robots[0].driver, None, "nobody holds it now");
+        r.tx.send(ConsoleInput::Connected { page: 2 }).unwrap();
+        assert_eq!(r.tick(&[Teleoperated]), None, "a new page watches until it takes the robot over");
+        r.tx.send(ConsoleInput::Message { page: 2, message: ClientMessage::TakeOver { robot: 0 } }).unwrap();
+        let Some(OperatorCommand::Drive { action, .. }) = r.tick(&[Teleoperated]) else { panic!("the new page drives it") };
+        assert_eq!(&action[..3], &[0.0; 3], "the old page's input does not survive it");
+    }
+
+    #[test]
+    fn two_pages_drive_a_robot_each_one_driver_per_robot_and_a_silent_page_stops_its_robot() {
+        let mut r = rig(2);
+        let page = |r: &Rig, id: u64, message: ClientMessage| r.tx.send(ConsoleInput::Message { page: id, message }).unwrap();
+        r.tx.send(ConsoleInput::Connected { page: 1 }).unwrap();
+        r.tx.send(ConsoleInput::Connected { page: 2 }).unwrap();
+        page(&r, 1, ClientMessage::TakeOver { robot: 0 });
+        page(&r, 1, ClientMessage::Input { axes: [1.0, 0.0, 0.0], gripper_closed: true });
+        page(&r, 2, ClientMessage::TakeOver { robot: 1 });
+        page(&r, 2, ClientMessage::Input { axes: [0.0, -1.0, 0.0], gripper_closed: false });
+        let mut drives = vec![r.tick(&[Teleoperated, Teleoperated]).expect("a drive")];
+        drives.extend(r.op.more_drives());
+        let by_robot: Vec<(usize, f32, f32, f32)> = drives.iter().map(|d| match d {
+            OperatorCommand::Drive { robot, action } => (*robot, action[0], action[1], action[3]),
+            other => panic!("{other:?}"),
+        }).collect();
+        assert_eq!(by_robot, [(0, 0.015, 0.0, 1.0), (1, 0.0, -0.015, -1.0)], "each robot with its own page's input and gripper");
+        let state = r.last_state();
+        assert_eq!(state.pages.iter().map(|p| (p.id, p.selected)).collect::<Vec<_>>(), [(1, 0), (2, 1)], "each page its own selection");
+        // Robot 1 is page 1's: page 2 can neither take it nor hand it back nor reset it.
+        for m in [ClientMessage::TakeOver { robot: 0 }, ClientMessage::HandBack { robot: 0 }, ClientMessage::Reset { robot: 0 }] {
+            page(&r, 2, m);
+        }
+        r.tick(&[Teleoperated, Teleoperated]);
+        r.op.more_drives();
+        assert_eq!(r.errors().iter().filter(|e| e.contains("driven from another page")).count(), 3, "{:?}", r.errors());
+        // Page 1 goes silent: its robot stops at once; page 2's drives on.
+        r.tx.send(ConsoleInput::Silent { page: 1 }).unwrap();
+        let mut drives = vec![r.tick(&[Teleoperated, Teleoperated]).expect("a drive")];
+        drives.extend(r.op.more_drives());
+        assert_eq!(drives.iter().map(|d| if let OperatorCommand::Drive { robot, .. } = d { *robot } else { 9 }).collect::<Vec<_>>(), [1]);
+        assert!(!r.last_state().robots[0].driven && r.last_state().robots[0].driver == Some(1), "stopped, still page 1's");
+        // It speaks again, with fresh input: it drives again.
+        page(&r, 1, ClientMessage::Input { axes: [0.0, 0.0, 1.0], gripper_closed: true });
+        let mut drives = vec![r.tick(&[Teleoperated, Teleoperated]).expect("a drive")];
+        drives.extend(r.op.more_drives());
+        assert_eq!(drives.len(), 2);
     }
 
     #[test]
     fn impossible_commands_are_refused_with_an_error_and_nothing_is_sent() {
         let mut r = rig(2);
-        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.tx.send(ConsoleInput::Connected { page: 1 }).unwrap();
         r.send(ClientMessage::TakeOver { robot: 5 });
         r.send(ClientMessage::TakeOver { robot: 0 });
         r.send(ClientMessage::HandBack { robot: 1 });
@@ -654,7 +789,7 @@ mod tests {
     #[test]
     fn the_side_task_is_exclusive_and_counts_right_answers_only() {
         let mut r = rig(1);
-        r.tx.send(ConsoleInput::Connected).unwrap();
+        r.tx.send(ConsoleInput::Connected { page: 1 }).unwrap();
         r.send(ClientMessage::View { view: ConsoleView::SideTask });
         assert_eq!(r.tick(&[Teleoperated]), None, "on the side task nobody drives");
         let item = r.last_state().side_task;
@@ -676,6 +811,7 @@ mod tests {
     #[test]
     fn end_session_and_a_gone_server_end_the_session() {
         let mut r = rig(1);
+        r.tx.send(ConsoleInput::Connected { page: 1 }).unwrap();
         r.send(ClientMessage::EndSession);
         r.tick(&[Autonomous]);
         assert!(r.op.ends_session());

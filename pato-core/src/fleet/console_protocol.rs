@@ -117,8 +117,11 @@ pub struct RobotState {
     pub subtask: String,
     /// The open request's reason (the red indicator), if it asks.
     pub asking: Option<String>,
-    /// The person drives it now (the green indicator).
+    /// Its page drives it now (the green indicator).
     pub driven: bool,
+    /// The page that holds it (took it over): only that page drives it.
+    #[serde(default)]
+    pub driver: Option<u64>,
     pub task_uncertainty: Option<f32>,
     pub policy_uncertainty: Option<f32>,
     /// End-effector position (m) and finger opening (0 closed .. 1 open).
@@ -148,8 +151,12 @@ pub struct SideTaskItem {
 pub struct ConsoleState {
     /// Simulated seconds since the session started.
     pub time: f64,
+    /// The view and selection of the page that spoke last (the operator's, in the event log).
     pub view: ConsoleView,
     pub selected: usize,
+    /// Every open page's own view and selection.
+    #[serde(default)]
+    pub pages: Vec<PageState>,
     pub robots: Vec<RobotState>,
     pub side_task: SideTaskItem,
     pub side_tasks_answered: usize,
@@ -157,6 +164,14 @@ pub struct ConsoleState {
     pub demonstrations: usize,
     /// Simulated seconds the clock fell behind real time so far (the machine was too slow).
     pub lag_seconds: f64,
+}
+
+/// One open page: what its person looks at.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PageState {
+    pub id: u64,
+    pub selected: usize,
+    pub view: ConsoleView,
 }
 
 /// To the page.
@@ -171,6 +186,9 @@ pub enum ServerMessage {
     /// `robot` is an index; texts for the person name robots from 1, as the page does.
     Notice { robot: Option<usize>, text: String },
     Pong { id: u64, time: f64 },
+    /// The id the server gave this page's socket (in [`RobotState::driver`] and
+    /// [`ConsoleState::pages`]); sent to that page alone, first.
+    Welcome { page: u64, heartbeat_seconds: f64 },
     /// One camera view of a robot: a base64 JPEG, large (the selected robot's) or a thumbnail,
     /// of the state at simulated time `time`; `render_seconds` is the renderer's time for the
     /// request that made it (all of its cameras).
@@ -245,6 +263,7 @@ mod tests {
             subtask: "lift".into(),
             asking: Some("uncertain_task".into()),
             driven: false,
+            driver: Some(2),
             task_uncertainty: Some(2e-3),
             policy_uncertainty: None,
             eef: [0.0, 0.1, 0.2],
@@ -273,6 +292,7 @@ mod tests {
                 time: 1.5,
                 view: ConsoleView::Robots,
                 selected: 0,
+                pages: vec![PageState { id: 2, selected: 0, view: ConsoleView::SideTask }],
                 robots: vec![robot],
                 side_task: SideTaskItem { id: 3, text: "OOQO".into() },
                 side_tasks_answered: 2,
@@ -282,11 +302,14 @@ mod tests {
             }),
             ServerMessage::Error { message: "no".into() },
             ServerMessage::Notice { robot: Some(0), text: "hi".into() },
+            ServerMessage::Welcome { page: 3, heartbeat_seconds: 1.5 },
             ServerMessage::Frame { robot: 1, camera: "front".into(), thumbnail: true, time: 2.0, render_seconds: 0.01, jpeg: "/9j/".into() },
             ServerMessage::Pong { id: 4, time: 2.0 },
             ServerMessage::Ended { summary: "done".into() },
         ];
-        for (m, tag) in messages.iter().zip(["hello", "state", "error", "notice", "pong", "ended"]) {
+        let tags = ["hello", "state", "error", "notice", "welcome", "frame", "pong", "ended"];
+        assert_eq!(messages.len(), tags.len());
+        for (m, tag) in messages.iter().zip(tags) {
             let json = m.to_json();
             let value: serde_json::Value = serde_json::from_str(&json).unwrap();
             assert_eq!(value["type"], tag, "{json}");

@@ -103,6 +103,12 @@ pub trait Operator {
     /// beside the gate's thresholds).
     fn signals(&mut self, _robot: usize, _task_uncertainty: Option<f32>, _policy_uncertainty: Option<f32>) {}
 
+    /// Drives beyond the command `tick` returned, for this same tick: several people at one
+    /// console each drive their own robot. Only `Drive` commands count.
+    fn more_drives(&mut self) -> Vec<OperatorCommand> {
+        vec![]
+    }
+
     /// Whether the operator wants the gate evaluated for the robots it holds (waiting or
     /// driven) at every tick, to show when a hand-back would be taken; off for simulated
     /// operators, whose sessions then draw nothing extra from the policy.

@@ -1,9 +1,9 @@
 //! The console's camera views. One renderer worker (MuJoCo's offscreen renderer in the
 //! simulator's Python) draws the robots' cameras from the poses the robots' own workers send
 //! with each transition, on a thread of its own, so rendering never holds up the session's
-//! clock. The selected robot's cameras go to the pages large, at up to [`LARGE_HZ`]; each
-//! other robot's first camera as a thumbnail, the robots in turn, each about once per
-//! [`THUMBNAIL_PERIOD`].
+//! clock. The cameras of each robot a page looks at go to the pages large, at up to
+//! [`LARGE_HZ`]; each other robot's first camera as a thumbnail, the robots in turn, each about
+//! once per [`THUMBNAIL_PERIOD`].
 
 use std::sync::mpsc::{Receiver, RecvTimeoutError, Sender, channel};
 use std::time::{Duration, Instant};
@@ -66,8 +66,8 @@ impl CameraFeed {
 fn render_loop(mut renderer: Worker, cameras: &[String], received: &Receiver<Poses>, publish: &dyn Fn(ServerMessage)) -> Result<()> {
     let mut latest: Option<Poses> = None;
     let mut next_thumbnail = Instant::now();
-    // The selected robot's pose as last drawn, and when.
-    let mut drawn: Option<(usize, Vec<f64>, Instant)> = None;
+    // Each large-view robot's pose as last drawn, and when.
+    let mut drawn: std::collections::BTreeMap<usize, (Vec<f64>, Instant)> = Default::default();
     let mut turn = 0usize;
     loop {
         let wait = next_thumbnail.saturating_duration_since(Instant::now()).min(REFRESH);
@@ -84,17 +84,17 @@ fn render_loop(mut renderer: Worker, cameras: &[String], received: &Receiver<Pos
             }
             Ok(())
         };
-        if let Some(Some(pose)) = p.poses.get(p.selected) {
-            let due = match &drawn {
-                None => true,
-                Some((robot, last, at)) => *robot != p.selected || last != pose || at.elapsed() >= REFRESH,
-            };
+        // Every robot a page looks at, large; the others as thumbnails, in turn.
+        drawn.retain(|robot, _| p.selected.contains(robot));
+        for &robot in &p.selected {
+            let Some(Some(pose)) = p.poses.get(robot) else { continue };
+            let due = drawn.get(&robot).is_none_or(|(last, at)| last != pose || at.elapsed() >= REFRESH);
             if due {
-                render(p.selected, pose, cameras, LARGE_SIDE, false)?;
-                drawn = Some((p.selected, pose.clone(), Instant::now()));
+                render(robot, pose, cameras, LARGE_SIDE, false)?;
+                drawn.insert(robot, (pose.clone(), Instant::now()));
             }
         }
-        let others: Vec<usize> = (0..p.poses.len()).filter(|&r| r != p.selected).collect();
+        let others: Vec<usize> = (0..p.poses.len()).filter(|r| !p.selected.contains(r)).collect();
         if Instant::now() >= next_thumbnail {
             next_thumbnail = Instant::now() + THUMBNAIL_PERIOD / others.len().max(1) as u32;
             if !others.is_empty() {

@@ -64,9 +64,9 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let (inputs, received) = std::sync::mpsc::channel();
     let server = server::Server::start(SocketAddr::new(args.bind, args.port), inputs)?;
     let host = if args.bind.is_unspecified() { "127.0.0.1".to_string() } else { args.bind.to_string() };
-    println!("console: http://{host}:{}/ (the session starts when the page connects; Ctrl-C or the page's End button ends it)", server.address.port());
+    println!("console: {} (the session starts when the page connects; Ctrl-C or the page's End button ends it)", server.access.url(&host));
     if !args.bind.is_loopback() {
-        println!("console: served on {} to every machine that can reach it, without a password", server.address);
+        println!("console: served on {} to every machine that can reach it; the token in the address above is its password", server.address);
     }
     crate::interrupt::stop_instead(&STOP);
 

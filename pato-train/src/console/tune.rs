@@ -7,17 +7,22 @@
 //! calibrated section untouched and the file before kept in the history beside it; "restore
 //! calibrated" puts the calibrated values back in effect. The page lists the history.
 
-use std::io::{Read, Write};
-use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
+use std::io::Write;
+use std::net::{IpAddr, SocketAddr, TcpListener};
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
+use axum::body::Bytes;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
 use pato_core::assist::{CalibrationTrajectory, Thresholds};
 use pato_core::config::{ExperimentConfig, Method};
 use pato_core::train::RunFolder;
 use serde_json::{Value, json};
 
-use super::server::{Head, STYLE, read_head, respond, same_origin};
+use super::server::{Access, STYLE, asset, cross_origin, guard};
 use crate::stages;
 
 const PAGE: &str = include_str!("page/tune.html");
@@ -41,6 +46,8 @@ struct Tune {
     thresholds: Thresholds,
 }
 
+type Shared = Arc<Mutex<Tune>>;
+
 pub fn run(args: &TuneArgs) -> Result<()> {
     let config = stages::load(&args.config)?;
     let method = args.method.unwrap_or(Method::Pato);
@@ -52,55 +59,49 @@ pub fn run(args: &TuneArgs) -> Result<()> {
     let trajectories = pato_core::assist::read_calibration_signals_for(&run, method)?
         .with_context(|| format!("no calibration signals at {}: run `pato-train calibrate {}` first", path.display(), args.config.display()))?;
     let thresholds = Thresholds::load_method(&config, method)?;
-    let mut tune = Tune { config, method, trajectories, thresholds };
+    let count = trajectories.len();
+    let tune: Shared = Arc::new(Mutex::new(Tune { config, method, trajectories, thresholds }));
     let address = SocketAddr::new(args.bind, args.port);
     let listener = TcpListener::bind(address).with_context(|| format!("binding the tune page to {address} (is the port in use? choose another with --port)"))?;
     let address = listener.local_addr()?;
+    let access = Arc::new(Access::new(address.ip(), address.port()));
     let host = if args.bind.is_unspecified() { "127.0.0.1".to_string() } else { args.bind.to_string() };
-    println!("tune: http://{host}:{}/ ({} trajectories of `{method}`; Ctrl-C ends)", address.port(), tune.trajectories.len());
+    println!("tune: {} ({count} trajectories of `{method}`; Ctrl-C ends)", access.url(&host));
     if !args.bind.is_loopback() {
-        println!("tune: served on {address} to every machine that can reach it, without a password");
+        println!("tune: served on {address} to every machine that can reach it; the token in the address above is its password");
     }
-    // One page at a time is all this serves; requests are handled in turn.
-    for stream in listener.incoming().flatten() {
-        if let Err(e) = serve(stream, &mut tune) {
-            eprintln!("tune: {e:#}");
-        }
-    }
-    Ok(())
-}
-
-fn serve(mut stream: TcpStream, tune: &mut Tune) -> Result<()> {
-    let head = read_head(&mut stream)?;
-    let path = head.path.split('?').next().unwrap_or_default().to_string();
-    match (head.method.as_str(), path.as_str()) {
-        ("GET", "/" | "/index.html") => respond(&mut stream, "200 OK", "text/html; charset=utf-8", PAGE),
-        ("GET", "/tune.js") => respond(&mut stream, "200 OK", "text/javascript; charset=utf-8", SCRIPT),
-        ("GET", "/console.css") => respond(&mut stream, "200 OK", "text/css; charset=utf-8", STYLE),
-        ("GET", "/tune.json") => respond(&mut stream, "200 OK", "application/json", &tune.state().to_string()),
-        ("POST", "/thresholds" | "/restore") => {
-            if !same_origin(&head) {
-                return respond(&mut stream, "403 Forbidden", "text/plain", "thresholds are saved from the tune page only");
-            }
-            let restore = path == "/restore";
-            let (status, body) = match body(&mut stream, &head).and_then(|b| if restore { tune.restore() } else { tune.save(&b) }) {
-                Ok(v) => ("200 OK", v),
-                Err(e) => ("400 Bad Request", json!({ "error": format!("{e:#}") })),
-            };
-            respond(&mut stream, status, "application/json", &body.to_string())
-        }
-        _ => respond(&mut stream, "404 Not Found", "text/plain", "not part of the tune page"),
+    let app = axum::Router::new()
+        .route("/", axum::routing::get(|| async { asset("text/html; charset=utf-8", PAGE) }))
+        .route("/index.html", axum::routing::get(|| async { asset("text/html; charset=utf-8", PAGE) }))
+        .route("/tune.js", axum::routing::get(|| async { asset("text/javascript; charset=utf-8", SCRIPT) }))
+        .route("/console.css", axum::routing::get(|| async { asset("text/css; charset=utf-8", STYLE) }))
+        .route("/tune.json", axum::routing::get(|State(t): State<Shared>| async move { json_response(StatusCode::OK, &t.lock().expect("tune").state()) }))
+        .route("/thresholds", axum::routing::post(|State(t): State<Shared>, headers: HeaderMap, body: Bytes| async move { write(&t, &headers, |tune| tune.save(&body)) }))
+        .route("/restore", axum::routing::post(|State(t): State<Shared>, headers: HeaderMap| async move { write(&t, &headers, |tune| tune.restore()) }))
+        .with_state(tune)
+        .fallback(|| async { (StatusCode::NOT_FOUND, "not part of the tune page") })
+        .layer(axum::extract::DefaultBodyLimit::max(MAX_BODY))
+        .layer(axum::middleware::from_fn_with_state(access, guard));
+    // Requests are served concurrently; a save and a data request take the state in turn.
+    super::server::serve_in_background(listener, app, "tune")?;
+    loop {
+        std::thread::park();
     }
 }
 
-fn body(stream: &mut TcpStream, head: &Head) -> Result<Vec<u8>> {
-    let length: usize = head.headers.get("content-length").context("a save needs a Content-Length")?.parse().context("Content-Length is not a number")?;
-    if length > MAX_BODY {
-        anyhow::bail!("a save is two numbers, not {length} bytes");
+fn json_response(status: StatusCode, value: &Value) -> Response {
+    (status, [(header::CONTENT_TYPE, "application/json"), (header::CACHE_CONTROL, "no-store")], value.to_string()).into_response()
+}
+
+/// A save or a restore, from the tune page only.
+fn write(tune: &Shared, headers: &HeaderMap, f: impl FnOnce(&mut Tune) -> Result<Value>) -> Response {
+    if cross_origin(headers) {
+        return (StatusCode::FORBIDDEN, "thresholds are saved from the tune page only").into_response();
     }
-    let mut buf = vec![0; length];
-    stream.read_exact(&mut buf)?;
-    Ok(buf)
+    match f(&mut tune.lock().expect("tune")) {
+        Ok(v) => json_response(StatusCode::OK, &v),
+        Err(e) => json_response(StatusCode::BAD_REQUEST, &json!({ "error": format!("{e:#}") })),
+    }
 }
 
 impl Tune {

@@ -199,6 +199,13 @@ impl<'a, W: PipelinedEnv, R: FnMut(&Episode) -> Result<(), Error>> Session<'a, W
             self.operator.tick(&FleetView { time: now, dt: self.dt, requests: &self.books.requests, robots: &views }, &mut self.books.log)
         };
         let mut driven: Vec<Option<Vec<f32>>> = vec![None; self.robots.len()];
+        for extra in self.operator.more_drives() {
+            if let OperatorCommand::Drive { robot, action } = extra
+                && self.robots.get(robot).is_some_and(|r| r.status == RobotStatus::Teleoperated)
+            {
+                driven[robot] = Some(action);
+            }
+        }
         match command {
             Some(OperatorCommand::TakeOver { robot, overriding }) => self.take_over(robot, overriding, now)?,
             Some(OperatorCommand::Drive { robot, action }) => {

@@ -13,7 +13,7 @@ const TRACE = 120; // samples kept per uncertainty trace (12 s at 10 Hz)
 const DEADZONE = 0.15;
 const SLOW = 0.25; // the share of full speed in slow mode, for fine placing
 // The connection lamp: a ping each second; its round trip above these is amber, then red.
-const PING_EVERY_MS = 1000, AMBER_MS = 150, RED_MS = 400;
+const PING_EVERY_MS = 500, AMBER_MS = 150, RED_MS = 400;
 
 let socket = null;
 let hello = null;
@@ -26,6 +26,13 @@ let gripper = []; // per robot: commanded closed, as the page toggles it
 let lastInput = "";
 let cursor = 0;
 let padButtons = [];
+let myPage = null; // this page's id, from the server's welcome
+
+// This page's own selection and view (each open page has its own).
+function mine() {
+  const p = state && state.pages && state.pages.find((q) => q.id === myPage);
+  return p || { selected: state ? state.selected : 0, view: state ? state.view : "robots" };
+}
 let slow = false;
 const pings = new Map(); // id -> sent at (performance.now())
 let pingId = 0, lastRtt = null, lastPongAt = null;
@@ -56,7 +63,8 @@ function connect() {
   socket.onmessage = (event) => {
     let m;
     try { m = JSON.parse(event.data); } catch (e) { console.error("not JSON", event.data); return; }
-    if (m.type === "hello") onHello(m);
+    if (m.type === "welcome") { myPage = m.page; window.myPage = m.page; }
+    else if (m.type === "hello") onHello(m);
     else if (m.type === "state") onState(m);
     else if (m.type === "error") notice(`refused: ${m.message}`, "bad");
     else if (m.type === "notice") notice((m.robot === null || m.robot === undefined ? "" : `robot ${m.robot + 1}: `) + m.text);
@@ -149,7 +157,7 @@ function onFrame(m) {
   const src = `data:image/jpeg;base64,${m.jpeg}`;
   const shown = (window.cameraFrames[m.robot] ||= {});
   shown[m.camera] = { time: m.time, arrived: performance.now(), thumbnail: m.thumbnail, count: ((shown[m.camera] || {}).count || 0) + 1 };
-  if (!m.thumbnail && state && m.robot === state.selected) {
+  if (!m.thumbnail && state && m.robot === mine().selected) {
     const img = document.querySelector(`#camera-views img[data-camera="${m.camera}"]`);
     if (img) img.src = src;
     $("cameras-title").textContent = `Robot ${m.robot + 1}: cameras`;
@@ -176,7 +184,7 @@ function onState(s) {
   $("side-count").textContent = s.side_tasks_answered;
   $("side-answered").textContent = s.side_tasks_answered;
   $("side-misses").textContent = s.side_task_misses;
-  const onSide = s.view === "side_task";
+  const onSide = mine().view === "side_task";
   $("robots-view").hidden = onSide;
   $("side-view").hidden = !onSide;
   $("view-toggle").textContent = onSide ? "Robots (V)" : "Side task (V)";
@@ -186,7 +194,7 @@ function onState(s) {
     if (!tr) return;
     tr.task.push(r.task_uncertainty); tr.policy.push(r.policy_uncertainty);
     if (tr.task.length > TRACE) { tr.task.shift(); tr.policy.shift(); }
-    if (!r.driven) gripper[i] = r.gripper_closed;
+    if (!(r.driven && r.driver === myPage)) gripper[i] = r.gripper_closed;
   });
   if (onSide) drawItem(s.side_task); else s.robots.forEach((r, i) => drawTile(i, r, s));
 }
@@ -214,14 +222,15 @@ function fit(robots) {
 function drawTile(i, r, s) {
   const t = $(`robot-${i}`);
   if (!t) return;
-  t.classList.toggle("selected", i === s.selected);
+  t.classList.toggle("selected", i === mine().selected);
+  const yours = r.driver === myPage, theirs = r.driver !== null && r.driver !== undefined && r.driver !== myPage;
   const lamp = t.querySelector(".lamp");
-  const lampState = r.asking ? "asking" : r.driven ? "driven" : r.status === "teleoperated" ? "controlled" : "idle";
+  const lampState = r.asking ? "asking" : r.driven && yours ? "driven" : r.status === "teleoperated" ? "controlled" : "idle";
   lamp.dataset.state = lampState;
   lamp.dataset.reason = r.asking || "";
   t.dataset.status = r.status;
   t.querySelector(".reason").textContent = r.asking ? `asks: ${REASONS[r.asking] || r.asking}` : "";
-  t.querySelector(".status").textContent = r.driven ? "you drive it" : r.status;
+  t.querySelector(".status").textContent = r.driven && yours ? "you drive it" : yours ? "yours (select it to drive)" : theirs ? "driven from another page" : r.status;
   t.querySelector(".subtask").textContent = `${r.subtask || "–"} (step ${r.step}, episode ${r.episode + 1})`;
   t.querySelector(".task").textContent = `want: ${r.intended}` + (r.consistent.length === 1 ? `, heading: ${r.consistent[0]}` : "");
   // Committed to another task than the one wanted (by the robot or by the person's driving).
@@ -237,7 +246,7 @@ function drawTile(i, r, s) {
     : r.handback_accepted ? "hand-back: the robot would take it now" : "hand-back: it would ask again here (an uncertainty is above its line)";
   const k = hello.subtasks.indexOf(r.subtask);
   t.querySelector(".progress div").style.width = `${k < 0 ? 0 : (100 * (k + 1)) / hello.subtasks.length}%`;
-  t.querySelector(".take").disabled = !(r.status === "waiting" || r.status === "autonomous" || (r.status === "teleoperated" && !r.driven));
+  t.querySelector(".take").disabled = theirs || !(r.status === "waiting" || r.status === "autonomous" || (r.status === "teleoperated" && !yours));
   t.querySelector(".back").disabled = !(r.status === "teleoperated" && hello.accepts_handback);
   t.querySelector(".reset").disabled = !(r.status === "waiting" || r.status === "autonomous" || r.status === "teleoperated");
   const th = hello.thresholds;
@@ -344,11 +353,11 @@ function answer(position) {
 
 function toggleView() {
   if (!state) return;
-  send({ type: "view", view: state.view === "robots" ? "side_task" : "robots" });
+  send({ type: "view", view: mine().view === "robots" ? "side_task" : "robots" });
 }
 
 function selected() {
-  return state ? state.selected : 0;
+  return mine().selected;
 }
 
 function command(kind) {
@@ -371,7 +380,7 @@ function toggleGripper() {
 // Key held -> axis value; the page sends the input whenever it changes.
 function keyAxes() {
   const on = (...names) => names.some((n) => keys.has(n));
-  const side = state && state.view === "side_task";
+  const side = state && mine().view === "side_task";
   const x = side ? 0 : (on("KeyD", "ArrowRight") ? 1 : 0) - (on("KeyA", "ArrowLeft") ? 1 : 0);
   const y = side ? 0 : (on("KeyW", "ArrowUp") ? 1 : 0) - (on("KeyS", "ArrowDown") ? 1 : 0);
   const z = (on("KeyR") ? 1 : 0) - (on("KeyF") ? 1 : 0);
@@ -402,7 +411,7 @@ function pollPad() {
   if (pad) {
     const pressed = pad.buttons.map((b) => b.pressed);
     const edge = (b) => pressed[b] && !padButtons[b];
-    const side = state && state.view === "side_task";
+    const side = state && mine().view === "side_task";
     if (side) {
       const x = pad.axes[0] || 0;
       if (Math.abs(x) > 0.6 && !pollPad.stick) { moveCursor(x > 0 ? 1 : -1); }
@@ -433,7 +442,7 @@ function moveCursor(d) {
 
 document.addEventListener("keydown", (e) => {
   if (e.repeat && keys.has(e.code)) { e.preventDefault(); return; }
-  const side = state && state.view === "side_task";
+  const side = state && mine().view === "side_task";
   keys.add(e.code);
   let used = true;
   if (e.code === "KeyV") toggleView();
