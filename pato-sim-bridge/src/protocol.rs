@@ -137,6 +137,20 @@ pub struct Views {
     /// The length of a transition's `pose` (the joint positions), 0 where there is none.
     #[serde(default)]
     pub pose_size: usize,
+    /// The corners (low, high) of where the gripper can go, in metres.
+    #[serde(default)]
+    pub workspace: Option<[[f32; 3]; 2]>,
+    /// The fixed things a schematic draws (destinations such as an oven or a plate).
+    #[serde(default)]
+    pub fixtures: Vec<Fixture>,
+}
+
+/// A fixed box of the scene: its name, centre and half sizes (m).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Fixture {
+    pub name: String,
+    pub centre: [f32; 3],
+    pub half: [f32; 3],
 }
 
 impl EnvSpec {

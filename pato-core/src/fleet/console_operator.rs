@@ -561,6 +561,8 @@ mod tests {
             max_step: [0.0; 3],
             session_seconds: 60.0,
             cameras: vec![],
+            workspace: None,
+            fixtures: vec![],
         }
     }
 

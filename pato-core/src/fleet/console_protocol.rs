@@ -102,6 +102,12 @@ pub struct Hello {
     /// environment has no cameras or the renderer could not start.
     #[serde(default)]
     pub cameras: Vec<String>,
+    /// Where the gripper can go (low, high corners, m): the schematic's extent.
+    #[serde(default)]
+    pub workspace: Option<[[f32; 3]; 2]>,
+    /// The destinations and other fixed things the schematic draws.
+    #[serde(default)]
+    pub fixtures: Vec<pato_sim_bridge::Fixture>,
     /// The session's cap in simulated seconds.
     pub session_seconds: f64,
 }
@@ -286,6 +292,8 @@ mod tests {
                 subtasks: vec!["reach".into()],
                 max_step: [0.015; 3],
                 cameras: vec!["front".into()],
+                workspace: Some([[-0.3, -0.3, 0.0], [0.3, 0.3, 0.4]]),
+                fixtures: vec![pato_sim_bridge::Fixture { name: "plate".into(), centre: [0.2, 0.2, 0.006], half: [0.1, 0.1, 0.006] }],
                 session_seconds: 240.0,
             }),
             ServerMessage::State(ConsoleState {

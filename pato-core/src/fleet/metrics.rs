@@ -522,30 +522,32 @@ impl std::fmt::Display for Metrics {
             self.errors,
             self.wrong_tasks
         )?;
-        writeln!(f, "  time per demonstration   {:.1} s from each one's start to its success ({:.1} s of session per demonstration)", self.seconds_per_demonstration, self.session_seconds_per_demonstration)?;
-        writeln!(f, "  human input              {:.1} s ({:.1} s per demonstration)", self.human_input_seconds, self.human_input_seconds_per_demonstration)?;
-        writeln!(f, "  side-task items answered {} ({:.2} per demonstration)", self.side_tasks, self.side_tasks_per_demonstration)?;
+        // A ratio over nothing (no demonstrations, no decision points) is undefined: "n/a", not NaN.
+        let num = |v: f64, digits: usize, unit: &str| if v.is_finite() { format!("{v:.digits$}{unit}") } else { "n/a".to_string() };
+        writeln!(f, "  time per demonstration   {} from each one's start to its success ({} of session per demonstration)", num(self.seconds_per_demonstration, 1, " s"), num(self.session_seconds_per_demonstration, 1, " s"))?;
+        writeln!(f, "  human input              {:.1} s ({} per demonstration)", self.human_input_seconds, num(self.human_input_seconds_per_demonstration, 1, " s"))?;
+        writeln!(f, "  side-task items answered {} ({} per demonstration)", self.side_tasks, num(self.side_tasks_per_demonstration, 2, ""))?;
         let reasons: Vec<String> = self.requests.iter().map(|(k, v)| format!("{k} {v}")).collect();
         writeln!(f, "  requests                 {}", if reasons.is_empty() { "none".into() } else { reasons.join(", ") })?;
         writeln!(f, "  overrides                {} ({} ahead of a distrusted situation, {} of a stuck robot)", self.overrides, self.preemptive_takeovers, self.stall_takeovers)?;
         writeln!(
             f,
-            "  branch choices           {} after decision points: asked there about the task {} ({:.0} % correct elicitation), for any reason {}; reached already driven {}; reached by the robot in control {}, of them wrong by the robot {} ({:.0} %)",
+            "  branch choices           {} after decision points: asked there about the task {} ({} correct elicitation), for any reason {}; reached already driven {}; reached by the robot in control {}, of them wrong by the robot {} ({})",
             self.decision_commits,
             self.commits_after_task_request,
-            100.0 * self.correct_elicitation,
+            num(100.0 * self.correct_elicitation, 0, " %"),
             self.commits_after_request,
             self.decisions_already_driven,
             self.decisions_in_control,
             self.wrong_branch_commits,
-            100.0 * self.wrong_branch_rate
+            num(100.0 * self.wrong_branch_rate, 0, " %")
         )?;
         for (kind, c) in &self.situations {
             writeln!(f, "  situation {kind:<22} reached by the robot {}: asked {}, its own way {}, wrong {}", c.reached, c.asked, c.own_way, c.wrong)?;
         }
         writeln!(f, "  override-only choices    {} where D_pre shows one way only, {} wrong by the robot", self.override_only_choices, self.override_only_wrong_by_robot)?;
         writeln!(f, "  wrong-subtask executions {}", self.wrong_subtask)?;
-        write!(f, "  steps to completion      {:.1} moving, {:.1} with waiting", self.steps_to_completion, self.steps_to_completion_with_waiting)
+        write!(f, "  steps to completion      {} moving, {} with waiting", num(self.steps_to_completion, 1, ""), num(self.steps_to_completion_with_waiting, 1, ""))
     }
 }
 
@@ -580,6 +582,13 @@ mod tests {
         e.push(at(38.0, EventKind::Commit, 0, 1).reason("robot").detail("stack_right"));
         e.push(at(40.0, EventKind::Reset, 0, 1));
         log
+    }
+
+    #[test]
+    fn a_session_without_demonstrations_prints_no_nan() {
+        let m = Metrics::from_log(&EventLog::default(), 60.0, 1, 10.0);
+        let text = m.to_string();
+        assert!(!text.contains("NaN") && text.contains("n/a from each one's start"), "{text}");
     }
 
     #[test]

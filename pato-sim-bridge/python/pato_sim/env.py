@@ -102,6 +102,11 @@ class Environment:
         }
         # What a person can watch (`render`), beside the spec: images are never observations.
         self.views = {"cameras": list(getattr(task, "cameras", ())), "pose_size": int(self.model.nq)}
+        if getattr(task, "workspace", None) is not None:
+            # Where the gripper can go, and the fixed things a schematic draws.
+            self.views["workspace"] = [[float(v) for v in corner] for corner in task.workspace]
+            self.views["fixtures"] = [{"name": f["name"], "centre": [float(v) for v in f["centre"]], "half": [float(v) for v in f["half"]]}
+                                      for f in getattr(task, "fixtures", ())]
         self._frames = None
         expert.use_action_spec(self.spec["action_names"], self.spec["action_low"],
                                self.spec["action_high"])

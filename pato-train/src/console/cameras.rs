@@ -26,7 +26,7 @@ const REFRESH: Duration = Duration::from_secs(1);
 
 /// The running feed; its thread ends when this is dropped.
 pub struct CameraFeed {
-    cameras: Vec<String>,
+    views: pato_sim_bridge::Views,
     poses: Sender<Poses>,
 }
 
@@ -35,9 +35,9 @@ impl CameraFeed {
     /// are missing). None when the environment has no cameras.
     pub fn start(options: &WorkerOptions, publish: impl Fn(ServerMessage) + Send + 'static) -> Result<Option<Self>> {
         let Some(renderer) = pato_sim_bridge::system_packages::spawn_renderer(options).context("starting the camera renderer")? else { return Ok(None) };
-        let cameras = renderer.views().cameras.clone();
+        let views = renderer.views().clone();
         let (poses, received) = channel();
-        let names = cameras.clone();
+        let names = views.cameras.clone();
         std::thread::Builder::new()
             .name("console-cameras".into())
             .spawn(move || {
@@ -46,11 +46,16 @@ impl CameraFeed {
                 }
             })
             .context("starting the camera thread")?;
-        Ok(Some(Self { cameras, poses }))
+        Ok(Some(Self { views, poses }))
     }
 
     pub fn cameras(&self) -> &[String] {
-        &self.cameras
+        &self.views.cameras
+    }
+
+    /// The cameras, and the workspace and fixtures the schematic draws.
+    pub fn views(&self) -> &pato_sim_bridge::Views {
+        &self.views
     }
 
     /// Hands the renderer a tick's poses; never blocks the session.

@@ -93,6 +93,8 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
         subtasks: vec![],
         max_step: [0.0; 3],
         cameras: feed.as_ref().map_or_else(Vec::new, |f| f.cameras().to_vec()),
+        workspace: feed.as_ref().and_then(|f| f.views().workspace),
+        fixtures: feed.as_ref().map_or_else(Vec::new, |f| f.views().fixtures.clone()),
         session_seconds: minutes * 60.0,
     };
     let settings = ConsoleSettings { teleop_scale: args.teleop_scale, real_time: true, wait_for_page: true, seed: f.seed, stop: Some(&STOP) };

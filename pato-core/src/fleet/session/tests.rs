@@ -276,6 +276,8 @@ fn the_gate_keeps_running_on_a_held_robot_for_a_person_and_not_for_a_simulated_o
         subtasks: vec![],
         max_step: [0.0; 3],
         cameras: vec![],
+        workspace: None,
+        fixtures: vec![],
         session_seconds: 60.0,
     };
     let settings = crate::fleet::ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None };

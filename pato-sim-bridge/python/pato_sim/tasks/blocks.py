@@ -149,6 +149,9 @@ class BlocksTask(LabelledTask):
     action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
     action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
     cameras = ("front", "wrist", "top")
+    workspace = (WORKSPACE_LOW, WORKSPACE_HIGH)
+    # The targets are the left and right blocks, drawn as objects.
+    fixtures = ()
 
     def __init__(self):
         arena = Table(timestep=TIMESTEP)

@@ -105,7 +105,8 @@ from dm_control import mjcf
 
 from pato_sim.entities.jaco import FINGER_OPEN, FINGER_SPEED, build_jaco, finger_opening
 from pato_sim.entities.kitchen_props import (
-    MEAT_HALF, OVEN_INNER_HALF, PLATE_HALF_HEIGHT, PLATE_RADIUS, VEG_HALF, Food, Oven, Plate,
+    MEAT_HALF, OVEN_HEIGHT, OVEN_INNER_HALF, OVEN_WALL, PLATE_HALF_HEIGHT, PLATE_RADIUS, VEG_HALF, Food,
+    Oven, Plate,
 )
 from pato_sim.cameras import look_at
 from pato_sim.entities.table import Table
@@ -309,6 +310,13 @@ class KitchenTask(LabelledTask):
     action_low = (-MAX_DELTA, -MAX_DELTA, -MAX_DELTA, -1.0)
     action_high = (MAX_DELTA, MAX_DELTA, MAX_DELTA, 1.0)
     cameras = ("front", "wrist")
+    workspace = (WORKSPACE_LOW, WORKSPACE_HIGH)
+    # The destinations a schematic draws: centre and half sizes (the plate as its square).
+    fixtures = (
+        {"name": "oven", "centre": (*OVEN_XY, OVEN_HEIGHT / 2),
+         "half": (OVEN_INNER_HALF[0] + 2 * OVEN_WALL, OVEN_INNER_HALF[1] + 2 * OVEN_WALL, OVEN_HEIGHT / 2)},
+        {"name": "plate", "centre": (*PLATE_XY, PLATE_HALF_HEIGHT), "half": (PLATE_RADIUS, PLATE_RADIUS, PLATE_HALF_HEIGHT)},
+    )
 
     def __init__(self):
         arena = Table(timestep=TIMESTEP, impratio=IMPRATIO, noslip_iterations=NOSLIP_ITERATIONS)

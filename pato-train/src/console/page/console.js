@@ -205,9 +205,19 @@ function onEnded(m) {
   $("ended").hidden = false;
 }
 
-// The schematic's extent: every object and gripper seen at the start, with a margin; the same
-// for all tiles so that robots compare at a glance.
+// The schematic's extent: the environment's workspace and fixtures where it states them (so the
+// gripper never leaves the drawing), else every object and gripper seen at the start, with a
+// margin; the same for all tiles so that robots compare at a glance.
 function fit(robots) {
+  if (hello && hello.workspace) {
+    const [lo, hi] = hello.workspace;
+    const corners = [lo, hi, ...(hello.fixtures || []).flatMap((f) => [f.centre.map((c, k) => c - f.half[k]), f.centre.map((c, k) => c + f.half[k])])];
+    const pad = 0.03;
+    const x0 = Math.min(...corners.map((p) => p[0])) - pad, x1 = Math.max(...corners.map((p) => p[0])) + pad;
+    const y0 = Math.min(...corners.map((p) => p[1])) - pad, y1 = Math.max(...corners.map((p) => p[1])) + pad;
+    const span = Math.max(x1 - x0, y1 - y0), cx = (x0 + x1) / 2, cy = (y0 + y1) / 2;
+    return { x0: cx - span / 2, x1: cx + span / 2, y0: cy - span / 2, y1: cy + span / 2, z0: Math.min(0, lo[2]) - 0.02, z1: hi[2] + 0.05 };
+  }
   const pts = robots.flatMap((r) => [r.eef, ...r.objects]).filter((p) => p.some((v) => v !== 0));
   if (pts.length === 0) return null;
   const lo = [0, 1, 2].map((k) => Math.min(...pts.map((p) => p[k])));
@@ -278,6 +288,22 @@ function drawScene(c, r) {
   g.fillStyle = "#8a877c"; g.font = "20px sans-serif";
   g.fillText("top", left + 6, top + 22); g.fillText("front", frontLeft + 6, top + 22);
   g.fillStyle = "#b5b1a3"; g.fillRect(frontLeft, fz(0), frontW, 3); // the table
+  // The workspace's edge and the fixtures (destinations), under everything that moves.
+  if (hello.workspace) {
+    const [lo, hi] = hello.workspace;
+    g.setLineDash([6, 5]); g.strokeStyle = "#a9a596";
+    g.strokeRect(tx(lo[0]), ty(hi[1]), tx(hi[0]) - tx(lo[0]), ty(lo[1]) - ty(hi[1]));
+    g.strokeRect(fx(lo[0]), fz(hi[2]), fx(hi[0]) - fx(lo[0]), fz(lo[2]) - fz(hi[2]));
+    g.setLineDash([]);
+  }
+  for (const f of hello.fixtures || []) {
+    const [cx, cy, cz] = f.centre, [hx, hy, hz] = f.half;
+    g.fillStyle = "rgba(90, 90, 100, 0.25)"; g.strokeStyle = "#5a5a64"; g.lineWidth = 2;
+    g.fillRect(tx(cx - hx), ty(cy + hy), 2 * hx * m, 2 * hy * m); g.strokeRect(tx(cx - hx), ty(cy + hy), 2 * hx * m, 2 * hy * m);
+    g.fillRect(fx(cx - hx), fz(cz + hz), 2 * hx * mf, 2 * hz * mf);
+    g.fillStyle = "#4a4a54"; g.font = "16px sans-serif";
+    g.fillText(f.name, tx(cx - hx) + 4, ty(cy + hy) + 18);
+  }
   const half = 0.025;
   r.objects.forEach((p, k) => {
     g.fillStyle = COLORS[k % COLORS.length];
