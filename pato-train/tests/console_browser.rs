@@ -517,3 +517,155 @@ fn two_pages_hold_a_robot_each_a_closed_drivers_robot_stops_and_a_rebinding_host
     end_session(&b);
     console.finish();
 }
+
+/// A person at the page (a script reading what the page shows, 10 times a second) takes robot 1
+/// over, grasps the middle block and carries it toward the right block while the task wants it
+/// on the left: the page warns before the block gets there.
+const CARRY_RIGHT: &str = r#"
+const names = hello.objects, step = hello.max_step;
+let phase = 0, count = 0;
+window.carry = setInterval(() => {
+  const r = state.robots[0];
+  const eef = r.eef, mid = r.objects[names.indexOf("middle")], right = r.objects[names.indexOf("right")];
+  let target = eef, grip = false;
+  const near = (a, b, d) => Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]) < d;
+  if (phase === 0) { target = [mid[0], mid[1], mid[2] + 0.07]; if (near(eef, target, 0.01)) phase = 1; }
+  if (phase === 1) { target = [mid[0], mid[1], mid[2] + 0.01]; if (near(eef, target, 0.005)) phase = 2; }
+  if (phase === 2) { grip = true; if (++count >= 5) phase = 3; }
+  if (phase === 3) { grip = true; target = [eef[0], eef[1], 0.125]; if (eef[2] > 0.119) phase = 4; }
+  if (phase === 4) { grip = true; target = [right[0] + eef[0] - mid[0], right[1] + eef[1] - mid[1], 0.125]; }
+  const axes = [0, 1, 2].map((k) => Math.max(-1, Math.min(1, (0.5 * (target[k] - eef[k])) / step[k])));
+  send({ type: "input", axes, gripper_closed: grip });
+  window.carryPhase = phase;
+}, 100);
+return true;
+"#;
+
+#[test]
+fn a_robot_heading_for_another_task_than_the_one_wanted_shows_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("console.toml");
+    std::fs::write(&config, tiny_config("console", "", "[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"stack_left\"]\n")).unwrap();
+    let browser = Browser::start();
+    let (console, url) = Console::start(&config, "unassisted", 1);
+    browser.open(&url);
+    browser.wait_for("robot 1 asking", &format!("{LAMP} === 'asking'"));
+    browser.press("t");
+    browser.wait_for("the person driving robot 1", &format!("{LAMP} === 'driven'"));
+    assert_eq!(browser.script("return document.querySelector('#robot-0 .wrong-task').hidden;"), json!(true), "no warning before the carry");
+    browser.script(CARRY_RIGHT);
+    browser.wait_for("the middle block lifted", "window.carryPhase === 4");
+    browser.wait_for("the wrong-task warning", "!document.querySelector('#robot-0 .wrong-task').hidden");
+    let warning = browser.script("return document.querySelector('#robot-0 .wrong-task').textContent;");
+    assert!(warning.as_str().is_some_and(|t| t.contains("stack_right") && t.contains("the task is stack_left")), "{warning}");
+    let shot = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("console/wrong-task.png");
+    browser.screenshot(&shot);
+    browser.script("clearInterval(window.carry); return true;");
+    end_session(&browser);
+    console.finish();
+}
+
+/// A person at the page, as a script that reads only what the page shows (the tile's gripper and
+/// food positions, the fixtures the schematic draws, the task the robot wants) and presses the
+/// page's keys, 10 times a second: W/A/S/D and R/F held toward the next waypoint, Q for slow
+/// mode near it, Space to close or open. Each food in turn is reached, grasped, lifted over the
+/// oven's walls, carried to its destination, lowered and let go, as the kitchen's scripted
+/// expert does it.
+const KITCHEN_DEMONSTRATION: &str = r#"
+const step = hello.max_step;
+const fixture = Object.fromEntries(hello.fixtures.map((f) => [f.name, f]));
+const parts = state.robots[0].intended.split("_");
+const dest = { meat: parts[1], vegetable: parts[3] };
+const place = { meat: [0, -0.04], vegetable: [0, 0.04] };
+const foods = ["meat", "vegetable"];
+const axisKeys = [["KeyD", "KeyA"], ["KeyW", "KeyS"], ["KeyR", "KeyF"]];
+const held = new Set();
+const key = (code, down) => document.dispatchEvent(new KeyboardEvent(down ? "keydown" : "keyup", { code, bubbles: true }));
+const hold = (code, down) => { if (down !== held.has(code)) { down ? held.add(code) : held.delete(code); key(code, down); } };
+const tap = (code) => { key(code, true); key(code, false); };
+let food = 0, phase = "approach", count = 0, tableZ = null;
+window.demo = setInterval(() => {
+  const r = state.robots[0];
+  if (!r || food > 1) { axisKeys.flat().forEach((k) => hold(k, false)); return; }
+  const name = foods[food], p = r.objects[hello.objects.indexOf(name)], eef = r.eef;
+  const xy = (a, b) => Math.hypot(a[0] - b[0], a[1] - b[1]);
+  const d = fixture[dest[name]].centre, goal = [d[0] + place[name][0], d[1] + place[name][1]];
+  let wp = eef.slice(), grip = false;
+  if (phase === "approach") {
+    if (tableZ === null) tableZ = p[2];
+    wp = [p[0], p[1], p[2] + 0.08];
+    if (xy(eef, wp) < 0.006 && Math.abs(eef[2] - wp[2]) < 0.02) phase = "descend";
+  }
+  if (phase === "descend") {
+    wp = [p[0], p[1], p[2]];
+    if (xy(eef, wp) < 0.006 && Math.abs(eef[2] - wp[2]) < 0.006) { phase = "close"; count = 0; }
+  }
+  if (phase === "close") { grip = true; wp = eef.slice(); if (++count >= 8) phase = "lift"; }
+  if (phase === "lift") { grip = true; wp = [eef[0], eef[1], 0.17]; if (eef[2] >= 0.16) phase = "carry"; }
+  if (phase === "carry" || phase === "lower") {
+    grip = true;
+    const surface = dest[name] === "plate" ? 2 * fixture.plate.half[2] : 0;
+    const rest = surface + tableZ + (eef[2] - p[2]);
+    wp = [goal[0] + eef[0] - p[0], goal[1] + eef[1] - p[1], phase === "carry" ? 0.17 : rest];
+    if (phase === "carry" && xy(p, goal) < 0.008) phase = "lower";
+    else if (phase === "lower" && Math.abs(eef[2] - rest) < 0.006) { phase = "open"; count = 0; }
+  }
+  if (phase === "open") { wp = eef.slice(); if (++count >= 6) phase = "retreat"; }
+  if (phase === "retreat") {
+    wp = [eef[0], eef[1], p[2] + 0.1];
+    if (eef[2] > p[2] + 0.08) { food += 1; phase = "approach"; tableZ = null; }
+  }
+  const error = [0, 1, 2].map((k) => wp[k] - eef[k]);
+  // Slow mode for the last few centimetres, as a person places finely.
+  const wantSlow = Math.max(...error.map(Math.abs)) < 0.03;
+  if (slow !== wantSlow) tap("KeyQ");
+  if (gripper[0] !== grip) tap("Space");
+  error.forEach((e, k) => {
+    const moves = (wantSlow ? 0.25 : 1) * step[k];
+    hold(axisKeys[k][0], e > Math.max(0.003, 0.5 * moves));
+    hold(axisKeys[k][1], e < -Math.max(0.003, 0.5 * moves));
+  });
+  window.demoPhase = `${name}: ${phase}`;
+}, 100);
+return true;
+"#;
+
+#[test]
+fn a_person_drives_a_kitchen_demonstration_to_success_through_the_page() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("kitchen.toml");
+    let text = "name = \"kitchen-console\"\nreports_dir = \"reports\"\n[env]\nname = \"kitchen\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"meat_plate_veg_oven_1\"]\n\
+        [train]\nrun_dir = \"run\"\n[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"meat_plate_veg_oven_1\"]\n";
+    std::fs::write(&config, text).unwrap();
+    let browser = Browser::start();
+    let (console, url) = Console::start(&config, "unassisted", 1);
+    browser.open(&url);
+    browser.wait_for("robot 1 asking", &format!("{LAMP} === 'asking'"));
+    browser.press("t");
+    browser.wait_for("the person driving robot 1", &format!("{LAMP} === 'driven'"));
+    browser.wait_for("the kitchen's two cameras", "['front', 'wrist'].every(c => ((window.cameraFrames[0] || {})[c] || {}).thumbnail === false)");
+    let shots = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("console");
+    let front = "return document.querySelector('#camera-views img[data-camera=\"front\"]').src;";
+    let at_start = browser.script(front);
+    browser.screenshot(&shots.join("kitchen-start.png"));
+    browser.script(KITCHEN_DEMONSTRATION);
+    browser.wait_for("the meat carried", "window.demoPhase === 'meat: lower'");
+    browser.screenshot(&shots.join("kitchen-carry.png"));
+    assert_ne!(browser.script(front), at_start, "the front camera shows the arm where it went");
+    let start = Instant::now();
+    while browser.script("return document.getElementById('demos').textContent;") != json!("1") {
+        let phase = browser.script("return window.demoPhase;");
+        assert!(start.elapsed() < Duration::from_secs(150), "no demonstration after 150 s; the script was at {phase}");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    browser.screenshot(&shots.join("kitchen-success.png"));
+    browser.script("clearInterval(window.demo); return true;");
+    end_session(&browser);
+    let session = console.finish();
+    let episodes = Dataset::open(&session.join("dataset")).unwrap().load_episodes().unwrap();
+    let successes: Vec<_> = episodes.iter().filter(|e| e.success).collect();
+    assert_eq!(successes.len(), 1, "one successful demonstration in the session's dataset");
+    assert_eq!(successes[0].task, "meat_plate_veg_oven_1");
+    assert!(successes[0].frames.iter().all(|f| f.intervention), "every frame the person's");
+    println!("screenshots: {}", shots.display());
+}
