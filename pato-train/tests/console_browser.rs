@@ -411,6 +411,13 @@ fn the_tune_page_moves_a_threshold_and_saves_what_it_shows() {
     // Keep reading what it prints, as a terminal would.
     std::thread::spawn(move || stdout.lines().map_while(Result::ok).for_each(|l| println!("[tune] {l}")));
     let url = first.split_whitespace().find(|w| w.starts_with("http://")).unwrap_or_else(|| panic!("no address in {first:?}")).to_string();
+    // A connection that opens and says nothing holds nobody up: the data comes at once.
+    let address = url.trim_start_matches("http://").trim_end_matches('/').to_string();
+    let _idle = std::net::TcpStream::connect(&address).unwrap();
+    let port: u16 = address.rsplit(':').next().unwrap().parse().unwrap();
+    let asked = Instant::now();
+    let data = http(port, "GET", "/tune.json", None).expect("the tune data beside an idle connection");
+    assert!(data["trajectories"].is_array() && asked.elapsed() < Duration::from_secs(2), "{:?}", asked.elapsed());
     let browser = Browser::start();
     browser.open(&url);
     browser.wait_for("the signals", "document.body.dataset.ready === 'true'");
