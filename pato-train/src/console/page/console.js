@@ -27,6 +27,9 @@ let lastInput = "";
 let cursor = 0;
 let padButtons = [];
 let myPage = null; // this page's id, from the server's welcome
+// This page's selection, kept here so that a command right after a selection goes to the robot
+// just selected (the server's copy arrives with the next state).
+let mySelection = null;
 
 // This page's own selection and view (each open page has its own).
 function mine() {
@@ -54,7 +57,11 @@ function notice(text, cls) {
 
 function connect() {
   socket = new WebSocket(`ws://${location.host}/ws`);
-  socket.onopen = () => { $("connection").textContent = "connected"; $("connection").className = "good"; };
+  socket.onopen = () => {
+    $("connection").textContent = "connected"; $("connection").className = "good";
+    // A new socket is a new page to the server: it learns this one's selection again.
+    if (mySelection !== null) send({ type: "select", robot: mySelection });
+  };
   socket.onclose = () => {
     $("connection").textContent = ended ? "session over" : "offline: reconnecting…";
     $("connection").className = "bad";
@@ -157,7 +164,7 @@ function onFrame(m) {
   const src = `data:image/jpeg;base64,${m.jpeg}`;
   const shown = (window.cameraFrames[m.robot] ||= {});
   shown[m.camera] = { time: m.time, arrived: performance.now(), thumbnail: m.thumbnail, count: ((shown[m.camera] || {}).count || 0) + 1 };
-  if (!m.thumbnail && state && m.robot === mine().selected) {
+  if (!m.thumbnail && state && m.robot === selected()) {
     const img = document.querySelector(`#camera-views img[data-camera="${m.camera}"]`);
     if (img) img.src = src;
     $("cameras-title").textContent = `Robot ${m.robot + 1}: cameras`;
@@ -173,6 +180,7 @@ function onFrame(m) {
 function select(i) {
   if (!hello) return;
   const robot = ((i % hello.robots) + hello.robots) % hello.robots;
+  mySelection = robot;
   send({ type: "select", robot });
 }
 
@@ -232,7 +240,7 @@ function fit(robots) {
 function drawTile(i, r, s) {
   const t = $(`robot-${i}`);
   if (!t) return;
-  t.classList.toggle("selected", i === mine().selected);
+  t.classList.toggle("selected", i === selected());
   const yours = r.driver === myPage, theirs = r.driver !== null && r.driver !== undefined && r.driver !== myPage;
   const lamp = t.querySelector(".lamp");
   const lampState = r.asking ? "asking" : r.driven && yours ? "driven" : r.status === "teleoperated" ? "controlled" : "idle";
@@ -383,7 +391,7 @@ function toggleView() {
 }
 
 function selected() {
-  return mine().selected;
+  return mySelection === null ? mine().selected : mySelection;
 }
 
 function command(kind) {
