@@ -200,9 +200,11 @@ pub(super) fn draw_plots(config: &ExperimentConfig, cal: &mut Calibration) -> Re
         }
     }
     cal.plots.clear();
+    // The time axis at the data's own rate (a lab's dataset may be 20 or 30 fps).
+    let control_hz = crate::data::Dataset::open_for(config)?.spec().control_hz;
     for t in &cal.trajectories {
         let path = trajectory_plot_path(config, t);
-        plot_trajectory(&path, t, &cal.pato, config.model.skill_horizon)?;
+        plot_trajectory(&path, t, &cal.pato, config.model.skill_horizon, control_hz)?;
         cal.plots.push(path);
     }
     plot_threshold_sweep(&threshold_sweep_path(config), &cal.trajectories, &cal.pato, config.gate.unseen_per_segment)?;

@@ -26,11 +26,18 @@ pub(super) fn bands(steps: &[StepSignals], pred: impl Fn(&StepSignals) -> bool) 
 /// uncertainty (bottom) over time on log scales, thresholds as dashed lines (calibrated and,
 /// when the config overrides, the value in effect), shaded decision-point and unseen steps,
 /// and dots where the gate would ask.
-pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, skill_horizon: usize) -> Result<(), Error> {
+/// The time axis's label, at the data's rate.
+fn time_axis(control_hz: f64) -> String {
+    format!("control step ({control_hz} Hz)")
+}
+
+/// `control_hz`: the dataset's rate, which the time axis names.
+pub fn plot_trajectory(path: &Path, t: &CalibrationTrajectory, th: &Thresholds, skill_horizon: usize, control_hz: f64) -> Result<(), Error> {
+    let axis = time_axis(control_hz);
     let gate = th.gate();
     let asks: Vec<&StepSignals> = t.steps.iter().filter(|s| !gate.decide(s.policy_uncertainty, s.task_uncertainty, false).assist).collect();
     let panel = |title: &str, y: &str, value: fn(&StepSignals) -> f32, threshold: (&str, f32, f32, ThresholdSource)| {
-        let mut c = LineChart::new(title, "control step (10 Hz)", y);
+        let mut c = LineChart::new(title, &axis, y);
         c.log_y = true;
         c.series.push(Series { name: y.split(" [").next().unwrap_or(y).into(), points: t.steps.iter().map(|s| (s.step as f64, value(s).max(1e-12) as f64)).collect(), color: PALETTE[0], dots: false });
         c.series.push(Series { name: "gate asks".into(), points: asks.iter().map(|s| (s.step as f64, value(s).max(1e-12) as f64)).collect(), color: PALETTE[3], dots: true });
@@ -121,4 +128,14 @@ pub fn plot_threshold_sweep(path: &Path, trajectories: &[CalibrationTrajectory],
     let bottom = panel("gamma: what each threshold would do (all calibration trajectories)", "gamma, policy-uncertainty threshold [(m/step)^2]", &pp, &pn, gamma_positives(per_segment), ("gamma", th.gamma, th.calibrated_gamma.value, th.gamma_source));
     draw_stacked(path, &[top, bottom], 430)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_time_axis_names_the_data_s_rate() {
+        assert_eq!(super::time_axis(10.0), "control step (10 Hz)");
+        assert_eq!(super::time_axis(20.0), "control step (20 Hz)");
+        assert_eq!(super::time_axis(29.97), "control step (29.97 Hz)");
+    }
 }
