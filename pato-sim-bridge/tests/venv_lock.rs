@@ -37,15 +37,22 @@ fn stand_in(dir: &Path) -> std::path::PathBuf {
     script
 }
 
+/// Each child runs this same test again with `CHILD` set: it prepares the venv and prints the
+/// interpreter (no other test binary to build, and no ignored test).
 #[test]
 fn processes_preparing_the_venv_at_once_create_it_once_and_all_use_it() {
+    if std::env::var_os(CHILD).is_some() {
+        let python = pato_sim_bridge::python_env::python().expect("the venv is prepared");
+        println!("python: {}", python.display());
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let base = stand_in(dir.path());
     let cache = dir.path().join("cache");
     let children: Vec<_> = (0..4)
         .map(|_| {
             Command::new(std::env::current_exe().unwrap())
-                .args(["--exact", "child_prepares_the_venv", "--include-ignored", "--nocapture", "--test-threads=1"])
+                .args(["--exact", "processes_preparing_the_venv_at_once_create_it_once_and_all_use_it", "--nocapture", "--test-threads=1"])
                 .env(CHILD, &cache)
                 .env("PATO_CACHE_DIR", &cache)
                 .env("PATO_BASE_PYTHON", &base)
@@ -69,15 +76,4 @@ fn processes_preparing_the_venv_at_once_create_it_once_and_all_use_it() {
     assert_eq!(starts, 1, "one process created the venv, the others waited for it: {log}");
     assert!(pythons.windows(2).all(|w| w[0] == w[1]), "all use the same venv: {pythons:?}");
     assert!(Path::new(&pythons[0]).is_file(), "{} exists", pythons[0]);
-}
-
-/// Run only as a child of the test above.
-#[test]
-#[ignore = "a child process of processes_preparing_the_venv_at_once_create_it_once_and_all_use_it"]
-fn child_prepares_the_venv() {
-    if std::env::var_os(CHILD).is_none() {
-        return;
-    }
-    let python = pato_sim_bridge::python_env::python().expect("the venv is prepared");
-    println!("python: {}", python.display());
 }

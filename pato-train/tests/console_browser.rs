@@ -415,9 +415,10 @@ fn the_tune_page_moves_a_threshold_and_saves_what_it_shows() {
     let address = url.trim_start_matches("http://").trim_end_matches('/').to_string();
     let _idle = std::net::TcpStream::connect(&address).unwrap();
     let port: u16 = address.rsplit(':').next().unwrap().parse().unwrap();
-    let asked = Instant::now();
+    // A server serving one connection at a time would answer nothing until the idle one closed:
+    // the request would run into its read timeout.
     let data = http(port, "GET", "/tune.json", None).expect("the tune data beside an idle connection");
-    assert!(data["trajectories"].is_array() && asked.elapsed() < Duration::from_secs(2), "{:?}", asked.elapsed());
+    assert!(data["trajectories"].is_array(), "{data}");
     let browser = Browser::start();
     browser.open(&url);
     browser.wait_for("the signals", "document.body.dataset.ready === 'true'");
@@ -525,6 +526,21 @@ fn two_pages_hold_a_robot_each_a_closed_drivers_robot_stops_and_a_rebinding_host
     console.finish();
 }
 
+/// An unassisted one-robot console on `config` (a config's text), its page open in a browser and
+/// robot 1 taken over from it; the folder holds the config and what the session writes.
+fn robot_1_taken_over(config: &str) -> (tempfile::TempDir, Browser, Console) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("console.toml");
+    std::fs::write(&path, config).unwrap();
+    let browser = Browser::start();
+    let (console, url) = Console::start(&path, "unassisted", 1);
+    browser.open(&url);
+    browser.wait_for("robot 1 asking", &format!("{LAMP} === 'asking'"));
+    browser.press("t");
+    browser.wait_for("the person driving robot 1", &format!("{LAMP} === 'driven'"));
+    (dir, browser, console)
+}
+
 /// A person at the page (a script reading what the page shows, 10 times a second) takes robot 1
 /// over, grasps the middle block and carries it toward the right block while the task wants it
 /// on the left: the page warns before the block gets there.
@@ -550,15 +566,7 @@ return true;
 
 #[test]
 fn a_robot_heading_for_another_task_than_the_one_wanted_shows_a_warning() {
-    let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("console.toml");
-    std::fs::write(&config, tiny_config("console", "", "[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"stack_left\"]\n")).unwrap();
-    let browser = Browser::start();
-    let (console, url) = Console::start(&config, "unassisted", 1);
-    browser.open(&url);
-    browser.wait_for("robot 1 asking", &format!("{LAMP} === 'asking'"));
-    browser.press("t");
-    browser.wait_for("the person driving robot 1", &format!("{LAMP} === 'driven'"));
+    let (_dir, browser, console) = robot_1_taken_over(&tiny_config("console", "", "[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"stack_left\"]\n"));
     assert_eq!(browser.script("return document.querySelector('#robot-0 .wrong-task').hidden;"), json!(true), "no warning before the carry");
     browser.script(CARRY_RIGHT);
     browser.wait_for("the middle block lifted", "window.carryPhase === 4");
@@ -639,17 +647,9 @@ return true;
 
 #[test]
 fn a_person_drives_a_kitchen_demonstration_to_success_through_the_page() {
-    let dir = tempfile::tempdir().unwrap();
-    let config = dir.path().join("kitchen.toml");
     let text = "name = \"kitchen-console\"\nreports_dir = \"reports\"\n[env]\nname = \"kitchen\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"meat_plate_veg_oven_1\"]\n\
         [train]\nrun_dir = \"run\"\n[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"meat_plate_veg_oven_1\"]\n";
-    std::fs::write(&config, text).unwrap();
-    let browser = Browser::start();
-    let (console, url) = Console::start(&config, "unassisted", 1);
-    browser.open(&url);
-    browser.wait_for("robot 1 asking", &format!("{LAMP} === 'asking'"));
-    browser.press("t");
-    browser.wait_for("the person driving robot 1", &format!("{LAMP} === 'driven'"));
+    let (_dir, browser, console) = robot_1_taken_over(text);
     browser.wait_for("the kitchen's two cameras", "['front', 'wrist'].every(c => ((window.cameraFrames[0] || {})[c] || {}).thumbnail === false)");
     let shots = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("console");
     let front = "return document.querySelector('#camera-views img[data-camera=\"front\"]').src;";

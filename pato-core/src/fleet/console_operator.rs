@@ -517,7 +517,7 @@ impl Operator for ConsoleOperator<'_> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     //! The operator against hand-made fleet views (the session loop with the real simulator is
     //! tested end to end through the browser).
 
@@ -547,7 +547,7 @@ mod tests {
         }
     }
 
-    fn hello(robots: usize) -> Hello {
+    pub(crate) fn hello(robots: usize) -> Hello {
         Hello {
             experiment: "t".into(),
             environment: "blocks".into(),
@@ -595,12 +595,16 @@ mod tests {
         log: EventLog,
     }
 
+    /// A console off the real-time clock that starts at once: for tests of the bookkeeping.
+    pub(crate) fn settings() -> ConsoleSettings {
+        ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None }
+    }
+
     fn rig(robots: usize) -> Rig {
         let (tx, rx) = channel();
         let out = std::rc::Rc::new(std::cell::RefCell::new(vec![]));
         let sink = out.clone();
-        let settings = ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None };
-        let op = ConsoleOperator::new(&spec(), hello(robots), settings, rx, move |m| sink.borrow_mut().push(m));
+        let op = ConsoleOperator::new(&spec(), hello(robots), settings(), rx, move |m| sink.borrow_mut().push(m));
         Rig { op, tx, out, log: EventLog::default() }
     }
 
@@ -682,7 +686,7 @@ mod tests {
         r.tick(&[Teleoperated, Waiting, Autonomous]);
         let waiting = &r.last_state().robots[1];
         assert_eq!((waiting.task_uncertainty, waiting.policy_uncertainty), (Some(3e-3), Some(1e-4)));
-        let mut without = ConsoleOperator::new(&spec(), Hello { accepts_handback: false, ..hello(1) }, ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None }, channel().1, |_| {});
+        let mut without = ConsoleOperator::new(&spec(), Hello { accepts_handback: false, ..hello(1) }, settings(), channel().1, |_| {});
         assert!(!without.wants_live_gate(), "unassisted: no gate to run");
         without.handback_check(0, None);
     }

@@ -264,24 +264,8 @@ fn the_gate_keeps_running_on_a_held_robot_for_a_person_and_not_for_a_simulated_o
     let (_inputs, received) = std::sync::mpsc::channel();
     let states = std::rc::Rc::new(std::cell::RefCell::new(vec![]));
     let sink = states.clone();
-    let hello = crate::fleet::console_protocol::Hello {
-        experiment: "t".into(),
-        environment: "blocks".into(),
-        method: "pato".into(),
-        robots: 1,
-        control_hz: 10.0,
-        accepts_handback: true,
-        thresholds: None,
-        objects: vec![],
-        subtasks: vec![],
-        max_step: [0.0; 3],
-        cameras: vec![],
-        workspace: None,
-        fixtures: vec![],
-        session_seconds: 60.0,
-    };
-    let settings = crate::fleet::ConsoleSettings { teleop_scale: 0.5, real_time: false, wait_for_page: false, seed: 0, stop: None };
-    let mut operator = crate::fleet::ConsoleOperator::new(&spec, hello, settings, received, move |m| {
+    use crate::fleet::console_operator::tests::{hello, settings};
+    let mut operator = crate::fleet::ConsoleOperator::new(&spec, hello(1), settings(), received, move |m| {
         if let crate::fleet::console_protocol::ServerMessage::State(s) = m {
             sink.borrow_mut().push(s);
         }
