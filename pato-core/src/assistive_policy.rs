@@ -26,20 +26,23 @@ pub struct MemberPlans {
     pub continuous_actions: usize,
     /// `[K, L, continuous]` delta end-effector positions (metres per step).
     pub continuous: Vec<f32>,
-    /// `[K, L]` probability that the gripper should be closed.
+    /// `[K, L]` probability that the gripper should be closed; empty without a gripper.
     pub close_probability: Vec<f32>,
 }
 
 impl MemberPlans {
     /// The ensemble-mean plan as environment actions: `L` rows of `[continuous..., gripper]`,
-    /// the gripper closed (+1) where the members' mean close probability exceeds one half.
+    /// the gripper closed (+1) where the members' mean close probability exceeds one half (no
+    /// gripper value for an action without one).
     pub fn mean_actions(&self) -> Vec<Vec<f32>> {
         let (k, l, c) = (self.members, self.horizon, self.continuous_actions);
         (0..l)
             .map(|t| {
                 let mut a: Vec<f32> = (0..c).map(|j| (0..k).map(|m| self.continuous[(m * l + t) * c + j]).sum::<f32>() / k as f32).collect();
-                let p = (0..k).map(|m| self.close_probability[m * l + t]).sum::<f32>() / k as f32;
-                a.push(if p > 0.5 { 1.0 } else { -1.0 });
+                if !self.close_probability.is_empty() {
+                    let p = (0..k).map(|m| self.close_probability[m * l + t]).sum::<f32>() / k as f32;
+                    a.push(if p > 0.5 { 1.0 } else { -1.0 });
+                }
                 a
             })
             .collect()
@@ -214,7 +217,9 @@ impl AssistivePolicy {
                         for j in 0..c {
                             continuous.push(self.norm.denormalize_action(j, raw[(base + t) * c + j]));
                         }
-                        close_probability.push(close[base + t]);
+                        if !close.is_empty() {
+                            close_probability.push(close[base + t]);
+                        }
                     }
                 }
                 MemberPlans { members: k, horizon: l, continuous_actions: c, continuous, close_probability }

@@ -262,3 +262,81 @@ fn nan_in_a_data_file_is_named_on_read() {
     let err = Dataset::open(&root).unwrap().load_episodes().unwrap_err().to_string();
     assert!(err.contains("episode 0, frame 2") && err.contains("`action`") && err.contains("NaN"), "{err}");
 }
+
+/// `spec()` with the robot's state (`pos.x`, `pos.y`) apart from the scene's (`cube`).
+fn split_spec() -> EnvSpec {
+    let mut s = spec();
+    s.observation_slices = vec![
+        pato_sim_bridge::ObservationSlice { name: "pos".into(), start: 0, size: 2 },
+        pato_sim_bridge::ObservationSlice { name: "cube".into(), start: 2, size: 1 },
+    ];
+    s.observation_names = vec!["pos.x".into(), "pos.y".into(), "cube".into()];
+    s.robot_state_size = Some(2);
+    s
+}
+
+fn write_all(root: &std::path::Path, spec: &EnvSpec, episodes: &[Episode]) {
+    let mut w = DatasetWriter::open(root, spec, DatasetKind::Session, false).unwrap();
+    for e in episodes {
+        w.append(e).unwrap();
+    }
+}
+
+#[test]
+fn the_robots_state_is_stored_apart_from_the_scenes_and_read_back_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("ds");
+    let written = vec![episode("left", 5, 0.0), episode("right", 3, 10.0)];
+    write_all(&root, &split_spec(), &written);
+    let info = json(&root.join("meta/info.json"));
+    let (state, scene) = (&info["features"]["observation.state"], &info["features"]["observation.environment_state"]);
+    assert_eq!((state["shape"][0].as_u64(), state["names"].clone()), (Some(2), serde_json::json!(["pos.x", "pos.y"])), "{info}");
+    assert_eq!((scene["shape"][0].as_u64(), scene["names"].clone()), (Some(1), serde_json::json!(["cube"])), "{info}");
+    let df = parquet(&root.join("data/chunk-000/file-000.parquet"));
+    let scene_values: Vec<f32> = df.column("observation.environment_state").unwrap().list().unwrap().get_as_series(0).unwrap().f32().unwrap().into_no_null_iter().collect();
+    assert_eq!(scene_values, vec![1.0 / 3.0], "the scene's values, not the robot's");
+    // LeRobot's policies normalise each by its own statistics.
+    let stats = json(&root.join("meta/stats.json"));
+    assert_eq!(stats["observation.state"]["mean"].as_array().map(Vec::len), Some(2), "{stats}");
+    assert_eq!(stats["observation.environment_state"]["mean"].as_array().map(Vec::len), Some(1), "{stats}");
+    // PATO's models read the observation whole, as before.
+    assert_eq!(Dataset::open(&root).unwrap().load_episodes().unwrap(), written);
+}
+
+#[test]
+fn a_dataset_from_before_the_split_is_read_and_resumed_as_it_is_and_migrated_to_a_new_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let old = dir.path().join("old");
+    let mut before_split = split_spec();
+    before_split.robot_state_size = None;
+    write_all(&old, &before_split, &[episode("left", 4, 0.0)]);
+    // The environment now says where the robot's state ends; the old dataset keeps its layout.
+    let mut w = DatasetWriter::open(&old, &split_spec(), DatasetKind::Session, false).unwrap();
+    w.append(&episode("right", 6, 5.0)).unwrap();
+    let info = json(&old.join("meta/info.json"));
+    assert_eq!(info["features"]["observation.state"]["shape"][0], 3, "{info}");
+    assert!(info["features"].get("observation.environment_state").is_none(), "{info}");
+    let episodes = Dataset::open(&old).unwrap().load_episodes().unwrap();
+    assert_eq!(episodes.len(), 2);
+
+    let untouched = std::fs::read_dir(old.join("meta")).unwrap().map(|e| std::fs::read(e.unwrap().path()).unwrap_or_default()).collect::<Vec<_>>();
+    let new = dir.path().join("new");
+    let done = pato_core::data::migrate(&old, &new, 2).unwrap();
+    assert_eq!((done.episodes, done.frames, done.robot, done.scene), (2, 10, 2, 1));
+    let migrated = Dataset::open(&new).unwrap();
+    assert_eq!(migrated.load_episodes().unwrap(), episodes, "every episode, label and operator column carried over");
+    assert_eq!(migrated.spec().robot_state_size, Some(2));
+    assert_eq!(json(&new.join("meta/info.json"))["features"]["observation.environment_state"]["shape"][0], 1);
+    let after = std::fs::read_dir(old.join("meta")).unwrap().map(|e| std::fs::read(e.unwrap().path()).unwrap_or_default()).collect::<Vec<_>>();
+    assert_eq!(after, untouched, "the original is only read");
+    assert!(!dir.path().join("new.partial").exists());
+
+    // Never over a folder that exists, and never a dataset already split.
+    let err = pato_core::data::migrate(&old, &new, 2).unwrap_err().to_string();
+    assert!(err.contains("exists") && err.contains("never replaces"), "{err}");
+    let err = pato_core::data::migrate(&new, &dir.path().join("again"), 2).unwrap_err().to_string();
+    assert!(err.contains("needs no migration"), "{err}");
+    // The split must end a slice of the observation.
+    let err = pato_core::data::migrate(&old, &dir.path().join("odd"), 1).unwrap_err().to_string();
+    assert!(err.contains("robot_state_size 1 must end a slice"), "{err}");
+}

@@ -21,7 +21,7 @@ fn config(root: &Path, features: &str) -> ExperimentConfig {
     ExperimentConfig::parse(&text, &root.with_file_name("lab.toml")).unwrap()
 }
 
-const MAPPING: &str = "state = [\"observation.state\", \"observation.environment_state\"]\naction = \"action\"\neef_pos = \"observation.state\"\nsubtask = \"subtask\"\n";
+const MAPPING: &str = "state = [\"observation.state\", \"observation.environment_state\"]\naction = \"action\"\ngripper = \"gripper\"\neef_pos = \"observation.state\"\neef_pos_start = 0\nsubtask = \"subtask\"\n";
 
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
@@ -94,7 +94,7 @@ fn the_fixture_lerobot_wrote_reads_through_the_mapping_and_stays_as_it_was() {
     assert!(episodes.iter().flat_map(|e| &e.frames).all(|f| !f.decision_point && !f.unseen && !f.intervention), "LeRobot has no such labels");
 
     // Without a subtask mapping every frame is one subtask; another mapping is other data.
-    let plain = Dataset::open_for(&config(&fixture(), "state = [\"observation.state\"]\naction = \"action\"\neef_pos = \"observation.state\"\n")).unwrap();
+    let plain = Dataset::open_for(&config(&fixture(), "state = [\"observation.state\"]\naction = \"action\"\ngripper = \"gripper\"\neef_pos = \"observation.state\"\neef_pos_start = 0\n")).unwrap();
     assert_eq!((plain.spec().observation_size, plain.spec().subtasks.as_slice()), (4, ["episode".to_string()].as_slice()));
     assert_ne!(plain.content_hash, dataset.content_hash);
     assert_eq!(Dataset::open_for(&config(&fixture(), MAPPING)).unwrap().content_hash, dataset.content_hash, "the same files and mapping are the same data");
@@ -146,10 +146,18 @@ fn shapes_that_do_not_hold_are_named_with_the_file_and_the_feature() {
     let (_, text) = open_error(&root, MAPPING);
     assert!(text.contains("`action`") && text.contains("[2, 2]") && text.contains("one dimension"), "{text}");
     let (_, text) = open_error(&fixture(), &MAPPING.replace("action = \"action\"", "action = \"timestamp\""));
-    assert!(text.contains("`timestamp`") && text.contains("at least 2"), "{text}");
-    // The end-effector position must fit in its feature.
-    let (_, text) = open_error(&fixture(), &format!("{MAPPING}eef_pos_start = 2\n"));
+    assert!(text.contains("`timestamp`") && text.contains("no dimension `gripper`"), "{text}");
+    let (_, text) = open_error(&fixture(), &MAPPING.replace("action = \"action\"", "action = \"timestamp\"").replace("gripper = \"gripper\"", "gripper = \"timestamp[0]\""));
+    assert!(text.contains("`timestamp`") && text.contains("has 1 value"), "{text}");
+    // The gripper is the action's last dimension, or there is none: nothing is assumed.
+    let (_, text) = open_error(&fixture(), &MAPPING.replace("gripper = \"gripper\"", "gripper = \"eef.dz\""));
+    assert!(text.contains("`action`") && text.contains("`eef.dz` at dimension 2 of 4") && text.contains("\"none\""), "{text}");
+    // The end-effector position must fit in its feature, and be placed where the feature has
+    // more than its 3 values.
+    let (_, text) = open_error(&fixture(), &MAPPING.replace("eef_pos_start = 0", "eef_pos_start = 2"));
     assert!(text.contains("`observation.state`") && text.contains("eef_pos_start = 2"), "{text}");
+    let (_, text) = open_error(&fixture(), &MAPPING.replace("eef_pos_start = 0\n", ""));
+    assert!(text.contains("`observation.state`") && text.contains("has 4 values") && text.contains("add dataset.features.eef_pos_start"), "{text}");
 }
 
 #[test]

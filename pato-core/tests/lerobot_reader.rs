@@ -90,3 +90,38 @@ fn the_reader_finds_a_task_index_that_is_not_the_task_text_and_a_null() {
     assert!(report.contains("tasks.parquet") && report.contains("task_index"), "{report}");
     assert!(report.contains("task_uncertainty has 1 nulls"), "{report}");
 }
+
+/// Runs `lerobot_act.py` (beside this file) on `roots`: whether every dataset passed, and its report.
+fn check_for_act(roots: &[&Path]) -> (bool, String) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/lerobot_act.py");
+    let out = pato_sim_bridge::python_env::python_command().expect("the project's Python is available").arg(script).args(roots).output().expect("the check runs");
+    (out.status.success(), format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr)))
+}
+
+#[test]
+fn lerobots_act_finds_the_environment_state_with_its_statistics_only_where_the_state_is_split() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut split = spec();
+    split.observation_slices = vec![
+        pato_sim_bridge::ObservationSlice { name: "eef".into(), start: 0, size: 2 },
+        pato_sim_bridge::ObservationSlice { name: "cube".into(), start: 2, size: 1 },
+    ];
+    split.robot_state_size = Some(2);
+    let root = dir.path().join("split");
+    let mut w = DatasetWriter::open(&root, &split, DatasetKind::Session, false).unwrap();
+    w.append(&episode("stack on the left", 5, true)).unwrap();
+    let whole = dir.path().join("whole");
+    write(&whole, DatasetKind::Demonstrations, &[episode("stack on the left", 4, false)]);
+    let (ok, report) = check_for_act(&[&root]);
+    assert!(ok && report.contains("observation.environment_state (1)") && report.contains("observation.state (2)"), "{report}");
+    // Everything in observation.state: what ACT refused before the split.
+    let (ok, report) = check_for_act(&[&whole]);
+    assert!(!ok && report.contains("at least one image or the environment state"), "{report}");
+    // Statistics ACT normalises by must be there.
+    let stats = root.join("meta/stats.json");
+    let mut s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    s.as_object_mut().unwrap().remove("observation.environment_state");
+    std::fs::write(&stats, s.to_string()).unwrap();
+    let (ok, report) = check_for_act(&[&root]);
+    assert!(!ok && report.contains("stats.json") && report.contains("no statistics for `observation.environment_state`"), "{report}");
+}

@@ -125,6 +125,27 @@ pub struct EnvSpec {
     pub tasks: Vec<String>,
     pub subtasks: Vec<String>,
     pub default_expert_noise: f32,
+    /// How many leading observation dimensions are the robot's own (end effector, its velocity,
+    /// the gripper); the rest are the scene's (the objects). Datasets store the two apart, as
+    /// LeRobot's `observation.state` and `observation.environment_state`. None: not stated
+    /// (specs written before this key, and environments that do not say), and the whole
+    /// observation is `observation.state`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robot_state_size: Option<usize>,
+    /// Whether the action's last dimension is a gripper command (above 0: close), which the
+    /// skill policy classifies; without one every dimension is continuous. Specs written before
+    /// this key always had one, so an absent key reads as true (and true is not written, so
+    /// their stored form is unchanged).
+    #[serde(default = "stated_true", skip_serializing_if = "is_true")]
+    pub gripper: bool,
+}
+
+fn stated_true() -> bool {
+    true
+}
+
+fn is_true(v: &bool) -> bool {
+    *v
 }
 
 /// What a person can watch of an environment, beside its spec (which is the simulation's
@@ -200,6 +221,15 @@ impl EnvSpec {
         }
         if self.tasks.is_empty() || self.subtasks.is_empty() {
             return Err("an environment needs at least one task and one subtask".into());
+        }
+        if let Some(n) = self.robot_state_size {
+            let boundaries: Vec<usize> = self.observation_slices.iter().map(|s| s.start + s.size).collect();
+            if n == 0 || !boundaries.contains(&n) {
+                return Err(format!("robot_state_size {n} must end a slice of the observation (slice ends: {boundaries:?})"));
+            }
+        }
+        if self.gripper && self.action_size < 2 {
+            return Err(format!("an action with a gripper needs a continuous dimension before it; action_size is {}", self.action_size));
         }
         Ok(())
     }

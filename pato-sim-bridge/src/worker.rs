@@ -509,5 +509,7 @@ fn placeholder_spec() -> EnvSpec {
         tasks: vec![],
         subtasks: vec![],
         default_expert_noise: 0.0,
+        robot_state_size: None,
+        gripper: true,
     }
 }

@@ -164,6 +164,19 @@ enum Command {
         #[arg(long)]
         robot: Option<usize>,
     },
+    /// Write a dataset recorded before the robot's state was stored apart from the scene's in
+    /// the new layout (`observation.state` and `observation.environment_state`), to a new
+    /// folder; the original is only read.
+    Migrate {
+        dataset: PathBuf,
+        /// Where to write it (default: beside it, `<name>-split`).
+        #[arg(long, value_name = "DIR")]
+        to: Option<PathBuf>,
+        /// How many leading observation values are the robot's own (default: what the
+        /// environment's simulator says now, for a built-in environment).
+        #[arg(long, value_name = "N")]
+        robot_state_size: Option<usize>,
+    },
     /// Benchmarks that print rates and ratios against a reference measured in the same run.
     Bench {
         #[command(subcommand)]
@@ -213,6 +226,7 @@ fn run() -> Result<()> {
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),
         (Some(Command::Status { config, slurm }), _) => cluster::status(&config, slurm.as_deref()),
+        (Some(Command::Migrate { dataset, to, robot_state_size }), _) => stages::migrate(&dataset, to.as_deref(), robot_state_size),
         (Some(Command::Bench { which }), _) => bench::run(which),
         (None, Some(config)) if cli.emit_slurm.is_some() => cluster::export_experiment(&config, cli.emit_slurm.as_deref().expect("checked"), cli.binary.as_deref(), cli.allow_dirty),
         (None, Some(config)) => stages::run_all(&config, cli.allow_dirty, stages::CalibrateOptions { recalibrate: cli.recalibrate, use_calibrated: false }),

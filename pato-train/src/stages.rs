@@ -428,6 +428,46 @@ pub fn events(dir: &Path, robot: Option<usize>) -> Result<()> {
     Ok(())
 }
 
+pub fn migrate(dataset: &Path, to: Option<&Path>, robot_state_size: Option<usize>) -> Result<()> {
+    let (needed, spec) = pato_core::data::needs_migration(dataset).with_context(|| format!("reading {}", dataset.display()))?;
+    if !needed {
+        println!("{} already stores the robot's state apart from the scene's; nothing to do", dataset.display());
+        return Ok(());
+    }
+    let robot = match robot_state_size {
+        Some(n) => n,
+        None => robot_state_size_now(&spec)?,
+    };
+    let default_to = || {
+        let name = dataset.file_name().map_or("dataset".into(), |n| n.to_string_lossy().into_owned());
+        dataset.with_file_name(format!("{name}-split"))
+    };
+    let to = to.map_or_else(default_to, Path::to_path_buf);
+    println!("migrating {} to {}: the first {robot} observation values as observation.state, the other {} as observation.environment_state", dataset.display(), to.display(), spec.observation_size.saturating_sub(robot));
+    let done = pato_core::data::migrate(dataset, &to, robot).with_context(|| format!("migrating {}", dataset.display()))?;
+    println!("wrote {} episodes, {} frames to {}; {} is as it was", done.episodes, done.frames, done.to.display(), dataset.display());
+    Ok(())
+}
+
+/// Where the robot's state ends in the observation of `spec`'s environment, as its simulator
+/// says now: only for a built-in environment whose spec is otherwise the dataset's.
+fn robot_state_size_now(spec: &pato_sim_bridge::EnvSpec) -> Result<usize> {
+    let flag = "pass --robot-state-size N (how many leading observation values are the robot's own)";
+    println!("asking the `{}` simulator where the robot's state ends", spec.name);
+    // The registry knows its built-in environments; a lab's factory needs its options, which a
+    // dataset does not store.
+    let worker = Worker::spawn(&pato_sim_bridge::WorkerOptions::new(&spec.name, 0))
+        .map_err(|e| anyhow::anyhow!("`{}` is not an environment the simulator can start by name ({e}): {flag}", spec.name))?;
+    let now = pato_sim_bridge::Env::spec(&worker).clone();
+    drop(worker);
+    let same_otherwise = pato_sim_bridge::EnvSpec { robot_state_size: None, ..now.clone() } == pato_sim_bridge::EnvSpec { robot_state_size: None, ..spec.clone() };
+    match now.robot_state_size {
+        Some(n) if same_otherwise => Ok(n),
+        Some(_) => anyhow::bail!("the `{}` simulator's spec differs from the one the dataset was recorded with (beyond where the robot's state ends): {flag}", spec.name),
+        None => anyhow::bail!("the `{}` simulator does not say where the robot's state ends: {flag}", spec.name),
+    }
+}
+
 pub fn sweep(config_path: &Path, jobs: &[String], emit_slurm: Option<&Path>, binary: Option<&Path>) -> Result<()> {
     let config = load(config_path)?;
     let plan = pato_core::study::plan(&config);

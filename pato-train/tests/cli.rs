@@ -144,6 +144,12 @@ fn train_reuses_unchanged_checkpoints_calibrate_writes_thresholds_and_plots_and_
     let reader = Path::new(env!("CARGO_MANIFEST_DIR")).join("../pato-core/tests/lerobot_reader.py");
     let out = pato_sim_bridge::python_env::python_command().unwrap().arg(reader).arg(dir.path().join("data")).arg(session.join("dataset")).output().unwrap();
     assert!(out.status.success() && text(&out).contains("2 of 2 datasets"), "{}", text(&out));
+    // And both hold what LeRobot's ACT needs to train on them: the robot's state apart from the
+    // blocks', each with its statistics.
+    let act = Path::new(env!("CARGO_MANIFEST_DIR")).join("../pato-core/tests/lerobot_act.py");
+    let out = pato_sim_bridge::python_env::python_command().unwrap().arg(act).arg(dir.path().join("data")).arg(session.join("dataset")).output().unwrap();
+    assert!(out.status.success() && text(&out).contains("2 of 2 datasets meet ACT's requirements"), "{}", text(&out));
+    assert!(text(&out).contains("observation.state (7)") && text(&out).contains("observation.environment_state (21)"), "{}", text(&out));
 
     // The baselines only load what train and calibrate prepared.
     for method in ["thriftydagger", "pato_flat"] {
@@ -439,7 +445,7 @@ fn files_under(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
 fn tiny_lab_config(name: &str) -> String {
     format!(
         "name = \"{name}\"\nreports_dir = \"reports\"\n[dataset]\npath = \"data\"\nsource = \"lerobot\"\n\
-        [dataset.features]\nstate = [\"observation.state\", \"observation.environment_state\"]\naction = \"action\"\neef_pos = \"observation.state\"\nsubtask = \"subtask\"\n\
+        [dataset.features]\nstate = [\"observation.state\", \"observation.environment_state\"]\naction = \"action\"\ngripper = \"gripper\"\neef_pos = \"observation.state\"\neef_pos_start = 0\nsubtask = \"subtask\"\n\
         [model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n\
         [train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.25\n[gate]\nsubgoal_samples = 64\nheld_out_episodes = 2\n"
     )
@@ -489,6 +495,34 @@ fn a_lab_lerobot_dataset_trains_and_calibrates_end_to_end_by_the_quantile_rule_a
 }
 
 #[test]
+fn a_lab_dataset_mapped_without_a_gripper_trains_and_calibrates_with_no_gripper_loss_or_normalisation() {
+    let dir = tempfile::tempdir().unwrap();
+    lab_dataset_copy(&dir.path().join("data"));
+    let config = dir.path().join("lab.toml");
+    std::fs::write(&config, tiny_lab_config("lab").replace("gripper = \"gripper\"", "gripper = \"none\"")).unwrap();
+    let out = pato_train(&[config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    // Every action dimension is continuous, and normalised as one.
+    let norm: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("run/normalization.json")).unwrap()).unwrap();
+    assert_eq!((norm["action_mean"].as_array().unwrap().len(), norm["action_std"].as_array().unwrap().len()), (4, 4), "{norm}");
+    assert_eq!(norm["gripper"], false, "{norm}");
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("run/manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["models"]["skill_ensemble"]["loss_terms"], serde_json::json!(["continuous_mse"]), "no gripper cross-entropy: {manifest}");
+    let everything = files_under(&dir.path().join("run"));
+    let named = everything.iter().filter(|(p, bytes)| p.extension().is_some_and(|e| e == "json" || e == "csv" || e == "toml") && String::from_utf8_lossy(bytes).contains("gripper_cross_entropy")).count();
+    assert_eq!(named, 0, "no file of the run names a gripper loss");
+    // The same dataset mapped with its gripper trains one.
+    let with = dir.path().join("with.toml");
+    std::fs::write(&with, tiny_lab_config("with").replace("run_dir = \"run\"", "run_dir = \"run_with\"")).unwrap();
+    let out = pato_train(&["train", with.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("run_with/manifest.json")).unwrap()).unwrap();
+    assert_eq!(manifest["models"]["skill_ensemble"]["loss_terms"], serde_json::json!(["continuous_mse", "gripper_cross_entropy"]), "{manifest}");
+    let norm = std::fs::read_to_string(dir.path().join("run_with/normalization.json")).unwrap();
+    assert!(norm.contains("\"action_mean\"") && !norm.contains("\"gripper\""), "the gripper is a class, not normalised: {norm}");
+}
+
+#[test]
 fn a_lab_dataset_of_an_older_lerobot_or_with_a_missing_feature_stops_train_naming_the_file_and_feature() {
     let dir = tempfile::tempdir().unwrap();
     lab_dataset_copy(&dir.path().join("data"));
@@ -506,4 +540,47 @@ fn a_lab_dataset_of_an_older_lerobot_or_with_a_missing_feature_stops_train_namin
     assert!(!out.status.success());
     assert!(text(&out).contains("info.json") && text(&out).contains("`observation.joints`"), "{}", text(&out));
     assert!(!dir.path().join("run/models").exists(), "nothing is trained on a dataset that does not read");
+}
+
+#[test]
+fn migrate_writes_an_old_layout_dataset_split_to_a_new_folder_and_asks_where_the_robot_ends() {
+    use pato_core::data::{DatasetKind, DatasetWriter, Episode, Frame};
+    let dir = tempfile::tempdir().unwrap();
+    let old = dir.path().join("session");
+    let spec = pato_sim_bridge::EnvSpec {
+        name: "lab_arm".into(),
+        observation_size: 3,
+        observation_slices: vec![
+            pato_sim_bridge::ObservationSlice { name: "eef_pos".into(), start: 0, size: 2 },
+            pato_sim_bridge::ObservationSlice { name: "cube".into(), start: 2, size: 1 },
+        ],
+        observation_names: vec!["eef_pos.x".into(), "eef_pos.y".into(), "cube".into()],
+        action_size: 2,
+        action_low: vec![-1.0; 2],
+        action_high: vec![1.0; 2],
+        action_names: vec!["dx".into(), "gripper".into()],
+        control_hz: 10.0,
+        max_episode_steps: 50,
+        tasks: vec!["push".into()],
+        subtasks: vec!["reach".into()],
+        default_expert_noise: 0.0,
+        robot_state_size: None,
+        gripper: true,
+    };
+    let frames = (0..4).map(|i| Frame::demonstration(vec![i as f32, 0.5, -1.0], vec![0.1, 1.0], "reach".into(), i == 3)).collect();
+    let mut w = DatasetWriter::open(&old, &spec, DatasetKind::Demonstrations, false).unwrap();
+    w.append(&Episode { task: "push".into(), seed: None, success: true, frames }).unwrap();
+    let before = files_under(&old);
+    // Not a built-in environment: its simulator cannot say where the robot's state ends.
+    let out = pato_train(&["migrate", old.to_str().unwrap()]);
+    assert!(!out.status.success() && text(&out).contains("--robot-state-size"), "{}", text(&out));
+    let out = pato_train(&["migrate", old.to_str().unwrap(), "--robot-state-size", "2"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let new = dir.path().join("session-split");
+    assert!(text(&out).contains("wrote 1 episodes, 4 frames") && text(&out).contains("is as it was"), "{}", text(&out));
+    let info: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(new.join("meta/info.json")).unwrap()).unwrap();
+    assert_eq!((info["features"]["observation.state"]["shape"][0].as_u64(), info["features"]["observation.environment_state"]["shape"][0].as_u64()), (Some(2), Some(1)), "{info}");
+    assert_eq!(files_under(&old), before, "the original is only read");
+    let out = pato_train(&["migrate", new.to_str().unwrap()]);
+    assert!(out.status.success() && text(&out).contains("nothing to do"), "{}", text(&out));
 }

@@ -40,7 +40,7 @@ fn experiment(dir: &Path) -> PathBuf {
     std::fs::write(
         &config,
         "name = \"numbers\"\nreports_dir = \"reports\"\n[dataset]\npath = \"data\"\nsource = \"lerobot\"\n\
-        [dataset.features]\nstate = [\"observation.state\", \"observation.environment_state\"]\naction = \"action\"\neef_pos = \"observation.state\"\n\
+        [dataset.features]\nstate = [\"observation.state\", \"observation.environment_state\"]\naction = \"action\"\ngripper = \"gripper\"\neef_pos = \"observation.state\"\neef_pos_start = 0\n\
         [model.subgoal]\nsteps = 60\n[model.skill]\nmlp_width = 72\nlstm_hidden = 40\nsteps = 24\n[model.flat]\nsteps = 40\n\
         [train]\nrun_dir = \"run\"\neval_every = 4\nvalidation_fraction = 0.25\n",
     )

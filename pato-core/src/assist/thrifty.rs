@@ -259,7 +259,7 @@ pub fn prepare<W: PipelinedEnv>(config: &ExperimentConfig, policy: &Arc<Assistiv
     let (d_pre_transitions, rollout_transitions) = (pre.len, rollouts.len);
     pre.extend(&rollouts);
     crate::files::write_bytes(&ThriftyPreparation::transitions_path(&run), &pre.to_bytes())?;
-    let entry = ModelEntry { fingerprint: fingerprint.clone(), settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds };
+    let entry = ModelEntry { fingerprint: fingerprint.clone(), settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds, loss_terms: train::ModelKind::QFunction.loss_terms(&data.spec) };
     let report = ModelReport { name: Q_FUNCTION.into(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds, reused: false };
     manifest.models.insert(Q_FUNCTION.into(), entry);
     run.write_manifest(&manifest)?;
@@ -459,6 +459,8 @@ mod tests {
                 tasks: vec!["left".into(), "right".into()],
                 subtasks: vec!["move".into()],
                 default_expert_noise: 0.0,
+                robot_state_size: None,
+                gripper: true,
             };
             Self { spec, seed: 0, step: 0, answer: None }
         }

@@ -82,6 +82,9 @@ pub enum DatasetSource {
     Lerobot,
 }
 
+/// What a lab's mapping says of the gripper.
+pub const NO_GRIPPER: &str = "none";
+
 impl DatasetSource {
     fn is_generated(&self) -> bool {
         *self == Self::Generated
@@ -94,14 +97,19 @@ impl DatasetSource {
 pub struct LabFeatures {
     /// Float features (1-D, or one value) concatenated in this order into PATO's state.
     pub state: Vec<String>,
-    /// The 1-D float action. Its last dimension is the gripper command (above 0: close), which
-    /// the skill policy classifies; the others are continuous.
+    /// The 1-D float action.
     pub action: String,
+    /// The action's gripper command (above 0: close), which the skill policy classifies: the
+    /// name of the action's last dimension (as the schema's `names` give it, or `action[i]`),
+    /// or "none" where every dimension is continuous. Required: PATO assumes neither.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gripper: Option<String>,
     /// The state feature holding the end-effector position (3 values from `eef_pos_start`):
     /// task uncertainty is the spread of the sampled subgoals' positions there.
     pub eef_pos: String,
-    #[serde(default)]
-    pub eef_pos_start: usize,
+    /// Where in `eef_pos` the 3 values start; required unless the feature has exactly 3.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub eef_pos_start: Option<usize>,
     /// A per-frame subtask label (a string, or an integer), shown in the calibration plots.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub subtask: Option<String>,

@@ -211,6 +211,7 @@ source = "lerobot"
 [dataset.features]
 state = ["observation.state", "observation.environment_state"]
 action = "action"
+gripper = "gripper"
 eef_pos = "observation.state"
 "#;
 
@@ -219,7 +220,7 @@ fn a_lab_dataset_needs_its_feature_mapping_and_no_simulator_settings() {
     let c = ExperimentConfig::parse(LAB, Path::new("/x/lab.toml")).unwrap();
     assert!(c.is_lab_dataset() && c.env.is_none());
     let f = c.dataset.features.as_ref().unwrap();
-    assert_eq!((f.state.len(), f.action.as_str(), f.eef_pos_start, f.subtask.as_deref()), (2, "action", 0, None));
+    assert_eq!((f.state.len(), f.action.as_str(), f.gripper.as_deref(), f.eef_pos_start, f.subtask.as_deref()), (2, "action", Some("gripper"), None, None));
     let err = c.simulator("evaluating the policy alone").unwrap_err().to_string();
     assert!(err.contains("`env`") && err.contains("evaluating the policy alone") && err.contains("lab_data"), "{err}");
     let refused = |text: &str| ExperimentConfig::parse(text, Path::new("lab.toml")).err().unwrap_or_else(|| panic!("accepted:\n{text}")).to_string();
@@ -232,6 +233,7 @@ fn a_lab_dataset_needs_its_feature_mapping_and_no_simulator_settings() {
         (format!("{LAB}[env]\nname = \"blocks\"\n"), "env", "cannot be combined"),
         (format!("{LAB}[studies.ablations]\nrobots = 2\n"), "studies", "simulator"),
         (LAB.replace("eef_pos = \"observation.state\"", "eef_pos = \"observation.eef\""), "dataset.features.eef_pos", "observation.eef"),
+        (LAB.replace("gripper = \"gripper\"\n", ""), "dataset.features.gripper", "\"none\""),
         (LAB.replace("state = [\"observation.state\", \"observation.environment_state\"]", "state = []"), "dataset.features.state", "at least one"),
         (LAB.replace("observation.environment_state\"]", "observation.state\"]"), "dataset.features.state", "twice"),
         (format!("{LAB}subtask = \"action\"\n"), "dataset.features.subtask", "label of its own"),

@@ -1,7 +1,7 @@
 //! Checks a parsed config: every value in its range, and keys that only make sense together.
 
 use super::{ConfigError, DatasetSource, ExperimentConfig, Method, OperatorConfig, ThresholdRule, WrongBranchCorrection};
-use super::dataset::{default_max_attempts, one};
+use super::dataset::{NO_GRIPPER, default_max_attempts, one};
 
 impl ExperimentConfig {
     pub(super) fn validate(&self) -> Result<(), ConfigError> {
@@ -228,7 +228,7 @@ impl ExperimentConfig {
     fn validate_lab_dataset(&self) -> Result<(), ConfigError> {
         let d = &self.dataset;
         let Some(features) = &d.features else {
-            return Err(self.invalid("dataset.features", "must be set with dataset.source = \"lerobot\": which features are the state (`state = [\"observation.state\"]`), the action (`action = \"action\"`) and the end-effector position (`eef_pos`)"));
+            return Err(self.invalid("dataset.features", "must be set with dataset.source = \"lerobot\": which features are the state (`state = [\"observation.state\"]`), the action (`action = \"action\"`), its gripper dimension (`gripper`, or \"none\") and the end-effector position (`eef_pos`)"));
         };
         // Generator settings would be silently ignored; a default left as it is says nothing.
         for (key, set) in [
@@ -265,6 +265,12 @@ impl ExperimentConfig {
         }
         if !features.state.contains(&features.eef_pos) {
             return Err(self.invalid("dataset.features.eef_pos", format!("must be one of the state features ({}), got `{}`", features.state.join(", "), features.eef_pos)));
+        }
+        if features.gripper.is_none() {
+            return Err(self.invalid(
+                "dataset.features.gripper",
+                format!("must be set: the name of the action's gripper dimension (its last; above 0 closes), or \"{NO_GRIPPER}\" where every action dimension is continuous"),
+            ));
         }
         if let Some(subtask) = &features.subtask
             && named(subtask)

@@ -204,16 +204,21 @@ pub(super) fn open(root: &Path, mapping: &LabFeatures) -> Result<Dataset, Datase
     let info_file = info_path(root);
     let state: Vec<Declared> = mapping.state.iter().map(|name| declared(&info, &info_file, name, "state", &FLOATS)).collect::<Result<_, _>>()?;
     let action = declared(&info, &info_file, &mapping.action, "action", &FLOATS)?;
-    if action.width() < 2 {
-        let problem = format!("has {} value; PATO's action is continuous dimensions followed by the gripper command, so it needs at least 2", action.width());
-        return Err(DatasetError::Feature { path: info_file, feature: action.name, problem });
-    }
+    let gripper = gripper_of(&info_file, &action, mapping)?;
     let eef = state.iter().find(|d| d.name == mapping.eef_pos).expect("config validation: eef_pos is a state feature");
-    if mapping.eef_pos_start + 3 > eef.width() {
+    let eef_start = match mapping.eef_pos_start {
+        Some(start) => start,
+        None if eef.width() == 3 => 0,
+        None => {
+            let problem = format!("has {} values, so which 3 are the end-effector position is not clear: add dataset.features.eef_pos_start (the index of its x among {})", eef.width(), eef.names().join(", "));
+            return Err(DatasetError::Feature { path: info_file, feature: eef.name.clone(), problem });
+        }
+    };
+    if eef_start + 3 > eef.width() {
         return Err(DatasetError::Feature {
             path: info_file,
             feature: eef.name.clone(),
-            problem: format!("has {} values; the end-effector position (dataset.features.eef_pos_start = {}) needs 3 from there", eef.width(), mapping.eef_pos_start),
+            problem: format!("has {} values; the end-effector position (dataset.features.eef_pos_start = {eef_start}) needs 3 from there", eef.width()),
         });
     }
     let subtask = mapping.subtask.as_deref().map(|name| declared(&info, &info_file, name, "subtask", &SUBTASK_TYPES)).transpose()?;
@@ -245,7 +250,7 @@ pub(super) fn open(root: &Path, mapping: &LabFeatures) -> Result<Dataset, Datase
         episodes.extend(decode_file(&path, &info_file, &df, &in_file, &state, &action, subtask.as_ref())?);
     }
 
-    let spec = spec_of(root, &info, &state, &action, mapping, &episodes);
+    let spec = spec_of(root, &info, &state, &action, (&mapping.eef_pos, eef_start), gripper, &episodes);
     spec.validate().map_err(|e| format_err(&info_file, format!("maps to an inconsistent environment spec: {e}")))?;
     let content_hash = content_hash(&metas, &hashed, &spec, mapping)?;
     Ok(Dataset::from_lab(root, info, new_pato_info(&spec, DatasetKind::Demonstrations), metas, content_hash, Arc::new(episodes)))
@@ -309,7 +314,7 @@ fn decode_file(path: &Path, info_file: &Path, df: &DataFrame, metas: &[&EpisodeM
 /// end-effector position its own slice `eef_pos`, as the gate reads it), per-dimension names
 /// from the schema, the action's observed range as its bounds, the tasks and subtask labels in
 /// order of first appearance.
-fn spec_of(root: &Path, info: &DatasetInfo, state: &[Declared], action: &Declared, mapping: &LabFeatures, episodes: &[Episode]) -> EnvSpec {
+fn spec_of(root: &Path, info: &DatasetInfo, state: &[Declared], action: &Declared, eef: (&str, usize), gripper: bool, episodes: &[Episode]) -> EnvSpec {
     let mut slices = vec![];
     let mut start = 0;
     let mut slice = |name: String, size: usize, slices: &mut Vec<ObservationSlice>| {
@@ -319,8 +324,8 @@ fn spec_of(root: &Path, info: &DatasetInfo, state: &[Declared], action: &Declare
         }
     };
     for d in state {
-        if d.name == mapping.eef_pos {
-            let s = mapping.eef_pos_start;
+        if d.name == eef.0 {
+            let s = eef.1;
             slice(format!("{}[..{s}]", d.name), s, &mut slices);
             slice("eef_pos".into(), 3, &mut slices);
             slice(format!("{}[{}..]", d.name, s + 3), d.width() - s - 3, &mut slices);
@@ -354,6 +359,29 @@ fn spec_of(root: &Path, info: &DatasetInfo, state: &[Declared], action: &Declare
         tasks: first_seen(&mut episodes.iter().map(|e| e.task.clone())),
         subtasks: first_seen(&mut frames().map(|f| f.subtask.clone())),
         default_expert_noise: 0.0,
+        // PATO reads a lab's dataset, never writes it: its layout is the lab's own.
+        robot_state_size: None,
+        gripper,
+    }
+}
+
+/// Whether the mapped action ends in a gripper command: `dataset.features.gripper` names its
+/// last dimension, or says there is none.
+fn gripper_of(info_file: &Path, action: &Declared, mapping: &LabFeatures) -> Result<bool, DatasetError> {
+    let named = mapping.gripper.as_deref().expect("config validation: dataset.features.gripper is set");
+    let problem = |problem: String| DatasetError::Feature { path: info_file.to_path_buf(), feature: action.name.clone(), problem };
+    if named == crate::config::NO_GRIPPER {
+        return Ok(false);
+    }
+    let names = action.names();
+    match names.iter().position(|n| n == named) {
+        Some(j) if j + 1 == names.len() && names.len() >= 2 => Ok(true),
+        Some(_) if names.len() < 2 => Err(problem(format!("has 1 value, the gripper `{named}`; PATO's skill policy needs a continuous dimension beside it (or dataset.features.gripper = \"none\")"))),
+        Some(j) => Err(problem(format!(
+            "has its gripper `{named}` at dimension {j} of {}; PATO's skill policy reads the gripper as the action's last dimension: reorder the action, or set dataset.features.gripper = \"none\" to treat every dimension as continuous",
+            names.len()
+        ))),
+        None => Err(problem(format!("has no dimension `{named}` (dataset.features.gripper names it); its dimensions are: {}, or set \"none\"", names.join(", ")))),
     }
 }
 

@@ -124,11 +124,33 @@ pub(super) fn data_file(root: &Path, chunk: usize, file: usize) -> PathBuf {
     root.join("data").join(format!("chunk-{chunk:03}")).join(format!("file-{file:03}.parquet"))
 }
 
+/// The scene's part of the observation (the objects), beside the robot's `observation.state`.
+pub(super) const ENVIRONMENT_STATE: &str = "observation.environment_state";
+
+/// How many leading observation values a new dataset stores as `observation.state`: the
+/// robot's own, where the spec says, else all of them.
+fn robot_state_width(spec: &EnvSpec) -> usize {
+    spec.robot_state_size.unwrap_or(spec.observation_size)
+}
+
+/// How a dataset's observation is stored: `observation.state` holds its first `robot` values,
+/// `observation.environment_state` (where the schema has it) the rest. Datasets written before
+/// the split hold the whole observation in `observation.state`, and are read as they are.
+pub(super) fn state_split(info: &DatasetInfo) -> (usize, Option<usize>) {
+    let width = |name: &str| info.features.get(name).map(Feature::width);
+    (width("observation.state").unwrap_or(0), width(ENVIRONMENT_STATE))
+}
+
 /// The columns a dataset of `kind` has, with their schema.
 pub(super) fn new_info(spec: &EnvSpec, kind: DatasetKind) -> DatasetInfo {
     let f = |dtype: &str, shape: usize, names: Option<Vec<String>>| Feature { dtype: dtype.into(), shape: vec![shape], names };
     let mut features = BTreeMap::new();
-    features.insert("observation.state".into(), f("float32", spec.observation_size, Some(spec.observation_names.clone())));
+    // The robot's own state apart from the scene's, as LeRobot's policies read them.
+    let robot = robot_state_width(spec);
+    features.insert("observation.state".into(), f("float32", robot, Some(spec.observation_names[..robot].to_vec())));
+    if robot < spec.observation_size {
+        features.insert(ENVIRONMENT_STATE.into(), f("float32", spec.observation_size - robot, Some(spec.observation_names[robot..].to_vec())));
+    }
     features.insert("action".into(), f("float32", spec.action_size, Some(spec.action_names.clone())));
     for name in ["index", "episode_index", "frame_index", "task_index"] {
         features.insert(name.into(), f("int64", 1, None));
@@ -243,6 +265,11 @@ pub(super) fn read_metadata(root: &Path) -> Result<(DatasetInfo, PatoInfo), Data
     // Every reader indexes by the spec's sizes and names, so a spec that contradicts itself is
     // refused here rather than panicking there.
     pato.env.validate().map_err(|e| format_err(&pato_file, format!("`env` is inconsistent: {e}")))?;
+    let (robot, scene) = state_split(&info);
+    if robot + scene.unwrap_or(0) != pato.env.observation_size {
+        let scene = scene.map_or(String::new(), |n| format!(" and {n} of {ENVIRONMENT_STATE}"));
+        return Err(format_err(&path, format!("declares {robot} values of observation.state{scene}; the environment's observation ({}) has {}", pato_file.display(), pato.env.observation_size)));
+    }
     Ok((info, pato))
 }
 

@@ -14,6 +14,14 @@ pub struct Normalizer {
     /// Statistics of the continuous action dimensions (the gripper is a class, not normalised).
     pub action_mean: Vec<f32>,
     pub action_std: Vec<f32>,
+    /// Whether the action ends in a gripper command after its continuous dimensions. Files
+    /// written before this key all had one; an action without one is written `false`.
+    #[serde(default = "with_gripper", skip_serializing_if = "Clone::clone")]
+    pub gripper: bool,
+}
+
+fn with_gripper() -> bool {
+    true
 }
 
 fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize, floor: f32) -> (Vec<f32>, Vec<f32>) {
@@ -35,16 +43,16 @@ fn mean_std<'a>(rows: impl Iterator<Item = &'a [f32]>, width: usize, floor: f32)
 
 impl Normalizer {
     /// Statistics over every frame of `episodes`; the first `continuous_actions` action
-    /// dimensions are normalised.
+    /// dimensions are normalised, and `gripper` says whether one more follows them.
     /// Fits both to `episodes`; the actions' standard deviations are floored at
     /// `action_std_floor` (`MIN_STD` unless an experiment's actions are smaller than that: a
     /// floor above their spread would shrink them in the loss beside the gripper's).
-    pub fn fit(episodes: &[&Episode], continuous_actions: usize, action_std_floor: f32) -> Self {
+    pub fn fit(episodes: &[&Episode], continuous_actions: usize, gripper: bool, action_std_floor: f32) -> Self {
         let frames = || episodes.iter().flat_map(|e| e.frames.iter());
         let width = frames().next().map_or(0, |f| f.observation.len());
         let (observation_mean, observation_std) = mean_std(frames().map(|f| f.observation.as_slice()), width, MIN_STD);
         let (action_mean, action_std) = mean_std(frames().map(|f| f.action.as_slice()), continuous_actions, action_std_floor);
-        Self { observation_mean, observation_std, action_mean, action_std }
+        Self { observation_mean, observation_std, action_mean, action_std, gripper }
     }
 
     pub fn observation(&self, raw: &[f32], out: &mut Vec<f32>) {
@@ -92,10 +100,10 @@ mod tests {
     fn actions_below_the_floor_are_normalised_by_the_floor_and_above_it_by_their_own_spread() {
         // Actions of std 0.002: the default floor hides their spread, a lower one does not.
         let e = episode(&[-0.002, 0.002]);
-        assert_eq!(Normalizer::fit(&[&e], 1, MIN_STD).action_std, vec![MIN_STD]);
-        let own = Normalizer::fit(&[&e], 1, 4e-4).action_std[0];
+        assert_eq!(Normalizer::fit(&[&e], 1, true, MIN_STD).action_std, vec![MIN_STD]);
+        let own = Normalizer::fit(&[&e], 1, true, 4e-4).action_std[0];
         assert!((own - 0.002).abs() < 1e-6, "{own}");
         // The observations keep their own floor whatever the actions'.
-        assert_eq!(Normalizer::fit(&[&e], 1, 4e-4).observation_std, vec![MIN_STD]);
+        assert_eq!(Normalizer::fit(&[&e], 1, true, 4e-4).observation_std, vec![MIN_STD]);
     }
 }

@@ -20,7 +20,8 @@ pub struct Windows {
     pub goals: Vec<f32>,
     /// `[len, L, continuous]`: normalised continuous actions, zero where masked
     pub actions: Vec<f32>,
-    /// `[len, L]`: 1 for a close command, 0 for open (0 where masked)
+    /// `[len, L]`: 1 for a close command, 0 for open (0 where masked); empty for an action
+    /// without a gripper
     pub gripper_close: Vec<f32>,
     /// `[len, L]`: 1 where a_{t+k} exists
     pub mask: Vec<f32>,
@@ -60,12 +61,16 @@ impl Windows {
                     match frames.get(t + k) {
                         Some(f) => {
                             norm.continuous_action(&f.action[..c], &mut w.actions);
-                            w.gripper_close.push(gripper_closes(f.action[c]) as u8 as f32);
+                            if norm.gripper {
+                                w.gripper_close.push(gripper_closes(f.action[c]) as u8 as f32);
+                            }
                             w.mask.push(1.0);
                         }
                         None => {
                             w.actions.extend(std::iter::repeat_n(0.0, c));
-                            w.gripper_close.push(0.0);
+                            if norm.gripper {
+                                w.gripper_close.push(0.0);
+                            }
                             w.mask.push(0.0);
                         }
                     }
@@ -213,7 +218,7 @@ mod tests {
     }
 
     fn identity() -> Normalizer {
-        Normalizer { observation_mean: vec![0.0; 2], observation_std: vec![1.0; 2], action_mean: vec![0.0], action_std: vec![1.0] }
+        Normalizer { observation_mean: vec![0.0; 2], observation_std: vec![1.0; 2], action_mean: vec![0.0], action_std: vec![1.0], gripper: true }
     }
 
     #[test]

@@ -97,6 +97,8 @@ pub struct ConsoleOperator<'a> {
     objects: Vec<usize>,
     action_low: Vec<f32>,
     action_high: Vec<f32>,
+    /// Whether the action's last dimension is the gripper (Space), else every one is an axis.
+    gripper: bool,
     pages: std::collections::BTreeMap<u64, Page>,
     /// The page that spoke last: its selection and view are the operator's in the event log
     /// and the metrics (one person, the paper's case, has one page).
@@ -146,6 +148,7 @@ impl<'a> ConsoleOperator<'a> {
             objects: movable.iter().map(|s| s.start).collect(),
             action_low: spec.action_low.clone(),
             action_high: spec.action_high.clone(),
+            gripper: spec.gripper,
             hello,
             pages: Default::default(),
             active: None,
@@ -399,8 +402,11 @@ impl<'a> ConsoleOperator<'a> {
     /// The action for the driven robot from its page's input.
     fn action(&self, robot: usize, axes: [f32; 3]) -> Vec<f32> {
         let n = self.action_high.len();
-        let mut action: Vec<f32> = (0..n.saturating_sub(1)).map(|k| axes.get(k).copied().unwrap_or(0.0) * self.action_high[k] * self.settings.teleop_scale).collect();
-        action.push(if self.gripper_closed[robot] { self.action_high[n - 1] } else { self.action_low[n - 1] });
+        let axes_driven = n - self.gripper as usize;
+        let mut action: Vec<f32> = (0..axes_driven).map(|k| axes.get(k).copied().unwrap_or(0.0) * self.action_high[k] * self.settings.teleop_scale).collect();
+        if self.gripper {
+            action.push(if self.gripper_closed[robot] { self.action_high[n - 1] } else { self.action_low[n - 1] });
+        }
         action
     }
 }
@@ -544,6 +550,8 @@ pub(crate) mod tests {
             tasks: vec!["stack_left".into(), "stack_right".into()],
             subtasks: vec!["reach".into(), "grasp".into()],
             default_expert_noise: 0.1,
+            robot_state_size: None,
+            gripper: true,
         }
     }
 

@@ -193,6 +193,8 @@ pub struct FrozenSkills {
     pub members: Vec<FrozenSkill>,
     pub hidden: usize,
     pub continuous_actions: usize,
+    /// `GRIPPER_CLASSES`, or 0 for an action without a gripper.
+    pub gripper_classes: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -211,7 +213,7 @@ pub struct FrozenSkill {
 pub struct FrozenPlans {
     /// `[K, R, steps, continuous]`, normalised.
     pub continuous: Vec<f32>,
-    /// `[K, R, steps]`, probability of the close class.
+    /// `[K, R, steps]`, probability of the close class; empty without a gripper.
     pub close_probability: Vec<f32>,
 }
 
@@ -235,7 +237,7 @@ impl FrozenSkills {
                 output_mlp: output[m].clone(),
             })
             .collect();
-        Self { members, hidden: h, continuous_actions: skills.continuous_actions }
+        Self { members, hidden: h, continuous_actions: skills.continuous_actions, gripper_classes: skills.gripper_classes }
     }
 
     /// The same computation as `SkillEnsemble::forward_steps`, member by member.
@@ -295,10 +297,12 @@ impl FrozenSkills {
         let out = member.output_mlp.forward(&hidden_states, r * steps);
         let mut continuous = Vec::with_capacity(r * steps * c);
         let mut close = Vec::with_capacity(r * steps);
-        for row in out.chunks(c + GRIPPER_CLASSES) {
+        for row in out.chunks(c + self.gripper_classes) {
             continuous.extend_from_slice(&row[..c]);
-            // softmax over (open, close), class 1.
-            close.push(sigmoid(row[c + 1] - row[c]));
+            if self.gripper_classes == GRIPPER_CLASSES {
+                // softmax over (open, close), class 1.
+                close.push(sigmoid(row[c + 1] - row[c]));
+            }
         }
         (continuous, close)
     }
@@ -348,6 +352,11 @@ mod tests {
     }
 
     #[test]
+    fn the_frozen_skills_match_the_burn_ensemble_without_a_gripper() {
+        frozen_skills_match(SkillEnsembleConfig::new(9, 2, 4).with_members(3).with_mlp_width(24).with_lstm_hidden(20).with_gripper(false), 2);
+    }
+
+    #[test]
     fn the_frozen_skills_match_the_burn_ensemble_at_the_paper_sizes() {
         // K = 5, 256 units, 16 rows: the sizes at which the fused LSTM's products take their
         // blocked paths (several 8-row and 32-column blocks, the packed recurrent weights).
@@ -364,10 +373,10 @@ mod tests {
         let goals = Tensor::<2>::random([r, 9], Distribution::Normal(0.0, 1.0), &device);
         for steps in [1, skills.horizon] {
             let plan = skills.forward_steps(states.clone().unsqueeze_dim(0), goals.clone().unsqueeze_dim(0), steps);
-            let close = burn::tensor::activation::softmax(plan.gripper_logits, 3).narrow(3, 1, 1);
+            let close = plan.gripper_logits.map_or(vec![], |logits| values(burn::tensor::activation::softmax(logits, 3).narrow(3, 1, 1)));
             let frozen = FrozenSkills::new(&skills).forward_steps(&values(states.clone()), &values(goals.clone()), steps);
             assert_close(&frozen.continuous, &values(plan.continuous));
-            assert_close(&frozen.close_probability, &values(close));
+            assert_close(&frozen.close_probability, &close);
         }
     }
 }

@@ -5,8 +5,8 @@
 //! The LSTM's input is the same at every step (the embedded state and goal), so its input
 //! projection is computed once per sequence; the sequence is carried by the recurrent state.
 //! The unroll is one fused op with a hand-written backward pass (`fused_lstm`).
-//! Each step outputs the delta end-effector position (normalised) and two gripper logits
-//! (open, close).
+//! Each step outputs the delta end-effector position (normalised) and, for an action with a
+//! gripper, two gripper logits (open, close).
 
 use burn::module::Param;
 use burn::prelude::*;
@@ -35,6 +35,9 @@ pub struct SkillEnsembleConfig {
     pub lstm_hidden: usize,
     #[config(default = true)]
     pub batch_norm: bool,
+    /// Whether the action ends in a gripper command, which gets two logits per step.
+    #[config(default = true)]
+    pub gripper: bool,
 }
 
 #[derive(Module, Debug)]
@@ -51,11 +54,14 @@ pub struct SkillEnsemble {
     pub horizon: usize,
     pub hidden: usize,
     pub continuous_actions: usize,
+    /// `GRIPPER_CLASSES`, or 0 for an action without a gripper.
+    pub gripper_classes: usize,
 }
 
 impl SkillEnsembleConfig {
     pub fn init(&self, device: &Device) -> SkillEnsemble {
         let (k, w, h) = (self.members, self.mlp_width, self.lstm_hidden);
+        let gripper_classes = if self.gripper { GRIPPER_CLASSES } else { 0 };
         let mlp = |d_in, d_out| {
             EnsembleMlpConfig::new(k, d_in, d_out)
                 .with_width(w)
@@ -69,10 +75,11 @@ impl SkillEnsembleConfig {
             lstm_input: kaiming([k, 2 * w, 4 * h], 2 * w, 4 * h, device),
             lstm_recurrent: kaiming([k, h, 4 * h], h, 4 * h, device),
             lstm_bias: kaiming([k, 1, 4 * h], h, 4 * h, device),
-            output_mlp: mlp(h, self.continuous_actions + GRIPPER_CLASSES),
+            output_mlp: mlp(h, self.continuous_actions + gripper_classes),
             horizon: self.horizon,
             hidden: h,
             continuous_actions: self.continuous_actions,
+            gripper_classes,
         }
     }
 }
@@ -82,8 +89,8 @@ impl SkillEnsembleConfig {
 pub struct SkillPlan {
     /// Normalised delta end-effector positions, `[K, batch, L, continuous]`.
     pub continuous: Tensor<4>,
-    /// Gripper logits, `[K, batch, L, 2]`.
-    pub gripper_logits: Tensor<4>,
+    /// Gripper logits, `[K, batch, L, 2]`; none for an action without a gripper.
+    pub gripper_logits: Option<Tensor<4>>,
 }
 
 impl SkillEnsemble {
@@ -123,30 +130,42 @@ impl SkillEnsemble {
         let hidden_states = unroll(embedded, self.lstm_input.val(), self.lstm_recurrent.val(), self.lstm_bias.val(), steps);
         // [K, B, L, H] -> one batched output MLP over all steps.
         let hidden_states = hidden_states.reshape([k, b * steps, h]);
-        let out = mlp(&self.output_mlp, hidden_states).reshape([k, b, steps, self.continuous_actions + GRIPPER_CLASSES]);
-        SkillPlan {
-            continuous: out.clone().narrow(3, 0, self.continuous_actions),
-            gripper_logits: out.narrow(3, self.continuous_actions, GRIPPER_CLASSES),
+        let (c, g) = (self.continuous_actions, self.gripper_classes);
+        let out = mlp(&self.output_mlp, hidden_states).reshape([k, b, steps, c + g]);
+        match g {
+            0 => SkillPlan { continuous: out, gripper_logits: None },
+            _ => SkillPlan { continuous: out.clone().narrow(3, 0, c), gripper_logits: Some(out.narrow(3, c, g)) },
         }
     }
 
     /// Behavioural-cloning loss per member, summed over members: MSE on the continuous actions
-    /// and cross-entropy on the gripper, both over unmasked steps only.
+    /// and cross-entropy on the gripper (none without one), both over unmasked steps only.
     ///
     /// # Shapes
     /// - plan: from `forward` with a distinct batch per member
     /// - continuous: `[K, batch, L, continuous]` targets (normalised)
-    /// - gripper: `[K, batch, L, 2]` one-hot targets
+    /// - gripper: `[K, batch, L, 2]` one-hot targets (none without a gripper)
     /// - mask: `[K, batch, L, 1]`, 1 where the step exists in the episode
-    /// - output: `([1], [1])` the two loss terms
-    pub fn loss(&self, plan: SkillPlan, continuous: Tensor<4>, gripper: Tensor<4>, mask: Tensor<4>) -> (Tensor<1>, Tensor<1>) {
+    /// - output: `[1]` the continuous term, and `[1]` the gripper's where there is one
+    pub fn loss(&self, plan: SkillPlan, continuous: Tensor<4>, gripper: Option<Tensor<4>>, mask: Tensor<4>) -> (Tensor<1>, Option<Tensor<1>>) {
         let k = continuous.dims()[0] as f64;
         let valid = mask.clone().sum().clamp_min(1.0);
         let sq = (plan.continuous - continuous).powf_scalar(2.0) * mask.clone();
         let mse = sq.sum() / (valid.clone() * self.continuous_actions as f64);
-        let ce = (log_softmax(plan.gripper_logits, 3) * gripper).sum_dim(3) * mask;
-        let ce = -ce.sum() / valid;
+        let ce = plan.gripper_logits.zip(gripper).map(|(logits, target)| {
+            let ce = (log_softmax(logits, 3) * target).sum_dim(3) * mask;
+            -ce.sum() / valid
+        });
         // Members are independent: the sum keeps each member's gradient the size it would have alone.
-        (mse * k, ce * k)
+        (mse * k, ce.map(|ce| ce * k))
+    }
+
+    /// The names of the loss terms this ensemble trains on, as the manifest records them.
+    pub fn loss_terms(&self) -> Vec<&'static str> {
+        let mut terms = vec!["continuous_mse"];
+        if self.gripper_classes > 0 {
+            terms.push("gripper_cross_entropy");
+        }
+        terms
     }
 }

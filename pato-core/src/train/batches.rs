@@ -75,7 +75,8 @@ pub(super) struct SkillBatch {
     pub(super) states: Tensor<3>,
     pub(super) goals: Tensor<3>,
     pub(super) continuous: Tensor<4>,
-    pub(super) gripper: Tensor<4>,
+    /// None for an action without a gripper.
+    pub(super) gripper: Option<Tensor<4>>,
     pub(super) mask: Tensor<4>,
 }
 
@@ -88,7 +89,9 @@ pub(super) fn skill_batch(w: &Windows, members: &[Vec<usize>], device: &Device) 
         gather(&w.actions, l * c, idx, &mut a);
         gather(&w.mask, l, idx, &mut m);
         let mut close = vec![];
-        gather(&w.gripper_close, l, idx, &mut close);
+        if !w.gripper_close.is_empty() {
+            gather(&w.gripper_close, l, idx, &mut close);
+        }
         for v in close {
             grip.extend_from_slice(&[1.0 - v, v]);
         }
@@ -97,7 +100,7 @@ pub(super) fn skill_batch(w: &Windows, members: &[Vec<usize>], device: &Device) 
         states: tensor(s, [k, b, d], device),
         goals: tensor(g, [k, b, d], device),
         continuous: tensor(a, [k, b, l, c], device),
-        gripper: tensor(grip, [k, b, l, 2], device),
+        gripper: (!w.gripper_close.is_empty()).then(|| tensor(grip, [k, b, l, 2], device)),
         mask: tensor(m, [k, b, l, 1], device),
     }
 }

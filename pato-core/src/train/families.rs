@@ -11,6 +11,7 @@ pub fn skill_config(config: &ExperimentConfig, spec: &EnvSpec) -> SkillEnsembleC
     let m = &config.model;
     SkillEnsembleConfig::new(spec.observation_size, continuous_actions(spec), m.skill_horizon)
         .with_members(m.ensemble_size)
+        .with_gripper(spec.gripper)
         .with_mlp_width(m.skill.mlp_width)
         .with_mlp_depth(m.skill.mlp_depth)
         .with_lstm_hidden(m.skill.lstm_hidden)
@@ -81,7 +82,7 @@ pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, devic
             let plan = m.forward(batch.states, batch.goals);
             let (mse, ce) = m.loss(plan, batch.continuous, batch.gripper, batch.mask);
             // Reported per member, like the validation loss.
-            (mse + ce) / k as f64
+            ce.map_or(mse.clone(), |ce| mse + ce) / k as f64
         },
         |m| {
             if val_idx.is_empty() {
@@ -92,7 +93,7 @@ pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, devic
             let batch = skill_batch(&data.validation, &vec![val_idx.clone(); k], device);
             let plan = v.forward(batch.states, batch.goals);
             let (mse, ce) = v.loss(plan, batch.continuous, batch.gripper, batch.mask);
-            Some((mse + ce).into_scalar::<f32>() / k as f32)
+            Some(ce.map_or(mse.clone(), |ce| mse + ce).into_scalar::<f32>() / k as f32)
         },
         |_| {},
     )?;

@@ -78,6 +78,19 @@ impl ModelKind {
     /// The models `train_all` fits on D_pre alone, in training order.
     pub const TRAINED_ON_D_PRE: [ModelKind; 3] = [ModelKind::SubgoalCvae, ModelKind::SkillEnsemble, ModelKind::FlatEnsemble];
 
+    /// The terms the model's loss sums for an environment of `spec`, as the manifest records them.
+    pub fn loss_terms(self, spec: &EnvSpec) -> Vec<String> {
+        let terms: &[&str] = match self {
+            ModelKind::SubgoalCvae => &["subgoal_reconstruction", "kl"],
+            ModelKind::SkillEnsemble if spec.gripper => &["continuous_mse", "gripper_cross_entropy"],
+            ModelKind::SkillEnsemble => &["continuous_mse"],
+            // The flat policy's Gaussian covers every dimension, the gripper's too.
+            ModelKind::FlatEnsemble => &["gaussian_nll"],
+            ModelKind::QFunction => &["td"],
+        };
+        terms.iter().map(|t| t.to_string()).collect()
+    }
+
     /// The checkpoint's name in the run folder and its manifest.
     pub const fn name(self) -> &'static str {
         match self {
@@ -162,7 +175,7 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
             ModelKind::QFunction => unreachable!("not in TRAINED_ON_D_PRE: ThriftyDAgger++'s preparation trains it"),
         };
         write_curve(&run, name, &curve)?;
-        let entry = ModelEntry { fingerprint: fp, settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds };
+        let entry = ModelEntry { fingerprint: fp, settings, steps: curve.rows.last().map_or(0, |r| r.0), final_train_loss: curve.final_train(), final_validation_loss: curve.final_validation(), seconds, loss_terms: kind.loss_terms(&data.spec) };
         report.models.push(ModelReport { name: name.to_string(), steps: entry.steps, train_loss: entry.final_train_loss, validation_loss: entry.final_validation_loss, seconds, reused: false });
         manifest.models.insert(name.to_string(), entry);
         // Written after each model, so an interrupted run keeps what it finished.

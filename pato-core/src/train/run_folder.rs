@@ -60,6 +60,10 @@ pub struct ModelEntry {
     pub final_train_loss: f32,
     pub final_validation_loss: Option<f32>,
     pub seconds: f64,
+    /// The terms its loss sums (the skill ensemble's gripper cross-entropy only for an action
+    /// with a gripper). Absent in manifests written before this key.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub loss_terms: Vec<String>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]

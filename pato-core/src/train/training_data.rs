@@ -27,7 +27,7 @@ impl TrainingData {
         let (train_idx, val_idx) = split_episodes(episodes, config.train.validation_fraction, config.train.seed);
         let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i]).collect::<Vec<_>>();
         let (train_eps, val_eps) = (pick(&train_idx), pick(&val_idx));
-        let norm = Normalizer::fit(&train_eps, continuous_actions(&spec), config.model.action_std_floor);
+        let norm = Normalizer::fit(&train_eps, continuous_actions(&spec), spec.gripper, config.model.action_std_floor);
         check_finite(episodes, &norm, &spec, origin)?;
         let (h, l) = (config.model.goal_horizon, config.model.skill_horizon);
         Ok(Self {

@@ -21,6 +21,8 @@ pub fn toy_spec(observation: usize, tasks: &[&str], subtasks: &[&str]) -> EnvSpe
         tasks: tasks.iter().map(|t| t.to_string()).collect(),
         subtasks: subtasks.iter().map(|t| t.to_string()).collect(),
         default_expert_noise: 0.1,
+        robot_state_size: None,
+        gripper: true,
     }
 }
 

@@ -99,6 +99,8 @@ class Environment:
             "tasks": list(task.tasks),
             "subtasks": list(task.subtasks),
             "default_expert_noise": task.default_expert_noise,
+            "robot_state_size": task.robot_state_size,
+            "gripper": bool(task.gripper),
         }
         # What a person can watch (`render`), beside the spec: images are never observations.
         self.views = {"cameras": list(getattr(task, "cameras", ())), "pose_size": int(self.model.nq)}

@@ -26,8 +26,11 @@ from pato_sim.env import Environment
 SPEC_KEYS = (
     "name", "observation_size", "observation_slices", "observation_names", "action_size",
     "action_low", "action_high", "action_names", "control_hz", "max_episode_steps", "tasks",
-    "subtasks", "default_expert_noise",
+    "subtasks", "default_expert_noise", "gripper",
 )
+# Keys a spec may leave out: `robot_state_size` (without it a dataset keeps the whole
+# observation as the robot's state).
+OPTIONAL_SPEC_KEYS = ("robot_state_size",)
 _METHODS = ("reset", "step", "expert_action", "get_state", "set_state")
 
 
@@ -97,7 +100,11 @@ def check_interface(env: Any, factory: str) -> None:
         raise FactoryError(f"factory {factory!r}: spec must be a dict, got {type(spec).__name__}")
     absent = [k for k in SPEC_KEYS if k not in spec]
     if absent:
-        raise FactoryError(f"factory {factory!r}: spec lacks {', '.join(absent)}")
+        hint = (" (`gripper`: whether the action's last dimension is a gripper command, true or false)"
+                if "gripper" in absent else "")
+        raise FactoryError(f"factory {factory!r}: spec lacks {', '.join(absent)}{hint}")
+    if not isinstance(spec["gripper"], bool):
+        raise FactoryError(f"factory {factory!r}: spec's gripper must be true or false, got {spec['gripper']!r}")
     if list(env.tasks) != list(spec["tasks"]) or env.action_size != spec["action_size"]:
         raise FactoryError(f"factory {factory!r}: tasks and action_size differ from the spec's")
     if not hasattr(env, "inject_nonfinite"):

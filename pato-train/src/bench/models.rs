@@ -136,8 +136,8 @@ pub(super) fn train_bench(backend: Backend, reps: usize) {
                 let model = models[which].take().expect("the model is put back after every step");
                 let t0 = Instant::now();
                 let plan = if which == 0 { model.forward(st.clone(), goal.clone()) } else { model.forward_composed(st.clone(), goal.clone()) };
-                let (mse, ce) = model.loss(plan, target.clone(), grip.clone(), mask.clone());
-                let loss = mse + ce;
+                let (mse, ce) = model.loss(plan, target.clone(), Some(grip.clone()), mask.clone());
+                let loss = mse + ce.expect("the benchmark's action has a gripper");
                 let _: f32 = loss.clone().into_scalar();
                 let t1 = Instant::now();
                 let grads = GradientsParams::from_grads(loss.backward(), &model);

@@ -7,7 +7,15 @@
 //! meta/episodes/chunk-000/file-000.parquet one row per episode (length, task, frame range, file, statistics)
 //! meta/pato.json                          PATO's own: kind, environment spec, recording settings
 //! data/chunk-000/file-000.parquet         one row per frame
+//! README.md                               what the columns mean, for whoever opens the folder
 //! ```
+//!
+//! A frame's observation is stored as LeRobot's policies read it: the robot's own state
+//! (`observation.state`: end effector, its velocity, the gripper) apart from the scene's
+//! (`observation.environment_state`: the objects), split where the environment spec's
+//! `robot_state_size` says. Datasets written before the split hold the whole observation in
+//! `observation.state`; they are read as they are, and `pato-train migrate` writes their new
+//! layout to another folder.
 //!
 //! PATO adds per-frame columns `subtask`, `decision_point` and `unseen`, and in session datasets
 //! `intervention`, `task_uncertainty`, `policy_uncertainty` and `gate_reason` (see
@@ -30,7 +38,7 @@ use polars::prelude::*;
 
 pub use super::metadata::{DatasetInfo, DatasetKind, Feature, PatoInfo};
 use super::metadata::{
-    CHUNKS_SIZE, data_file, episodes_path, format_err, info_path, new_info, new_pato_info, pato_path, read_metadata, read_parquet, write_info, write_parquet,
+    CHUNKS_SIZE, ENVIRONMENT_STATE, data_file, state_split, episodes_path, format_err, info_path, new_info, new_pato_info, pato_path, read_metadata, read_parquet, write_info, write_parquet,
     write_pato_info, write_stats, write_tasks,
 };
 use super::stats::FeatureStats;

@@ -116,6 +116,12 @@ pub(super) fn decode_frames(path: &Path, df: &DataFrame, info: &DatasetInfo, spe
     let episode = df.column("episode_index").map_err(ferr)?.i64().map_err(ferr)?;
     let frame_index = df.column("frame_index").map_err(ferr)?.i64().map_err(ferr)?;
     let obs = df.column("observation.state").map_err(ferr)?.list().map_err(ferr)?;
+    // `read_metadata` checked that the two add up to the spec's observation.
+    let (robot, scene) = state_split(info);
+    let scene_column = match scene {
+        Some(_) => Some(df.column(ENVIRONMENT_STATE).map_err(ferr)?.list().map_err(ferr)?),
+        None => None,
+    };
     let act = df.column("action").map_err(ferr)?.list().map_err(ferr)?;
     let boolean = |name: &str| df.column(name).map_err(ferr)?.bool().map_err(ferr).cloned();
     let optional_bool = |name: &str| if declared(name) { boolean(name).map(Some) } else { Ok(None) };
@@ -136,14 +142,17 @@ pub(super) fn decode_frames(path: &Path, df: &DataFrame, info: &DatasetInfo, spe
             let ca = s.f32().map_err(ferr)?;
             let values: Vec<f32> = (0..ca.len()).map(|j| ca.get(j).unwrap_or(f32::NAN)).collect();
             if values.len() != width {
-                return Err(bad(column, format!("has {} values, the environment has {width}", values.len())));
+                return Err(bad(column, format!("has {} values, the dataset's schema declares {width}", values.len())));
             }
             if let Some(j) = values.iter().position(|v| !v.is_finite()) {
                 return Err(bad(column, format!("dimension {j} is {} (NaN, infinite or missing)", values[j])));
             }
             Ok(values)
         };
-        let observation = vector(obs, "observation.state", spec.observation_size)?;
+        let mut observation = vector(obs, "observation.state", robot)?;
+        if let (Some(column), Some(width)) = (scene_column, scene) {
+            observation.extend(vector(column, ENVIRONMENT_STATE, width)?);
+        }
         let action = vector(act, "action", spec.action_size)?;
         let st = subtask.get(i).ok_or_else(|| bad("subtask", "is missing".into()))?;
         if spec.subtask_index(st).is_none() {

@@ -35,6 +35,7 @@ pub(super) fn episode_frame(spec: &EnvSpec, info: &DatasetInfo, ep: &Episode, ep
     let n = ep.frames.len();
     let task_index = spec.task_index(&ep.task).expect("checked by the writer") as i64;
     let fr = &ep.frames;
+    let (robot, _) = state_split(info);
     let idx = |off: usize| (0..n).map(|i| (i + off) as i64).collect::<Vec<_>>();
     let boolean = |name: &str, f: fn(&Frame) -> bool| Column::new(name.into(), fr.iter().map(f).collect::<Vec<_>>());
     let sentinel = |name: &str, f: fn(&Frame) -> Option<f32>| Column::new(name.into(), fr.iter().map(|x| f(x).unwrap_or(NO_UNCERTAINTY)).collect::<Vec<_>>());
@@ -44,7 +45,8 @@ pub(super) fn episode_frame(spec: &EnvSpec, info: &DatasetInfo, ep: &Episode, ep
         Column::new("frame_index".into(), idx(0)),
         Column::new("timestamp".into(), (0..n).map(|i| (i as f64 / spec.control_hz) as f32).collect::<Vec<_>>()),
         Column::new("task_index".into(), vec![task_index; n]),
-        list_f32("observation.state", fr.iter().map(|f| f.observation.as_slice()), spec.observation_size),
+        list_f32("observation.state", fr.iter().map(|f| &f.observation[..robot]), robot),
+        list_f32(ENVIRONMENT_STATE, fr.iter().map(|f| &f.observation[robot..]), spec.observation_size - robot),
         list_f32("action", fr.iter().map(|f| f.action.as_slice()), spec.action_size),
         boolean("next.done", |f| f.done),
         boolean("next.success", |f| f.success),

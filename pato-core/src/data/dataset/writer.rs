@@ -37,7 +37,10 @@ impl DatasetWriter {
             return Ok(Self { root: root.to_path_buf(), info, pato, episodes: vec![], stats: vec![], open_file: None });
         }
         let (mut info, pato) = read_metadata(root)?;
-        if pato.env != *spec {
+        // A dataset written before specs said where the robot's state ends keeps its layout
+        // (the whole observation as `observation.state`) and takes more episodes in it.
+        let same_layout = EnvSpec { robot_state_size: pato.env.robot_state_size, ..spec.clone() };
+        if pato.env != same_layout || (pato.env.robot_state_size.is_some() && pato.env.robot_state_size != spec.robot_state_size) {
             let detail = spec_difference(&pato.env, spec);
             return Err(DatasetError::SpecMismatch { path: root.to_path_buf(), env: spec.name.clone(), detail });
         }
@@ -210,6 +213,12 @@ pub(super) fn spec_difference(old: &EnvSpec, new: &EnvSpec) -> String {
     }
     if old.tasks != new.tasks || old.subtasks != new.subtasks {
         return "tasks or subtasks differ".into();
+    }
+    if old.gripper != new.gripper {
+        return format!("the action's last dimension was {}a gripper command, now {}", if old.gripper { "" } else { "not " }, if new.gripper { "it is" } else { "it is not" });
+    }
+    if old.robot_state_size != new.robot_state_size {
+        return format!("the robot's state was the first {:?} observation values, now {:?}", old.robot_state_size, new.robot_state_size);
     }
     "rate, limits or expert settings differ".into()
 }

@@ -38,6 +38,8 @@ impl Track {
             tasks: vec!["left".into(), "right".into()],
             subtasks: vec!["move".into()],
             default_expert_noise: 0.0,
+            robot_state_size: None,
+            gripper: true,
         };
         Self { spec, x: 0.0, step: 0, task: String::new(), answer: None, dies_at_step, episodes: 0 }
     }

@@ -15,6 +15,14 @@ reports neither success nor termination: Gymnasium computes those in `step`, not
 `observation_slices` names parts of the observation in order, e.g. `[["eef_pos", 3],
 ["rest", 7]]`, for the parts PATO reads by name (`eef_pos`); by default the whole observation is
 one slice, `observation`.
+
+Two facts about the robot only the experiment knows, each an option:
+- `robot_state_size`: how many leading observation dimensions are the robot's own (they must
+  end a slice); the rest are the scene's. Datasets store them apart (`observation.state` and
+  `observation.environment_state`, as LeRobot's policies expect). Unset, the whole observation
+  is the robot's state.
+- `gripper`: whether the action's last dimension is a gripper command (above 0: close). False by
+  default: Gymnasium's MuJoCo robots act by joint torques, with no gripper.
 """
 
 from typing import Any
@@ -32,10 +40,14 @@ _STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
 def make(seed: int | None = None, id: str | None = None, observation_slices: list | None = None,
+         robot_state_size: int | None = None, gripper: bool = False,
          **kwargs: Any) -> "GymnasiumEnvironment":
     if not id:
         raise ValueError("the Gymnasium adapter needs the environment's `id` among the options")
-    return GymnasiumEnvironment(gymnasium.make(id, **kwargs), id, seed, observation_slices)
+    if not isinstance(gripper, bool):
+        raise ValueError(f"gripper must be true or false, got {gripper!r}")
+    return GymnasiumEnvironment(gymnasium.make(id, **kwargs), id, seed, observation_slices,
+                                robot_state_size, gripper)
 
 
 def _flat_box(space, what):
@@ -60,7 +72,8 @@ def _slices(named, size):
 
 class GymnasiumEnvironment:
     def __init__(self, env: gymnasium.Env, env_id: str, seed: int | None,
-                 observation_slices: list | None = None):
+                 observation_slices: list | None = None, robot_state_size: int | None = None,
+                 gripper: bool = False):
         self.inject_nonfinite = None
         self.env = env
         self.env_id = env_id
@@ -79,10 +92,16 @@ class GymnasiumEnvironment:
         self.max_episode_steps = int(cap) if cap else 1000
         self.tasks = (env_id,)
         self.action_size = m
+        slices = _slices(observation_slices, n)
+        if robot_state_size is not None and robot_state_size not in {s["start"] + s["size"] for s in slices}:
+            ends = ", ".join(f"{s['name']} ends at {s['start'] + s['size']}" for s in slices)
+            raise ValueError(f"robot_state_size {robot_state_size!r} must end one of the observation slices ({ends})")
+        if gripper and m < 2:
+            raise ValueError(f"gripper = true needs a continuous action dimension before it; the action has {m}")
         self.spec = {
             "name": env_id,
             "observation_size": n,
-            "observation_slices": _slices(observation_slices, n),
+            "observation_slices": slices,
             "observation_names": [f"observation_{i}" for i in range(n)],
             "action_size": m,
             "action_low": [float(v) for v in act_space.low],
@@ -93,7 +112,10 @@ class GymnasiumEnvironment:
             "tasks": [env_id],
             "subtasks": [SUBTASK],
             "default_expert_noise": 0.0,
+            "gripper": gripper,
         }
+        if robot_state_size is not None:
+            self.spec["robot_state_size"] = int(robot_state_size)
         self._mujoco = hasattr(unwrapped, "model") and hasattr(unwrapped, "data")
         self.reset(seed=seed)
 

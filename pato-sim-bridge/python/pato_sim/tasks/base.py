@@ -55,6 +55,8 @@ class LabelledTask(composer.Task):
     action_names: tuple[str, ...]
     action_low: tuple[float, ...]
     action_high: tuple[float, ...]
+    # The action's last dimension closes the gripper (above 0) or opens it.
+    gripper: bool = True
 
     observed: list[Observable]  # the observation vector's entity observables, in order
 
@@ -63,9 +65,11 @@ class LabelledTask(composer.Task):
     perturb: bool = False
     episode: np.ndarray
 
-    def __init__(self, arena: composer.Arena, observed: list[tuple[str, Observable, str | None]]):
+    def __init__(self, arena: composer.Arena, observed: list[tuple[str, Observable, str | None]],
+                 robot: int):
         """`observed`: the observation vector's entity observables in order, each with its slice
-        name and axis letters (None for a single value)."""
+        name and axis letters (None for a single value); the first `robot` of them are the
+        robot's own state, the rest the scene's (datasets keep the two apart)."""
         self.arena = arena
         self.control_timestep = 1.0 / self.control_hz
         self.observed = [obs for _, obs, _ in observed]
@@ -74,6 +78,7 @@ class LabelledTask(composer.Task):
         self.observation_slices, self.observation_names = observation_layout(
             (name, len(axes) if axes else 1, axes) for name, _, axes in observed)
         self.observation_size = len(self.observation_names)
+        self.robot_state_size = sum(s["size"] for s in self.observation_slices[:robot])
         self._observed_physics = None
         self._observation_readers: list[Callable[[], np.ndarray]] = []
 

@@ -166,7 +166,8 @@ class BlocksTask(LabelledTask):
             ("gripper", g.opening, None),
             *[obs for name, b in zip(BLOCK_NAMES, self.blocks)
               for obs in ((f"block_{name}_pos", b.observables.position, "xyz"),
-                          (f"block_{name}_quat", b.observables.orientation, "wxyz"))]])
+                          (f"block_{name}_quat", b.observables.orientation, "wxyz"))]],
+            robot=3)
         self.ws_low = np.array(WORKSPACE_LOW)
         self.ws_high = np.array(WORKSPACE_HIGH)
 

@@ -334,7 +334,8 @@ class KitchenTask(LabelledTask):
             ("eef_pos", hand("pinch_site_pos"), "xyz"), ("eef_vel", hand("pinch_site_vel"), "xyz"),
             ("gripper", hand("opening"), None),
             ("meat_pos", meat.position, "xyz"), ("meat_quat", meat.orientation, "wxyz"),
-            ("vegetable_pos", veg.position, "xyz"), ("vegetable_quat", veg.orientation, "wxyz")])
+            ("vegetable_pos", veg.position, "xyz"), ("vegetable_quat", veg.orientation, "wxyz")],
+            robot=3)
         self.ws_low = np.array(WORKSPACE_LOW)
         self.ws_high = np.array(WORKSPACE_HIGH)
 

@@ -94,6 +94,16 @@ class GymnasiumReacher(unittest.TestCase):
             registry.load(GYM, 0, {"id": "Reacher-v5", "observation_slices": [["eef_pos", 3]]})
         self.assertIn("cover 3 of the observation's 10", str(cm.exception))
 
+    def test_the_robots_state_and_gripper_are_stated_not_assumed(self):
+        self.assertFalse(self.env.spec["gripper"], "Gymnasium's robots act by torques")
+        self.assertNotIn("robot_state_size", self.env.spec)
+        env = registry.load(GYM, 0, {"id": "Reacher-v5", "observation_slices": [["eef_pos", 3], ["rest", 7]],
+                                     "robot_state_size": 3})
+        self.assertEqual(env.spec["robot_state_size"], 3)
+        with self.assertRaises(FactoryError) as cm:
+            registry.load(GYM, 0, {"id": "Reacher-v5", "robot_state_size": 4})
+        self.assertIn("robot_state_size 4 must end one of the observation slices", str(cm.exception))
+
     def test_it_has_no_expert(self):
         with self.assertRaises(ValueError) as cm:
             self.env.expert_action("Reacher-v5", 0.0)

@@ -28,6 +28,8 @@ class Spec(unittest.TestCase):
                          ["eef_pos.x", "eef_pos.y", "eef_pos.z", "eef_vel.x", "eef_vel.y",
                           "eef_vel.z", "gripper"])
         self.assertEqual(spec["observation_names"][13], "block_left_quat.z")
+        # The robot's own state (end effector, velocity, fingers) before the blocks'.
+        self.assertEqual((spec["robot_state_size"], spec["gripper"]), (7, True))
         self.assertEqual(spec["action_size"], 4)
         self.assertEqual(spec["action_low"], [-0.03, -0.03, -0.03, -1.0])
         self.assertEqual(spec["action_high"], [0.03, 0.03, 0.03, 1.0])

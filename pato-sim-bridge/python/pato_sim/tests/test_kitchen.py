@@ -71,6 +71,7 @@ class ExpertEpisodes(unittest.TestCase):
                                  "vegetable_pos", "vegetable_quat"])
         self.assertEqual(spec["observation_size"], 21)
         self.assertEqual(len(spec["observation_names"]), 21)
+        self.assertEqual((spec["robot_state_size"], spec["gripper"]), (7, True))
         for task in spec["tasks"]:
             self.assertIn(kitchen.task_spec(task).kind, (kitchen.TWO_SUBTASKS, kitchen.MEAT_ALONE, kitchen.VEG_ALONE))
         with self.assertRaises(ValueError):
