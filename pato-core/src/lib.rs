@@ -57,6 +57,11 @@ pub enum Error {
     MissingObservation { env: String, slice: &'static str },
     #[error("a session needs at least one robot")]
     NoRobots,
+    /// Cameras the config asks to record that the environment cannot render.
+    #[error("recording cameras in `{env}`: {problem}")]
+    Cameras { env: String, problem: String },
+    #[error("the session's dataset writer stopped: {0}")]
+    WriterStopped(&'static str),
     #[error("calibrating the gate: no held-out episode of {} to calibrate on: train.validation_fraction = {validation_fraction} of its {episodes} episodes leaves none out of training; raise it (each task keeps at least one training episode) and train again", dataset.display())]
     NoHeldOutEpisode { dataset: std::path::PathBuf, validation_fraction: f64, episodes: usize },
     #[error("{report} would be written from uncommitted code ({versions}); commit first, or pass --allow-dirty for a report that will not be committed")]

@@ -24,6 +24,7 @@ fn episode(task: &str, n: usize, offset: f32) -> Episode {
             gate_reason: (i % 3 == 0).then(|| "uncertain_task".to_string()),
             done: i == n - 1,
             success: i == n - 1 && task == "left",
+            pose: None,
         })
         .collect();
     Episode { task: task.into(), seed: Some(7 + n as u64), success: task == "left", frames }

@@ -191,6 +191,7 @@ fn episode(task: &str, n: usize) -> Episode {
             gate_reason: (i % 3 == 0).then(|| "uncertain_task".to_string()),
             done: i + 1 == n,
             success: i + 1 == n,
+            pose: None,
         })
         .collect();
     Episode { task: task.into(), seed: Some(n as u64), success: true, frames }

@@ -12,6 +12,9 @@ What LeRobot does with each file, and what is checked here:
   count and q01 q10 q50 q90 q99, lists as wide as the feature (count: one number), plain JSON.
 - meta/episodes/*/*.parquet: the episode index with the frame ranges and files, and the same
   statistics per episode as `stats/<feature>/<stat>` columns.
+- A camera (dtype video) is no column of the data files but a video per episode (its file and
+  time range in the episode table's `videos/<key>/...` columns), with statistics per colour
+  channel shaped [3, 1, 1]; `lerobot_act.py` decodes them.
 - data/*/*.parquet is cast to the feature schema: its columns are exactly the features, each of
   the declared type and width, and no value is null (PyTorch's default collate fails on None) or
   NaN (dataset checkers such as lerobot-doctor fail it).
@@ -73,6 +76,10 @@ def numeric(features):
     return {k: f for k, f in features.items() if f["dtype"] not in ("string", "image", "video")}
 
 
+def videos(features):
+    return [k for k, f in features.items() if f["dtype"] == "video"]
+
+
 def concat_parquet(folder):
     files = sorted(folder.glob("*/*.parquet"))
     require(files, folder, "has no parquet file")
@@ -88,7 +95,11 @@ def check_info(root):
     require(isinstance(info.get("fps"), int) and info["fps"] > 0, path, f"fps is {info.get('fps')!r}, not a positive integer")
     for name, ft in info["features"].items():
         require({"dtype", "shape", "names"} <= set(ft), path, f"feature {name} lacks dtype, shape or names")
-        require(ft["dtype"] in SCALAR_TYPES, path, f"feature {name} has dtype {ft['dtype']}")
+        require(ft["dtype"] in SCALAR_TYPES or ft["dtype"] == "video", path, f"feature {name} has dtype {ft['dtype']}")
+        if ft["dtype"] == "video":
+            require(ft["names"] == ["height", "width", "channels"] and len(ft["shape"]) == 3, path, f"video feature {name} is not height x width x channels")
+            require(isinstance(ft.get("info"), dict) and ft["info"].get("video.codec"), path, f"video feature {name} has no encoding info")
+            require(info.get("video_path"), path, f"has video feature {name} but no video_path")
     for name in ["timestamp", "frame_index", "episode_index", "index", "task_index"]:
         require(name in info["features"], path, f"LeRobot's default feature {name} is missing")
     return info
@@ -115,6 +126,9 @@ def check_episodes(root, info):
     episodes = table.to_pandas()
     require(len(episodes) == info["total_episodes"], where, f"{len(episodes)} rows, info.json says {info['total_episodes']} episodes")
     require(int(episodes["length"].sum()) == info["total_frames"], where, f"lengths sum to {episodes['length'].sum()}, info.json says {info['total_frames']} frames")
+    for name in videos(info["features"]):
+        for part in ("chunk_index", "file_index", "from_timestamp", "to_timestamp"):
+            require(f"videos/{name}/{part}" in episodes.columns, where, f"column videos/{name}/{part} is missing")
     for name, ft in numeric(info["features"]).items():
         for stat in STATS:
             column = f"stats/{name}/{stat}"
@@ -130,7 +144,7 @@ def check_episodes(root, info):
 def check_data(root, info, tasks, episodes):
     table, files = concat_parquet(root / "data")
     where = files[0]
-    features = info["features"]
+    features = {k: f for k, f in info["features"].items() if f["dtype"] != "video"}
     require(set(table.column_names) == set(features), where, f"columns {sorted(set(table.column_names) ^ set(features))} are not both in the data and the features")
     require(table.num_rows == info["total_frames"], where, f"{table.num_rows} rows, info.json says {info['total_frames']} frames")
     for name, ft in features.items():
@@ -162,6 +176,13 @@ def check_data(root, info, tasks, episodes):
 def check_stats(root, info, episodes, table):
     path = root / "meta/stats.json"
     stats = strict_json(path)
+    for name in videos(info["features"]):
+        require(name in stats, path, f"camera {name} has no statistics")
+        for stat in ("min", "max", "mean", "std"):
+            shape = np.asarray(stats[name][stat]).shape
+            require(shape == (3, 1, 1), path, f"{name}/{stat} has shape {shape}, LeRobot's image statistics are (3, 1, 1)")
+            values = np.asarray(stats[name][stat])
+            require(((values >= 0) & (values <= 1)).all(), path, f"{name}/{stat} is outside [0, 1]")
     for name, ft in numeric(info["features"]).items():
         counts = sum(c[0] for c in episodes[f"stats/{name}/count"])
         if counts == 0:

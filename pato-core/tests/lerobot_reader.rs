@@ -30,6 +30,7 @@ fn episode(task: &str, n: usize, assisted: bool) -> Episode {
             gate_reason: (assisted && i % 3 == 0).then(|| "uncertain_task".to_string()),
             done: i == n - 1,
             success: i == n - 1,
+            pose: None,
         })
         .collect();
     Episode { task: task.into(), seed: assisted.then_some(3), success: true, frames }

@@ -11,7 +11,7 @@ mod worker;
 
 pub use env::{Env, EnvState, PipelinedEnv};
 pub use error::BridgeError;
-pub use protocol::{EnvSpec, ExpertQuery, Fixture, ObservationSlice, Transition, Views};
+pub use protocol::{ChannelStats, EnvSpec, ExpertQuery, Fixture, ObservationSlice, Transition, Video, Views};
 pub use worker::{DEFAULT_TIMEOUT, Frames, Worker, WorkerOptions};
 
 /// Starts `count` workers of one environment in parallel (start-up is dominated by Python

@@ -41,6 +41,16 @@ pub enum Request<'a> {
         #[serde(skip_serializing_if = "Option::is_none")]
         pose: Option<&'a [f64]>,
     },
+    /// One camera's frames of one episode, rendered from `poses` (one per frame) and written as
+    /// a LeRobot video (AV1 in MP4) at `path`.
+    EncodeVideo {
+        camera: &'a str,
+        width: u32,
+        height: u32,
+        fps: f64,
+        poses: &'a [&'a [f64]],
+        path: &'a str,
+    },
     Close,
 }
 
@@ -63,6 +73,7 @@ impl Request<'_> {
             Request::GetState => "get_state",
             Request::SetState { .. } => "set_state",
             Request::Render { .. } => "render",
+            Request::EncodeVideo { .. } => "encode_video",
             Request::Close => "close",
         }
     }
@@ -83,6 +94,7 @@ pub enum Response {
     State { state: serde_json::Value },
     /// Base64 JPEG images in the order of the request's cameras, and the seconds they took.
     Frames { frames: Vec<String>, seconds: f64 },
+    Video(Video),
     Closed,
     Error { message: String },
 }
@@ -95,10 +107,36 @@ impl Response {
             Response::Action { .. } => "action",
             Response::State { .. } => "state",
             Response::Frames { .. } => "frames",
+            Response::Video(_) => "video",
             Response::Closed => "closed",
             Response::Error { .. } => "error",
         }
     }
+}
+
+/// What an `encode_video` wrote: its frames, the time they took to render and to encode, and
+/// the video's statistics as LeRobot keeps them per episode.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct Video {
+    pub frames: usize,
+    pub render_seconds: f64,
+    pub encode_seconds: f64,
+    pub stats: ChannelStats,
+}
+
+/// Per colour channel (red, green, blue), pixel values in [0, 1] over a sample of `count` frames.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+pub struct ChannelStats {
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+    pub mean: Vec<f64>,
+    pub std: Vec<f64>,
+    pub count: u64,
+    pub q01: Vec<f64>,
+    pub q10: Vec<f64>,
+    pub q50: Vec<f64>,
+    pub q90: Vec<f64>,
+    pub q99: Vec<f64>,
 }
 
 /// A named, contiguous part of the observation vector (e.g. `eef_pos`).

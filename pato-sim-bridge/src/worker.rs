@@ -2,6 +2,7 @@
 
 use std::collections::VecDeque;
 use std::io::{BufRead, BufReader, Write};
+use std::path::Path;
 use std::process::{Child, ChildStdin, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -9,7 +10,7 @@ use std::time::Duration;
 
 use crate::env::{Env, EnvState};
 use crate::line_reader::{LineReader, ReadOutcome};
-use crate::protocol::{EnvSpec, ExpertQuery, PROTOCOL_VERSION, Request, Response, Transition, Views};
+use crate::protocol::{EnvSpec, ExpertQuery, PROTOCOL_VERSION, Request, Response, Transition, Video, Views};
 use crate::{BridgeError, python_env};
 
 /// Lines of the worker's stderr kept for error messages.
@@ -240,6 +241,23 @@ impl Worker {
             Response::Frames { frames, seconds } if frames.len() == cameras.len() => Ok(Frames { jpeg_base64: frames, seconds }),
             Response::Frames { frames, .. } => Err(self.protocol_error("render", format!("{} frames for {} cameras", frames.len(), cameras.len()), String::new())),
             other => Err(self.unexpected("render", &other)),
+        }
+    }
+
+    /// Renders `camera` at each of `poses` and writes the frames as a video at `path` (an
+    /// absolute `.mp4` path): see `Request::EncodeVideo`. The wait for the answer grows with the
+    /// frames (a frame takes tens of milliseconds with a software renderer), never below the
+    /// worker's timeout.
+    pub fn encode_video(&mut self, camera: &str, (width, height): (u32, u32), fps: f64, poses: &[&[f64]], path: &Path) -> Result<Video, BridgeError> {
+        let path = path.to_str().ok_or_else(|| self.protocol_error("encode_video", format!("the path {} is not UTF-8", path.display()), String::new()))?;
+        let before = self.timeout;
+        self.timeout = before.max(Duration::from_millis(250) * poses.len() as u32);
+        let answer = self.request(&Request::EncodeVideo { camera, width, height, fps, poses, path });
+        self.timeout = before;
+        match answer? {
+            Response::Video(video) if video.frames == poses.len() => Ok(video),
+            Response::Video(video) => Err(self.protocol_error("encode_video", format!("{} frames written for {} poses", video.frames, poses.len()), String::new())),
+            other => Err(self.unexpected("encode_video", &other)),
         }
     }
 

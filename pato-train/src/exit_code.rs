@@ -64,10 +64,11 @@ fn classify(e: &(dyn std::error::Error + 'static)) -> Option<Failure> {
             | pato_core::Error::MissingObservation { .. }
             | pato_core::Error::DirtyCode { .. }
             | pato_core::Error::GenerateLabDataset(_)
+            | pato_core::Error::Cameras { .. }
             | pato_core::Error::NoHeldOutEpisode { .. } => Some(BadInput),
             // What failed in the episode decides.
             pato_core::Error::InEpisode { source, .. } => classify(source.as_ref()),
-            pato_core::Error::Diverged(_) | pato_core::Error::ExpertFailed { .. } | pato_core::Error::NoRobots => Some(Internal),
+            pato_core::Error::Diverged(_) | pato_core::Error::ExpertFailed { .. } | pato_core::Error::NoRobots | pato_core::Error::WriterStopped(_) => Some(Internal),
         };
     }
     if e.downcast_ref::<InputError>().is_some() {

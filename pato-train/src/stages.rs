@@ -4,7 +4,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use pato_core::config::{ExperimentConfig, Method};
-use pato_core::data::{Dataset, GenerateSummary, generate_dataset};
+use pato_core::data::{Dataset, GenerateSummary, generate_dataset_with};
 use pato_sim_bridge::Worker;
 
 pub fn load(path: &Path) -> Result<ExperimentConfig> {
@@ -35,10 +35,25 @@ fn generate_config(config: &ExperimentConfig, force: bool) -> Result<GenerateSum
     let env_config = config.simulator("generating D_pre")?;
     // D_pre is the same for any number of workers (generate_dataset): one per core.
     let workers = std::thread::available_parallelism().map_or(1, usize::from);
-    let mut envs = pato_sim_bridge::spawn_fleet_like(&env_config.worker_options(config.dataset.seed), workers).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
-    let summary = generate_dataset(config, &mut envs, force)
-        .with_context(|| format!("generating {}", config.dataset_dir().display()))?;
+    let mut options = env_config.worker_options(config.dataset.seed);
+    let cameras = &config.dataset.cameras;
+    // The expert's frames are rendered from its poses (`[dataset.cameras] d_pre = true`).
+    options.with_pose = cameras.d_pre;
+    let mut envs = pato_sim_bridge::spawn_fleet_like(&options, workers).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
+    let spec = pato_sim_bridge::Env::spec(&envs[0]).clone();
+    let summary = generate_dataset_with(config, &mut envs, force, |writer| {
+        if cameras.d_pre {
+            println!("generate: recording cameras {} at {}x{} with D_pre (dataset.cameras.d_pre)", cameras.names.join(", "), cameras.width, cameras.height);
+            pato_core::fleet::record_cameras_with(writer, config, &options, &spec)?;
+        }
+        Ok(())
+    })
+    .with_context(|| format!("generating {}", config.dataset_dir().display()))?;
     println!("generate: {summary} -> {}", config.dataset_dir().display());
+    if let Some(cost) = summary.camera_cost.filter(|c| c.frames > 0) {
+        let (render, encode, all) = cost.per_frame_ms();
+        println!("generate: recorded {} camera frames: {render:.1} ms to render and {encode:.1} ms to encode each, {all:.1} ms with everything around them", cost.frames);
+    }
     Ok(summary)
 }
 
@@ -52,7 +67,7 @@ fn check_lab_dataset(config: &ExperimentConfig, force: bool) -> Result<GenerateS
     let dataset = Dataset::open_for(config).with_context(|| format!("reading the LeRobot dataset {}", dir.display()))?;
     let spec = dataset.spec();
     let per_task = spec.tasks.iter().map(|t| (t.clone(), dataset.episodes.iter().filter(|m| &m.task == t).count(), 0, 0)).collect();
-    let summary = GenerateSummary { episodes: dataset.episodes.len(), new_episodes: 0, frames: dataset.total_frames(), per_task, seconds: 0.0, workers: 0 };
+    let summary = GenerateSummary { episodes: dataset.episodes.len(), new_episodes: 0, frames: dataset.total_frames(), per_task, seconds: 0.0, workers: 0, camera_cost: None };
     println!(
         "generate: nothing to generate: {} is a LeRobot dataset (dataset.source = \"lerobot\"), read as it is: {} episodes, {} frames at {} Hz; state {} values ({}), action {} values; {} tasks; subtasks: {}",
         dir.display(),

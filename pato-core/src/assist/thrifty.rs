@@ -554,6 +554,7 @@ mod tests {
             gate_reason: None,
             done,
             success,
+            pose: None,
         };
         // The environment's own step limit marked a step in the middle done; the operator drove the end.
         let frames = vec![frame(false, false, false), frame(false, true, false), frame(true, false, false), frame(true, true, true)];

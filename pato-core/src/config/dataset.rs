@@ -68,6 +68,57 @@ pub struct DatasetConfig {
     /// Attempts per episode before giving up (failed expert episodes are discarded).
     #[serde(default = "default_max_attempts")]
     pub max_attempts: u64,
+    /// Camera frames recorded with the datasets PATO writes (`[dataset.cameras]`).
+    #[serde(default, skip_serializing_if = "CameraRecording::is_default")]
+    pub cameras: CameraRecording,
+}
+
+/// Which camera frames a dataset holds beside the state, as LeRobot video features
+/// (`observation.images.<camera>`), and which datasets record them: a console session's by
+/// default (a person's demonstrations, which cannot be recorded again), not D_pre (the expert's,
+/// which `generate` can record again, and whose frames the assistive policy never reads).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraRecording {
+    /// The environment's cameras to record, by name; the paper's front and wrist views.
+    #[serde(default = "front_and_wrist")]
+    pub names: Vec<String>,
+    /// Frame width and height in pixels (even: the video's colour planes are half size).
+    #[serde(default = "frame_side")]
+    pub width: u32,
+    #[serde(default = "frame_side")]
+    pub height: u32,
+    /// Record D_pre's frames in `generate`.
+    #[serde(default)]
+    pub d_pre: bool,
+    /// Record the frames of console sessions.
+    #[serde(default = "yes")]
+    pub console: bool,
+}
+
+fn front_and_wrist() -> Vec<String> {
+    vec!["front".into(), "wrist".into()]
+}
+
+/// The paper's image side.
+fn frame_side() -> u32 {
+    224
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for CameraRecording {
+    fn default() -> Self {
+        Self { names: front_and_wrist(), width: frame_side(), height: frame_side(), d_pre: false, console: true }
+    }
+}
+
+impl CameraRecording {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 /// Who wrote an experiment's dataset.

@@ -19,7 +19,7 @@ pub(crate) mod toml_position;
 mod train;
 mod validate;
 
-pub use dataset::{DatasetConfig, DatasetSource, EnvConfig, LabFeatures, NO_GRIPPER};
+pub use dataset::{CameraRecording, DatasetConfig, DatasetSource, EnvConfig, LabFeatures, NO_GRIPPER};
 pub use fleet::{FleetConfig, Method};
 pub use gate::{GateConfig, SignalSchedule, SubgoalTracking, ThresholdRule};
 pub use model::{MIN_STD, FlatModelConfig, ModelConfig, QModelConfig, SkillModelConfig, SubgoalModelConfig};

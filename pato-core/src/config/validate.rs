@@ -23,6 +23,19 @@ impl ExperimentConfig {
         if self.dataset.max_attempts == 0 {
             return Err(self.invalid("dataset.max_attempts", "must be at least 1"));
         }
+        let cameras = &self.dataset.cameras;
+        for (key, side) in [("dataset.cameras.width", cameras.width), ("dataset.cameras.height", cameras.height)] {
+            // The video's colour planes are half size, and the simulator renders 16 to 1024.
+            if !(16..=1024).contains(&side) || side % 2 != 0 {
+                return Err(self.invalid(key, format!("must be an even number of pixels from 16 to 1024, got {side}")));
+            }
+        }
+        if (cameras.d_pre || cameras.console) && cameras.names.is_empty() {
+            return Err(self.invalid("dataset.cameras.names", "must name at least one camera (or set d_pre and console to false)"));
+        }
+        if let Some((_, twice)) = cameras.names.iter().enumerate().find(|(i, c)| cameras.names[..*i].contains(c)) {
+            return Err(self.invalid("dataset.cameras.names", format!("names `{twice}` twice")));
+        }
         let m = &self.model;
         if !(m.action_std_floor.is_finite() && m.action_std_floor > 0.0) {
             return Err(self.invalid("model.action_std_floor", format!("must be a finite number > 0, got {}", m.action_std_floor)));

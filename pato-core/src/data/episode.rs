@@ -25,6 +25,10 @@ pub struct Frame {
     pub done: bool,
     /// The task was achieved after this action.
     pub success: bool,
+    /// The simulator's joint positions in this state, where its worker sends them: what the
+    /// dataset's camera frames are rendered from when it records cameras. Not stored itself,
+    /// so a frame read back has none.
+    pub pose: Option<Vec<f64>>,
 }
 
 impl Frame {
@@ -43,6 +47,7 @@ impl Frame {
             gate_reason: None,
             done: last,
             success: last,
+            pose: None,
         }
     }
 
@@ -61,6 +66,7 @@ impl Frame {
             gate_reason: None,
             done: next.done,
             success: next.success,
+            pose: state.pose.take(),
         }
     }
 }

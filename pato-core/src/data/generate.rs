@@ -23,6 +23,8 @@ pub struct GenerateSummary {
     pub seconds: f64,
     /// Simulator workers that recorded the new episodes.
     pub workers: usize,
+    /// What recording the cameras cost, where D_pre records them.
+    pub camera_cost: Option<super::RecordingCost>,
 }
 
 impl std::fmt::Display for GenerateSummary {
@@ -115,6 +117,12 @@ pub fn record_expert_episode(env: &mut dyn Env, task: &str, seed: u64, pace: Exp
 /// from. An episode depends on its own reset seeds only (the tasks reset the whole simulation
 /// and the expert), so D_pre is the same for any number of workers.
 pub fn generate_dataset<E: Env + Send>(config: &ExperimentConfig, envs: &mut [E], force: bool) -> Result<GenerateSummary, Error> {
+    generate_dataset_with(config, envs, force, |_| Ok(()))
+}
+
+/// [`generate_dataset`], with `prepare` given the writer before the first episode (to record
+/// cameras with it, say).
+pub fn generate_dataset_with<E: Env + Send>(config: &ExperimentConfig, envs: &mut [E], force: bool, prepare: impl FnOnce(&mut DatasetWriter) -> Result<(), Error>) -> Result<GenerateSummary, Error> {
     if config.is_lab_dataset() {
         return Err(Error::GenerateLabDataset(config.dataset_dir()));
     }
@@ -123,6 +131,7 @@ pub fn generate_dataset<E: Env + Send>(config: &ExperimentConfig, envs: &mut [E]
     config.check_tasks(&spec.tasks)?;
     let dir = config.dataset_dir();
     let mut writer = DatasetWriter::open(&dir, &spec, DatasetKind::Demonstrations, force)?;
+    prepare(&mut writer)?;
     let ds = &config.dataset;
     let pace = ExpertPace::of_dataset(config, &spec);
     writer.ensure_recording(serde_json::json!({ "tasks": ds.tasks, "seed": ds.seed, "expert_noise": pace.noise, "expert_speed": pace.speed, "step_cap": pace.step_cap() }))?;
@@ -194,6 +203,7 @@ pub fn generate_dataset<E: Env + Send>(config: &ExperimentConfig, envs: &mut [E]
         per_task,
         seconds: start.elapsed().as_secs_f64(),
         workers: envs.len(),
+        camera_cost: writer.camera_cost(),
     })
 }
 

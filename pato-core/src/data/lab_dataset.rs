@@ -52,7 +52,7 @@ fn feature_entry(value: &serde_json::Value) -> Option<Feature> {
     let dtype = value.get("dtype")?.as_str()?.to_string();
     let shape = value.get("shape")?.as_array()?.iter().map(|d| d.as_u64().map(|d| d as usize)).collect::<Option<Vec<_>>>()?;
     let names = value.get("names").and_then(|n| n.as_array()).and_then(|n| n.iter().map(|s| s.as_str().map(str::to_string)).collect::<Option<Vec<_>>>());
-    Some(Feature { dtype, shape, names })
+    Some(Feature { dtype, shape, names, info: value.get("info").cloned() })
 }
 
 /// `meta/info.json` as PATO keeps it, from LeRobot's (whose extra keys are left out).

@@ -59,6 +59,9 @@ pub struct Feature {
     pub dtype: String,
     pub shape: Vec<usize>,
     pub names: Option<Vec<String>>,
+    /// A video feature's encoding (LeRobot's `video.codec`, `video.fps`, ...).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub info: Option<serde_json::Value>,
 }
 
 impl Feature {
@@ -143,7 +146,7 @@ pub(super) fn state_split(info: &DatasetInfo) -> (usize, Option<usize>) {
 
 /// The columns a dataset of `kind` has, with their schema.
 pub(super) fn new_info(spec: &EnvSpec, kind: DatasetKind) -> DatasetInfo {
-    let f = |dtype: &str, shape: usize, names: Option<Vec<String>>| Feature { dtype: dtype.into(), shape: vec![shape], names };
+    let f = |dtype: &str, shape: usize, names: Option<Vec<String>>| Feature { dtype: dtype.into(), shape: vec![shape], names, info: None };
     let mut features = BTreeMap::new();
     // The robot's own state apart from the scene's, as LeRobot's policies read them.
     let robot = robot_state_width(spec);
@@ -300,8 +303,74 @@ pub(super) fn write_tasks(root: &Path, tasks: &[String]) -> Result<(), DatasetEr
 }
 
 /// `meta/stats.json`: per feature the statistics over every frame with a value. A feature no
-/// frame has a value for is left out.
-pub(super) fn write_stats(root: &Path, stats: &BTreeMap<String, FeatureStats>) -> Result<(), DatasetError> {
-    let map: serde_json::Map<String, serde_json::Value> = stats.iter().map(|(k, s)| (k.clone(), s.to_json())).collect();
+/// frame has a value for is left out. A camera's are per colour channel, shaped `[3, 1, 1]` as
+/// LeRobot's are, so that they broadcast over a `[3, height, width]` image.
+pub(super) fn write_stats(root: &Path, info: &DatasetInfo, stats: &BTreeMap<String, FeatureStats>) -> Result<(), DatasetError> {
+    let per_channel = |v: &serde_json::Value| match v.as_array() {
+        Some(values) => serde_json::Value::Array(values.iter().map(|x| serde_json::json!([[x]])).collect()),
+        None => v.clone(),
+    };
+    let map: serde_json::Map<String, serde_json::Value> = stats
+        .iter()
+        .map(|(k, s)| {
+            let mut json = s.to_json();
+            if info.features.get(k).is_some_and(|f| f.dtype == VIDEO)
+                && let Some(entries) = json.as_object_mut()
+            {
+                for (_, value) in entries.iter_mut().filter(|(name, _)| name.as_str() != "count") {
+                    *value = per_channel(value);
+                }
+            }
+            (k.clone(), json)
+        })
+        .collect();
     write_json(&stats_path(root), &map)
+}
+
+/// The dtype of a camera feature stored as video files.
+pub(super) const VIDEO: &str = "video";
+/// Where a camera's video of an episode is, as LeRobot's `video_path` template.
+const VIDEO_PATH: &str = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4";
+/// LeRobot v3's video encoding (its writer's `encode_video_frames`): what `info.json` declares.
+const VIDEO_CODEC: &str = "av1";
+const VIDEO_PIX_FMT: &str = "yuv420p";
+
+/// The feature name of camera `name`.
+pub(super) fn camera_key(name: &str) -> String {
+    format!("observation.images.{name}")
+}
+
+/// The camera features of a dataset, in name order.
+pub(super) fn camera_keys(info: &DatasetInfo) -> Vec<String> {
+    info.features.iter().filter(|(_, f)| f.dtype == VIDEO).map(|(k, _)| k.clone()).collect()
+}
+
+/// Adds the video features of `cameras` at `(width, height)` to `info`, as LeRobot declares them.
+pub(super) fn add_cameras(info: &mut DatasetInfo, cameras: &[String], (width, height): (u32, u32)) {
+    for name in cameras {
+        let feature = Feature {
+            dtype: VIDEO.into(),
+            shape: vec![height as usize, width as usize, 3],
+            names: Some(vec!["height".into(), "width".into(), "channels".into()]),
+            info: Some(serde_json::json!({
+                "video.height": height,
+                "video.width": width,
+                "video.codec": VIDEO_CODEC,
+                "video.pix_fmt": VIDEO_PIX_FMT,
+                "video.is_depth_map": false,
+                "video.fps": info.fps,
+                "video.channels": 3,
+                "has_audio": false,
+            })),
+        };
+        info.features.insert(camera_key(name), feature);
+    }
+    info.video_path = Some(VIDEO_PATH.into());
+}
+
+/// Where episode `episode`'s video of feature `key` is: one file per episode, in LeRobot's
+/// chunked layout, so that each episode's video is written (and committed) with it.
+pub(super) fn video_file(root: &Path, key: &str, episode: usize) -> (usize, usize, PathBuf) {
+    let (chunk, file) = (episode / CHUNKS_SIZE, episode % CHUNKS_SIZE);
+    (chunk, file, root.join("videos").join(key).join(format!("chunk-{chunk:03}")).join(format!("file-{file:03}.mp4")))
 }

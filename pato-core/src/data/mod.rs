@@ -10,9 +10,9 @@ mod normalize;
 mod stats;
 mod windows;
 
-pub use dataset::{Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetWriter, EpisodeMeta, Feature, PatoInfo};
+pub use dataset::{Dataset, DatasetError, DatasetInfo, DatasetKind, DatasetWriter, EpisodeMeta, Feature, PatoInfo, RecordingCost, VideoEncoder};
 pub use episode::{Episode, Frame};
-pub use generate::{ExpertPace, GenerateSummary, generate_dataset, record_expert_episode};
+pub use generate::{ExpertPace, GenerateSummary, generate_dataset, generate_dataset_with, record_expert_episode};
 pub use migrate::{Migrated, migrate, needs_migration};
 pub use normalize::{MIN_STD, Normalizer};
 pub use stats::{FeatureStats, QUANTILES};

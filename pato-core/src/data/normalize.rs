@@ -91,7 +91,7 @@ mod tests {
     fn episode(actions: &[f32]) -> Episode {
         let frames = actions
             .iter()
-            .map(|&a| Frame { observation: vec![0.0], action: vec![a, 1.0], subtask: "reach".into(), decision_point: false, unseen: false, intervention: false, task_uncertainty: None, policy_uncertainty: None, gate_reason: None, done: false, success: false })
+            .map(|&a| Frame { observation: vec![0.0], action: vec![a, 1.0], subtask: "reach".into(), decision_point: false, unseen: false, intervention: false, task_uncertainty: None, policy_uncertainty: None, gate_reason: None, done: false, success: false, pose: None })
             .collect();
         Episode { task: "t".into(), seed: None, success: false, frames }
     }

@@ -11,7 +11,8 @@ use serde::{Deserialize, Serialize};
 use super::{Event, EventJournal, EventKind, EventLog, Metrics, Operator, SimulatedOperator, run_session};
 use crate::bridge::{Env, EnvSpec, spawn_fleet_like};
 use crate::config::{ExperimentConfig, Method};
-use crate::data::{DatasetKind, DatasetWriter};
+use crate::data::{DatasetKind, DatasetWriter, RecordingCost};
+use super::background_writer::BackgroundWriter;
 use crate::train::continuous_actions;
 use crate::{Error, agent, files, progress};
 use crate::seeds::{self, Stream};
@@ -88,6 +89,8 @@ pub struct CollectReport {
     pub info: SessionInfo,
     pub metrics: Metrics,
     pub log: EventLog,
+    /// What recording the cameras cost, where the session recorded them.
+    pub camera_cost: Option<RecordingCost>,
 }
 
 /// The folder a session of `config.fleet` is written to.
@@ -111,11 +114,14 @@ pub struct CollectOptions {
     /// The robots' workers send their poses with every transition, for camera views rendered
     /// elsewhere (the console's).
     pub poses: bool,
+    /// Record the cameras of `[dataset.cameras]` with the dataset (a console session's), on a
+    /// writer thread of its own so the robots never wait for the rendering.
+    pub cameras: bool,
 }
 
 impl Default for CollectOptions {
     fn default() -> Self {
-        Self { progress: true, dataset: true, keep_interrupted: true, poses: false }
+        Self { progress: true, dataset: true, keep_interrupted: true, poses: false, cameras: false }
     }
 }
 
@@ -156,7 +162,8 @@ pub fn collect_by<'a>(
 ) -> Result<CollectReport, Error> {
     let f = &config.fleet;
     let mut worker_options = config.simulator("a collection session")?.worker_options(seeds::derive(Stream::SessionWorkers { fleet_seed: f.seed }));
-    worker_options.with_pose = options.poses;
+    let record_cameras = options.cameras && options.dataset;
+    worker_options.with_pose = options.poses || record_cameras;
     let workers = spawn_fleet_like(&worker_options, f.robots)?;
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
@@ -180,6 +187,11 @@ pub fn collect_by<'a>(
     files::create_dir_all(&partial)?;
     let mut journal = EventJournal::create(&partial.join(JOURNAL))?;
     let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, DatasetKind::Session, true)?) } else { None };
+    let mut background = None;
+    if record_cameras && let Some(mut w) = writer.take() {
+        record_cameras_with(&mut w, config, &worker_options, &spec)?;
+        background = Some(BackgroundWriter::start(w));
+    }
     let mut operator = operator(&spec)?;
 
     let start = Instant::now();
@@ -189,7 +201,16 @@ pub fn collect_by<'a>(
         on_tick(now);
         Ok(journal.append(events)?)
     };
-    let outcome = run_session(config, workers, agent.as_mut(), operator.as_mut(), |episode| writer.as_mut().map_or(Ok(()), |w| w.append(episode).map_err(Error::from)), tick)?;
+    let record = |episode: &crate::data::Episode| match (&mut writer, &mut background) {
+        (Some(w), _) => w.append(episode).map_err(Error::from),
+        (None, Some(b)) => b.append(episode),
+        (None, None) => Ok(()),
+    };
+    let outcome = run_session(config, workers, agent.as_mut(), operator.as_mut(), record, tick)?;
+    let camera_cost = match background {
+        Some(b) => b.finish()?.camera_cost(),
+        None => None,
+    };
     let wall_seconds = start.elapsed().as_secs_f64();
     let metrics = Metrics::from_log(&outcome.log, outcome.seconds, outcome.robots, spec.control_hz);
     outcome.log.write(&partial.join("events.parquet"))?;
@@ -215,7 +236,25 @@ pub fn collect_by<'a>(
         files::remove_dir_all(&dir)?;
     }
     files::rename(&partial, &dir)?;
-    Ok(CollectReport { dir, kept_interrupted, info, metrics, log: outcome.log })
+    Ok(CollectReport { dir, kept_interrupted, info, metrics, log: outcome.log, camera_cost })
+}
+
+/// Gives `writer` the cameras of `[dataset.cameras]`, rendered by a simulator worker of its
+/// own with a renderer (installing Mesa's EGL where it is missing, saying so).
+pub fn record_cameras_with(writer: &mut DatasetWriter, config: &ExperimentConfig, worker_options: &pato_sim_bridge::WorkerOptions, spec: &EnvSpec) -> Result<(), Error> {
+    let cameras = &config.dataset.cameras;
+    let problem = |problem: String| Error::Cameras { env: spec.name.clone(), problem };
+    let renderer = pato_sim_bridge::system_packages::spawn_renderer(&pato_sim_bridge::WorkerOptions { with_pose: false, ..worker_options.clone() })?
+        .ok_or_else(|| problem("the environment has no cameras; set dataset.cameras.console = false (and d_pre) to record none".into()))?;
+    let available = &renderer.views().cameras;
+    if let Some(missing) = cameras.names.iter().find(|c| !available.contains(c)) {
+        return Err(problem(format!("dataset.cameras.names has `{missing}`; the environment's cameras are {}", available.join(", "))));
+    }
+    if renderer.views().pose_size == 0 {
+        return Err(problem("its simulator sends no poses to render frames from".into()));
+    }
+    writer.record_cameras(&cameras.names, (cameras.width, cameras.height), Box::new(renderer))?;
+    Ok(())
 }
 
 /// The journal of the session in progress, in its partial folder.

@@ -232,7 +232,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
                 median.teleop_speed = speed as f32;
             }
             c.operator = operator_config(&median, s.operator, OperatorSpread::of(config), s.scale.as_ref());
-            let report = collect_with(&c, device, CollectOptions { progress: false, dataset: s.keep_dataset, keep_interrupted: false, poses: false })?;
+            let report = collect_with(&c, device, CollectOptions { progress: false, dataset: s.keep_dataset, keep_interrupted: false, poses: false, cameras: false })?;
             result.intended_tasks = c.intended_tasks();
             result.session_dir = report.dir.strip_prefix(results).ok().map(|p| p.to_string_lossy().into_owned());
             result.metrics = Some(report.metrics);

@@ -57,8 +57,9 @@ class Frames:
             raise NoRenderer(f"no camera {name!r} in the scene")
         return inside[0]
 
-    def render(self, cameras, width: int, height: int, qpos=None, quality: int = 80) -> list[bytes]:
-        """JPEG bytes of each camera in `cameras`, of the worker's state or of `qpos`."""
+    def pixels(self, cameras, width: int, height: int, qpos=None) -> list[np.ndarray]:
+        """`height x width x 3` RGB arrays of each camera in `cameras`, of the worker's state
+        or of `qpos`."""
         if backend() in ("disable", ""):
             raise NoRenderer("this worker was started without a renderer (MUJOCO_GL=disable); "
                              "start it with MUJOCO_GL=egl or osmesa to render cameras")
@@ -74,13 +75,19 @@ class Frames:
             self.renderers[key] = mujoco.Renderer(self.model, height, width)
         renderer = self.renderers[key]
         out = []
-        # Pillow comes with the venv (imageio, which the Gymnasium adapter's extra installs).
-        from PIL import Image
-
         for cam in ids:
             renderer.update_scene(data, camera=cam)
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
-            pixels = renderer.render()
+            out.append(renderer.render())
+        return out
+
+    def render(self, cameras, width: int, height: int, qpos=None, quality: int = 80) -> list[bytes]:
+        """JPEG bytes of each camera in `cameras`, of the worker's state or of `qpos`."""
+        # Pillow comes with the venv (imageio, which the Gymnasium adapter's extra installs).
+        from PIL import Image
+
+        out = []
+        for pixels in self.pixels(cameras, width, height, qpos):
             buffer = io.BytesIO()
             Image.fromarray(pixels).save(buffer, format="JPEG", quality=quality)
             out.append(buffer.getvalue())

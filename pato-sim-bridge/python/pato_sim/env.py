@@ -192,6 +192,15 @@ class Environment:
             self._frames = Frames(self.model, self.data)
         return self._frames.render(cameras, width, height, pose)
 
+    def encode_video(self, camera: str, width: int, height: int, fps: float, poses, path: str) -> dict:
+        """One camera's frames at `poses`, written as a video at `path` (`pato_sim.recording`)."""
+        from pato_sim.cameras import Frames
+        from pato_sim.recording import encode_video
+
+        if self._frames is None:
+            self._frames = Frames(self.model, self.data)
+        return encode_video(self._frames, camera, width, height, fps, poses, path)
+
     # -- state ----------------------------------------------------------------------------
 
     def get_state(self) -> dict:

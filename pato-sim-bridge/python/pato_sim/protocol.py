@@ -14,6 +14,7 @@ import base64
 import dataclasses
 import json
 import math
+import os
 from collections.abc import Sequence
 from typing import Any
 
@@ -197,17 +198,54 @@ class Render:
 
 
 @dataclasses.dataclass
+class EncodeVideo:
+    """One camera's frames of one episode, rendered from `poses` and written as a video at
+    `path` (see `pato_sim.recording`)."""
+    camera: str
+    width: int
+    height: int
+    fps: float
+    poses: list
+    path: str
+
+    @classmethod
+    def parse(cls, obj: dict) -> "EncodeVideo":
+        camera = _field(obj, "camera")
+        if not isinstance(camera, str):
+            raise ProtocolError("encode_video: 'camera' must be a camera name")
+        sides = []
+        for name in ("width", "height"):
+            v = _field(obj, name)
+            # yuv420p halves both sides: they must be even.
+            if not _is_int(v) or not MIN_SIDE <= v <= MAX_SIDE or v % 2:
+                raise ProtocolError(f"encode_video: '{name}' must be an even integer from {MIN_SIDE} to {MAX_SIDE}, got {json.dumps(v)}")
+            sides.append(v)
+        fps = _finite_float(_field(obj, "fps"), "encode_video: fps")
+        if fps <= 0:
+            raise ProtocolError(f"encode_video: 'fps' must be positive, got {fps}")
+        poses = _field(obj, "poses")
+        if not isinstance(poses, list) or not poses or not all(isinstance(p, list) for p in poses):
+            raise ProtocolError("encode_video: 'poses' must be a non-empty list of poses (lists of numbers)")
+        poses = [[_finite_float(v, f"encode_video: poses[{i}][{j}]") for j, v in enumerate(p)] for i, p in enumerate(poses)]
+        path = _field(obj, "path")
+        if not isinstance(path, str) or not os.path.isabs(path) or not path.endswith(".mp4"):
+            raise ProtocolError("encode_video: 'path' must be an absolute path ending in .mp4")
+        return cls(camera, sides[0], sides[1], fps, poses, path)
+
+
+@dataclasses.dataclass
 class Close:
     @classmethod
     def parse(cls, obj: dict) -> "Close":
         return cls()
 
 
-Request = Hello | Reset | Step | ExpertAction | GetState | SetState | Render | Close
+Request = Hello | Reset | Step | ExpertAction | GetState | SetState | Render | EncodeVideo | Close
 
 REQUESTS = {
     "hello": Hello, "reset": Reset, "step": Step, "expert_action": ExpertAction,
-    "get_state": GetState, "set_state": SetState, "render": Render, "close": Close,
+    "get_state": GetState, "set_state": SetState, "render": Render, "encode_video": EncodeVideo,
+    "close": Close,
 }
 
 
@@ -285,6 +323,11 @@ def frames_message(frames: list[bytes], seconds: float) -> dict:
     """JPEG images in base64, in the order of the request's cameras, and the time they took."""
     return {"type": "frames", "frames": [base64.b64encode(f).decode("ascii") for f in frames],
             "seconds": seconds}
+
+
+def video_message(video: dict) -> dict:
+    """What an `encode_video` wrote: frames, per-channel statistics, render and encode time."""
+    return {"type": "video", **video}
 
 
 def closed_message() -> dict:

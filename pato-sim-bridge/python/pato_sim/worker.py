@@ -155,6 +155,20 @@ class Worker:
             except RuntimeError as e:  # no OpenGL backend in this process
                 raise ProtocolError(f"render: {e}") from None
             return protocol.frames_message(frames, time.perf_counter() - start)
+        if isinstance(req, protocol.EncodeVideo):
+            views = getattr(env, "views", {"cameras": [], "pose_size": 0})
+            if req.camera not in views["cameras"]:
+                raise ProtocolError(f"encode_video: no camera {req.camera!r}; this environment has {views['cameras']}")
+            wrong = next((i for i, p in enumerate(req.poses) if len(p) != views["pose_size"]), None)
+            if wrong is not None:
+                raise ProtocolError(f"encode_video: poses[{wrong}] has {len(req.poses[wrong])} values, expected {views['pose_size']}")
+            try:
+                video = env.encode_video(req.camera, req.width, req.height, req.fps, req.poses, req.path)
+            except ImportError as e:
+                raise ProtocolError(f"encode_video: {e} (the video encoder, PyAV, is in the simulator's requirements)") from None
+            except RuntimeError as e:  # no OpenGL backend in this process
+                raise ProtocolError(f"encode_video: {e}") from None
+            return protocol.video_message(video)
         if isinstance(req, protocol.Close):
             self.closed = True
             return protocol.closed_message()

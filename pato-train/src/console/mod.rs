@@ -110,7 +110,13 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
         println!("console: {robots} robot(s) ready under {method}; waiting for the page");
         Ok(Box::new(op))
     };
-    let options = CollectOptions { progress: false, dataset: true, keep_interrupted: true, poses: true };
+    // A person's demonstrations cannot be recorded again: their camera frames go with them.
+    let cameras = config.dataset.cameras.console;
+    if cameras {
+        let c = &config.dataset.cameras;
+        println!("console: recording cameras {} at {}x{} with the session's dataset (dataset.cameras.console = false records none)", c.names.join(", "), c.width, c.height);
+    }
+    let options = CollectOptions { progress: false, dataset: true, keep_interrupted: true, poses: true, cameras };
     let report = collect_by(&config, &device, options, dir, operator, |_| {}).with_context(|| format!("the console session with `{method}`, {robots} robot(s)"));
     let summary = match &report {
         Ok(r) => format!("{} demonstrations, {} side-task items; written to {}", r.metrics.demonstrations, r.metrics.side_tasks, r.dir.display()),
@@ -125,6 +131,10 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
         println!("console: the session killed before this one is kept in {} ({held})", kept.display());
     }
     println!("console: {} with {} robot(s), {:.1} min -> {}", i.method, i.robots, i.minutes, report.dir.display());
+    if let Some(cost) = report.camera_cost {
+        let (render, encode, all) = cost.per_frame_ms();
+        println!("console: recorded {} camera frames: {render:.1} ms to render and {encode:.1} ms to encode each, {all:.1} ms with everything around them", cost.frames);
+    }
     println!("{}", report.metrics);
     Ok(report)
 }

@@ -38,17 +38,20 @@ use polars::prelude::*;
 
 pub use super::metadata::{DatasetInfo, DatasetKind, Feature, PatoInfo};
 use super::metadata::{
-    CHUNKS_SIZE, ENVIRONMENT_STATE, data_file, state_split, episodes_path, format_err, info_path, new_info, new_pato_info, pato_path, read_metadata, read_parquet, write_info, write_parquet,
+    CHUNKS_SIZE, ENVIRONMENT_STATE, VIDEO, add_cameras, camera_key, camera_keys, data_file, state_split, video_file, episodes_path, format_err, info_path, new_info, new_pato_info, pato_path, read_metadata, read_parquet, write_info, write_parquet,
     write_pato_info, write_stats, write_tasks,
 };
 use super::stats::FeatureStats;
 use super::{Episode, Frame};
+use cameras::CameraWriter;
 use crate::config::{DatasetSource, ExperimentConfig};
 
+mod cameras;
 mod reader;
 mod tables;
 mod writer;
 
+pub use cameras::{RecordingCost, VideoEncoder};
 pub use reader::*;
 pub(in crate::data) use tables::*;
 pub use writer::*;

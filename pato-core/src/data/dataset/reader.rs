@@ -182,6 +182,7 @@ pub(super) fn decode_frames(path: &Path, df: &DataFrame, info: &DatasetInfo, spe
                 gate_reason: gate_reason.as_ref().and_then(|c| c.get(i)).filter(|r| *r != NO_GATE_REASON).map(str::to_string),
                 done: done.get(i).unwrap_or(false),
                 success: success.get(i).unwrap_or(false),
+                pose: None,
             },
         ));
     }

@@ -89,13 +89,14 @@ pub(super) fn feature_values(df: &DataFrame, name: &str, width: usize) -> Result
 /// The statistics of every numeric feature of `info` over the rows of `df`.
 pub(super) fn frame_stats(info: &DatasetInfo, df: &DataFrame) -> Result<EpisodeStats, PolarsError> {
     let mut out = BTreeMap::new();
-    for (name, feature) in info.features.iter().filter(|(_, f)| f.dtype != "string") {
+    // A camera's statistics come from its video's encoder, not from the rows.
+    for (name, feature) in info.features.iter().filter(|(_, f)| f.dtype != "string" && f.dtype != VIDEO) {
         out.insert(name.clone(), FeatureStats::compute(feature.width(), &feature_values(df, name, feature.width())?));
     }
     Ok(out)
 }
 
-pub(super) fn episodes_frame(metas: &[EpisodeMeta], stats: &[EpisodeStats]) -> Result<DataFrame, PolarsError> {
+pub(super) fn episodes_frame(info: &DatasetInfo, metas: &[EpisodeMeta], stats: &[EpisodeStats]) -> Result<DataFrame, PolarsError> {
     let n = metas.len();
     let mut tasks = ListStringChunkedBuilder::new("tasks".into(), n, n);
     for m in metas {
@@ -116,6 +117,13 @@ pub(super) fn episodes_frame(metas: &[EpisodeMeta], stats: &[EpisodeStats]) -> R
         Column::new("pato/success".into(), metas.iter().map(|m| m.success).collect::<Vec<_>>()),
         col("pato/seed", &|m| m.seed.map_or(NO_SEED, |s| s as i64)),
     ];
+    // Each camera's video of the episode: its file, and where in it the episode lies (all of it).
+    for key in camera_keys(info) {
+        cols.push(col(&format!("videos/{key}/chunk_index"), &|m| m.episode_index as i64 / CHUNKS_SIZE as i64));
+        cols.push(col(&format!("videos/{key}/file_index"), &|m| m.episode_index as i64 % CHUNKS_SIZE as i64));
+        cols.push(Column::new(format!("videos/{key}/from_timestamp").into(), vec![0.0f64; n]));
+        cols.push(Column::new(format!("videos/{key}/to_timestamp").into(), metas.iter().map(|m| m.length as f64 / info.fps).collect::<Vec<_>>()));
+    }
     if let Some(first) = stats.first() {
         for feature in first.keys() {
             let rows: Vec<&FeatureStats> = stats.iter().map(|s| &s[feature]).collect();

@@ -12,6 +12,8 @@ pub struct DatasetWriter {
     stats: Vec<EpisodeStats>,
     /// Rows of the data file currently being filled (committed episodes only).
     open_file: Option<(usize, usize, DataFrame, usize)>,
+    /// The cameras recorded with each episode, where the dataset has any.
+    cameras: Option<CameraWriter>,
 }
 
 /// Recording settings added after datasets were first written: `step_cap` (the expert's
@@ -34,7 +36,7 @@ impl DatasetWriter {
             write_tasks(root, &spec.tasks)?;
             write_pato_info(root, &pato)?;
             write_info(root, &info)?;
-            return Ok(Self { root: root.to_path_buf(), info, pato, episodes: vec![], stats: vec![], open_file: None });
+            return Ok(Self { root: root.to_path_buf(), info, pato, episodes: vec![], stats: vec![], open_file: None, cameras: None });
         }
         let (mut info, pato) = read_metadata(root)?;
         // A dataset written before specs said where the robot's state ends keeps its layout
@@ -67,10 +69,36 @@ impl DatasetWriter {
             info.total_episodes = episodes.len();
             info.total_frames = episodes.last().map_or(0, |m| m.to_index);
             info.splits = BTreeMap::from([("train".to_string(), format!("0:{}", episodes.len()))]);
-            write_stats(root, &dataset_stats(&stats))?;
+            write_stats(root, &info, &dataset_stats(&stats))?;
             write_info(root, &info)?;
         }
-        Ok(Self { root: root.to_path_buf(), info, pato, episodes, stats, open_file })
+        Ok(Self { root: root.to_path_buf(), info, pato, episodes, stats, open_file, cameras: None })
+    }
+
+    /// Records `cameras` at `(width, height)` with every episode from now on, as LeRobot video
+    /// features (`observation.images.<camera>`), encoded by `encoder`. A dataset without
+    /// episodes takes them on; one with episodes must already hold the same cameras (adding
+    /// frames to some episodes only would leave the others without).
+    pub fn record_cameras(&mut self, cameras: &[String], size: (u32, u32), encoder: Box<dyn VideoEncoder>) -> Result<(), DatasetError> {
+        let mut wanted = self.info.clone();
+        wanted.features.retain(|_, f| f.dtype != VIDEO);
+        add_cameras(&mut wanted, cameras, size);
+        if wanted.features != self.info.features {
+            if !self.episodes.is_empty() {
+                let had = camera_keys(&self.info);
+                let detail = format!("cameras: {} recorded, {} at {}x{} now", if had.is_empty() { "none".into() } else { had.join(", ") }, cameras.join(", "), size.0, size.1);
+                return Err(DatasetError::RecordingMismatch { path: self.root.clone(), detail });
+            }
+            self.info = wanted;
+            write_info(&self.root, &self.info)?;
+        }
+        self.cameras = Some(CameraWriter { names: cameras.to_vec(), size, encoder, cost: RecordingCost::default() });
+        Ok(())
+    }
+
+    /// What recording the cameras has cost so far (none without cameras).
+    pub fn camera_cost(&self) -> Option<RecordingCost> {
+        self.cameras.as_ref().map(|c| c.cost)
     }
 
     pub fn root(&self) -> &Path {
@@ -153,7 +181,19 @@ impl DatasetWriter {
         let episode_index = self.episodes.len();
         let from_index = self.info.total_frames;
         let rows = episode_frame(&self.pato.env, &self.info, episode, episode_index, from_index).map_err(|e| format_err(&self.root, e))?;
-        let stats = frame_stats(&self.info, &rows).map_err(|e| format_err(&self.root, e))?;
+        let mut stats = frame_stats(&self.info, &rows).map_err(|e| format_err(&self.root, e))?;
+        // The episode's videos, before the commit below that makes them part of the dataset.
+        match &mut self.cameras {
+            Some(cameras) => {
+                let videos = cameras.record(&self.root, self.info.fps, episode_index, episode).map_err(|problem| DatasetError::BadEpisode { path: self.root.clone(), task: episode.task.clone(), problem })?;
+                stats.extend(videos);
+            }
+            None if !camera_keys(&self.info).is_empty() => {
+                let problem = format!("the dataset records cameras ({}), and this writer was given none to render them with", camera_keys(&self.info).join(", "));
+                return Err(DatasetError::BadEpisode { path: self.root.clone(), task: episode.task.clone(), problem });
+            }
+            None => {}
+        }
 
         let (chunk, file, mut df, count) = match self.open_file.take() {
             Some((chunk, file, mut df, count)) if count < EPISODES_PER_FILE => {
@@ -179,7 +219,7 @@ impl DatasetWriter {
             to_index: from_index + episode.frames.len(),
         });
         self.stats.push(stats);
-        let mut metas = episodes_frame(&self.episodes, &self.stats).map_err(|e| format_err(&self.root, e))?;
+        let mut metas = episodes_frame(&self.info, &self.episodes, &self.stats).map_err(|e| format_err(&self.root, e))?;
         // This rename is the commit: an episode exists once the episode table lists it. The
         // files after it are derived from the table (a crash before them is repaired by the
         // next append).
@@ -187,7 +227,7 @@ impl DatasetWriter {
         self.info.total_episodes = self.episodes.len();
         self.info.total_frames += episode.frames.len();
         self.info.splits = BTreeMap::from([("train".to_string(), format!("0:{}", self.episodes.len()))]);
-        write_stats(&self.root, &dataset_stats(&self.stats))?;
+        write_stats(&self.root, &self.info, &dataset_stats(&self.stats))?;
         write_info(&self.root, &self.info)?;
         self.open_file = Some((chunk, file, df, count));
         Ok(())

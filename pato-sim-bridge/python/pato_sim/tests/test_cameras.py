@@ -117,3 +117,46 @@ class Cameras(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class Recording(unittest.TestCase):
+    """An episode's camera frames written as LeRobot's writer writes a video feature."""
+
+    def test_an_episodes_poses_become_an_av1_video_with_its_statistics(self):
+        import tempfile
+
+        import av
+
+        worker = Process("kitchen", "egl", "--with-pose")
+        try:
+            worker.send({"type": "hello", "protocol": 1})
+            poses = [worker.send({"type": "reset", "seed": 3, "task": None, "perturb": False})["pose"]]
+            for _ in range(5):
+                poses.append(worker.send({"type": "step", "action": [0.02, 0.0, 0.01, -1.0]})["pose"])
+            with tempfile.TemporaryDirectory() as d:
+                path = os.path.join(d, "front.mp4")
+                video = worker.send({"type": "encode_video", "camera": "front", "width": 96, "height": 64,
+                                     "fps": 10, "poses": poses, "path": path})
+                self.assertEqual((video["type"], video["frames"]), ("video", 6), video)
+                with av.open(path) as container:
+                    stream = container.streams.video[0]
+                    self.assertEqual(stream.codec_context.name in ("libdav1d", "av1", "libaom-av1"), True, stream.codec_context.name)
+                    decoded = [f.to_ndarray(format="rgb24") for f in container.decode(stream)]
+                self.assertEqual([f.shape for f in decoded], [(64, 96, 3)] * 6)
+                # The arm moved: the last frame is not the first.
+                self.assertGreater(np.abs(decoded[-1].astype(float) - decoded[0].astype(float)).mean(), 0.1)
+                stats = video["stats"]
+                self.assertEqual(stats["count"], 6)
+                for key in ("min", "max", "mean", "std", "q01", "q50", "q99"):
+                    self.assertEqual(len(stats[key]), 3, key)
+                    self.assertTrue(all(0.0 <= v <= 1.0 for v in stats[key]), (key, stats[key]))
+                # A pose of another environment, an odd side and a relative path are refused.
+                for bad, words in ((dict(poses=[[0.0]]), "poses[0] has 1 values"), (dict(width=95), "even integer"),
+                                   (dict(path="front.mp4"), "absolute path"), (dict(camera="top"), "no camera 'top'")):
+                    request = {"type": "encode_video", "camera": "front", "width": 96, "height": 64, "fps": 10,
+                               "poses": poses, "path": path, **bad}
+                    answer = worker.send(request)
+                    self.assertEqual(answer["type"], "error", answer)
+                    self.assertIn(words, answer["message"])
+        finally:
+            worker.close()
