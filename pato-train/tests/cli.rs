@@ -584,3 +584,43 @@ fn migrate_writes_an_old_layout_dataset_split_to_a_new_folder_and_asks_where_the
     let out = pato_train(&["migrate", new.to_str().unwrap()]);
     assert!(out.status.success() && text(&out).contains("nothing to do"), "{}", text(&out));
 }
+
+#[test]
+fn d_pre_records_its_cameras_as_lerobot_videos_resumes_them_and_refuses_to_add_them_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("cameras.toml");
+    let cameras = "[dataset.cameras]\nd_pre = true\nnames = [\"front\", \"wrist\"]\nwidth = 64\nheight = 48\n";
+    let with = |episodes: usize, cameras: &str| tiny_config("cameras", "", cameras).replace("episodes = 4", &format!("episodes = {episodes}"));
+    std::fs::write(&config, with(2, cameras)).unwrap();
+    let c = config.to_str().unwrap();
+    let out = pato_train(&["generate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains("recording cameras front, wrist at 64x48") && text(&out).contains("camera frames:"), "{}", text(&out));
+    // Resumed with the same cameras: the new episode gets its videos too.
+    std::fs::write(&config, with(3, cameras)).unwrap();
+    let out = pato_train(&["generate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    let data = dir.path().join("data");
+    for camera in ["front", "wrist"] {
+        for episode in 0..3 {
+            assert!(data.join(format!("videos/observation.images.{camera}/chunk-000/file-{episode:03}.mp4")).exists(), "{camera} {episode}");
+        }
+    }
+    assert!(std::fs::read_dir(data.join("videos/observation.images.front/chunk-000")).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().contains("partial")), "no partial video left");
+    for script in ["lerobot_reader.py", "lerobot_act.py"] {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../pato-core/tests").join(script);
+        let out = pato_sim_bridge::python_env::python_command().unwrap().arg(path).arg(&data).output().unwrap();
+        assert!(out.status.success(), "{script}: {}", text(&out));
+        if script == "lerobot_act.py" {
+            assert!(text(&out).contains("cameras: observation.images.front, observation.images.wrist"), "{}", text(&out));
+        }
+    }
+    // Cameras cannot be added to episodes recorded without them, nor taken away.
+    let plain = dir.path().join("plain.toml");
+    std::fs::write(&plain, with(4, "")).unwrap();
+    let out = pato_train(&["generate", plain.to_str().unwrap()]);
+    assert!(!out.status.success() && text(&out).contains("records cameras"), "{}", text(&out));
+    std::fs::write(&config, with(4, &cameras.replace("width = 64", "width = 96"))).unwrap();
+    let out = pato_train(&["generate", c]);
+    assert!(!out.status.success() && text(&out).contains("cameras:") && text(&out).contains("96x48 now"), "{}", text(&out));
+}

@@ -649,7 +649,7 @@ return true;
 fn a_person_drives_a_kitchen_demonstration_to_success_through_the_page() {
     let text = "name = \"kitchen-console\"\nreports_dir = \"reports\"\n[env]\nname = \"kitchen\"\n[dataset]\npath = \"data\"\nepisodes = 2\ntasks = [\"meat_plate_veg_oven_1\"]\n\
         [train]\nrun_dir = \"run\"\n[fleet]\noutput_dir = \"collected\"\nintended_tasks = [\"meat_plate_veg_oven_1\"]\n";
-    let (_dir, browser, console) = robot_1_taken_over(text);
+    let (_dir, browser, mut console) = robot_1_taken_over(text);
     browser.wait_for("the kitchen's two cameras", "['front', 'wrist'].every(c => ((window.cameraFrames[0] || {})[c] || {}).thumbnail === false)");
     let shots = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("console");
     let front = "return document.querySelector('#camera-views img[data-camera=\"front\"]').src;";
@@ -668,11 +668,20 @@ fn a_person_drives_a_kitchen_demonstration_to_success_through_the_page() {
     browser.screenshot(&shots.join("kitchen-success.png"));
     browser.script("clearInterval(window.demo); return true;");
     end_session(&browser);
+    // The session recorded its cameras as it went (the default for a console session).
+    let cost = console.line_with("camera frames:");
     let session = console.finish();
     let episodes = Dataset::open(&session.join("dataset")).unwrap().load_episodes().unwrap();
     let successes: Vec<_> = episodes.iter().filter(|e| e.success).collect();
     assert_eq!(successes.len(), 1, "one successful demonstration in the session's dataset");
     assert_eq!(successes[0].task, "meat_plate_veg_oven_1");
     assert!(successes[0].frames.iter().all(|f| f.intervention), "every frame the person's");
+    // What LeRobot's ACT needs of it: the robot's state apart from the food's, and both cameras
+    // decodable, a frame for every step of every episode.
+    let act = Path::new(env!("CARGO_MANIFEST_DIR")).join("../pato-core/tests/lerobot_act.py");
+    let out = pato_sim_bridge::python_env::python_command().unwrap().arg(act).arg(session.join("dataset")).output().unwrap();
+    let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success() && report.contains("cameras: observation.images.front, observation.images.wrist"), "{report}");
+    println!("{cost}");
     println!("screenshots: {}", shots.display());
 }
