@@ -683,5 +683,20 @@ fn a_person_drives_a_kitchen_demonstration_to_success_through_the_page() {
     let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success() && report.contains("cameras: observation.images.front, observation.images.wrist"), "{report}");
     println!("{cost}");
+    // Kept beside the screenshots, for a look with LeRobot's own tools.
+    let kept = shots.join("kitchen-session");
+    if kept.exists() {
+        std::fs::remove_dir_all(&kept).unwrap();
+    }
+    copy_tree(&session.join("dataset"), &kept);
+    println!("the session's dataset: {}", kept.display());
     println!("screenshots: {}", shots.display());
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap().map(Result::unwrap) {
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() { copy_tree(&entry.path(), &target) } else { std::fs::copy(entry.path(), &target).map(|_| ()).unwrap() }
+    }
 }

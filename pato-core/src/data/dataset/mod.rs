@@ -48,6 +48,7 @@ use crate::config::{DatasetSource, ExperimentConfig};
 
 mod cameras;
 mod reader;
+mod readme;
 mod tables;
 mod writer;
 

@@ -36,6 +36,7 @@ impl DatasetWriter {
             write_tasks(root, &spec.tasks)?;
             write_pato_info(root, &pato)?;
             write_info(root, &info)?;
+            write_readme(root, &info, &pato)?;
             return Ok(Self { root: root.to_path_buf(), info, pato, episodes: vec![], stats: vec![], open_file: None, cameras: None });
         }
         let (mut info, pato) = read_metadata(root)?;
@@ -91,6 +92,7 @@ impl DatasetWriter {
             }
             self.info = wanted;
             write_info(&self.root, &self.info)?;
+            write_readme(&self.root, &self.info, &self.pato)?;
         }
         self.cameras = Some(CameraWriter { names: cameras.to_vec(), size, encoder, cost: RecordingCost::default() });
         Ok(())
@@ -232,6 +234,11 @@ impl DatasetWriter {
         self.open_file = Some((chunk, file, df, count));
         Ok(())
     }
+}
+
+/// `README.md` beside the dataset's files (see `readme`).
+fn write_readme(root: &Path, info: &DatasetInfo, pato: &PatoInfo) -> Result<(), DatasetError> {
+    Ok(crate::files::write_bytes(&root.join("README.md"), super::readme::text(info, pato).as_bytes())?)
 }
 
 /// Whether the dataset folder `root` is PATO's to delete: no dataset in it yet, one PATO wrote
