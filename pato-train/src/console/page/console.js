@@ -9,7 +9,10 @@ const REASONS = {
   teleoperation: "needs teleoperation",
 };
 const COLORS = ["#2f63d6", "#e0a81a", "#2c9a45", "#b8443f", "#7a55a8", "#3a9aa5"];
-const TRACE = 120; // samples kept per uncertainty trace (12 s at 10 Hz)
+// Each uncertainty trace shows the last TRACE_SECONDS of simulated time: TRACE samples at the
+// environment's control rate (set from `hello`).
+const TRACE_SECONDS = 12;
+let TRACE = 120;
 const DEADZONE = 0.15;
 const SLOW = 0.25; // the share of full speed in slow mode, for fine placing
 // The connection lamp: a ping each second; its round trip above these is amber, then red.
@@ -87,6 +90,7 @@ window.cameraFrames = {};
 
 function onHello(m) {
   hello = m;
+  TRACE = Math.max(2, Math.round(TRACE_SECONDS * m.control_hz));
   const views = $("camera-views");
   $("cameras").hidden = !(m.cameras && m.cameras.length);
   if (views.children.length !== (m.cameras || []).length) {
