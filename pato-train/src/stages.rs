@@ -8,7 +8,29 @@ use pato_core::data::{Dataset, GenerateSummary, generate_dataset_with};
 use pato_sim_bridge::Worker;
 
 pub fn load(path: &Path) -> Result<ExperimentConfig> {
-    Ok(ExperimentConfig::load(path)?)
+    let mut config = ExperimentConfig::load(path)?;
+    if config.is_session_dataset() {
+        config.dataset.tasks = session_tasks(&config)?;
+    }
+    Ok(config)
+}
+
+/// D_pre's tasks when it is a recorded session: those with a successful episode, in the
+/// environment's order (the later stages cycle through them as through a generated D_pre's).
+fn session_tasks(config: &ExperimentConfig) -> Result<Vec<String>> {
+    let dir = config.dataset_dir();
+    let dataset = Dataset::open(&dir).with_context(|| {
+        format!("reading the session's dataset {} (dataset.source = \"session\"; record one first, e.g. with `pato-train console <config> --method unassisted`)", dir.display())
+    })?;
+    let tasks: Vec<String> = dataset.spec().tasks.iter().filter(|t| dataset.episodes.iter().any(|e| e.success && &e.task == *t)).cloned().collect();
+    if tasks.is_empty() {
+        return Err(crate::exit_code::bad_input(format!(
+            "{} is a session's dataset without a successful episode, so it holds no demonstration to train on ({} episodes, none reached its task's success)",
+            dir.display(),
+            dataset.episodes.len()
+        )));
+    }
+    Ok(tasks)
 }
 
 pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
@@ -31,6 +53,10 @@ pub fn generate(config_path: &Path, force: bool) -> Result<GenerateSummary> {
 fn generate_config(config: &ExperimentConfig, force: bool) -> Result<GenerateSummary> {
     if config.is_lab_dataset() {
         return check_lab_dataset(config, force);
+    }
+    if config.is_session_dataset() {
+        let dataset = Dataset::open(&config.dataset_dir()).with_context(|| format!("reading the session's dataset {} (dataset.source = \"session\")", config.dataset_dir().display()))?;
+        return session_as_d_pre(config, &dataset, force);
     }
     let env_config = config.simulator("generating D_pre")?;
     // D_pre is the same for any number of workers (generate_dataset): one per core.
@@ -55,6 +81,27 @@ fn generate_config(config: &ExperimentConfig, force: bool) -> Result<GenerateSum
         println!("generate: recorded {} camera frames: {render:.1} ms to render and {encode:.1} ms to encode each, {all:.1} ms with everything around them", cost.frames);
     }
     Ok(summary)
+}
+
+/// A console session's dataset as D_pre (an environment without a scripted expert gets its
+/// demonstrations from a person): its successful episodes are the demonstrations, and nothing
+/// is generated or deleted.
+fn session_as_d_pre(config: &ExperimentConfig, dataset: &Dataset, force: bool) -> Result<GenerateSummary> {
+    let dir = config.dataset_dir();
+    if force {
+        return Err(crate::exit_code::bad_input(format!("--force would delete {}, a session's recording (a person's demonstrations cannot be recorded again); point dataset.path elsewhere to generate", dir.display())));
+    }
+    // `load` refused a session without a successful episode.
+    let demos = dataset.demonstrations().with_context(|| format!("reading {}", dir.display()))?;
+    let per_task = dataset.spec().tasks.iter().map(|t| (t.clone(), demos.iter().filter(|e| &e.task == t).count(), 0, 0)).collect();
+    let frames = demos.iter().map(|e| e.frames.len()).sum();
+    println!(
+        "generate: nothing to generate: {} is a session's dataset; its {} successful episodes of {} ({frames} frames) are D_pre",
+        dir.display(),
+        demos.len(),
+        dataset.episodes.len()
+    );
+    Ok(GenerateSummary { episodes: demos.len(), new_episodes: 0, frames, per_task, seconds: 0.0, workers: 0, camera_cost: None })
 }
 
 /// A lab's LeRobot dataset is D_pre as it is: instead of generating, read it through the
@@ -247,12 +294,15 @@ fn calibrate_seed(config: &ExperimentConfig, all: &ExperimentConfig, options: Ca
     let device = device(config.train.backend);
     let policy = load_policy(&config, &device)?;
     let cal = match &config.env {
-        Some(env_config) => {
+        // A session's D_pre was recorded by a person: perturbed scenes need a scripted expert,
+        // which an environment a person demonstrates (a Gymnasium id) may lack, so its held-out
+        // episodes are the trajectories, as for a lab's dataset.
+        Some(env_config) if !config.is_session_dataset() => {
             let mut env = Worker::spawn(&env_config.worker_options(config.gate.seed)).with_context(|| format!("starting the `{}` simulator", env_config.name))?;
             let mut actor = pato_core::agent::autonomous_actor(&policy);
             pato_core::assist::calibrate(&config, &policy, &mut env, &mut actor, &device)
         }
-        None => pato_core::assist::calibrate_on_dataset(&config, &policy, &device),
+        _ => pato_core::assist::calibrate_on_dataset(&config, &policy, &device),
     }
     .context("calibrating the gate")?;
     meter.record(&crate::footprint::path(&config.run_dir(), "calibrate"));

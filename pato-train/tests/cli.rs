@@ -624,3 +624,50 @@ fn d_pre_records_its_cameras_as_lerobot_videos_resumes_them_and_refuses_to_add_t
     let out = pato_train(&["generate", c]);
     assert!(!out.status.success() && text(&out).contains("cameras:") && text(&out).contains("96x48 now"), "{}", text(&out));
 }
+
+#[test]
+fn a_recorded_sessions_successful_episodes_are_d_pre_for_the_next_experiment_and_the_session_is_never_written() {
+    // An environment without a scripted expert gets D_pre from a person's unassisted session;
+    // here the simulated operator records it, on blocks, so that the test needs no browser.
+    let dir = tempfile::tempdir().unwrap();
+    let first = dir.path().join("record.toml");
+    std::fs::write(&first, tiny_config("record", "", "[fleet]\noutput_dir = \"collected\"\n")).unwrap();
+    let out = pato_train(&["collect", first.to_str().unwrap(), "--method", "unassisted", "--robots", "1", "--minutes", "2"]);
+    assert!(out.status.success(), "{}", text(&out));
+    let session = dir.path().join("collected/unassisted-r1-m2-s0/dataset");
+    let recorded = Dataset::open(&session).unwrap();
+    let successes = recorded.episodes.iter().filter(|e| e.success).count();
+    assert!(successes >= 3, "the operator's 2 minutes gave {successes} demonstrations");
+    let before = files_under(&session);
+
+    let next = dir.path().join("next.toml");
+    let text_of = |dataset: &str| {
+        let tiny = tiny_config("next", "", &format!("{TINY_GATE}[fleet]\noutput_dir = \"collected\"\nq_rollouts = 1\n"));
+        tiny.replace("[dataset]\npath = \"data\"\nepisodes = 4\ntasks = [\"stack_left\", \"stack_right\"]\n", dataset)
+    };
+    std::fs::write(&next, text_of("[dataset]\npath = \"collected/unassisted-r1-m2-s0/dataset\"\nsource = \"session\"\n")).unwrap();
+    let c = next.to_str().unwrap();
+    let out = pato_train(&["generate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert!(text(&out).contains(&format!("its {successes} successful episodes of {} (", recorded.episodes.len())) && text(&out).contains("nothing to generate"), "{}", text(&out));
+    let out = pato_train(&["generate", c, "--force"]);
+    assert!(!out.status.success() && text(&out).contains("cannot be recorded again"), "{}", text(&out));
+    let out = pato_train(&["train", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    let manifest: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("run/manifest.json")).unwrap()).unwrap();
+    let split = manifest["train_episodes"].as_array().unwrap().len() + manifest["validation_episodes"].as_array().unwrap().len();
+    assert_eq!(split, successes, "only the successful episodes are demonstrations: {manifest}");
+    let out = pato_train(&["calibrate", c]);
+    assert!(out.status.success(), "{}", text(&out));
+    // On its own held-out episodes (2 of them: gate.held_out_episodes), with no perturbed scenes
+    // or rollouts, which would need a scripted expert the environment may lack.
+    assert!(text(&out).contains("calibrate: 2 trajectories") && dir.path().join("run/thresholds.toml").exists(), "{}", text(&out));
+    let out = pato_train(&["collect", c, "--method", "pato", "--robots", "2", "--minutes", "0.3"]);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(files_under(&session), before, "the session's recording is input only");
+
+    // A generator setting beside it is named.
+    std::fs::write(&next, text_of("[dataset]\npath = \"collected/unassisted-r1-m2-s0/dataset\"\nsource = \"session\"\nepisodes = 4\n")).unwrap();
+    let out = pato_train(&["generate", c]);
+    assert!(!out.status.success() && text(&out).contains("dataset.episodes") && text(&out).contains("brings its own episodes"), "{}", text(&out));
+}

@@ -264,7 +264,7 @@ pub fn prepare<W: PipelinedEnv>(config: &ExperimentConfig, policy: &Arc<Assistiv
     manifest.models.insert(Q_FUNCTION.into(), entry);
     run.write_manifest(&manifest)?;
 
-    let loaded = dataset.load_episodes()?;
+    let loaded = dataset.demonstrations()?;
     let all = train::at_decision_rate(config, &data.spec, &loaded);
     let observations = |idx: &[usize]| idx.iter().flat_map(|&i| all[i].frames.iter()).collect::<Vec<&Frame>>();
     let (train_frames, held_out) = (observations(&data.train_episodes), observations(&data.validation_episodes));

@@ -131,6 +131,9 @@ pub enum DatasetSource {
     /// LeRobot (v3 layout): a lab's own demonstrations, read through `[dataset.features]`. It is
     /// input only: never generated, resumed or deleted.
     Lerobot,
+    /// A session PATO recorded (a person's console session, for an environment without a
+    /// scripted expert): its successful episodes are D_pre. Input only, like a lab's.
+    Session,
 }
 
 /// What a lab's mapping says of the gripper.

@@ -140,6 +140,11 @@ impl ExperimentConfig {
         self.dataset.source == DatasetSource::Lerobot
     }
 
+    /// Whether D_pre is a recorded session's successful episodes (`dataset.source = "session"`).
+    pub fn is_session_dataset(&self) -> bool {
+        self.dataset.source == DatasetSource::Session
+    }
+
     /// Where sweep jobs write their result files.
     pub fn results_dir(&self) -> PathBuf {
         match &self.studies.results_dir {

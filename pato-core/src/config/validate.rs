@@ -11,6 +11,7 @@ impl ExperimentConfig {
         match self.dataset.source {
             DatasetSource::Generated => self.validate_generated()?,
             DatasetSource::Lerobot => self.validate_lab_dataset()?,
+            DatasetSource::Session => self.validate_session_dataset()?,
         }
         if let Some(noise) = self.dataset.expert_noise
             && !(noise.is_finite() && noise >= 0.0)
@@ -232,6 +233,28 @@ impl ExperimentConfig {
         }
         if self.dataset.tasks.is_empty() {
             return Err(self.invalid("dataset.tasks", "must list at least one task"));
+        }
+        Ok(())
+    }
+
+    /// A recorded session as D_pre: no generator settings (it brings its own episodes) and no
+    /// feature mapping (PATO wrote it).
+    fn validate_session_dataset(&self) -> Result<(), ConfigError> {
+        let d = &self.dataset;
+        if d.features.is_some() {
+            return Err(self.invalid("dataset.features", "maps the features of a LeRobot dataset of your own (dataset.source = \"lerobot\"); a session PATO recorded needs none"));
+        }
+        for (key, set) in [
+            ("dataset.episodes", d.episodes != 0),
+            ("dataset.tasks", !d.tasks.is_empty()),
+            ("dataset.expert_noise", d.expert_noise.is_some()),
+            ("dataset.expert_speed", d.expert_speed != one()),
+            ("dataset.seed", d.seed != 0),
+            ("dataset.max_attempts", d.max_attempts != default_max_attempts()),
+        ] {
+            if set {
+                return Err(self.invalid(key, "is a setting of the generated D_pre; a recorded session (dataset.source = \"session\") brings its own episodes and tasks: remove it"));
+            }
         }
         Ok(())
     }

@@ -189,8 +189,14 @@ pub fn collect_by<'a>(
     let mut writer = if options.dataset { Some(DatasetWriter::open(&partial.join("dataset"), &spec, DatasetKind::Session, true)?) } else { None };
     let mut background = None;
     if record_cameras && let Some(mut w) = writer.take() {
-        record_cameras_with(&mut w, config, &worker_options, &spec)?;
-        background = Some(BackgroundWriter::start(w));
+        if has_cameras(&workers) {
+            record_cameras_with(&mut w, config, &worker_options, &spec)?;
+            background = Some(BackgroundWriter::start(w));
+        } else {
+            // A lab's environment may have none to show (Gymnasium's have no named cameras).
+            println!("`{}` has no cameras: the session's dataset records the state alone", spec.name);
+            writer = Some(w);
+        }
     }
     let mut operator = operator(&spec)?;
 
@@ -237,6 +243,10 @@ pub fn collect_by<'a>(
     }
     files::rename(&partial, &dir)?;
     Ok(CollectReport { dir, kept_interrupted, info, metrics, log: outcome.log, camera_cost })
+}
+
+fn has_cameras(workers: &[pato_sim_bridge::Worker]) -> bool {
+    workers.first().is_some_and(|w| !w.views().cameras.is_empty())
 }
 
 /// Gives `writer` the cameras of `[dataset.cameras]`, rendered by a simulator worker of its

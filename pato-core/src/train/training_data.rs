@@ -16,7 +16,7 @@ pub struct TrainingData {
 
 impl TrainingData {
     pub fn new(config: &ExperimentConfig, dataset: &Dataset) -> Result<Self, Error> {
-        Self::from_episodes(config, dataset.spec().clone(), &dataset.load_episodes()?, Some(&dataset.root))
+        Self::from_episodes(config, dataset.spec().clone(), &dataset.demonstrations()?, Some(&dataset.root))
     }
 
     /// The same from episodes already in memory (e.g. only a session's demonstrations), read

@@ -21,10 +21,14 @@ pub(crate) use soak::family_rss_mib;
 
 #[derive(Subcommand)]
 pub enum Bench {
-    /// Control steps per second through the bridge vs. the same environment stepped in-process in Python.
+    /// Control steps per second through the bridge vs. the same environment stepped in-process in
+    /// Python: a built-in environment by name, or a config's `[env]` (a factory's too).
     Bridge {
-        #[arg(long, default_value = "blocks")]
+        #[arg(long, default_value = "blocks", conflicts_with = "config")]
         env: String,
+        /// The experiment whose `[env]` to measure (overrides `--env`).
+        #[arg(long)]
+        config: Option<std::path::PathBuf>,
         #[arg(long, default_value_t = 3000)]
         steps: usize,
     },
@@ -121,7 +125,13 @@ pub enum Bench {
 
 pub fn run(which: Bench) -> Result<()> {
     match which {
-        Bench::Bridge { env, steps } => bridge(&env, steps),
+        Bench::Bridge { env, config, steps } => {
+            let env_config = match config {
+                Some(path) => crate::stages::load(&path)?.simulator("bench bridge").with_context(|| format!("reading {}", path.display()))?.clone(),
+                None => pato_core::config::EnvConfig { name: env, factory: None, options: None },
+            };
+            bridge(&env_config, steps)
+        }
         Bench::Gate { config, reps } => gate_bench(&config, reps),
         Bench::Expert { env, seeds } => expert_bench(&env, seeds),
         Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),

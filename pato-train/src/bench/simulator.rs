@@ -2,18 +2,34 @@
 
 use super::*;
 
-/// Steps with the expert's actions (what data generation does), resetting at episode ends.
-pub(super) fn bridge(env_name: &str, steps: usize) -> Result<()> {
-    let mut env = Worker::spawn(&WorkerOptions::new(env_name, 0))?;
-    let task = env.spec().tasks[0].clone();
-    let noise = env.spec().default_expert_noise;
-    // One round trip per control step: the step also returns the expert's next action.
-    let drive = |n: usize, env: &mut Worker| -> Result<()> {
-        let query = Some(ExpertQuery { task: &task, noise });
+/// Steps with the expert's actions (what data generation does), resetting at episode ends; an
+/// environment without a scripted expert (a factory's, such as a Gymnasium id) steps with
+/// seeded uniform actions within its bounds instead, on both sides.
+pub(super) fn bridge(env_config: &pato_core::config::EnvConfig, steps: usize) -> Result<()> {
+    let env_name = &env_config.name;
+    let options = env_config.worker_options(0);
+    let mut env = Worker::spawn(&options).with_context(|| format!("starting the `{env_name}` simulator"))?;
+    let spec = env.spec().clone();
+    let task = spec.tasks[0].clone();
+    let noise = spec.default_expert_noise;
+    // Does it have an expert? A refusal says no (the worker answers and goes on).
+    let with_expert = match env.reset_with(Some(0), Some(&task), false, Some(ExpertQuery { task: &task, noise })) {
+        Ok(_) => true,
+        Err(e) if e.to_string().contains("no scripted expert") => false,
+        Err(e) => return Err(e).context("the first reset"),
+    };
+    if !with_expert {
+        env = Worker::spawn(&options).with_context(|| format!("starting the `{env_name}` simulator"))?;
+    }
+    let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(0);
+    let mut uniform = move || -> Vec<f32> { spec.action_low.iter().zip(&spec.action_high).map(|(&lo, &hi)| rand::Rng::random_range(&mut rng, lo..=hi)).collect() };
+    // One round trip per control step: with an expert, the step also returns its next action.
+    let mut drive = |n: usize, env: &mut Worker| -> Result<()> {
+        let query = with_expert.then_some(ExpertQuery { task: &task, noise });
         let mut seed = 0;
         let mut t = env.reset_with(Some(seed), Some(&task), false, query)?;
         for _ in 0..n {
-            let action = t.expert_action.take().expect("asked for the expert's action");
+            let action = if with_expert { t.expert_action.take().expect("asked for the expert's action") } else { uniform() };
             t = env.step_with(&action, query)?;
             if t.done {
                 seed += 1;
@@ -27,16 +43,19 @@ pub(super) fn bridge(env_name: &str, steps: usize) -> Result<()> {
     drive(steps, &mut env)?;
     let bridge_rate = steps as f64 / start.elapsed().as_secs_f64();
 
-    let out = python_env::python_command()?
-        .args(["-m", "pato_sim.bench", "--env", env_name, "--steps", &steps.to_string(), "--seed", "0"])
-        .output()
-        .context("running the in-process Python benchmark")?;
+    let mut command = python_env::python_command()?;
+    command.args(["-m", "pato_sim.bench", "--env", env_name, "--steps", &steps.to_string(), "--seed", "0"]);
+    if let Some((factory, json)) = &options.factory {
+        command.args(["--factory", factory, "--options", json]);
+    }
+    let out = command.output().context("running the in-process Python benchmark")?;
     if !out.status.success() {
         bail!("pato_sim.bench failed:\n{}", String::from_utf8_lossy(&out.stderr));
     }
     let report: serde_json::Value = serde_json::from_slice(&out.stdout).context("reading pato_sim.bench's JSON line")?;
     let python_rate = report["steps_per_second"].as_f64().context("pato_sim.bench printed no steps_per_second")?;
-    println!("bench bridge ({env_name}, {steps} control steps, each returning the expert's next action)");
+    let what = if with_expert { "each returning the expert's next action" } else { "uniform random actions: it has no scripted expert" };
+    println!("bench bridge ({env_name}, {steps} control steps, {what})");
     println!("  through the bridge : {bridge_rate:9.0} steps/s");
     println!("  in-process Python  : {python_rate:9.0} steps/s");
     println!("  ratio              : {:9.2}  (goal >= 0.80)", bridge_rate / python_rate);

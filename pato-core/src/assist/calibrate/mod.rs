@@ -110,7 +110,8 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     write_calibration(config, Calibration { pato: thresholds, trajectories, plots: vec![], flat: flat_thresholds, flat_trajectories, fallback: None, reused: false, history: vec![] })
 }
 
-/// Calibration without a simulator, for an experiment on a lab's LeRobot dataset: the dataset's
+/// Calibration without a simulator, for an experiment on a lab's LeRobot dataset or a recorded
+/// session's demonstrations (`dataset.source = "session"`): the dataset's
 /// held-out episodes (the validation split, at most `gate.held_out_episodes`) are the only
 /// trajectories, since perturbed scenes and the policy's own rollouts need a simulator. Nor do
 /// they label decision points or unseen states, so no step is known to need an ask and a rule
@@ -121,7 +122,7 @@ pub fn calibrate_on_dataset(config: &ExperimentConfig, policy: &Arc<AssistivePol
     let run = RunFolder::new(config.run_dir());
     let manifest = run.read_manifest()?;
     let dataset = Dataset::open_for(config)?;
-    let episodes = dataset.load_episodes()?;
+    let episodes = dataset.demonstrations()?;
     let held_out: Vec<usize> = manifest.validation_episodes.iter().copied().take(config.gate.held_out_episodes).collect();
     if held_out.is_empty() {
         return Err(Error::NoHeldOutEpisode { dataset: dataset.root.clone(), validation_fraction: config.train.validation_fraction, episodes: episodes.len() });
@@ -149,7 +150,7 @@ pub fn calibrate_on_dataset(config: &ExperimentConfig, policy: &Arc<AssistivePol
         (config.gate.rule, None)
     } else {
         let reason = format!(
-            "the {} held-out episodes of {} label no decision point and no unseen state (a LeRobot dataset has no such labels, and without a simulator there are no perturbed scenes or rollouts), so the {} rule has no should-ask steps to separate",
+            "the {} held-out episodes of {} label no decision point and no unseen state (a LeRobot dataset or a Gymnasium environment's session has no such labels, and calibrating on a dataset has no perturbed scenes or rollouts), so the {} rule has no should-ask steps to separate",
             held_out.len(),
             dataset.root.display(),
             config.gate.rule

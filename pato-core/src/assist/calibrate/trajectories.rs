@@ -118,7 +118,7 @@ pub fn expert_frames(config: &ExperimentConfig, env: &mut dyn Env) -> Result<Vec
     let run = RunFolder::new(config.run_dir());
     let manifest = run.read_manifest()?;
     let dataset = Dataset::open_for(config)?;
-    let episodes = dataset.load_episodes()?;
+    let episodes = dataset.demonstrations()?;
     let held_out: Vec<usize> = manifest.validation_episodes.iter().copied().take(g.held_out_episodes).collect();
     let mut out = Vec::with_capacity(held_out.len() + g.perturbed_episodes);
     for &i in &held_out {

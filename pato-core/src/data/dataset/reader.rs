@@ -78,6 +78,17 @@ impl Dataset {
         self.episodes.last().map_or(0, |m| m.to_index)
     }
 
+    /// The episodes that are demonstrations, as D_pre: every one of a demonstrations dataset;
+    /// of a session's (a person's unassisted console session, D_pre for an environment without
+    /// a scripted expert), the successful ones, in order.
+    pub fn demonstrations(&self) -> Result<Vec<Episode>, DatasetError> {
+        let mut episodes = self.load_episodes()?;
+        if self.kind() == DatasetKind::Session {
+            episodes.retain(|e| e.success);
+        }
+        Ok(episodes)
+    }
+
     /// Loads every episode, checking each value (sizes, NaN, labels) and naming the first bad one.
     pub fn load_episodes(&self) -> Result<Vec<Episode>, DatasetError> {
         if let Some(decoded) = &self.lab_episodes {

@@ -4,7 +4,9 @@ environment interface: `[env] factory = "pato_sim.adapters.gymnasium:make"` with
 
 It has one task, named by the id, and one subtask (`episode`); no decision points and no
 scripted expert, so demonstrations come from a dataset or the console. Success is the step's
-`info["is_success"]` where the environment reports one, else never; an episode ends when
+`info["is_success"]` by default, never where the environment reports none (Gymnasium's MuJoCo
+robots don't: say what success is with `success_key` and `success_at_least`, e.g. Reacher's
+`info["reward_dist"]`, the negative fingertip-to-target distance, at least -0.02); an episode ends when
 Gymnasium terminates or truncates it (a termination without success is a failure). Saving and
 restoring a state needs a MuJoCo environment (`unwrapped.model` and `.data`, as Gymnasium's own
 MuJoCo environments have): its integration state, the step count and the random generator.
@@ -41,13 +43,21 @@ _STATE_SIG = mujoco.mjtState.mjSTATE_INTEGRATION
 
 def make(seed: int | None = None, id: str | None = None, observation_slices: list | None = None,
          robot_state_size: int | None = None, gripper: bool = False,
+         success_key: str = "is_success", success_at_least: float | None = None,
          **kwargs: Any) -> "GymnasiumEnvironment":
     if not id:
         raise ValueError("the Gymnasium adapter needs the environment's `id` among the options")
     if not isinstance(gripper, bool):
         raise ValueError(f"gripper must be true or false, got {gripper!r}")
-    return GymnasiumEnvironment(gymnasium.make(id, **kwargs), id, seed, observation_slices,
-                                robot_state_size, gripper)
+    if not isinstance(success_key, str) or not success_key:
+        raise ValueError(f"success_key must name a key of the step's info, got {success_key!r}")
+    if success_at_least is not None and (isinstance(success_at_least, bool) or not isinstance(success_at_least, (int, float))
+                                         or not np.isfinite(success_at_least)):
+        raise ValueError(f"success_at_least must be a finite number, got {success_at_least!r}")
+    env = GymnasiumEnvironment(gymnasium.make(id, **kwargs), id, seed, observation_slices,
+                               robot_state_size, gripper)
+    env.success_key, env.success_at_least = success_key, success_at_least
+    return env
 
 
 def _flat_box(space, what):
@@ -117,6 +127,7 @@ class GymnasiumEnvironment:
         if robot_state_size is not None:
             self.spec["robot_state_size"] = int(robot_state_size)
         self._mujoco = hasattr(unwrapped, "model") and hasattr(unwrapped, "data")
+        self.success_key, self.success_at_least = "is_success", None
         self.reset(seed=seed)
 
     def reset(self, seed: int | None = None, task: str | None = None,
@@ -131,7 +142,16 @@ class GymnasiumEnvironment:
         a = np.asarray(action, dtype=self.env.action_space.dtype)
         obs, _, terminated, truncated, info = self.env.step(a)
         self.steps += 1
-        return self._transition(obs, bool(info.get("is_success", False)), bool(terminated), bool(truncated))
+        return self._transition(obs, self._success(info), bool(terminated), bool(truncated))
+
+    def _success(self, info: dict) -> bool:
+        """The step's success by the options: the info value itself, or it compared to a bound."""
+        value = info.get(self.success_key)
+        if self.success_at_least is None:
+            return bool(value) if value is not None else False
+        if value is None:
+            raise ValueError(f"success_key {self.success_key!r} is not in {self.env_id}'s step info (its keys: {', '.join(sorted(info)) or 'none'})")
+        return float(value) >= self.success_at_least
 
     def expert_action(self, task: str, noise: float) -> list[float]:
         raise ValueError(f"{self.env_id} has no scripted expert: its demonstrations come from a dataset or the console")

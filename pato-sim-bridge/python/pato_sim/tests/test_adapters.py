@@ -104,6 +104,31 @@ class GymnasiumReacher(unittest.TestCase):
             registry.load(GYM, 0, {"id": "Reacher-v5", "robot_state_size": 4})
         self.assertIn("robot_state_size 4 must end one of the observation slices", str(cm.exception))
 
+    def test_success_is_what_the_experiment_says_it_is(self):
+        # Reacher reports no `is_success`: by default no episode succeeds.
+        self.env.reset(seed=0)
+        self.assertFalse(any(self.env.step([0.0, 0.0]).success for _ in range(50)))
+        # Its negative fingertip-to-target distance, at least -1 m (every state): the first
+        # step succeeds and ends the episode as a demonstration.
+        env = registry.load(GYM, 0, {"id": "Reacher-v5", "success_key": "reward_dist", "success_at_least": -1.0})
+        env.reset(seed=0)
+        t = env.step([0.0, 0.0])
+        self.assertTrue(t.success and t.done and not t.failed and t.achieved == "Reacher-v5", t)
+        # At least 0 m, never.
+        env = registry.load(GYM, 0, {"id": "Reacher-v5", "success_key": "reward_dist", "success_at_least": 0.0})
+        env.reset(seed=0)
+        self.assertFalse(env.step([0.0, 0.0]).success)
+        # A key the step's info lacks is named with the keys it has.
+        env = registry.load(GYM, 0, {"id": "Reacher-v5", "success_key": "distance", "success_at_least": -0.02})
+        env.reset(seed=0)
+        with self.assertRaises(ValueError) as cm:
+            env.step([0.0, 0.0])
+        self.assertIn("'distance' is not in Reacher-v5's step info", str(cm.exception))
+        self.assertIn("reward_dist", str(cm.exception))
+        with self.assertRaises(FactoryError) as cm:
+            registry.load(GYM, 0, {"id": "Reacher-v5", "success_key": "reward_dist", "success_at_least": "near"})
+        self.assertIn("success_at_least must be a finite number", str(cm.exception))
+
     def test_it_has_no_expert(self):
         with self.assertRaises(ValueError) as cm:
             self.env.expert_action("Reacher-v5", 0.0)
