@@ -19,9 +19,13 @@ pub fn load(path: &Path) -> Result<ExperimentConfig> {
 /// environment's order (the later stages cycle through them as through a generated D_pre's).
 fn session_tasks(config: &ExperimentConfig) -> Result<Vec<String>> {
     let dir = config.dataset_dir();
-    let dataset = Dataset::open(&dir).with_context(|| {
-        format!("reading the session's dataset {} (dataset.source = \"session\"; record one first, e.g. with `pato-train console <config> --method unassisted`)", dir.display())
-    })?;
+    if !dir.join("meta/info.json").exists() {
+        return Err(crate::exit_code::bad_input(format!(
+            "dataset.path {} holds no dataset (dataset.source = \"session\" reads a session PATO recorded: record one first with `pato-train console <config> --method unassisted` and a config whose [dataset] lists the environment's tasks, then point dataset.path at the session's `dataset` folder)",
+            dir.display()
+        )));
+    }
+    let dataset = Dataset::open(&dir).with_context(|| format!("reading the session's dataset {} (dataset.source = \"session\")", dir.display()))?;
     let tasks: Vec<String> = dataset.spec().tasks.iter().filter(|t| dataset.episodes.iter().any(|e| e.success && &e.task == *t)).cloned().collect();
     if tasks.is_empty() {
         return Err(crate::exit_code::bad_input(format!(
