@@ -700,3 +700,75 @@ fn copy_tree(from: &Path, to: &Path) {
         if entry.file_type().unwrap().is_dir() { copy_tree(&entry.path(), &target) } else { std::fs::copy(entry.path(), &target).map(|_| ()).unwrap() }
     }
 }
+
+/// A person at the page driving Gymnasium's Pusher by its first three joint torques, as someone
+/// new to it does: keys held at random for a quarter of a second each, taking the robot over
+/// whenever it asks. Whatever comes within the experiment's reach of the object is a
+/// demonstration.
+const PUSHER_BY_HAND: &str = r#"
+const axisKeys = [["KeyD", "KeyA"], ["KeyW", "KeyS"], ["KeyR", "KeyF"]];
+const key = (code, down) => document.dispatchEvent(new KeyboardEvent(down ? "keydown" : "keyup", { code, bubbles: true }));
+let seed = 7;
+const random = () => { seed = (seed * 1103515245 + 12345) % 2147483648; return seed / 2147483648; };
+window.pusher = setInterval(() => {
+  const r = state.robots[0];
+  if (r.asking) send({ type: "take_over", robot: 0 });
+  axisKeys.forEach(([up, down]) => {
+    const u = random();
+    key(up, u < 0.4); key(down, u > 0.6);
+  });
+}, 250);
+return true;
+"#;
+
+#[test]
+fn a_gymnasium_robot_gets_its_d_pre_from_a_person_at_the_console_and_then_the_gate_drives_it() {
+    // Pusher-v5: a 7-joint arm acting by torques, no gripper, no scripted expert; its
+    // fingertip's position is the end effector; success, as this experiment states it, is the
+    // fingertip within 25 cm of the object (`info["reward_near"]`, its negative distance).
+    let env = "[env]\nname = \"pusher\"\nfactory = \"pato_sim.adapters.gymnasium:make\"\n[env.options]\nid = \"Pusher-v5\"\n\
+        observation_slices = [[\"joint_pos\", 7], [\"joint_vel\", 7], [\"eef_pos\", 3], [\"object_pos\", 3], [\"goal_pos\", 3]]\n\
+        success_key = \"reward_near\"\nsuccess_at_least = -0.25\n";
+    let budgets = "[model.subgoal]\nsteps = 20\n[model.skill]\nsteps = 10\n[model.flat]\nsteps = 10\n[model.q]\nsteps = 10\n[train]\nrun_dir = \"run\"\neval_every = 5\nvalidation_fraction = 0.34\n";
+    let record = format!("name = \"pusher\"\nreports_dir = \"reports\"\n{env}[dataset]\npath = \"data\"\nepisodes = 1\ntasks = [\"Pusher-v5\"]\n{budgets}[fleet]\noutput_dir = \"collected\"\n");
+    let (dir, browser, mut console) = robot_1_taken_over(&record);
+    console.line_with("has no cameras");
+    browser.script(PUSHER_BY_HAND);
+    let start = Instant::now();
+    while browser.script("return Number(document.getElementById('demos').textContent);").as_f64().unwrap() < 3.0 {
+        assert!(start.elapsed() < Duration::from_secs(240), "fewer than 3 demonstrations after 240 s");
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    browser.script("clearInterval(window.pusher); return true;");
+    end_session(&browser);
+    let session = console.finish().join("dataset");
+    let recorded = Dataset::open(&session).unwrap();
+    assert!(recorded.episodes.iter().filter(|e| e.success).count() >= 3);
+    assert_eq!(recorded.spec().action_size, 7);
+    assert!(!recorded.spec().gripper, "Gymnasium's robots act by torques");
+
+    // The next experiment trains on that session and calibrates on its held-out episodes.
+    let next = dir.path().join("next.toml");
+    let thresholds = TINY_GATE.replace("held_out_episodes = 2", "held_out_episodes = 1");
+    std::fs::write(&next, format!("name = \"pusher\"\nreports_dir = \"reports\"\n{env}[dataset]\npath = \"{}\"\nsource = \"session\"\n{budgets}{thresholds}[fleet]\noutput_dir = \"collected\"\nq_rollouts = 1\n", session.display())).unwrap();
+    let c = next.to_str().unwrap();
+    for stage in ["generate", "train", "calibrate"] {
+        let out = pato_train(&[stage, c]);
+        assert!(out.status.success(), "{stage}: {}", common::text(&out));
+        if stage == "calibrate" {
+            assert!(common::text(&out).contains("falling back from the max-margin rule to the quantile rule"), "{}", common::text(&out));
+        }
+    }
+    // Assisted collection: the gate drives the robot and the page shows it.
+    let (mut console, url) = Console::start(&next, "pato", 1);
+    let browser = Browser::start();
+    browser.open(&url);
+    // It drives itself, or asks (the tiny models are unsure of much): 3 s of the gate's choices.
+    browser.wait_for("the gate deciding for the robot", "state && (state.robots[0].status === 'autonomous' || !!state.robots[0].asking)");
+    browser.wait_for("3 s of the session", "state.time >= 3");
+    end_session(&browser);
+    let assisted = console.finish();
+    let metrics: Value = serde_json::from_str(&std::fs::read_to_string(assisted.join("metrics.json")).unwrap()).unwrap();
+    assert!(metrics["session_seconds"].as_f64().unwrap() >= 3.0, "{metrics}");
+    assert!(!events(&assisted).events.is_empty() && assisted.join("dataset/meta/info.json").exists());
+}

@@ -74,6 +74,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let env_config = config.simulator("the console's camera views")?;
     let pages = server.hub.clone();
     let mut feed = cameras::CameraFeed::start(&env_config.worker_options(config.fleet.seed), move |m| pages.publish(Arc::from(m.to_json())))?;
+    let has_views = feed.is_some();
     match &feed {
         Some(f) => println!("console: camera views {} ({}x{} at up to {} frames/s for the selected robot)", f.cameras().join(", "), cameras::LARGE_SIDE, cameras::LARGE_SIDE, cameras::LARGE_HZ),
         None => println!("console: the `{}` environment has no cameras; the page shows the schematic only", env_config.name),
@@ -112,7 +113,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     };
     // A person's demonstrations cannot be recorded again: their camera frames go with them.
     let cameras = config.dataset.cameras.console;
-    if cameras {
+    if cameras && has_views {
         let c = &config.dataset.cameras;
         println!("console: recording cameras {} at {}x{} with the session's dataset (dataset.cameras.console = false records none)", c.names.join(", "), c.width, c.height);
     }
