@@ -42,6 +42,7 @@ pub(super) fn text(info: &DatasetInfo, pato: &PatoInfo) -> String {
              - `subtask` (and `gate_reason`) have no statistics: they are strings, and LeRobot computes statistics of numeric features only.\n\
              - Constant columns: in D_pre, `unseen` is false everywhere (the expert's demonstrations are D_pre's definition of seen), and `decision_point` is constant in an environment without branches; in a session no gate ran in (unassisted), `intervention` is true and the uncertainties are -1 everywhere. Leave them out of a policy's inputs; LeRobot's policies read `observation.*` and `action` only.\n\
              - The gripper command at its bound for much of an episode: it is a command to close or open (+1 or -1), held while an object is carried.\n\
+             - Runs of identical actions in a console session (\"frozen\" actions): a person holding a key sends the same command step after step.\n\
              - Static, outlying or shifting dimensions of `observation.environment_state`: an object nobody moves stays where it is for a whole episode, an orientation flips sign (a quaternion and its negative are the same rotation), and episodes of different tasks and layouts put the objects in different places.\n\
              - No image features for a vision-language-action policy, in a dataset recorded without cameras (D_pre's default; `[dataset.cameras] d_pre = true` records them).\n\
              - Episodes shorter than a policy's action chunk: a short task is done in fewer steps; set the policy's chunk size below the episode length.\n";
