@@ -760,7 +760,7 @@ fn a_gymnasium_robot_gets_its_d_pre_from_a_person_at_the_console_and_then_the_ga
         }
     }
     // Assisted collection: the gate drives the robot and the page shows it.
-    let (mut console, url) = Console::start(&next, "pato", 1);
+    let (console, url) = Console::start(&next, "pato", 1);
     let browser = Browser::start();
     browser.open(&url);
     // It drives itself, or asks (the tiny models are unsure of much): 3 s of the gate's choices.

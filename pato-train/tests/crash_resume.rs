@@ -901,7 +901,7 @@ fn a_console_killed_mid_session_leaves_what_it_recorded_readable_and_the_next_se
     let long = args("5");
     let (child, _page) = console_with_a_page(&long.iter().map(String::as_str).collect::<Vec<_>>());
     let workers = kill_child_when(child, "console", recorded);
-    assert_eq!(workers.len(), 3, "one worker per robot, and the camera views' renderer");
+    assert_eq!(workers.len(), 4, "one worker per robot, the camera views' renderer and the renderer recording the session's cameras");
     assert_workers_end(&workers, "console");
     let log = pato_core::fleet::EventLog::read_journal(&journal).unwrap();
     let requests = |robot| log.events.iter().any(|e| e.robot == Some(robot) && e.kind == pato_core::fleet::EventKind::Request);
