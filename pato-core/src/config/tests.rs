@@ -260,3 +260,19 @@ fn the_committed_experiments_load_with_their_session_protocol() {
     let err = ExperimentConfig::parse(&format!("{GOOD}\n[operator]\nside_task_items_per_look = 0\n"), Path::new("b.toml")).unwrap_err().to_string();
     assert!(err.contains("operator.side_task_items_per_look"), "{err}");
 }
+
+#[test]
+fn a_recorded_session_as_d_pre_takes_no_generator_settings_and_no_feature_mapping() {
+    const SESSION: &str = "name = \"next\"\n[env]\nname = \"blocks\"\n[dataset]\npath = \"collected/s/dataset\"\nsource = \"session\"\n";
+    let c = ExperimentConfig::parse(SESSION, Path::new("/x/next.toml")).unwrap();
+    assert!(c.is_session_dataset() && !c.is_lab_dataset() && c.dataset.tasks.is_empty());
+    let refused = |text: String| ExperimentConfig::parse(&text, Path::new("next.toml")).err().unwrap_or_else(|| panic!("accepted:\n{text}")).to_string();
+    for (text, key, words) in [
+        (format!("{SESSION}tasks = [\"stack_left\"]\n"), "dataset.tasks", "brings its own episodes and tasks"),
+        (format!("{SESSION}seed = 3\n"), "dataset.seed", "remove it"),
+        (format!("{SESSION}[dataset.features]\nstate = [\"observation.state\"]\naction = \"action\"\ngripper = \"none\"\neef_pos = \"observation.state\"\n"), "dataset.features", "needs none"),
+    ] {
+        let err = refused(text);
+        assert!(err.contains(&format!("`{key}`")) && err.contains(words), "{key}: {err}");
+    }
+}
