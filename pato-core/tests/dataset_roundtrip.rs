@@ -302,6 +302,11 @@ fn the_robots_state_is_stored_apart_from_the_scenes_and_read_back_whole() {
     assert_eq!(stats["observation.environment_state"]["mean"].as_array().map(Vec::len), Some(1), "{stats}");
     // PATO's models read the observation whole, as before.
     assert_eq!(Dataset::open(&root).unwrap().load_episodes().unwrap(), written);
+    // The README beside the data says so, with the names, and which checker warnings to expect.
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    for words in ["`observation.state` (2 values): the robot's own state: pos.x, pos.y.", "`observation.environment_state` (1 values)", "## What a dataset checker warns about, by design", "an assisted-collection session"] {
+        assert!(readme.contains(words), "{words:?} not in:\n{readme}");
+    }
 }
 
 #[test]
