@@ -734,11 +734,7 @@ fn a_gymnasium_robot_gets_its_d_pre_from_a_person_at_the_console_and_then_the_ga
     let (dir, browser, mut console) = robot_1_taken_over(&record);
     console.line_with("has no cameras");
     browser.script(PUSHER_BY_HAND);
-    let start = Instant::now();
-    while browser.script("return Number(document.getElementById('demos').textContent);").as_f64().unwrap() < 3.0 {
-        assert!(start.elapsed() < Duration::from_secs(240), "fewer than 3 demonstrations after 240 s");
-        std::thread::sleep(Duration::from_millis(250));
-    }
+    browser.wait_for("3 demonstrations", "Number(document.getElementById('demos').textContent) >= 3");
     browser.script("clearInterval(window.pusher); return true;");
     end_session(&browser);
     let session = console.finish().join("dataset");

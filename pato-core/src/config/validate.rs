@@ -244,6 +244,13 @@ impl ExperimentConfig {
         if d.features.is_some() {
             return Err(self.invalid("dataset.features", "maps the features of a LeRobot dataset of your own (dataset.source = \"lerobot\"); a session PATO recorded needs none"));
         }
+        self.refuse_generator_settings("a recorded session (dataset.source = \"session\")")
+    }
+
+    /// A D_pre that brings its own episodes and tasks (`what` it is) takes none of the generated
+    /// D_pre's settings: they would be silently ignored. A default left as it is says nothing.
+    fn refuse_generator_settings(&self, what: &str) -> Result<(), ConfigError> {
+        let d = &self.dataset;
         for (key, set) in [
             ("dataset.episodes", d.episodes != 0),
             ("dataset.tasks", !d.tasks.is_empty()),
@@ -253,7 +260,7 @@ impl ExperimentConfig {
             ("dataset.max_attempts", d.max_attempts != default_max_attempts()),
         ] {
             if set {
-                return Err(self.invalid(key, "is a setting of the generated D_pre; a recorded session (dataset.source = \"session\") brings its own episodes and tasks: remove it"));
+                return Err(self.invalid(key, format!("is a setting of the generated D_pre; {what} brings its own episodes and tasks: remove it")));
             }
         }
         Ok(())
@@ -266,19 +273,7 @@ impl ExperimentConfig {
         let Some(features) = &d.features else {
             return Err(self.invalid("dataset.features", "must be set with dataset.source = \"lerobot\": which features are the state (`state = [\"observation.state\"]`), the action (`action = \"action\"`), its gripper dimension (`gripper`, or \"none\") and the end-effector position (`eef_pos`)"));
         };
-        // Generator settings would be silently ignored; a default left as it is says nothing.
-        for (key, set) in [
-            ("dataset.episodes", d.episodes != 0),
-            ("dataset.tasks", !d.tasks.is_empty()),
-            ("dataset.expert_noise", d.expert_noise.is_some()),
-            ("dataset.expert_speed", d.expert_speed != one()),
-            ("dataset.seed", d.seed != 0),
-            ("dataset.max_attempts", d.max_attempts != default_max_attempts()),
-        ] {
-            if set {
-                return Err(self.invalid(key, "is a setting of the generated D_pre; a LeRobot dataset (dataset.source = \"lerobot\") brings its own episodes and tasks: remove it"));
-            }
-        }
+        self.refuse_generator_settings("a LeRobot dataset (dataset.source = \"lerobot\")")?;
         if self.env.is_some() {
             return Err(self.invalid(
                 "env",

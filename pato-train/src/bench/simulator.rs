@@ -12,15 +12,12 @@ pub(super) fn bridge(env_config: &pato_core::config::EnvConfig, steps: usize) ->
     let spec = env.spec().clone();
     let task = spec.tasks[0].clone();
     let noise = spec.default_expert_noise;
-    // Does it have an expert? A refusal says no (the worker answers and goes on).
-    let with_expert = match env.reset_with(Some(0), Some(&task), false, Some(ExpertQuery { task: &task, noise })) {
+    // Does it have an expert? A refusal says no, and the worker stays usable.
+    let with_expert = match env.expert_action(&task, noise) {
         Ok(_) => true,
-        Err(e) if e.to_string().contains("no scripted expert") => false,
-        Err(e) => return Err(e).context("the first reset"),
+        Err(pato_sim_bridge::BridgeError::Refused { .. }) => false,
+        Err(e) => return Err(e).context("asking for the expert's action"),
     };
-    if !with_expert {
-        env = Worker::spawn(&options).with_context(|| format!("starting the `{env_name}` simulator"))?;
-    }
     let mut rng = <rand::rngs::StdRng as rand::SeedableRng>::seed_from_u64(0);
     let mut uniform = move || -> Vec<f32> { spec.action_low.iter().zip(&spec.action_high).map(|(&lo, &hi)| rand::Rng::random_range(&mut rng, lo..=hi)).collect() };
     // One round trip per control step: with an expert, the step also returns its next action.
