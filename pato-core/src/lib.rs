@@ -37,6 +37,8 @@ pub enum Error {
     Sweep(#[from] study::SweepError),
     #[error(transparent)]
     Diverged(#[from] train::Diverged),
+    #[error(transparent)]
+    Continual(#[from] study::continual::ContinualError),
     /// A failure inside one episode of a stage (a simulator error, a non-finite value), with the
     /// episode it happened in; the source names the step.
     #[error("{episode}: {source}")]

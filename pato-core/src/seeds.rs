@@ -61,6 +61,9 @@ pub enum Stream {
     /// The fleet seed of the practice session before the session of `fleet_seed`: its own
     /// scenes (far from every session's) and draws.
     PracticeSession { fleet_seed: u64 },
+    /// The fleet seed of round `round` (from 1) of the continual collection of `fleet_seed`:
+    /// scenes of its own, far from every other session's.
+    ContinualRound { fleet_seed: u64, round: usize },
 }
 
 /// The first reset seed of `pato-train evaluate`'s scenes: far from D_pre's
@@ -92,6 +95,7 @@ pub fn derive(stream: Stream) -> u64 {
         BcEvaluationScene { rollout } => 90_000_000 + rollout as u64,
         ConsoleSideTask { seed } => seed ^ 0x0dd_c4a2,
         PracticeSession { fleet_seed } => 10_000 + fleet_seed,
+        ContinualRound { fleet_seed, round } => 30_000 + 100 * fleet_seed + round as u64,
     }
 }
 
@@ -123,6 +127,8 @@ mod tests {
             ..=derive(Stream::SessionScene { fleet_seed: derive(Stream::OperatorSessions { operator: 100 }), robot: 3, episode: 99 });
         ranges.push(("sessions", sessions));
         let practice = |op| derive(Stream::PracticeSession { fleet_seed: derive(Stream::OperatorSessions { operator: op }) });
+        let rounds = |op, round| derive(Stream::ContinualRound { fleet_seed: derive(Stream::OperatorSessions { operator: op }), round });
+        ranges.push(("continual rounds", derive(Stream::SessionScene { fleet_seed: rounds(0, 1), robot: 0, episode: 0 })..=derive(Stream::SessionScene { fleet_seed: rounds(100, 8), robot: 3, episode: 99 })));
         ranges.push(("practice sessions", derive(Stream::SessionScene { fleet_seed: practice(0), robot: 0, episode: 0 })..=derive(Stream::SessionScene { fleet_seed: practice(100), robot: 0, episode: 99 })));
         for (i, (a, ra)) in ranges.iter().enumerate() {
             for (b, rb) in &ranges[..i] {

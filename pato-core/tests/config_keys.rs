@@ -68,7 +68,7 @@ fn full(path: &Path) -> Value {
     let mut v: Value = toml::from_str(&toml::to_string(&config).unwrap()).unwrap();
     // `env.options` is left out: its keys are the factory's own keyword arguments, which the
     // factory checks when the worker starts (tested in the bridge's conformance tests).
-    let optional: [(&str, &str, Value); 12] = [
+    let optional: [(&str, &str, Value); 13] = [
         ("", "reports_dir", Value::String("reports".into())),
         ("env", "factory", Value::String("pato_sim.registry:blocks".into())),
         ("dataset", "expert_noise", Value::Float(0.1)),
@@ -81,6 +81,7 @@ fn full(path: &Path) -> Value {
         ("studies", "results_dir", Value::String("results".into())),
         ("studies", "parallel", Value::Integer(2)),
         ("studies", "skill_spread", Value::Float(0.25)),
+        ("continual", "output_dir", Value::String("continual".into())),
     ];
     for (section, key, value) in optional {
         let table = if section.is_empty() { v.as_table_mut().unwrap() } else { v.get_mut(section).unwrap().as_table_mut().unwrap() };
@@ -120,7 +121,7 @@ const AT_MOST_ONE: &[&str] = &[
 ];
 
 /// String keys that take any text; the task names are checked against the environment's.
-const FREE_TEXT: &[&str] = &["name", "env.name", "dataset.path", "train.run_dir", "reports_dir", "fleet.output_dir", "studies.results_dir"];
+const FREE_TEXT: &[&str] = &["name", "env.name", "dataset.path", "train.run_dir", "reports_dir", "fleet.output_dir", "studies.results_dir", "continual.output_dir"];
 const TASK_LISTS: &[&str] = &["dataset.tasks", "fleet.intended_tasks", "fleet.practice_tasks"];
 /// Subtask names, checked against the environment's labels.
 const SUBTASK_LISTS: &[&str] = &["operator.redirect_subtasks"];

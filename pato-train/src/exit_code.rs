@@ -65,7 +65,8 @@ fn classify(e: &(dyn std::error::Error + 'static)) -> Option<Failure> {
             | pato_core::Error::DirtyCode { .. }
             | pato_core::Error::GenerateLabDataset(_)
             | pato_core::Error::Cameras { .. }
-            | pato_core::Error::NoHeldOutEpisode { .. } => Some(BadInput),
+            | pato_core::Error::NoHeldOutEpisode { .. }
+            | pato_core::Error::Continual(_) => Some(BadInput),
             // What failed in the episode decides.
             pato_core::Error::InEpisode { source, .. } => classify(source.as_ref()),
             pato_core::Error::Diverged(_) | pato_core::Error::ExpertFailed { .. } | pato_core::Error::NoRobots | pato_core::Error::WriterStopped(_) => Some(Internal),

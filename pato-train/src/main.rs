@@ -124,6 +124,10 @@ enum Command {
         #[arg(long)]
         tune: bool,
     },
+    /// Collect in rounds ([continual]): after each round's session the assistant retrains on
+    /// D_pre plus every demonstration collected so far, and the gate recalibrates, for the next
+    /// round. One folder per round; a rerun resumes where it stopped.
+    Continual { config: PathBuf },
     /// Run the config's studies: every job without an up-to-date result file, in parallel;
     /// an interrupted sweep resumes where it stopped.
     Sweep {
@@ -222,6 +226,7 @@ fn run() -> Result<()> {
         (Some(Command::Collect { config, session, seed }), _) => stages::collect(&config, stages::SessionOverrides { session, seed }).map(|_| ()),
         (Some(Command::Console { config, session, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method: session.method, port, bind }),
         (Some(Command::Console { config, session, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, session, port, bind, teleop_scale }).map(|_| ()),
+        (Some(Command::Continual { config }), _) => stages::continual(&config),
         (Some(Command::Sweep { config, jobs, emit_slurm, binary }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref(), binary.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),

@@ -590,3 +590,69 @@ pub fn report(config_path: &Path, results: &[std::path::PathBuf], allow_dirty: b
     println!("  {} files; index {}", out.files.len(), index.display());
     Ok(())
 }
+
+/// One continual collection of the config's `[continual]`, on its first training seed: the
+/// D_pre models trained and calibrated first (reused where they are), unless it begins from
+/// nothing.
+pub fn continual(config_path: &Path) -> Result<()> {
+    use pato_core::study::{ContinualEvent, Retraining};
+    let all = load(config_path)?;
+    let Some(c) = all.continual.clone() else {
+        return Err(crate::exit_code::bad_input(pato_core::study::continual::ContinualError::NotConfigured(config_path.to_path_buf()).to_string()));
+    };
+    let config = all.for_training_seed(all.train.seed);
+    if c.d_pre {
+        generate(config_path, false)?;
+        train_seed(&config, &all, false)?;
+        calibrate_seed(&config, &all, CalibrateOptions::default())?;
+    } else {
+        println!("continual: from nothing ([continual] d_pre = false): round 1 is unassisted, and the first retraining trains on its demonstrations alone");
+    }
+    println!(
+        "continual: {} rounds of {} simulated min with {} robot(s), each retraining from {} -> {}",
+        c.rounds,
+        c.minutes,
+        config.fleet.robots,
+        match c.start {
+            pato_core::config::RetrainStart::Previous => format!("the previous round's weights for {} steps per model", c.warm_steps),
+            pato_core::config::RetrainStart::Scratch => "fresh weights".to_string(),
+        },
+        config.continual_dir().display()
+    );
+    let device = device(config.train.backend);
+    let show = |r: &pato_core::study::RoundRecord| {
+        let share = r.operator_share().map_or("-".into(), |s| format!("{:.0} %", 100.0 * s));
+        let asks = r.asks_per_demonstration().map_or("-".into(), |a| format!("{a:.2}"));
+        format!("{} demonstrations ({:.2}/min), {asks} asks per demonstration, operator drove {share} of steps, with {} models", r.demonstrations, r.throughput(), r.models.describe())
+    };
+    let records = pato_core::study::run_continual(&config, &device, |event| match event {
+        ContinualEvent::Reused(r) => println!("round {}: reused: {}", r.round, show(r)),
+        ContinualEvent::Started { round, models } => println!("round {round}: collecting with {} models", models.describe()),
+        ContinualEvent::Collected { round, demonstrations, reused: true } => println!("round {round}: its session was complete ({demonstrations} demonstrations); retraining"),
+        ContinualEvent::Collected { .. } => {}
+        ContinualEvent::Retraining { round, episodes, warm } => println!("round {round}: retraining {} on {episodes} episodes", if warm { "warm" } else { "from scratch" }),
+        ContinualEvent::Committed(r) => {
+            println!("round {}: {}", r.round, show(r));
+            match &r.retraining {
+                Retraining::Retrained { train_seconds, calibrate_seconds, thresholds: t, calibrated_omega, calibrated_gamma, on_held_out_episodes, .. } => {
+                    let beside = |v: f32, c: f32| if v == c { String::new() } else { format!(" (recalibrated {c:.3e})") };
+                    println!(
+                        "  retrained in {train_seconds:.1} s, recalibrated in {calibrate_seconds:.1} s{}: omega {:.3e} [{}]{}, gamma {:.3e} [{}]{}",
+                        if *on_held_out_episodes { " on the held-out collected episodes by the quantile rule (the first calibration from nothing)" } else { "" },
+                        t.omega,
+                        t.omega_source,
+                        beside(t.omega, *calibrated_omega),
+                        t.gamma,
+                        t.gamma_source,
+                        beside(t.gamma, *calibrated_gamma)
+                    );
+                }
+                Retraining::Skipped { reason } | Retraining::Failed { reason } => println!("  no retraining: {reason}"),
+                Retraining::Last => {}
+            }
+        }
+    })
+    .context("running the continual collection")?;
+    println!("continual: {} rounds -> {}", records.len(), config.continual_dir().display());
+    Ok(())
+}

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+mod continual;
 mod dataset;
 mod fleet;
 mod gate;
@@ -19,6 +20,7 @@ pub(crate) mod toml_position;
 mod train;
 mod validate;
 
+pub use continual::{ContinualConfig, RetrainStart};
 pub use dataset::{CameraRecording, DatasetConfig, DatasetSource, EnvConfig, LabFeatures, NO_GRIPPER};
 pub use fleet::{FleetConfig, Method};
 pub use gate::{GateConfig, SignalSchedule, SubgoalTracking, ThresholdRule};
@@ -82,6 +84,9 @@ pub struct ExperimentConfig {
     /// The paper's studies, run as sweeps of sessions and merged into reports.
     #[serde(default)]
     pub studies: StudiesConfig,
+    /// Collection in rounds with the assistant retrained between them (`pato-train continual`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continual: Option<ContinualConfig>,
     /// A lab's cluster, for `--emit-slurm`.
     #[serde(default, skip_serializing_if = "SlurmConfig::is_default")]
     pub slurm: SlurmConfig,
@@ -236,6 +241,14 @@ impl ExperimentConfig {
         match &self.fleet.output_dir {
             Some(p) => self.resolve(p),
             None => self.resolve(&Path::new("..").join("collected").join(&self.name)),
+        }
+    }
+
+    /// Where `pato-train continual` writes its rounds.
+    pub fn continual_dir(&self) -> PathBuf {
+        match self.continual.as_ref().and_then(|c| c.output_dir.as_ref()) {
+            Some(p) => self.resolve(p),
+            None => self.resolve(&Path::new("..").join("continual").join(&self.name)),
         }
     }
 

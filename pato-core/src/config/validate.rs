@@ -112,6 +112,17 @@ impl ExperimentConfig {
                 return Err(self.invalid(key, format!("must be a finite number >= 0, got {v}")));
             }
         }
+        if let Some(c) = &self.continual {
+            if c.rounds == 0 {
+                return Err(self.invalid("continual.rounds", "must be at least 1"));
+            }
+            if !(c.minutes.is_finite() && c.minutes > 0.0) {
+                return Err(self.invalid("continual.minutes", format!("must be a positive number of minutes, got {}", c.minutes)));
+            }
+            if c.warm_steps == 0 {
+                return Err(self.invalid("continual.warm_steps", "must be at least 1 (start = \"scratch\" retrains with each model's own steps instead)"));
+            }
+        }
         let f = &self.fleet;
         if f.robots == 0 {
             return Err(self.invalid("fleet.robots", "must be at least 1"));

@@ -132,6 +132,12 @@ pub fn collect(config: &ExperimentConfig, device: &burn::prelude::Device) -> Res
 
 /// [`collect`] with options.
 pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, options: CollectOptions) -> Result<CollectReport, Error> {
+    collect_into(config, device, options, session_dir(config))
+}
+
+/// [`collect_with`] into `dir` (a continual round's `session/`) instead of the config's
+/// collected folder.
+pub fn collect_into(config: &ExperimentConfig, device: &burn::prelude::Device, options: CollectOptions, dir: PathBuf) -> Result<CollectReport, Error> {
     let f = &config.fleet;
     let seconds = f.minutes * 60.0;
     let bar = if options.progress { progress::bar((seconds / 6.0).round() as u64, "simulated min/10") } else { indicatif::ProgressBar::hidden() };
@@ -143,7 +149,7 @@ pub fn collect_with(config: &ExperimentConfig, device: &burn::prelude::Device, o
         }
         Ok(Box::new(op))
     };
-    let report = collect_by(config, device, options, session_dir(config), operator, |t| bar.set_position((t / 6.0) as u64));
+    let report = collect_by(config, device, options, dir, operator, |t| bar.set_position((t / 6.0) as u64));
     bar.finish_and_clear();
     report
 }

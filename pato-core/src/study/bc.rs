@@ -72,7 +72,7 @@ pub fn train_and_evaluate(config: &ExperimentConfig, dataset_dir: &Path, seed: u
         e => e,
     })?;
     let run = RunFolder::new(out_dir);
-    let (curve, train_seconds) = train::train_flat(&c, &data, device, seed, &run)?;
+    let (curve, train_seconds) = train::train_flat(&c, &data, device, seed, &run, None)?;
     train::write_curve(&run, FLAT_ENSEMBLE, &curve)?;
     let policy: FlatEnsemble = train::load(|| train::flat_config(&c, &spec).init(device), &run, FLAT_ENSEMBLE)?;
 

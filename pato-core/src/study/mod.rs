@@ -2,6 +2,7 @@
 //! trainings), their result files, a Slurm export, and the reports merged from them.
 
 pub mod bc;
+pub mod continual;
 pub mod job;
 pub mod methods_table;
 pub mod operator_calibration;
@@ -11,6 +12,7 @@ pub mod slurm;
 pub mod sweep;
 
 pub use bc::{BcOutcome, train_and_evaluate};
+pub use continual::{ContinualEvent, ModelsInUse, Retraining, RoundRecord, read_rounds, run_continual};
 pub use job::{BcJob, Job, OperatorSpread, Scale, SessionJob, StudyKind, Work, operator_config, operator_seed, plan};
 pub use report::{ReportOutput, ReportSummary, Table, load_results, update_index, write_report};
 pub use slurm::{ExportPlan, Resources, SlurmExport, SlurmPaths, SlurmPhase, SlurmTask, TaskState, emit_slurm, study_phases, task_name};

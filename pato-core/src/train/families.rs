@@ -26,9 +26,12 @@ pub fn q_config(config: &ExperimentConfig, spec: &EnvSpec) -> TwinQConfig {
     TwinQConfig::new(spec.observation_size, spec.action_size).with_width(config.model.q.width).with_depth(config.model.q.depth)
 }
 
-pub(super) fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
+pub(super) fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder, warm: Option<&RunFolder>) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    let model: SubgoalCvae = super::lazily_seeded(device, seed, || cvae_config(config, &data.spec).init(&ad));
+    let model: SubgoalCvae = match warm {
+        Some(from) => super::warm(device, seed, || load(|| cvae_config(config, &data.spec).init(&ad), from, SUBGOAL_CVAE))?,
+        None => super::lazily_seeded(device, seed, || cvae_config(config, &data.spec).init(&ad)),
+    };
     let (b, d, beta) = (config.train.batch_size, data.spec.observation_size, config.model.subgoal.beta);
     let w = &data.train;
     let mut sampler = Sampler::new(w.len, seed);
@@ -65,9 +68,12 @@ pub(super) fn train_cvae(config: &ExperimentConfig, data: &TrainingData, device:
     Ok((curve, secs))
 }
 
-pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
+pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder, warm: Option<&RunFolder>) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    let model: SkillEnsemble = super::lazily_seeded(device, seed, || skill_config(config, &data.spec).init(&ad));
+    let model: SkillEnsemble = match warm {
+        Some(from) => super::warm(device, seed, || load(|| skill_config(config, &data.spec).init(&ad), from, SKILL_ENSEMBLE))?,
+        None => super::lazily_seeded(device, seed, || skill_config(config, &data.spec).init(&ad)),
+    };
     let (k, b) = (config.model.ensemble_size, config.train.batch_size);
     let w = &data.train;
     let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seeds::derive(Stream::SkillMemberBatches { model_seed: seed, member: m }))).collect();
@@ -101,10 +107,13 @@ pub(super) fn train_skills(config: &ExperimentConfig, data: &TrainingData, devic
     Ok((curve, secs))
 }
 
-pub(crate) fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder) -> Result<(LossCurve, f64), Error> {
+pub(crate) fn train_flat(config: &ExperimentConfig, data: &TrainingData, device: &Device, seed: u64, run: &RunFolder, warm: Option<&RunFolder>) -> Result<(LossCurve, f64), Error> {
     let ad = device.clone().autodiff();
-    // Nothing after the initialisation draws.
-    let model: FlatEnsemble = super::seeded_init(device, seed, || flat_config(config, &data.spec).init(&ad));
+    let model: FlatEnsemble = match warm {
+        Some(from) => super::warm(device, seed, || load(|| flat_config(config, &data.spec).init(&ad), from, FLAT_ENSEMBLE))?,
+        // Nothing after the initialisation draws.
+        None => super::seeded_init(device, seed, || flat_config(config, &data.spec).init(&ad)),
+    };
     let (k, b, d, a) = (config.model.ensemble_size, config.train.batch_size, data.spec.observation_size, data.spec.action_size);
     let w = &data.train;
     let mut samplers: Vec<Sampler> = (0..k).map(|m| Sampler::new(w.len, seeds::derive(Stream::FlatMemberBatches { model_seed: seed, member: m }))).collect();

@@ -48,6 +48,14 @@ use families::*;
 
 use crate::model::backend_rng::seeded as seeded_init;
 
+/// A model loaded from the checkpoint a warm start continues, with the generator seeded after
+/// the load, so that what its training draws (the CVAE's noise) is the same in every run.
+fn warm<M>(device: &Device, seed: u64, load: impl FnOnce() -> Result<M, RunError>) -> Result<M, RunError> {
+    let model = load()?;
+    device.seed(seed);
+    Ok(model)
+}
+
 /// Seeds the generator for a model that trains alone in its stage: its parameters are drawn on
 /// first use, interleaved with what its training draws (the CVAE's noise), as they always were.
 fn lazily_seeded<M>(device: &Device, seed: u64, init: impl FnOnce() -> M) -> M {
@@ -139,8 +147,22 @@ impl fmt::Display for TrainReport {
 
 /// Trains (or reuses) every model of the config into its run folder.
 pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> Result<TrainReport, Error> {
+    train_all_from(config, device, retrain, None)
+}
+
+/// [`train_all`], each model starting from its weights in `warm` (another run folder, e.g. the
+/// previous continual round's) instead of fresh ones, for the config's step budgets, with that
+/// folder's normalisation statistics. A checkpoint's settings then name the one it continued.
+pub fn train_all_from(config: &ExperimentConfig, device: &Device, retrain: bool, warm: Option<&RunFolder>) -> Result<TrainReport, Error> {
     let dataset = Dataset::open_for(config)?;
-    let data = TrainingData::new(config, &dataset)?;
+    let warm_manifest = match warm {
+        Some(from) => Some((from.read_manifest()?, from.read_normalizer()?)),
+        None => None,
+    };
+    let data = match &warm_manifest {
+        Some((_, norm)) => TrainingData::with_normalizer(config, &dataset, norm.clone())?,
+        None => TrainingData::new(config, &dataset)?,
+    };
     let run = RunFolder::new(config.run_dir());
     // Absent before the first training; damaged ones are errors (`?`), not a reason to retrain.
     let mut manifest = run.manifest_if_trained()?.unwrap_or_default();
@@ -156,7 +178,12 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
     let mut report = TrainReport::default();
     for (i, kind) in ModelKind::TRAINED_ON_D_PRE.into_iter().enumerate() {
         let name = kind.name();
-        let settings = model_settings(config, &dataset, kind);
+        let mut settings = model_settings(config, &dataset, kind);
+        if let Some((from, _)) = &warm_manifest {
+            let from_run = warm.expect("read with its manifest");
+            let continued = from.models.get(name).filter(|_| from_run.model_path(name).exists()).ok_or_else(|| RunError::MissingModel { run: from_run.root.clone(), model: name.into() })?;
+            settings[run_folder::CONTINUED_FROM] = json!(continued.fingerprint);
+        }
         let fp = fingerprint(&settings);
         if !retrain
             && let Some(entry) = manifest.models.get(name)
@@ -169,9 +196,9 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
         // Each family seeds its own initialisation with it.
         let seed = seeds::derive(Stream::ModelInit { train_seed: config.train.seed, model: i });
         let (curve, seconds) = match kind {
-            ModelKind::SubgoalCvae => train_cvae(config, &data, device, seed, &run)?,
-            ModelKind::SkillEnsemble => train_skills(config, &data, device, seed, &run)?,
-            ModelKind::FlatEnsemble => train_flat(config, &data, device, seed, &run)?,
+            ModelKind::SubgoalCvae => train_cvae(config, &data, device, seed, &run, warm)?,
+            ModelKind::SkillEnsemble => train_skills(config, &data, device, seed, &run, warm)?,
+            ModelKind::FlatEnsemble => train_flat(config, &data, device, seed, &run, warm)?,
             ModelKind::QFunction => unreachable!("not in TRAINED_ON_D_PRE: ThriftyDAgger++'s preparation trains it"),
         };
         write_curve(&run, name, &curve)?;

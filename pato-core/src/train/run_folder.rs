@@ -45,6 +45,9 @@ pub enum RunError {
     File(#[from] FileError),
 }
 
+/// The settings key naming the checkpoint (its fingerprint) a warm start trained on from.
+pub const CONTINUED_FROM: &str = "continued_from";
+
 const MANIFEST: FileKind = FileKind { name: "training manifest", remedy: "delete the run folder's manifest.json and run `pato-train train <config>` to retrain every model" };
 const NORMALIZATION: FileKind = FileKind { name: "normalisation statistics file", remedy: "delete it and run `pato-train train <config>` to recompute it (the checkpoints are retrained too)" };
 
@@ -139,6 +142,12 @@ impl RunFolder {
     /// The manifest entry of `model`, checked against the settings the config implies now.
     pub fn checked_entry(&self, manifest: &Manifest, model: &str, settings: &serde_json::Value) -> Result<ModelEntry, RunError> {
         let entry = manifest.models.get(model).ok_or_else(|| RunError::MissingModel { run: self.root.clone(), model: model.into() })?;
+        // Which checkpoint a warm start continued is the run's history, not the config's.
+        let mut settings = settings.clone();
+        if let Some(from) = entry.settings.get(CONTINUED_FROM) {
+            settings[CONTINUED_FROM] = from.clone();
+        }
+        let settings = &settings;
         if &entry.settings != settings {
             let differences = differences("", &entry.settings, settings).join(", ");
             return Err(RunError::Mismatch { run: self.root.clone(), model: model.into(), differences });

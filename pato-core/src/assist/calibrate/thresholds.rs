@@ -504,3 +504,24 @@ pub(super) const SIGNALS_FILE: FileKind = FileKind { name: "calibration signals 
 pub fn read_calibration_signals(run: &RunFolder) -> Result<Option<Vec<CalibrationTrajectory>>, StoredFileError> {
     read_calibration_signals_for(run, Method::Pato)
 }
+
+/// Between continual rounds: the values the round's calibration just put in effect are its
+/// recalibration, source `continual`; a person's values, which it kept, stay as they are. The
+/// file replaced is the one that calibration wrote a moment before, so it goes to no history.
+/// Returns PATO's thresholds as they now are.
+pub fn mark_continual(config: &ExperimentConfig) -> Result<Thresholds, Error> {
+    let run = RunFolder::new(config.run_dir());
+    let per_segment = config.gate.unseen_per_segment;
+    for method in [Method::Pato, Method::PatoFlat] {
+        let path = Thresholds::path_for(&run, method);
+        let Some(mut th) = Thresholds::read(&path, method)? else { continue };
+        for source in [&mut th.own.omega_source, &mut th.own.gamma_source] {
+            if *source == ThresholdSource::Calibrated {
+                *source = ThresholdSource::Continual;
+            }
+        }
+        let trajectories = read_calibration_signals_for(&run, method)?;
+        crate::files::write_bytes(&path, th.to_text(trajectories.as_deref(), per_segment).as_bytes())?;
+    }
+    Thresholds::load(config)
+}

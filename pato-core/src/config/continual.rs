@@ -1,0 +1,50 @@
+//! `[continual]`: collection in rounds, the assistant retrained between them on D_pre plus every
+//! demonstration collected so far (`pato-train continual`).
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// What each retraining starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RetrainStart {
+    /// The previous round's weights and normalisation, trained on for `warm_steps` more steps
+    /// per model: what a lab can afford between rounds.
+    Previous,
+    /// Fresh weights, each model's full step budget of `[model]`.
+    Scratch,
+}
+
+impl RetrainStart {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Previous => "previous",
+            Self::Scratch => "scratch",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContinualConfig {
+    /// Collection rounds; the models retrain after each one but the last.
+    pub rounds: usize,
+    /// Each round's session, in simulated minutes, with `[fleet]`'s method, robots and operator.
+    pub minutes: f64,
+    pub start: RetrainStart,
+    /// With `start = "previous"`: gradient steps per model for each retraining (the subgoal
+    /// CVAE, the skill ensemble and the flat ensemble alike).
+    pub warm_steps: usize,
+    /// false: begin from nothing. The first round is unassisted teleoperation (there is no
+    /// assistant yet), and the first retraining trains from scratch on its demonstrations.
+    pub d_pre: bool,
+    /// Where the rounds are written (default `../continual/<name>`), one folder per round.
+    pub output_dir: Option<PathBuf>,
+}
+
+impl Default for ContinualConfig {
+    fn default() -> Self {
+        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, d_pre: true, output_dir: None }
+    }
+}

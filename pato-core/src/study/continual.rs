@@ -1,0 +1,398 @@
+//! `pato-train continual`: collection in rounds, the assistant retrained between them on D_pre
+//! plus every demonstration collected so far, and its gate recalibrated by the same rule.
+//!
+//! Each round is a folder, `round-NN/`: the round's `session/` (as `collect` writes one, run
+//! with the models in use), then, where it brought demonstrations, the training set after it
+//! (`dataset/`, LeRobot layout, operator- and robot-driven frames with their `intervention`
+//! column) and the models retrained on it with their thresholds (`run/`), which the next round
+//! runs. `round.json`, written last, commits the round: a rerun skips committed rounds, and a
+//! killed round resumes from the stages it finished (a whole session, a dataset, each model,
+//! the calibration), so at most the stage in flight is lost.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::assist::{InEffect, Thresholds};
+use crate::config::{ExperimentConfig, Method, RetrainStart};
+use crate::data::{Dataset, DatasetKind, DatasetWriter};
+use crate::fleet::{CollectOptions, EventLog, Metrics, SessionInfo};
+use crate::seeds::{self, Stream};
+use crate::train::RunFolder;
+use crate::{Error, files};
+
+/// Why a continual collection cannot run as configured.
+#[derive(Debug, thiserror::Error)]
+pub enum ContinualError {
+    #[error("{0} has no [continual] section: set its rounds, their minutes and what each retraining starts from (README, \"Continual PATO\")")]
+    NotConfigured(PathBuf),
+    #[error("{config}: continual collection retrains PATO's assistant between rounds, so `fleet.method` must be \"pato\", not \"{method}\"")]
+    Method { config: PathBuf, method: Method },
+}
+
+/// Which models a round's session ran.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum ModelsInUse {
+    /// None yet (a collection from nothing before its first retraining): unassisted.
+    None,
+    /// The experiment's own, trained on D_pre.
+    DPre,
+    /// Retrained after round `round`; `warm`: from the models before it.
+    Round { round: usize, warm: bool },
+}
+
+impl ModelsInUse {
+    pub fn describe(self) -> String {
+        match self {
+            Self::None => "none (unassisted)".into(),
+            Self::DPre => "D_pre's".into(),
+            Self::Round { round, warm: true } => format!("round {round}'s (warm)"),
+            Self::Round { round, warm: false } => format!("round {round}'s (from scratch)"),
+        }
+    }
+}
+
+/// What happened after a round's session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "outcome")]
+pub enum Retraining {
+    /// The models were retrained and the gate recalibrated; the next round runs them.
+    Retrained {
+        warm: bool,
+        /// The training set: episodes (D_pre's and every successful collected one) and frames.
+        episodes: usize,
+        frames: usize,
+        train_seconds: f64,
+        calibrate_seconds: f64,
+        /// PATO's thresholds in effect for the next round, with their sources.
+        thresholds: InEffect,
+        /// What the recalibration chose, where a person's value stays in effect instead.
+        calibrated_omega: f32,
+        calibrated_gamma: f32,
+        /// The first calibration of a collection from nothing: on the held-out collected
+        /// episodes, by the quantile rule (no labelled states to separate).
+        on_held_out_episodes: bool,
+    },
+    /// Nothing to learn from: the models in use stay.
+    Skipped { reason: String },
+    /// The retraining failed (a diverged loss, too few episodes to hold one out): the models
+    /// in use stay, and nothing collected is lost.
+    Failed { reason: String },
+    /// The last round: nothing runs after it.
+    Last,
+}
+
+/// One committed round: `round-NN/round.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoundRecord {
+    pub round: usize,
+    pub models: ModelsInUse,
+    /// Each model the session ran, by the fingerprint of what trained it (its manifest entry's:
+    /// training is deterministic, so equal fingerprints are equal weights); empty unassisted.
+    pub model_fingerprints: std::collections::BTreeMap<String, String>,
+    /// The thresholds the session's gate ran with.
+    pub thresholds: Option<InEffect>,
+    pub method: Method,
+    pub robots: usize,
+    pub minutes: f64,
+    pub fleet_seed: u64,
+    pub demonstrations: usize,
+    pub episodes: usize,
+    /// Requests for the operator, of every reason.
+    pub asks: usize,
+    /// Of the session's recorded steps, those the operator drove (`intervention`).
+    pub operator_steps: usize,
+    pub steps: usize,
+    pub session_wall_seconds: f64,
+    pub retraining: Retraining,
+}
+
+impl RoundRecord {
+    pub fn asks_per_demonstration(&self) -> Option<f64> {
+        (self.demonstrations > 0).then(|| self.asks as f64 / self.demonstrations as f64)
+    }
+    pub fn operator_share(&self) -> Option<f64> {
+        (self.steps > 0).then(|| self.operator_steps as f64 / self.steps as f64)
+    }
+    /// Demonstrations per simulated minute.
+    pub fn throughput(&self) -> f64 {
+        self.demonstrations as f64 / self.minutes
+    }
+    /// The models the round after this one runs.
+    pub fn next_models(&self) -> ModelsInUse {
+        match self.retraining {
+            Retraining::Retrained { warm, .. } => ModelsInUse::Round { round: self.round, warm },
+            _ => self.models,
+        }
+    }
+}
+
+/// The folder of round `round` (from 1).
+pub fn round_dir(config: &ExperimentConfig, round: usize) -> PathBuf {
+    let dir = config.continual_dir().join(format!("round-{round:02}"));
+    // Absolute, since a round's config names its folders in it (and resolves a relative path
+    // against the config's folder again).
+    std::path::absolute(&dir).unwrap_or(dir)
+}
+
+fn record_path(dir: &Path) -> PathBuf {
+    dir.join("round.json")
+}
+
+const ROUND_FILE: crate::stored::FileKind = crate::stored::FileKind { name: "continual round record", remedy: "delete it to run that round's retraining again (its session is kept)" };
+
+/// The committed rounds so far, in order (a gap ends the list).
+pub fn read_rounds(config: &ExperimentConfig) -> Result<Vec<RoundRecord>, Error> {
+    let mut out = vec![];
+    let rounds = config.continual.as_ref().map_or(0, |c| c.rounds);
+    for round in 1..=rounds {
+        match crate::stored::read_json::<RoundRecord>(&record_path(&round_dir(config, round)), ROUND_FILE)? {
+            Some(r) => out.push(r),
+            None => break,
+        }
+    }
+    Ok(out)
+}
+
+/// `config` with the models of `models` (their run folder, the training set and step budgets
+/// they were trained with) and its calibration plots in that run folder.
+pub fn models_config(config: &ExperimentConfig, models: ModelsInUse) -> ExperimentConfig {
+    let ModelsInUse::Round { round, warm } = models else { return config.clone() };
+    let dir = round_dir(config, round);
+    let mut c = config.clone();
+    c.dataset.path = dir.join("dataset");
+    c.train.run_dir = dir.join("run");
+    c.reports_dir = Some(dir.join("run").join("reports"));
+    if warm {
+        let steps = config.continual.as_ref().map_or(0, |k| k.warm_steps);
+        c.model.subgoal.steps = steps;
+        c.model.skill.steps = steps;
+        c.model.flat.steps = steps;
+    }
+    c
+}
+
+/// The session of round `round` with `models`: `[continual]`'s minutes, its own scenes.
+fn session_config(config: &ExperimentConfig, models: ModelsInUse, round: usize) -> ExperimentConfig {
+    let mut c = models_config(config, models);
+    let minutes = config.continual.as_ref().map_or(config.fleet.minutes, |k| k.minutes);
+    c.fleet.minutes = minutes;
+    c.fleet.seed = seeds::derive(Stream::ContinualRound { fleet_seed: config.fleet.seed, round });
+    if models == ModelsInUse::None {
+        c.fleet.method = Method::Unassisted;
+    }
+    c
+}
+
+/// What the caller shows as a continual collection goes.
+pub enum ContinualEvent<'a> {
+    /// A committed round read back.
+    Reused(&'a RoundRecord),
+    /// Round `round` starts with `models`.
+    Started { round: usize, models: ModelsInUse },
+    /// The session is over (or was found complete); the retraining comes next.
+    Collected { round: usize, demonstrations: usize, reused: bool },
+    /// Retraining on `episodes` episodes, warm or not.
+    Retraining { round: usize, episodes: usize, warm: bool },
+    Committed(&'a RoundRecord),
+}
+
+/// Runs (or resumes) the continual collection of `config`'s `[continual]`, on the config's own
+/// training seed. Returns every round's record.
+pub fn run_continual(config: &ExperimentConfig, device: &burn::prelude::Device, mut on: impl FnMut(ContinualEvent<'_>)) -> Result<Vec<RoundRecord>, Error> {
+    let c = config.continual.clone().ok_or_else(|| ContinualError::NotConfigured(config.source.clone()))?;
+    if config.fleet.method != Method::Pato {
+        return Err(ContinualError::Method { config: config.source.clone(), method: config.fleet.method }.into());
+    }
+    let mut records = read_rounds(config)?;
+    for r in &records {
+        on(ContinualEvent::Reused(r));
+    }
+    let mut models = records.last().map_or(if c.d_pre { ModelsInUse::DPre } else { ModelsInUse::None }, RoundRecord::next_models);
+    for round in records.len() + 1..=c.rounds {
+        on(ContinualEvent::Started { round, models });
+        let dir = round_dir(config, round);
+        files::create_dir_all(&dir)?;
+        let session = session_config(config, models, round);
+        let (info, metrics, reused) = run_or_reuse_session(&session, device, &dir.join("session"))?;
+        let (steps, operator_steps) = driven_steps(&dir.join("session").join("dataset"))?;
+        on(ContinualEvent::Collected { round, demonstrations: metrics.demonstrations, reused });
+        let retraining = if round == c.rounds {
+            Retraining::Last
+        } else {
+            retrain(config, device, &records, round, models, metrics.demonstrations, &mut on)?
+        };
+        let run = RunFolder::new(session.run_dir());
+        let record = RoundRecord {
+            round,
+            models,
+            model_fingerprints: match models {
+                ModelsInUse::None => Default::default(),
+                _ => run.read_manifest()?.models.into_iter().map(|(name, entry)| (name, entry.fingerprint)).collect(),
+            },
+            thresholds: info.thresholds,
+            method: info.method,
+            robots: info.robots,
+            minutes: info.minutes,
+            fleet_seed: info.seed,
+            demonstrations: metrics.demonstrations,
+            episodes: info.episodes_recorded,
+            asks: metrics.requests.values().sum(),
+            operator_steps,
+            steps,
+            session_wall_seconds: info.wall_seconds,
+            retraining,
+        };
+        files::write_bytes(&record_path(&dir), serde_json::to_string_pretty(&record).expect("round serialises").as_bytes())?;
+        on(ContinualEvent::Committed(&record));
+        models = record.next_models();
+        records.push(record);
+    }
+    Ok(records)
+}
+
+/// The round's session: a complete one found in `dir` (a round killed after it) is kept.
+fn run_or_reuse_session(config: &ExperimentConfig, device: &burn::prelude::Device, dir: &Path) -> Result<(SessionInfo, Metrics, bool), Error> {
+    let info_path = dir.join("session.json");
+    if info_path.exists() && dir.join("events.parquet").exists() {
+        let info: SessionInfo = crate::stored::read_json(&info_path, SESSION_FILE)?.expect("checked above");
+        let log = EventLog::read(&dir.join("events.parquet"))?;
+        let hz = Dataset::open(&dir.join("dataset"))?.spec().control_hz;
+        let metrics = Metrics::from_log(&log, info.minutes * 60.0, info.robots, hz);
+        return Ok((info, metrics, true));
+    }
+    // A round's session is the simulated operator's, so a killed one is run again whole.
+    let options = CollectOptions { keep_interrupted: false, ..CollectOptions::default() };
+    let report = crate::fleet::collect_into(config, device, options, dir.to_path_buf())?;
+    Ok((report.info, report.metrics, false))
+}
+
+const SESSION_FILE: crate::stored::FileKind = crate::stored::FileKind { name: "session record", remedy: "delete the round's folder to run its session again" };
+
+/// The recorded steps of a session's dataset, and those the operator drove.
+fn driven_steps(dataset: &Path) -> Result<(usize, usize), Error> {
+    let episodes = Dataset::open(dataset)?.load_episodes()?;
+    let frames = episodes.iter().flat_map(|e| &e.frames);
+    Ok(frames.fold((0, 0), |(all, driven), f| (all + 1, driven + usize::from(f.intervention))))
+}
+
+/// After round `round`'s session (`demonstrations` new ones): the training set, the models
+/// retrained on it and the gate recalibrated, or why not.
+fn retrain(config: &ExperimentConfig, device: &burn::prelude::Device, before: &[RoundRecord], round: usize, models: ModelsInUse, demonstrations: usize, on: &mut impl FnMut(ContinualEvent<'_>)) -> Result<Retraining, Error> {
+    let c = config.continual.as_ref().expect("checked by run_continual");
+    if demonstrations == 0 {
+        return Ok(Retraining::Skipped { reason: format!("round {round} collected no demonstration, so there is nothing new to learn from: the models in use stay") });
+    }
+    let dir = round_dir(config, round);
+    let (episodes, frames) = write_training_set(config, before, round, &dir.join("dataset"))?;
+    let warm = c.start == RetrainStart::Previous && models != ModelsInUse::None;
+    let next = models_config(config, ModelsInUse::Round { round, warm });
+    let mut next = next;
+    next.dataset.tasks = Dataset::open(&next.dataset_dir())?.demonstrations()?.iter().fold(Vec::<String>::new(), |mut tasks, e| {
+        if !tasks.contains(&e.task) {
+            tasks.push(e.task.clone());
+        }
+        tasks
+    });
+    next.dataset.episodes = episodes;
+    on(ContinualEvent::Retraining { round, episodes, warm });
+    let previous = models_config(config, models);
+    let start = Instant::now();
+    let from = warm.then(|| RunFolder::new(previous.run_dir()));
+    match crate::train::train_all_from(&next, device, false, from.as_ref()) {
+        Ok(_) => {}
+        Err(Error::Diverged(d)) => return Ok(Retraining::Failed { reason: format!("{d}: the models in use stay ({} kept for a look)", next.run_dir().display()) }),
+        Err(e) => return Err(e),
+    }
+    let train_seconds = start.elapsed().as_secs_f64();
+    carry_persons_thresholds(&previous, &next)?;
+    let start = Instant::now();
+    let on_held_out = models == ModelsInUse::None;
+    match calibrate(&next, device, on_held_out) {
+        Ok(()) => {}
+        Err(e @ Error::NoHeldOutEpisode { .. }) => return Ok(Retraining::Failed { reason: format!("{e}: the models in use stay") }),
+        Err(e) => return Err(e),
+    }
+    let th = crate::assist::mark_continual(&next)?;
+    Ok(Retraining::Retrained {
+        warm,
+        episodes,
+        frames,
+        train_seconds,
+        calibrate_seconds: start.elapsed().as_secs_f64(),
+        thresholds: InEffect { omega: th.omega, gamma: th.gamma, omega_source: th.omega_source, gamma_source: th.gamma_source },
+        calibrated_omega: th.calibrated_omega.value,
+        calibrated_gamma: th.calibrated_gamma.value,
+        on_held_out_episodes: on_held_out,
+    })
+}
+
+/// Writes the training set after round `round` into `dir` (whole, or kept where a killed round
+/// finished it): D_pre's demonstrations (unless the collection began from nothing), then each
+/// round's successful episodes in order. Returns its episodes and frames.
+fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: usize, dir: &Path) -> Result<(usize, usize), Error> {
+    if !dir.join("meta").join("info.json").exists() || dir.with_extension("partial").exists() {
+        let partial = dir.with_extension("partial");
+        if dir.exists() {
+            files::remove_dir_all(dir)?;
+        }
+        let mut sources = vec![];
+        if config.continual.as_ref().is_some_and(|c| c.d_pre) {
+            sources.push(Dataset::open_for(config)?);
+        }
+        for r in before.iter().map(|r| r.round).chain([round]) {
+            sources.push(Dataset::open(&round_dir(config, r).join("session").join("dataset"))?);
+        }
+        let spec = sources.last().expect("this round's session").spec().clone();
+        let mut writer = DatasetWriter::open(&partial, &spec, DatasetKind::Session, true)?;
+        for source in &sources {
+            for episode in source.demonstrations()? {
+                writer.append(&episode)?;
+            }
+        }
+        drop(writer);
+        files::rename(&partial, dir)?;
+    }
+    let dataset = Dataset::open(dir)?;
+    Ok((dataset.episodes.len(), dataset.total_frames()))
+}
+
+/// A person's thresholds (by hand, on the tune page, edited) in the models before stay in
+/// effect after the retraining: the new run folder starts with their files, which calibration
+/// keeps a person's values from.
+fn carry_persons_thresholds(previous: &ExperimentConfig, next: &ExperimentConfig) -> Result<(), Error> {
+    let (from, to) = (RunFolder::new(previous.run_dir()), RunFolder::new(next.run_dir()));
+    for method in [Method::Pato, Method::PatoFlat] {
+        let (source, target) = (Thresholds::path_for(&from, method), Thresholds::path_for(&to, method));
+        if target.exists() {
+            continue;
+        }
+        if let Some(th) = Thresholds::read(&source, method)?
+            && (th.own.omega_source.is_a_persons() || th.own.gamma_source.is_a_persons())
+        {
+            files::write_bytes(&target, &files::read(&source)?)?;
+        }
+    }
+    Ok(())
+}
+
+/// Calibrates the gate of `config`'s models (reused where a killed round finished it): in the
+/// simulator as `pato-train calibrate` does, or, for the first models of a collection from
+/// nothing, on the held-out collected episodes.
+fn calibrate(config: &ExperimentConfig, device: &burn::prelude::Device, on_held_out: bool) -> Result<(), Error> {
+    if crate::assist::reuse(config, false)?.is_some() {
+        return Ok(());
+    }
+    let policy = std::sync::Arc::new(crate::AssistivePolicy::load(config, device)?);
+    if on_held_out {
+        crate::assist::calibrate_on_dataset(config, &policy, device)?;
+    } else {
+        let env_config = config.simulator("calibrating the retrained gate")?;
+        let mut env = crate::bridge::Worker::spawn(&env_config.worker_options(config.gate.seed))?;
+        let mut actor = crate::agent::autonomous_actor(&policy);
+        crate::assist::calibrate(config, &policy, &mut env, &mut actor, device)?;
+    }
+    Ok(())
+}

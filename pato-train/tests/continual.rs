@@ -1,0 +1,162 @@
+//! `pato-train continual` end to end on a tiny blocks experiment (real MuJoCo): the models
+//! retrained after a round are the ones the next round runs, with their recalibrated
+//! thresholds; a round without a demonstration keeps the models in use; a round killed at any
+//! of its stages resumes to the rounds of an uninterrupted run.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+mod common;
+use common::{TINY_GATE, pato_train, text, tiny_config};
+
+/// A tiny experiment in `dir` with `[continual]` `rounds` rounds of `minutes` on 2 robots,
+/// warm retraining for 5 steps per model.
+fn continual_config(dir: &Path, rounds: usize, minutes: f64) -> PathBuf {
+    let path = dir.join("tiny.toml");
+    let rest = format!("{TINY_GATE}[fleet]\nrobots = 2\nq_rollouts = 2\nmax_episode_steps = 300\n[continual]\nrounds = {rounds}\nminutes = {minutes}\nwarm_steps = 5\noutput_dir = \"continual\"\n");
+    std::fs::write(&path, tiny_config("tiny", "", &rest)).unwrap();
+    path
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// A round's record without what the wall clock decides.
+fn round_without_wall_time(path: &Path) -> serde_json::Value {
+    let mut r = json(path);
+    r.as_object_mut().unwrap().remove("session_wall_seconds");
+    if let Some(t) = r.get_mut("retraining").and_then(|t| t.as_object_mut()) {
+        t.remove("train_seconds");
+        t.remove("calibrate_seconds");
+    }
+    r
+}
+
+fn rounds(dir: &Path, n: usize) -> Vec<serde_json::Value> {
+    (1..=n).map(|r| round_without_wall_time(&dir.join(format!("continual/round-{r:02}/round.json")))).collect()
+}
+
+/// The values in effect of a thresholds file, with their sources.
+fn in_effect(path: &Path) -> (f64, f64, String, String) {
+    let t: toml::Value = toml::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let f = |k: &str| t[k].as_float().unwrap();
+    let s = |k: &str| t[k].as_str().unwrap().to_string();
+    (f("omega"), f("gamma"), s("omega_source"), s("gamma_source"))
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn each_round_runs_the_models_retrained_after_the_one_before_and_a_killed_round_resumes_to_the_same_rounds() {
+    let whole = tempfile::tempdir().unwrap();
+    let config = continual_config(whole.path(), 3, 3.0);
+    let c = config.to_str().unwrap();
+    // The D_pre models first, so that a killed run's copy starts from the same ones.
+    for stage in ["generate", "train", "calibrate"] {
+        let out = pato_train(&[stage, c]);
+        assert!(out.status.success(), "{stage}: {}", text(&out));
+    }
+    let base = whole.path().to_path_buf();
+    let trained = tempfile::tempdir().unwrap();
+    copy_dir(&base, trained.path());
+
+    let out = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(["continual", c]).env("PATO_TRACE_WRITES", "1").output().unwrap();
+    assert!(out.status.success(), "{}", text(&out));
+    let log = text(&out);
+    let writes: Vec<(usize, PathBuf)> = String::from_utf8_lossy(&out.stderr)
+        .lines()
+        .filter_map(|l| l.strip_prefix("pato write ")?.split_once(": ").map(|(n, p)| (n.parse().unwrap(), PathBuf::from(p))))
+        .collect();
+    let expected = rounds(whole.path(), 3);
+    let round_dir = |r: usize| whole.path().join(format!("continual/round-{r:02}"));
+
+    // Round 1 runs D_pre's models; each later round the models retrained after the one before.
+    assert_eq!(expected[0]["models"]["kind"], "d_pre", "{log}");
+    let base_models = expected[0]["model_fingerprints"].clone();
+    for r in 1..3 {
+        let before = &expected[r - 1];
+        assert_eq!(before["retraining"]["outcome"], "retrained", "round {r} brought demonstrations, so the models retrain after it: {log}");
+        assert_eq!(expected[r]["models"], serde_json::json!({ "kind": "round", "round": r, "warm": true }), "{log}");
+        let run = round_dir(r).join("run");
+        let m = json(&run.join("manifest.json"));
+        let used = &expected[r]["model_fingerprints"];
+        assert_ne!(used, &base_models, "round {} runs other models than D_pre's", r + 1);
+        for model in ["subgoal_cvae", "skill_ensemble", "flat_ensemble"] {
+            // The round ran the models retrained after the one before, each continuing the
+            // checkpoint the round before ran.
+            assert_eq!(used[model], m["models"][model]["fingerprint"], "round {}'s {model}", r + 1);
+            assert_eq!(m["models"][model]["settings"]["continued_from"], expected[r - 1]["model_fingerprints"][model], "{model}: {m}");
+            assert_eq!(m["models"][model]["steps"], 5, "warm retraining runs warm_steps: {m}");
+        }
+        // The session ran with the thresholds the retraining wrote, recalibrated (`continual`).
+        let (omega, gamma, os, gs) = in_effect(&run.join("thresholds.toml"));
+        assert_eq!((os.as_str(), gs.as_str()), ("continual", "continual"));
+        let session = json(&round_dir(r + 1).join("session/session.json"));
+        let used = |k: &str| session["thresholds"][k].as_f64().unwrap() as f32;
+        assert_eq!((used("omega"), used("gamma")), (omega as f32, gamma as f32), "round {}'s gate", r + 1);
+        assert_eq!(session["thresholds"]["omega_source"], "continual");
+        // The training set holds D_pre and every demonstration so far, with who drove each step.
+        let info = json(&round_dir(r).join("dataset/meta/info.json"));
+        let collected: u64 = (0..r).map(|k| expected[k]["demonstrations"].as_u64().unwrap()).sum();
+        assert_eq!(info["total_episodes"].as_u64().unwrap(), 4 + collected, "{info}");
+        assert!(info["features"]["intervention"].is_object(), "{info}");
+    }
+    assert_eq!(expected[2]["retraining"]["outcome"], "last");
+
+    // Killed inside round 2's session, between two of its retraining's models, and after its
+    // calibration's thresholds but before its record: each rerun gives the same rounds.
+    let in_round_2 = |part: &str| writes.iter().find(|(_, p)| p.to_string_lossy().contains(&format!("round-02/{part}"))).map(|(n, _)| *n);
+    let points = [in_round_2("session.partial"), in_round_2("run/models/skill_ensemble"), in_round_2("run/thresholds.toml")];
+    for n in points {
+        let n = n.unwrap_or_else(|| panic!("round 2's writes: {writes:?}"));
+        let killed = tempfile::tempdir().unwrap();
+        copy_dir(trained.path(), killed.path());
+        let c = killed.path().join("tiny.toml");
+        let out = Command::new(env!("CARGO_BIN_EXE_pato-train")).args(["continual", c.to_str().unwrap()]).env("PATO_KILL_AFTER_WRITE", n.to_string()).output().unwrap();
+        assert_eq!(std::os::unix::process::ExitStatusExt::signal(&out.status), Some(libc::SIGKILL), "killed after write {n}: {}", text(&out));
+        assert!(killed.path().join("continual/round-01/round.json").exists(), "round 1 was committed before the kill");
+        let out = pato_train(&["continual", c.to_str().unwrap()]);
+        assert!(out.status.success(), "{}", text(&out));
+        assert!(text(&out).contains("round 1: reused"), "{}", text(&out));
+        assert_eq!(rounds(killed.path(), 3), expected, "killed after write {n} and resumed");
+    }
+}
+
+#[test]
+fn a_round_without_a_demonstration_keeps_the_models_in_use() {
+    let dir = tempfile::tempdir().unwrap();
+    // 3 simulated seconds: no demonstration finishes.
+    let config = continual_config(dir.path(), 2, 0.05);
+    let out = pato_train(&["continual", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let log = text(&out);
+    assert!(log.contains("no retraining: round 1 collected no demonstration"), "{log}");
+    let r = rounds(dir.path(), 2);
+    assert_eq!(r[0]["demonstrations"], 0);
+    assert_eq!(r[0]["retraining"]["outcome"], "skipped");
+    assert_eq!(r[1]["models"]["kind"], "d_pre", "the models in use stay");
+    assert_eq!(r[1]["model_fingerprints"], r[0]["model_fingerprints"]);
+    assert!(!dir.path().join("continual/round-01/run").exists(), "nothing was trained");
+}
+
+#[test]
+fn a_config_without_continual_rounds_is_refused_with_what_to_set() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("plain.toml");
+    std::fs::write(&path, tiny_config("plain", "", "")).unwrap();
+    let out = pato_train(&["continual", path.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("no [continual] section"), "{}", text(&out));
+}
