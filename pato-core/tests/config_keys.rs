@@ -84,8 +84,11 @@ fn full(path: &Path) -> Value {
         ("continual", "output_dir", Value::String("continual".into())),
     ];
     for (section, key, value) in optional {
-        let table = if section.is_empty() { v.as_table_mut().unwrap() } else { v.get_mut(section).unwrap().as_table_mut().unwrap() };
-        table.entry(key).or_insert(value);
+        // An optional section (`[continual]`) only where the config has it.
+        let table = if section.is_empty() { v.as_table_mut() } else { v.get_mut(section).and_then(Value::as_table_mut) };
+        if let Some(table) = table {
+            table.entry(key).or_insert(value);
+        }
     }
     v
 }
