@@ -115,6 +115,10 @@ impl Agent for ActionRepeat {
     fn session_learning(&self) -> Option<SessionLearning> {
         self.inner.session_learning()
     }
+
+    fn tuned_thresholds(&self) -> Option<(crate::assist::Gate, usize)> {
+        self.inner.tuned_thresholds()
+    }
 }
 
 #[cfg(test)]

@@ -159,6 +159,12 @@ pub trait Agent {
     fn session_learning(&self) -> Option<SessionLearning> {
         None
     }
+
+    /// With auto-tuned thresholds (`[gate] auto_tune`): the gate's thresholds now, and the
+    /// robot-driven skill boundaries they were tuned over.
+    fn tuned_thresholds(&self) -> Option<(crate::assist::Gate, usize)> {
+        None
+    }
 }
 
 /// The hierarchical policy alone as a calibration or rollout actor (it never asks): the next
@@ -217,8 +223,25 @@ pub fn build(method: Method, config: &crate::config::ExperimentConfig, device: &
             let th = Thresholds::load(config)?;
             thresholds = in_effect(&th);
             let g = &config.gate;
-            let text = format!("gamma {:.3e} [{}], omega {:.3e} [{}], N = {}, {:?}", th.gamma, th.gamma_source, th.omega, th.omega_source, g.subgoal_samples, g.schedule);
-            (Box::new(Pato::new(policy()?, th.gate(), g.subgoal_samples, g.schedule)), text)
+            let mut text = format!("gamma {:.3e} [{}], omega {:.3e} [{}], N = {}, {:?}", th.gamma, th.gamma_source, th.omega, th.omega_source, g.subgoal_samples, g.schedule);
+            let mut pato = Pato::new(policy()?, th.gate(), g.subgoal_samples, g.schedule);
+            if let Some(share) = g.hysteresis {
+                text.push_str(&format!("; hysteresis: control returns below {share} of each threshold"));
+                pato = pato.with_hysteresis(share);
+            }
+            if g.auto_tune {
+                let run = crate::train::RunFolder::new(config.run_dir());
+                let signals = crate::assist::read_calibration_signals(&run)?.ok_or_else(|| crate::train::RunError::NotCalibrated(run.root.clone()))?;
+                let tuning = crate::assist::AutoTune::from_calibration(th.gate(), &signals).ok_or_else(|| crate::train::RunError::NotCalibrated(run.root.clone()))?;
+                text.push_str(&format!(
+                    "; auto-tuned: after each episode, past {} robot-driven boundaries, each threshold moves to ask at its calibrated rate on the policy's own calibration rollouts (gamma {:.1} %, omega {:.1} %; a rate of 0 keeps its threshold)",
+                    crate::assist::MIN_BOUNDARIES,
+                    100.0 * tuning.gamma_rate,
+                    100.0 * tuning.omega_rate
+                ));
+                pato = pato.auto_tuned(tuning);
+            }
+            (Box::new(pato), text)
         }
         Method::PatoNoUncertainty => (Box::new(PatoNoUncertainty::new(policy()?)), "never asks".into()),
         Method::Thriftydagger => {

@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use super::skill_runner::{Boundary, SkillRunner};
 use super::{Agent, AgentDecision, RequestReason};
-use crate::assist::{AskReason, Gate, SignalSchedule};
+use crate::assist::{AskReason, AutoTune, Gate, SignalSchedule};
 use crate::assistive_policy::AssistivePolicy;
 use crate::config::Method;
 
@@ -14,12 +14,37 @@ pub struct Pato {
     gate: Gate,
     samples: usize,
     skills: SkillRunner,
+    /// `[gate] hysteresis`: the share of each threshold below which a held robot takes control
+    /// back (1: at the thresholds).
+    handback_share: f32,
+    /// `[gate] auto_tune`: the rates to hold and the boundaries seen, and the calibrated
+    /// thresholds a rate of 0 keeps.
+    tuning: Option<AutoTune>,
+    calibrated: Option<Gate>,
 }
 
 impl Pato {
     pub fn new(policy: Arc<AssistivePolicy>, gate: Gate, samples: usize, schedule: SignalSchedule) -> Self {
         let skills = SkillRunner::new(policy.skill_horizon, schedule == SignalSchedule::EveryStep);
-        Self { policy, gate, samples, skills }
+        Self { policy, gate, samples, skills, handback_share: 1.0, tuning: None, calibrated: None }
+    }
+
+    /// Control returns to a held robot only below `share` of each threshold.
+    pub fn with_hysteresis(mut self, share: f32) -> Self {
+        self.handback_share = share;
+        self
+    }
+
+    /// The thresholds follow the session's boundaries to hold `tuning`'s rates.
+    pub fn auto_tuned(mut self, tuning: AutoTune) -> Self {
+        self.tuning = Some(tuning);
+        self.calibrated = Some(self.gate);
+        self
+    }
+
+    /// The gate a hand-back is checked against.
+    fn handback_gate(&self) -> Gate {
+        Gate { gamma: self.gate.gamma * self.handback_share, omega: self.gate.omega * self.handback_share }
     }
 }
 
@@ -51,20 +76,42 @@ impl Agent for Pato {
     }
 
     fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
-        let (policy, gate, samples) = (&self.policy, self.gate, self.samples);
-        self.skills.decide(policy, robots, |obs| boundaries(policy, gate, samples, obs))
+        let (policy, gate, samples, tuning) = (&self.policy, self.gate, self.samples, &mut self.tuning);
+        self.skills.decide(policy, robots, |obs| {
+            let found = boundaries(policy, gate, samples, obs);
+            if let Some(t) = tuning.as_mut() {
+                for b in &found {
+                    t.record(b.policy_uncertainty.unwrap_or(f32::NAN), b.task_uncertainty.unwrap_or(f32::NAN));
+                }
+            }
+            found
+        })
     }
 
     fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<super::HandbackCheck>> {
         let observations: Vec<&[f32]> = robots.iter().map(|r| r.1).collect();
-        boundaries(&self.policy, self.gate, self.samples, &observations)
+        boundaries(&self.policy, self.handback_gate(), self.samples, &observations)
             .into_iter()
             .map(|b| Some(super::HandbackCheck { task_uncertainty: b.task_uncertainty, policy_uncertainty: b.policy_uncertainty, accepted: b.ask.is_none() }))
             .collect()
     }
 
+    fn episode_ended(&mut self, _robot: usize, _episode: &crate::data::Episode) -> Result<(), crate::Error> {
+        // ThriftyDAgger recomputes its thresholds after every episode; so does the tuned gate.
+        if let Some((tuning, calibrated)) = self.tuning.as_ref().zip(self.calibrated)
+            && let Some(g) = tuning.thresholds(calibrated)
+        {
+            self.gate = g;
+        }
+        Ok(())
+    }
+
+    fn tuned_thresholds(&self) -> Option<(Gate, usize)> {
+        self.tuning.as_ref().map(|t| (self.gate, t.boundaries()))
+    }
+
     fn resume(&mut self, robot: usize, observation: &[f32]) -> bool {
-        let b = boundaries(&self.policy, self.gate, self.samples, &[observation]).swap_remove(0);
+        let b = boundaries(&self.policy, self.handback_gate(), self.samples, &[observation]).swap_remove(0);
         let ready = b.ask.is_none();
         if ready {
             // The robot's next action will be one closed-loop step toward this subgoal.

@@ -1,12 +1,14 @@
 //! Deciding when to ask: the two uncertainty signals, the gate, and threshold calibration;
 //! the flat ablation's signals and ThriftyDAgger++'s.
 
+mod auto_tune;
 pub mod calibrate;
 mod flat_signals;
 mod gate;
 pub mod thrifty;
 mod uncertainty;
 
+pub use auto_tune::{AutoTune, MIN_BOUNDARIES};
 pub use gate::{AskReason, Decision, Gate, SignalSchedule, SubgoalTracking};
 pub use flat_signals::{FlatPolicy, FlatSignals};
 pub use uncertainty::{Signals, plan_disagreement, position_spread};

@@ -62,6 +62,18 @@ pub struct GateConfig {
     /// every unseen step.
     pub unseen_per_segment: bool,
     pub seed: u64,
+    /// Hysteresis (the paper's future work, after LazyDAgger): a robot the operator holds takes
+    /// control back only once both uncertainties are below this share of their thresholds,
+    /// lower than the ones that ask. None: at the thresholds themselves.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hysteresis: Option<f32>,
+    /// Auto-tuned thresholds (the paper's future work, after ThriftyDAgger's alpha): after each
+    /// episode the thresholds become the quantiles of each signal over the skill boundaries the
+    /// robots drove in the session so far that ask at the rate the calibrated threshold asks at
+    /// over the calibration's rollouts of the policy alone, so the gate holds that rate as the
+    /// data change.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub auto_tune: bool,
 }
 
 impl Default for GateConfig {
@@ -80,6 +92,8 @@ impl Default for GateConfig {
             rollout_episodes: 6,
             unseen_per_segment: true,
             seed: 0,
+            hysteresis: None,
+            auto_tune: false,
         }
     }
 }

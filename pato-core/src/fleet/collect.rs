@@ -39,9 +39,21 @@ pub struct SessionInfo {
     /// long); absent for agents that do not learn.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learning: Option<agent::SessionLearning>,
+    /// Auto-tuned thresholds (`[gate] auto_tune`): where the gate's stood at the session's end.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tuned_thresholds: Option<TunedThresholds>,
     /// The practice session before it, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub practice: Option<PracticeInfo>,
+}
+
+/// Where auto-tuned thresholds stood at a session's end.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TunedThresholds {
+    pub omega: f32,
+    pub gamma: f32,
+    /// The robot-driven skill boundaries they were tuned over.
+    pub boundaries: usize,
 }
 
 /// The unscored practice session before a session (`fleet.practice_minutes`): on one robot,
@@ -240,6 +252,7 @@ pub fn collect_by<'a>(
         speed: outcome.seconds / wall_seconds.max(1e-9),
         episodes_recorded: outcome.episodes,
         learning: agent.session_learning(),
+        tuned_thresholds: agent.tuned_thresholds().map(|(g, boundaries)| TunedThresholds { omega: g.omega, gamma: g.gamma, boundaries }),
         practice,
     };
     files::write_bytes(&partial.join("metrics.json"), pretty(&metrics).as_bytes())?;

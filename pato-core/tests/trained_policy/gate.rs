@@ -125,3 +125,35 @@ fn calibration_is_deterministic_and_config_thresholds_win() {
     assert_eq!(th.calibrated_omega, first.calibrated_omega);
     assert_eq!((th.gamma, th.gamma_source.as_str()), (first.gamma, "calibrated"));
 }
+
+#[test]
+fn with_hysteresis_a_held_robot_takes_control_back_only_below_the_lower_thresholds() {
+    use pato_core::agent::Agent;
+    let policy = Arc::new(policy());
+    let episode = &held_out_episodes().1[0];
+    let observation = &episode.frames[0].observation;
+    // The same subgoal draws for every signal computed below.
+    policy.reseed(0);
+    let signals = policy.signals(observation, 64);
+    // Thresholds 1.5 times this state's signals: it would not ask here, so a hand-back at the
+    // thresholds is taken; below half of them (0.75 times its signals), declined.
+    let gate = pato_core::assist::Gate { gamma: 1.5 * signals.policy_uncertainty, omega: 1.5 * signals.task_uncertainty };
+    let plain = || pato_core::agent::Pato::new(Arc::clone(&policy), gate, 64, pato_core::assist::SignalSchedule::EverySkill);
+    for (mut agent, takes_back) in [(plain(), true), (plain().with_hysteresis(0.5), false), (plain().with_hysteresis(0.9), true)] {
+        policy.reseed(0);
+        let check = agent.check_handbacks(&[(0, observation)]).swap_remove(0).unwrap();
+        assert_eq!(check.accepted, takes_back, "signals {signals:?}, thresholds {gate:?}");
+        policy.reseed(0);
+        assert_eq!(agent.resume(0, observation), takes_back, "resume agrees with the check");
+    }
+}
+
+#[test]
+fn auto_tuned_thresholds_hold_the_rates_the_calibrated_gate_asks_at_on_the_policys_own_rollouts() {
+    let (thresholds, trajectories, _) = calibrated();
+    let tune = pato_core::assist::AutoTune::from_calibration(thresholds.gate(), trajectories).unwrap();
+    // The calibrated gate asks at some of the rollouts' steps but far from all.
+    println!("auto-tune rates on the rollouts: gamma {:.3}, omega {:.3}", tune.gamma_rate, tune.omega_rate);
+    assert!(tune.omega_rate > 0.0 && tune.omega_rate < 0.5, "{tune:?}");
+    assert!(tune.gamma_rate < 0.5, "{tune:?}");
+}
