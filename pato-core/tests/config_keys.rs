@@ -68,7 +68,7 @@ fn full(path: &Path) -> Value {
     let mut v: Value = toml::from_str(&toml::to_string(&config).unwrap()).unwrap();
     // `env.options` is left out: its keys are the factory's own keyword arguments, which the
     // factory checks when the worker starts (tested in the bridge's conformance tests).
-    let optional: [(&str, &str, Value); 13] = [
+    let optional: [(&str, &str, Value); 14] = [
         ("", "reports_dir", Value::String("reports".into())),
         ("env", "factory", Value::String("pato_sim.registry:blocks".into())),
         ("dataset", "expert_noise", Value::Float(0.1)),
@@ -82,6 +82,7 @@ fn full(path: &Path) -> Value {
         ("studies", "parallel", Value::Integer(2)),
         ("studies", "skill_spread", Value::Float(0.25)),
         ("continual", "output_dir", Value::String("continual".into())),
+        ("gate", "hysteresis", Value::Float(0.5)),
     ];
     for (section, key, value) in optional {
         // An optional section (`[continual]`) only where the config has it.
@@ -111,6 +112,7 @@ const AT_MOST_ONE: &[&str] = &[
     "fleet.perturbed_fraction",
     "gate.target_rate",
     "gate.rule.catch_rate",
+    "gate.hysteresis",
     "model.q.discount",
     "model.q.polyak",
     "model.q.positive_fraction",

@@ -609,10 +609,12 @@ pub fn continual(config_path: &Path) -> Result<()> {
         println!("continual: from nothing ([continual] d_pre = false): round 1 is unassisted, and the first retraining trains on its demonstrations alone");
     }
     println!(
-        "continual: {} rounds of {} simulated min with {} robot(s), each retraining from {} -> {}",
+        "continual: {} rounds of {} simulated min with {} robot(s) for each of {} operator(s), {}, each retraining from {} -> {}",
         c.rounds,
         c.minutes,
         config.fleet.robots,
+        c.operators,
+        if c.retrain { "retraining between rounds" } else { "no retraining (continual.retrain = false)" },
         match c.start {
             pato_core::config::RetrainStart::Previous => format!("the previous round's weights for {} steps per model", c.warm_steps),
             pato_core::config::RetrainStart::Scratch => "fresh weights".to_string(),
@@ -623,13 +625,14 @@ pub fn continual(config_path: &Path) -> Result<()> {
     let show = |r: &pato_core::study::RoundRecord| {
         let share = r.operator_share().map_or("-".into(), |s| format!("{:.0} %", 100.0 * s));
         let asks = r.asks_per_demonstration().map_or("-".into(), |a| format!("{a:.2}"));
-        format!("{} demonstrations ({:.2}/min), {asks} asks per demonstration, operator drove {share} of steps, with {} models", r.demonstrations, r.throughput(), r.models.describe())
+        let per = if r.sessions.len() > 1 { format!(" from {} operators", r.sessions.len()) } else { String::new() };
+        format!("{} demonstrations{per} ({:.2} per operator-minute), {asks} asks per demonstration, the operators drove {share} of steps, with {} models", r.demonstrations(), r.throughput(), r.models.describe())
     };
     let records = pato_core::study::run_continual(&config, &device, |event| match event {
         ContinualEvent::Reused(r) => println!("round {}: reused: {}", r.round, show(r)),
         ContinualEvent::Started { round, models } => println!("round {round}: collecting with {} models", models.describe()),
-        ContinualEvent::Collected { round, demonstrations, reused: true } => println!("round {round}: its session was complete ({demonstrations} demonstrations); retraining"),
-        ContinualEvent::Collected { .. } => {}
+        ContinualEvent::Collected { round, operator, demonstrations, reused: true } => println!("round {round}: operator {operator}'s session was complete ({demonstrations} demonstrations)"),
+        ContinualEvent::Collected { round, operator, demonstrations, reused: false } => println!("round {round}: operator {operator}: {demonstrations} demonstrations"),
         ContinualEvent::Retraining { round, episodes, warm } => println!("round {round}: retraining {} on {episodes} episodes", if warm { "warm" } else { "from scratch" }),
         ContinualEvent::Committed(r) => {
             println!("round {}: {}", r.round, show(r));

@@ -9,11 +9,11 @@ use std::process::Command;
 mod common;
 use common::{TINY_GATE, pato_train, text, tiny_config};
 
-/// A tiny experiment in `dir` with `[continual]` `rounds` rounds of `minutes` on 2 robots,
-/// warm retraining for 5 steps per model.
+/// A tiny experiment in `dir` with `[continual]` `rounds` rounds of `minutes` for 2 operators
+/// on one robot each, warm retraining for 5 steps per model.
 fn continual_config(dir: &Path, rounds: usize, minutes: f64) -> PathBuf {
     let path = dir.join("tiny.toml");
-    let rest = format!("{TINY_GATE}[fleet]\nrobots = 2\nq_rollouts = 2\nmax_episode_steps = 300\n[continual]\nrounds = {rounds}\nminutes = {minutes}\nwarm_steps = 5\noutput_dir = \"continual\"\n");
+    let rest = format!("{TINY_GATE}[fleet]\nrobots = 1\nq_rollouts = 2\nmax_episode_steps = 300\n[continual]\nrounds = {rounds}\nminutes = {minutes}\nwarm_steps = 5\noperators = 2\noutput_dir = \"continual\"\n");
     std::fs::write(&path, tiny_config("tiny", "", &rest)).unwrap();
     path
 }
@@ -25,7 +25,9 @@ fn json(path: &Path) -> serde_json::Value {
 /// A round's record without what the wall clock decides.
 fn round_without_wall_time(path: &Path) -> serde_json::Value {
     let mut r = json(path);
-    r.as_object_mut().unwrap().remove("session_wall_seconds");
+    for s in r["sessions"].as_array_mut().unwrap() {
+        s.as_object_mut().unwrap().remove("wall_seconds");
+    }
     if let Some(t) = r.get_mut("retraining").and_then(|t| t.as_object_mut()) {
         t.remove("train_seconds");
         t.remove("calibrate_seconds");
@@ -103,22 +105,26 @@ fn each_round_runs_the_models_retrained_after_the_one_before_and_a_killed_round_
         // The session ran with the thresholds the retraining wrote, recalibrated (`continual`).
         let (omega, gamma, os, gs) = in_effect(&run.join("thresholds.toml"));
         assert_eq!((os.as_str(), gs.as_str()), ("continual", "continual"));
-        let session = json(&round_dir(r + 1).join("session/session.json"));
-        let used = |k: &str| session["thresholds"][k].as_f64().unwrap() as f32;
-        assert_eq!((used("omega"), used("gamma")), (omega as f32, gamma as f32), "round {}'s gate", r + 1);
-        assert_eq!(session["thresholds"]["omega_source"], "continual");
-        // The training set holds D_pre and every demonstration so far, with who drove each step.
+        for operator in 0..2 {
+            let session = json(&round_dir(r + 1).join(format!("operator-{operator:02}/session.json")));
+            let used = |k: &str| session["thresholds"][k].as_f64().unwrap() as f32;
+            assert_eq!((used("omega"), used("gamma")), (omega as f32, gamma as f32), "round {}'s gate, operator {operator}", r + 1);
+            assert_eq!(session["thresholds"]["omega_source"], "continual");
+        }
+        // The training set holds D_pre and every demonstration so far, of both operators, with
+        // who drove each step.
         let info = json(&round_dir(r).join("dataset/meta/info.json"));
-        let collected: u64 = (0..r).map(|k| expected[k]["demonstrations"].as_u64().unwrap()).sum();
+        let demonstrations = |k: usize| expected[k]["sessions"].as_array().unwrap().iter().map(|s| s["demonstrations"].as_u64().unwrap()).sum::<u64>();
+        let collected: u64 = (0..r).map(demonstrations).sum();
         assert_eq!(info["total_episodes"].as_u64().unwrap(), 4 + collected, "{info}");
         assert!(info["features"]["intervention"].is_object(), "{info}");
     }
     assert_eq!(expected[2]["retraining"]["outcome"], "last");
 
-    // Killed inside round 2's session, between two of its retraining's models, and after its
-    // calibration's thresholds but before its record: each rerun gives the same rounds.
+    // Killed inside round 2's second session, between two of its retraining's models, and after
+    // its calibration's thresholds but before its record: each rerun gives the same rounds.
     let in_round_2 = |part: &str| writes.iter().find(|(_, p)| p.to_string_lossy().contains(&format!("round-02/{part}"))).map(|(n, _)| *n);
-    let points = [in_round_2("session.partial"), in_round_2("run/models/skill_ensemble"), in_round_2("run/thresholds.toml")];
+    let points = [in_round_2("operator-01.partial"), in_round_2("run/models/skill_ensemble"), in_round_2("run/thresholds.toml")];
     for n in points {
         let n = n.unwrap_or_else(|| panic!("round 2's writes: {writes:?}"));
         let killed = tempfile::tempdir().unwrap();
@@ -144,7 +150,7 @@ fn a_round_without_a_demonstration_keeps_the_models_in_use() {
     let log = text(&out);
     assert!(log.contains("no retraining: round 1 collected no demonstration"), "{log}");
     let r = rounds(dir.path(), 2);
-    assert_eq!(r[0]["demonstrations"], 0);
+    assert!(r[0]["sessions"].as_array().unwrap().iter().all(|s| s["demonstrations"] == 0), "{log}");
     assert_eq!(r[0]["retraining"]["outcome"], "skipped");
     assert_eq!(r[1]["models"]["kind"], "d_pre", "the models in use stay");
     assert_eq!(r[1]["model_fingerprints"], r[0]["model_fingerprints"]);

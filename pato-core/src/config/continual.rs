@@ -36,6 +36,13 @@ pub struct ContinualConfig {
     /// With `start = "previous"`: gradient steps per model for each retraining (the subgoal
     /// CVAE, the skill ensemble and the flat ensemble alike).
     pub warm_steps: usize,
+    /// Operators sharing the assistant (a lab's): each round runs a session per operator, the
+    /// studies' operators 0, 1, ... with their own constants around `[operator]`'s medians, and
+    /// the retraining pools their demonstrations.
+    pub operators: usize,
+    /// false: no retraining, the same models every round (frozen PATO, or with `fleet.method =
+    /// "unassisted"` no models): the baseline a continual collection is measured against.
+    pub retrain: bool,
     /// false: begin from nothing. The first round is unassisted teleoperation (there is no
     /// assistant yet), and the first retraining trains from scratch on its demonstrations.
     pub d_pre: bool,
@@ -45,6 +52,6 @@ pub struct ContinualConfig {
 
 impl Default for ContinualConfig {
     fn default() -> Self {
-        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, d_pre: true, output_dir: None }
+        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, operators: 1, retrain: true, d_pre: true, output_dir: None }
     }
 }

@@ -105,6 +105,11 @@ impl ExperimentConfig {
         if !(self.gate.target_rate > 0.0 && self.gate.target_rate < 1.0) {
             return Err(self.invalid("gate.target_rate", "must lie strictly between 0 and 1"));
         }
+        if let Some(h) = self.gate.hysteresis
+            && !(h > 0.0 && h < 1.0)
+        {
+            return Err(self.invalid("gate.hysteresis", format!("must lie strictly between 0 and 1 (the share of each threshold below which control returns to the robot), got {h}")));
+        }
         for (key, v) in [("gate.gamma", self.gate.gamma), ("gate.omega", self.gate.omega)] {
             if let Some(v) = v
                 && !(v.is_finite() && v >= 0.0)
@@ -118,6 +123,12 @@ impl ExperimentConfig {
             }
             if !(c.minutes.is_finite() && c.minutes > 0.0) {
                 return Err(self.invalid("continual.minutes", format!("must be a positive number of minutes, got {}", c.minutes)));
+            }
+            if c.operators == 0 {
+                return Err(self.invalid("continual.operators", "must be at least 1"));
+            }
+            if !c.d_pre && !c.retrain {
+                return Err(self.invalid("continual.retrain", "must be true when continual.d_pre = false: without D_pre and without retraining there is never an assistant"));
             }
             if c.warm_steps == 0 {
                 return Err(self.invalid("continual.warm_steps", "must be at least 1 (start = \"scratch\" retrains with each model's own steps instead)"));

@@ -84,20 +84,16 @@ pub enum Retraining {
     Last,
 }
 
-/// One committed round: `round-NN/round.json`.
+/// One operator's session of a round.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RoundRecord {
-    pub round: usize,
-    pub models: ModelsInUse,
-    /// Each model the session ran, by the fingerprint of what trained it (its manifest entry's:
-    /// training is deterministic, so equal fingerprints are equal weights); empty unassisted.
-    pub model_fingerprints: std::collections::BTreeMap<String, String>,
-    /// The thresholds the session's gate ran with.
-    pub thresholds: Option<InEffect>,
-    pub method: Method,
-    pub robots: usize,
-    pub minutes: f64,
+pub struct OperatorSession {
+    /// The studies' operator index (its own constants around `[operator]`'s medians).
+    pub operator: usize,
     pub fleet_seed: u64,
+    /// The thresholds the session's gate began with, and where auto-tuned ones ended.
+    pub thresholds: Option<InEffect>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tuned_thresholds: Option<crate::fleet::TunedThresholds>,
     pub demonstrations: usize,
     pub episodes: usize,
     /// Requests for the operator, of every reason.
@@ -105,20 +101,43 @@ pub struct RoundRecord {
     /// Of the session's recorded steps, those the operator drove (`intervention`).
     pub operator_steps: usize,
     pub steps: usize,
-    pub session_wall_seconds: f64,
+    pub wall_seconds: f64,
+}
+
+/// One committed round: `round-NN/round.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RoundRecord {
+    pub round: usize,
+    pub models: ModelsInUse,
+    /// Each model the sessions ran, by the fingerprint of what trained it (its manifest entry's:
+    /// training is deterministic, so equal fingerprints are equal weights); empty unassisted.
+    pub model_fingerprints: std::collections::BTreeMap<String, String>,
+    pub method: Method,
+    pub robots: usize,
+    pub minutes: f64,
+    /// Every operator's session, in operator order.
+    pub sessions: Vec<OperatorSession>,
     pub retraining: Retraining,
 }
 
 impl RoundRecord {
+    fn total(&self, f: impl Fn(&OperatorSession) -> usize) -> usize {
+        self.sessions.iter().map(f).sum()
+    }
+    pub fn demonstrations(&self) -> usize {
+        self.total(|s| s.demonstrations)
+    }
     pub fn asks_per_demonstration(&self) -> Option<f64> {
-        (self.demonstrations > 0).then(|| self.asks as f64 / self.demonstrations as f64)
+        let demos = self.demonstrations();
+        (demos > 0).then(|| self.total(|s| s.asks) as f64 / demos as f64)
     }
     pub fn operator_share(&self) -> Option<f64> {
-        (self.steps > 0).then(|| self.operator_steps as f64 / self.steps as f64)
+        let steps = self.total(|s| s.steps);
+        (steps > 0).then(|| self.total(|s| s.operator_steps) as f64 / steps as f64)
     }
-    /// Demonstrations per simulated minute.
+    /// Demonstrations per simulated minute and operator.
     pub fn throughput(&self) -> f64 {
-        self.demonstrations as f64 / self.minutes
+        self.demonstrations() as f64 / (self.minutes * self.sessions.len().max(1) as f64)
     }
     /// The models the round after this one runs.
     pub fn next_models(&self) -> ModelsInUse {
@@ -174,16 +193,23 @@ pub fn models_config(config: &ExperimentConfig, models: ModelsInUse) -> Experime
     c
 }
 
-/// The session of round `round` with `models`: `[continual]`'s minutes, its own scenes.
-fn session_config(config: &ExperimentConfig, models: ModelsInUse, round: usize) -> ExperimentConfig {
+/// Operator `operator`'s session of round `round` with `models`: `[continual]`'s minutes, the
+/// operator's own constants and scenes of its own.
+fn session_config(config: &ExperimentConfig, models: ModelsInUse, round: usize, operator: usize) -> ExperimentConfig {
     let mut c = models_config(config, models);
     let minutes = config.continual.as_ref().map_or(config.fleet.minutes, |k| k.minutes);
     c.fleet.minutes = minutes;
-    c.fleet.seed = seeds::derive(Stream::ContinualRound { fleet_seed: config.fleet.seed, round });
+    c.fleet.seed = seeds::derive(Stream::ContinualRound { fleet_seed: super::operator_seed(operator), round });
+    c.operator = super::operator_config(&config.operator, operator, super::OperatorSpread::of(config), None);
     if models == ModelsInUse::None {
         c.fleet.method = Method::Unassisted;
     }
     c
+}
+
+/// Operator `operator`'s session folder in round `round`.
+pub fn session_dir(config: &ExperimentConfig, round: usize, operator: usize) -> PathBuf {
+    round_dir(config, round).join(format!("operator-{operator:02}"))
 }
 
 /// What the caller shows as a continual collection goes.
@@ -192,8 +218,8 @@ pub enum ContinualEvent<'a> {
     Reused(&'a RoundRecord),
     /// Round `round` starts with `models`.
     Started { round: usize, models: ModelsInUse },
-    /// The session is over (or was found complete); the retraining comes next.
-    Collected { round: usize, demonstrations: usize, reused: bool },
+    /// An operator's session is over (or was found complete).
+    Collected { round: usize, operator: usize, demonstrations: usize, reused: bool },
     /// Retraining on `episodes` episodes, warm or not.
     Retraining { round: usize, episodes: usize, warm: bool },
     Committed(&'a RoundRecord),
@@ -203,28 +229,52 @@ pub enum ContinualEvent<'a> {
 /// training seed. Returns every round's record.
 pub fn run_continual(config: &ExperimentConfig, device: &burn::prelude::Device, mut on: impl FnMut(ContinualEvent<'_>)) -> Result<Vec<RoundRecord>, Error> {
     let c = config.continual.clone().ok_or_else(|| ContinualError::NotConfigured(config.source.clone()))?;
-    if config.fleet.method != Method::Pato {
+    let allowed = config.fleet.method == Method::Pato || (config.fleet.method == Method::Unassisted && !c.retrain);
+    if !allowed {
         return Err(ContinualError::Method { config: config.source.clone(), method: config.fleet.method }.into());
     }
     let mut records = read_rounds(config)?;
     for r in &records {
         on(ContinualEvent::Reused(r));
     }
-    let mut models = records.last().map_or(if c.d_pre { ModelsInUse::DPre } else { ModelsInUse::None }, RoundRecord::next_models);
+    let first = match (c.d_pre, config.fleet.method) {
+        (true, Method::Pato) => ModelsInUse::DPre,
+        _ => ModelsInUse::None,
+    };
+    let mut models = records.last().map_or(first, RoundRecord::next_models);
     for round in records.len() + 1..=c.rounds {
         on(ContinualEvent::Started { round, models });
         let dir = round_dir(config, round);
         files::create_dir_all(&dir)?;
-        let session = session_config(config, models, round);
-        let (info, metrics, reused) = run_or_reuse_session(&session, device, &dir.join("session"))?;
-        let (steps, operator_steps) = driven_steps(&dir.join("session").join("dataset"))?;
-        on(ContinualEvent::Collected { round, demonstrations: metrics.demonstrations, reused });
+        let mut sessions = vec![];
+        for operator in 0..c.operators {
+            let session = session_config(config, models, round, operator);
+            let folder = session_dir(config, round, operator);
+            let (info, metrics, reused) = run_or_reuse_session(&session, device, &folder)?;
+            let (steps, operator_steps) = driven_steps(&folder.join("dataset"))?;
+            on(ContinualEvent::Collected { round, operator, demonstrations: metrics.demonstrations, reused });
+            sessions.push(OperatorSession {
+                operator,
+                fleet_seed: info.seed,
+                thresholds: info.thresholds,
+                tuned_thresholds: info.tuned_thresholds,
+                demonstrations: metrics.demonstrations,
+                episodes: info.episodes_recorded,
+                asks: metrics.requests.values().sum(),
+                operator_steps,
+                steps,
+                wall_seconds: info.wall_seconds,
+            });
+        }
+        let demonstrations = sessions.iter().map(|s| s.demonstrations).sum();
         let retraining = if round == c.rounds {
             Retraining::Last
+        } else if !c.retrain {
+            Retraining::Skipped { reason: "continual.retrain = false: the same models every round".into() }
         } else {
-            retrain(config, device, &records, round, models, metrics.demonstrations, &mut on)?
+            retrain(config, device, &records, round, models, demonstrations, &mut on)?
         };
-        let run = RunFolder::new(session.run_dir());
+        let run = RunFolder::new(models_config(config, models).run_dir());
         let record = RoundRecord {
             round,
             models,
@@ -232,17 +282,10 @@ pub fn run_continual(config: &ExperimentConfig, device: &burn::prelude::Device, 
                 ModelsInUse::None => Default::default(),
                 _ => run.read_manifest()?.models.into_iter().map(|(name, entry)| (name, entry.fingerprint)).collect(),
             },
-            thresholds: info.thresholds,
-            method: info.method,
-            robots: info.robots,
-            minutes: info.minutes,
-            fleet_seed: info.seed,
-            demonstrations: metrics.demonstrations,
-            episodes: info.episodes_recorded,
-            asks: metrics.requests.values().sum(),
-            operator_steps,
-            steps,
-            session_wall_seconds: info.wall_seconds,
+            method: if models == ModelsInUse::None { Method::Unassisted } else { config.fleet.method },
+            robots: config.fleet.robots,
+            minutes: c.minutes,
+            sessions,
             retraining,
         };
         files::write_bytes(&record_path(&dir), serde_json::to_string_pretty(&record).expect("round serialises").as_bytes())?;
@@ -342,8 +385,11 @@ fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: 
         if config.continual.as_ref().is_some_and(|c| c.d_pre) {
             sources.push(Dataset::open_for(config)?);
         }
+        let operators = config.continual.as_ref().map_or(1, |c| c.operators);
         for r in before.iter().map(|r| r.round).chain([round]) {
-            sources.push(Dataset::open(&round_dir(config, r).join("session").join("dataset"))?);
+            for operator in 0..operators {
+                sources.push(Dataset::open(&session_dir(config, r, operator).join("dataset"))?);
+            }
         }
         let spec = sources.last().expect("this round's session").spec().clone();
         let mut writer = DatasetWriter::open(&partial, &spec, DatasetKind::Session, true)?;

@@ -128,6 +128,8 @@ impl Fingerprints {
             map.remove("studies");
             map.remove("reports_dir");
             map.remove("slurm");
+            // Continual rounds are not a sweep job's session.
+            map.remove("continual");
         }
         let run = RunFolder::new(config.run_dir());
         let read = |p: PathBuf| -> Result<String, StoredFileError> { Ok(read_bytes(&p)?.map(|b| String::from_utf8_lossy(&b).into_owned()).unwrap_or_default()) };
