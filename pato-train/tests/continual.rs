@@ -90,6 +90,8 @@ fn each_round_runs_the_models_retrained_after_the_one_before_and_a_killed_round_
     for r in 1..3 {
         let before = &expected[r - 1];
         assert_eq!(before["retraining"]["outcome"], "retrained", "round {r} brought demonstrations, so the models retrain after it: {log}");
+        // D_pre's two tasks, then the operators' (stack_left): what the next round's labels call seen.
+        assert_eq!(before["retraining"]["tasks"], serde_json::json!(["stack_left", "stack_right"]));
         assert_eq!(expected[r]["models"], serde_json::json!({ "kind": "round", "round": r, "warm": true }), "{log}");
         let run = round_dir(r).join("run");
         let m = json(&run.join("manifest.json"));

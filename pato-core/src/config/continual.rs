@@ -36,6 +36,10 @@ pub struct ContinualConfig {
     /// With `start = "previous"`: gradient steps per model for each retraining (the subgoal
     /// CVAE, the skill ensemble and the flat ensemble alike).
     pub warm_steps: usize,
+    /// Each operator's session of a round collects this many tasks of `fleet.intended_tasks`
+    /// (its own draw, as the user study's; each retried until it succeeds), `minutes` capping
+    /// it; none: it collects for `minutes`.
+    pub tasks_per_operator: Option<usize>,
     /// Operators sharing the assistant (a lab's): each round runs a session per operator, the
     /// studies' operators 0, 1, ... with their own constants around `[operator]`'s medians, and
     /// the retraining pools their demonstrations.
@@ -52,6 +56,6 @@ pub struct ContinualConfig {
 
 impl Default for ContinualConfig {
     fn default() -> Self {
-        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, operators: 1, retrain: true, d_pre: true, output_dir: None }
+        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, tasks_per_operator: None, operators: 1, retrain: true, d_pre: true, output_dir: None }
     }
 }

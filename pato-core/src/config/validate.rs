@@ -124,6 +124,11 @@ impl ExperimentConfig {
             if !(c.minutes.is_finite() && c.minutes > 0.0) {
                 return Err(self.invalid("continual.minutes", format!("must be a positive number of minutes, got {}", c.minutes)));
             }
+            if let Some(n) = c.tasks_per_operator
+                && (n == 0 || n > self.intended_tasks().len())
+            {
+                return Err(self.invalid("continual.tasks_per_operator", format!("must be from 1 to the {} tasks of fleet.intended_tasks, got {n}", self.intended_tasks().len())));
+            }
             if c.operators == 0 {
                 return Err(self.invalid("continual.operators", "must be at least 1"));
             }

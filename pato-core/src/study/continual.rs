@@ -61,7 +61,10 @@ pub enum Retraining {
     /// The models were retrained and the gate recalibrated; the next round runs them.
     Retrained {
         warm: bool,
-        /// The training set: episodes (D_pre's and every successful collected one) and frames.
+        /// The training set: its tasks (in the order they first appear), episodes (D_pre's
+        /// and every successful collected one) and frames.
+        #[serde(default)]
+        tasks: Vec<String>,
         episodes: usize,
         frames: usize,
         train_seconds: f64,
@@ -101,6 +104,14 @@ pub struct OperatorSession {
     /// Of the session's recorded steps, those the operator drove (`intervention`).
     pub operator_steps: usize,
     pub steps: usize,
+    /// The tasks it collected (each until it succeeded, with `tasks_per_operator`; else the
+    /// fleet's intended tasks in turn).
+    pub tasks: Vec<String>,
+    /// From an episode's start to its success, averaged over the demonstrations (none without).
+    pub seconds_per_demonstration: Option<f64>,
+    /// Per situation (the kitchen's `veg@plate/lift`, `veg@plate/transition`): reached, asked
+    /// there, left without an ask, a wrong choice.
+    pub situations: std::collections::BTreeMap<String, crate::fleet::SituationCounts>,
     pub wall_seconds: f64,
 }
 
@@ -176,11 +187,22 @@ pub fn read_rounds(config: &ExperimentConfig) -> Result<Vec<RoundRecord>, Error>
 }
 
 /// `config` with the models of `models` (their run folder, the training set and step budgets
-/// they were trained with) and its calibration plots in that run folder.
-pub fn models_config(config: &ExperimentConfig, models: ModelsInUse) -> ExperimentConfig {
+/// they were trained with) and its calibration plots in that run folder. `tasks` are those of
+/// a retrained model's training set: the simulator labels what they show as seen.
+pub fn models_config(config: &ExperimentConfig, models: ModelsInUse, tasks: &[String]) -> ExperimentConfig {
     let ModelsInUse::Round { round, warm } = models else { return config.clone() };
     let dir = round_dir(config, round);
     let mut c = config.clone();
+    c.dataset.tasks = tasks.to_vec();
+    // A built-in environment's labels (decision points, unseen situations) from the training
+    // set's tasks rather than D_pre's (a lab's factory labels as it does).
+    if let Some(env) = c.env.as_mut()
+        && env.factory.is_none()
+    {
+        env.factory = Some(format!("pato_sim.registry:{}", env.name));
+        let seen = toml::Value::Array(tasks.iter().map(|t| toml::Value::String(t.clone())).collect());
+        env.options = Some(toml::Table::from_iter([("seen_tasks".to_string(), seen)]));
+    }
     c.dataset.path = dir.join("dataset");
     c.train.run_dir = dir.join("run");
     c.reports_dir = Some(dir.join("run").join("reports"));
@@ -195,16 +217,34 @@ pub fn models_config(config: &ExperimentConfig, models: ModelsInUse) -> Experime
 
 /// Operator `operator`'s session of round `round` with `models`: `[continual]`'s minutes, the
 /// operator's own constants and scenes of its own.
-fn session_config(config: &ExperimentConfig, models: ModelsInUse, round: usize, operator: usize) -> ExperimentConfig {
-    let mut c = models_config(config, models);
+fn session_config(config: &ExperimentConfig, models: ModelsInUse, tasks: &[String], round: usize, operator: usize) -> ExperimentConfig {
+    let mut c = models_config(config, models, tasks);
     let minutes = config.continual.as_ref().map_or(config.fleet.minutes, |k| k.minutes);
     c.fleet.minutes = minutes;
     c.fleet.seed = seeds::derive(Stream::ContinualRound { fleet_seed: super::operator_seed(operator), round });
     c.operator = super::operator_config(&config.operator, operator, super::OperatorSpread::of(config), None);
+    if let Some(n) = config.continual.as_ref().and_then(|k| k.tasks_per_operator) {
+        // The operator's own tasks every round, as the user study draws them.
+        c.fleet.intended_tasks = super::job::user_tasks(&config.intended_tasks(), n, operator);
+        c.fleet.stop_after_demonstrations = Some(n);
+        c.fleet.retry_failed = true;
+    }
     if models == ModelsInUse::None {
         c.fleet.method = Method::Unassisted;
     }
     c
+}
+
+/// The tasks of the training set `models` were retrained on (none for D_pre's own: its
+/// labels are the environment's default).
+fn tasks_of(records: &[RoundRecord], models: ModelsInUse) -> Vec<String> {
+    match models {
+        ModelsInUse::Round { round, .. } => match records.get(round - 1).map(|r| &r.retraining) {
+            Some(Retraining::Retrained { tasks, .. }) => tasks.clone(),
+            _ => vec![],
+        },
+        _ => vec![],
+    }
 }
 
 /// Operator `operator`'s session folder in round `round`.
@@ -248,7 +288,7 @@ pub fn run_continual(config: &ExperimentConfig, device: &burn::prelude::Device, 
         files::create_dir_all(&dir)?;
         let mut sessions = vec![];
         for operator in 0..c.operators {
-            let session = session_config(config, models, round, operator);
+            let session = session_config(config, models, &tasks_of(&records, models), round, operator);
             let folder = session_dir(config, round, operator);
             let (info, metrics, reused) = run_or_reuse_session(&session, device, &folder)?;
             let (steps, operator_steps) = driven_steps(&folder.join("dataset"))?;
@@ -263,6 +303,9 @@ pub fn run_continual(config: &ExperimentConfig, device: &burn::prelude::Device, 
                 asks: metrics.requests.values().sum(),
                 operator_steps,
                 steps,
+                tasks: info.intended_tasks.clone(),
+                seconds_per_demonstration: Some(metrics.seconds_per_demonstration).filter(|s| s.is_finite()),
+                situations: metrics.situations.clone(),
                 wall_seconds: info.wall_seconds,
             });
         }
@@ -274,7 +317,7 @@ pub fn run_continual(config: &ExperimentConfig, device: &burn::prelude::Device, 
         } else {
             retrain(config, device, &records, round, models, demonstrations, &mut on)?
         };
-        let run = RunFolder::new(models_config(config, models).run_dir());
+        let run = RunFolder::new(models_config(config, models, &[]).run_dir());
         let record = RoundRecord {
             round,
             models,
@@ -331,17 +374,16 @@ fn retrain(config: &ExperimentConfig, device: &burn::prelude::Device, before: &[
     let dir = round_dir(config, round);
     let (episodes, frames) = write_training_set(config, before, round, &dir.join("dataset"))?;
     let warm = c.start == RetrainStart::Previous && models != ModelsInUse::None;
-    let next = models_config(config, ModelsInUse::Round { round, warm });
-    let mut next = next;
-    next.dataset.tasks = Dataset::open(&next.dataset_dir())?.demonstrations()?.iter().fold(Vec::<String>::new(), |mut tasks, e| {
+    let tasks = Dataset::open(&dir.join("dataset"))?.demonstrations()?.iter().fold(Vec::<String>::new(), |mut tasks, e| {
         if !tasks.contains(&e.task) {
             tasks.push(e.task.clone());
         }
         tasks
     });
+    let mut next = models_config(config, ModelsInUse::Round { round, warm }, &tasks);
     next.dataset.episodes = episodes;
     on(ContinualEvent::Retraining { round, episodes, warm });
-    let previous = models_config(config, models);
+    let previous = models_config(config, models, &tasks_of(before, models));
     let start = Instant::now();
     let from = warm.then(|| RunFolder::new(previous.run_dir()));
     match crate::train::train_all_from(&next, device, false, from.as_ref()) {
@@ -361,6 +403,7 @@ fn retrain(config: &ExperimentConfig, device: &burn::prelude::Device, before: &[
     let th = crate::assist::mark_continual(&next)?;
     Ok(Retraining::Retrained {
         warm,
+        tasks,
         episodes,
         frames,
         train_seconds,

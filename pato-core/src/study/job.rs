@@ -195,7 +195,7 @@ pub fn operator_config(base: &OperatorConfig, operator: usize, spread: OperatorS
 }
 
 /// The user study's tasks for operator `k`: `n` distinct ones drawn from `tasks`.
-fn user_tasks(tasks: &[String], n: usize, operator: usize) -> Vec<String> {
+pub(crate) fn user_tasks(tasks: &[String], n: usize, operator: usize) -> Vec<String> {
     let mut rng = StdRng::seed_from_u64(seeds::derive(Stream::UserStudyTasks { operator }));
     let mut pool = tasks.to_vec();
     pool.shuffle(&mut rng);

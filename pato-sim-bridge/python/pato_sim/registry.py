@@ -39,16 +39,18 @@ class FactoryError(Exception):
     fit the worker's interface. The message names the factory and what is wrong."""
 
 
-def blocks(seed: int | None = None) -> Environment:
+def blocks(seed: int | None = None, seen_tasks: list[str] | None = None) -> Environment:
+    """`seen_tasks`: the tasks the labels call seen (default: D_pre's, both)."""
     from pato_sim.experts.blocks_expert import BlocksExpert
     from pato_sim.tasks.blocks import BlocksTask
-    return Environment(BlocksTask(), BlocksExpert(), seed)
+    return Environment(BlocksTask(seen_tasks), BlocksExpert(), seed)
 
 
-def kitchen(seed: int | None = None) -> Environment:
+def kitchen(seed: int | None = None, seen_tasks: list[str] | None = None) -> Environment:
+    """`seen_tasks`: the tasks the labels call seen (default: D_pre's split, DPRE_TASKS)."""
     from pato_sim.experts.kitchen_expert import KitchenExpert
     from pato_sim.tasks.kitchen import KitchenTask
-    return Environment(KitchenTask(), KitchenExpert(), seed)
+    return Environment(KitchenTask(seen_tasks), KitchenExpert(), seed)
 
 
 _BUILT_IN = {"blocks": "pato_sim.registry:blocks", "kitchen": "pato_sim.registry:kitchen"}

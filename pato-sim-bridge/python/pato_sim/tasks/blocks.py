@@ -153,7 +153,14 @@ class BlocksTask(LabelledTask):
     # The targets are the left and right blocks, drawn as objects.
     fixtures = ()
 
-    def __init__(self):
+    def __init__(self, seen_tasks=None):
+        # The tasks the training set shows (both, in D_pre): the lift is a decision point only
+        # where it continues both ways, and a carry to a side it never shows is unseen.
+        seen = TASKS if seen_tasks is None else tuple(seen_tasks)
+        unknown = [t for t in seen if t not in TASKS]
+        if unknown or not seen:
+            raise ValueError(f"seen_tasks must name blocks tasks ({', '.join(TASKS)}), got {list(seen)}")
+        self.seen_tasks = seen
         arena = Table(timestep=TIMESTEP)
         self.gripper = Gripper()
         arena.attach(self.gripper)
@@ -296,7 +303,7 @@ class BlocksTask(LabelledTask):
                 subtask = "lift"
                 # The whole lift: from here the demonstrations continue left or right, and the
                 # H-step future the subgoal predictor sees already branches.
-                decision = True
+                decision = len(self.seen_tasks) == len(TASKS)
             else:
                 subtask = "carry"
         elif on_target[0] or on_target[1]:
@@ -319,4 +326,7 @@ class BlocksTask(LabelledTask):
         # One choice per episode: the middle block's, reached, lifted (where D_pre goes both
         # ways), then carried.
         phase = {"reach": "reach", "grasp": "reach", "lift": "lift"}.get(subtask, "carry")
-        return Labels(subtask, decision, achieved, failed, consistent, situation=f"middle/{phase}")
+        # Committed to a side the training set never carries to: unseen (None: as the reset
+        # says, unseen where it perturbed the scene).
+        unseen = True if len(consistent) == 1 and consistent[0] not in self.seen_tasks else None
+        return Labels(subtask, decision, achieved, failed, consistent, unseen=unseen, situation=f"middle/{phase}")

@@ -318,7 +318,14 @@ class KitchenTask(LabelledTask):
         {"name": "plate", "centre": (*PLATE_XY, PLATE_HALF_HEIGHT), "half": (PLATE_RADIUS, PLATE_RADIUS, PLATE_HALF_HEIGHT)},
     )
 
-    def __init__(self):
+    def __init__(self, seen_tasks=None):
+        # What the labels call seen: D_pre's split, or the tasks of the training set a
+        # continual round's models learnt from (which grows as the rounds teach new tasks).
+        seen = DPRE_TASKS if seen_tasks is None else tuple(seen_tasks)
+        for task in seen:
+            task_spec(task)  # a name that is no kitchen task is refused here, naming it
+        self.seen_tasks = seen
+        self.continuations, self.transitions = _situations(seen)
         arena = Table(timestep=TIMESTEP, impratio=IMPRATIO, noslip_iterations=NOSLIP_ITERATIONS)
         self.arm, self.hand, self._arm_actuators = build_jaco()
         arena.attach(self.arm).pos = ARM_BASE
@@ -567,7 +574,7 @@ class KitchenTask(LabelledTask):
 
         # The situation, and what D_pre shows from it.
         placed = in_dest[0] if active == 1 else None
-        shown = CONTINUATIONS.get((layout, active, placed), set())
+        shown = self.continuations.get((layout, active, placed), set())
         meat_moved = over_destination(episode[1, :2]) is None  # it started on the table
         if skill in ("reach", "grasp"):
             phase = "transition" if active == 1 and meat_moved else "reach"
@@ -578,7 +585,7 @@ class KitchenTask(LabelledTask):
         if episode[0, 1] > 0.5:
             unseen = True
         elif phase in ("reach", "transition"):
-            unseen = not shown or (phase == "transition" and (layout, placed) not in TRANSITIONS)
+            unseen = not shown or (phase == "transition" and (layout, placed) not in self.transitions)
         else:
             unseen = not shown or (commit[active] is not None and commit[active] not in shown)
 

@@ -322,3 +322,28 @@ class SlowCarries(unittest.TestCase):
                 t = env.step(a)
             ok += t.success
         self.assertGreaterEqual(ok, 5)
+
+
+class LabelsFollowTheTrainingSet(unittest.TestCase):
+    """A continual round's models learnt from D_pre plus the tasks collected so far: its
+    labels call seen what that training set shows (`seen_tasks`), not D_pre's fixed split."""
+
+    def test_a_taught_study_task_makes_its_transition_seen_and_the_meats_lift_no_longer_a_choice(self):
+        task = "meat_plate_veg_oven_1"
+        d_pre = registry.make("kitchen", 0)
+        taught = registry.load("pato_sim.registry:kitchen", 0, {"seen_tasks": list(kitchen.DPRE_TASKS) + [task]})
+        # Only the plate for the meat: the meat's lift continues to one destination.
+        plate_only = registry.load("pato_sim.registry:kitchen", 0, {"seen_tasks": [task]})
+        episodes = [run_episode(env, 0, task, 0.0) for env in (d_pre, taught, plate_only)]
+        for ep in episodes:
+            self.assertTrue(ep[-1].success)
+        at = lambda ep, s: [t for t in ep if t.situation == s]
+        self.assertTrue(all(t.unseen for t in at(episodes[0], "1/veg@plate/transition")), "unseen for D_pre's models")
+        self.assertFalse(any(t.unseen for t in episodes[1]), "seen, once the training set holds the task")
+        self.assertTrue(all(t.decision_point for t in at(episodes[1], "1/meat/lift")), "D_pre's oven tasks still branch there")
+        self.assertFalse(any(t.decision_point for t in at(episodes[2], "1/meat/lift")), "with the plate alone, no choice")
+        self.assertFalse(any(t.decision_point for t in at(episodes[2], "1/veg@plate/lift")))
+
+    def test_a_name_that_is_no_kitchen_task_is_refused(self):
+        with self.assertRaisesRegex(Exception, "stack_left"):
+            registry.load("pato_sim.registry:kitchen", 0, {"seen_tasks": ["stack_left"]})

@@ -144,3 +144,28 @@ class ExpertActionLayout(unittest.TestCase):
 
 if __name__ == "__main__":
     unittest.main()
+
+
+class BlocksLabelsFollowTheTrainingSet(unittest.TestCase):
+    """With one side alone in the training set (`seen_tasks`), the lift is no choice and a
+    carry to the other side is unseen."""
+
+    def run_episode(self, env, task):
+        t = env.reset(seed=0, task=task)
+        ep = [t]
+        while not t.done:
+            t = env.step(env.expert_action(task, 0.0))
+            ep.append(t)
+        return ep
+
+    def test_one_side_seen(self):
+        both = registry.make("blocks", 0)
+        left = registry.load("pato_sim.registry:blocks", 0, {"seen_tasks": ["stack_left"]})
+        for task in ("stack_left", "stack_right"):
+            with self.subTest(task=task):
+                usual, one_side = self.run_episode(both, task), self.run_episode(left, task)
+                self.assertTrue(any(t.decision_point for t in usual) and not any(t.unseen for t in usual))
+                self.assertFalse(any(t.decision_point for t in one_side))
+                self.assertEqual(any(t.unseen for t in one_side), task == "stack_right")
+        with self.assertRaisesRegex(Exception, "seen_tasks"):
+            registry.load("pato_sim.registry:blocks", 0, {"seen_tasks": ["meat_plate_1"]})
