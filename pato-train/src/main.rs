@@ -127,7 +127,18 @@ enum Command {
     /// Collect in rounds ([continual]): after each round's session the assistant retrains on
     /// D_pre plus every demonstration collected so far, and the gate recalibrates, for the next
     /// round. One folder per round; a rerun resumes where it stopped.
-    Continual { config: PathBuf },
+    Continual {
+        config: PathBuf,
+        /// Another continual collection's config (e.g. the same with `[continual] retrain =
+        /// false`) whose rounds the report puts beside this one's; repeatable. Its rounds are
+        /// read, never run.
+        #[arg(long = "compare", value_name = "CONFIG")]
+        compare: Vec<PathBuf>,
+        /// With --compare: the collection each other is tested against (the file name of its
+        /// config without `.toml`; default: the first --compare).
+        #[arg(long, value_name = "LABEL", requires = "compare")]
+        against: Option<String>,
+    },
     /// Run the config's studies: every job without an up-to-date result file, in parallel;
     /// an interrupted sweep resumes where it stopped.
     Sweep {
@@ -226,7 +237,7 @@ fn run() -> Result<()> {
         (Some(Command::Collect { config, session, seed }), _) => stages::collect(&config, stages::SessionOverrides { session, seed }).map(|_| ()),
         (Some(Command::Console { config, session, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method: session.method, port, bind }),
         (Some(Command::Console { config, session, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, session, port, bind, teleop_scale }).map(|_| ()),
-        (Some(Command::Continual { config }), _) => stages::continual(&config),
+        (Some(Command::Continual { config, compare, against }), _) => stages::continual(&config, &compare, against.as_deref()),
         (Some(Command::Sweep { config, jobs, emit_slurm, binary }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref(), binary.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),
         (Some(Command::Events { dir, robot }), _) => stages::events(&dir, robot),

@@ -594,7 +594,7 @@ pub fn report(config_path: &Path, results: &[std::path::PathBuf], allow_dirty: b
 /// One continual collection of the config's `[continual]`, on its first training seed: the
 /// D_pre models trained and calibrated first (reused where they are), unless it begins from
 /// nothing.
-pub fn continual(config_path: &Path) -> Result<()> {
+pub fn continual(config_path: &Path, compare: &[std::path::PathBuf], against: Option<&str>) -> Result<()> {
     use pato_core::study::{ContinualEvent, Retraining};
     let all = load(config_path)?;
     let Some(c) = all.continual.clone() else {
@@ -657,5 +657,26 @@ pub fn continual(config_path: &Path) -> Result<()> {
     })
     .context("running the continual collection")?;
     println!("continual: {} rounds -> {}", records.len(), config.continual_dir().display());
+    // The report: this collection, and the others named beside it (read, never run).
+    let label = |p: &Path| p.file_stem().map_or("collection".into(), |s| s.to_string_lossy().into_owned());
+    let mut collections = vec![pato_core::study::Collection { label: label(config_path), rounds: records }];
+    for other in compare {
+        let c = load(other)?;
+        if c.continual.is_none() {
+            return Err(crate::exit_code::bad_input(pato_core::study::continual::ContinualError::NotConfigured(other.clone()).to_string()));
+        }
+        let rounds = pato_core::study::read_rounds(&c.for_training_seed(c.train.seed)).with_context(|| format!("reading the rounds of {}", other.display()))?;
+        println!("continual: beside it, {} rounds of {} ({})", rounds.len(), other.display(), c.continual_dir().display());
+        collections.push(pato_core::study::Collection { label: label(other), rounds });
+    }
+    let reference = against.map(str::to_string).or_else(|| compare.first().map(|p| label(p)));
+    if let Some(r) = &reference
+        && !collections.iter().any(|c| &c.label == r)
+    {
+        return Err(crate::exit_code::bad_input(format!("--against {r}: no collection of that name (they are: {})", collections.iter().map(|c| c.label.as_str()).collect::<Vec<_>>().join(", "))));
+    }
+    let command = std::iter::once("pato-train".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
+    let files = pato_core::study::write_continual_report(&config.continual_dir(), &collections, reference.as_deref(), &command).context("writing the continual report")?;
+    println!("  report -> {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "));
     Ok(())
 }

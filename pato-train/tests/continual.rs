@@ -157,6 +157,10 @@ fn a_round_without_a_demonstration_keeps_the_models_in_use() {
     assert_eq!(r[1]["models"]["kind"], "d_pre", "the models in use stay");
     assert_eq!(r[1]["model_fingerprints"], r[0]["model_fingerprints"]);
     assert!(!dir.path().join("continual/round-01/run").exists(), "nothing was trained");
+    // The report of the rounds, with the command that made it.
+    let report = std::fs::read_to_string(dir.path().join("continual/continual.md")).unwrap();
+    assert!(report.contains("## tiny") && report.contains("| 2 | D_pre's | 2 | 0 |") && report.contains("pato-train continual"), "{report}");
+    assert!(dir.path().join("continual/continual.png").exists());
 }
 
 #[test]
