@@ -485,3 +485,20 @@ fn calibrate(config: &ExperimentConfig, device: &burn::prelude::Device, on_held_
     }
     Ok(())
 }
+
+/// One warm retraining as a round pays it, for `bench retrain`: the config's models continued
+/// on its own D_pre for `continual.warm_steps` per model into `out`, then the gate calibrated
+/// there. Returns the training's and the calibration's wall seconds.
+pub fn warm_retraining(config: &ExperimentConfig, device: &burn::prelude::Device, out: &Path) -> Result<(f64, f64), Error> {
+    let steps = config.continual.as_ref().map_or(crate::config::ContinualConfig::default().warm_steps, |c| c.warm_steps);
+    let mut next = config.clone();
+    next.train.run_dir = out.join("run");
+    next.reports_dir = Some(out.join("reports"));
+    (next.model.subgoal.steps, next.model.skill.steps, next.model.flat.steps) = (steps, steps, steps);
+    let start = Instant::now();
+    crate::train::train_all_from(&next, device, true, Some(&RunFolder::new(config.run_dir())))?;
+    let train_seconds = start.elapsed().as_secs_f64();
+    let start = Instant::now();
+    calibrate(&next, device, false)?;
+    Ok((train_seconds, start.elapsed().as_secs_f64()))
+}

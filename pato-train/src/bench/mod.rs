@@ -10,6 +10,7 @@ use pato_sim_bridge::{Env, ExpertQuery, Worker, WorkerOptions, python_env};
 
 mod fleet;
 mod models;
+mod retrain;
 mod simulator;
 mod soak;
 
@@ -17,6 +18,7 @@ use fleet::{fleet_bench, q_update_bench};
 use models::{gate_bench, products_bench, train_bench};
 use simulator::{bridge, expert_bench};
 use soak::soak_bench;
+use retrain::retrain_bench;
 pub(crate) use soak::family_rss_mib;
 
 #[derive(Subcommand)]
@@ -50,6 +52,13 @@ pub enum Bench {
         config: std::path::PathBuf,
         #[arg(long, default_value_t = 30)]
         reps: usize,
+    },
+    /// A continual round's warm retraining (`[continual] warm_steps`, then the calibration)
+    /// alone and while the fleet's session keeps collecting: its wall time beside the round's,
+    /// and the gate's latency during it beside without.
+    Retrain {
+        #[arg(long, default_value = "experiments/blocks.toml")]
+        config: std::path::PathBuf,
     },
     /// The scripted expert's success rate per task, noise-free and at the default noise, through
     /// the bridge (the full-count check; the test suite runs fewer seeds).
@@ -133,6 +142,7 @@ pub fn run(which: Bench) -> Result<()> {
             bridge(&env_config, steps)
         }
         Bench::Gate { config, reps } => gate_bench(&config, reps),
+        Bench::Retrain { config } => retrain_bench(&config),
         Bench::Expert { env, seeds } => expert_bench(&env, seeds),
         Bench::Fleet { config, method, robots, minutes } => fleet_bench(&config, method, &robots, minutes),
         Bench::Soak { config, method, robots, minutes, pages, console_minutes } => {
