@@ -119,6 +119,10 @@ impl Agent for ActionRepeat {
     fn tuned_thresholds(&self) -> Option<(crate::assist::Gate, usize)> {
         self.inner.tuned_thresholds()
     }
+
+    fn models_label(&self, robot: usize) -> Option<String> {
+        self.inner.models_label(robot)
+    }
 }
 
 #[cfg(test)]

@@ -4,6 +4,7 @@
 //! decision on the same tick are evaluated in one batch, while each robot keeps its own plan.
 
 mod action_repeat;
+mod generations;
 mod pato;
 mod pato_flat;
 mod pato_no_uncertainty;
@@ -12,6 +13,7 @@ mod thriftydagger;
 mod unassisted;
 
 pub use action_repeat::ActionRepeat;
+pub use generations::{Generations, NewModels};
 pub use pato::Pato;
 pub use pato_flat::PatoFlat;
 pub use pato_no_uncertainty::PatoNoUncertainty;
@@ -157,6 +159,11 @@ pub trait Agent {
 
     /// What the agent learned in the session so far, if it learns at all.
     fn session_learning(&self) -> Option<SessionLearning> {
+        None
+    }
+
+    /// Which models `robot` runs, where they change during a session ([`Generations`]).
+    fn models_label(&self, _robot: usize) -> Option<String> {
         None
     }
 
