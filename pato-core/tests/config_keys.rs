@@ -68,7 +68,7 @@ fn full(path: &Path) -> Value {
     let mut v: Value = toml::from_str(&toml::to_string(&config).unwrap()).unwrap();
     // `env.options` is left out: its keys are the factory's own keyword arguments, which the
     // factory checks when the worker starts (tested in the bridge's conformance tests).
-    let optional: [(&str, &str, Value); 14] = [
+    let optional: [(&str, &str, Value); 15] = [
         ("", "reports_dir", Value::String("reports".into())),
         ("env", "factory", Value::String("pato_sim.registry:blocks".into())),
         ("dataset", "expert_noise", Value::Float(0.1)),
@@ -83,6 +83,7 @@ fn full(path: &Path) -> Value {
         ("studies", "skill_spread", Value::Float(0.25)),
         ("continual", "output_dir", Value::String("continual".into())),
         ("gate", "hysteresis", Value::Float(0.5)),
+        ("continual", "warm_learning_rate", Value::Float(1e-4)),
     ];
     for (section, key, value) in optional {
         // An optional section (`[continual]`) only where the config has it.

@@ -36,6 +36,9 @@ pub struct ContinualConfig {
     /// With `start = "previous"`: gradient steps per model for each retraining (the subgoal
     /// CVAE, the skill ensemble and the flat ensemble alike).
     pub warm_steps: usize,
+    /// With `start = "previous"`: the learning rate each model's schedule starts from in a warm
+    /// retraining (default `train.learning_rate`, the first training's).
+    pub warm_learning_rate: Option<f64>,
     /// Each operator's session of a round collects this many tasks of `fleet.intended_tasks`
     /// (its own draw, as the user study's; each retried until it succeeds), `minutes` capping
     /// it; none: it collects for `minutes`.
@@ -56,6 +59,6 @@ pub struct ContinualConfig {
 
 impl Default for ContinualConfig {
     fn default() -> Self {
-        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, tasks_per_operator: None, operators: 1, retrain: true, d_pre: true, output_dir: None }
+        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, warm_learning_rate: None, tasks_per_operator: None, operators: 1, retrain: true, d_pre: true, output_dir: None }
     }
 }

@@ -129,6 +129,11 @@ impl ExperimentConfig {
             {
                 return Err(self.invalid("continual.tasks_per_operator", format!("must be from 1 to the {} tasks of fleet.intended_tasks, got {n}", self.intended_tasks().len())));
             }
+            if let Some(lr) = c.warm_learning_rate
+                && !(lr.is_finite() && lr > 0.0)
+            {
+                return Err(self.invalid("continual.warm_learning_rate", format!("must be a positive number, got {lr}")));
+            }
             if c.operators == 0 {
                 return Err(self.invalid("continual.operators", "must be at least 1"));
             }

@@ -207,12 +207,16 @@ pub fn models_config(config: &ExperimentConfig, models: ModelsInUse, tasks: &[St
     c.train.run_dir = dir.join("run");
     c.reports_dir = Some(dir.join("run").join("reports"));
     if warm {
-        let steps = config.continual.as_ref().map_or(0, |k| k.warm_steps);
-        c.model.subgoal.steps = steps;
-        c.model.skill.steps = steps;
-        c.model.flat.steps = steps;
+        warm_budget(&mut c);
     }
     c
+}
+
+/// A warm retraining's budget: `continual.warm_steps` per model from `warm_learning_rate`.
+fn warm_budget(c: &mut ExperimentConfig) {
+    let k = c.continual.clone().unwrap_or_default();
+    (c.model.subgoal.steps, c.model.skill.steps, c.model.flat.steps) = (k.warm_steps, k.warm_steps, k.warm_steps);
+    c.train.learning_rate = k.warm_learning_rate.unwrap_or(c.train.learning_rate);
 }
 
 /// Operator `operator`'s session of round `round` with `models`: `[continual]`'s minutes, the
@@ -490,11 +494,10 @@ fn calibrate(config: &ExperimentConfig, device: &burn::prelude::Device, on_held_
 /// on its own D_pre for `continual.warm_steps` per model into `out`, then the gate calibrated
 /// there. Returns the training's and the calibration's wall seconds.
 pub fn warm_retraining(config: &ExperimentConfig, device: &burn::prelude::Device, out: &Path) -> Result<(f64, f64), Error> {
-    let steps = config.continual.as_ref().map_or(crate::config::ContinualConfig::default().warm_steps, |c| c.warm_steps);
     let mut next = config.clone();
     next.train.run_dir = out.join("run");
     next.reports_dir = Some(out.join("reports"));
-    (next.model.subgoal.steps, next.model.skill.steps, next.model.flat.steps) = (steps, steps, steps);
+    warm_budget(&mut next);
     let start = Instant::now();
     crate::train::train_all_from(&next, device, true, Some(&RunFolder::new(config.run_dir())))?;
     let train_seconds = start.elapsed().as_secs_f64();
