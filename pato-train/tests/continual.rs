@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 mod common;
-use common::{TINY_GATE, pato_train, text, tiny_config};
+use common::{TINY_GATE, copy_dir, pato_train, text, tiny_config};
 
 /// A tiny experiment in `dir` with `[continual]` `rounds` rounds of `minutes` for 2 operators
 /// on one robot each, warm retraining for 5 steps per model.
@@ -45,19 +45,6 @@ fn in_effect(path: &Path) -> (f64, f64, String, String) {
     let f = |k: &str| t[k].as_float().unwrap();
     let s = |k: &str| t[k].as_str().unwrap().to_string();
     (f("omega"), f("gamma"), s("omega_source"), s("gamma_source"))
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap() {
-        let entry = entry.unwrap();
-        let target = to.join(entry.file_name());
-        if entry.file_type().unwrap().is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), target).unwrap();
-        }
-    }
 }
 
 #[test]

@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 use pato_core::data::Dataset;
 
 mod common;
-use common::{TINY_GATE, pato_train, text};
+use common::{TINY_GATE, copy_dir, pato_train, text};
 
 /// Every file under `root` by path relative to it, leaving out the temporary files an atomic
 /// write uses (hidden `.tmp*`), which a kill may leave and no reader looks at, and the stages'
@@ -47,18 +47,6 @@ fn files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
 /// The files that differ between two snapshots, for failure messages.
 fn differing(a: &BTreeMap<PathBuf, Vec<u8>>, b: &BTreeMap<PathBuf, Vec<u8>>) -> Vec<PathBuf> {
     a.keys().chain(b.keys()).filter(|k| a.get(*k) != b.get(*k)).cloned().collect::<std::collections::BTreeSet<_>>().into_iter().collect()
-}
-
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for entry in std::fs::read_dir(from).unwrap().flatten() {
-        let target = to.join(entry.file_name());
-        if entry.path().is_dir() {
-            copy_dir(&entry.path(), &target);
-        } else {
-            std::fs::copy(entry.path(), target).unwrap();
-        }
-    }
 }
 
 /// The simulator workers `parent` started (their pids), read from /proc.

@@ -21,6 +21,66 @@ use soak::soak_bench;
 use retrain::retrain_bench;
 pub(crate) use soak::family_rss_mib;
 
+/// The agent as built, with every `decide` call's wall time and batch size, and whether
+/// `marker` was set then (`bench retrain`: a retraining in flight).
+pub(crate) struct Timed {
+    inner: Box<dyn pato_core::agent::Agent>,
+    marker: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    pub calls: Vec<TimedCall>,
+}
+
+pub(crate) struct TimedCall {
+    pub seconds: f64,
+    pub robots: usize,
+    pub marked: bool,
+}
+
+impl Timed {
+    pub fn new(inner: Box<dyn pato_core::agent::Agent>, marker: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>) -> Self {
+        Self { inner, marker, calls: vec![] }
+    }
+}
+
+impl pato_core::agent::Agent for Timed {
+    fn method(&self) -> pato_core::config::Method {
+        self.inner.method()
+    }
+    fn restart(&mut self, robot: usize) {
+        self.inner.restart(robot)
+    }
+    fn resume(&mut self, robot: usize, observation: &[f32]) -> bool {
+        self.inner.resume(robot, observation)
+    }
+    fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<pato_core::agent::AgentDecision> {
+        let start = Instant::now();
+        let out = self.inner.decide(robots);
+        let marked = self.marker.as_ref().is_some_and(|m| m.load(std::sync::atomic::Ordering::Relaxed));
+        self.calls.push(TimedCall { seconds: start.elapsed().as_secs_f64(), robots: robots.len(), marked });
+        out
+    }
+    fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<pato_core::agent::HandbackCheck>> {
+        self.inner.check_handbacks(robots)
+    }
+    fn takes_back(&mut self, robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
+        self.inner.takes_back(robot, observation, operator_action)
+    }
+    fn robot_gated_handback(&self) -> bool {
+        self.inner.robot_gated_handback()
+    }
+    fn accepts_handback(&self) -> bool {
+        self.inner.accepts_handback()
+    }
+    fn episode_ended(&mut self, robot: usize, episode: &pato_core::data::Episode) -> Result<(), pato_core::Error> {
+        self.inner.episode_ended(robot, episode)
+    }
+    fn session_learning(&self) -> Option<pato_core::agent::SessionLearning> {
+        self.inner.session_learning()
+    }
+    fn tuned_thresholds(&self) -> Option<(pato_core::assist::Gate, usize)> {
+        self.inner.tuned_thresholds()
+    }
+}
+
 #[derive(Subcommand)]
 pub enum Bench {
     /// Control steps per second through the bridge vs. the same environment stepped in-process in

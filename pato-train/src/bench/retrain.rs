@@ -7,46 +7,14 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::*;
-use pato_core::agent::{Agent, AgentDecision};
 use pato_core::config::Method;
-
-/// The agent as built, with every `decide` call's wall time, marked by whether a retraining
-/// was running.
-struct Timed {
-    inner: Box<dyn Agent>,
-    retraining: Arc<AtomicBool>,
-    calls: Vec<(f64, bool)>,
-}
-
-impl Agent for Timed {
-    fn method(&self) -> Method {
-        self.inner.method()
-    }
-    fn restart(&mut self, robot: usize) {
-        self.inner.restart(robot)
-    }
-    fn resume(&mut self, robot: usize, observation: &[f32]) -> bool {
-        self.inner.resume(robot, observation)
-    }
-    fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
-        let start = Instant::now();
-        let out = self.inner.decide(robots);
-        if !robots.is_empty() {
-            self.calls.push((start.elapsed().as_secs_f64() * 1e3, self.retraining.load(Ordering::Relaxed)));
-        }
-        out
-    }
-    fn check_handbacks(&mut self, robots: &[(usize, &[f32])]) -> Vec<Option<pato_core::agent::HandbackCheck>> {
-        self.inner.check_handbacks(robots)
-    }
-}
 
 fn quantile(sorted: &[f64], p: f64) -> f64 {
     if sorted.is_empty() { f64::NAN } else { sorted[((sorted.len() - 1) as f64 * p).round() as usize] }
 }
 
-fn latency(calls: &[(f64, bool)], during: bool) -> String {
-    let mut ms: Vec<f64> = calls.iter().filter(|c| c.1 == during).map(|c| c.0).collect();
+fn latency(calls: &[TimedCall], during: bool) -> String {
+    let mut ms: Vec<f64> = calls.iter().filter(|c| c.robots > 0 && c.marked == during).map(|c| c.seconds * 1e3).collect();
     ms.sort_by(f64::total_cmp);
     format!("median {:.2} ms, p99 {:.2} ms (n = {})", quantile(&ms, 0.5), quantile(&ms, 0.99), ms.len())
 }
@@ -79,7 +47,7 @@ pub(super) fn retrain_bench(config_path: &std::path::Path) -> Result<()> {
     );
     let retraining = Arc::new(AtomicBool::new(false));
     let (agent, _) = pato_core::agent::build(Method::Pato, &config, &device).context("the retrain bench needs the config's models trained and calibrated (`pato-train <config>`)")?;
-    let mut agent = Timed { inner: agent, retraining: Arc::clone(&retraining), calls: vec![] };
+    let mut agent = Timed::new(agent, Some(Arc::clone(&retraining)));
 
     let alone = session(&config, &device, &mut agent)?;
     println!("  the session alone: {alone:.1} s wall; the gate's decide calls {}", latency(&agent.calls, false));

@@ -4,49 +4,8 @@
 //! and that no event is lost between the session, its journal and its Parquet log.
 
 use super::*;
-use pato_core::agent::{Agent, AgentDecision, SessionLearning};
 use pato_core::config::Method;
-use pato_core::data::Episode;
 use pato_core::fleet::{EventJournal, EventLog};
-
-/// The agent as built, with the wall time of every `decide` call and its batch size.
-struct Timed {
-    inner: Box<dyn Agent>,
-    calls: Vec<(f64, usize)>,
-}
-
-impl Agent for Timed {
-    fn method(&self) -> Method {
-        self.inner.method()
-    }
-    fn restart(&mut self, robot: usize) {
-        self.inner.restart(robot)
-    }
-    fn resume(&mut self, robot: usize, observation: &[f32]) -> bool {
-        self.inner.resume(robot, observation)
-    }
-    fn decide(&mut self, robots: &[(usize, &[f32])]) -> Vec<AgentDecision> {
-        let start = Instant::now();
-        let out = self.inner.decide(robots);
-        self.calls.push((start.elapsed().as_secs_f64(), robots.len()));
-        out
-    }
-    fn takes_back(&mut self, robot: usize, observation: &[f32], operator_action: &[f32]) -> Option<bool> {
-        self.inner.takes_back(robot, observation, operator_action)
-    }
-    fn robot_gated_handback(&self) -> bool {
-        self.inner.robot_gated_handback()
-    }
-    fn accepts_handback(&self) -> bool {
-        self.inner.accepts_handback()
-    }
-    fn episode_ended(&mut self, robot: usize, episode: &Episode) -> Result<(), pato_core::Error> {
-        self.inner.episode_ended(robot, episode)
-    }
-    fn session_learning(&self) -> Option<SessionLearning> {
-        self.inner.session_learning()
-    }
-}
 
 /// Resident memory of process `pid` (Linux `/proc`), in MiB.
 pub(crate) fn rss_mib(pid: u32) -> Option<f64> {
@@ -76,7 +35,7 @@ pub(super) fn soak_bench(config_path: &std::path::Path, method: Method, robots: 
     println!("bench soak ({}, {method}, {robots} robots, {minutes} simulated min, the simulated operator)", config.name);
     let workers = pato_sim_bridge::spawn_fleet_like(&config.simulator("the soak bench")?.worker_options(config.fleet.seed), robots)?;
     let (agent, _) = pato_core::agent::build(method, &config, &device).context("the soak bench needs a trained and calibrated run")?;
-    let mut agent = Timed { inner: agent, calls: vec![] };
+    let mut agent = Timed::new(agent, None);
     let spec = workers[0].spec().clone();
     let mut operator = pato_core::fleet::SimulatedOperator::new(config.operator.clone(), pato_core::train::continuous_actions(&spec), config.fleet.seed);
     let dir = tempfile::tempdir()?;
@@ -117,12 +76,12 @@ pub(super) fn soak_bench(config_path: &std::path::Path, method: Method, robots: 
         "  memory [MiB]: at start {:.0} (this process) + {:.0} (its {robots} workers); after the first minute {:.0} + {:.0}; at minute {:.0} {:.0} + {:.0}: {:.3}x the first minute's in all (peak {:.0})",
         samples[0].1, samples[0].2, warm.1, warm.2, end.0, end.1, end.2, (end.1 + end.2) / (warm.1 + warm.2), peak
     );
-    let mut per_robot: Vec<f64> = agent.calls.iter().filter(|c| c.1 > 0).map(|c| c.0 * 1e3).collect();
+    let mut per_robot: Vec<f64> = agent.calls.iter().filter(|c| c.robots > 0).map(|c| c.seconds * 1e3).collect();
     per_robot.sort_by(f64::total_cmp);
     if per_robot.is_empty() {
         println!("  the gate decided nothing (no robot drove itself)");
     } else {
-        let mean_batch = agent.calls.iter().map(|c| c.1).sum::<usize>() as f64 / agent.calls.len() as f64;
+        let mean_batch = agent.calls.iter().map(|c| c.robots).sum::<usize>() as f64 / agent.calls.len() as f64;
         println!(
             "  the gate's decide calls [ms]: median {:.2}, p99 {:.2}, max {:.2} (n = {}, {mean_batch:.1} robots a call on average)",
             quantile(&per_robot, 0.5),

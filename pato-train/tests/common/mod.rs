@@ -42,3 +42,16 @@ pub fn ensure_debian_packages(needs: &[(&str, &str)]) -> Result<(), String> {
     }
     pato_sim_bridge::system_packages::install_debian(&missing, "these tests need")
 }
+
+/// Copies the folder `from` to `to`, every file and subfolder.
+pub fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap().flatten() {
+        let target = to.join(entry.file_name());
+        if entry.path().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
