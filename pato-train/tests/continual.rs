@@ -151,6 +151,28 @@ fn a_round_without_a_demonstration_keeps_the_models_in_use() {
 }
 
 #[test]
+fn a_retraining_that_diverges_keeps_the_models_in_use_and_what_was_collected() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = continual_config(dir.path(), 2, 3.0);
+    // A rate no network survives: the first warm step's loss is not finite.
+    let text_before = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, text_before.replace("warm_steps = 5\n", "warm_steps = 5\nwarm_learning_rate = 1e30\n")).unwrap();
+    let out = pato_train(&["continual", config.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out));
+    let log = text(&out);
+    let r = rounds(dir.path(), 2);
+    assert_eq!(r[0]["retraining"]["outcome"], "failed", "{log}");
+    assert!(r[0]["retraining"]["reason"].as_str().unwrap().contains("diverged"), "{log}");
+    assert!(log.contains("no retraining") && log.contains("the models in use stay"), "{log}");
+    assert_eq!(r[1]["models"]["kind"], "d_pre", "the models in use stay");
+    assert_eq!(r[1]["model_fingerprints"], r[0]["model_fingerprints"]);
+    // Nothing collected is lost: round 1's sessions and the training set it wrote are there.
+    assert!(r[0]["sessions"].as_array().unwrap().iter().any(|s| s["demonstrations"].as_u64().unwrap() > 0), "{log}");
+    assert!(dir.path().join("continual/round-01/operator-00/dataset/meta/info.json").exists());
+    assert!(dir.path().join("continual/round-01/dataset/meta/info.json").exists());
+}
+
+#[test]
 fn a_config_without_continual_rounds_is_refused_with_what_to_set() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("plain.toml");
