@@ -105,12 +105,16 @@ pub struct OperatorSession {
     pub operator_steps: usize,
     pub steps: usize,
     /// The tasks it collected (each until it succeeded, with `tasks_per_operator`; else the
-    /// fleet's intended tasks in turn).
+    /// fleet's intended tasks in turn). Rounds recorded before these three were kept read
+    /// without them.
+    #[serde(default)]
     pub tasks: Vec<String>,
     /// From an episode's start to its success, averaged over the demonstrations (none without).
+    #[serde(default)]
     pub seconds_per_demonstration: Option<f64>,
     /// Per situation (the kitchen's `veg@plate/lift`, `veg@plate/transition`): reached, asked
     /// there, left without an ask, a wrong choice.
+    #[serde(default)]
     pub situations: std::collections::BTreeMap<String, crate::fleet::SituationCounts>,
     pub wall_seconds: f64,
 }

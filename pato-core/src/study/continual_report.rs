@@ -92,7 +92,7 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], reference:
     }
     if let Some(reference) = reference.and_then(|l| collections.iter().find(|c| c.label == l)) {
         md.push_str(&format!("## Against {}\n\n", reference.label));
-        md.push_str("Paired over every operator and round after the first (the first runs the same models in every collection): the two-sided Wilcoxon signed-rank test at the 5 % level; *better* where p < 0.05 and the mean difference points the better way, *worse* where it points the other, *not resolved* otherwise.\n\n");
+        md.push_str("Paired over every operator and round after the first (the first is before any retraining): the two-sided Wilcoxon signed-rank test at the 5 % level; *better* where p < 0.05 and the mean difference points the better way, *worse* where it points the other, *not resolved* otherwise.\n\n");
         md.push_str("| collection | measure | mean difference | test | verdict |\n| --- | --- | --- | --- | --- |\n");
         for c in collections.iter().filter(|c| c.label != reference.label) {
             for (name, _, better, m) in MEASURES {
