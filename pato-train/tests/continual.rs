@@ -181,3 +181,32 @@ fn a_config_without_continual_rounds_is_refused_with_what_to_set() {
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(text(&out).contains("no [continual] section"), "{}", text(&out));
 }
+
+#[test]
+fn a_warm_start_continues_the_checkpoints_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = continual_config(dir.path(), 2, 3.0);
+    let c = config.to_str().unwrap();
+    for stage in ["generate", "train"] {
+        let out = pato_train(&[stage, c]);
+        assert!(out.status.success(), "{stage}: {}", text(&out));
+    }
+    let base = pato_core::config::ExperimentConfig::load(&config).unwrap();
+    // One step at a rate too small to move anything: the weights must be the checkpoint's (a
+    // fresh initialisation differs from them by about their own size).
+    let mut warm = base.clone();
+    warm.train.run_dir = dir.path().join("warm");
+    warm.train.learning_rate = 1e-12;
+    (warm.model.subgoal.steps, warm.model.skill.steps, warm.model.flat.steps) = (1, 1, 1);
+    let device = burn::prelude::Device::flex();
+    pato_core::train::train_all_from(&warm, &device, false, Some(&pato_core::train::RunFolder::new(base.run_dir()))).unwrap();
+    let (before, after) = (pato_core::train::checkpoint_parameters(&base, &device).unwrap(), pato_core::train::checkpoint_parameters(&warm, &device).unwrap());
+    for model in ["subgoal_cvae", "skill_ensemble", "flat_ensemble"] {
+        let (b, a) = (&before[model], &after[model]);
+        assert_eq!(b.keys().collect::<Vec<_>>(), a.keys().collect::<Vec<_>>(), "{model}");
+        // The batch norms' running statistics follow the step's batch whatever the rate.
+        let learnt = b.iter().filter(|(k, _)| !k.contains("running_"));
+        let worst = learnt.map(|(k, v)| v.iter().zip(&a[k]).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max)).fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "{model}: a weight moved by {worst} in one step at rate 1e-12: the warm start did not begin from the checkpoint");
+    }
+}

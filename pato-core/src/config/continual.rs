@@ -9,8 +9,8 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RetrainStart {
-    /// The previous round's weights and normalisation, trained on for `warm_steps` more steps
-    /// per model: what a lab can afford between rounds.
+    /// The previous round's weights, trained on for `warm_steps` more steps per model (on the
+    /// new training set's normalisation): what a lab can afford between rounds.
     Previous,
     /// Fresh weights, each model's full step budget of `[model]`.
     Scratch,

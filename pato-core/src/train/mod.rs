@@ -151,18 +151,20 @@ pub fn train_all(config: &ExperimentConfig, device: &Device, retrain: bool) -> R
 }
 
 /// [`train_all`], each model starting from its weights in `warm` (another run folder, e.g. the
-/// previous continual round's) instead of fresh ones, for the config's step budgets, with that
-/// folder's normalisation statistics. A checkpoint's settings then name the one it continued.
+/// previous continual round's) instead of fresh ones, for the config's step budgets. A
+/// checkpoint's settings then name the one it continued.
 pub fn train_all_from(config: &ExperimentConfig, device: &Device, retrain: bool, warm: Option<&RunFolder>) -> Result<TrainReport, Error> {
     let dataset = Dataset::open_for(config)?;
+    // The statistics are the new training set's, as a fresh training's: kept from the
+    // checkpoint's, the states the sessions add that D_pre never shows (a block turned by the
+    // operator) lie tens of its standard deviations out, and their squared errors swamp the
+    // losses while the batch norms' running statistics follow them (measured on a blocks round:
+    // the CVAE's validation loss 24-50 against 2.7 from scratch, the policy alone 0-32 %).
     let warm_manifest = match warm {
-        Some(from) => Some((from.read_manifest()?, from.read_normalizer()?)),
+        Some(from) => Some(from.read_manifest()?),
         None => None,
     };
-    let data = match &warm_manifest {
-        Some((_, norm)) => TrainingData::with_normalizer(config, &dataset, norm.clone())?,
-        None => TrainingData::new(config, &dataset)?,
-    };
+    let data = TrainingData::new(config, &dataset)?;
     let run = RunFolder::new(config.run_dir());
     // Absent before the first training; damaged ones are errors (`?`), not a reason to retrain.
     let mut manifest = run.manifest_if_trained()?.unwrap_or_default();
@@ -179,7 +181,7 @@ pub fn train_all_from(config: &ExperimentConfig, device: &Device, retrain: bool,
     for (i, kind) in ModelKind::TRAINED_ON_D_PRE.into_iter().enumerate() {
         let name = kind.name();
         let mut settings = model_settings(config, &dataset, kind);
-        if let Some((from, _)) = &warm_manifest {
+        if let Some(from) = &warm_manifest {
             let from_run = warm.expect("read with its manifest");
             let continued = from.models.get(name).filter(|_| from_run.model_path(name).exists()).ok_or_else(|| RunError::MissingModel { run: from_run.root.clone(), model: name.into() })?;
             settings[run_folder::CONTINUED_FROM] = json!(continued.fingerprint);

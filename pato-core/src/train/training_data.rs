@@ -23,21 +23,11 @@ impl TrainingData {
     /// from the dataset at `origin` if they were. Every value the networks would see, raw and
     /// normalised, is finite, or the error names the episode (its index in `episodes`) and frame.
     pub fn from_episodes(config: &ExperimentConfig, spec: EnvSpec, episodes: &[Episode], origin: Option<&std::path::Path>) -> Result<Self, Error> {
-        Self::from_episodes_normalized(config, spec, episodes, origin, None)
-    }
-
-    /// [`TrainingData::new`] with given normalisation statistics instead of the training split's:
-    /// a model trained on further from its weights must see its inputs scaled as it learnt them.
-    pub fn with_normalizer(config: &ExperimentConfig, dataset: &Dataset, norm: Normalizer) -> Result<Self, Error> {
-        Self::from_episodes_normalized(config, dataset.spec().clone(), &dataset.demonstrations()?, Some(&dataset.root), Some(norm))
-    }
-
-    fn from_episodes_normalized(config: &ExperimentConfig, spec: EnvSpec, episodes: &[Episode], origin: Option<&std::path::Path>, norm: Option<Normalizer>) -> Result<Self, Error> {
         let episodes = &*at_decision_rate(config, &spec, episodes);
         let (train_idx, val_idx) = split_episodes(episodes, config.train.validation_fraction, config.train.seed);
         let pick = |idx: &[usize]| idx.iter().map(|&i| &episodes[i]).collect::<Vec<_>>();
         let (train_eps, val_eps) = (pick(&train_idx), pick(&val_idx));
-        let norm = norm.unwrap_or_else(|| Normalizer::fit(&train_eps, continuous_actions(&spec), spec.gripper, config.model.action_std_floor));
+        let norm = Normalizer::fit(&train_eps, continuous_actions(&spec), spec.gripper, config.model.action_std_floor);
         check_finite(episodes, &norm, &spec, origin)?;
         let (h, l) = (config.model.goal_horizon, config.model.skill_horizon);
         Ok(Self {
