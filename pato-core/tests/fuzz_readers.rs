@@ -534,6 +534,7 @@ fn the_stages_stored_files_never_panic_their_readers_and_a_refusal_names_the_fil
         speed: 30.0,
         episodes_recorded: 1,
         learning: Some(pato_core::agent::SessionLearning { q_updates: 1, q_update_steps: 10, q_update_seconds: 0.5, q_update_max_seconds: 0.5, prepared_transitions: 10, session_transitions: 5, last_loss: Some(0.25) }),
+        tuned_thresholds: None,
         practice: None,
     };
     std::fs::create_dir_all(session_json.parent().unwrap()).unwrap();
