@@ -55,8 +55,8 @@ pub(super) fn retrain_bench(config_path: &std::path::Path) -> Result<()> {
     let (train, calibrate) = pato_core::study::continual::warm_retraining(&config, &device, &dir.path().join("alone")).context("the warm retraining")?;
     println!("  the retraining alone: {train:.1} s training + {calibrate:.1} s calibration = {:.1} s", train + calibrate);
 
-    // Both at once: the retraining on a thread of its own, sessions until it is done.
-    agent.calls.clear();
+    // Both at once: the retraining on a thread of its own, sessions until it is done. The
+    // session alone's calls stay: they are the latency without.
     retraining.store(true, Ordering::Relaxed);
     let (c, d, out, flag) = (config.clone(), device.clone(), dir.path().join("beside"), Arc::clone(&retraining));
     let worker = std::thread::spawn(move || {
@@ -72,7 +72,7 @@ pub(super) fn retrain_bench(config_path: &std::path::Path) -> Result<()> {
     let (train_beside, calibrate_beside) = worker.join().map_err(|_| anyhow::anyhow!("the retraining thread panicked"))?.context("the warm retraining beside the fleet")?;
     let beside = train_beside + calibrate_beside;
     println!("  the retraining while the fleet collects ({sessions} sessions beside it): {train_beside:.1} s training + {calibrate_beside:.1} s calibration = {beside:.1} s, {:.2}x alone", beside / (train + calibrate));
-    println!("  the gate's decide calls during the retraining: {}; without: {}", latency(&agent.calls, true), latency(&agent.calls, false));
+    println!("  the gate's decide calls (a skill boundary's full decision, or a step toward its subgoal) during the retraining: {}; without (the session alone, and after the retraining): {}", latency(&agent.calls, true), latency(&agent.calls, false));
     println!("  the round is {:.0} s of a person's time: the retraining beside the fleet takes {:.2} of it (goal: blocks <= 60 s, kitchen <= 240 s)", continual.minutes * 60.0, beside / (continual.minutes * 60.0));
     Ok(())
 }
