@@ -110,10 +110,11 @@ fn each_round_runs_the_models_retrained_after_the_one_before_and_a_killed_round_
     }
     assert_eq!(expected[2]["retraining"]["outcome"], "last");
 
-    // Killed inside round 2's second session, between two of its retraining's models, and after
-    // its calibration's thresholds but before its record: each rerun gives the same rounds.
+    // Killed inside round 2's second session, and between two of its retraining's models: each
+    // rerun gives the same rounds. (A kill inside the calibration is the calibrate stage's own
+    // crash test's; two points keep this test's four continual runs to three.)
     let in_round_2 = |part: &str| writes.iter().find(|(_, p)| p.to_string_lossy().contains(&format!("round-02/{part}"))).map(|(n, _)| *n);
-    let points = [in_round_2("operator-01.partial"), in_round_2("run/models/skill_ensemble"), in_round_2("run/thresholds.toml")];
+    let points = [in_round_2("operator-01.partial"), in_round_2("run/models/skill_ensemble")];
     for n in points {
         let n = n.unwrap_or_else(|| panic!("round 2's writes: {writes:?}"));
         let killed = tempfile::tempdir().unwrap();
