@@ -380,14 +380,8 @@ fn retrain(config: &ExperimentConfig, device: &burn::prelude::Device, before: &[
         return Ok(Retraining::Skipped { reason: format!("round {round} collected no demonstration, so there is nothing new to learn from: the models in use stay") });
     }
     let dir = round_dir(config, round);
-    let (episodes, frames) = write_training_set(config, before, round, &dir.join("dataset"))?;
+    let (episodes, frames, tasks) = write_training_set(config, before, round, &dir.join("dataset"))?;
     let warm = c.start == RetrainStart::Previous && models != ModelsInUse::None;
-    let tasks = Dataset::open(&dir.join("dataset"))?.demonstrations()?.iter().fold(Vec::<String>::new(), |mut tasks, e| {
-        if !tasks.contains(&e.task) {
-            tasks.push(e.task.clone());
-        }
-        tasks
-    });
     let mut next = models_config(config, ModelsInUse::Round { round, warm }, &tasks);
     next.dataset.episodes = episodes;
     on(ContinualEvent::Retraining { round, episodes, warm });
@@ -425,8 +419,9 @@ fn retrain(config: &ExperimentConfig, device: &burn::prelude::Device, before: &[
 
 /// Writes the training set after round `round` into `dir` (whole, or kept where a killed round
 /// finished it): D_pre's demonstrations (unless the collection began from nothing), then each
-/// round's successful episodes in order. Returns its episodes and frames.
-fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: usize, dir: &Path) -> Result<(usize, usize), Error> {
+/// round's successful episodes in order. Returns its episodes, frames and tasks (in the order
+/// they first appear), from its episode table.
+fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: usize, dir: &Path) -> Result<(usize, usize, Vec<String>), Error> {
     if !dir.join("meta").join("info.json").exists() || dir.with_extension("partial").exists() {
         let partial = dir.with_extension("partial");
         if dir.exists() {
@@ -453,7 +448,13 @@ fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: 
         files::rename(&partial, dir)?;
     }
     let dataset = Dataset::open(dir)?;
-    Ok((dataset.episodes.len(), dataset.total_frames()))
+    let mut tasks: Vec<String> = vec![];
+    for m in &dataset.episodes {
+        if !tasks.contains(&m.task) {
+            tasks.push(m.task.clone());
+        }
+    }
+    Ok((dataset.episodes.len(), dataset.total_frames(), tasks))
 }
 
 /// A person's thresholds (by hand, on the tune page, edited) in the models before stay in

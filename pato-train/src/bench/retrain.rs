@@ -20,11 +20,10 @@ fn latency(calls: &[TimedCall], during: bool) -> String {
 }
 
 /// One session of `[fleet]` with `[continual]`'s minutes; the agent's calls recorded.
-fn session(config: &pato_core::config::ExperimentConfig, device: &burn::prelude::Device, agent: &mut Timed) -> Result<f64> {
+fn session(config: &pato_core::config::ExperimentConfig, agent: &mut Timed) -> Result<f64> {
     let workers = pato_sim_bridge::spawn_fleet_like(&config.simulator("the retrain bench")?.worker_options(config.fleet.seed), config.fleet.robots)?;
     let spec = workers[0].spec().clone();
     let mut operator = pato_core::fleet::SimulatedOperator::new(config.operator.clone(), pato_core::train::continuous_actions(&spec), config.fleet.seed);
-    let _ = device;
     let start = Instant::now();
     pato_core::fleet::run_session(config, workers, agent, &mut operator, |_| Ok(()), |_, _| Ok(()))?;
     Ok(start.elapsed().as_secs_f64())
@@ -49,7 +48,7 @@ pub(super) fn retrain_bench(config_path: &std::path::Path) -> Result<()> {
     let (agent, _) = pato_core::agent::build(Method::Pato, &config, &device).context("the retrain bench needs the config's models trained and calibrated (`pato-train <config>`)")?;
     let mut agent = Timed::new(agent, Some(Arc::clone(&retraining)));
 
-    let alone = session(&config, &device, &mut agent)?;
+    let alone = session(&config, &mut agent)?;
     println!("  the session alone: {alone:.1} s wall; the gate's decide calls {}", latency(&agent.calls, false));
     let dir = tempfile::tempdir()?;
     let (train, calibrate) = pato_core::study::continual::warm_retraining(&config, &device, &dir.path().join("alone")).context("the warm retraining")?;
@@ -66,7 +65,7 @@ pub(super) fn retrain_bench(config_path: &std::path::Path) -> Result<()> {
     });
     let mut sessions = 0;
     while retraining.load(Ordering::Relaxed) {
-        session(&config, &device, &mut agent)?;
+        session(&config, &mut agent)?;
         sessions += 1;
     }
     let (train_beside, calibrate_beside) = worker.join().map_err(|_| anyhow::anyhow!("the retraining thread panicked"))?.context("the warm retraining beside the fleet")?;
