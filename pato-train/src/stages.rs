@@ -659,7 +659,7 @@ pub fn continual(config_path: &Path, compare: &[std::path::PathBuf], against: Op
     println!("continual: {} rounds -> {}", records.len(), config.continual_dir().display());
     // The report: this collection, and the others named beside it (read, never run).
     let label = |p: &Path| p.file_stem().map_or("collection".into(), |s| s.to_string_lossy().into_owned());
-    let mut collections = vec![pato_core::study::Collection { label: label(config_path), rounds: records }];
+    let mut collections = vec![pato_core::study::Collection::new(label(config_path), records)];
     for other in compare {
         let c = load(other)?;
         if c.continual.is_none() {
@@ -667,7 +667,7 @@ pub fn continual(config_path: &Path, compare: &[std::path::PathBuf], against: Op
         }
         let rounds = pato_core::study::read_rounds(&c.for_training_seed(c.train.seed)).with_context(|| format!("reading the rounds of {}", other.display()))?;
         println!("continual: beside it, {} rounds of {} ({})", rounds.len(), other.display(), c.continual_dir().display());
-        collections.push(pato_core::study::Collection { label: label(other), rounds });
+        collections.push(pato_core::study::Collection::new(label(other), rounds));
     }
     let reference = against.map(str::to_string).or_else(|| compare.first().map(|p| label(p)));
     if let Some(r) = &reference
@@ -676,7 +676,8 @@ pub fn continual(config_path: &Path, compare: &[std::path::PathBuf], against: Op
         return Err(crate::exit_code::bad_input(format!("--against {r}: no collection of that name (they are: {})", collections.iter().map(|c| c.label.as_str()).collect::<Vec<_>>().join(", "))));
     }
     let command = std::iter::once("pato-train".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
-    let files = pato_core::study::write_continual_report(&config.continual_dir(), &collections, reference.as_deref(), &command).context("writing the continual report")?;
+    let comparisons: Vec<(String, String)> = reference.iter().flat_map(|r| collections.iter().filter(move |c| &c.label != r).map(move |c| (c.label.clone(), r.clone()))).collect();
+    let files = pato_core::study::write_continual_report(&config.continual_dir(), &collections, &comparisons, &command).context("writing the continual report")?;
     println!("  report -> {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "));
     Ok(())
 }

@@ -211,3 +211,47 @@ fn a_warm_start_continues_the_checkpoints_weights() {
         assert!(worst < 1e-5, "{model}: a weight moved by {worst} in one step at rate 1e-12: the warm start did not begin from the checkpoint");
     }
 }
+
+#[test]
+fn the_main_command_runs_the_continual_study_as_sweep_jobs_and_reports_each_arm_against_frozen() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tiny.toml");
+    let rest = format!(
+        "{TINY_GATE}[fleet]\nrobots = 1\nq_rollouts = 2\nmax_episode_steps = 300\n[continual]\nrounds = 2\nminutes = 2.0\nwarm_steps = 5\n\
+         [studies]\nresults_dir = \"results\"\n[studies.continual]\noperators = 2\narms = [\"pato\", \"frozen\"]\nfirst_seed_arms = []\n"
+    );
+    std::fs::write(&path, tiny_config("tiny", "", &rest)).unwrap();
+    let c = path.to_str().unwrap();
+    let out = pato_train(&[c]);
+    assert!(out.status.success(), "{}", text(&out));
+    let log = text(&out);
+    let result = |arm: &str| json(&dir.path().join(format!("results/continual/{arm}.json")));
+    let (pato, frozen) = (result("pato"), result("frozen"));
+    // Each arm is one job: its rounds, every operator's session in each.
+    for (arm, r) in [("pato", &pato), ("frozen", &frozen)] {
+        let rounds = r["continual"].as_array().unwrap_or_else(|| panic!("{arm}: {r}"));
+        assert_eq!(rounds.len(), 2, "{arm}");
+        for round in rounds {
+            let operators: Vec<u64> = round["sessions"].as_array().unwrap().iter().map(|s| s["operator"].as_u64().unwrap()).collect();
+            assert_eq!(operators, vec![0, 1], "{arm}: both operators share the assistant");
+        }
+    }
+    let (p, f) = (&pato["continual"], &frozen["continual"]);
+    assert_eq!(p[0]["retraining"]["outcome"], "retrained", "{log}");
+    assert_eq!(p[1]["models"]["kind"], "round", "continual PATO's second round runs the retrained models");
+    assert_eq!(f[0]["retraining"]["outcome"], "skipped");
+    assert_eq!(f[1]["models"]["kind"], "d_pre", "frozen PATO keeps D_pre's models");
+    // The same scenes for the same operator and round in both arms: the pairs the test uses.
+    for round in 0..2 {
+        for op in 0..2 {
+            assert_eq!(p[round]["sessions"][op]["fleet_seed"], f[round]["sessions"][op]["fleet_seed"]);
+        }
+    }
+    let md = std::fs::read_to_string(dir.path().join("reports/continual.md")).unwrap_or_else(|e| panic!("{e}: {log}"));
+    assert!(md.contains("## pato") && md.contains("## frozen") && md.contains("## Against frozen"), "{md}");
+    assert!(md.lines().any(|l| l.starts_with("| pato | demonstrations per minute")), "{md}");
+    assert!(dir.path().join("reports/continual.png").is_file());
+    // Run again: every job is reused.
+    let again = pato_train(&["sweep", c]);
+    assert!(text(&again).contains("0 to run"), "{}", text(&again));
+}

@@ -47,6 +47,10 @@ pub struct ContinualConfig {
     /// studies' operators 0, 1, ... with their own constants around `[operator]`'s medians, and
     /// the retraining pools their demonstrations.
     pub operators: usize,
+    /// The studies' index of the first of them (the continual study's operators of a later
+    /// training seed start after the earlier seeds' ones).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub first_operator: usize,
     /// false: no retraining, the same models every round (frozen PATO, or with `fleet.method =
     /// "unassisted"` no models): the baseline a continual collection is measured against.
     pub retrain: bool,
@@ -59,6 +63,10 @@ pub struct ContinualConfig {
 
 impl Default for ContinualConfig {
     fn default() -> Self {
-        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, warm_learning_rate: None, tasks_per_operator: None, operators: 1, retrain: true, d_pre: true, output_dir: None }
+        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, warm_learning_rate: None, tasks_per_operator: None, operators: 1, first_operator: 0, retrain: true, d_pre: true, output_dir: None }
     }
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }

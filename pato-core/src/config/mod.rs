@@ -27,7 +27,7 @@ pub use gate::{GateConfig, SignalSchedule, SubgoalTracking, ThresholdRule};
 pub use model::{MIN_STD, FlatModelConfig, ModelConfig, QModelConfig, SkillModelConfig, SubgoalModelConfig};
 pub use operator::{AttendRule, OperatorConfig, WrongBranchCorrection};
 pub use slurm::SlurmConfig;
-pub use studies::{AblationsConfig, BcConfig, BcSession, FleetScalingConfig, OperatorCalibrationConfig, RecorderPaceConfig, SensitivityConfig, StudiesConfig, StudyVariant, TimeScale, TimeScaleConfig, UserStudyConfig};
+pub use studies::{AblationsConfig, BcConfig, BcSession, ContinualArm, ContinualStudyConfig, FleetScalingConfig, OperatorCalibrationConfig, RecorderPaceConfig, SensitivityConfig, StudiesConfig, StudyVariant, TimeScale, TimeScaleConfig, UserStudyConfig};
 pub use thriftydagger::ThriftyConfig;
 pub use train::{Backend, LearningRateSchedule, TrainConfig};
 

@@ -33,6 +33,7 @@ pub struct StudiesConfig {
     /// with an assisted method, an unscored practice session of this many minutes on one robot
     /// with the same operator and method (`fleet.practice_minutes`); unset: none.
     pub practice_minutes: Option<f64>,
+    pub continual: Option<ContinualStudyConfig>,
 }
 
 impl Default for StudiesConfig {
@@ -51,6 +52,7 @@ impl Default for StudiesConfig {
             recorder_pace: None,
             time_scale: None,
             practice_minutes: None,
+            continual: None,
         }
     }
 }
@@ -261,5 +263,81 @@ pub struct SensitivityConfig {
 impl Default for SensitivityConfig {
     fn default() -> Self {
         Self { constants: vec!["reaction_seconds".into(), "switch_seconds".into()], factors: vec![0.5, 2.0], operators: None }
+    }
+}
+
+/// One arm of the continual study: what its rounds run and whether it retrains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ContinualArm {
+    /// Continual PATO: retrained after every round, the gate as `[gate]` sets it.
+    Pato,
+    /// Continual PATO with the gate's hysteresis (`studies.continual.hysteresis`).
+    Hysteresis,
+    /// Continual PATO with auto-tuned thresholds (`gate.auto_tune`).
+    AutoTune,
+    /// PATO on D_pre's models every round.
+    Frozen,
+    /// No assistant.
+    Unassisted,
+    /// Continual PATO from an empty D_pre: unassisted until the first retraining.
+    FromNothing,
+}
+
+impl ContinualArm {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Pato => "pato",
+            Self::Hysteresis => "hysteresis",
+            Self::AutoTune => "auto_tune",
+            Self::Frozen => "frozen",
+            Self::Unassisted => "unassisted",
+            Self::FromNothing => "from_nothing",
+        }
+    }
+
+    /// Whether the arm retrains between rounds.
+    pub fn retrains(self) -> bool {
+        !matches!(self, Self::Frozen | Self::Unassisted)
+    }
+}
+
+impl std::fmt::Display for ContinualArm {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// The continual study: `[continual]`'s rounds for each arm, the operators of each training
+/// seed sharing one assistant (their demonstrations pooled in every retraining), so that a
+/// round costs one retraining per seed and arm.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContinualStudyConfig {
+    /// Operators per training seed (operator k of seed i is operator i * operators + k, as in
+    /// the fleet studies).
+    pub operators: usize,
+    /// The arms run on every training seed's models.
+    pub arms: Vec<ContinualArm>,
+    /// The arms run on the first training seed's models alone (the gate's options, and from
+    /// nothing): they ask how one choice moves the result, which one seed answers at a third
+    /// of the cost, as the sensitivity study does.
+    pub first_seed_arms: Vec<ContinualArm>,
+    /// The hysteresis arm's `gate.hysteresis`.
+    pub hysteresis: f32,
+    /// Rounds of the from-nothing arm (it may need more than `[continual] rounds` to pass
+    /// unassisted teleoperation); default `[continual] rounds`.
+    pub from_nothing_rounds: Option<usize>,
+}
+
+impl Default for ContinualStudyConfig {
+    fn default() -> Self {
+        Self {
+            operators: 2,
+            arms: vec![ContinualArm::Pato, ContinualArm::Frozen, ContinualArm::Unassisted],
+            first_seed_arms: vec![ContinualArm::Hysteresis, ContinualArm::AutoTune],
+            hysteresis: 0.5,
+            from_nothing_rounds: None,
+        }
     }
 }

@@ -313,7 +313,7 @@ impl ExperimentConfig {
             ));
         }
         let s = &self.studies;
-        if s.user_study.is_some() || s.fleet_scaling.is_some() || s.ablations.is_some() || s.bc.is_some() || s.sensitivity.is_some() || s.operator_calibration.is_some() {
+        if s.user_study.is_some() || s.fleet_scaling.is_some() || s.ablations.is_some() || s.bc.is_some() || s.sensitivity.is_some() || s.operator_calibration.is_some() || s.continual.is_some() {
             return Err(self.invalid("studies", "run sessions in a simulator, which an experiment on a LeRobot dataset alone has none of ([env] is not set)"));
         }
         if features.state.is_empty() {
@@ -466,6 +466,32 @@ impl ExperimentConfig {
             }
             if s.user_study.is_none() && s.fleet_scaling.is_none() {
                 return Err(self.invalid("studies.operator_calibration", "runs sessions as the user study or the fleet-scaling study does, so one of them must be present"));
+            }
+        }
+        if let Some(k) = &s.continual {
+            let Some(c) = &self.continual else {
+                return Err(self.invalid("studies.continual", "runs [continual]'s rounds for each arm, so [continual] must be present"));
+            };
+            if k.operators == 0 {
+                return Err(self.invalid("studies.continual.operators", "must be at least 1"));
+            }
+            let all: Vec<_> = k.arms.iter().chain(&k.first_seed_arms).collect();
+            if all.is_empty() {
+                return Err(self.invalid("studies.continual.arms", "must list at least one arm (of: pato, hysteresis, auto_tune, frozen, unassisted, from_nothing)"));
+            }
+            if let Some((_, twice)) = all.iter().enumerate().find(|(i, a)| all[..*i].contains(a)) {
+                return Err(self.invalid("studies.continual.arms", format!("names `{twice}` twice (in arms or first_seed_arms)")));
+            }
+            if !(k.hysteresis.is_finite() && k.hysteresis > 0.0 && k.hysteresis < 1.0) {
+                return Err(self.invalid("studies.continual.hysteresis", format!("must lie strictly between 0 and 1 (the share of each threshold below which control returns to the robot), got {}", k.hysteresis)));
+            }
+            if let Some(n) = k.from_nothing_rounds
+                && n < 2
+            {
+                return Err(self.invalid("studies.continual.from_nothing_rounds", format!("must be at least 2 (the first round has no assistant yet), got {n}")));
+            }
+            if !c.retrain || !c.d_pre {
+                return Err(self.invalid("studies.continual", "chooses each arm's retraining and D_pre itself, so [continual] must keep retrain = true and d_pre = true (the frozen, unassisted and from_nothing arms set them)"));
             }
         }
         if let Some(v) = &s.sensitivity {

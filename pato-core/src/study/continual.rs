@@ -163,6 +163,24 @@ impl RoundRecord {
     }
 }
 
+/// The continual collection of one continual study job, writing its rounds into `dir`: the
+/// job's operators and rounds, and its arm's gate, method and retraining.
+pub fn arm_config(config: &ExperimentConfig, job: &super::job::ContinualJob, dir: &Path) -> ExperimentConfig {
+    use crate::config::ContinualArm;
+    let mut c = config.clone();
+    let k = c.continual.get_or_insert_with(Default::default);
+    k.operators = job.operators;
+    k.first_operator = job.first_operator;
+    k.rounds = job.rounds;
+    k.output_dir = Some(dir.to_path_buf());
+    k.retrain = job.arm.retrains();
+    k.d_pre = job.arm != ContinualArm::FromNothing;
+    c.fleet.method = if job.arm == ContinualArm::Unassisted { Method::Unassisted } else { Method::Pato };
+    c.gate.hysteresis = job.hysteresis;
+    c.gate.auto_tune = job.arm == ContinualArm::AutoTune;
+    c
+}
+
 /// The folder of round `round` (from 1).
 pub fn round_dir(config: &ExperimentConfig, round: usize) -> PathBuf {
     let dir = config.continual_dir().join(format!("round-{round:02}"));
@@ -295,7 +313,7 @@ pub fn run_continual(config: &ExperimentConfig, device: &burn::prelude::Device, 
         let dir = round_dir(config, round);
         files::create_dir_all(&dir)?;
         let mut sessions = vec![];
-        for operator in 0..c.operators {
+        for operator in c.first_operator..c.first_operator + c.operators {
             let session = session_config(config, models, &tasks_of(&records, models), round, operator);
             let folder = session_dir(config, round, operator);
             let (info, metrics, reused) = run_or_reuse_session(&session, device, &folder)?;
@@ -431,9 +449,9 @@ fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: 
         if config.continual.as_ref().is_some_and(|c| c.d_pre) {
             sources.push(Dataset::open_for(config)?);
         }
-        let operators = config.continual.as_ref().map_or(1, |c| c.operators);
+        let operators = config.continual.as_ref().map_or(0..1, |c| c.first_operator..c.first_operator + c.operators);
         for r in before.iter().map(|r| r.round).chain([round]) {
-            for operator in 0..operators {
+            for operator in operators.clone() {
                 sources.push(Dataset::open(&session_dir(config, r, operator).join("dataset"))?);
             }
         }

@@ -8,10 +8,36 @@ use super::continual::{OperatorSession, Retraining, RoundRecord};
 use crate::Error;
 use crate::report::{LineChart, draw_stacked, judge, Direction};
 
-/// One collection: its label (`continual`, `frozen`, ...) and its rounds.
+/// One collection: its label (`continual`, `frozen`, ...) and its rounds, those of several
+/// training seeds pooled round by round (each seed with operators of its own).
 pub struct Collection {
     pub label: String,
     pub rounds: Vec<RoundRecord>,
+    /// Per round, what came after it on each seed.
+    retrainings: Vec<Vec<Retraining>>,
+}
+
+impl Collection {
+    /// One collection of rounds.
+    pub fn new(label: impl Into<String>, rounds: Vec<RoundRecord>) -> Self {
+        Self::pooled(label, vec![rounds])
+    }
+
+    /// The collections of several training seeds as one: round `r` holds every seed's
+    /// operators of its round `r` (a round some seed has not committed yet ends the list).
+    pub fn pooled(label: impl Into<String>, seeds: Vec<Vec<RoundRecord>>) -> Self {
+        let n = seeds.iter().map(Vec::len).min().unwrap_or(0);
+        let mut rounds = vec![];
+        let mut retrainings = vec![];
+        for i in 0..n {
+            let mut merged = seeds[0][i].clone();
+            merged.sessions = seeds.iter().flat_map(|s| s[i].sessions.clone()).collect();
+            merged.sessions.sort_by_key(|s| s.operator);
+            retrainings.push(seeds.iter().map(|s| s[i].retraining.clone()).collect());
+            rounds.push(merged);
+        }
+        Self { label: label.into(), rounds, retrainings }
+    }
 }
 
 /// One operator's value in one round of a collection.
@@ -52,11 +78,12 @@ fn asked_at(r: &RoundRecord, situation: &str) -> (usize, usize) {
 }
 
 /// Writes `continual.md` and `continual.png` into `dir`: every collection's rounds, and each
-/// against `reference` (the collection of that label) where given. Returns the files.
-pub fn write_continual_report(dir: &Path, collections: &[Collection], reference: Option<&str>, command: &str) -> Result<Vec<PathBuf>, Error> {
+/// `(collection, reference)` of `comparisons` tested (by their labels). Returns the files.
+pub fn write_continual_report(dir: &Path, collections: &[Collection], comparisons: &[(String, String)], command: &str) -> Result<Vec<PathBuf>, Error> {
     crate::files::create_dir_all(dir)?;
     let mut md = String::from("# Continual collection, round by round\n\n");
     md.push_str(&format!("Made by `{command}`. Every value is a mean over the round's operators; each operator's session in a round runs on the same scenes in every collection, so collections pair by operator and round.\n\n"));
+    let by_label = |l: &str| collections.iter().find(|c| c.label == l);
     for c in collections {
         md.push_str(&format!("## {}\n\n", c.label));
         let situations = c.rounds.iter().any(|r| SITUATIONS.iter().any(|s| asked_at(r, s).1 > 0));
@@ -68,7 +95,7 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], reference:
         md.push_str(" | retraining after it |\n|");
         md.push_str(&" --- |".repeat(4 + MEASURES.len() + if situations { SITUATIONS.len() } else { 0 } + 1));
         md.push('\n');
-        for r in &c.rounds {
+        for (r, after) in c.rounds.iter().zip(&c.retrainings) {
             md.push_str(&format!("| {} | {} | {} | {} |", r.round, r.models.describe(), r.sessions.len(), r.demonstrations()));
             for (_, _, _, m) in MEASURES {
                 let v: Vec<f64> = values(r, m).into_iter().map(|(_, v)| v).collect();
@@ -80,7 +107,7 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], reference:
                     md.push_str(&format!(" {asked}/{reached} |"));
                 }
             }
-            md.push_str(&format!(" {} |\n", retraining_cell(&r.retraining)));
+            md.push_str(&format!(" {} |\n", retraining_cell(after)));
         }
         if let (Some(first), Some(last)) = (c.rounds.first(), c.rounds.last())
             && c.rounds.len() > 1
@@ -88,13 +115,25 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], reference:
             let rate = |r: &RoundRecord| mean(&values(r, MEASURES[0].3).into_iter().map(|(_, v)| v).collect::<Vec<_>>());
             md.push_str(&format!("\nRound {} against round {}: {} demonstrations per operator-minute against {}, {} times.\n", last.round, first.round, cell(rate(last)), cell(rate(first)), cell(rate(last) / rate(first))));
         }
+        if c.rounds.first().is_some_and(|r| r.models == super::continual::ModelsInUse::None)
+            && let Some(unassisted) = by_label("unassisted")
+        {
+            md.push_str(&format!("\n{}\n", passes_unassisted(c, unassisted)));
+        }
         md.push('\n');
     }
-    if let Some(reference) = reference.and_then(|l| collections.iter().find(|c| c.label == l)) {
+    let mut references: Vec<&str> = vec![];
+    for (_, r) in comparisons {
+        if !references.contains(&r.as_str()) {
+            references.push(r);
+        }
+    }
+    for reference in references.into_iter().filter_map(|l| by_label(l)) {
         md.push_str(&format!("## Against {}\n\n", reference.label));
-        md.push_str("Paired over every operator and round after the first (the first is before any retraining): the two-sided Wilcoxon signed-rank test at the 5 % level; *better* where p < 0.05 and the mean difference points the better way, *worse* where it points the other, *not resolved* otherwise.\n\n");
+        md.push_str("Paired over every operator and round after the first (the first is before any retraining) that both collections ran: the two-sided Wilcoxon signed-rank test at the 5 % level; *better* where p < 0.05 and the mean difference points the better way, *worse* where it points the other, *not resolved* otherwise.\n\n");
         md.push_str("| collection | measure | mean difference | test | verdict |\n| --- | --- | --- | --- | --- |\n");
-        for c in collections.iter().filter(|c| c.label != reference.label) {
+        let against: Vec<&Collection> = comparisons.iter().filter(|(_, r)| *r == reference.label).filter_map(|(c, _)| by_label(c)).collect();
+        for c in against {
             for (name, _, better, m) in MEASURES {
                 let mut pairs = vec![];
                 for r in c.rounds.iter().skip(1) {
@@ -134,7 +173,73 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], reference:
     Ok(vec![path, png])
 }
 
-fn retraining_cell(r: &Retraining) -> String {
+/// The continual study's report in `dir` (`continual.md`, `continual.png`), from its jobs'
+/// results: one collection per arm, its training seeds pooled, and each arm tested against
+/// the ones it should beat. Nothing when the study has no result yet.
+pub fn write_study_report(config: &crate::config::ExperimentConfig, results: &[&super::sweep::JobResult], dir: &Path) -> Result<Vec<PathBuf>, Error> {
+    use crate::config::ContinualArm::{self, *};
+    let mut by_arm: std::collections::BTreeMap<ContinualArm, Vec<(u64, Vec<RoundRecord>)>> = Default::default();
+    for r in results {
+        if let (super::job::Work::Continual(k), Some(rounds)) = (&r.job.work, &r.continual) {
+            by_arm.entry(k.arm).or_default().push((r.job.training_seed(config), rounds.clone()));
+        }
+    }
+    if by_arm.is_empty() {
+        return Ok(vec![]);
+    }
+    let collections: Vec<Collection> = by_arm
+        .into_iter()
+        .map(|(arm, mut seeds)| {
+            seeds.sort_by_key(|(seed, _)| *seed);
+            Collection::pooled(arm.as_str(), seeds.into_iter().map(|(_, r)| r).collect())
+        })
+        .collect();
+    let tests = [(Pato, Frozen), (Hysteresis, Frozen), (AutoTune, Frozen), (Hysteresis, Pato), (AutoTune, Pato), (Pato, Unassisted), (Frozen, Unassisted), (FromNothing, Unassisted)];
+    let present = |a: ContinualArm| collections.iter().any(|c| c.label == a.as_str());
+    let comparisons: Vec<(String, String)> = tests.iter().filter(|(a, b)| present(*a) && present(*b)).map(|(a, b)| (a.to_string(), b.to_string())).collect();
+    write_continual_report(dir, &collections, &comparisons, &format!("pato-train {}", config.source.display()))
+}
+
+/// The first round whose throughput passes the unassisted collection's, by the rule stated
+/// in the sentence: the mean over the collection's operators above the unassisted
+/// collection's mean over the same operators in the same round (past its last round, its
+/// mean over all its rounds).
+fn passes_unassisted(c: &Collection, unassisted: &Collection) -> String {
+    let rate = |r: &RoundRecord, ops: &[usize]| mean(&values(r, MEASURES[0].3).into_iter().filter(|(o, _)| ops.contains(o)).map(|(_, v)| v).collect::<Vec<_>>());
+    let rule = "(rule: its mean demonstrations per operator-minute above the unassisted collection's over the same operators in the same round; past the unassisted collection's last round, above its mean over all its rounds)";
+    for r in c.rounds.iter().filter(|r| r.models != super::continual::ModelsInUse::None) {
+        let ops: Vec<usize> = r.sessions.iter().map(|s| s.operator).collect();
+        let theirs = match unassisted.rounds.iter().find(|u| u.round == r.round) {
+            Some(u) => rate(u, &ops),
+            None => mean(&unassisted.rounds.iter().map(|u| rate(u, &ops)).collect::<Vec<_>>()),
+        };
+        if rate(r, &ops) > theirs {
+            return format!("From nothing, PATO's throughput passes unassisted teleoperation in round {}: {} demonstrations per operator-minute against {} {rule}.", r.round, cell(rate(r, &ops)), cell(theirs));
+        }
+    }
+    format!("From nothing, PATO's throughput does not pass unassisted teleoperation in the {} rounds run {rule}.", c.rounds.len())
+}
+
+/// What came after a round, on one seed or several (their range and mean).
+fn retraining_cell(after: &[Retraining]) -> String {
+    let retrained: Vec<(bool, usize, f64, f64)> = after
+        .iter()
+        .filter_map(|r| match r {
+            Retraining::Retrained { warm, episodes, train_seconds, calibrate_seconds, .. } => Some((*warm, *episodes, *train_seconds, *calibrate_seconds)),
+            _ => None,
+        })
+        .collect();
+    if after.len() <= 1 || retrained.len() != after.len() {
+        return after.iter().map(retraining_of_one).collect::<Vec<_>>().join("; ");
+    }
+    let episodes = (retrained.iter().map(|r| r.1).min().unwrap_or(0), retrained.iter().map(|r| r.1).max().unwrap_or(0));
+    let n = retrained.len() as f64;
+    let (train, calibrate) = (retrained.iter().map(|r| r.2).sum::<f64>() / n, retrained.iter().map(|r| r.3).sum::<f64>() / n);
+    let warm = if retrained.iter().all(|r| r.0) { "warm" } else if retrained.iter().all(|r| !r.0) { "from scratch" } else { "warm or from scratch" };
+    format!("{warm} on {}–{} episodes: {train:.0} s training, {calibrate:.0} s calibration (means of {} seeds)", episodes.0, episodes.1, after.len())
+}
+
+fn retraining_of_one(r: &Retraining) -> String {
     match r {
         Retraining::Retrained { warm, episodes, train_seconds, calibrate_seconds, on_held_out_episodes, .. } => format!(
             "{} on {episodes} episodes: {train_seconds:.0} s training, {calibrate_seconds:.0} s calibration{}",
@@ -180,9 +285,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         // The continual collection gains 4 demonstrations per operator from round 2 on; the
         // frozen one stays.
-        let continual = Collection { label: "continual".into(), rounds: (1..=4).map(|r| round(r, if r == 1 { [8, 9, 10] } else { [12, 13, 14] })).collect() };
-        let frozen = Collection { label: "frozen".into(), rounds: (1..=4).map(|r| round(r, [8, 9, 10])).collect() };
-        let files = write_continual_report(dir.path(), &[continual, frozen], Some("frozen"), "pato-train continual x.toml --compare frozen.toml").unwrap();
+        let continual = Collection::new("continual", (1..=4).map(|r| round(r, if r == 1 { [8, 9, 10] } else { [12, 13, 14] })).collect());
+        let frozen = Collection::new("frozen", (1..=4).map(|r| round(r, [8, 9, 10])).collect());
+        let files = write_continual_report(dir.path(), &[continual, frozen], &[("continual".into(), "frozen".into())], "pato-train continual x.toml --compare frozen.toml").unwrap();
         assert!(files[1].exists(), "the curves");
         let md = std::fs::read_to_string(&files[0]).unwrap();
         assert!(md.contains("## continual") && md.contains("## frozen") && md.contains("## Against frozen"), "{md}");
@@ -192,5 +297,39 @@ mod tests {
         assert!(row.contains("| 1.00 |") && row.contains("n = 9 pairs") && row.contains("better"), "{row}");
         assert!(md.contains("Round 4 against round 1: 3.25 demonstrations per operator-minute against 2.25, 1.44 times."), "{md}");
         assert!(md.contains("pato-train continual x.toml --compare frozen.toml"));
+    }
+
+    #[test]
+    fn seeds_pool_round_by_round_and_from_nothing_says_when_it_passes_unassisted() {
+        let dir = tempfile::tempdir().unwrap();
+        // Two seeds, each with operators of its own (0-2 and 3-5).
+        let seed = |offset: usize, demos: [usize; 3], rounds: usize| -> Vec<RoundRecord> {
+            (1..=rounds)
+                .map(|r| {
+                    let mut rec = round(r, demos);
+                    for s in &mut rec.sessions {
+                        s.operator += offset;
+                    }
+                    rec
+                })
+                .collect()
+        };
+        let unassisted = Collection::pooled("unassisted", vec![seed(0, [8, 8, 8], 3), seed(3, [8, 8, 8], 3)]);
+        assert_eq!(unassisted.rounds[0].sessions.iter().map(|s| s.operator).collect::<Vec<_>>(), vec![0, 1, 2, 3, 4, 5]);
+        // From nothing: round 1 unassisted (as slow), then faster from round 3 on.
+        let mut nothing = seed(0, [8, 8, 8], 4);
+        nothing[0].models = ModelsInUse::None;
+        for r in &mut nothing[2..] {
+            for s in &mut r.sessions {
+                s.demonstrations = 12;
+            }
+        }
+        let nothing = Collection::new("from_nothing", nothing);
+        let files = write_continual_report(dir.path(), &[nothing, unassisted], &[("from_nothing".into(), "unassisted".into())], "pato-train x.toml").unwrap();
+        let md = std::fs::read_to_string(&files[0]).unwrap();
+        assert!(md.contains("passes unassisted teleoperation in round 3: 3.00 demonstrations per operator-minute against 2.00"), "{md}");
+        // Rounds 2-3 pair with the unassisted rounds on operators 0-2; round 4 has no partner.
+        let row = md.lines().find(|l| l.starts_with("| from_nothing | demonstrations per minute")).unwrap();
+        assert!(row.contains("n = 6 pairs"), "{row}");
     }
 }

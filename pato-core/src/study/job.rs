@@ -22,10 +22,11 @@ pub enum StudyKind {
     Ablations,
     Sensitivity,
     Bc,
+    Continual,
 }
 
 impl StudyKind {
-    pub const ALL: [StudyKind; 8] = [StudyKind::OperatorCalibration, StudyKind::UserStudy, StudyKind::RecorderPace, StudyKind::TimeScale, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc];
+    pub const ALL: [StudyKind; 9] = [StudyKind::OperatorCalibration, StudyKind::UserStudy, StudyKind::RecorderPace, StudyKind::TimeScale, StudyKind::FleetScaling, StudyKind::Ablations, StudyKind::Sensitivity, StudyKind::Bc, StudyKind::Continual];
 
     /// The study whose sessions run on `variant`'s models.
     pub fn of_variant(variant: crate::config::StudyVariant) -> Self {
@@ -45,6 +46,7 @@ impl StudyKind {
             StudyKind::Ablations => "ablations",
             StudyKind::Sensitivity => "sensitivity",
             StudyKind::Bc => "bc",
+            StudyKind::Continual => "continual",
         }
     }
 }
@@ -118,11 +120,29 @@ pub struct BcJob {
     pub seed: u64,
 }
 
+/// One continual collection of the continual study: `[continual]`'s rounds for one arm, with
+/// one training seed's operators sharing the assistant.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContinualJob {
+    pub arm: crate::config::ContinualArm,
+    /// The training seed whose models it starts from (`train.seeds` > 1); none: the first.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training_seed: Option<u64>,
+    /// The studies' index of its first operator, and how many there are.
+    pub first_operator: usize,
+    pub operators: usize,
+    pub rounds: usize,
+    /// The hysteresis arm's `gate.hysteresis`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hysteresis: Option<f32>,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Work {
     Session(SessionJob),
     Bc(BcJob),
+    Continual(ContinualJob),
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -140,13 +160,18 @@ impl Job {
     pub fn session(&self) -> Option<&SessionJob> {
         match &self.work {
             Work::Session(s) => Some(s),
-            Work::Bc(_) => None,
+            Work::Bc(_) | Work::Continual(_) => None,
         }
     }
 
     /// The training seed whose models the job runs.
     pub fn training_seed(&self, config: &ExperimentConfig) -> u64 {
-        self.session().and_then(|s| s.training_seed).unwrap_or(config.train.seed)
+        let seed = match &self.work {
+            Work::Session(s) => s.training_seed,
+            Work::Continual(c) => c.training_seed,
+            Work::Bc(_) => None,
+        };
+        seed.unwrap_or(config.train.seed)
     }
 }
 
@@ -343,6 +368,17 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
             }
         }
     }
+    if let (Some(k), Some(c)) = (&s.continual, &config.continual) {
+        for (i, (training_seed, first)) in nested(k.operators).into_iter().step_by(k.operators).enumerate() {
+            let arms = if i == 0 { k.arms.iter().chain(&k.first_seed_arms).copied().collect() } else { k.arms.clone() };
+            for arm in arms {
+                let rounds = if arm == crate::config::ContinualArm::FromNothing { k.from_nothing_rounds.unwrap_or(c.rounds) } else { c.rounds };
+                let hysteresis = (arm == crate::config::ContinualArm::Hysteresis).then_some(k.hysteresis);
+                let work = Work::Continual(ContinualJob { arm, training_seed, first_operator: first, operators: k.operators, rounds, hysteresis });
+                jobs.push(Job { id: format!("continual/{}{arm}", seed_prefix(training_seed)), study: StudyKind::Continual, phase: 1, work });
+            }
+        }
+    }
     jobs
 }
 
@@ -439,6 +475,35 @@ intended_tasks = ["a", "b", "c", "d"]
         assert!(!sens.is_empty() && sens.iter().all(|j| j.training_seed(&c) == 0), "the sensitivity study runs the first seed's models");
         let ids: HashSet<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
         assert_eq!(ids.len(), jobs.len());
+    }
+
+    #[test]
+    fn the_continual_study_is_one_job_per_seed_and_arm_with_each_seeds_own_operators() {
+        let mut c = config("[continual]\n[studies.continual]\noperators = 2\nfirst_seed_arms = [\"hysteresis\", \"from_nothing\"]\nfrom_nothing_rounds = 8\n");
+        c.train.seeds = 3;
+        let all = plan(&c);
+        let jobs: Vec<&ContinualJob> = all
+            .iter()
+            .filter_map(|j| match &j.work {
+                Work::Continual(k) => Some(k),
+                _ => None,
+            })
+            .collect();
+        // pato, frozen, unassisted on each of 3 seeds; the first seed's two more.
+        assert_eq!(jobs.len(), 3 * 3 + 2);
+        for k in &jobs {
+            let seed = k.training_seed.unwrap();
+            assert_eq!((k.first_operator, k.operators), (2 * seed as usize, 2), "{k:?}");
+        }
+        let arm = |a: crate::config::ContinualArm| jobs.iter().find(|k| k.arm == a).unwrap();
+        assert_eq!(arm(crate::config::ContinualArm::FromNothing).rounds, 8);
+        assert_eq!(arm(crate::config::ContinualArm::Pato).rounds, 4, "[continual] rounds");
+        assert_eq!(arm(crate::config::ContinualArm::Hysteresis).hysteresis, Some(0.5));
+        assert_eq!(arm(crate::config::ContinualArm::Hysteresis).training_seed, Some(0));
+        assert!(plan(&c).iter().any(|j| j.id == "continual/seed2/unassisted"));
+        // Without [continual] there are no rounds to run (validation refuses it in a file).
+        c.continual = None;
+        assert!(plan(&c).iter().all(|j| j.study != StudyKind::Continual));
     }
 
     #[test]

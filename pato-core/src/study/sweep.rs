@@ -40,6 +40,9 @@ pub struct JobResult {
     /// The gate's thresholds in effect in the session, for the methods with one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub thresholds: Option<crate::assist::InEffect>,
+    /// A continual study job's rounds, as its `round.json` files record them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub continual: Option<Vec<super::continual::RoundRecord>>,
 }
 
 impl JobResult {
@@ -104,6 +107,10 @@ pub struct Fingerprints {
     pub variant_models: BTreeMap<String, String>,
     pub operator_only: String,
     pub own_speed: String,
+    /// The continual study's: each seed's models with `[continual]`'s rounds (which no other
+    /// job depends on), and its unassisted arm's, the operator's with them.
+    pub continual_seed_models: BTreeMap<u64, String>,
+    pub continual_operator_only: String,
 }
 
 impl Fingerprints {
@@ -118,7 +125,12 @@ impl Fingerprints {
         for (variant, c) in config.study_variants() {
             variant_models.insert(variant.label(), Self::of_seed(&c)?.models);
         }
-        Ok(Self { seed_models, variant_models, ..Self::of_seed(&config.for_training_seed(config.train.seed))? })
+        let first = Self::of_seed(&config.for_training_seed(config.train.seed))?;
+        let continual = serde_json::to_value(&config.continual).expect("config serialises");
+        let with_rounds = |fp: &str| crate::train::fingerprint(&serde_json::json!([fp, continual]));
+        let continual_seed_models = seed_models.iter().map(|(&seed, fp)| (seed, with_rounds(fp))).collect();
+        let continual_operator_only = with_rounds(&first.operator_only);
+        Ok(Self { seed_models, variant_models, continual_seed_models, continual_operator_only, ..first })
     }
 
     /// The fingerprints of one training seed's config (`ExperimentConfig::for_training_seed`).
@@ -153,11 +165,20 @@ impl Fingerprints {
             models,
             operator_only: session(&operator),
             own_speed: session(&without_speed),
+            continual_seed_models: BTreeMap::new(),
+            continual_operator_only: String::new(),
         })
     }
 
     /// The fingerprint `job`'s result must carry to be current.
     pub fn for_job(&self, job: &Job) -> &str {
+        if let Work::Continual(c) = &job.work {
+            if c.arm == crate::config::ContinualArm::Unassisted {
+                return &self.continual_operator_only;
+            }
+            let seed = c.training_seed.or_else(|| self.continual_seed_models.keys().next().copied());
+            return seed.and_then(|s| self.continual_seed_models.get(&s)).map_or("", String::as_str);
+        }
         match job.session() {
             Some(s) if s.method == crate::config::Method::Unassisted && s.teleop_speed.is_some() => &self.own_speed,
             Some(s) if s.method == crate::config::Method::Unassisted => &self.operator_only,
@@ -206,7 +227,7 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
         Some(variant) => config.for_variant(variant),
         None => config.for_training_seed(job.training_seed(config)),
     };
-    let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None, thresholds: None };
+    let mut result = JobResult { job: job.clone(), fingerprint: fingerprint.into(), code_version: version.into(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None, thresholds: None, continual: None };
     match &job.work {
         Work::Session(s) => {
             let mut c = config.clone();
@@ -250,6 +271,12 @@ pub fn run_job(config: &ExperimentConfig, job: &Job, results: &Path, fingerprint
             crate::files::create_dir_all(&out)?;
             result.intended_tasks = config.intended_tasks();
             result.bc = Some(train_and_evaluate(config, &results.join(source).join("dataset"), b.seed, bc.epochs, bc.rollouts, &out, device)?);
+        }
+        Work::Continual(k) => {
+            let c = super::continual::arm_config(config, k, &results.join(&job.id));
+            result.intended_tasks = c.intended_tasks();
+            result.session_dir = Some(job.id.clone());
+            result.continual = Some(super::continual::run_continual(&c, device, |_| {})?);
         }
     }
     result.wall_seconds = start.elapsed().as_secs_f64();

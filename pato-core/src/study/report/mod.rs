@@ -135,6 +135,7 @@ pub fn write_report(config: &ExperimentConfig, dirs: &[PathBuf], allow_dirty: bo
         files.extend(plots(config, t, &dir)?);
     }
     files.extend(super::operator_calibration::plot(config, &used, &dir)?);
+    files.extend(super::continual_report::write_study_report(config, &used, &dir)?);
     let summary = ReportSummary {
         experiment: config.name.clone(),
         config_file: config.source.display().to_string(),
