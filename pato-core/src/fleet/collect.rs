@@ -178,6 +178,29 @@ pub fn collect_by<'a>(
     operator: impl FnOnce(&EnvSpec) -> Result<Box<dyn Operator + 'a>, Error>,
     on_tick: impl FnMut(f64),
 ) -> Result<CollectReport, Error> {
+    collect_hooked(config, device, options, dir, operator, SessionHooks { agent: Box::new(|a| a), on_episode: Box::new(|_| {}) }, on_tick)
+}
+
+/// What a caller adds to a session besides its operator (`console --continual`'s background
+/// retraining: the agent whose models change, fed every recorded episode).
+pub struct SessionHooks<'a> {
+    /// Wraps the method's agent once it is loaded.
+    pub agent: Box<dyn FnOnce(Box<dyn agent::Agent>) -> Box<dyn agent::Agent> + 'a>,
+    /// Sees every episode as it is recorded.
+    pub on_episode: Box<dyn FnMut(&crate::data::Episode) + 'a>,
+}
+
+/// [`collect_by`] with [`SessionHooks`].
+pub fn collect_hooked<'a>(
+    config: &ExperimentConfig,
+    device: &burn::prelude::Device,
+    options: CollectOptions,
+    dir: PathBuf,
+    operator: impl FnOnce(&EnvSpec) -> Result<Box<dyn Operator + 'a>, Error>,
+    hooks: SessionHooks<'a>,
+    on_tick: impl FnMut(f64),
+) -> Result<CollectReport, Error> {
+    let SessionHooks { agent: wrap_agent, mut on_episode } = hooks;
     let f = &config.fleet;
     let mut worker_options = config.simulator("a collection session")?.worker_options(seeds::derive(Stream::SessionWorkers { fleet_seed: f.seed }));
     let record_cameras = options.cameras && options.dataset;
@@ -186,7 +209,8 @@ pub fn collect_by<'a>(
     let spec = workers[0].spec().clone();
     config.check_tasks(&spec.tasks)?;
     config.check_subtasks(&spec.subtasks)?;
-    let (mut agent, description) = agent::build(f.method, config, device)?;
+    let (agent, description) = agent::build(f.method, config, device)?;
+    let mut agent = wrap_agent(agent);
 
     // Written beside the final folder and moved in place at the end, so an earlier session's
     // results stay whole until this one is complete.
@@ -225,10 +249,13 @@ pub fn collect_by<'a>(
         on_tick(now);
         Ok(journal.append(events)?)
     };
-    let record = |episode: &crate::data::Episode| match (&mut writer, &mut background) {
-        (Some(w), _) => w.append(episode).map_err(Error::from),
-        (None, Some(b)) => b.append(episode),
-        (None, None) => Ok(()),
+    let record = |episode: &crate::data::Episode| {
+        on_episode(episode);
+        match (&mut writer, &mut background) {
+            (Some(w), _) => w.append(episode).map_err(Error::from),
+            (None, Some(b)) => b.append(episode),
+            (None, None) => Ok(()),
+        }
     };
     let outcome = run_session(config, workers, agent.as_mut(), operator.as_mut(), record, tick)?;
     let camera_cost = match background {

@@ -109,6 +109,8 @@ pub struct ConsoleOperator<'a> {
     signals: Vec<(Option<f32>, Option<f32>)>,
     /// Per robot: whether the gate would take it back now, while the person holds it.
     handbacks: Vec<Option<bool>>,
+    /// Per robot: the label of the models its episode runs, where they can change.
+    models: Vec<Option<String>>,
     side_task: SideTask,
     answered: usize,
     misses: usize,
@@ -156,6 +158,7 @@ impl<'a> ConsoleOperator<'a> {
             gripper_closed: vec![false; robots],
             signals: vec![(None, None); robots],
             handbacks: vec![None; robots],
+            models: vec![None; robots],
             side_task,
             answered: 0,
             misses: 0,
@@ -389,6 +392,7 @@ impl<'a> ConsoleOperator<'a> {
             objects: self.objects.iter().map(|&k| xyz(Some(k))).collect(),
             consistent: r.transition.map(|t| t.consistent.clone()).unwrap_or_default(),
             handback_accepted: if matches!(r.status, RobotStatus::Waiting | RobotStatus::Teleoperated) && r.accepts_handback { self.handbacks[i] } else { None },
+            models: self.models[i].clone(),
         }
     }
 
@@ -499,6 +503,12 @@ impl Operator for ConsoleOperator<'_> {
 
     fn attending(&self) -> Option<usize> {
         (!self.pages.is_empty() && self.view() == ConsoleView::Robots).then(|| self.selected())
+    }
+
+    fn models_in_use(&mut self, robot: usize, label: &str) {
+        if let Some(m) = self.models.get_mut(robot) {
+            *m = Some(label.to_string());
+        }
     }
 
     fn signals(&mut self, robot: usize, task_uncertainty: Option<f32>, policy_uncertainty: Option<f32>) {

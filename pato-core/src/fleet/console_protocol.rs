@@ -143,6 +143,10 @@ pub struct RobotState {
     /// now; None when it is not held or the method has no gate to ask.
     #[serde(default)]
     pub handback_accepted: Option<bool>,
+    /// The models its episode runs, where they change during the session (`console
+    /// --continual`: D_pre's, then each background retraining's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub models: Option<String>,
 }
 
 /// The current odd-character item: all characters alike but one.
@@ -278,6 +282,7 @@ mod tests {
             objects: vec![[0.1, 0.0, 0.025]],
             consistent: vec!["stack_left".into(), "stack_right".into()],
             handback_accepted: Some(false),
+            models: Some("round 1".into()),
         };
         let messages = [
             ServerMessage::Hello(Hello {

@@ -99,6 +99,10 @@ pub trait Operator {
         vec![]
     }
 
+    /// The models a robot's new episode runs (a console session whose assistant retrains in
+    /// the background), by their label.
+    fn models_in_use(&mut self, _robot: usize, _label: &str) {}
+
     /// The agent decided for `robot` on this tick, on these signals (a console draws them
     /// beside the gate's thresholds).
     fn signals(&mut self, _robot: usize, _task_uncertainty: Option<f32>, _policy_uncertainty: Option<f32>) {}

@@ -213,7 +213,11 @@ pub fn read_rounds(config: &ExperimentConfig) -> Result<Vec<RoundRecord>, Error>
 /// a retrained model's training set: the simulator labels what they show as seen.
 pub fn models_config(config: &ExperimentConfig, models: ModelsInUse, tasks: &[String]) -> ExperimentConfig {
     let ModelsInUse::Round { round, warm } = models else { return config.clone() };
-    let dir = round_dir(config, round);
+    models_config_in(config, &round_dir(config, round), warm, tasks)
+}
+
+/// `config` with the models retrained in `dir` (its `dataset/` and `run/`).
+fn models_config_in(config: &ExperimentConfig, dir: &Path, warm: bool, tasks: &[String]) -> ExperimentConfig {
     let mut c = config.clone();
     c.dataset.tasks = tasks.to_vec();
     // A built-in environment's labels (decision points, unseen situations) from the training
@@ -511,6 +515,68 @@ fn calibrate(config: &ExperimentConfig, device: &burn::prelude::Device, on_held_
         crate::assist::calibrate(config, &policy, &mut env, &mut actor, device)?;
     }
     Ok(())
+}
+
+/// One retraining of a person's console session (`pato-train console --continual`), in `dir`:
+/// the training set of D_pre's demonstrations and the session's `demonstrations` so far, the
+/// models of `previous` continued on it (or trained from scratch, by `[continual] start`),
+/// calibrated by the config's rule with a person's thresholds kept. Returns the new models'
+/// config and what happened; a diverged retraining is `Failed`, the models in use staying.
+pub fn retrain_session(config: &ExperimentConfig, previous: &ExperimentConfig, dir: &Path, demonstrations: &[crate::data::Episode], device: &burn::prelude::Device) -> Result<(ExperimentConfig, Retraining), Error> {
+    let c = config.continual.clone().unwrap_or_default();
+    if demonstrations.is_empty() {
+        return Ok((previous.clone(), Retraining::Skipped { reason: "no demonstration since the last retraining: the models in use stay".into() }));
+    }
+    let data = dir.join("dataset");
+    let partial = data.with_extension("partial");
+    if partial.exists() {
+        files::remove_dir_all(&partial)?;
+    }
+    let source = Dataset::open_for(config)?;
+    let mut writer = DatasetWriter::open(&partial, source.spec(), DatasetKind::Session, true)?;
+    for episode in source.demonstrations()?.iter().chain(demonstrations) {
+        writer.append(episode)?;
+    }
+    drop(writer);
+    if data.exists() {
+        files::remove_dir_all(&data)?;
+    }
+    files::rename(&partial, &data)?;
+    let set = Dataset::open(&data)?;
+    let mut tasks: Vec<String> = vec![];
+    for m in &set.episodes {
+        if !tasks.contains(&m.task) {
+            tasks.push(m.task.clone());
+        }
+    }
+    let warm = c.start == RetrainStart::Previous;
+    let mut next = models_config_in(config, dir, warm, &tasks);
+    next.dataset.episodes = set.episodes.len();
+    let start = Instant::now();
+    let from = warm.then(|| RunFolder::new(previous.run_dir()));
+    match crate::train::train_all_from(&next, device, false, from.as_ref()) {
+        Ok(_) => {}
+        Err(Error::Diverged(d)) => return Ok((previous.clone(), Retraining::Failed { reason: format!("{d}: the models in use stay") })),
+        Err(e) => return Err(e),
+    }
+    let train_seconds = start.elapsed().as_secs_f64();
+    carry_persons_thresholds(previous, &next)?;
+    let start = Instant::now();
+    calibrate(&next, device, false)?;
+    let th = crate::assist::mark_continual(&next)?;
+    let retraining = Retraining::Retrained {
+        warm,
+        tasks,
+        episodes: set.episodes.len(),
+        frames: set.total_frames(),
+        train_seconds,
+        calibrate_seconds: start.elapsed().as_secs_f64(),
+        thresholds: InEffect { omega: th.omega, gamma: th.gamma, omega_source: th.omega_source, gamma_source: th.gamma_source },
+        calibrated_omega: th.calibrated_omega.value,
+        calibrated_gamma: th.calibrated_gamma.value,
+        on_held_out_episodes: false,
+    };
+    Ok((next, retraining))
 }
 
 /// One warm retraining as a round pays it, for `bench retrain`: the config's models continued
