@@ -123,6 +123,12 @@ enum Command {
         /// calibration signals and save them (`--method pato_flat` for the ablation's).
         #[arg(long)]
         tune: bool,
+        /// Retrain the assistant in the background while the robots collect ([continual]): every
+        /// `[continual] minutes` of the session, on D_pre plus the session's demonstrations so
+        /// far; each robot takes the new models at its next episode. The page shows which
+        /// models each robot runs.
+        #[arg(long)]
+        continual: bool,
     },
     /// Collect in rounds ([continual]): after each round's session the assistant retrains on
     /// D_pre plus every demonstration collected so far, and the gate recalibrates, for the next
@@ -236,7 +242,7 @@ fn run() -> Result<()> {
         (Some(Command::Evaluate { config, episodes, workers, model_set }), _) => stages::evaluate(&config, episodes, workers, model_set).map(|_| ()),
         (Some(Command::Collect { config, session, seed }), _) => stages::collect(&config, stages::SessionOverrides { session, seed }).map(|_| ()),
         (Some(Command::Console { config, session, port, bind, tune: true, .. }), _) => console::tune::run(&console::tune::TuneArgs { config, method: session.method, port, bind }),
-        (Some(Command::Console { config, session, port, bind, teleop_scale, tune: false }), _) => console::run(&console::ConsoleArgs { config, session, port, bind, teleop_scale }).map(|_| ()),
+        (Some(Command::Console { config, session, port, bind, teleop_scale, tune: false, continual }), _) => console::run(&console::ConsoleArgs { config, session, port, bind, teleop_scale, continual }).map(|_| ()),
         (Some(Command::Continual { config, compare, against }), _) => stages::continual(&config, &compare, against.as_deref()),
         (Some(Command::Sweep { config, jobs, emit_slurm, binary }), _) => stages::sweep(&config, &jobs, emit_slurm.as_deref(), binary.as_deref()),
         (Some(Command::Report { config, results, allow_dirty }), _) => stages::report(&config, &results, allow_dirty),

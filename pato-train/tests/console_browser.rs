@@ -208,8 +208,13 @@ struct Console {
 
 impl Console {
     fn start(config: &Path, method: &str, robots: usize) -> (Self, String) {
+        Self::start_with(config, method, robots, &[])
+    }
+
+    fn start_with(config: &Path, method: &str, robots: usize, extra: &[&str]) -> (Self, String) {
         let child = Command::new(env!("CARGO_BIN_EXE_pato-train"))
             .args(["console", config.to_str().unwrap(), "--method", method, "--robots", &robots.to_string(), "--port", "0", "--minutes", "5"])
+            .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
@@ -767,4 +772,36 @@ fn a_gymnasium_robot_gets_its_d_pre_from_a_person_at_the_console_and_then_the_ga
     let metrics: Value = serde_json::from_str(&std::fs::read_to_string(assisted.join("metrics.json")).unwrap()).unwrap();
     assert!(metrics["session_seconds"].as_f64().unwrap() >= 3.0, "{metrics}");
     assert!(!events(&assisted).events.is_empty() && assisted.join("dataset/meta/info.json").exists());
+
+    // With --continual the assistant retrains in the background every 6 s of the session that
+    // brought demonstrations, and each robot takes the new models at its next episode.
+    let continual = dir.path().join("continual.toml");
+    std::fs::write(&continual, format!("{}[continual]\nminutes = 0.1\nrounds = 3\nwarm_steps = 5\n", std::fs::read_to_string(&next).unwrap())).unwrap();
+    let (mut console, url) = Console::start_with(&continual, "pato", 1, &["--continual"]);
+    let browser = Browser::start();
+    browser.open(&url);
+    browser.wait_for("D_pre's models on the page", "document.getElementById('robot-0').dataset.models === 'D_pre'");
+    browser.script(PUSHER_BY_HAND);
+    let retrained = console.line_with("round 1: retrained in");
+    assert!(retrained.contains("each robot takes these models at its next episode"), "{retrained}");
+    // Round 1's models, or round 2's where both were ready by the robot's next episode.
+    browser.wait_for("the retrained models on the page", "document.getElementById('robot-0').dataset.models.startsWith('round ')");
+    browser.script("clearInterval(window.pusher); return true;");
+    end_session(&browser);
+    let session = console.finish();
+    let name = session.file_name().unwrap().to_str().unwrap().to_string();
+    let round = session.with_file_name(format!("{name}-continual")).join("round-01");
+    let set = Dataset::open(&round.join("dataset")).unwrap();
+    let recorded = Dataset::open(&session.join("dataset")).unwrap();
+    let d_pre = Dataset::open(&next_d_pre(&next)).unwrap().episodes.iter().filter(|e| e.success).count();
+    assert!(set.episodes.len() > d_pre && set.episodes.len() <= d_pre + recorded.episodes.iter().filter(|e| e.success).count(), "D_pre's {d_pre} and some of the session's demonstrations: {}", set.episodes.len());
+    let thresholds = std::fs::read_to_string(round.join("run/thresholds.toml")).unwrap();
+    assert!(thresholds.contains("omega_source = \"continual\""), "{thresholds}");
+}
+
+/// The D_pre of an experiment on a recorded session: its `[dataset] path`.
+fn next_d_pre(config: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(config).unwrap();
+    let path = text.lines().find_map(|l| l.strip_prefix("path = \"")).unwrap().trim_end_matches('"');
+    PathBuf::from(path)
 }

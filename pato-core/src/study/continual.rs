@@ -562,7 +562,10 @@ pub fn retrain_session(config: &ExperimentConfig, previous: &ExperimentConfig, d
     let train_seconds = start.elapsed().as_secs_f64();
     carry_persons_thresholds(previous, &next)?;
     let start = Instant::now();
-    calibrate(&next, device, false)?;
+    // As `pato-train calibrate` chooses: a D_pre a person recorded has no scripted expert to
+    // perturb scenes with, so its held-out episodes are the trajectories.
+    let on_held_out = next.env.is_none() || config.is_session_dataset();
+    calibrate(&next, device, on_held_out)?;
     let th = crate::assist::mark_continual(&next)?;
     let retraining = Retraining::Retrained {
         warm,
@@ -574,7 +577,7 @@ pub fn retrain_session(config: &ExperimentConfig, previous: &ExperimentConfig, d
         thresholds: InEffect { omega: th.omega, gamma: th.gamma, omega_source: th.omega_source, gamma_source: th.gamma_source },
         calibrated_omega: th.calibrated_omega.value,
         calibrated_gamma: th.calibrated_gamma.value,
-        on_held_out_episodes: false,
+        on_held_out_episodes: on_held_out,
     };
     Ok((next, retraining))
 }

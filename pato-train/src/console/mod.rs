@@ -3,6 +3,7 @@
 //! simulated operator replaced by [`ConsoleOperator`], which the page drives over a WebSocket.
 
 pub mod cameras;
+mod continual;
 pub mod latency;
 mod server;
 pub mod tune;
@@ -15,7 +16,7 @@ use std::sync::atomic::AtomicBool;
 use anyhow::{Context, Result};
 use pato_core::config::{ExperimentConfig, Method};
 use pato_core::fleet::console_protocol::{Hello, ServerMessage, ThresholdLines};
-use pato_core::fleet::{CollectOptions, CollectReport, ConsoleOperator, ConsoleSettings, Operator, collect_by};
+use pato_core::fleet::{CollectOptions, CollectReport, ConsoleOperator, ConsoleSettings, Operator, SessionHooks, collect_hooked};
 
 use crate::stages;
 
@@ -27,6 +28,8 @@ pub struct ConsoleArgs {
     pub port: u16,
     pub bind: IpAddr,
     pub teleop_scale: f32,
+    /// Retrain in the background as the session goes (`--continual`).
+    pub continual: bool,
 }
 
 /// Set by Ctrl-C during a console session: the session ends and is written.
@@ -60,6 +63,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     }
     let device = stages::device(config.train.backend);
     let dir = console_dir(&config);
+    let retrainer = if args.continual { Some(continual::Retrainer::start(&config, &dir)?) } else { None };
 
     let (inputs, received) = std::sync::mpsc::channel();
     let server = server::Server::start(SocketAddr::new(args.bind, args.port), inputs)?;
@@ -118,7 +122,12 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
         println!("console: recording cameras {} at {}x{} with the session's dataset (dataset.cameras.console = false records none)", c.names.join(", "), c.width, c.height);
     }
     let options = CollectOptions { progress: false, dataset: true, keep_interrupted: true, poses: true, cameras };
-    let report = collect_by(&config, &device, options, dir, operator, |_| {}).with_context(|| format!("the console session with `{method}`, {robots} robot(s)"));
+    let (hooks, mut on_tick) = match &retrainer {
+        Some(r) => r.hooks(),
+        None => (SessionHooks { agent: Box::new(|a| a), on_episode: Box::new(|_| {}) }, Box::new(|_| {}) as Box<dyn FnMut(f64)>),
+    };
+    let report = collect_hooked(&config, &device, options, dir, operator, hooks, |t| on_tick(t)).with_context(|| format!("the console session with `{method}`, {robots} robot(s)"));
+    drop(on_tick);
     let summary = match &report {
         Ok(r) => format!("{} demonstrations, {} side-task items; written to {}", r.metrics.demonstrations, r.metrics.side_tasks, r.dir.display()),
         Err(e) => format!("the session failed: {e:#}"),
@@ -126,6 +135,10 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     server.hub.publish(Arc::from(ServerMessage::Ended { summary }.to_json()));
     // The pages get the last word before the process ends.
     std::thread::sleep(std::time::Duration::from_millis(300));
+    // After the pages heard the end: they close once the session's inputs are gone.
+    if let Some(r) = retrainer {
+        r.finish();
+    }
     let report = report?;
     let i = &report.info;
     if let Some((kept, held)) = &report.kept_interrupted {

@@ -116,6 +116,7 @@ function onHello(m) {
         <span class="reason"></span><span class="status"></span></div>
       <div class="views"><img class="thumb" alt="camera" hidden><canvas class="scene" width="640" height="420"></canvas></div>
       <div class="row"><span class="subtask"></span><span class="task"></span></div>
+      <div class="row models" hidden></div>
       <div class="warning wrong-task" hidden></div>
       <div class="progress"><div></div></div>
       <div class="row"><span>task uncertainty</span><span class="tu"></span></div>
@@ -255,6 +256,11 @@ function drawTile(i, r, s) {
   t.querySelector(".status").textContent = r.driven && yours ? "you drive it" : yours ? "yours (select it to drive)" : theirs ? "driven from another page" : r.status;
   t.querySelector(".subtask").textContent = `${r.subtask || "–"} (step ${r.step}, episode ${r.episode + 1})`;
   t.querySelector(".task").textContent = `want: ${r.intended}` + (r.consistent.length === 1 ? `, heading: ${r.consistent[0]}` : "");
+  // Which models this episode runs, where they change during the session (--continual).
+  const models = t.querySelector(".models");
+  models.hidden = !r.models;
+  models.textContent = r.models ? `models: ${r.models}` : "";
+  t.dataset.models = r.models || "";
   // Committed to another task than the one wanted (by the robot or by the person's driving).
   const wrong = r.consistent.length > 0 && !r.consistent.includes(r.intended);
   const warning = t.querySelector(".wrong-task");
