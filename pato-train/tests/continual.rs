@@ -181,6 +181,15 @@ fn a_config_without_continual_rounds_is_refused_with_what_to_set() {
     let out = pato_train(&["continual", path.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(text(&out).contains("no [continual] section"), "{}", text(&out));
+    // The console's background retraining needs the section too, and PATO.
+    let out = pato_train(&["console", path.to_str().unwrap(), "--continual", "--port", "0"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("--continual") && text(&out).contains("no [continual] section"), "{}", text(&out));
+    let with = dir.path().join("with.toml");
+    std::fs::write(&with, tiny_config("with", "", "[continual]\n")).unwrap();
+    let out = pato_train(&["console", with.to_str().unwrap(), "--continual", "--method", "unassisted", "--port", "0"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("--method pato"), "{}", text(&out));
 }
 
 #[test]
