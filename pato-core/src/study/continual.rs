@@ -408,27 +408,35 @@ fn retrain(config: &ExperimentConfig, device: &burn::prelude::Device, before: &[
     next.dataset.episodes = episodes;
     on(ContinualEvent::Retraining { round, episodes, warm });
     let previous = models_config(config, models, &tasks_of(before, models));
+    let on_held_out = models == ModelsInUse::None;
+    retrain_into(&previous, &next, warm, tasks, frames, on_held_out, device)
+}
+
+/// Trains `next`'s models on its training set (warm: from `previous`'s checkpoints), keeps a
+/// person's thresholds of `previous`, calibrates the gate and marks its values `continual`. A
+/// diverged loss or a training set without a held-out episode is `Failed`: the models in use
+/// stay, and `next`'s run folder is kept for a look.
+fn retrain_into(previous: &ExperimentConfig, next: &ExperimentConfig, warm: bool, tasks: Vec<String>, frames: usize, on_held_out: bool, device: &burn::prelude::Device) -> Result<Retraining, Error> {
     let start = Instant::now();
     let from = warm.then(|| RunFolder::new(previous.run_dir()));
-    match crate::train::train_all_from(&next, device, false, from.as_ref()) {
+    match crate::train::train_all_from(next, device, false, from.as_ref()) {
         Ok(_) => {}
         Err(Error::Diverged(d)) => return Ok(Retraining::Failed { reason: format!("{d}: the models in use stay ({} kept for a look)", next.run_dir().display()) }),
         Err(e) => return Err(e),
     }
     let train_seconds = start.elapsed().as_secs_f64();
-    carry_persons_thresholds(&previous, &next)?;
+    carry_persons_thresholds(previous, next)?;
     let start = Instant::now();
-    let on_held_out = models == ModelsInUse::None;
-    match calibrate(&next, device, on_held_out) {
+    match calibrate(next, device, on_held_out) {
         Ok(()) => {}
         Err(e @ Error::NoHeldOutEpisode { .. }) => return Ok(Retraining::Failed { reason: format!("{e}: the models in use stay") }),
         Err(e) => return Err(e),
     }
-    let th = crate::assist::mark_continual(&next)?;
+    let th = crate::assist::mark_continual(next)?;
     Ok(Retraining::Retrained {
         warm,
         tasks,
-        episodes,
+        episodes: next.dataset.episodes,
         frames,
         train_seconds,
         calibrate_seconds: start.elapsed().as_secs_f64(),
@@ -470,13 +478,18 @@ fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: 
         files::rename(&partial, dir)?;
     }
     let dataset = Dataset::open(dir)?;
+    Ok((dataset.episodes.len(), dataset.total_frames(), tasks_in(&dataset)))
+}
+
+/// A dataset's tasks, in the order they first appear in its episode table.
+fn tasks_in(dataset: &Dataset) -> Vec<String> {
     let mut tasks: Vec<String> = vec![];
     for m in &dataset.episodes {
         if !tasks.contains(&m.task) {
             tasks.push(m.task.clone());
         }
     }
-    Ok((dataset.episodes.len(), dataset.total_frames(), tasks))
+    tasks
 }
 
 /// A person's thresholds (by hand, on the tune page, edited) in the models before stay in
@@ -543,42 +556,14 @@ pub fn retrain_session(config: &ExperimentConfig, previous: &ExperimentConfig, d
     }
     files::rename(&partial, &data)?;
     let set = Dataset::open(&data)?;
-    let mut tasks: Vec<String> = vec![];
-    for m in &set.episodes {
-        if !tasks.contains(&m.task) {
-            tasks.push(m.task.clone());
-        }
-    }
     let warm = c.start == RetrainStart::Previous;
-    let mut next = models_config_in(config, dir, warm, &tasks);
+    let mut next = models_config_in(config, dir, warm, &tasks_in(&set));
     next.dataset.episodes = set.episodes.len();
-    let start = Instant::now();
-    let from = warm.then(|| RunFolder::new(previous.run_dir()));
-    match crate::train::train_all_from(&next, device, false, from.as_ref()) {
-        Ok(_) => {}
-        Err(Error::Diverged(d)) => return Ok((previous.clone(), Retraining::Failed { reason: format!("{d}: the models in use stay") })),
-        Err(e) => return Err(e),
-    }
-    let train_seconds = start.elapsed().as_secs_f64();
-    carry_persons_thresholds(previous, &next)?;
-    let start = Instant::now();
     // As `pato-train calibrate` chooses: a D_pre a person recorded has no scripted expert to
     // perturb scenes with, so its held-out episodes are the trajectories.
     let on_held_out = next.env.is_none() || config.is_session_dataset();
-    calibrate(&next, device, on_held_out)?;
-    let th = crate::assist::mark_continual(&next)?;
-    let retraining = Retraining::Retrained {
-        warm,
-        tasks,
-        episodes: set.episodes.len(),
-        frames: set.total_frames(),
-        train_seconds,
-        calibrate_seconds: start.elapsed().as_secs_f64(),
-        thresholds: InEffect { omega: th.omega, gamma: th.gamma, omega_source: th.omega_source, gamma_source: th.gamma_source },
-        calibrated_omega: th.calibrated_omega.value,
-        calibrated_gamma: th.calibrated_gamma.value,
-        on_held_out_episodes: on_held_out,
-    };
+    let retraining = retrain_into(previous, &next, warm, tasks_in(&set), set.total_frames(), on_held_out, device)?;
+    let next = if matches!(retraining, Retraining::Retrained { .. }) { next } else { previous.clone() };
     Ok((next, retraining))
 }
 
