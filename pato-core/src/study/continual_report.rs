@@ -167,6 +167,7 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], comparison
         .collect();
     let png = dir.join("continual.png");
     draw_stacked(&png, &charts, 300)?;
+    md.push_str(&goals(collections));
     md.push_str("![Each measure by round, one line per collection](continual.png)\n");
     let path = dir.join("continual.md");
     crate::files::write_bytes(&path, md.as_bytes())?;
@@ -198,6 +199,40 @@ pub fn write_study_report(config: &crate::config::ExperimentConfig, results: &[&
     let present = |a: ContinualArm| collections.iter().any(|c| c.label == a.as_str());
     let comparisons: Vec<(String, String)> = tests.iter().filter(|(a, b)| present(*a) && present(*b)).map(|(a, b)| (a.to_string(), b.to_string())).collect();
     write_continual_report(dir, &collections, &comparisons, &format!("pato-train {}", config.source.display()))
+}
+
+/// The two goals for continual PATO (the collection labelled `pato`), each said met or
+/// missed, with frozen PATO's figure beside where there is one: the same models on the same
+/// scenes show how much of a change the rounds' scenes make by themselves.
+fn goals(collections: &[Collection]) -> String {
+    let Some(pato) = collections.iter().find(|c| c.label == "pato") else { return String::new() };
+    let (Some(first), Some(last)) = (pato.rounds.first(), pato.rounds.last()) else { return String::new() };
+    if pato.rounds.len() < 2 {
+        return String::new();
+    }
+    let rate = |r: &RoundRecord| mean(&values(r, MEASURES[0].3).into_iter().map(|(_, v)| v).collect::<Vec<_>>());
+    let share = |r: &RoundRecord| mean(&values(r, MEASURES[2].3).into_iter().map(|(_, v)| v).collect::<Vec<_>>());
+    let frozen = collections.iter().find(|c| c.label == "frozen");
+    let mut md = String::from("## Goals\n\n");
+    let ratio = rate(last) / rate(first);
+    let beside = frozen.and_then(|f| Some(rate(f.rounds.iter().find(|r| r.round == last.round)?) / rate(f.rounds.iter().find(|r| r.round == first.round)?)));
+    md.push_str(&format!(
+        "- Throughput in round {} at least 1.5 times round {}'s: **{}** ({} times{}).\n",
+        last.round,
+        first.round,
+        if ratio >= 1.5 { "met" } else { "missed" },
+        cell(ratio),
+        beside.map_or(String::new(), |b| format!("; frozen PATO, the same models every round on the same scenes, {} times", cell(b)))
+    ));
+    let shares: Vec<f64> = pato.rounds.iter().map(share).collect();
+    let falling = shares.windows(2).all(|w| w[1] < w[0]);
+    md.push_str(&format!(
+        "- The operator-driven share falling round by round: **{}** ({} % by round{}).\n\n",
+        if falling { "met" } else { "missed" },
+        shares.iter().map(|&v| cell(v)).collect::<Vec<_>>().join(", "),
+        frozen.map_or(String::new(), |f| format!("; frozen PATO {} %", f.rounds.iter().map(|r| cell(share(r))).collect::<Vec<_>>().join(", ")))
+    ));
+    md
 }
 
 /// The first round whose throughput passes the unassisted collection's, by the rule stated
@@ -297,6 +332,14 @@ mod tests {
         assert!(row.contains("| 1.00 |") && row.contains("n = 9 pairs") && row.contains("better"), "{row}");
         assert!(md.contains("Round 4 against round 1: 3.25 demonstrations per operator-minute against 2.25, 1.44 times."), "{md}");
         assert!(md.contains("pato-train continual x.toml --compare frozen.toml"));
+        assert!(!md.contains("## Goals"));
+        // Labelled as the study labels its arms: continual PATO's goals, frozen's beside them.
+        let pato = Collection::new("pato", (1..=4).map(|r| round(r, if r == 1 { [8, 9, 10] } else { [12, 13, 14] })).collect());
+        let frozen = Collection::new("frozen", (1..=4).map(|r| round(r, [8, 9, 10])).collect());
+        let files = write_continual_report(dir.path(), &[pato, frozen], &[], "pato-train x.toml").unwrap();
+        let md = std::fs::read_to_string(&files[0]).unwrap();
+        assert!(md.contains("at least 1.5 times round 1's: **missed** (1.44 times; frozen PATO, the same models every round on the same scenes, 1.00 times)"), "{md}");
+        assert!(md.contains("falling round by round: **missed** (10.00, 10.00, 10.00, 10.00 % by round"), "{md}");
     }
 
     #[test]
@@ -331,5 +374,6 @@ mod tests {
         // Rounds 2-3 pair with the unassisted rounds on operators 0-2; round 4 has no partner.
         let row = md.lines().find(|l| l.starts_with("| from_nothing | demonstrations per minute")).unwrap();
         assert!(row.contains("n = 6 pairs"), "{row}");
+        assert!(!md.contains("## Goals"), "the goals are continual PATO's, which this report lacks");
     }
 }
