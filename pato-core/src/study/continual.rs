@@ -417,14 +417,14 @@ fn retrain(config: &ExperimentConfig, device: &burn::prelude::Device, before: &[
 /// diverged loss or a training set without a held-out episode is `Failed`: the models in use
 /// stay, and `next`'s run folder is kept for a look.
 fn retrain_into(previous: &ExperimentConfig, next: &ExperimentConfig, warm: bool, tasks: Vec<String>, frames: usize, on_held_out: bool, device: &burn::prelude::Device) -> Result<Retraining, Error> {
-    let start = Instant::now();
     let from = warm.then(|| RunFolder::new(previous.run_dir()));
-    match crate::train::train_all_from(next, device, false, from.as_ref()) {
-        Ok(_) => {}
+    // The models' own training times, as their manifest keeps them: a round resumed after a
+    // kill reuses the models trained before it, and its wall time would say they cost nothing.
+    let train_seconds = match crate::train::train_all_from(next, device, false, from.as_ref()) {
+        Ok(report) => report.models.iter().map(|m| m.seconds).sum(),
         Err(Error::Diverged(d)) => return Ok(Retraining::Failed { reason: format!("{d}: the models in use stay ({} kept for a look)", next.run_dir().display()) }),
         Err(e) => return Err(e),
-    }
-    let train_seconds = start.elapsed().as_secs_f64();
+    };
     carry_persons_thresholds(previous, next)?;
     let start = Instant::now();
     match calibrate(next, device, on_held_out) {
