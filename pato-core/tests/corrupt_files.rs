@@ -72,7 +72,7 @@ fn a_damaged_manifest_or_normalisation_file_is_an_error_naming_it_and_a_missing_
 
 fn result_of(config: &ExperimentConfig, job: &study::Job) -> JobResult {
     let fp = Fingerprints::of(config).unwrap();
-    JobResult { job: job.clone(), fingerprint: fp.for_job(job).into(), code_version: "test".into(), wall_seconds: 1.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None, thresholds: None }
+    JobResult { job: job.clone(), fingerprint: fp.for_job(job).into(), code_version: "test".into(), wall_seconds: 1.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None, thresholds: None, continual: None }
 }
 
 #[test]

@@ -517,7 +517,7 @@ fn the_stages_stored_files_never_panic_their_readers_and_a_refusal_names_the_fil
     let results = study::results_root(&config);
     let result_path = study::result_path(&results, &plan[0].id);
     let fp = Fingerprints::of(&config).unwrap();
-    let result = JobResult { job: plan[0].clone(), fingerprint: fp.for_job(&plan[0]).into(), code_version: "test".into(), wall_seconds: 1.0, intended_tasks: vec!["left".into()], metrics: None, session_dir: Some("sessions/s0".into()), bc: None, learning: None, thresholds: None };
+    let result = JobResult { job: plan[0].clone(), fingerprint: fp.for_job(&plan[0]).into(), code_version: "test".into(), wall_seconds: 1.0, intended_tasks: vec!["left".into()], metrics: None, session_dir: Some("sessions/s0".into()), bc: None, learning: None, thresholds: None, continual: None };
     std::fs::create_dir_all(result_path.parent().unwrap()).unwrap();
     std::fs::write(&result_path, serde_json::to_vec_pretty(&result).unwrap()).unwrap();
     let session_json = results.join("sessions/s0/session.json");

@@ -115,7 +115,10 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], comparison
             let rate = |r: &RoundRecord| mean(&values(r, MEASURES[0].3).into_iter().map(|(_, v)| v).collect::<Vec<_>>());
             md.push_str(&format!("\nRound {} against round {}: {} demonstrations per operator-minute against {}, {} times.\n", last.round, first.round, cell(rate(last)), cell(rate(first)), cell(rate(last) / rate(first))));
         }
+        // A collection from nothing: no assistant in its first round, one after.
+        let assisted_later = c.rounds.iter().any(|r| r.models != super::continual::ModelsInUse::None);
         if c.rounds.first().is_some_and(|r| r.models == super::continual::ModelsInUse::None)
+            && assisted_later
             && let Some(unassisted) = by_label("unassisted")
         {
             md.push_str(&format!("\n{}\n", passes_unassisted(c, unassisted)));
@@ -265,7 +268,14 @@ fn retraining_cell(after: &[Retraining]) -> String {
         })
         .collect();
     if after.len() <= 1 || retrained.len() != after.len() {
-        return after.iter().map(retraining_of_one).collect::<Vec<_>>().join("; ");
+        // The seeds' own cells, each different one once.
+        let mut cells: Vec<String> = vec![];
+        for cell in after.iter().map(retraining_of_one) {
+            if !cells.contains(&cell) {
+                cells.push(cell);
+            }
+        }
+        return cells.join("; ");
     }
     let episodes = (retrained.iter().map(|r| r.1).min().unwrap_or(0), retrained.iter().map(|r| r.1).max().unwrap_or(0));
     let n = retrained.len() as f64;
@@ -375,5 +385,8 @@ mod tests {
         let row = md.lines().find(|l| l.starts_with("| from_nothing | demonstrations per minute")).unwrap();
         assert!(row.contains("n = 6 pairs"), "{row}");
         assert!(!md.contains("## Goals"), "the goals are continual PATO's, which this report lacks");
+        assert_eq!(md.matches("passes unassisted").count(), 1, "said of the collection from nothing alone: {md}");
+        // Two seeds' alike cells once: the unassisted rounds' last.
+        assert!(md.lines().any(|l| l.starts_with("| 3 | D_pre's | 6 | 48 |") && l.ends_with("| – |")), "{md}");
     }
 }
