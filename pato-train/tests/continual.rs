@@ -93,6 +93,7 @@ fn each_round_runs_the_models_retrained_after_the_one_before_and_a_killed_round_
         }
         // The session ran with the thresholds the retraining wrote, recalibrated (`continual`).
         let (omega, gamma, os, gs) = in_effect(&run.join("thresholds.toml"));
+        assert!(!run.join("thresholds_pato_flat.toml").exists(), "a round calibrates PATO's gate alone: no arm runs the flat ablation");
         assert_eq!((os.as_str(), gs.as_str()), ("continual", "continual"));
         for operator in 0..2 {
             let session = json(&round_dir(r + 1).join(format!("operator-{operator:02}/session.json")));

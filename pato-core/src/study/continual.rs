@@ -512,20 +512,23 @@ fn carry_persons_thresholds(previous: &ExperimentConfig, next: &ExperimentConfig
 }
 
 /// Calibrates the gate of `config`'s models (reused where a killed round finished it): in the
-/// simulator as `pato-train calibrate` does, or, for the first models of a collection from
-/// nothing, on the held-out collected episodes.
+/// simulator as `pato-train calibrate` does, PATO's gate alone, or, for the first models of a
+/// collection from nothing (or a D_pre a person recorded), on the held-out episodes.
 fn calibrate(config: &ExperimentConfig, device: &burn::prelude::Device, on_held_out: bool) -> Result<(), Error> {
-    if crate::assist::reuse(config, false)?.is_some() {
+    let done = if on_held_out { crate::assist::reuse(config, false)?.is_some() } else { crate::assist::gate_calibrated(config)? };
+    if done {
         return Ok(());
     }
     let policy = std::sync::Arc::new(crate::AssistivePolicy::load(config, device)?);
     if on_held_out {
         crate::assist::calibrate_on_dataset(config, &policy, device)?;
     } else {
+        // PATO's gate alone: no round runs the flat ablation, whose rollouts and thresholds
+        // cost a share of every retraining.
         let env_config = config.simulator("calibrating the retrained gate")?;
         let mut env = crate::bridge::Worker::spawn(&env_config.worker_options(config.gate.seed))?;
         let mut actor = crate::agent::autonomous_actor(&policy);
-        crate::assist::calibrate(config, &policy, &mut env, &mut actor, device)?;
+        crate::assist::calibrate_gate(config, &policy, &mut env, &mut actor)?;
     }
     Ok(())
 }

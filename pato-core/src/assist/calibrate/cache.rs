@@ -84,6 +84,16 @@ pub fn reuse(config: &ExperimentConfig, recalibrate: bool) -> Result<Option<Cali
     Ok(Some(cal))
 }
 
+/// Whether PATO's thresholds of a [`calibrate_gate`] are there for these inputs (the stamp
+/// matches, the signals and the thresholds file are whole).
+pub fn gate_calibrated(config: &ExperimentConfig) -> Result<bool, Error> {
+    let run = RunFolder::new(config.run_dir());
+    let thresholds = Thresholds::read(&Thresholds::path_for(&run, Method::Pato), Method::Pato)?;
+    let stamp: Option<CalibrationStamp> = read_json(&stamp_path(&run), STAMP_FILE)?;
+    let (Some(_), Some(stamp)) = (thresholds, stamp) else { return Ok(false) };
+    Ok(stamp.fingerprint == inputs_fingerprint(config)? && read_calibration_signals_for(&run, Method::Pato)?.is_some())
+}
+
 pub(super) fn write_stamp(run: &RunFolder, stamp: &CalibrationStamp) -> Result<(), Error> {
     crate::files::write_bytes(&stamp_path(run), serde_json::to_string_pretty(stamp).expect("stamp serialises").as_bytes())?;
     Ok(())

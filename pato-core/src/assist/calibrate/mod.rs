@@ -110,6 +110,25 @@ pub fn calibrate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: 
     write_calibration(config, Calibration { pato: thresholds, trajectories, plots: vec![], flat: flat_thresholds, flat_trajectories, fallback: None, reused: false, history: vec![] })
 }
 
+/// PATO's thresholds alone, as [`calibrate`] chooses and writes them (signals, plots, stamp),
+/// without the flat ablation's: a continual round's retrained gate, which no arm runs flat.
+/// A person's values in the thresholds file stay in effect.
+pub fn calibrate_gate(config: &ExperimentConfig, policy: &Arc<AssistivePolicy>, env: &mut dyn Env, actor: &mut Actor<'_>) -> Result<Thresholds, Error> {
+    let expert = expert_frames(config, env)?;
+    let trajectories = collect_with(config, policy, env, actor, &expert)?;
+    let mut thresholds = choose(config, &trajectories);
+    let run = RunFolder::new(config.run_dir());
+    if let Some(previous) = Thresholds::read(&Thresholds::path_for(&run, Method::Pato), Method::Pato)? {
+        thresholds.keep_persons_values(&previous);
+    }
+    thresholds.apply_config(config);
+    thresholds.write(&run, Some(&trajectories), config.gate.unseen_per_segment)?;
+    crate::files::write_bytes(&signals_path_for(&run, Method::Pato), serde_json::to_string(&trajectories).expect("signals serialise").as_bytes())?;
+    plot_all(config, &trajectories, &thresholds)?;
+    write_stamp(&run, &CalibrationStamp { fingerprint: inputs_fingerprint(config)?, plotted: [thresholds.gamma, thresholds.omega] })?;
+    Ok(thresholds)
+}
+
 /// Calibration without a simulator, for an experiment on a lab's LeRobot dataset or a recorded
 /// session's demonstrations (`dataset.source = "session"`): the dataset's
 /// held-out episodes (the validation split, at most `gate.held_out_episodes`) are the only
@@ -200,16 +219,22 @@ pub(super) fn draw_plots(config: &ExperimentConfig, cal: &mut Calibration) -> Re
             }
         }
     }
-    cal.plots.clear();
+    cal.plots = plot_all(config, &cal.trajectories, &cal.pato)?;
+    Ok(())
+}
+
+/// One plot per trajectory and the threshold sweep, with `thresholds`; returns the plots.
+fn plot_all(config: &ExperimentConfig, trajectories: &[CalibrationTrajectory], thresholds: &Thresholds) -> Result<Vec<PathBuf>, Error> {
     // The time axis at the data's own rate (a lab's dataset may be 20 or 30 fps).
     let control_hz = crate::data::Dataset::open_for(config)?.spec().control_hz;
-    for t in &cal.trajectories {
+    let mut plots = vec![];
+    for t in trajectories {
         let path = trajectory_plot_path(config, t);
-        plot_trajectory(&path, t, &cal.pato, config.model.skill_horizon, control_hz)?;
-        cal.plots.push(path);
+        plot_trajectory(&path, t, thresholds, config.model.skill_horizon, control_hz)?;
+        plots.push(path);
     }
-    plot_threshold_sweep(&threshold_sweep_path(config), &cal.trajectories, &cal.pato, config.gate.unseen_per_segment)?;
-    Ok(())
+    plot_threshold_sweep(&threshold_sweep_path(config), trajectories, thresholds, config.gate.unseen_per_segment)?;
+    Ok(plots)
 }
 
 #[cfg(test)]
