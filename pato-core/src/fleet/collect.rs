@@ -161,24 +161,9 @@ pub fn collect_into(config: &ExperimentConfig, device: &burn::prelude::Device, o
         }
         Ok(Box::new(op))
     };
-    let report = collect_by(config, device, options, dir, operator, |t| bar.set_position((t / 6.0) as u64));
+    let report = collect_hooked(config, device, options, dir, operator, SessionHooks::none(), |t| bar.set_position((t / 6.0) as u64));
     bar.finish_and_clear();
     report
-}
-
-/// One session with any operator (the simulated one, or a person at the console) into `dir`:
-/// `operator` is made once the simulators are up and the agent is loaded (it sees their spec);
-/// `on_tick` sees the simulated time at every tick. The session loop, the recording and the
-/// metrics are the same whoever operates.
-pub fn collect_by<'a>(
-    config: &ExperimentConfig,
-    device: &burn::prelude::Device,
-    options: CollectOptions,
-    dir: PathBuf,
-    operator: impl FnOnce(&EnvSpec) -> Result<Box<dyn Operator + 'a>, Error>,
-    on_tick: impl FnMut(f64),
-) -> Result<CollectReport, Error> {
-    collect_hooked(config, device, options, dir, operator, SessionHooks { agent: Box::new(|a| a), on_episode: Box::new(|_| {}) }, on_tick)
 }
 
 /// What a caller adds to a session besides its operator (`console --continual`'s background
@@ -190,7 +175,17 @@ pub struct SessionHooks<'a> {
     pub on_episode: Box<dyn FnMut(&crate::data::Episode) + 'a>,
 }
 
-/// [`collect_by`] with [`SessionHooks`].
+impl SessionHooks<'_> {
+    /// The method's agent as it is, no one told of the episodes.
+    pub fn none() -> Self {
+        Self { agent: Box::new(|a| a), on_episode: Box::new(|_| {}) }
+    }
+}
+
+/// One session with any operator (the simulated one, or a person at the console) into `dir`:
+/// `operator` is made once the simulators are up and the agent is loaded (it sees their spec);
+/// `hooks` add what the caller needs beyond it; `on_tick` sees the simulated time at every
+/// tick. The session loop, the recording and the metrics are the same whoever operates.
 pub fn collect_hooked<'a>(
     config: &ExperimentConfig,
     device: &burn::prelude::Device,

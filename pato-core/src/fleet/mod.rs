@@ -11,7 +11,7 @@ mod operator;
 mod session;
 mod simulated_operator;
 
-pub use collect::{CollectOptions, CollectReport, SessionHooks, SessionInfo, TunedThresholds, collect, collect_by, collect_hooked, collect_into, collect_with, record_cameras_with, session_dir};
+pub use collect::{CollectOptions, CollectReport, SessionHooks, SessionInfo, TunedThresholds, collect, collect_hooked, collect_into, collect_with, record_cameras_with, session_dir};
 pub use console_operator::{ConsoleInput, ConsoleOperator, ConsoleSettings, Poses};
 pub use event_log::{Event, EventJournal, EventKind, EventLog};
 pub use metrics::{Corrections, Metrics, SituationCounts, situation_kind};

@@ -124,7 +124,7 @@ pub fn run(args: &ConsoleArgs) -> Result<CollectReport> {
     let options = CollectOptions { progress: false, dataset: true, keep_interrupted: true, poses: true, cameras };
     let (hooks, mut on_tick) = match &retrainer {
         Some(r) => r.hooks(),
-        None => (SessionHooks { agent: Box::new(|a| a), on_episode: Box::new(|_| {}) }, Box::new(|_| {}) as Box<dyn FnMut(f64)>),
+        None => (SessionHooks::none(), Box::new(|_| {}) as Box<dyn FnMut(f64)>),
     };
     let report = collect_hooked(&config, &device, options, dir, operator, hooks, |t| on_tick(t)).with_context(|| format!("the console session with `{method}`, {robots} robot(s)"));
     drop(on_tick);
