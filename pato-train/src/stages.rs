@@ -677,7 +677,7 @@ pub fn continual(config_path: &Path, compare: &[std::path::PathBuf], against: Op
     }
     let command = std::iter::once("pato-train".to_string()).chain(std::env::args().skip(1)).collect::<Vec<_>>().join(" ");
     let comparisons: Vec<(String, String)> = reference.iter().flat_map(|r| collections.iter().filter(move |c| &c.label != r).map(move |c| (c.label.clone(), r.clone()))).collect();
-    let files = pato_core::study::write_continual_report(&config.continual_dir(), &collections, &comparisons, &command).context("writing the continual report")?;
+    let files = pato_core::study::write_continual_report(&config.continual_dir(), &collections, &comparisons, pato_core::study::Goal::of(&c), &command).context("writing the continual report")?;
     println!("  report -> {}", files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>().join(", "));
     Ok(())
 }

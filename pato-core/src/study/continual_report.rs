@@ -56,6 +56,23 @@ const MEASURES: [(&str, &str, Direction, PerOperator); 4] = [
 /// point, and the unseen transition after placing the meat), by the metrics' situation names.
 const SITUATIONS: [&str; 2] = ["veg@plate/lift", "veg@plate/transition"];
 
+/// The goal for continual PATO, set by how a round's sessions end: a session of fixed
+/// minutes (blocks) shows a better assistant as more demonstrations, so its goal is round 4's
+/// throughput at least 1.5 times round 1's; a session of a fixed set of tasks (the kitchen's
+/// user-study draw) collects the same demonstrations however good the assistant is, so its goal
+/// is the operator-driven share falling round by round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Goal {
+    Throughput,
+    FallingShare,
+}
+
+impl Goal {
+    pub fn of(rounds: &crate::config::ContinualConfig) -> Self {
+        if rounds.tasks_per_operator.is_some() { Self::FallingShare } else { Self::Throughput }
+    }
+}
+
 fn mean(values: &[f64]) -> f64 {
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() { f64::NAN } else { finite.iter().sum::<f64>() / finite.len() as f64 }
@@ -79,7 +96,7 @@ fn asked_at(r: &RoundRecord, situation: &str) -> (usize, usize) {
 
 /// Writes `continual.md` and `continual.png` into `dir`: every collection's rounds, and each
 /// `(collection, reference)` of `comparisons` tested (by their labels). Returns the files.
-pub fn write_continual_report(dir: &Path, collections: &[Collection], comparisons: &[(String, String)], command: &str) -> Result<Vec<PathBuf>, Error> {
+pub fn write_continual_report(dir: &Path, collections: &[Collection], comparisons: &[(String, String)], goal: Goal, command: &str) -> Result<Vec<PathBuf>, Error> {
     crate::files::create_dir_all(dir)?;
     let mut md = String::from("# Continual collection, round by round\n\n");
     md.push_str(&format!("Made by `{command}`. Every value is a mean over the round's operators; each operator's session in a round runs on the same scenes in every collection, so collections pair by operator and round.\n\n"));
@@ -170,7 +187,7 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], comparison
         .collect();
     let png = dir.join("continual.png");
     draw_stacked(&png, &charts, 300)?;
-    md.push_str(&goals(collections));
+    md.push_str(&goals(collections, goal));
     md.push_str("![Each measure by round, one line per collection](continual.png)\n");
     let path = dir.join("continual.md");
     crate::files::write_bytes(&path, md.as_bytes())?;
@@ -201,13 +218,14 @@ pub fn write_study_report(config: &crate::config::ExperimentConfig, results: &[&
     let tests = [(Pato, Frozen), (Hysteresis, Frozen), (AutoTune, Frozen), (Hysteresis, Pato), (AutoTune, Pato), (Pato, Unassisted), (Frozen, Unassisted), (FromNothing, Unassisted)];
     let present = |a: ContinualArm| collections.iter().any(|c| c.label == a.as_str());
     let comparisons: Vec<(String, String)> = tests.iter().filter(|(a, b)| present(*a) && present(*b)).map(|(a, b)| (a.to_string(), b.to_string())).collect();
-    write_continual_report(dir, &collections, &comparisons, &format!("pato-train {}", config.source.display()))
+    let goal = config.continual.as_ref().map_or(Goal::Throughput, Goal::of);
+    write_continual_report(dir, &collections, &comparisons, goal, &format!("pato-train {}", config.source.display()))
 }
 
-/// The two goals for continual PATO (the collection labelled `pato`), each said met or
-/// missed, with frozen PATO's figure beside where there is one: the same models on the same
+/// The experiment's goal for continual PATO (the collection labelled `pato`), said met or
+/// missed, with frozen PATO's figures beside where there are some: the same models on the same
 /// scenes show how much of a change the rounds' scenes make by themselves.
-fn goals(collections: &[Collection]) -> String {
+fn goals(collections: &[Collection], goal: Goal) -> String {
     let Some(pato) = collections.iter().find(|c| c.label == "pato") else { return String::new() };
     let (Some(first), Some(last)) = (pato.rounds.first(), pato.rounds.last()) else { return String::new() };
     if pato.rounds.len() < 2 {
@@ -216,25 +234,31 @@ fn goals(collections: &[Collection]) -> String {
     let rate = |r: &RoundRecord| mean(&values(r, MEASURES[0].3).into_iter().map(|(_, v)| v).collect::<Vec<_>>());
     let share = |r: &RoundRecord| mean(&values(r, MEASURES[2].3).into_iter().map(|(_, v)| v).collect::<Vec<_>>());
     let frozen = collections.iter().find(|c| c.label == "frozen");
-    let mut md = String::from("## Goals\n\n");
-    let ratio = rate(last) / rate(first);
-    let beside = frozen.and_then(|f| Some(rate(f.rounds.iter().find(|r| r.round == last.round)?) / rate(f.rounds.iter().find(|r| r.round == first.round)?)));
-    md.push_str(&format!(
-        "- Throughput in round {} at least 1.5 times round {}'s: **{}** ({} times{}).\n",
-        last.round,
-        first.round,
-        if ratio >= 1.5 { "met" } else { "missed" },
-        cell(ratio),
-        beside.map_or(String::new(), |b| format!("; frozen PATO, the same models every round on the same scenes, {} times", cell(b)))
-    ));
-    let shares: Vec<f64> = pato.rounds.iter().map(share).collect();
-    let falling = shares.windows(2).all(|w| w[1] < w[0]);
-    md.push_str(&format!(
-        "- The operator-driven share falling round by round: **{}** ({} % by round{}).\n\n",
-        if falling { "met" } else { "missed" },
-        shares.iter().map(|&v| cell(v)).collect::<Vec<_>>().join(", "),
-        frozen.map_or(String::new(), |f| format!("; frozen PATO {} %", f.rounds.iter().map(|r| cell(share(r))).collect::<Vec<_>>().join(", ")))
-    ));
+    let mut md = String::from("## Goal\n\n");
+    match goal {
+        Goal::Throughput => {
+            let ratio = rate(last) / rate(first);
+            let beside = frozen.and_then(|f| Some(rate(f.rounds.iter().find(|r| r.round == last.round)?) / rate(f.rounds.iter().find(|r| r.round == first.round)?)));
+            md.push_str(&format!(
+                "Rounds of fixed minutes: throughput in round {} at least 1.5 times round {}'s: **{}** ({} times{}).\n\n",
+                last.round,
+                first.round,
+                if ratio >= 1.5 { "met" } else { "missed" },
+                cell(ratio),
+                beside.map_or(String::new(), |b| format!("; frozen PATO, the same models every round on the same scenes, {} times", cell(b)))
+            ));
+        }
+        Goal::FallingShare => {
+            let shares: Vec<f64> = pato.rounds.iter().map(share).collect();
+            let falling = shares.windows(2).all(|w| w[1] < w[0]);
+            md.push_str(&format!(
+                "Rounds of a fixed set of tasks: the operator-driven share falling round by round: **{}** ({} % by round{}).\n\n",
+                if falling { "met" } else { "missed" },
+                shares.iter().map(|&v| cell(v)).collect::<Vec<_>>().join(", "),
+                frozen.map_or(String::new(), |f| format!("; frozen PATO {} %", f.rounds.iter().map(|r| cell(share(r))).collect::<Vec<_>>().join(", ")))
+            ));
+        }
+    }
     md
 }
 
@@ -332,7 +356,7 @@ mod tests {
         // frozen one stays.
         let continual = Collection::new("continual", (1..=4).map(|r| round(r, if r == 1 { [8, 9, 10] } else { [12, 13, 14] })).collect());
         let frozen = Collection::new("frozen", (1..=4).map(|r| round(r, [8, 9, 10])).collect());
-        let files = write_continual_report(dir.path(), &[continual, frozen], &[("continual".into(), "frozen".into())], "pato-train continual x.toml --compare frozen.toml").unwrap();
+        let files = write_continual_report(dir.path(), &[continual, frozen], &[("continual".into(), "frozen".into())], Goal::Throughput, "pato-train continual x.toml --compare frozen.toml").unwrap();
         assert!(files[1].exists(), "the curves");
         let md = std::fs::read_to_string(&files[0]).unwrap();
         assert!(md.contains("## continual") && md.contains("## frozen") && md.contains("## Against frozen"), "{md}");
@@ -342,14 +366,29 @@ mod tests {
         assert!(row.contains("| 1.00 |") && row.contains("n = 9 pairs") && row.contains("better"), "{row}");
         assert!(md.contains("Round 4 against round 1: 3.25 demonstrations per operator-minute against 2.25, 1.44 times."), "{md}");
         assert!(md.contains("pato-train continual x.toml --compare frozen.toml"));
-        assert!(!md.contains("## Goals"));
+        assert!(!md.contains("## Goal"));
         // Labelled as the study labels its arms: continual PATO's goals, frozen's beside them.
         let pato = Collection::new("pato", (1..=4).map(|r| round(r, if r == 1 { [8, 9, 10] } else { [12, 13, 14] })).collect());
         let frozen = Collection::new("frozen", (1..=4).map(|r| round(r, [8, 9, 10])).collect());
-        let files = write_continual_report(dir.path(), &[pato, frozen], &[], "pato-train x.toml").unwrap();
+        let files = write_continual_report(dir.path(), &[pato, frozen], &[], Goal::Throughput, "pato-train x.toml").unwrap();
         let md = std::fs::read_to_string(&files[0]).unwrap();
         assert!(md.contains("at least 1.5 times round 1's: **missed** (1.44 times; frozen PATO, the same models every round on the same scenes, 1.00 times)"), "{md}");
-        assert!(md.contains("falling round by round: **missed** (10.00, 10.00, 10.00, 10.00 % by round"), "{md}");
+        assert!(!md.contains("falling round by round"), "a goal of rounds of fixed tasks: {md}");
+        // Rounds of fixed tasks: the share's goal alone. Continual PATO's share falls by a step
+        // of operator-driven steps per round; frozen's stays.
+        let falling = |r: usize| {
+            let mut rec = round(r, [8, 9, 10]);
+            for s in &mut rec.sessions {
+                s.operator_steps = 12 - 2 * r;
+            }
+            rec
+        };
+        let pato = Collection::new("pato", (1..=4).map(falling).collect());
+        let frozen = Collection::new("frozen", (1..=4).map(|r| round(r, [8, 9, 10])).collect());
+        let files = write_continual_report(dir.path(), &[pato, frozen], &[], Goal::FallingShare, "pato-train x.toml").unwrap();
+        let md = std::fs::read_to_string(&files[0]).unwrap();
+        assert!(md.contains("falling round by round: **met** (10.00, 8.00, 6.00, 4.00 % by round; frozen PATO 10.00, 10.00, 10.00, 10.00 %)"), "{md}");
+        assert!(!md.contains("at least 1.5 times"), "{md}");
     }
 
     #[test]
@@ -378,13 +417,13 @@ mod tests {
             }
         }
         let nothing = Collection::new("from_nothing", nothing);
-        let files = write_continual_report(dir.path(), &[nothing, unassisted], &[("from_nothing".into(), "unassisted".into())], "pato-train x.toml").unwrap();
+        let files = write_continual_report(dir.path(), &[nothing, unassisted], &[("from_nothing".into(), "unassisted".into())], Goal::Throughput, "pato-train x.toml").unwrap();
         let md = std::fs::read_to_string(&files[0]).unwrap();
         assert!(md.contains("passes unassisted teleoperation in round 3: 3.00 demonstrations per operator-minute against 2.00"), "{md}");
         // Rounds 2-3 pair with the unassisted rounds on operators 0-2; round 4 has no partner.
         let row = md.lines().find(|l| l.starts_with("| from_nothing | demonstrations per minute")).unwrap();
         assert!(row.contains("n = 6 pairs"), "{row}");
-        assert!(!md.contains("## Goals"), "the goals are continual PATO's, which this report lacks");
+        assert!(!md.contains("## Goal"), "the goals are continual PATO's, which this report lacks");
         assert_eq!(md.matches("passes unassisted").count(), 1, "said of the collection from nothing alone: {md}");
         // Two seeds' alike cells once: the unassisted rounds' last.
         assert!(md.lines().any(|l| l.starts_with("| 3 | D_pre's | 6 | 48 |") && l.ends_with("| – |")), "{md}");

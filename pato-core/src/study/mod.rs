@@ -13,7 +13,7 @@ pub mod slurm;
 pub mod sweep;
 
 pub use bc::{BcOutcome, train_and_evaluate};
-pub use continual_report::{Collection, write_continual_report};
+pub use continual_report::{Collection, Goal, write_continual_report};
 pub use continual::{ContinualEvent, ModelsInUse, Retraining, RoundRecord, read_rounds, retrain_session, run_continual};
 pub use job::{BcJob, Job, OperatorSpread, Scale, SessionJob, StudyKind, Work, operator_config, operator_seed, plan};
 pub use report::{ReportOutput, ReportSummary, Table, load_results, update_index, write_report};
