@@ -786,6 +786,12 @@ fn a_gymnasium_robot_gets_its_d_pre_from_a_person_at_the_console_and_then_the_ga
     assert!(retrained.contains("each robot takes these models at its next episode"), "{retrained}");
     // Round 1's models, or round 2's where both were ready by the robot's next episode.
     browser.wait_for("the retrained models on the page", "document.getElementById('robot-0').dataset.models.startsWith('round ')");
+    // Their recalibrated thresholds beside the uncertainty traces, not the session's first.
+    browser.wait_for(
+        "the retrained models' thresholds on the page",
+        "state.robots[0].thresholds && document.querySelector('#robot-0 .tu').textContent.includes('ω ' + state.robots[0].thresholds.omega.toExponential(2))",
+    );
+    let shown = browser.script("return [state.robots[0].models, state.robots[0].thresholds.omega];");
     browser.script("clearInterval(window.pusher); return true;");
     end_session(&browser);
     let session = console.finish();
@@ -797,6 +803,13 @@ fn a_gymnasium_robot_gets_its_d_pre_from_a_person_at_the_console_and_then_the_ga
     assert!(set.episodes.len() > d_pre && set.episodes.len() <= d_pre + recorded.episodes.iter().filter(|e| e.success).count(), "D_pre's {d_pre} and some of the session's demonstrations: {}", set.episodes.len());
     let thresholds = std::fs::read_to_string(round.join("run/thresholds.toml")).unwrap();
     assert!(thresholds.contains("omega_source = \"continual\""), "{thresholds}");
+    // The page's omega is the one the models it shows were recalibrated to.
+    let label = shown[0].as_str().unwrap();
+    let number: usize = label.strip_prefix("round ").unwrap().parse().unwrap();
+    let file = session.with_file_name(format!("{name}-continual")).join(format!("round-{number:02}/run/thresholds.toml"));
+    let written: toml::Value = toml::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    let omega = written["omega"].as_float().unwrap();
+    assert!((shown[1].as_f64().unwrap() - omega).abs() <= 1e-6 * omega.abs(), "the page shows omega {} for {label}; {} holds {omega}", shown[1], file.display());
 }
 
 /// The D_pre of an experiment on a recorded session: its `[dataset] path`.

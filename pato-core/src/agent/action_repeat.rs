@@ -120,7 +120,7 @@ impl Agent for ActionRepeat {
         self.inner.tuned_thresholds()
     }
 
-    fn models_label(&self, robot: usize) -> Option<String> {
+    fn models_label(&self, robot: usize) -> Option<super::ModelsLabel> {
         self.inner.models_label(robot)
     }
 }

@@ -9,18 +9,25 @@ use crate::Error;
 use crate::config::Method;
 use crate::data::Episode;
 
-/// New models for the robots' next episodes: their label (what the page shows, `round 1`)
-/// and a way to build their agent on the session's thread (models load there, so nothing that
-/// holds them crosses threads).
-pub struct NewModels {
+/// Which models a robot's episode runs: what the page shows (`round 1`) and, where they came
+/// with thresholds of their own, the gate's omega and gamma (a retraining recalibrates them).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelsLabel {
     pub label: String,
+    pub thresholds: Option<(f32, f32)>,
+}
+
+/// New models for the robots' next episodes: their label and a way to build their agent on
+/// the session's thread (models load there, so nothing that holds them crosses threads).
+pub struct NewModels {
+    pub label: ModelsLabel,
     pub build: Box<dyn FnOnce() -> Result<Box<dyn Agent>, Error> + Send>,
 }
 
 pub struct Generations {
     /// Every generation still run by a robot (older ones are dropped), with its label; the last
     /// is the newest.
-    agents: Vec<(usize, String, Box<dyn Agent>)>,
+    agents: Vec<(usize, ModelsLabel, Box<dyn Agent>)>,
     /// The generation each robot runs (the newest for a robot not seen yet).
     robots: Vec<usize>,
     next: usize,
@@ -30,8 +37,9 @@ pub struct Generations {
 }
 
 impl Generations {
+    /// `first`: the session's own models, whose thresholds the page has from the start.
     pub fn new(label: impl Into<String>, first: Box<dyn Agent>, incoming: Receiver<NewModels>) -> Self {
-        Self { agents: vec![(0, label.into(), first)], robots: vec![], next: 1, incoming, failures: vec![] }
+        Self { agents: vec![(0, ModelsLabel { label: label.into(), thresholds: None }, first)], robots: vec![], next: 1, incoming, failures: vec![] }
     }
 
     fn newest(&self) -> usize {
@@ -60,7 +68,7 @@ impl Generations {
                         self.agents.push((self.next, models.label, agent));
                         self.next += 1;
                     }
-                    Err(e) => self.failures.push(format!("{}: {e}; the models in use stay", models.label)),
+                    Err(e) => self.failures.push(format!("{}: {e}; the models in use stay", models.label.label)),
                 },
                 Err(TryRecvError::Empty | TryRecvError::Disconnected) => return,
             }
@@ -141,7 +149,7 @@ impl Agent for Generations {
         self.agents.last().expect("one generation at least").2.tuned_thresholds()
     }
 
-    fn models_label(&self, robot: usize) -> Option<String> {
+    fn models_label(&self, robot: usize) -> Option<ModelsLabel> {
         let g = self.robots.get(robot).copied().unwrap_or_else(|| self.newest());
         self.agents.iter().find(|a| a.0 == g).map(|a| a.1.clone())
     }
@@ -165,13 +173,18 @@ mod tests {
     }
 
     fn numbered(n: f32) -> NewModels {
-        NewModels { label: format!("round {n}"), build: Box::new(move || Ok(Box::new(Numbered(n)) as Box<dyn Agent>)) }
+        NewModels { label: ModelsLabel { label: format!("round {n}"), thresholds: Some((n, 2.0 * n)) }, build: Box::new(move || Ok(Box::new(Numbered(n)) as Box<dyn Agent>)) }
     }
 
     fn acted(agent: &mut Generations, robots: &[usize]) -> Vec<f32> {
         let obs = [0.0f32];
         let batch: Vec<(usize, &[f32])> = robots.iter().map(|&r| (r, &obs[..])).collect();
         agent.decide(&batch).into_iter().map(|d| d.action.unwrap()[0]).collect()
+    }
+
+    fn label(agent: &Generations, robot: usize) -> (String, Option<(f32, f32)>) {
+        let l = agent.models_label(robot).unwrap();
+        (l.label, l.thresholds)
     }
 
     fn episode() -> Episode {
@@ -186,10 +199,10 @@ mod tests {
         send.send(numbered(1.0)).unwrap();
         // Both robots are mid-episode: they keep the models they began it with.
         assert_eq!(acted(&mut agent, &[0, 1]), [0.0, 0.0]);
-        assert_eq!(agent.models_label(1).as_deref(), Some("D_pre"));
+        assert_eq!(label(&agent, 1), ("D_pre".into(), None));
         agent.episode_ended(1, &episode()).unwrap();
         assert_eq!(acted(&mut agent, &[0, 1]), [0.0, 1.0], "robot 1's next episode runs round 1's");
-        assert_eq!((agent.models_label(0).as_deref(), agent.models_label(1).as_deref()), (Some("D_pre"), Some("round 1")));
+        assert_eq!((label(&agent, 0), label(&agent, 1)), (("D_pre".into(), None), ("round 1".into(), Some((1.0, 2.0)))), "round 1's thresholds come with its models");
         send.send(numbered(2.0)).unwrap();
         agent.episode_ended(0, &episode()).unwrap();
         assert_eq!(acted(&mut agent, &[0, 1]), [2.0, 1.0]);
@@ -202,7 +215,7 @@ mod tests {
     fn models_that_fail_to_load_leave_the_models_in_use() {
         let (send, receive) = std::sync::mpsc::channel();
         let mut agent = Generations::new("D_pre", Box::new(Numbered(0.0)), receive);
-        send.send(NewModels { label: "round 1".into(), build: Box::new(|| Err(Error::NoRobots)) }).unwrap();
+        send.send(NewModels { label: ModelsLabel { label: "round 1".into(), thresholds: None }, build: Box::new(|| Err(Error::NoRobots)) }).unwrap();
         agent.episode_ended(0, &episode()).unwrap();
         assert_eq!(acted(&mut agent, &[0]), [0.0]);
         assert_eq!(agent.failures.len(), 1, "{:?}", agent.failures);

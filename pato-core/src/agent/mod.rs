@@ -13,7 +13,7 @@ mod thriftydagger;
 mod unassisted;
 
 pub use action_repeat::ActionRepeat;
-pub use generations::{Generations, NewModels};
+pub use generations::{Generations, ModelsLabel, NewModels};
 pub use pato::Pato;
 pub use pato_flat::PatoFlat;
 pub use pato_no_uncertainty::PatoNoUncertainty;
@@ -163,7 +163,7 @@ pub trait Agent {
     }
 
     /// Which models `robot` runs, where they change during a session ([`Generations`]).
-    fn models_label(&self, _robot: usize) -> Option<String> {
+    fn models_label(&self, _robot: usize) -> Option<ModelsLabel> {
         None
     }
 

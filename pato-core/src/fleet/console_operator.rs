@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-use super::console_protocol::{ClientMessage, ConsoleState, ConsoleView, Hello, PageState, RobotState, ServerMessage, SideTaskItem};
+use super::console_protocol::{ClientMessage, ConsoleState, ConsoleView, Hello, PageState, RobotState, ServerMessage, SideTaskItem, ThresholdLines};
 use super::event_log::{Event, EventKind, EventLog};
 use super::operator::{FleetView, Operator, OperatorCommand, RobotStatus, RobotView};
 use crate::bridge::EnvSpec;
@@ -109,8 +109,8 @@ pub struct ConsoleOperator<'a> {
     signals: Vec<(Option<f32>, Option<f32>)>,
     /// Per robot: whether the gate would take it back now, while the person holds it.
     handbacks: Vec<Option<bool>>,
-    /// Per robot: the label of the models its episode runs, where they can change.
-    models: Vec<Option<String>>,
+    /// Per robot: the models its episode runs, where they can change.
+    models: Vec<Option<crate::agent::ModelsLabel>>,
     side_task: SideTask,
     answered: usize,
     misses: usize,
@@ -392,7 +392,8 @@ impl<'a> ConsoleOperator<'a> {
             objects: self.objects.iter().map(|&k| xyz(Some(k))).collect(),
             consistent: r.transition.map(|t| t.consistent.clone()).unwrap_or_default(),
             handback_accepted: if matches!(r.status, RobotStatus::Waiting | RobotStatus::Teleoperated) && r.accepts_handback { self.handbacks[i] } else { None },
-            models: self.models[i].clone(),
+            models: self.models[i].as_ref().map(|m| m.label.clone()),
+            thresholds: self.models[i].as_ref().and_then(|m| m.thresholds).map(|(omega, gamma)| ThresholdLines { omega, gamma }),
         }
     }
 
@@ -505,9 +506,9 @@ impl Operator for ConsoleOperator<'_> {
         (!self.pages.is_empty() && self.view() == ConsoleView::Robots).then(|| self.selected())
     }
 
-    fn models_in_use(&mut self, robot: usize, label: &str) {
+    fn models_in_use(&mut self, robot: usize, models: &crate::agent::ModelsLabel) {
         if let Some(m) = self.models.get_mut(robot) {
-            *m = Some(label.to_string());
+            *m = Some(models.clone());
         }
     }
 

@@ -147,6 +147,10 @@ pub struct RobotState {
     /// --continual`: D_pre's, then each background retraining's).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub models: Option<String>,
+    /// The thresholds those models came with, where they differ from the session's start
+    /// (`Hello::thresholds`): a background retraining recalibrates them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub thresholds: Option<ThresholdLines>,
 }
 
 /// The current odd-character item: all characters alike but one.
@@ -283,6 +287,7 @@ mod tests {
             consistent: vec!["stack_left".into(), "stack_right".into()],
             handback_accepted: Some(false),
             models: Some("round 1".into()),
+            thresholds: Some(ThresholdLines { omega: 2e-3, gamma: 3e-4 }),
         };
         let messages = [
             ServerMessage::Hello(Hello {

@@ -100,8 +100,8 @@ pub trait Operator {
     }
 
     /// The models a robot's new episode runs (a console session whose assistant retrains in
-    /// the background), by their label.
-    fn models_in_use(&mut self, _robot: usize, _label: &str) {}
+    /// the background): their label and the thresholds they came with.
+    fn models_in_use(&mut self, _robot: usize, _models: &crate::agent::ModelsLabel) {}
 
     /// The agent decided for `robot` on this tick, on these signals (a console draws them
     /// beside the gate's thresholds).

@@ -11,7 +11,7 @@ use std::sync::mpsc::{Receiver, Sender, channel};
 use std::thread::JoinHandle;
 
 use anyhow::{Context, Result};
-use pato_core::agent::{Agent, Generations, NewModels};
+use pato_core::agent::{Agent, Generations, ModelsLabel, NewModels};
 use pato_core::config::{ContinualConfig, ExperimentConfig, Method};
 use pato_core::data::Episode;
 use pato_core::fleet::SessionHooks;
@@ -130,7 +130,7 @@ fn retrain_as_the_session_goes(config: &ExperimentConfig, c: &ContinualConfig, r
                 );
                 let (models, device) = (next.clone(), device.clone());
                 let build = Box::new(move || pato_core::agent::build(Method::Pato, &models, &device).map(|(agent, _)| agent));
-                if new_models.send(NewModels { label: format!("round {round}"), build }).is_err() {
+                if new_models.send(NewModels { label: ModelsLabel { label: format!("round {round}"), thresholds: Some((t.omega, t.gamma)) }, build }).is_err() {
                     return;
                 }
                 (previous, used, round) = (next, demonstrations.len(), round + 1);

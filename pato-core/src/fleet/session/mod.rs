@@ -167,8 +167,8 @@ impl<'a, W: PipelinedEnv, R: FnMut(&Episode) -> Result<(), Error>> Session<'a, W
                     let r = &mut self.robots[i];
                     r.begin_episode(now, first);
                     self.agent.restart(i);
-                    if let Some(label) = self.agent.models_label(i) {
-                        self.operator.models_in_use(i, &label);
+                    if let Some(models) = self.agent.models_label(i) {
+                        self.operator.models_in_use(i, &models);
                     }
                     let event = r.event(now, EventKind::EpisodeStart, i).detail(r.intended.clone());
                     self.books.log.push(event);

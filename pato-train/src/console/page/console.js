@@ -277,7 +277,8 @@ function drawTile(i, r, s) {
   t.querySelector(".take").disabled = theirs || !(r.status === "waiting" || r.status === "autonomous" || (r.status === "teleoperated" && !yours));
   t.querySelector(".back").disabled = !(r.status === "teleoperated" && hello.accepts_handback);
   t.querySelector(".reset").disabled = !(r.status === "waiting" || r.status === "autonomous" || r.status === "teleoperated");
-  const th = hello.thresholds;
+  // A robot on models a background retraining made runs their recalibrated thresholds.
+  const th = r.thresholds || hello.thresholds;
   t.querySelector(".tu").textContent = fmt(r.task_uncertainty) + (th ? ` / ω ${fmt(th.omega)}` : "");
   t.querySelector(".pu").textContent = fmt(r.policy_uncertainty) + (th ? ` / γ ${fmt(th.gamma)}` : "");
   drawTrace(t.querySelector(".task-trace"), traces[i].task, th && th.omega);
