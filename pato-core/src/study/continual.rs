@@ -9,6 +9,7 @@
 //! killed round resumes from the stages it finished (a whole session, a dataset, each model,
 //! the calibration), so at most the stage in flight is lost.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -16,7 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::assist::{InEffect, Thresholds};
 use crate::config::{ExperimentConfig, Method, RetrainStart};
-use crate::data::{Dataset, DatasetKind, DatasetWriter};
+use crate::data::{Dataset, DatasetKind, DatasetWriter, Episode};
 use crate::fleet::{CollectOptions, EventLog, Metrics, SessionInfo};
 use crate::seeds::{self, Stream};
 use crate::train::RunFolder;
@@ -453,10 +454,6 @@ fn retrain_into(previous: &ExperimentConfig, next: &ExperimentConfig, warm: bool
 /// they first appear), from its episode table.
 fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: usize, dir: &Path) -> Result<(usize, usize, Vec<String>), Error> {
     if !dir.join("meta").join("info.json").exists() || dir.with_extension("partial").exists() {
-        let partial = dir.with_extension("partial");
-        if dir.exists() {
-            files::remove_dir_all(dir)?;
-        }
         let mut sources = vec![];
         if config.continual.as_ref().is_some_and(|c| c.d_pre) {
             sources.push(Dataset::open_for(config)?);
@@ -468,17 +465,33 @@ fn write_training_set(config: &ExperimentConfig, before: &[RoundRecord], round: 
             }
         }
         let spec = sources.last().expect("this round's session").spec().clone();
-        let mut writer = DatasetWriter::open(&partial, &spec, DatasetKind::Session, true)?;
-        for source in &sources {
-            for episode in source.demonstrations()? {
-                writer.append(&episode)?;
-            }
-        }
-        drop(writer);
-        files::rename(&partial, dir)?;
+        // One source's episodes in memory at a time.
+        write_demonstrations(dir, &spec, sources.iter().map(|s| s.demonstrations().map(Cow::Owned).map_err(Error::from)))?;
     }
     let dataset = Dataset::open(dir)?;
     Ok((dataset.episodes.len(), dataset.total_frames(), tasks_in(&dataset)))
+}
+
+/// Writes `parts`' episodes, in order, as the LeRobot dataset `dir`: into `dir.partial`,
+/// renamed into place once whole, so a kill leaves at most a partial folder that the next
+/// write replaces.
+fn write_demonstrations<'a>(dir: &Path, spec: &crate::bridge::EnvSpec, parts: impl IntoIterator<Item = Result<Cow<'a, [Episode]>, Error>>) -> Result<(), Error> {
+    let partial = dir.with_extension("partial");
+    if partial.exists() {
+        files::remove_dir_all(&partial)?;
+    }
+    let mut writer = DatasetWriter::open(&partial, spec, DatasetKind::Session, true)?;
+    for part in parts {
+        for episode in part?.iter() {
+            writer.append(episode)?;
+        }
+    }
+    drop(writer);
+    if dir.exists() {
+        files::remove_dir_all(dir)?;
+    }
+    files::rename(&partial, dir)?;
+    Ok(())
 }
 
 /// A dataset's tasks, in the order they first appear in its episode table.
@@ -538,26 +551,14 @@ fn calibrate(config: &ExperimentConfig, device: &burn::prelude::Device, on_held_
 /// models of `previous` continued on it (or trained from scratch, by `[continual] start`),
 /// calibrated by the config's rule with a person's thresholds kept. Returns the new models'
 /// config and what happened; a diverged retraining is `Failed`, the models in use staying.
-pub fn retrain_session(config: &ExperimentConfig, previous: &ExperimentConfig, dir: &Path, demonstrations: &[crate::data::Episode], device: &burn::prelude::Device) -> Result<(ExperimentConfig, Retraining), Error> {
+pub fn retrain_session(config: &ExperimentConfig, previous: &ExperimentConfig, dir: &Path, demonstrations: &[Episode], device: &burn::prelude::Device) -> Result<(ExperimentConfig, Retraining), Error> {
     let c = config.continual.clone().unwrap_or_default();
     if demonstrations.is_empty() {
         return Ok((previous.clone(), Retraining::Skipped { reason: "no demonstration since the last retraining: the models in use stay".into() }));
     }
     let data = dir.join("dataset");
-    let partial = data.with_extension("partial");
-    if partial.exists() {
-        files::remove_dir_all(&partial)?;
-    }
     let source = Dataset::open_for(config)?;
-    let mut writer = DatasetWriter::open(&partial, source.spec(), DatasetKind::Session, true)?;
-    for episode in source.demonstrations()?.iter().chain(demonstrations) {
-        writer.append(episode)?;
-    }
-    drop(writer);
-    if data.exists() {
-        files::remove_dir_all(&data)?;
-    }
-    files::rename(&partial, &data)?;
+    write_demonstrations(&data, source.spec(), [source.demonstrations().map(Cow::Owned).map_err(Error::from), Ok(Cow::Borrowed(demonstrations))])?;
     let set = Dataset::open(&data)?;
     let warm = c.start == RetrainStart::Previous;
     let mut next = models_config_in(config, dir, warm, &tasks_in(&set));
