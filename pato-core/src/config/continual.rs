@@ -43,6 +43,11 @@ pub struct ContinualConfig {
     /// (its own draw, as the user study's; each retried until it succeeds), `minutes` capping
     /// it; none: it collects for `minutes`.
     pub tasks_per_operator: Option<usize>,
+    /// With `tasks_per_operator`: each assisted session first practises this many unscored
+    /// tasks of the operator's draw (the user study's practice), `minutes` capping it, whose
+    /// learning carries into the session. Rounds of minutes practise by `fleet.practice_minutes`.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub practice_tasks: usize,
     /// Operators sharing the assistant (a lab's): each round runs a session per operator, the
     /// studies' operators 0, 1, ... with their own constants around `[operator]`'s medians, and
     /// the retraining pools their demonstrations.
@@ -63,7 +68,7 @@ pub struct ContinualConfig {
 
 impl Default for ContinualConfig {
     fn default() -> Self {
-        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, warm_learning_rate: None, tasks_per_operator: None, operators: 1, first_operator: 0, retrain: true, d_pre: true, output_dir: None }
+        Self { rounds: 4, minutes: 4.0, start: RetrainStart::Previous, warm_steps: 500, warm_learning_rate: None, tasks_per_operator: None, practice_tasks: 0, operators: 1, first_operator: 0, retrain: true, d_pre: true, output_dir: None }
     }
 }
 

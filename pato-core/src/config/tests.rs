@@ -186,6 +186,7 @@ fn every_studies_key_is_checked() {
         (refused("[continual]\n[studies.continual]\noperators = 0\n"), "studies.continual.operators", "at least 1"),
         (refused("[continual]\n[studies.continual]\narms = []\nfirst_seed_arms = []\n"), "studies.continual.arms", "at least one"),
         (refused("[continual]\n[studies.continual]\narms = [\"pato\"]\nfirst_seed_arms = [\"pato\"]\n"), "studies.continual.arms", "twice"),
+        (refused("[continual]\npractice_tasks = 1\n"), "continual.practice_tasks", "tasks_per_operator"),
         (refused("[continual]\n[studies.continual]\nhysteresis = 1.0\n"), "studies.continual.hysteresis", "between 0 and 1"),
         (refused("[continual]\n[studies.continual]\nfrom_nothing_rounds = 1\n"), "studies.continual.from_nothing_rounds", "at least 2"),
         (refused("[continual]\nretrain = false\n[studies.continual]\n"), "studies.continual", "retrain = true"),

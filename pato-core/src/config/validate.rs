@@ -129,6 +129,9 @@ impl ExperimentConfig {
             {
                 return Err(self.invalid("continual.tasks_per_operator", format!("must be from 1 to the {} tasks of fleet.intended_tasks, got {n}", self.intended_tasks().len())));
             }
+            if c.practice_tasks > 0 && c.tasks_per_operator.is_none() {
+                return Err(self.invalid("continual.practice_tasks", "are drawn with each operator's tasks, so they need continual.tasks_per_operator (rounds of minutes practise by fleet.practice_minutes)"));
+            }
             if let Some(lr) = c.warm_learning_rate
                 && !(lr.is_finite() && lr > 0.0)
             {

@@ -179,6 +179,13 @@ pub fn arm_config(config: &ExperimentConfig, job: &super::job::ContinualJob, dir
     c.fleet.method = if job.arm == ContinualArm::Unassisted { Method::Unassisted } else { Method::Pato };
     c.gate.hysteresis = job.hysteresis;
     c.gate.auto_tune = job.arm == ContinualArm::AutoTune;
+    if let Some(k) = c.continual.as_mut() {
+        k.practice_tasks = job.practice_tasks;
+    }
+    if job.practice_minutes.is_some() {
+        c.fleet.practice_minutes = job.practice_minutes;
+        c.fleet.practice_tasks.clear();
+    }
     c
 }
 
@@ -254,11 +261,18 @@ fn session_config(config: &ExperimentConfig, models: ModelsInUse, tasks: &[Strin
     c.fleet.minutes = minutes;
     c.fleet.seed = seeds::derive(Stream::ContinualRound { fleet_seed: super::operator_seed(operator), round });
     c.operator = super::operator_config(&config.operator, operator, super::OperatorSpread::of(config), None);
-    if let Some(n) = config.continual.as_ref().and_then(|k| k.tasks_per_operator) {
-        // The operator's own tasks every round, as the user study draws them.
-        c.fleet.intended_tasks = super::job::user_tasks(&config.intended_tasks(), n, operator);
+    if let Some(k) = config.continual.as_ref()
+        && let Some(n) = k.tasks_per_operator
+    {
+        // The operator's own tasks every round, as the user study draws them, and its practice.
+        let (scored, practice) = super::job::user_study_draw(&config.intended_tasks(), n, k.practice_tasks, operator);
+        c.fleet.intended_tasks = scored;
         c.fleet.stop_after_demonstrations = Some(n);
         c.fleet.retry_failed = true;
+        if !practice.is_empty() {
+            c.fleet.practice_minutes = Some(minutes);
+            c.fleet.practice_tasks = practice;
+        }
     }
     if models == ModelsInUse::None {
         c.fleet.method = Method::Unassisted;

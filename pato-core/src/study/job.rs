@@ -135,6 +135,18 @@ pub struct ContinualJob {
     /// The hysteresis arm's `gate.hysteresis`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hysteresis: Option<f32>,
+    /// Each assisted session's practice, as the experiment's other studies give it: rounds of
+    /// fixed minutes practise `studies.practice_minutes` first (`fleet.practice_minutes`),
+    /// rounds of each operator's tasks the user study's `practice_tasks` of their draw
+    /// (`[continual] practice_tasks`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub practice_minutes: Option<f64>,
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub practice_tasks: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -228,6 +240,18 @@ pub(crate) fn user_tasks(tasks: &[String], n: usize, operator: usize) -> Vec<Str
     pool
 }
 
+/// Operator `operator`'s `scored` tasks and `practice` tasks, as the user study draws them. The
+/// practice tasks follow the scored ones in the same draw, so the scored tasks are those of a
+/// study without practice; with too few tasks left, any are practised.
+pub(crate) fn user_study_draw(tasks: &[String], scored: usize, practice: usize, operator: usize) -> (Vec<String>, Vec<String>) {
+    let drawn = user_tasks(tasks, scored + practice, operator);
+    let mut practised: Vec<String> = drawn.iter().skip(scored).cloned().collect();
+    if practised.len() < practice {
+        practised.extend(user_tasks(tasks, practice - practised.len(), operator + 1_000));
+    }
+    (drawn.into_iter().take(scored).collect(), practised)
+}
+
 /// Every ordering of `methods` in a fixed sequence, so operator k takes ordering k mod m!: the
 /// counterbalanced design of the paper's study.
 fn orders(methods: &[Method]) -> Vec<Vec<Method>> {
@@ -287,14 +311,7 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
     if let Some(u) = &s.user_study {
         let orders = orders(&u.methods);
         for (training_seed, op) in nested(u.operators) {
-            // The practice tasks follow the scored ones in the same draw, so the scored tasks are
-            // those of a study without practice; with too few tasks left, any are practised.
-            let drawn = user_tasks(&config.fleet.intended_tasks, u.tasks_per_operator + u.practice_tasks, op);
-            let tasks: Vec<String> = drawn.iter().take(u.tasks_per_operator).cloned().collect();
-            let mut practice: Vec<String> = drawn.iter().skip(u.tasks_per_operator).cloned().collect();
-            if practice.len() < u.practice_tasks {
-                practice.extend(user_tasks(&config.fleet.intended_tasks, u.practice_tasks - practice.len(), op + 1_000));
-            }
+            let (tasks, practice) = user_study_draw(&config.fleet.intended_tasks, u.tasks_per_operator, u.practice_tasks, op);
             for (order, &method) in orders[op % orders.len()].iter().enumerate() {
                 let (practice_minutes, practice_tasks) = if method == Method::Unassisted || practice.is_empty() { (None, vec![]) } else { (Some(u.max_minutes), practice.clone()) };
                 let job = SessionJob { method, robots: 1, minutes: u.max_minutes, operator: op, tasks: tasks.clone(), order, scale: None, keep_dataset: false, teleop_speed: None, count_matched_to: None, training_seed, practice_minutes, practice_tasks, variant: None };
@@ -374,7 +391,11 @@ pub fn plan(config: &ExperimentConfig) -> Vec<Job> {
             for arm in arms {
                 let rounds = if arm == crate::config::ContinualArm::FromNothing { k.from_nothing_rounds.unwrap_or(c.rounds) } else { c.rounds };
                 let hysteresis = (arm == crate::config::ContinualArm::Hysteresis).then_some(k.hysteresis);
-                let work = Work::Continual(ContinualJob { arm, training_seed, first_operator: first, operators: k.operators, rounds, hysteresis });
+                let (practice_minutes, practice_tasks) = match c.tasks_per_operator {
+                    Some(_) => (None, s.user_study.as_ref().map_or(0, |u| u.practice_tasks)),
+                    None => (s.practice_minutes, 0),
+                };
+                let work = Work::Continual(ContinualJob { arm, training_seed, first_operator: first, operators: k.operators, rounds, hysteresis, practice_minutes, practice_tasks });
                 jobs.push(Job { id: format!("continual/{}{arm}", seed_prefix(training_seed)), study: StudyKind::Continual, phase: 1, work });
             }
         }
@@ -501,6 +522,18 @@ intended_tasks = ["a", "b", "c", "d"]
         assert_eq!(arm(crate::config::ContinualArm::Hysteresis).hysteresis, Some(0.5));
         assert_eq!(arm(crate::config::ContinualArm::Hysteresis).training_seed, Some(0));
         assert!(plan(&c).iter().any(|j| j.id == "continual/seed2/unassisted"));
+        assert!(jobs.iter().all(|k| (k.practice_minutes, k.practice_tasks) == (None, 0)), "no practice where the studies give none");
+        // Each session practises as the experiment's other studies do: a minute before rounds of
+        // minutes, the user study's practice task before rounds of each operator's tasks.
+        c.studies.practice_minutes = Some(1.0);
+        c.studies.user_study = Some(Default::default());
+        let practice = |c: &ExperimentConfig| plan(c).into_iter().find_map(|j| match j.work {
+            Work::Continual(k) => Some((k.practice_minutes, k.practice_tasks)),
+            _ => None,
+        });
+        assert_eq!(practice(&c), Some((Some(1.0), 0)));
+        c.continual.as_mut().unwrap().tasks_per_operator = Some(3);
+        assert_eq!(practice(&c), Some((None, 1)));
         // Without [continual] there are no rounds to run (validation refuses it in a file).
         c.continual = None;
         assert!(plan(&c).iter().all(|j| j.study != StudyKind::Continual));
