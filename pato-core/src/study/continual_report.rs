@@ -176,6 +176,17 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], comparison
         }
         md.push('\n');
     }
+    let png = dir.join("continual.png");
+    draw_curves(&png, collections)?;
+    md.push_str(&goals(collections, goal));
+    md.push_str("![Each measure by round, one line per collection](continual.png)\n");
+    let path = dir.join("continual.md");
+    crate::files::write_bytes(&path, md.as_bytes())?;
+    Ok(vec![path, png])
+}
+
+/// Each measure by round, one line per collection (the mean over its round's operators).
+fn draw_curves(png: &Path, collections: &[Collection]) -> Result<(), Error> {
     let charts: Vec<LineChart> = MEASURES
         .iter()
         .map(|(name, unit, _, m)| {
@@ -185,13 +196,7 @@ pub fn write_continual_report(dir: &Path, collections: &[Collection], comparison
             })
         })
         .collect();
-    let png = dir.join("continual.png");
-    draw_stacked(&png, &charts, 300)?;
-    md.push_str(&goals(collections, goal));
-    md.push_str("![Each measure by round, one line per collection](continual.png)\n");
-    let path = dir.join("continual.md");
-    crate::files::write_bytes(&path, md.as_bytes())?;
-    Ok(vec![path, png])
+    Ok(draw_stacked(png, &charts, 300)?)
 }
 
 /// The continual study's report in `dir` (`continual.md`, `continual.png`), from its jobs'
@@ -208,18 +213,35 @@ pub fn write_study_report(config: &crate::config::ExperimentConfig, results: &[&
     if by_arm.is_empty() {
         return Ok(vec![]);
     }
-    let collections: Vec<Collection> = by_arm
-        .into_iter()
-        .map(|(arm, mut seeds)| {
-            seeds.sort_by_key(|(seed, _)| *seed);
-            Collection::pooled(arm.as_str(), seeds.into_iter().map(|(_, r)| r).collect())
-        })
-        .collect();
+    for seeds in by_arm.values_mut() {
+        seeds.sort_by_key(|(seed, _)| *seed);
+    }
+    let by_seed = by_arm;
+    let collections: Vec<Collection> = by_seed.iter().map(|(arm, seeds)| Collection::pooled(arm.as_str(), seeds.iter().map(|(_, r)| r.clone()).collect())).collect();
     let tests = [(Pato, Frozen), (Hysteresis, Frozen), (AutoTune, Frozen), (Hysteresis, Pato), (AutoTune, Pato), (Pato, Unassisted), (Frozen, Unassisted), (FromNothing, Unassisted)];
     let present = |a: ContinualArm| collections.iter().any(|c| c.label == a.as_str());
     let comparisons: Vec<(String, String)> = tests.iter().filter(|(a, b)| present(*a) && present(*b)).map(|(a, b)| (a.to_string(), b.to_string())).collect();
     let goal = config.continual.as_ref().map_or(Goal::Throughput, Goal::of);
-    write_continual_report(dir, &collections, &comparisons, goal, &format!("pato-train {}", config.source.display()))
+    let mut files = write_continual_report(dir, &collections, &comparisons, goal, &format!("pato-train {}", config.source.display()))?;
+    // Arms on the first seed alone beside arms on every seed: the curves above mix operator
+    // sets, so every arm's first-seed rounds are drawn again on that seed's operators alone.
+    let seeds_of = |arm: &ContinualArm| by_seed.get(arm).map_or(0, Vec::len);
+    // The seed every arm ran on: the first seed's arms ran there alone.
+    let common = by_seed.values().next().expect("an arm").iter().map(|(s, _)| *s).find(|s| by_seed.values().all(|seeds| seeds.iter().any(|(t, _)| t == s)));
+    if let Some(first_seed) = common
+        && by_seed.keys().any(|a| seeds_of(a) != seeds_of(by_seed.keys().next().expect("an arm")))
+    {
+        let first: Vec<Collection> = by_seed.iter().map(|(arm, seeds)| Collection::new(arm.as_str(), seeds.iter().find(|(s, _)| *s == first_seed).expect("every arm ran there").1.clone())).collect();
+        let png = dir.join("continual_first_seed.png");
+        draw_curves(&png, &first)?;
+        let operators: Vec<usize> = first.iter().flat_map(|c| c.rounds.first().map(|r| r.sessions.iter().map(|s| s.operator).collect::<Vec<_>>())).next().unwrap_or_default();
+        let line = format!("\nEvery arm on training seed {first_seed} alone, on that seed's {} operators (the curves above pool every seed's operators for the arms run on every seed):\n\n![Each measure by round on training seed {first_seed}](continual_first_seed.png)\n", operators.len());
+        let mut md = crate::files::read_to_string(&files[0])?;
+        md.push_str(&line);
+        crate::files::write_bytes(&files[0], md.as_bytes())?;
+        files.push(png);
+    }
+    Ok(files)
 }
 
 /// The experiment's goal for continual PATO (the collection labelled `pato`), said met or
@@ -427,5 +449,35 @@ mod tests {
         assert_eq!(md.matches("passes unassisted").count(), 1, "said of the collection from nothing alone: {md}");
         // Two seeds' alike cells once: the unassisted rounds' last.
         assert!(md.lines().any(|l| l.starts_with("| 3 | D_pre's | 6 | 48 |") && l.ends_with("| – |")), "{md}");
+    }
+
+    #[test]
+    fn arms_of_the_first_seed_alone_get_curves_on_that_seeds_operators() {
+        use crate::config::ContinualArm;
+        use crate::study::job::{ContinualJob, Job, StudyKind, Work};
+        use crate::study::sweep::JobResult;
+        let dir = tempfile::tempdir().unwrap();
+        let config = crate::study::job::tests::config("");
+        let result = |arm: ContinualArm, seed: u64, offset: usize| {
+            let job = Job { id: format!("continual/seed{seed}/{arm}"), study: StudyKind::Continual, phase: 1, work: Work::Continual(ContinualJob { arm, training_seed: Some(seed), first_operator: offset, operators: 3, rounds: 2, hysteresis: None, practice_minutes: None, practice_tasks: 0 }) };
+            let rounds = (1..=2)
+                .map(|r| {
+                    let mut rec = round(r, [8, 9, 10]);
+                    for s in &mut rec.sessions {
+                        s.operator += offset;
+                    }
+                    rec
+                })
+                .collect();
+            JobResult { job, fingerprint: String::new(), code_version: String::new(), wall_seconds: 0.0, intended_tasks: vec![], metrics: None, session_dir: None, bc: None, learning: None, thresholds: None, continual: Some(rounds) }
+        };
+        let (a, b, c) = (result(ContinualArm::Pato, 0, 0), result(ContinualArm::Pato, 1, 3), result(ContinualArm::Hysteresis, 0, 0));
+        let files = write_study_report(&config, &[&a, &b, &c], dir.path()).unwrap();
+        assert!(files.iter().any(|f| f.ends_with("continual_first_seed.png") && f.exists()), "{files:?}");
+        let md = std::fs::read_to_string(&files[0]).unwrap();
+        assert!(md.contains("Every arm on training seed 0 alone, on that seed's 3 operators"), "{md}");
+        // Every arm on every seed: one set of curves.
+        let files = write_study_report(&config, &[&a, &b], dir.path()).unwrap();
+        assert!(!files.iter().any(|f| f.ends_with("continual_first_seed.png")), "{files:?}");
     }
 }
