@@ -106,6 +106,7 @@ const ZERO_ALLOWED: &[&str] = &[
     "operator.handback_steps",  // hand back right at the end of the decision point
     "thriftydagger.min_states", // the thresholds follow the session's states from the first one
     "studies.user_study.practice_tasks", // no practice
+    "continual.practice_tasks",          // no practice
 ];
 
 /// Float keys whose range ends at 1 (fractions, probabilities, rates).
