@@ -600,3 +600,22 @@ pub fn warm_retraining(config: &ExperimentConfig, device: &burn::prelude::Device
     calibrate(&next, device, false)?;
     Ok((train_seconds, start.elapsed().as_secs_f64()))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_round_of_each_operators_tasks_practises_the_user_studys_task_first() {
+        let mut config = crate::study::job::tests::config("");
+        config.continual = Some(crate::config::ContinualConfig { tasks_per_operator: Some(2), practice_tasks: 1, ..Default::default() });
+        let c = session_config(&config, ModelsInUse::DPre, &[], 1, 3);
+        let (scored, practice) = super::super::job::user_study_draw(&config.intended_tasks(), 2, 1, 3);
+        assert_eq!(c.fleet.intended_tasks, scored, "the scored tasks are those of a round without practice");
+        assert_eq!((c.fleet.practice_minutes, c.fleet.practice_tasks.clone()), (Some(config.continual.as_ref().unwrap().minutes), practice));
+        assert!(!c.fleet.practice_tasks.is_empty() && !scored.contains(&c.fleet.practice_tasks[0]));
+        // Without practice_tasks, none.
+        config.continual.as_mut().unwrap().practice_tasks = 0;
+        assert_eq!(session_config(&config, ModelsInUse::DPre, &[], 1, 3).fleet.practice_minutes, None);
+    }
+}
